@@ -1,0 +1,33 @@
+# facerender build glue. `make render` and `make test` set up the virtualenv on
+# first use (packages from requirements.txt, including a libLLVM that drjit can
+# use); later runs find the stamp file and go straight to work.
+
+PYTHON ?= python3.11
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.facerender-installed
+
+.PHONY: render test bench setup clean-venv
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "facerender needs $(PYTHON) on PATH" >&2; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -r requirements.txt
+	$(BIN)/python -m pip install --quiet --no-deps -e .
+	$(BIN)/python -m pipeline.llvm_check
+	@touch $(STAMP)
+
+render: $(STAMP)
+	$(BIN)/facerender render scenes/default.usda -o renders/default
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/facerender bench rig
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,3 @@
+"""facerender.pipeline: shot reading, rendering, image output and the CLI."""
+
+import rig.backend  # noqa: F401  (libLLVM must be chosen before drjit loads)

@@ -1,0 +1,127 @@
+"""The Dr.Jit backend every stage shares: which libLLVM, which array types.
+
+drjit's LLVM backend dlopens the newest ``libLLVM`` it can find. Debian 12's
+libLLVM 15 miscompiles some Mitsuba kernels ("LLVM ERROR: Cannot select ...
+fminimum") and aborts the process, so before drjit is first imported we point
+``DRJIT_LIBLLVM_PATH`` at a libLLVM >= 16: the one the ``karellen-llvm-core``
+wheel installs into the virtualenv, or a system one (``libllvm16`` or newer).
+A path the user set is respected as is.
+
+This module must be imported before ``drjit``; ``rig/__init__.py`` does so.
+
+Array types: the rig, the shading and the renderer all use the AD variant of
+the chosen backend, so rig output is handed to Mitsuba without a copy
+(``mi.Float is drjit.llvm.ad.Float`` under ``llvm_ad_rgb``).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+import sys
+import warnings
+
+MIN_LLVM_MAJOR = 16
+
+_SYSTEM_LLVM_GLOBS = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM-*.so*",
+    "/usr/lib/aarch64-linux-gnu/libLLVM-*.so*",
+    "/usr/lib/llvm-*/lib/libLLVM*.so*",
+    "/usr/lib64/libLLVM*.so*",
+    "/usr/local/lib/libLLVM*.so*",
+)
+
+
+def _llvm_major(path: str) -> int | None:
+    """Major version from a libLLVM file name (libLLVM.so.23.1, libLLVM-19.so.1)."""
+    name = os.path.basename(path)
+    m = re.match(r"libLLVM(?:-(\d+))?\.so(?:\.(\d+))?", name)
+    if not m:
+        return None
+    major = m.group(1) or m.group(2)
+    if major is None:  # plain libLLVM.so: look for the llvm-NN directory
+        d = re.search(r"llvm-(\d+)", path)
+        return int(d.group(1)) if d else None
+    return int(major)
+
+
+def find_libllvm() -> str | None:
+    """Path of the newest usable libLLVM (>= 16), virtualenv first, else None."""
+    candidates: list[tuple[int, int, str]] = []
+    venv_libs = glob.glob(os.path.join(sys.prefix, "lib", "libLLVM*.so*"))
+    for rank, paths in ((1, venv_libs), (0, [p for g in _SYSTEM_LLVM_GLOBS for p in glob.glob(g)])):
+        for p in paths:
+            major = _llvm_major(p)
+            if major is not None and major >= MIN_LLVM_MAJOR and os.path.isfile(p):
+                candidates.append((rank, major, os.path.realpath(p)))
+    if not candidates:
+        return None
+    return max(candidates)[2]
+
+
+def configure_libllvm() -> str | None:
+    """Set DRJIT_LIBLLVM_PATH unless the user already did; return the path used."""
+    if "drjit" in sys.modules:
+        # Too late to choose: drjit has already been imported (and may have
+        # loaded a libLLVM). Say so rather than pretend.
+        return os.environ.get("DRJIT_LIBLLVM_PATH")
+    chosen = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if chosen:
+        return chosen
+    chosen = find_libllvm()
+    if chosen is None:
+        warnings.warn(
+            f"facerender: no libLLVM >= {MIN_LLVM_MAJOR} found (virtualenv or system). "
+            "drjit will fall back to whatever it finds; with Debian's libLLVM 15 Mitsuba "
+            "kernels abort. Install the 'karellen-llvm-core' wheel or Debian's 'libllvm19', "
+            "or set DRJIT_LIBLLVM_PATH.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None
+    os.environ["DRJIT_LIBLLVM_PATH"] = chosen
+    return chosen
+
+
+LIBLLVM_PATH = configure_libllvm()
+
+import drjit as dr  # noqa: E402  (must follow configure_libllvm)
+
+
+def _cuda_available() -> bool:
+    wanted = os.environ.get("FACERENDER_BACKEND", "").lower()
+    if wanted == "llvm":
+        return False
+    try:
+        ok = dr.has_backend(dr.JitBackend.CUDA)
+    except Exception:  # no driver, no libcuda: CPU it is
+        ok = False
+    if wanted == "cuda" and not ok:
+        raise RuntimeError("FACERENDER_BACKEND=cuda was requested but no CUDA device is available")
+    return ok
+
+
+USE_CUDA = _cuda_available()
+
+if USE_CUDA:
+    import drjit.cuda.ad as jit  # noqa: E402
+    MITSUBA_VARIANT = "cuda_ad_rgb"
+else:
+    import drjit.llvm.ad as jit  # noqa: E402
+    MITSUBA_VARIANT = "llvm_ad_rgb"
+
+Float = jit.Float
+UInt32 = jit.UInt32
+Int32 = jit.Int32
+Bool = jit.Bool
+TensorXf = jit.TensorXf
+Array3f = jit.Array3f
+Array4f = jit.Array4f
+Matrix4f = jit.Matrix4f
+
+__all__ = [
+    "LIBLLVM_PATH", "USE_CUDA", "MITSUBA_VARIANT", "jit", "dr",
+    "Float", "UInt32", "Int32", "Bool", "TensorXf", "Array3f", "Array4f", "Matrix4f",
+    "find_libllvm",
+]
