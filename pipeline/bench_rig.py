@@ -1,0 +1,446 @@
+"""``facerender bench rig``: ms per frame of the Dr.Jit rig against UsdSkel's C++ and NumPy.
+
+The workload: the ICT face (``scenes/assets/ict_face/ict_face.usdc``,
+26,719 points, 57 sparse blend shapes, 6 joints, 4 influences per point),
+referenced into an in-memory stage with a 240-frame SkelAnimation authored
+here (head turn and nod, jaw, both eyes, a dozen blend-shape weights). Each
+peer does the same work: time codes in, skinned points *and* normals out,
+in mesh space (what ``UsdSkel.BakeSkinning`` writes).
+
+- ``project``: ``Rig.evaluate(times)`` for all F frames at once, forced to
+  completion (``dr.eval`` + ``dr.sync_thread``); one warm-up call first so JIT
+  compilation is excluded; the first (cold) call is reported separately.
+- ``usdskel``: UsdSkel's C++ per frame: SkeletonQuery skinning transforms,
+  AnimQuery weights, BlendShapeQuery sub-shape weights and deformed points
+  (and normals, through the same C++ routine with the normal offsets), then
+  ``UsdSkel.SkinPointsLBS`` / ``SkinNormalsLBS`` (multi-threaded,
+  ``inSerial=False``). Per-asset parts (offsets, indices, influences) are
+  resolved once, outside the timed loop, as the project resolves once.
+- ``numpy``: :mod:`rig.numpy_reference`, pose sampled with pxr then NumPy
+  deformation, batched over the F frames.
+
+The median of ``repeats`` runs is reported, in ms per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import rig.backend  # noqa: F401  (libLLVM before drjit)
+
+REPO = Path(__file__).resolve().parents[1]
+ICT_ASSET = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
+ICT_ROOT = "/ICTFace"
+ANIM_PATH = ICT_ROOT + "/BenchAnimation"
+NUM_BENCH_SHAPES = 12
+DEFAULT_FRAMES = 240
+PEERS = ("project", "usdskel", "numpy")
+INNER_FRAMES = 16  # a timed sample covers at least this many frames (F = 1: 16 calls)
+
+
+# --------------------------------------------------------------------------
+# The benchmark stage
+# --------------------------------------------------------------------------
+
+def build_bench_stage(asset: str | Path = ICT_ASSET, num_frames: int = DEFAULT_FRAMES,
+                      skel_root: str = ICT_ROOT):
+    """An in-memory stage referencing ``asset`` with a ``num_frames`` SkelAnimation.
+
+    Time codes 1 … num_frames at 24 fps. Joints: rest transforms with
+    rotations layered on (neck/head turn and nod, jaw open/close, eyes
+    looking around, in degrees of a few tens); weights of the first
+    ``NUM_BENCH_SHAPES`` blend shapes of the first skinned mesh, each a
+    phase-shifted sine in [0, 1]. Returns the ``Usd.Stage``.
+    """
+    from pxr import Gf, Sdf, Usd, UsdSkel, Vt
+
+    asset = Path(asset)
+    if not asset.is_file():
+        raise FileNotFoundError(f"{asset}: the ICT face asset is missing (run the ICT importer)")
+    stage = Usd.Stage.CreateInMemory("bench_rig.usda")
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(num_frames)
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetFramesPerSecond(24)
+    prim = stage.DefinePrim(skel_root)
+    prim.GetReferences().AddReference(str(asset), skel_root)
+    stage.SetDefaultPrim(prim)
+    layer = Sdf.Layer.FindOrOpen(str(asset))
+    for key in ("upAxis", "metersPerUnit"):  # stage metadata does not come through a reference
+        if layer.pseudoRoot.HasInfo(key):
+            stage.SetMetadata(key, layer.pseudoRoot.GetInfo(key))
+
+    skel = next((UsdSkel.Skeleton(p) for p in Usd.PrimRange(prim) if p.IsA(UsdSkel.Skeleton)), None)
+    if skel is None:
+        raise ValueError(f"{asset}: no Skeleton under {skel_root}")
+    joints = list(skel.GetJointsAttr().Get())
+    rest = list(skel.GetRestTransformsAttr().Get() or [Gf.Matrix4d(1)] * len(joints))
+    mesh = next(p for p in Usd.PrimRange(prim) if p.HasAPI(UsdSkel.BindingAPI)
+                and UsdSkel.BindingAPI(p).GetBlendShapesAttr().HasAuthoredValue())
+    shapes = list(UsdSkel.BindingAPI(mesh).GetBlendShapesAttr().Get())[:NUM_BENCH_SHAPES]
+
+    anim = UsdSkel.Animation.Define(stage, ANIM_PATH)
+    anim.CreateJointsAttr(Vt.TokenArray(joints))
+    anim.CreateBlendShapesAttr(Vt.TokenArray(shapes))
+    translations, rotations, scales = [], [], []
+    for m in rest:
+        t, r, s = UsdSkel.DecomposeTransform(m)
+        translations.append(Gf.Vec3f(t))
+        rotations.append(Gf.Quatd(r))
+        scales.append(Gf.Vec3h(s))
+    anim.CreateTranslationsAttr(Vt.Vec3fArray(translations))
+    anim.CreateScalesAttr(Vt.Vec3hArray(scales))
+    leaf = [j.split("/")[-1] for j in joints]
+    x, y, z = Gf.Vec3d(1, 0, 0), Gf.Vec3d(0, 1, 0), Gf.Vec3d(0, 0, 1)
+    rot_attr = anim.CreateRotationsAttr()
+    w_attr = anim.CreateBlendShapeWeightsAttr()
+    for f in range(1, num_frames + 1):
+        s = 2.0 * np.pi * (f - 1) / max(num_frames, 1)
+        extra = {
+            "neck": Gf.Rotation(y, 15 * np.sin(s)) * Gf.Rotation(x, 5 * np.sin(2 * s)),
+            "head": Gf.Rotation(y, 25 * np.sin(s + 0.3)) * Gf.Rotation(x, 12 * np.sin(2 * s)),
+            "jaw": Gf.Rotation(x, 10 + 10 * np.sin(3 * s)),
+            "eye_L": Gf.Rotation(y, 20 * np.sin(4 * s)) * Gf.Rotation(x, 8 * np.cos(3 * s)),
+            "eye_R": Gf.Rotation(y, 20 * np.sin(4 * s)) * Gf.Rotation(x, 8 * np.cos(3 * s)),
+            "root": Gf.Rotation(z, 3 * np.sin(s)),
+        }
+        quats = []
+        for name, q in zip(leaf, rotations):
+            r = extra.get(name)
+            q_f = (r.GetQuat() * q) if r is not None else q
+            quats.append(Gf.Quatf(q_f))
+        rot_attr.Set(Vt.QuatfArray(quats), f)
+        w = 0.5 + 0.5 * np.sin(s * (1 + np.arange(len(shapes)) % 3) + np.arange(len(shapes)))
+        w_attr.Set(Vt.FloatArray([float(v) for v in w]), f)
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets(
+        [Sdf.Path(ANIM_PATH)])
+    return stage
+
+
+# --------------------------------------------------------------------------
+# The UsdSkel peer
+# --------------------------------------------------------------------------
+
+class UsdSkelPeer:
+    """UsdSkel's C++ skinning, driven per frame from Python.
+
+    Resolves once: skeleton/animation queries, blend-shape sub-shape point and
+    normal offsets and point indices, joint influences, rest points/normals.
+    ``evaluate(times)`` → per mesh (points (F, N, 3), normals (F, N, 3) | None)
+    float32, mesh space.
+    """
+
+    def __init__(self, stage, skel_root: str = ICT_ROOT):
+        from pxr import Gf, Usd, UsdGeom, UsdSkel
+
+        self._cache = UsdSkel.Cache()
+        root = UsdSkel.Root(stage.GetPrimAtPath(skel_root))
+        self._cache.Populate(root, Usd.PrimDefaultPredicate)
+        bindings = [b for b in self._cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
+                    if b.GetSkinningTargets()]
+        binding = bindings[0]
+        self._skel_query = self._cache.GetSkelQuery(binding.GetSkeleton())
+        self._anim_query = self._skel_query.GetAnimQuery()
+        self._skel_prim = self._skel_query.GetPrim()
+        self._meshes = []
+        for sq in binding.GetSkinningTargets():
+            prim = sq.GetPrim()
+            mesh = UsdGeom.Mesh(prim)
+            normals = None
+            if mesh.GetNormalsAttr().HasAuthoredValue() and \
+                    mesh.GetNormalsInterpolation() in ("vertex", "varying"):
+                normals = mesh.GetNormalsAttr().Get()
+            bsq = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim)) if sq.HasBlendShapes() else None
+            entry = dict(
+                prim=prim, query=sq, points=mesh.GetPointsAttr().Get(), normals=normals,
+                influences=sq.ComputeJointInfluences(),
+                num_influences=sq.GetNumInfluencesPerComponent(),
+                geom_bind=sq.GetGeomBindTransform(),
+                bsq=bsq, mapper=sq.GetBlendShapeMapper(), joint_mapper=sq.GetJointMapper())
+            entry["geom_bind_inv_t"] = entry["geom_bind"].ExtractRotationMatrix().GetInverse().GetTranspose()
+            if bsq is not None:
+                entry["point_indices"] = bsq.ComputeBlendShapePointIndices()
+                entry["point_offsets"] = bsq.ComputeSubShapePointOffsets()
+                # Python lacks ComputeSubShapeNormalOffsets: same sub-shape order by hand.
+                entry["normal_offsets"] = self._sub_shape_normal_offsets(bsq, entry["point_offsets"])
+            self._meshes.append(entry)
+        self._xf = UsdGeom.XformCache()
+        self._identity = Gf.Matrix4d(1)
+
+    @staticmethod
+    def _sub_shape_normal_offsets(bsq, point_offsets):
+        from pxr import Vt
+
+        out = []
+        for i in range(bsq.GetNumSubShapes()):
+            inbetween = bsq.GetInbetween(i)
+            if inbetween:
+                value = inbetween.GetNormalOffsets()
+            elif len(point_offsets[i]):  # the primary shape (null shapes have no offsets)
+                value = bsq.GetBlendShape(bsq.GetBlendShapeIndex(i)).GetNormalOffsetsAttr().Get()
+            else:
+                value = None
+            out.append(value if value is not None else Vt.Vec3fArray())
+        return out
+
+    def evaluate(self, times):
+        from pxr import Gf, UsdSkel, Vt
+
+        times = [float(t) for t in np.asarray(times).reshape(-1)]
+        results = [(np.empty((len(times), len(m["points"]), 3), np.float32),
+                    None if m["normals"] is None else
+                    np.empty((len(times), len(m["normals"]), 3), np.float32))
+                   for m in self._meshes]
+        for f, t in enumerate(times):
+            xforms = self._skel_query.ComputeSkinningTransforms(t)
+            inv_t = Vt.Matrix3dArray([m.ExtractRotationMatrix().GetInverse().GetTranspose()
+                                      for m in xforms])
+            weights = self._anim_query.ComputeBlendShapeWeights(t) if self._anim_query else None
+            self._xf.SetTime(t)
+            skel_world = self._xf.GetLocalToWorldTransform(self._skel_prim)
+            for k, m in enumerate(self._meshes):
+                points = Vt.Vec3fArray(m["points"])
+                normals = None if m["normals"] is None else Vt.Vec3fArray(m["normals"])
+                if m["bsq"] is not None and weights is not None:
+                    w = m["mapper"].Remap(weights)
+                    sub_w, shape_i, sub_i = m["bsq"].ComputeSubShapeWeights(w)
+                    m["bsq"].ComputeDeformedPoints(sub_w, shape_i, sub_i, m["point_indices"],
+                                                   m["point_offsets"], points)
+                    if normals is not None:
+                        # = ComputeDeformedNormals minus its renormalisation, which
+                        # SkinNormalsLBS's final normalisation makes redundant.
+                        m["bsq"].ComputeDeformedPoints(sub_w, shape_i, sub_i, m["point_indices"],
+                                                       m["normal_offsets"], normals)
+                jx, jn = xforms, inv_t
+                if m["joint_mapper"] is not None:
+                    jx = m["joint_mapper"].RemapTransforms(xforms)
+                    jn = Vt.Matrix3dArray([x.ExtractRotationMatrix().GetInverse().GetTranspose()
+                                           for x in jx])
+                idx, wts = m["influences"]
+                UsdSkel.SkinPointsLBS(m["geom_bind"], jx, idx, wts, m["num_influences"], points,
+                                      False)
+                if normals is not None:
+                    UsdSkel.SkinNormalsLBS(m["geom_bind_inv_t"], jn, idx, wts,
+                                           m["num_influences"], normals, False)
+                p = np.asarray(points)
+                n = None if normals is None else np.asarray(normals)
+                skel_to_mesh = skel_world * self._xf.GetLocalToWorldTransform(m["prim"]).GetInverse()
+                if not Gf.IsClose(skel_to_mesh, self._identity, 1e-12):
+                    a = np.asarray(skel_to_mesh)
+                    p = p @ a[:3, :3] + a[3, :3]
+                    if n is not None:
+                        n = n @ np.linalg.inv(a[:3, :3]).T
+                results[k][0][f] = p
+                if n is not None:
+                    results[k][1][f] = n
+        return results
+
+
+# --------------------------------------------------------------------------
+# The project and NumPy peers
+# --------------------------------------------------------------------------
+
+class ProjectPeer:
+    """``rig.rig.Rig`` on the bench stage; ``evaluate`` forces the kernels to finish."""
+
+    def __init__(self, stage, skel_root: str = ICT_ROOT):
+        from rig.rig import Rig
+
+        self.rig = Rig.from_usd(stage, skel_root=skel_root)
+
+    def evaluate(self, times):
+        from rig.backend import dr
+
+        frames = self.rig.evaluate(np.asarray(times, dtype=np.float64), space="mesh")
+        arrays = [a for m in frames for a in (m.points, m.normals) if a is not None]
+        dr.eval(*arrays)
+        dr.sync_thread()
+        return frames
+
+    @staticmethod
+    def to_numpy(frames):
+        return [m.numpy() for m in frames]
+
+
+class NumpyPeer:
+    """:mod:`rig.numpy_reference`: pose sampled with pxr, deformation in NumPy."""
+
+    def __init__(self, stage, skel_root: str = ICT_ROOT):
+        from rig.numpy_reference import UsdReader
+
+        self.reader = UsdReader(stage, skel_root)
+
+    def evaluate(self, times):
+        from rig.numpy_reference import evaluate
+
+        return evaluate(self.reader.rig, self.reader.sample(times))
+
+
+# --------------------------------------------------------------------------
+# Measuring
+# --------------------------------------------------------------------------
+
+def _timed(fn, *args):
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return (time.perf_counter() - t0) * 1e3, out
+
+
+def _max_diff(a, b) -> dict:
+    """Max abs difference of points/normals over all meshes and frames, plus the scale."""
+    out = {"points": 0.0, "normals": 0.0, "bbox_diagonal": 0.0}
+    for (pa, na), (pb, nb) in zip(a, b):
+        out["points"] = max(out["points"], float(np.abs(pa - pb).max()))
+        if na is not None and nb is not None:
+            out["normals"] = max(out["normals"], float(np.abs(na - nb).max()))
+        diag = float(np.linalg.norm(pb.reshape(-1, 3).max(0) - pb.reshape(-1, 3).min(0)))
+        out["bbox_diagonal"] = max(out["bbox_diagonal"], diag)
+    return out
+
+
+def _machine() -> dict:
+    from rig.backend import LIBLLVM_PATH, MITSUBA_VARIANT, USE_CUDA
+
+    return {
+        "platform": platform.platform(), "python": platform.python_version(),
+        "cpus": os.cpu_count(), "backend": "cuda" if USE_CUDA else "llvm",
+        "mitsuba_variant": MITSUBA_VARIANT, "libllvm": LIBLLVM_PATH,
+    }
+
+
+def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = False,
+        asset: str | Path = ICT_ASSET) -> dict:
+    """Measure and print; returns the result dict.
+
+    Keys ``"<F>"`` → ``{"project": ms, "usdskel": ms, "numpy": ms}`` (median ms
+    per frame). Extra keys: ``"cold_ms"`` (``"<F>"`` → ms of the project's first
+    call, whole call), ``"agreement"`` (``"<F>"`` → max abs diffs of
+    project/numpy vs usdskel), ``"resolve_ms"`` (per peer, one-off set-up),
+    ``"repeats"``, ``"machine"``. Each of the ``repeats`` samples times
+    max(1, 16 // F) consecutive calls on different frames; the agreement check
+    runs on one extra call per peer. ``as_json`` prints exactly one JSON object;
+    otherwise a table with the ratios usdskel/project and numpy/project.
+    """
+    frame_counts = tuple(int(f) for f in frame_counts)
+    if not frame_counts or min(frame_counts) < 1:
+        raise ValueError(f"frame counts must be >= 1, got {frame_counts}")
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    num_frames = max(DEFAULT_FRAMES, max(frame_counts))
+    stage = build_bench_stage(asset, num_frames)
+
+    resolve_ms = {}
+    resolve_ms["project"], project = _timed(ProjectPeer, stage)
+    resolve_ms["usdskel"], usdskel = _timed(UsdSkelPeer, stage)
+    resolve_ms["numpy"], numpy_peer = _timed(NumpyPeer, stage)
+
+    result: dict = {}
+    cold, agreement = {}, {}
+    peers = {"project": project, "usdskel": usdskel, "numpy": numpy_peer}
+    for f_count in frame_counts:
+        def times_for(r):  # a different window each call (all frames when F = len)
+            start = 1 + (r * 37) % max(1, num_frames - f_count + 1)
+            return np.arange(start, start + f_count, dtype=np.float64)
+
+        cold_ms, _ = _timed(project.evaluate, times_for(0))  # includes JIT compilation
+        cold[str(f_count)] = cold_ms
+        outputs = {name: peer.evaluate(times_for(0)) for name, peer in peers.items()}
+        agreement[str(f_count)] = {
+            "project_vs_usdskel": _max_diff(ProjectPeer.to_numpy(outputs["project"]),
+                                            outputs["usdskel"]),
+            "numpy_vs_usdskel": _max_diff(outputs["numpy"], outputs["usdskel"]),
+        }
+        # Short calls are timed several in a row (each on other frames) so that
+        # one sample is not a fraction of a millisecond of timer noise.
+        calls = max(1, INNER_FRAMES // f_count)
+        # One peer at a time, after a pause: thread pools of the previous peer
+        # (OpenBLAS, TBB, drjit's) spin for a while after their last job and
+        # would steal one of the cores from the next peer.
+        samples = {p: [] for p in PEERS}
+        for name, peer in peers.items():
+            time.sleep(0.2)
+            for r in range(repeats):
+                t0 = time.perf_counter()
+                for c in range(calls):
+                    peer.evaluate(times_for(r * calls + c))
+                samples[name].append((time.perf_counter() - t0) * 1e3 / (calls * f_count))
+        result[str(f_count)] = {p: statistics.median(v) for p, v in samples.items()}
+
+    result["cold_ms"] = cold
+    result["agreement"] = agreement
+    result["resolve_ms"] = resolve_ms
+    result["repeats"] = repeats
+    result["machine"] = _machine()
+    if as_json:
+        print(json.dumps(result))
+    else:
+        print(format_table(result, frame_counts))
+    return result
+
+
+def format_table(result: dict, frame_counts) -> str:
+    """The human-readable report of a :func:`run` result."""
+    lines = ["facerender bench rig: ICT face, points + normals, mesh space (ms per frame, "
+             f"median of {result['repeats']})", ""]
+    head = f"{'F':>5} {'project':>10} {'usdskel':>10} {'numpy':>10} " \
+           f"{'usdskel/project':>16} {'numpy/project':>14} {'cold call ms':>13}"
+    lines += [head, "-" * len(head)]
+    for f in frame_counts:
+        r = result[str(f)]
+        lines.append(f"{f:>5} {r['project']:>10.3f} {r['usdskel']:>10.3f} {r['numpy']:>10.3f} "
+                     f"{r['usdskel'] / r['project']:>16.1f} {r['numpy'] / r['project']:>14.1f} "
+                     f"{result['cold_ms'][str(f)]:>13.1f}")
+    lines += ["", "agreement with usdskel (max abs diff; points in stage units):"]
+    for f in frame_counts:
+        a = result["agreement"][str(f)]
+        lines.append(f"  F={f}: project points {a['project_vs_usdskel']['points']:.3g} "
+                     f"normals {a['project_vs_usdskel']['normals']:.3g}; "
+                     f"numpy points {a['numpy_vs_usdskel']['points']:.3g} "
+                     f"normals {a['numpy_vs_usdskel']['normals']:.3g} "
+                     f"(bbox diagonal {a['numpy_vs_usdskel']['bbox_diagonal']:.3g})")
+    rm = result["resolve_ms"]
+    lines.append(f"one-off resolve ms: project {rm['project']:.0f}, usdskel {rm['usdskel']:.0f}, "
+                 f"numpy {rm['numpy']:.0f}")
+    m = result["machine"]
+    lines.append(f"machine: {m['platform']}, {m['cpus']} CPUs, backend {m['backend']}")
+    return "\n".join(lines)
+
+
+def _frame_counts(text: str) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--frames wants comma-separated integers, got {text!r}")
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"--frames wants integers >= 1, got {text!r}")
+    return counts
+
+
+def main(argv=None) -> int:
+    """``facerender bench rig [--json] [--frames 1,240] [--repeats N] [--asset PATH]``."""
+    parser = argparse.ArgumentParser(prog="facerender bench rig", description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    parser.add_argument("--frames", type=_frame_counts, default=(1, DEFAULT_FRAMES),
+                        help="comma-separated frame counts F (default 1,240)")
+    parser.add_argument("--repeats", type=int, default=5, help="runs per measurement (median)")
+    parser.add_argument("--asset", default=str(ICT_ASSET), help="the character asset")
+    args = parser.parse_args(argv)
+    try:
+        run(args.frames, args.repeats, args.json, args.asset)
+    except FileNotFoundError as err:
+        print(f"facerender bench rig: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,286 @@
+"""``facerender bake``: a UsdSkel shot baked to plain time-sampled geometry.
+
+The output is the input stage flattened into one layer, in which every skinned
+mesh carries time-sampled ``points``, ``normals`` and ``extent`` computed by
+:meth:`rig.rig.Rig.evaluate` in *mesh space*: the skinned prim's own local
+space, the space ``UsdSkel.BakeSkinning`` writes (skinning happens in skel
+space; the result is taken to the mesh by skelLocalToWorld ·
+inverse(meshLocalToWorld)). Any USD tool then plays the shot without UsdSkel.
+
+What ``UsdSkel.BakeSkinning`` does to the skinning itself, and what we do the
+same way (OpenUSD ``pxr/usd/usdSkel/bakeSkinning.cpp``,
+``_ConvertSkelRootsToXforms``): every SkelRoot above a baked prim becomes an
+``Xform`` (type name changed, specifier ``def``). Skinning in UsdSkel (the
+``UsdSkel.Cache``, Hydra's UsdSkelImaging, ``BakeSkinning`` itself) is only
+discovered under a SkelRoot, so a UsdSkel-aware viewer no longer skins the
+baked points a second time. Bindings (``skel:skeleton``, joint influences,
+blend-shape targets) and the Skeleton/SkelAnimation prims stay, inert, as in
+BakeSkinning's output. Model ancestors that author ``extentsHint`` get it
+recomputed per baked frame (BakeSkinning's ``updateExtentHints``).
+
+Differences from BakeSkinning, on purpose: the default (non-time-sampled)
+values stay the rest pose as authored (BakeSkinning overwrites them with the
+pose at the default time); samples are written at the stage's playback time
+codes in the range (start + k · timeCodesPerSecond / framesPerSecond), not
+also at off-frame animation samples.
+
+Order of work: open → resolve the rig once → evaluate chunks of frames
+(bounded memory) → write samples into the flattened layer → export to a
+temporary file in the target folder → rename over the target. A failure at
+any point leaves no output file (and no temporary one).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rig.errors import RigError
+
+__all__ = ["bake_usd", "bake_times", "CHUNK_FRAMES"]
+
+# Frames evaluated per Rig.evaluate call: bounds memory (ICT face: 64 frames ×
+# 26,719 points × (points + normals) × 3 floats ≈ 41 MB of output per chunk).
+CHUNK_FRAMES = 64
+_SUFFIXES = (".usd", ".usda", ".usdc")
+_EPS = 1e-9
+
+
+def bake_times(start: float, end: float, step: float = 1.0) -> np.ndarray:
+    """(F,) float64 time codes start, start + step, … ≤ end (inclusive range)."""
+    count = int(math.floor((end - start) / step + _EPS)) + 1
+    return start + step * np.arange(count, dtype=np.float64)
+
+
+def _open_stage(in_path: Path):
+    from pxr import Usd
+
+    if not in_path.is_file():
+        raise RigError("no such USD file", file=in_path)
+    try:
+        stage = Usd.Stage.Open(str(in_path))
+    except Exception as err:  # pxr raises Tf.ErrorException for unreadable layers
+        raise RigError(f"USD could not open the file: {err}", file=in_path) from err
+    if stage is None:
+        raise RigError("USD could not open the file", file=in_path)
+    return stage
+
+
+def _skel_roots(stage, in_path: Path) -> list[str]:
+    from pxr import UsdSkel
+
+    roots = [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdSkel.Root)]
+    if not roots:
+        raise RigError("no SkelRoot prim: nothing to bake", file=in_path)
+    return roots
+
+
+def _frame_range(stage, rigs, in_path: Path, frames, roots) -> tuple[float, float]:
+    """Validated (start, end): default = the animation range; must lie within what the stage gives."""
+    anim = [r.time_range for r in rigs if r.time_range is not None]
+    spans = [(float(a), float(b)) for a, b in anim]
+    stage_span = None
+    if stage.HasAuthoredTimeCodeRange():
+        stage_span = (float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode()))
+        spans.append(stage_span)
+    where = dict(file=in_path, prim=roots[0] if len(roots) == 1 else None)
+
+    if frames is None:
+        if anim:
+            return min(a for a, _ in anim), max(b for _, b in anim)
+        if stage_span is not None:
+            return stage_span
+        raise RigError("the skeleton has no animation and the stage no authored time code "
+                       "range: pass frames=(start, end)", **where)
+
+    try:
+        start, end = frames
+        start, end = float(start), float(end)
+    except (TypeError, ValueError):
+        raise RigError(f"frames must be (start, end) time codes, got {frames!r}", **where) from None
+    if not (math.isfinite(start) and math.isfinite(end)):
+        raise RigError(f"frames must be finite time codes, got ({start}, {end})", **where)
+    if end < start:
+        raise RigError(f"frame range ends before it starts: ({start:g}, {end:g})", **where)
+    if spans:
+        lo, hi = min(a for a, _ in spans), max(b for _, b in spans)
+        if start < lo - _EPS or end > hi + _EPS:
+            raise RigError(f"frame range ({start:g}, {end:g}) lies outside what the stage gives "
+                           f"({lo:g}, {hi:g}) (animation and authored time code range)", **where)
+    return start, end
+
+
+def _attr_spec(layer, prim_path: str, name: str, type_name, where):
+    """The layer's attribute spec for <prim_path>.name, created if missing, samples cleared."""
+    from pxr import Sdf
+
+    prim_spec = layer.GetPrimAtPath(prim_path)
+    if prim_spec is None:
+        prim_spec = Sdf.CreatePrimInLayer(layer, prim_path)
+    spec = prim_spec.attributes.get(name)
+    if spec is None:
+        spec = Sdf.AttributeSpec(prim_spec, name, type_name, Sdf.VariabilityVarying)
+    elif spec.typeName != type_name:
+        raise RigError(f"attribute {name!r} has type {spec.typeName}, expected {type_name}",
+                       **where)
+    spec.ClearInfo("timeSamples")
+    return spec
+
+
+@dataclass
+class _MeshWriter:
+    """Where one mesh's samples go: the rig and mesh it comes from, its attribute specs."""
+
+    rig: int
+    mesh: int
+    path: str
+    points: object  # Sdf.AttributeSpec
+    extent: object
+    normals: object = None  # created on the first chunk that has normals
+
+    def write(self, layer, times, points, normals) -> None:
+        """Samples for ``times`` ((C,)): points/normals (C, N, 3) float32, mesh space."""
+        from pxr import Vt
+
+        points = np.ascontiguousarray(points, dtype=np.float32)
+        extents = np.ascontiguousarray(np.stack([points.min(axis=1), points.max(axis=1)], axis=1))
+        for k, t in enumerate(times):
+            t = float(t)
+            layer.SetTimeSample(self.points.path, t, Vt.Vec3fArray.FromNumpy(points[k]))
+            layer.SetTimeSample(self.extent.path, t, Vt.Vec3fArray.FromNumpy(extents[k]))
+            if normals is not None:
+                n = np.ascontiguousarray(normals[k], dtype=np.float32)
+                layer.SetTimeSample(self.normals.path, t, Vt.Vec3fArray.FromNumpy(n))
+
+
+def _update_extents_hints(layer, mesh_paths, times) -> None:
+    """Recompute authored extentsHint of model ancestors of baked meshes, per baked time."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    stage = Usd.Stage.Open(layer)
+    models = {}
+    for path in mesh_paths:
+        prim = stage.GetPrimAtPath(path).GetParent()
+        while prim and not prim.IsPseudoRoot():
+            if prim.IsModel():
+                attr = UsdGeom.ModelAPI(prim).GetExtentsHintAttr()
+                if attr and attr.HasAuthoredValue():
+                    models[str(prim.GetPath())] = UsdGeom.ModelAPI(prim)
+            prim = prim.GetParent()
+    if not models:
+        return
+    cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(), UsdGeom.Imageable.GetOrderedPurposeTokens(),
+                              useExtentsHint=False)
+    hints = {p: [] for p in models}
+    for t in times:
+        cache.SetTime(Usd.TimeCode(float(t)))
+        for p, model in models.items():
+            hints[p].append(model.ComputeExtentsHint(cache))
+    with Sdf.ChangeBlock():
+        for p, model in models.items():
+            attr = model.GetExtentsHintAttr()
+            attr.Clear()
+            for t, value in zip(times, hints[p]):
+                attr.Set(value, Usd.TimeCode(float(t)))
+
+
+def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
+             progress: bool = True, chunk_frames: int = CHUNK_FRAMES) -> Path:
+    """Bake every skinned mesh of ``in_path`` into time samples; write ``out_path``.
+
+    in_path: a USD file with one or more SkelRoots. out_path: ``.usda``,
+    ``.usdc`` or ``.usd`` (crate); its folder must exist.
+    frames: inclusive (start, end) time codes; None = the animation's range
+    (else the stage's authored range). Rejected with :class:`RigError` (naming
+    the file and the values): non-numbers, NaN/inf, end < start, a range
+    outside the union of the animation's and the stage's authored range.
+    Samples: at start, start + step, … ≤ end, step = timeCodesPerSecond /
+    framesPerSecond. Written per mesh: ``points`` (point3f[], mesh space, stage
+    units), ``normals`` (normal3f[], mesh space, where the rig skins normals),
+    ``extent``. The output's start/end time codes are the baked range, its
+    fps and timeCodesPerSecond those of the input.
+    progress: a tqdm bar on stderr. chunk_frames: frames per ``Rig.evaluate``.
+    Returns the output path. Nothing is left at ``out_path`` if anything fails.
+    """
+    from pxr import Sdf
+    from tqdm import tqdm
+
+    from rig.rig import Rig
+
+    in_path = Path(in_path)
+    out_path = Path(out_path)
+    if out_path.suffix.lower() not in _SUFFIXES:
+        raise RigError(f"output must end in .usda, .usdc or .usd, got {out_path.name!r}",
+                       file=out_path)
+    if not out_path.parent.is_dir():
+        raise RigError("output folder does not exist", file=out_path.parent)
+    if in_path.exists() and out_path.exists() and in_path.resolve() == out_path.resolve():
+        raise RigError("output would overwrite the input; choose another path", file=out_path)
+    if chunk_frames < 1:
+        raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+
+    stage = _open_stage(in_path)
+    roots = _skel_roots(stage, in_path)
+    rigs = [Rig.from_usd(stage, skel_root=root) for root in roots]
+    start, end = _frame_range(stage, rigs, in_path, frames, roots)
+    tcps = stage.GetTimeCodesPerSecond()
+    fps = stage.GetFramesPerSecond()
+    step = tcps / fps if tcps > 0 and fps > 0 else 1.0
+    times = bake_times(start, end, step)
+
+    layer = stage.Flatten()
+    layer.startTimeCode = float(times[0])
+    layer.endTimeCode = float(times[-1])
+    layer.framesPerSecond = fps
+    layer.timeCodesPerSecond = tcps
+
+    fd, tmp_name = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.stem}.",
+                                    suffix=out_path.suffix)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        writers = []
+        for r, rig in enumerate(rigs):
+            for m, mesh in enumerate(rig.meshes):
+                where = dict(file=in_path, prim=mesh.path)
+                writers.append(_MeshWriter(
+                    r, m, mesh.path,
+                    points=_attr_spec(layer, mesh.path, "points", Sdf.ValueTypeNames.Point3fArray, where),
+                    extent=_attr_spec(layer, mesh.path, "extent", Sdf.ValueTypeNames.Float3Array, where)))
+        with tqdm(total=len(times) * len(rigs), desc=f"bake {in_path.name}", unit="frame",
+                  disable=not progress) as bar:
+            for a in range(0, len(times), chunk_frames):
+                chunk = times[a:a + chunk_frames]
+                results = [rig.evaluate(chunk, space="mesh") for rig in rigs]
+                with Sdf.ChangeBlock():
+                    for w in writers:
+                        points, normals = results[w.rig][w.mesh].numpy()
+                        if normals is not None and w.normals is None:
+                            w.normals = _attr_spec(layer, w.path, "normals",
+                                                   Sdf.ValueTypeNames.Normal3fArray,
+                                                   dict(file=in_path, prim=w.path))
+                        w.write(layer, chunk, points, normals)
+                bar.update(len(chunk) * len(rigs))
+
+        # Disable the skinning, as BakeSkinning does: SkelRoot -> Xform.
+        for root in roots:
+            spec = layer.GetPrimAtPath(root)
+            spec.typeName = "Xform"
+            spec.specifier = Sdf.SpecifierDef
+        _update_extents_hints(layer, [w.path for w in writers], times)
+
+        if not layer.Export(str(tmp)):
+            raise RigError("USD could not write the baked layer", file=tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; give it a normal file's mode
+        os.replace(tmp, out_path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out_path

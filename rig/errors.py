@@ -1,0 +1,34 @@
+"""The one exception type of the rig: bad input, said precisely.
+
+Every message names the file, the prim path and the offending value, e.g.::
+
+    RigError: shot.usda: </Char/Body/Smile>: offsets has 12 entries but
+    pointIndices has 10 (they must match)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class RigError(ValueError):
+    """Invalid rig input (USD character, pose or request).
+
+    Attributes: ``file`` (str or None), ``prim`` (prim path str or None),
+    ``problem`` (the bare reason). ``str(err)`` is ``"<file>: <prim>: <problem>"``.
+    """
+
+    def __init__(self, problem: str, *, file: str | Path | None = None, prim: str | None = None):
+        self.file = None if file is None else str(file)
+        self.prim = None if prim is None else str(prim)
+        self.problem = problem
+        parts = []
+        if self.file:
+            parts.append(self.file)
+        if self.prim:
+            parts.append(f"<{self.prim}>")
+        parts.append(problem)
+        super().__init__(": ".join(parts))
+
+
+__all__ = ["RigError"]

@@ -1,0 +1,1177 @@
+"""Convert the ICT FaceKit head (OBJ neutral + 57 expression OBJs) into a UsdSkel character.
+
+``import_ict(source_dir, out_dir)`` reads the ICT FaceKit ``FaceXModel`` folder and writes
+``ict_face.usdc`` (plus the upstream ``LICENSE`` copied verbatim and a generated
+``ATTRIBUTION.md``) into ``out_dir``. The result is the project's default character
+(``scenes/assets/ict_face/``). Only numpy and ``pxr`` are used; no rig code.
+
+Stage layout (``upAxis = Y``, ``metersPerUnit = 0.01``: positions are cm, defaultPrim /ICTFace)::
+
+    /ICTFace                     SkelRoot, kind component
+    /ICTFace/Skeleton            6 joints: root, neck, head, jaw, eye_L, eye_R
+    /ICTFace/Head                Mesh, all 26,719 vertices, skinned (elementSize 2)
+    /ICTFace/Head/<M_Name>       GeomSubset per OBJ ``usemtl`` group (familyName materialBind)
+    /ICTFace/BlendShapes/<name>  BlendShape per expression OBJ (57), sparse
+    /ICTFace/Looks/<M_Name>      Material + UsdPreviewSurface from the MTL
+
+Spaces: the skeleton, the mesh and the blend-shape offsets all live in one space, the
+OBJ's own ("skin space" = "skel space" = stage space; ``skel:geomBindTransform`` is the
+identity and the skeleton has no transform). Y up, the face looks down +Z, cm.
+Order of operations, as UsdSkel defines it: blend shapes first (in skin space), then
+linear blend skinning.
+
+Left and right
+    The character's own left is +X (it faces +Z with Y up). The data agree with the
+    names: ``M_ScleraLeft`` lies at x > 0 and ``eyeBlink_L`` closes the x > 0 lids, so
+    ``eye_L`` is the joint at x > 0.
+
+Normals
+    Vertex normals (``vertex`` interpolation) are area weighted: each polygon adds its
+    vector area (the sum of its fan triangles' cross products, Newell's normal, whose
+    length is twice the polygon area) to each of its corners; the sum is normalised.
+    The OBJ winding is counter-clockwise seen from outside (checked on the data: the
+    sclera polygons' normals point away from the fitted eyeball centre), so
+    ``orientation = rightHanded``. ``normalOffsets`` of a blend shape are the normals of
+    the expression mesh (computed the same way) minus the neutral's. ICT's
+    PupilDilate_L/R collapse 140 iris vertices each onto polygons of zero area; those
+    vertices have no normal in the expression and keep the neutral's (normal offset 0).
+
+Sparse blend shapes
+    A shape stores a vertex if it moves more than ``epsilon`` (default
+    ``EPSILON_CM = 1e-3`` cm = 10 um) **or** its normal turns by more than
+    ``NORMAL_EPSILON`` (1e-3, length of the unit-normal difference, ~0.06 deg): a vertex
+    at the edge of a shape's region can keep still while its neighbours move, and
+    dropping it would put a shading seam there. Every dropped vertex moves at most
+    ``epsilon`` in that shape, so one shape at weight 1 differs from its OBJ by at most
+    ``epsilon``; all 57 at weight 1 together by at most the sum, which the converter
+    measures and writes to ``ATTRIBUTION.md`` and the layer's customLayerData.
+
+Gaze (eyes are not turned twice)
+    The eye joints turn the eyes. For every ``eyeLook*`` shape the eyeball vertices
+    (the sclera and iris groups of both eyes) are removed from the shape; its lid and
+    skin part is kept. Before they are removed, the eyeball's rotation about the eye
+    joint is fitted (Kabsch, no translation) and recorded on the BlendShape prim::
+
+        customData = {"facerender:eyeJoint": "root/neck/head/eye_L",
+                      "facerender:eyeRotation": Gf.Quatf (w, x, y, z), skel space,
+                      "facerender:eyeRotationDegrees": float,
+                      "facerender:eyeRotationResidualCm": float,
+                      "facerender:eyeballVerticesMoved": int}
+
+    so a gaze control can drive the joint by the same amount. In the ICT FaceKit data
+    (commit da5f95a) the ``eyeLook*`` OBJs do **not** move the eyeballs at all (every
+    sclera and iris vertex is bit-identical to the neutral), so the recorded rotations
+    are the identity and nothing is removed; the code handles sources that do rotate the
+    eyeballs (the test suite feeds it one). As a hint for the size of the gaze each
+    shape's lids were sculpted for, the rotation about the eye centre that best fits
+    the shape's lid-margin layers (lacrimal fluid and eye occlusion) is recorded too
+    (``facerender:lidRotation``, ``facerender:lidRotationDegrees``,
+    ``facerender:lidRotationResidualCm``); it is a fit to soft tissue, not a measured
+    eye rotation. No other shape moves an eyeball except ``PupilDilate_L/R``, which
+    scale the iris: a real shape, kept (morphing precedes skinning, so the dilated iris
+    still turns with its eye joint).
+
+Joint placement (all from the mesh; the skeleton's joint axes are the stage axes)
+    - ``eye_L``/``eye_R``: centre of a linear least-squares sphere fit to each sclera
+      group's vertices.
+    - ``jaw``: the lower teeth (the ``M_Teeth`` vertices that ``jawOpen`` moves) are
+      fitted with a rigid motion (Kabsch); ``jaw`` is the point on that motion's screw
+      axis closest to the lower teeth's centroid (the hinge). In ICT's ``jawOpen`` the
+      motion is a rotation of ~25 deg about the X axis.
+    - ``root``: centroid of the open boundary loop at the bottom of the neck (the skin's
+      lowest boundary).
+    - ``head`` (atlas / skull base) and ``neck`` lie on the mid-plane, ``SPINE_DEPTH_FRACTION``
+      (0.4) of the neck's depth in front of the nape: the depth is the median, over
+      0.5 cm slices between the shoulders and the neck joint, of the midline (x = 0)
+      distance from the nape to the throat; the nape is the midline back profile at the
+      joint's height. ``head`` is at the height of the ear lobe (the lowest vertex of the
+      most lateral skin between the jaw hinge and the eyes), so below and behind the ear
+      canal; ``neck`` is halfway in height between ``root`` and ``head``.
+
+Skin weights (``primvars:skel:jointIndices`` / ``jointWeights``, vertex, elementSize 2)
+    - sclera + iris of each eye: 1 on its eye joint (rigid);
+    - jaw: every ``M_Teeth`` / ``M_GumsTongue`` vertex that ``jawOpen`` moves by more than
+      1 mm and that follows the fitted jaw motion to within ``JAW_RIGID_TOLERANCE_CM``
+      (lower teeth, lower gums, tongue): 1 on ``jaw``. The jaw joint is at rest for all
+      shapes: the ICT jaw shapes still move the teeth by morphing, and the fitted
+      motion is recorded on the jaw shapes (``facerender:jawRotation`` /
+      ``facerender:jawTranslationCm``, about the jaw joint) for a later jaw control that
+      would replace them; do not drive both.
+    - everything else: ``head``, fading into ``neck`` and ``root`` down the neck. The
+      fade runs between two planes: the top one passes through the nape at the head
+      joint's height, contains the left-right axis, and is tilted down to the front just
+      enough that every vertex ``jawOpen`` moves by more than 2 cm lies
+      ``HEAD_PLANE_MARGIN_CM`` above it (so the whole face, chin and jaw are rigid with
+      the head while the nape below the skull bends); the bottom one is the least-squares
+      plane of the neck's bottom boundary loop. With t in [0, 1] the relative position
+      between them, t_n that of the neck joint and S the smoothstep 3x^2 - 2x^3:
+      above t_n, head = S((t - t_n)/(1 - t_n)) and neck = 1 - head; below t_n,
+      neck = S(t/t_n) and root = 1 - neck. Weights sum to 1; at most 2 influences.
+
+Materials
+    One ``UsdPreviewSurface`` per MTL material: ``roughness`` from the Phong exponent Ns
+    via the Beckmann equivalence alpha = sqrt(2 / (Ns + 2)) and UsdPreviewSurface's
+    perceptual roughness = sqrt(alpha); ``metallic`` 0. The MTL's Kd are greys and it gives
+    no opacity, so ``LOOK`` (a look choice, not data) sets the albedos and opacity < 1 on
+    the thin eye layers and the lash cards. The raw MTL values are kept in the
+    material's customData (``facerender:mtl``) for the shading stage.
+
+Texture coordinates: ``primvars:st`` is faceVarying and indexed exactly as the OBJ's
+``vt`` / ``f`` indices. ICT's u runs over 0..7 (one unit tile per part, UDIM-like); the
+values are kept as they are.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "import_ict",
+    "EXPRESSIONS",
+    "EPSILON_CM",
+    "NORMAL_EPSILON",
+    "JOINTS",
+    "NEUTRAL_OBJ",
+    "ASSET_NAME",
+    "IctImportError",
+]
+
+# --------------------------------------------------------------------------- constants
+
+NEUTRAL_OBJ = "generic_neutral_mesh.obj"
+MTL_NAME = "ICTFaceModelMaterial.mtl"
+ASSET_NAME = "ict_face.usdc"
+
+#: The 57 expression OBJs: the 53 ARKit-style shapes of ``vertex_indices.json`` plus
+#: cheekRaiser_L/R (FACS AU6) and PupilDilate_L/R. The order is the blend-shape order.
+EXPRESSIONS: tuple[str, ...] = (
+    "browDown_L", "browDown_R", "browInnerUp_L", "browInnerUp_R", "browOuterUp_L",
+    "browOuterUp_R", "cheekPuff_L", "cheekPuff_R", "cheekSquint_L", "cheekSquint_R",
+    "eyeBlink_L", "eyeBlink_R", "eyeLookDown_L", "eyeLookDown_R", "eyeLookIn_L",
+    "eyeLookIn_R", "eyeLookOut_L", "eyeLookOut_R", "eyeLookUp_L", "eyeLookUp_R",
+    "eyeSquint_L", "eyeSquint_R", "eyeWide_L", "eyeWide_R", "jawForward", "jawLeft",
+    "jawOpen", "jawRight", "mouthClose", "mouthDimple_L", "mouthDimple_R", "mouthFrown_L",
+    "mouthFrown_R", "mouthFunnel", "mouthLeft", "mouthLowerDown_L", "mouthLowerDown_R",
+    "mouthPress_L", "mouthPress_R", "mouthPucker", "mouthRight", "mouthRollLower",
+    "mouthRollUpper", "mouthShrugLower", "mouthShrugUpper", "mouthSmile_L", "mouthSmile_R",
+    "mouthStretch_L", "mouthStretch_R", "mouthUpperUp_L", "mouthUpperUp_R", "noseSneer_L",
+    "noseSneer_R", "cheekRaiser_L", "cheekRaiser_R", "PupilDilate_L", "PupilDilate_R",
+)
+
+#: Joint paths, parents before children (UsdSkel joint order).
+JOINTS: tuple[str, ...] = (
+    "root",
+    "root/neck",
+    "root/neck/head",
+    "root/neck/head/jaw",
+    "root/neck/head/eye_L",
+    "root/neck/head/eye_R",
+)
+_J_ROOT, _J_NECK, _J_HEAD, _J_JAW, _J_EYE_L, _J_EYE_R = range(6)
+
+#: A vertex is kept in a blend shape if it moves more than this (cm): 10 um, ~1/50 of
+#: the smallest ICT edge, far below a pixel at any close-up we render.
+EPSILON_CM = 1e-3
+#: ... or if its unit normal changes by more than this (|n_shape - n_neutral|).
+NORMAL_EPSILON = 1e-3
+
+#: Summed vector areas (cm^2, x2) at or below this leave a vertex without a normal.
+_DEGENERATE_AREA2_CM2 = 1e-12
+
+#: Vertices that follow the fitted jaw motion to within this (cm) are jaw-rigid.
+JAW_RIGID_TOLERANCE_CM = 0.05
+#: jawOpen vertices moving more than this (cm) must be above the head/neck plane ...
+_JAW_REGION_MOTION_CM = 2.0
+#: ... by at least this much (cm).
+HEAD_PLANE_MARGIN_CM = 0.5
+#: The cervical spine lies this fraction of the neck depth in front of the nape.
+SPINE_DEPTH_FRACTION = 0.4
+
+#: The foundation look, a choice and not data: the MTL holds only greys and no
+#: opacity. Albedos are linear Rec.709 (a light skin tone; sclera slightly warm;
+#: brown iris). ICT's thin, Unreal-style eye layers (LacrimalFluid, EyeBlend,
+#: EyeOcclusion) and the lash cards get opacity < 1 so they soften and shadow
+#: the eye instead of covering it.
+SKIN_ALBEDO = (0.56, 0.36, 0.27)
+LOOK = {
+    "M_Face": {"diffuseColor": SKIN_ALBEDO},
+    "M_BackHead": {"diffuseColor": SKIN_ALBEDO},
+    "M_GumsTongue": {"diffuseColor": (0.45, 0.13, 0.13)},
+    "M_Teeth": {"diffuseColor": (0.78, 0.74, 0.64)},
+    "M_ScleraLeft": {"diffuseColor": (0.78, 0.74, 0.70)},
+    "M_ScleraRight": {"diffuseColor": (0.78, 0.74, 0.70)},
+    "M_IrisLeft": {"diffuseColor": (0.16, 0.08, 0.035)},
+    "M_IrisRight": {"diffuseColor": (0.16, 0.08, 0.035)},
+    "M_EyeLashes": {"diffuseColor": (0.03, 0.02, 0.015), "opacity": 0.2},
+    "M_LacrimalFluid": {"diffuseColor": (0.9, 0.9, 0.9), "opacity": 0.1, "roughness": 0.1},
+    "M_EyeBlend": {"diffuseColor": SKIN_ALBEDO, "opacity": 0.3},
+    "M_EyeOcclusion": {"diffuseColor": (0.05, 0.03, 0.03), "opacity": 0.3},
+}
+
+_EYE_GROUPS = {
+    _J_EYE_L: ("M_ScleraLeft", "M_IrisLeft"),
+    _J_EYE_R: ("M_ScleraRight", "M_IrisRight"),
+}
+_SCLERA = {_J_EYE_L: "M_ScleraLeft", _J_EYE_R: "M_ScleraRight"}
+_LID_LAYERS = {
+    _J_EYE_L: ("M_LacrimalFluid", "M_EyeOcclusion"),
+    _J_EYE_R: ("M_LacrimalFluid", "M_EyeOcclusion"),
+}
+_SKIN_GROUPS = ("M_Face", "M_BackHead")
+_JAW_CANDIDATE_GROUPS = ("M_Teeth", "M_GumsTongue")
+_JAW_SHAPES = ("jawOpen", "jawLeft", "jawRight", "jawForward")
+
+_UPSTREAM = "https://github.com/ICT-VGL/ICT-FaceKit"
+
+
+class IctImportError(ValueError):
+    """Bad or inconsistent ICT FaceKit input; the message names the file and the value."""
+
+
+# --------------------------------------------------------------------------- OBJ / MTL
+
+
+@dataclass(frozen=True)
+class _ObjMesh:
+    """The neutral OBJ's data.
+
+    points: (N, 3) float64, OBJ space, cm. uv: (T, 2) float64.
+    face_counts: (F,) int32. face_vertex_indices / face_uv_indices: (sum counts,) int32, 0-based.
+    groups: material name -> (faces,) int32 face indices, in file order of first use.
+    """
+
+    path: Path
+    points: np.ndarray
+    uv: np.ndarray
+    face_counts: np.ndarray
+    face_vertex_indices: np.ndarray
+    face_uv_indices: np.ndarray
+    groups: dict[str, np.ndarray]
+    mtllib: str | None
+
+
+def _find_bad_line(path: Path, lines: list[bytes], keyword: bytes, ncols: int) -> str:
+    """Slow path: describe the first line starting with ``keyword`` that does not parse."""
+    for lineno, line in enumerate(lines, 1):
+        if not line.startswith(keyword + b" "):
+            continue
+        toks = line.split()[1:]
+        try:
+            vals = [float(t) for t in toks]
+        except ValueError:
+            vals = None
+        if vals is None or len(vals) != ncols or not all(math.isfinite(v) for v in vals):
+            text = line.decode("utf-8", "replace").strip()
+            return f"{path}:{lineno}: cannot parse {keyword.decode()!r} line (want {ncols} finite numbers): {text!r}"
+    return f"{path}: cannot parse the {keyword.decode()!r} lines"
+
+
+def _parse_floats(path: Path, lines: list[bytes], keyword: bytes, ncols: int) -> np.ndarray:
+    """All ``keyword`` lines as an (M, ncols) float64 array, vectorised (one numpy call)."""
+    prefix = keyword + b" "
+    rows = [ln for ln in lines if ln.startswith(prefix)]
+    if not rows:
+        return np.zeros((0, ncols))
+    toks = b" ".join(r[len(prefix):] for r in rows).split()
+    if len(toks) != ncols * len(rows):
+        raise IctImportError(_find_bad_line(path, lines, keyword, ncols))
+    try:
+        arr = np.array(toks, dtype=np.float64).reshape(len(rows), ncols)
+    except ValueError:
+        raise IctImportError(_find_bad_line(path, lines, keyword, ncols)) from None
+    if not np.isfinite(arr).all():
+        raise IctImportError(_find_bad_line(path, lines, keyword, ncols))
+    return arr
+
+
+def _read_lines(path: Path) -> list[bytes]:
+    if not path.is_file():
+        raise IctImportError(f"{path}: file not found (ICT FaceKit OBJ/MTL expected here)")
+    return path.read_bytes().splitlines()
+
+
+_OBJ_IGNORED = {b"#", b"o", b"g", b"s", b"vn", b"mtllib", b"usemtl", b"v", b"vt", b"f"}
+
+
+def _read_neutral_obj(path: Path) -> _ObjMesh:
+    """Parse the neutral OBJ: positions, UVs, polygons with v/vt indices, usemtl groups."""
+    lines = _read_lines(path)
+    points = _parse_floats(path, lines, b"v", 3)
+    uv = _parse_floats(path, lines, b"vt", 2)
+    counts: list[int] = []
+    corners: list[bytes] = []
+    groups: dict[str, list[int]] = {}
+    current: str | None = None
+    mtllib: str | None = None
+    nface = 0
+    for lineno, line in enumerate(lines, 1):
+        if not line or line[:1] == b"#":
+            continue
+        key, _, rest = line.partition(b" ")
+        if key == b"f":
+            toks = rest.split()
+            if len(toks) < 3:
+                raise IctImportError(f"{path}:{lineno}: a face needs at least 3 corners: {line.decode(errors='replace')!r}")
+            if current is None:
+                raise IctImportError(f"{path}:{lineno}: face before any 'usemtl' (every face needs a material group)")
+            counts.append(len(toks))
+            corners.extend(toks)
+            groups[current].append(nface)
+            nface += 1
+        elif key == b"usemtl":
+            current = rest.strip().decode("utf-8", "replace")
+            if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", current):
+                raise IctImportError(f"{path}:{lineno}: material name {current!r} is not a valid USD prim name")
+            groups.setdefault(current, [])
+        elif key == b"mtllib":
+            mtllib = rest.strip().decode("utf-8", "replace")
+        elif key not in _OBJ_IGNORED and key.strip():
+            raise IctImportError(f"{path}:{lineno}: unsupported OBJ statement {key.decode(errors='replace')!r}")
+    if not counts:
+        raise IctImportError(f"{path}: no faces")
+    # corners are 'v/vt' (or 'v/vt/vn'); split them with one bytes join + numpy
+    parts = [c.split(b"/") for c in corners]
+    try:
+        vi = np.array([p[0] for p in parts], dtype=np.int64)
+        ti = np.array([p[1] if len(p) > 1 else b"x" for p in parts], dtype=np.int64)
+    except ValueError:
+        bad = next(c for c, p in zip(corners, parts) if len(p) < 2 or not p[0].isdigit() or not p[1].isdigit())
+        raise IctImportError(
+            f"{path}: face corner {bad.decode(errors='replace')!r} is not 'v/vt' with positive indices "
+            "(every corner needs a texture coordinate; relative indices are not supported)"
+        ) from None
+    for name, idx, n in (("vertex", vi, len(points)), ("texture-coordinate", ti, len(uv))):
+        if idx.min() < 1 or idx.max() > n:
+            bad = idx[(idx < 1) | (idx > n)][0]
+            raise IctImportError(f"{path}: face {name} index {bad} is out of range 1..{n}")
+    return _ObjMesh(
+        path=path,
+        points=points,
+        uv=uv,
+        face_counts=np.asarray(counts, dtype=np.int32),
+        face_vertex_indices=(vi - 1).astype(np.int32),
+        face_uv_indices=(ti - 1).astype(np.int32),
+        groups={k: np.asarray(v, dtype=np.int32) for k, v in groups.items() if v},
+        mtllib=mtllib,
+    )
+
+
+def _read_expression_points(path: Path, neutral: _ObjMesh) -> np.ndarray:
+    """(N, 3) float64 positions of an expression OBJ, checked against the neutral's topology."""
+    lines = _read_lines(path)
+    pts = _parse_floats(path, lines, b"v", 3)
+    if len(pts) != len(neutral.points):
+        raise IctImportError(
+            f"{path}: has {len(pts)} vertices, the neutral {neutral.path.name} has {len(neutral.points)} "
+            "(expression meshes must share the neutral's topology)"
+        )
+    nf = sum(1 for ln in lines if ln.startswith(b"f "))
+    if nf != len(neutral.face_counts):
+        raise IctImportError(
+            f"{path}: has {nf} faces, the neutral {neutral.path.name} has {len(neutral.face_counts)}"
+        )
+    return pts
+
+
+def _read_mtl(path: Path) -> dict[str, dict[str, list[float]]]:
+    """MTL materials: name -> {statement: [numbers]} (Kd, Ks, Ns, Tf, d, ...)."""
+    out: dict[str, dict[str, list[float]]] = {}
+    current = None
+    for lineno, raw in enumerate(_read_lines(path), 1):
+        line = raw.decode("utf-8", "replace").strip()
+        if not line or line.startswith("#"):
+            continue
+        key, *vals = line.split()
+        if key == "newmtl":
+            current = out.setdefault(" ".join(vals), {})
+            continue
+        if current is None:
+            raise IctImportError(f"{path}:{lineno}: statement before 'newmtl': {line!r}")
+        if key.startswith("map_") or key in ("bump", "disp", "refl"):
+            continue  # ICT ships no texture maps
+        try:
+            current[key] = [float(v) for v in vals]
+        except ValueError:
+            raise IctImportError(f"{path}:{lineno}: cannot parse {key!r} values: {line!r}") from None
+    return out
+
+
+# --------------------------------------------------------------------------- geometry kernels
+
+
+def _fan_triangles(face_counts: np.ndarray, face_vertex_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fan-triangulate polygons.
+
+    Returns tris: (T, 3) int vertex indices and face_of_tri: (T,) int polygon index.
+    """
+    counts = face_counts.astype(np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    ntri = counts - 2
+    face_of_tri = np.repeat(np.arange(len(counts)), ntri)
+    k = np.arange(len(face_of_tri)) - np.repeat(np.cumsum(ntri) - ntri, ntri)  # 0..ntri-1
+    s = starts[face_of_tri]
+    fvi = face_vertex_indices.astype(np.int64)
+    tris = np.stack([fvi[s], fvi[s + k + 1], fvi[s + k + 2]], axis=1)
+    return tris, face_of_tri
+
+
+def _polygon_vertex_normals(points: np.ndarray, face_counts: np.ndarray, face_vertex_indices: np.ndarray,
+                            tris: np.ndarray, face_of_tri: np.ndarray,
+                            fallback: np.ndarray | None = None) -> np.ndarray:
+    """Area-weighted unit vertex normals of a polygon mesh.
+
+    points: (N, 3) float64, skin space, cm. Returns (N, 3) float64 unit normals.
+    Each polygon's vector area (the sum of its fan triangles' cross products / 2, i.e.
+    Newell's normal times the area) is added to each of its corners; sums are normalised.
+    A vertex whose polygons all have zero area (ICT's PupilDilate shapes collapse part of
+    the iris) has no normal: it gets ``fallback``'s (N, 3) normal, or zero without one.
+    """
+    p0, p1, p2 = points[tris[:, 0]], points[tris[:, 1]], points[tris[:, 2]]
+    tri_area2 = np.cross(p1 - p0, p2 - p0)  # (T, 3), twice the triangle's vector area
+    nfaces = len(face_counts)
+    face_area2 = np.zeros((nfaces, 3))
+    for c in range(3):
+        face_area2[:, c] = np.bincount(face_of_tri, weights=tri_area2[:, c], minlength=nfaces)
+    corner_face = np.repeat(np.arange(nfaces), face_counts)
+    n = len(points)
+    out = np.empty((n, 3))
+    for c in range(3):
+        out[:, c] = np.bincount(face_vertex_indices, weights=face_area2[corner_face, c], minlength=n)
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    degenerate = length[:, 0] <= _DEGENERATE_AREA2_CM2
+    out = out / np.where(degenerate[:, None], 1.0, length)
+    out[degenerate] = 0.0 if fallback is None else fallback[degenerate]
+    return out
+
+
+def _fit_sphere(points: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Linear least-squares sphere |p - c|^2 = r^2.
+
+    points: (M, 3) float64, cm. Returns centre (3,), radius, rms radial residual (cm).
+    """
+    a = np.c_[2.0 * points, np.ones(len(points))]
+    b = (points * points).sum(1)
+    x, *_ = np.linalg.lstsq(a, b, rcond=None)
+    centre = x[:3]
+    radius = float(np.sqrt(x[3] + centre @ centre))
+    rms = float(np.sqrt(np.mean((np.linalg.norm(points - centre, axis=1) - radius) ** 2)))
+    return centre, radius, rms
+
+
+def _kabsch(p: np.ndarray, q: np.ndarray, centre: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rigid fit q ~ R p + t (column vectors); with ``centre``, a pure rotation about it.
+
+    p, q: (M, 3) float64, cm. Returns R (3, 3), t (3,), max residual (cm).
+    """
+    if centre is None:
+        pc, qc = p.mean(0), q.mean(0)
+    else:
+        pc = qc = np.asarray(centre, dtype=np.float64)
+    h = (p - pc).T @ (q - qc)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    t = qc - r @ pc
+    res = float(np.linalg.norm(p @ r.T + t - q, axis=1).max()) if len(p) else 0.0
+    return r, t, res
+
+
+def _rotation_quat(r: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z), w >= 0, of a column-vector rotation matrix (Shepperd)."""
+    m = r
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    k = int(np.argmax([tr, m[0, 0], m[1, 1], m[2, 2]]))
+    if k == 0:
+        q = np.array([1.0 + tr, m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+    elif k == 1:
+        q = np.array([m[2, 1] - m[1, 2], 1.0 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0], m[0, 2] + m[2, 0]])
+    elif k == 2:
+        q = np.array([m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], 1.0 - m[0, 0] + m[1, 1] - m[2, 2], m[1, 2] + m[2, 1]])
+    else:
+        q = np.array([m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 1.0 - m[0, 0] - m[1, 1] + m[2, 2]])
+    q /= np.linalg.norm(q)
+    if q[0] < 0:
+        q = -q
+    return tuple(float(v) for v in q)
+
+
+def _rotation_degrees(r: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _screw_axis_point(r: np.ndarray, t: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """Point of the rigid motion x -> R x + t's screw axis closest to ``near`` (cm)."""
+    w, v = np.linalg.eig(r)
+    axis = np.real(v[:, np.argmin(np.abs(w - 1.0))])
+    axis /= np.linalg.norm(axis)
+    # points x on the axis satisfy (I - R) x = t - (t . a) a
+    x0, *_ = np.linalg.lstsq(np.eye(3) - r, t - (t @ axis) * axis, rcond=None)
+    return x0 + ((near - x0) @ axis) * axis
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _boundary_loops(face_counts: np.ndarray, face_vertex_indices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
+    """Vertex sets of the boundary components (edges used by one face) of a face subset."""
+    starts = np.concatenate([[0], np.cumsum(face_counts)[:-1]])
+    a_list, b_list = [], []
+    for f in faces:
+        s, c = starts[f], face_counts[f]
+        ring = face_vertex_indices[s:s + c]
+        a_list.append(ring)
+        b_list.append(np.roll(ring, -1))
+    a, b = np.concatenate(a_list), np.concatenate(b_list)
+    edges = np.sort(np.stack([a, b], 1), axis=1)
+    uniq, cnt = np.unique(edges, axis=0, return_counts=True)
+    bd = uniq[cnt == 1]
+    # connected components of the boundary edges (union-find)
+    parent: dict[int, int] = {}
+
+    def find(x: int) -> int:
+        while parent.setdefault(x, x) != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for u, v in bd:
+        parent[find(int(u))] = find(int(v))
+    comps: dict[int, list[int]] = {}
+    for x in list(parent):
+        comps.setdefault(find(x), []).append(x)
+    return [np.array(sorted(c)) for c in comps.values()]
+
+
+# --------------------------------------------------------------------------- rig derivation
+
+
+@dataclass(frozen=True)
+class _Derived:
+    """Everything the converter derives from the data (positions in cm, skin space)."""
+
+    joints: np.ndarray               # (6, 3) joint positions
+    eye_radius: dict[int, float]
+    eye_fit_rms: dict[int, float]
+    eye_vertices: dict[int, np.ndarray]
+    jaw_vertices: np.ndarray
+    jaw_fit: tuple[np.ndarray, np.ndarray, float]  # R, t, residual (jawOpen, lower teeth)
+    head_plane: tuple[np.ndarray, np.ndarray]     # point, unit normal (up)
+    root_plane: tuple[np.ndarray, np.ndarray]
+    neck_t: float
+    spine_depth: float               # cm in front of the nape
+    head_plane_tilt_deg: float
+    joint_indices: np.ndarray        # (N, 2) int32
+    joint_weights: np.ndarray        # (N, 2) float32
+
+
+def _group_vertices(mesh: _ObjMesh, names: tuple[str, ...]) -> np.ndarray:
+    starts = np.concatenate([[0], np.cumsum(mesh.face_counts)[:-1]])
+    out = []
+    for name in names:
+        if name not in mesh.groups:
+            raise IctImportError(f"{mesh.path}: material group {name!r} not found (groups: {', '.join(mesh.groups)})")
+        for f in mesh.groups[name]:
+            out.append(mesh.face_vertex_indices[starts[f]:starts[f] + mesh.face_counts[f]])
+    return np.unique(np.concatenate(out))
+
+
+def _derive_rig(mesh: _ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> _Derived:
+    pts = mesh.points
+    joints = np.zeros((len(JOINTS), 3))
+
+    # eyes: sphere fit to the sclera
+    eye_radius, eye_rms, eye_verts = {}, {}, {}
+    for j in (_J_EYE_L, _J_EYE_R):
+        sclera = _group_vertices(mesh, (_SCLERA[j],))
+        c, r, rms = _fit_sphere(pts[sclera])
+        joints[j], eye_radius[j], eye_rms[j] = c, r, rms
+        eye_verts[j] = _group_vertices(mesh, _EYE_GROUPS[j])
+    if not joints[_J_EYE_L, 0] > 0.0 > joints[_J_EYE_R, 0]:
+        raise IctImportError(
+            f"{mesh.path}: expected M_ScleraLeft at x > 0 (the character's left, facing +Z), "
+            f"got eye centres {joints[_J_EYE_L].round(3)} (left) and {joints[_J_EYE_R].round(3)} (right)"
+        )
+
+    # jaw: rigid fit of the lower teeth in jawOpen
+    motion = np.linalg.norm(jaw_open - pts, axis=1)
+    teeth = _group_vertices(mesh, ("M_Teeth",))
+    lower = teeth[motion[teeth] > 0.1]
+    if len(lower) < 10:
+        raise IctImportError(f"{jaw_open_path}: jawOpen moves only {len(lower)} teeth vertices by > 1 mm; cannot fit the jaw")
+    r, t, res = _kabsch(pts[lower], jaw_open[lower])
+    if res > JAW_RIGID_TOLERANCE_CM:
+        raise IctImportError(f"{jaw_open_path}: the lower teeth do not move rigidly in jawOpen (residual {res:.4f} cm)")
+    joints[_J_JAW] = _screw_axis_point(r, t, pts[lower].mean(0))
+    cand = _group_vertices(mesh, _JAW_CANDIDATE_GROUPS)
+    rigid_err = np.linalg.norm(pts[cand] @ r.T + t - jaw_open[cand], axis=1)
+    jaw_verts = cand[(motion[cand] > 0.1) & (rigid_err < JAW_RIGID_TOLERANCE_CM)]
+
+    # neck: bottom boundary loop of the skin, midline profiles, ear lobe
+    skin_v = _group_vertices(mesh, _SKIN_GROUPS)
+    skin_faces = np.concatenate([mesh.groups[g] for g in _SKIN_GROUPS])
+    loops = _boundary_loops(mesh.face_counts, mesh.face_vertex_indices, skin_faces)
+    bottom = min(loops, key=lambda lp: pts[lp, 1].mean())
+    joints[_J_ROOT] = pts[bottom].mean(0)
+    # plane of the bottom loop
+    centred = pts[bottom] - joints[_J_ROOT]
+    root_n = np.linalg.svd(centred)[2][2]
+    if root_n[1] < 0:
+        root_n = -root_n
+
+    jaw_region = np.flatnonzero(motion > _JAW_REGION_MOTION_CM)
+    y_shoulder = pts[bottom, 1].max()
+    eye_y = 0.5 * (joints[_J_EYE_L, 1] + joints[_J_EYE_R, 1])
+    # the ear: the most lateral skin between the jaw hinge and above the eyes; its lowest
+    # vertex (the lobe) gives the height of the skull base
+    band = skin_v[(pts[skin_v, 1] > joints[_J_JAW, 1] - 3.0) & (pts[skin_v, 1] < eye_y + 3.0)]
+    ax = np.abs(pts[band, 0])
+    ear = band[ax > 0.85 * ax.max()]
+    y_head = float(pts[ear, 1].min())
+    y_neck = 0.5 * (joints[_J_ROOT, 1] + y_head)
+    # midline profiles of the nape (back) and the throat (front, below the chin)
+    seam = skin_v[np.abs(pts[skin_v, 0]) < 1e-3]
+    back = seam[pts[seam, 2] < joints[_J_ROOT, 2]]
+    front = seam[(pts[seam, 2] > joints[_J_ROOT, 2]) & (pts[seam, 1] < y_neck + 1.0)]
+    if len(back) < 3 or len(front) < 3:
+        raise IctImportError(f"{mesh.path}: cannot find the neck's midline (x = 0) profile: {len(back)} back, {len(front)} front vertices")
+    back, front = back[np.argsort(pts[back, 1])], front[np.argsort(pts[front, 1])]
+
+    def z_back(y: float) -> float:
+        return float(np.interp(y, pts[back, 1], pts[back, 2]))
+
+    slices = np.arange(y_shoulder + 1.0, y_neck + 1e-9, 0.5)
+    depth = np.interp(slices, pts[front, 1], pts[front, 2]) - np.interp(slices, pts[back, 1], pts[back, 2])
+    if len(slices) < 3 or not (depth > 0).all():
+        raise IctImportError(f"{mesh.path}: cannot measure the neck between y={y_shoulder:.2f} and y={y_neck:.2f} cm")
+    spine_depth = SPINE_DEPTH_FRACTION * float(np.median(depth))
+    joints[_J_HEAD] = (0.0, y_head, z_back(y_head) + spine_depth)
+    joints[_J_NECK] = (0.0, y_neck, z_back(y_neck) + spine_depth)
+    joints[[_J_ROOT, _J_JAW], 0] = 0.0  # on the mid-plane (exact for a symmetric mesh)
+
+    # head/neck plane: through the nape at the head joint's height, containing the
+    # left-right axis, tilted down to the front until the jaw region is above it
+    head_p = np.array([0.0, y_head, z_back(y_head)])
+    rel = pts[jaw_region] - head_p
+    for deg in np.arange(0.0, 80.0, 0.25):
+        th = math.radians(deg)
+        head_n = np.array([0.0, math.cos(th), math.sin(th)])
+        if (rel @ head_n).min() >= HEAD_PLANE_MARGIN_CM:
+            break
+    else:
+        raise IctImportError(f"{jaw_open_path}: no head/neck plane through the nape at {head_p.round(3)} clears the jaw")
+
+    # skin weights
+    n = len(pts)
+    h_top = (pts - head_p) @ head_n
+    h_bot = (pts - joints[_J_ROOT]) @ root_n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_all = np.where(h_top >= 0.0, 1.0, np.where(h_bot <= 0.0, 0.0, h_bot / (h_bot - h_top)))
+    ht, hb = (joints[_J_NECK] - head_p) @ head_n, (joints[_J_NECK] - joints[_J_ROOT]) @ root_n
+    neck_t = float(hb / (hb - ht))
+    if not 0.2 < neck_t < 0.8:
+        raise IctImportError(f"{mesh.path}: neck joint {joints[_J_NECK].round(3)} is not between the head and root planes (t={neck_t:.3f})")
+    idx = np.zeros((n, 2), dtype=np.int32)
+    wgt = np.zeros((n, 2), dtype=np.float64)
+    upper = t_all >= neck_t
+    w_head = _smoothstep((t_all - neck_t) / (1.0 - neck_t))
+    w_neck_low = _smoothstep(t_all / neck_t)
+    idx[upper] = (_J_HEAD, _J_NECK)
+    wgt[upper, 0] = w_head[upper]
+    wgt[upper, 1] = 1.0 - w_head[upper]
+    idx[~upper] = (_J_NECK, _J_ROOT)
+    wgt[~upper, 0] = w_neck_low[~upper]
+    wgt[~upper, 1] = 1.0 - w_neck_low[~upper]
+    rigid = np.zeros(n, dtype=bool)
+    for j, verts in ((_J_JAW, jaw_verts), (_J_EYE_L, eye_verts[_J_EYE_L]), (_J_EYE_R, eye_verts[_J_EYE_R])):
+        if rigid[verts].any():
+            raise IctImportError(f"{mesh.path}: vertex {verts[rigid[verts]][0]} would be rigid to two joints")
+        rigid[verts] = True
+        idx[verts] = (j, _J_HEAD)
+        wgt[verts] = (1.0, 0.0)
+    # single-influence vertices: point the unused slot at joint 0 with weight 0
+    solo = wgt[:, 1] == 0.0
+    idx[solo, 1] = 0
+    # a slot with weight exactly 0 and the other 1 is fine; keep the larger weight first
+    swap = wgt[:, 1] > wgt[:, 0]
+    idx[swap] = idx[swap][:, ::-1]
+    wgt[swap] = wgt[swap][:, ::-1]
+    idx[wgt[:, 1] == 0.0, 1] = 0
+    return _Derived(
+        joints=joints,
+        eye_radius=eye_radius,
+        eye_fit_rms=eye_rms,
+        eye_vertices=eye_verts,
+        jaw_vertices=jaw_verts,
+        jaw_fit=(r, t, res),
+        head_plane=(head_p, head_n),
+        root_plane=(joints[_J_ROOT].copy(), root_n),
+        neck_t=neck_t,
+        spine_depth=spine_depth,
+        head_plane_tilt_deg=float(deg),
+        joint_indices=idx,
+        joint_weights=wgt.astype(np.float32),
+    )
+
+
+# --------------------------------------------------------------------------- blend shapes
+
+
+@dataclass(frozen=True)
+class _Shape:
+    """One sparse blend shape. indices: (K,) int32; offsets / normal_offsets: (K, 3) float32, skin space, cm."""
+
+    name: str
+    indices: np.ndarray
+    offsets: np.ndarray
+    normal_offsets: np.ndarray
+    max_dropped_cm: float
+    custom: dict
+
+
+def _make_shape(name: str, path: Path, shape_pts: np.ndarray, shape_nrm: np.ndarray, neutral_pts: np.ndarray,
+                neutral_nrm: np.ndarray, rig: _Derived, epsilon: float, all_eyeballs: np.ndarray,
+                lid_layers: dict[int, np.ndarray]) -> tuple[_Shape, np.ndarray]:
+    delta = shape_pts - neutral_pts
+    dn = shape_nrm - neutral_nrm
+    custom: dict = {}
+    keep_mask = np.ones(len(delta), dtype=bool)
+    if name.startswith("eyeLook"):
+        j = _J_EYE_L if name.endswith("_L") else _J_EYE_R
+        verts = rig.eye_vertices[j]
+        centre = rig.joints[j]
+        r, _, res = _kabsch(neutral_pts[verts], shape_pts[verts], centre)
+        moved = int((np.linalg.norm(delta[verts], axis=1) > epsilon).sum())
+        custom.update({
+            "facerender:eyeJoint": JOINTS[j],
+            "facerender:eyeRotation": _rotation_quat(r),
+            "facerender:eyeRotationDegrees": _rotation_degrees(r),
+            "facerender:eyeRotationResidualCm": res,
+            "facerender:eyeballVerticesMoved": moved,
+        })
+        lid = lid_layers[j]
+        lr, _, lres = _kabsch(neutral_pts[lid], shape_pts[lid], centre)
+        custom.update({
+            "facerender:lidRotation": _rotation_quat(lr),
+            "facerender:lidRotationDegrees": _rotation_degrees(lr),
+            "facerender:lidRotationResidualCm": lres,
+        })
+        other = rig.eye_vertices[_J_EYE_R if j == _J_EYE_L else _J_EYE_L]
+        if (np.linalg.norm(delta[other], axis=1) > epsilon).any():
+            raise IctImportError(f"{path}: {name} moves the other eye's eyeball ({JOINTS[_J_EYE_R if j == _J_EYE_L else _J_EYE_L]})")
+        keep_mask[all_eyeballs] = False
+    elif name in _JAW_SHAPES:
+        jr, jt, jres = _kabsch(neutral_pts[rig.jaw_vertices], shape_pts[rig.jaw_vertices])
+        c = rig.joints[_J_JAW]
+        custom.update({
+            "facerender:jawJoint": JOINTS[_J_JAW],
+            "facerender:jawRotation": _rotation_quat(jr),
+            "facerender:jawRotationDegrees": _rotation_degrees(jr),
+            # x -> c + R (x - c) + T  with T = R c + t - c
+            "facerender:jawTranslationCm": tuple(float(v) for v in (jr @ c + jt - c)),
+            "facerender:jawRigidResidualCm": jres,
+        })
+    dist = np.linalg.norm(delta, axis=1)
+    sel = keep_mask & ((dist > epsilon) | (np.linalg.norm(dn, axis=1) > NORMAL_EPSILON))
+    dropped = keep_mask & ~sel
+    max_dropped = float(dist[dropped].max()) if dropped.any() else 0.0
+    idx = np.flatnonzero(sel).astype(np.int32)
+    shape = _Shape(
+        name=name,
+        indices=idx,
+        offsets=delta[idx].astype(np.float32),
+        normal_offsets=dn[idx].astype(np.float32),
+        max_dropped_cm=max_dropped,
+        custom=custom,
+    )
+    dropped_delta = np.where(dropped[:, None], delta, 0.0)
+    return shape, dropped_delta
+
+
+# --------------------------------------------------------------------------- USD writing
+
+
+def _gf_translate(p: np.ndarray):
+    from pxr import Gf
+
+    return Gf.Matrix4d(1.0).SetTranslate(Gf.Vec3d(*(float(v) for v in p)))
+
+
+def _roughness_from_ns(ns: float) -> float:
+    alpha = math.sqrt(2.0 / (ns + 2.0))
+    return math.sqrt(alpha)
+
+
+def _write_stage(path: Path, mesh: _ObjMesh, normals: np.ndarray, rig: _Derived, shapes: list[_Shape],
+                 mtl: dict, mtl_path: Path, layer_data: dict, orientation: str) -> None:
+    from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.GetRootLayer().customLayerData = layer_data
+
+    root = UsdSkel.Root.Define(stage, "/ICTFace")
+    stage.SetDefaultPrim(root.GetPrim())
+    Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
+
+    skel = UsdSkel.Skeleton.Define(stage, "/ICTFace/Skeleton")
+    skel.CreateJointsAttr(list(JOINTS))
+    skel.CreateJointNamesAttr([j.rsplit("/", 1)[-1] for j in JOINTS])
+    bind = [_gf_translate(p) for p in rig.joints]
+    parent = [JOINTS.index(j.rsplit("/", 1)[0]) if "/" in j else -1 for j in JOINTS]
+    rest = [_gf_translate(rig.joints[i] - (rig.joints[parent[i]] if parent[i] >= 0 else 0.0)) for i in range(len(JOINTS))]
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(bind))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(rest))
+
+    head = UsdGeom.Mesh.Define(stage, "/ICTFace/Head")
+    pts32 = mesh.points.astype(np.float32)
+    head.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts32))
+    head.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(mesh.face_counts))
+    head.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh.face_vertex_indices))
+    head.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    head.CreateOrientationAttr(orientation)
+    head.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals.astype(np.float32)))
+    head.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    head.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, pts32.min(0))), Gf.Vec3f(*map(float, pts32.max(0)))]))
+    st = UsdGeom.PrimvarsAPI(head).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+    st.Set(Vt.Vec2fArray.FromNumpy(mesh.uv.astype(np.float32)))
+    st.SetIndices(Vt.IntArray.FromNumpy(mesh.face_uv_indices))
+
+    binding = UsdSkel.BindingAPI.Apply(head.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    binding.CreateJointIndicesPrimvar(False, 2).Set(Vt.IntArray.FromNumpy(rig.joint_indices.reshape(-1)))
+    binding.CreateJointWeightsPrimvar(False, 2).Set(Vt.FloatArray.FromNumpy(rig.joint_weights.reshape(-1)))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+    binding.CreateBlendShapesAttr([s.name for s in shapes])
+    binding.CreateBlendShapeTargetsRel().SetTargets([Sdf.Path(f"/ICTFace/BlendShapes/{s.name}") for s in shapes])
+
+    UsdGeom.Scope.Define(stage, "/ICTFace/BlendShapes")
+    for s in shapes:
+        bs = UsdSkel.BlendShape.Define(stage, f"/ICTFace/BlendShapes/{s.name}")
+        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(s.offsets))
+        bs.CreateNormalOffsetsAttr(Vt.Vec3fArray.FromNumpy(s.normal_offsets))
+        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(s.indices))
+        data = {"facerender:source": f"{s.name}.obj", "facerender:maxDroppedOffsetCm": s.max_dropped_cm}
+        for k, v in s.custom.items():
+            if k.endswith("Rotation"):
+                v = Gf.Quatf(v[0], Gf.Vec3f(v[1], v[2], v[3]))
+            elif k.endswith("TranslationCm"):
+                v = Gf.Vec3f(*v)
+            data[k] = v
+        bs.GetPrim().SetCustomData(data)
+
+    UsdGeom.Scope.Define(stage, "/ICTFace/Looks")
+    UsdShade.MaterialBindingAPI.Apply(head.GetPrim())
+    bind_api = UsdShade.MaterialBindingAPI(head.GetPrim())
+    for name, faces in mesh.groups.items():
+        if name not in mtl:
+            raise IctImportError(f"{mtl_path}: material {name!r} (used by {mesh.path.name}) is not defined")
+        m = mtl[name]
+        mat = UsdShade.Material.Define(stage, f"/ICTFace/Looks/{name}")
+        shader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/PreviewSurface")
+        shader.CreateIdAttr("UsdPreviewSurface")
+        look = LOOK.get(name, {})
+        kd = look.get("diffuseColor", m.get("Kd", [0.18, 0.18, 0.18])[:3])
+        shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*kd))
+        roughness = look.get("roughness", _roughness_from_ns(m.get("Ns", [18.0])[0]))
+        shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
+        shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+        opacity = look.get("opacity", m.get("d", [1.0])[0])
+        shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(opacity))
+        mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+        mat.GetPrim().SetCustomData({"facerender:mtl": {k: Vt.FloatArray(v) for k, v in m.items()}})
+        subset = bind_api.CreateMaterialBindSubset(name, Vt.IntArray.FromNumpy(faces), UsdGeom.Tokens.face)
+        UsdShade.MaterialBindingAPI.Apply(subset.GetPrim())
+        UsdShade.MaterialBindingAPI(subset.GetPrim()).Bind(mat)
+    bind_api.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
+
+    _validate(stage, path, len(mesh.points), len(shapes))
+    stage.GetRootLayer().Save()
+
+
+def _validate(stage, path: Path, npoints: int, nshapes: int) -> None:
+    """UsdSkel must see the head as skinned with valid influences and all blend shapes."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root(stage.GetPrimAtPath("/ICTFace"))
+    cache.Populate(root, Usd.PrimDefaultPredicate)
+    bindings = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
+    targets = [q for b in bindings for q in b.GetSkinningTargets()]
+    if len(targets) != 1 or targets[0].GetPrim().GetPath() != "/ICTFace/Head":
+        raise IctImportError(f"{path}: UsdSkel sees skinning targets {[str(q.GetPrim().GetPath()) for q in targets]}, want /ICTFace/Head")
+    q = targets[0]
+    if not q.HasJointInfluences() or q.GetNumInfluencesPerComponent() > 4:
+        raise IctImportError(f"{path}: /ICTFace/Head: invalid joint influences")
+    ok = q.ComputeJointInfluences()
+    if not ok or len(ok[0]) != npoints * q.GetNumInfluencesPerComponent():
+        raise IctImportError(f"{path}: /ICTFace/Head: UsdSkel cannot compute the joint influences")
+    bsq = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(stage.GetPrimAtPath("/ICTFace/Head")))
+    if bsq.GetNumBlendShapes() != nshapes:
+        raise IctImportError(f"{path}: /ICTFace/Head: UsdSkel sees {bsq.GetNumBlendShapes()} blend shapes, want {nshapes}")
+    ok, reason = UsdGeom.Mesh(stage.GetPrimAtPath("/ICTFace/Head")).ValidateTopology(
+        stage.GetPrimAtPath("/ICTFace/Head").GetAttribute("faceVertexIndices").Get(),
+        stage.GetPrimAtPath("/ICTFace/Head").GetAttribute("faceVertexCounts").Get(),
+        npoints,
+    )
+    if not ok:
+        raise IctImportError(f"{path}: /ICTFace/Head: invalid topology: {reason}")
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def _upstream_commit(source_dir: Path) -> str:
+    note = source_dir / "SOURCE.md"
+    if note.is_file():
+        m = re.search(r"commit\s+([0-9a-f]{7,40})", note.read_text(errors="replace"))
+        if m:
+            return m.group(1)
+    return "unknown"
+
+
+def _umask_mode() -> int:
+    """0o666 less the process umask: the mode a plain open() would give a new file."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _write_temp(folder: Path, name: str, data: bytes) -> Path:
+    """Write ``data`` to a new temporary file in ``folder`` (mode as open() would give)."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.chmod(tmp, _umask_mode())
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return Path(tmp)
+
+
+def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_face", *,
+               epsilon: float = EPSILON_CM, progress: bool = True) -> Path:
+    """Convert the ICT FaceKit folder into a UsdSkel character; returns the path of the .usdc written.
+
+    source_dir: the ICT FaceKit ``FaceXModel`` folder (``generic_neutral_mesh.obj``, the 57
+        expression OBJs of ``EXPRESSIONS``, ``ICTFaceModelMaterial.mtl``, ``LICENSE``).
+    out_dir: folder for ``ict_face.usdc``, ``LICENSE`` (copied verbatim) and ``ATTRIBUTION.md``;
+        created if missing. Each file is written to a temporary name and renamed into place,
+        so a failed conversion leaves the previous files untouched.
+    epsilon: cm; a blend shape keeps a vertex that moves more than this (or whose normal
+        turns by more than ``NORMAL_EPSILON``). Default ``EPSILON_CM`` = 1e-3 cm (10 um):
+        one shape at weight 1 then reproduces its OBJ to within ``epsilon``.
+    progress: show a tqdm bar over the expressions.
+
+    Raises IctImportError (a ValueError) naming the file and the value for a missing
+    file, an expression whose vertex or face count differs from the neutral's, or an
+    unparsable line.
+    """
+    from tqdm import tqdm
+
+    src = Path(source_dir)
+    out = Path(out_dir)
+    if not src.is_dir():
+        raise IctImportError(f"{src}: ICT FaceKit folder not found")
+    if not (epsilon >= 0.0 and math.isfinite(epsilon)):
+        raise IctImportError(f"epsilon must be a finite number >= 0 (cm), got {epsilon!r}")
+    license_path = src / "LICENSE"
+    if not license_path.is_file():
+        raise IctImportError(f"{license_path}: file not found (the MIT license must travel with the asset)")
+    missing = [src / f"{n}.obj" for n in EXPRESSIONS if not (src / f"{n}.obj").is_file()]
+    if missing:
+        raise IctImportError(f"{missing[0]}: file not found ({len(missing)} of {len(EXPRESSIONS)} expression OBJs missing)")
+
+    mesh = _read_neutral_obj(src / NEUTRAL_OBJ)
+    mtl_path = src / (mesh.mtllib or MTL_NAME)
+    mtl = _read_mtl(mtl_path)
+    tris, face_of_tri = _fan_triangles(mesh.face_counts, mesh.face_vertex_indices)
+
+    def normals_of(p: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+        return _polygon_vertex_normals(p, mesh.face_counts, mesh.face_vertex_indices, tris, face_of_tri, fallback)
+
+    neutral_nrm = normals_of(mesh.points)
+    no_normal = np.flatnonzero(~neutral_nrm.any(axis=1))
+    if len(no_normal):
+        raise IctImportError(
+            f"{mesh.path}: {len(no_normal)} vertices (first: {no_normal[0] + 1}, 1-based) belong to no polygon "
+            "of non-zero area, so they have no normal"
+        )
+    jaw_open_path = src / "jawOpen.obj"
+    shape_pts = {"jawOpen": _read_expression_points(jaw_open_path, mesh)}
+    rig = _derive_rig(mesh, shape_pts["jawOpen"], jaw_open_path)
+
+    # winding: sclera normals must point away from the eyeball centre
+    sclera = _group_vertices(mesh, (_SCLERA[_J_EYE_L],))
+    outward = np.einsum("ij,ij->i", neutral_nrm[sclera], mesh.points[sclera] - rig.joints[_J_EYE_L])
+    if (outward > 0).mean() > 0.5:
+        orientation = "rightHanded"
+    else:
+        orientation = "leftHanded"  # clockwise winding: USD flips the geometric normal
+        neutral_nrm = -neutral_nrm
+
+    all_eyeballs = np.concatenate([rig.eye_vertices[_J_EYE_L], rig.eye_vertices[_J_EYE_R]])
+    lid_layers = {}
+    for j in (_J_EYE_L, _J_EYE_R):
+        layer = _group_vertices(mesh, _LID_LAYERS[j])
+        side = np.sign(rig.joints[j, 0])
+        lid_layers[j] = layer[np.sign(mesh.points[layer, 0]) == side]
+
+    sign = 1.0 if orientation == "rightHanded" else -1.0
+    shapes: list[_Shape] = []
+    dropped_sum = np.zeros(len(mesh.points))
+    for name in tqdm(EXPRESSIONS, desc="ICT expressions", unit="shape", disable=not progress):
+        path = src / f"{name}.obj"
+        pts = shape_pts.pop(name) if name in shape_pts else _read_expression_points(path, mesh)
+        # a vertex left without a normal by the shape (collapsed polygons) keeps the neutral's
+        shape_nrm = sign * normals_of(pts, sign * neutral_nrm)
+        shape, dropped = _make_shape(name, path, pts, shape_nrm, mesh.points, neutral_nrm, rig,
+                                     epsilon, all_eyeballs, lid_layers)
+        shapes.append(shape)
+        dropped_sum += np.linalg.norm(dropped, axis=1)
+
+    counts = np.array([len(s.indices) for s in shapes])
+    stats = {
+        "facerender:source": _UPSTREAM,
+        "facerender:sourceCommit": _upstream_commit(src),
+        "facerender:converter": "rig.ict_import.import_ict",
+        "facerender:epsilonCm": float(epsilon),
+        "facerender:normalEpsilon": float(NORMAL_EPSILON),
+        "facerender:maxDroppedOffsetCm": float(max(s.max_dropped_cm for s in shapes)),
+        "facerender:maxDroppedOffsetAllShapesCm": float(dropped_sum.max()),
+        "facerender:pointsPerShape": {"min": int(counts.min()), "median": int(np.median(counts)),
+                                      "max": int(counts.max())},
+    }
+
+    attribution = _attribution(src, mesh, rig, shapes, stats, orientation).encode()
+    out.mkdir(parents=True, exist_ok=True)
+    final = out / ASSET_NAME
+    # everything goes to temporary names first; renames happen only once all are written
+    temps: list[tuple[Path, Path]] = []
+    try:
+        fd, tmp_name = tempfile.mkstemp(dir=out, prefix=".ict_face.", suffix=".usdc")
+        os.close(fd)
+        tmp = Path(tmp_name)
+        tmp.unlink()  # Usd.Stage.CreateNew wants to create the file itself
+        temps.append((tmp, final))
+        _write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation)
+        for name, data in (("LICENSE", license_path.read_bytes()), ("ATTRIBUTION.md", attribution)):
+            temps.append((_write_temp(out, name, data), out / name))
+        for tmp, dst in temps:
+            os.replace(tmp, dst)
+    except BaseException:
+        for tmp, _ in temps:
+            tmp.unlink(missing_ok=True)
+        raise
+    return final
+
+
+def _attribution(src: Path, mesh: _ObjMesh, rig: _Derived, shapes: list[_Shape], stats: dict, orientation: str) -> str:
+    counts = np.array([len(s.indices) for s in shapes])
+    j = rig.joints
+    joint_rows = "\n".join(f"| `{name}` | {j[i, 0]:.3f} | {j[i, 1]:.3f} | {j[i, 2]:.3f} |" for i, name in enumerate(JOINTS))
+    eye_rows = []
+    for s in shapes:
+        if "facerender:eyeJoint" in s.custom:
+            c = s.custom
+            eye_rows.append(
+                f"| {s.name} | {c['facerender:eyeballVerticesMoved']} | {c['facerender:eyeRotationDegrees']:.2f} "
+                f"| {c['facerender:lidRotationDegrees']:.2f} | {c['facerender:lidRotationResidualCm']:.3f} |"
+            )
+    jaw = next(s for s in shapes if s.name == "jawOpen").custom
+    commit = stats["facerender:sourceCommit"]
+    return f"""# ICT FaceKit default character: attribution and derivation
+
+`ict_face.usdc` is derived from **ICT-FaceKit, USC ICT** (USC Institute for Creative
+Technologies), {_UPSTREAM}, commit `{commit}`, folder `FaceXModel/`, released under the
+MIT license (`LICENSE` beside this file, copied verbatim from the source). Keep both files
+with the asset and anything derived from it.
+
+## How it was derived
+
+Generated, not edited by hand: `rig.ict_import.import_ict` (facerender) read
+`{NEUTRAL_OBJ}`, the {len(shapes)} expression OBJs and `{MTL_NAME}`, and wrote one UsdSkel
+character. Regenerate with
+
+    facerender import-ict /path/to/ICT-FaceKit/FaceXModel -o scenes/assets/ict_face
+
+or `python -c "from rig.ict_import import import_ict; import_ict('/path/to/FaceXModel')"`.
+
+- Stage: Y up, `metersPerUnit = 0.01` (cm), defaultPrim `/ICTFace` (SkelRoot).
+- `/ICTFace/Head`: the whole head, {len(mesh.points)} vertices, {len(mesh.face_counts)} polygons
+  (quads kept), `subdivisionScheme = none`, `orientation = {orientation}`; `primvars:st`
+  faceVarying and indexed exactly as the OBJ (`vt` / `f`); `normals` per vertex,
+  area-weighted from the neutral; one GeomSubset per `usemtl` group ({len(mesh.groups)}),
+  bound to a UsdPreviewSurface material built from the MTL (roughness from Ns via
+  alpha = sqrt(2/(Ns+2)), roughness = sqrt(alpha)); albedos and the opacity of the thin eye
+  layers and lash cards come from the importer's `LOOK` table, a look choice (the MTL has
+  only greys).
+- `/ICTFace/BlendShapes/<name>`: one BlendShape per expression OBJ: offsets = OBJ minus
+  neutral, normalOffsets = the expression mesh's normals minus the neutral's, sparse:
+  a vertex is kept if it moves more than epsilon = {stats["facerender:epsilonCm"]:g} cm or its unit normal
+  changes by more than {NORMAL_EPSILON:g}. Worst dropped motion in one shape:
+  {stats["facerender:maxDroppedOffsetCm"]:.2e} cm; all {len(shapes)} shapes at weight 1 together:
+  {stats["facerender:maxDroppedOffsetAllShapesCm"]:.2e} cm. Points per shape: min {counts.min()}, median
+  {int(np.median(counts))}, max {counts.max()} (of {len(mesh.points)}).
+- `/ICTFace/Skeleton`: joints placed from the mesh (cm, skin space = skel space; joint axes
+  = stage axes; bindTransforms are the joint positions, restTransforms the offsets from the
+  parent):
+
+| joint | x | y | z |
+|---|---|---|---|
+{joint_rows}
+
+  eye_L/eye_R: least-squares sphere fit of each sclera (radius {rig.eye_radius[_J_EYE_L]:.3f} cm, rms
+  {rig.eye_fit_rms[_J_EYE_L]:.3f} cm); `_L` is the character's own left, +X (M_ScleraLeft lies at
+  x > 0 and eyeBlink_L closes the x > 0 lids). jaw: the point, nearest the lower teeth, on
+  the screw axis of the rigid motion that jawOpen applies to the lower teeth (Kabsch;
+  {jaw["facerender:jawRotationDegrees"]:.2f} deg, residual {rig.jaw_fit[2]:.4f} cm). root: centroid of the neck's bottom
+  boundary loop. head and neck: on the mid-plane, {SPINE_DEPTH_FRACTION:g} of the neck's depth (median
+  midline nape-to-throat distance, {rig.spine_depth / SPINE_DEPTH_FRACTION:.2f} cm) in front of the nape; head at
+  the height of the ear lobe (the atlas / skull base, below and behind the ear), neck
+  halfway in height between root and head.
+- Skin weights (2 per vertex, sum 1): sclera + iris rigid to their eye joint; the lower
+  teeth, lower gums and tongue ({len(rig.jaw_vertices)} vertices: those that jawOpen moves
+  rigidly with the lower teeth) rigid to `jaw`; everything else on `head`, fading by
+  smoothstep into `neck` and `root` between a plane through the nape at the head joint's
+  height (tilted {rig.head_plane_tilt_deg:.2f} deg down to the front, to pass {HEAD_PLANE_MARGIN_CM:g} cm below every
+  vertex that jawOpen moves by more than {_JAW_REGION_MOTION_CM:g} cm) and the plane of the neck's bottom loop.
+  `skel:geomBindTransform` is the identity.
+
+## Decisions
+
+- **Gaze is applied once, by the eye joints.** The eyeball vertices (sclera, iris) are
+  removed from the `eyeLook*` shapes (their lid and skin part is kept) and the eyeball
+  rotation each shape applied is fitted (Kabsch about the eye joint) and recorded on the
+  BlendShape prim as `customData["facerender:eyeRotation"]` (a quaternion w, x, y, z in
+  skel space, with `facerender:eyeJoint`), so a gaze control can turn the joint by the
+  same amount. In this source the `eyeLook*` OBJs leave the eyeballs exactly where the
+  neutral has them, so those rotations are the identity. The rotation that best fits
+  each shape's lid-margin layers about the eye centre (`facerender:lidRotation`) is
+  recorded as a hint of the gaze the lids were sculpted for (a fit to soft tissue):
+
+| shape | eyeball vertices moved | eyeball rotation (deg) | lid-layer rotation (deg) | lid fit residual (cm) |
+|---|---|---|---|---|
+{chr(10).join(eye_rows)}
+
+- No other shape moves an eyeball except PupilDilate_L/R, which scale the iris; they are
+  kept as shapes (morphing precedes skinning, so the dilated iris turns with its eye).
+  They collapse part of the iris onto polygons of zero area; vertices left without a
+  normal by that keep the neutral's normal (normalOffset 0) instead of a zero normal.
+- The jaw joint is at rest for every ICT shape: jawOpen/jawLeft/jawRight/jawForward keep
+  moving the teeth by morphing. Their rigid jaw motion about the jaw joint is recorded in
+  `customData` (`facerender:jawRotation`, `facerender:jawTranslationCm`) for a later jaw
+  control that would replace them; never drive both.
+- Texture coordinates are kept as ICT has them: u spans 0..7, one unit tile per part.
+  ICT ships no texture maps.
+"""

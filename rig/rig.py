@@ -1,0 +1,550 @@
+"""The rig: a UsdSkel character resolved once, evaluated for F frames at a time in drjit.
+
+Glossary of spaces (after UsdSkel's; every kernel docstring uses these names)
+
+* **mesh rest space** — where a mesh's ``points``, ``normals`` and the blend
+  shapes' ``offsets`` / ``normalOffsets`` are authored.
+* **bind space** — rest points taken through ``skel:geomBindTransform``
+  (``skel_from_mesh_bind``): the mesh as it sat on the skeleton at bind time,
+  in skeleton space.
+* **joint space** — a joint's local frame. ``parent_from_joint`` is what the
+  animation (or ``restTransforms``) supplies: ``T · R · S``.
+* **skeleton space** — the Skeleton prim's local space: ``skel_from_joint`` is
+  the chain ``skel_from_parent · parent_from_joint`` (parents first);
+  ``skel_from_joint_bind`` are the ``bindTransforms``.
+* **world** — ``world_from_skel`` / ``world_from_mesh``: the prims'
+  local-to-world transforms at the default time.
+
+Order of operations (per frame; all frames of a batch in the same kernels)
+
+1. Pose: joint-local translations / rotations / scales for every skeleton
+   joint (joints the animation does not drive keep their ``restTransforms``)
+   and blend-shape weights per channel (:meth:`Rig.sample_pose`).
+2. Skeleton: ``skel_from_joint(t)`` by forward kinematics; skinning transforms
+   ``M_j = skel_from_joint(t) · inverse(skel_from_joint_bind) · skel_from_mesh_bind``.
+3. Blend shapes, in mesh rest space: ``p' = p + Σ w_k Δ_k`` and
+   ``n' = n + Σ w_k Δn_k`` over sub-shapes (primaries and in-betweens, with
+   UsdSkel's in-between weight rule, :mod:`rig.morph`). Blend shapes precede
+   skinning, as in UsdSkel.
+4. LBS (:mod:`rig.skinning`): ``p_skel = Σ w_i M_{j_i} p'`` (weights as
+   authored) and ``n_skel = Σ w_i invT(M_{j_i}) n'``: skeleton space.
+5. Output space: ``space="mesh"`` — the space ``UsdSkel.BakeSkinning``
+   writes: ``mesh_from_skel = inverse(world_from_mesh) · world_from_skel``;
+   ``space="world"`` — ``world_from_skel``. Normals go through the
+   inverse-transpose of the 3×3 part and are renormalised.
+
+A mesh bound to the skeleton with blend shapes but no joint influences is
+not skinned (UsdSkel leaves it in mesh space): steps 2 and 4 are skipped and
+``space="world"`` applies ``world_from_mesh``.
+
+faceVarying normals: each face-vertex normal is deformed with the influences
+and blend-shape normal offsets of the point it belongs to
+(``face_vertex_indices``). (UsdSkel's own skinning leaves faceVarying
+normals alone.)
+
+Everything pxr happens in :func:`rig.usd_import.load_character`; this module
+and the kernels below it never touch pxr.
+
+Kernels per mesh and call: the skinning transforms (F·J) and the sub-shape
+weights (F·K) — computed in numpy (float64 FK) when the Pose carries no
+derivatives, as small drjit kernels when it does — then one fused drjit
+kernel: each lane owns one point and B ≤ 16 frames (rig.morph.frame_blocking),
+walks the point's stored blend-shape offsets (a CSR row, rig.morph.JaggedLayout
+with sort=False) once for its B frames, then skins, transforms and writes each
+frame.
+A Pose with AD enabled uses B = 1 (drjit local memory is not differentiable);
+reverse-mode AD through the symbolic morph loop is not exercised yet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import animation as anim_mod
+from .backend import Float, TensorXf, UInt32, dr, jit
+from .character import Character, MeshTopology, SkinnedMesh
+from .errors import RigError
+from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, frame_blocking,
+                    JaggedLayout, sub_shape_weights, sub_shape_weights_blocked_np)
+from .skeleton import ChainTable, bind_table, skinning_rows, skinning_rows_np
+from .skinning import influences_of, skinning_method
+from .transforms import matrix_dr, matrix_to_quat
+
+SPACES = ("mesh", "world")
+
+
+# ----------------------------------------------------------------------------
+# Pose and results
+# ----------------------------------------------------------------------------
+
+def _as_tensor(x, shape_tail, name):
+    if isinstance(x, TensorXf):
+        t = x
+    elif dr.is_array_v(x) and not dr.is_tensor_v(x):
+        raise RigError(f"Pose.{name}: pass a TensorXf or a numpy array, not {type(x).__name__}")
+    else:
+        a = np.asarray(x, dtype=np.float32)
+        if a.ndim == len(shape_tail):  # a single frame
+            a = a[None]
+        t = TensorXf(np.ascontiguousarray(a))
+    if t.ndim != len(shape_tail) + 1 or any(s is not None and t.shape[i + 1] != s
+                                            for i, s in enumerate(shape_tail)):
+        raise RigError(f"Pose.{name} has shape {tuple(t.shape)}; expected (F, "
+                       + ", ".join("·" if s is None else str(s) for s in shape_tail) + ")")
+    return t
+
+
+@dataclass
+class Pose:
+    """What the rig is driven by, for F frames (skeleton joint order, rig channel order).
+
+    translations: (F, J, 3) joint-local, stage units. rotations: (F, J, 4)
+    joint-local quaternions (real, i, j, k). scales: (F, J, 3).
+    blend_shape_weights: (F, S) in :attr:`Rig.blend_shape_names` order.
+    Fields are ``TensorXf`` (drjit; may carry AD); numpy arrays are accepted
+    and converted on construction. ``Pose.numpy()`` gives numpy copies.
+    """
+
+    translations: TensorXf
+    rotations: TensorXf
+    scales: TensorXf
+    blend_shape_weights: TensorXf
+
+    def __post_init__(self):
+        self.translations = _as_tensor(self.translations, (None, 3), "translations")
+        self.rotations = _as_tensor(self.rotations, (None, 4), "rotations")
+        self.scales = _as_tensor(self.scales, (None, 3), "scales")
+        self.blend_shape_weights = _as_tensor(self.blend_shape_weights, (None,), "blend_shape_weights")
+        F = self.translations.shape[0]
+        J = self.translations.shape[1]
+        for name in ("rotations", "scales", "blend_shape_weights"):
+            t = getattr(self, name)
+            if t.shape[0] != F:
+                raise RigError(f"Pose.{name} has {t.shape[0]} frames, translations has {F}")
+            if name != "blend_shape_weights" and t.shape[1] != J:
+                raise RigError(f"Pose.{name} has {t.shape[1]} joints, translations has {J}")
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.translations.shape[0])
+
+    def numpy(self) -> dict[str, np.ndarray]:
+        return {k: np.array(getattr(self, k)) for k in
+                ("translations", "rotations", "scales", "blend_shape_weights")}
+
+
+@dataclass(frozen=True)
+class MeshFrames:
+    """Deformed geometry of one mesh for F frames.
+
+    path: the Mesh prim path. points: TensorXf (F, N, 3) in the requested
+    space, stage units. normals: TensorXf (F, N, 3) unit length (or
+    (F, sum(faceVertexCounts), 3) for faceVarying normals), or None when the
+    mesh has no authored normals. space: "mesh" or "world".
+    """
+
+    path: str
+    points: TensorXf
+    normals: TensorXf | None
+    space: str = "mesh"
+
+    def numpy(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """(points (F, N, 3) float32, normals (F, N, 3) float32 or None)."""
+        p = np.array(self.points, dtype=np.float32)
+        n = None if self.normals is None else np.array(self.normals, dtype=np.float32)
+        return p, n
+
+
+# ----------------------------------------------------------------------------
+# precomputed per-mesh data
+# ----------------------------------------------------------------------------
+
+def _decompose_rest(rest: np.ndarray, file, skel_path, joints):
+    """(J, 4, 4) parent_from_joint -> translations (J, 3), quats (J, 4), scales (J, 3)."""
+    t = rest[:, :3, 3].copy()
+    a = rest[:, :3, :3]
+    s = np.linalg.norm(a, axis=1)  # column norms
+    neg = np.linalg.det(a) < 0
+    s[neg, 0] *= -1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = a / s[:, None, :]
+    q = matrix_to_quat(r)
+    from .transforms import compose_trs
+    back = compose_trs(t, q, s)
+    err = np.abs(back - rest).max(axis=(1, 2))
+    scale = np.maximum(1.0, np.abs(rest).max(axis=(1, 2)))
+    bad = np.nonzero(~(err <= 1e-5 * scale))[0]
+    if bad.size:
+        j = int(bad[0])
+        raise RigError(f"restTransforms of joint {joints[j]!r} is not a translate/rotate/scale "
+                       f"(shear or degenerate scale): {rest[j].tolist()}", file=file, prim=skel_path)
+    return t.astype(np.float32), q.astype(np.float32), s.astype(np.float32)
+
+
+def _affine_dr(m: np.ndarray):
+    """(4, 4) -> width-1 Matrix4f, plus the inverse-transpose of its 3×3 (Matrix3f)."""
+    it = np.linalg.inv(m[:3, :3]).T
+    m3 = jit.Matrix3f(*[dr.opaque(Float, float(v), 1) for v in it.reshape(-1)])
+    return matrix_dr(m), m3
+
+
+class _MeshPlan:
+    """Everything frame-independent that the kernels of one mesh need (drjit arrays)."""
+
+    def __init__(self, mesh: SkinnedMesh, skeleton, channel_index: dict[str, int]):
+        topo = mesh.topology
+        self.mesh = mesh
+        self.path = topo.path
+        self.N = topo.num_points
+        self.skinned = mesh.skinned
+        self.E = mesh.influences_per_point
+        self.rest = Float(np.ascontiguousarray(topo.rest_points, np.float32).reshape(-1))
+        self.normals_interp = topo.normals_interpolation
+        self.rest_n = None
+        self.fv_map = None
+        if topo.rest_normals is not None:
+            self.rest_n = Float(np.ascontiguousarray(topo.rest_normals, np.float32).reshape(-1))
+            if topo.normals_interpolation == "faceVarying":
+                self.fv_map = UInt32(topo.face_vertex_indices.astype(np.uint32))
+        self.num_normals = 0 if topo.rest_normals is None else int(topo.rest_normals.shape[0])
+
+        # Blend shapes: vertex-major CSR, packed entries, sub-shape -> rig channel tables.
+        self.layout: MorphLayout = build_layout(mesh.blend_shapes, self.N)
+        self.K = self.layout.num_sub
+        self.morph_normals = self.layout.dnrm is not None and self.rest_n is not None
+        if self.K:
+            chan = np.array([channel_index[bs.channel] for bs in mesh.blend_shapes], np.int64)
+            self.tables_np = SubShapeTables.build(self.layout, chan)
+            self.tables = self.tables_np.to_device()
+            # CSR in point order: on the ICT head it beat jagged diagonals at
+            # F = 240 (84 vs 111 ms kernel) and matched them at F = 1 and 16.
+            self.csr = JaggedLayout.build(self.layout, self.morph_normals, sort=False).to_device()
+
+        # Influences (skeleton joint order) and bind transforms (geomBindTransform folded in).
+        if self.skinned:
+            self.jidx = UInt32(mesh.joint_indices.astype(np.uint32).reshape(-1))
+            self.jw = Float(mesh.joint_weights.astype(np.float32).reshape(-1))
+            self.bind_np = bind_table(skeleton.skel_from_joint_bind, mesh.skel_from_mesh_bind)
+            self.bind = Float(self.bind_np.astype(np.float32).reshape(-1))
+
+        # Output spaces.
+        world_from_skel = skeleton.world_from_skel
+        world_from_mesh = topo.world_from_mesh
+        if self.skinned:
+            mats = {"mesh": np.linalg.inv(world_from_mesh) @ world_from_skel, "world": world_from_skel}
+        else:
+            mats = {"mesh": np.eye(4), "world": world_from_mesh}
+        self.identity = {k: bool(np.allclose(v, np.eye(4), rtol=0, atol=1e-12)) for k, v in mats.items()}
+        self.space = {k: _affine_dr(v) for k, v in mats.items()}
+        self.space_np = mats
+
+
+def _apply_affine(m, p):
+    return jit.Array3f(
+        dr.fma(m[0][0], p[0], dr.fma(m[0][1], p[1], dr.fma(m[0][2], p[2], m[0][3]))),
+        dr.fma(m[1][0], p[0], dr.fma(m[1][1], p[1], dr.fma(m[1][2], p[2], m[1][3]))),
+        dr.fma(m[2][0], p[0], dr.fma(m[2][1], p[1], dr.fma(m[2][2], p[2], m[2][3]))),
+    )
+
+
+def _apply_linear(m3, n):
+    return jit.Array3f(
+        dr.fma(m3[0][0], n[0], dr.fma(m3[0][1], n[1], m3[0][2] * n[2])),
+        dr.fma(m3[1][0], n[0], dr.fma(m3[1][1], n[1], m3[1][2] * n[2])),
+        dr.fma(m3[2][0], n[0], dr.fma(m3[2][1], n[1], m3[2][2] * n[2])),
+    )
+
+
+# ----------------------------------------------------------------------------
+# the rig
+# ----------------------------------------------------------------------------
+
+class Rig:
+    """A UsdSkel character ready to evaluate: ``Rig.from_usd(path).evaluate(times)``.
+
+    meshes: tuple of :class:`MeshTopology` (the renderer's static data).
+    joint_names: skeleton joint paths (the Pose's joint order).
+    blend_shape_names: the animation's blend-shape channels in its order,
+    followed by any channel a mesh uses that the animation does not drive.
+    time_range: (first, last) animation time code, or None if not animated.
+    """
+
+    def __init__(self, character: Character, skinning: str = "lbs"):
+        self.character = character
+        self.skinning = skinning
+        self._skin = skinning_method(skinning)
+        skel = character.skeleton
+        self.skeleton = skel
+        self.joint_names = tuple(skel.joints)
+        anim = character.animation
+        names = list(anim.blend_shapes) if anim is not None else []
+        for m in character.meshes:
+            for bs in m.blend_shapes:
+                if bs.channel not in names:
+                    names.append(bs.channel)
+        self.blend_shape_names = tuple(names)
+        self._channel_index = {n: i for i, n in reversed(list(enumerate(names)))}  # first wins
+        self.meshes: tuple[MeshTopology, ...] = tuple(m.topology for m in character.meshes)
+        self.time_range = None
+        if anim is not None:
+            self.time_range = anim_mod.time_range(
+                [anim.translations, anim.rotations, anim.scales, anim.blend_shape_weights])
+        self._rest_t, self._rest_q, self._rest_s = _decompose_rest(
+            skel.parent_from_joint_rest, character.source, skel.path, skel.joints)
+        self._lane_cache: dict = {}
+        self._chains = ChainTable.from_parents(skel.parents)
+        self._chains_dev = self._chains.to_device()
+        self._plans = tuple(_MeshPlan(m, skel, self._channel_index) for m in character.meshes)
+
+    @classmethod
+    def from_usd(cls, source, skel_root: str | None = None, skinning: str = "lbs") -> "Rig":
+        """Resolve ``source`` (path or Usd.Stage) with :func:`rig.usd_import.load_character`."""
+        from .usd_import import load_character
+
+        skinning_method(skinning)  # fail before reading the stage
+        return cls(load_character(source, skel_root), skinning=skinning)
+
+    # ------------------------------------------------------------------ pose
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    def rest_pose(self, num_frames: int = 1) -> Pose:
+        """The rest pose (restTransforms, all weights 0) repeated for F frames."""
+        F, S = int(num_frames), len(self.blend_shape_names)
+        return Pose(np.broadcast_to(self._rest_t, (F,) + self._rest_t.shape),
+                    np.broadcast_to(self._rest_q, (F,) + self._rest_q.shape),
+                    np.broadcast_to(self._rest_s, (F,) + self._rest_s.shape),
+                    np.zeros((F, S), np.float32))
+
+    def sample_pose(self, times) -> Pose:
+        """The animation at ``times`` ((F,) stage time codes, fractional allowed),
+        interpolated as USD does (:mod:`rig.animation`). Joints the animation
+        does not drive (or all joints, if it lacks any of translations /
+        rotations / scales, as in UsdSkel) keep their rest transforms; channels it
+        does not drive are 0. Returns a :class:`Pose` (TensorXf fields)."""
+        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        if t.ndim != 1 or not np.all(np.isfinite(t)):
+            raise RigError(f"sample_pose: times must be a finite (F,) array, got {times!r}",
+                           file=self.character.source)
+        F, J, S = t.size, self.num_joints, len(self.blend_shape_names)
+        tr = np.repeat(self._rest_t[None], F, axis=0)
+        ro = np.repeat(self._rest_q[None], F, axis=0)
+        sc = np.repeat(self._rest_s[None], F, axis=0)
+        w = np.zeros((F, S), np.float32)
+        anim = self.character.animation
+        if anim is not None:
+            if anim.translations is not None and anim.rotations is not None and anim.scales is not None \
+                    and len(anim.joints):
+                skel_index = {j: i for i, j in enumerate(self.joint_names)}
+                pairs = [(a, skel_index[j]) for a, j in enumerate(anim.joints) if j in skel_index]
+                if pairs:
+                    a_idx = np.array([p[0] for p in pairs])
+                    s_idx = np.array([p[1] for p in pairs])
+                    tr[:, s_idx] = anim_mod.sample_track(anim.translations, t, "linear", anim.held)[:, a_idx]
+                    ro[:, s_idx] = anim_mod.sample_track(anim.rotations, t, "quat", anim.held)[:, a_idx]
+                    sc[:, s_idx] = anim_mod.sample_track(anim.scales, t, "half", anim.held)[:, a_idx]
+            if anim.blend_shape_weights is not None and len(anim.blend_shapes):
+                vals = anim_mod.sample_track(anim.blend_shape_weights, t, "linear", anim.held)
+                for a, name in enumerate(anim.blend_shapes):
+                    w[:, self._channel_index[name]] = vals[:, a]
+        return Pose(tr, ro, sc, w)
+
+    # -------------------------------------------------------------- evaluate
+    def evaluate(self, times, space: str = "mesh") -> list[MeshFrames]:
+        """``evaluate_pose(sample_pose(times), space)``."""
+        return self.evaluate_pose(self.sample_pose(times), space)
+
+    def evaluate_pose(self, pose: Pose, space: str = "mesh") -> list[MeshFrames]:
+        """Deform every mesh for the F frames of ``pose``.
+
+        pose: :class:`Pose` (J = len(joint_names), S = len(blend_shape_names)).
+        space: "mesh" (what UsdSkel.BakeSkinning writes) or "world".
+        Returns one :class:`MeshFrames` per mesh, in :attr:`meshes` order.
+        """
+        if space not in SPACES:
+            raise RigError(f"unknown space {space!r}; known: {', '.join(SPACES)}")
+        if not isinstance(pose, Pose):
+            raise RigError(f"evaluate_pose needs a Pose, got {type(pose).__name__}")
+        F, J, S = pose.num_frames, self.num_joints, len(self.blend_shape_names)
+        if pose.translations.shape[1] != J:
+            raise RigError(f"Pose has {pose.translations.shape[1]} joints; the rig has {J} "
+                           f"({', '.join(self.joint_names[:4])}{', …' if J > 4 else ''})",
+                           file=self.character.source, prim=self.skeleton.path)
+        if pose.blend_shape_weights.shape[1] != S:
+            raise RigError(f"Pose has {pose.blend_shape_weights.shape[1]} blend-shape weights; the rig has "
+                           f"{S} channels", file=self.character.source)
+        B, Fb = frame_blocking(F)
+        # A Pose that carries no derivatives takes the numpy route for the small
+        # per-(frame, joint) and per-(frame, shape) work (no tracing, float64
+        # FK); one with AD stays in drjit end to end.
+        differentiable = any(dr.grad_enabled(t) for t in (pose.translations, pose.rotations, pose.scales,
+                                                           pose.blend_shape_weights))
+        host = None if differentiable else pose.numpy()
+        if differentiable:
+            # drjit's local memory (used to carry B frames per lane) is not
+            # differentiable: one frame per lane on this path.
+            B, Fb = 1, F
+        out = []
+        for plan in self._plans:
+            out.append(self._evaluate_mesh(plan, pose, host, F, S, B, Fb, space))
+        return out
+
+    def _evaluate_mesh(self, plan: _MeshPlan, pose: Pose, host, F, S, B, Fb, space) -> MeshFrames:
+        """Skinning transforms (F·J), sub-shape weights (K·F), then one fused
+        morph + skin + output kernel (one lane per point and B frames)."""
+        J = self.num_joints
+        want_n = plan.rest_n is not None
+        # Lane indices first: drjit orders kernel inputs by creation, so making
+        # (or fetching) them before this call's rows/weights keeps one kernel
+        # text -- one compile -- for first and later calls alike.
+        self._lanes(plan.N, Fb)
+        if want_n and plan.fv_map is not None:
+            self._lanes(plan.num_normals, Fb)
+        rows = subw = None
+        if host is not None:
+            if plan.skinned:
+                # Normal matrices are formed in the kernel from the rows (cofactors).
+                r = skinning_rows_np(host["translations"], host["rotations"], host["scales"],
+                                     self.skeleton.parents, plan.bind_np)
+                rows = [Float(x) for x in r]
+            if plan.K:
+                subw = Float(sub_shape_weights_blocked_np(host["blend_shape_weights"], plan.tables_np, B, Fb))
+        else:
+            if plan.skinned:
+                rows = skinning_rows(pose.translations.array, pose.rotations.array, pose.scales.array,
+                                     F, self._chains, self._chains_dev, plan.bind)
+            if plan.K:
+                subw = sub_shape_weights(pose.blend_shape_weights.array, F, S, plan.tables, B, Fb)
+            dr.eval(rows, subw)
+        m4, m3 = plan.space[space]
+        ident = plan.identity[space]
+        skin = self._skin
+        F_op = dr.opaque(UInt32, F)
+        Fb_op = dr.opaque(UInt32, Fb)
+
+        def finish(point, f, p, n, infl):
+            """One frame of one point: skin, output space, normalise."""
+            if plan.skinned:
+                p, n = skin(point, f, F_op, plan.E, infl[0], infl[1], rows, p, n)
+            if not ident:
+                p = _apply_affine(m4, p) if p is not None else None
+                n = _apply_linear(m3, n) if n is not None else None
+            if n is not None:
+                n = dr.normalize(n)
+            return p, n
+
+        def run(count, point_of, with_p, with_n, n_index, position_of=None):
+            """Lanes (element, fb) for ``count`` elements; returns flat (F·count·3) outputs."""
+            # Point-major lanes: the Fb lanes of one point are neighbours, so a
+            # SIMD packet walks one row of offsets (measured ~3x faster than
+            # frame-major lanes on the ICT head). The lane indices and F, Fb
+            # enter as evaluated arrays, not literals: one compiled kernel
+            # serves every frame count with the same B.
+            elem, fb = self._lanes(count, Fb)
+            point = point_of(elem)  # the mesh point whose offsets / influences apply
+            slot = n_index(elem)    # the output element (== point, or a face-vertex)
+            p0 = dr.gather(jit.Array3f, plan.rest, point) if with_p else None
+            n0 = dr.gather(jit.Array3f, plan.rest_n, slot) if with_n else None
+            P = [p0] * B
+            Q = [n0] * B if (with_n and plan.morph_normals) else None
+            if plan.K:
+                P0 = P if with_p else [jit.Array3f(0.0)] * B
+                P, Q = accumulate_blocked(position_of(elem), fb, Fb_op, B, table, subw, P0, Q)
+            infl = influences_of(point, plan.E, plan.jidx, plan.jw) if plan.skinned else None
+            out_p = dr.empty(Float, F * count * 3) if with_p else None
+            out_n = dr.empty(Float, F * count * 3) if with_n else None
+            if B == 1:
+                f = fb
+                p, n = finish(point, f, P[0] if with_p else None, Q[0] if Q is not None else n0, infl)
+                if with_p:
+                    dr.scatter(out_p, p, f * count + slot)
+                if with_n:
+                    dr.scatter(out_n, n, f * count + slot)
+                return out_p, out_n
+            # B frames per lane: park the accumulators in local memory and loop
+            # over them, so the output is written by a single scatter site.
+            lp = dr.alloc_local(jit.Array3f, B) if with_p else None
+            lq = dr.alloc_local(jit.Array3f, B) if Q is not None else None
+            for i in range(B):
+                if with_p:
+                    lp[i] = P[i]
+                if lq is not None:
+                    lq[i] = Q[i]
+
+            def body(i):
+                f = i * Fb_op + fb
+                active = f < F_op
+                f_safe = dr.minimum(f, F_op - 1)
+                p = lp[i] if with_p else None
+                n = (lq[i] if lq is not None else n0) if with_n else None
+                p, n = finish(point, f_safe, p, n, infl)
+                if with_p:
+                    dr.scatter(out_p, p, f * count + slot, active)
+                if with_n:
+                    dr.scatter(out_n, n, f * count + slot, active)
+                return (i + 1,)
+
+            dr.while_loop((UInt32(0),), lambda i: i < B, body, labels=("i",), label="frames")
+            return out_p, out_n
+
+        N = plan.N
+        vertex_n = want_n and plan.fv_map is None
+        table = plan.csr if plan.K else None
+        p_flat, n_flat = run(N, lambda e: e, True, vertex_n, lambda e: e, lambda e: e)
+        if want_n and not vertex_n:
+            fv = plan.fv_map
+            _unused, n_flat = run(plan.num_normals, lambda e: dr.gather(UInt32, fv, e), False, True,
+                                  lambda e: e, lambda e: dr.gather(UInt32, fv, e))
+        dr.eval(p_flat, n_flat)
+        points = TensorXf(p_flat, (F, N, 3))
+        normals = None if n_flat is None else TensorXf(n_flat, (F, plan.num_normals, 3))
+        return MeshFrames(path=plan.path, points=points, normals=normals, space=space)
+
+    def _lanes(self, count: int, Fb: int):
+        """(element, fb) UInt32 lane indices for ``count`` elements × Fb, cached."""
+        key = (count, Fb)
+        hit = self._lane_cache.get(key)
+        if hit is None:
+            lane = np.arange(count * Fb, dtype=np.uint32)
+            hit = (UInt32(lane // Fb), UInt32(lane % Fb))
+            if len(self._lane_cache) >= 16:
+                self._lane_cache.pop(next(iter(self._lane_cache)))
+            self._lane_cache[key] = hit
+        return hit
+
+    # --------------------------------------------------------------- explain
+    def __repr__(self) -> str:
+        c = self.character
+        lines = [f"Rig({c.source!r}, skel_root={c.skel_root!r}, skinning={self.skinning!r})",
+                 f"  skeleton {self.skeleton.path}: {self.num_joints} joints"]
+        for j, (name, p) in enumerate(zip(self.joint_names, self.skeleton.parents)):
+            if j >= 12:
+                lines.append(f"    … {self.num_joints - 12} more")
+                break
+            lines.append(f"    [{j:3d}] {name}  (parent {int(p)})")
+        anim = c.animation
+        if anim is None:
+            lines.append("  animation: none (rest pose)")
+        else:
+            tr = "none" if self.time_range is None else f"{self.time_range[0]:g}..{self.time_range[1]:g}"
+            lines.append(f"  animation {anim.path}: {len(anim.joints)} joints, {len(anim.blend_shapes)} "
+                         f"channels, time codes {tr}{' (held)' if anim.held else ''}")
+        shown = ", ".join(self.blend_shape_names[:8]) + (" …" if len(self.blend_shape_names) > 8 else "")
+        lines.append(f"  blend-shape channels: {len(self.blend_shape_names)} ({shown})")
+        lines.append("  meshes:")
+        for plan in self._plans:
+            m = plan.mesh
+            ib = sum(len(b.inbetweens) for b in m.blend_shapes)
+            infl = (f"{plan.E} influences/point{' (rigid)' if m.rigid else ''}" if plan.skinned
+                    else "not skinned")
+            nrm = plan.normals_interp or "no normals"
+            lines.append(f"    {plan.path}: {plan.N} points, {m.topology.num_faces} faces, {infl}, "
+                         f"{len(m.blend_shapes)} blend shapes ({ib} in-betweens, {plan.layout.nnz} "
+                         f"stored offsets), normals {nrm}")
+        return "\n".join(lines)
+
+
+__all__ = ["Rig", "Pose", "MeshFrames", "SPACES"]

@@ -1,0 +1,494 @@
+"""Resolve a UsdSkel character into plain arrays, once (the only pxr code of the rig).
+
+``load_character(source, skel_root=None)`` opens the stage (or takes one),
+finds the SkelRoot, lets ``UsdSkel.Cache`` resolve the bindings (inherited
+``skel:skeleton``, ``skel:animationSource``, inherited constant joint
+influences, per-mesh ``skel:joints``) and copies everything the frame loop
+needs into the frozen dataclasses of :mod:`rig.character`. Input problems are
+:class:`rig.errors.RigError` naming the file, the prim and the value.
+
+Decisions (where UsdSkel only warns, we refuse):
+
+* One skeleton per character. A stage with several SkelRoots needs
+  ``skel_root=``; a SkelRoot binding several skeletons is an error.
+* ``skel:joints`` naming a joint the skeleton lacks, a joint index outside the
+  mesh's joint order, NaN/inf weights, offsets, point indices out of range or
+  a sparse/dense size mismatch: errors (UsdSkel skips the mesh with a warning).
+* A mesh with ``primvars:skel:jointIndices`` that UsdSkel does not accept as a
+  skinning target (e.g. elementSize or interpolation mismatch): an error.
+* Missing ``restTransforms``: derived from ``bindTransforms``
+  (``parent_from_joint = inverse(skel_from_parent_bind) · skel_from_joint_bind``);
+  UsdSkel would have no rest pose for joints the animation does not drive.
+* Rest data (points, normals, weights, offsets) are read at
+  ``Usd.TimeCode.EarliestTime()`` (default value, or the first sample);
+  ``world_from_mesh`` / ``world_from_skel`` at the default time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .character import (
+    Animation, BlendShape, Character, InbetweenShape, MeshTopology, Skeleton, SkinnedMesh, Track,
+)
+from .errors import RigError
+from .topology import parents_from_paths, validate_joint_paths
+from .transforms import from_usd_matrix, invert_affine
+
+_EPS_INBETWEEN = 1e-6  # UsdSkelBlendShapeQuery skips in-betweens this close to 0 or 1
+
+
+# ----------------------------------------------------------------------------
+# stage
+# ----------------------------------------------------------------------------
+
+def _open_stage(source):
+    from pxr import Tf, Usd
+
+    if isinstance(source, Usd.Stage):
+        layer = source.GetRootLayer()
+        name = layer.realPath or layer.identifier or "<in-memory stage>"
+        return source, name
+    path = Path(source)
+    if not path.exists():
+        raise RigError(f"file not found (resolved to {str(path.resolve())!r})", file=str(path))
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Tf.ErrorException as exc:
+        msg = " ".join(str(exc).split())
+        raise RigError(f"cannot open as a USD stage: {msg}", file=str(path)) from None
+    if stage is None:
+        raise RigError("cannot open as a USD stage", file=str(path))
+    return stage, str(path)
+
+
+def _find_skel_root(stage, file, skel_root):
+    from pxr import Usd, UsdSkel
+
+    if skel_root is not None:
+        prim = stage.GetPrimAtPath(str(skel_root))
+        if not prim or not prim.IsValid():
+            raise RigError(f"no prim at skel_root={str(skel_root)!r}", file=file, prim=str(skel_root))
+        if not prim.IsA(UsdSkel.Root):
+            raise RigError(f"prim is a {prim.GetTypeName() or 'typeless prim'!s}, not a SkelRoot",
+                           file=file, prim=str(skel_root))
+        return UsdSkel.Root(prim)
+    roots = []
+    it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
+    for prim in it:
+        if prim.IsA(UsdSkel.Root):
+            roots.append(prim)
+            it.PruneChildren()
+    if not roots:
+        raise RigError("the stage has no SkelRoot prim (nothing to rig)", file=file)
+    if len(roots) > 1:
+        paths = ", ".join(str(p.GetPath()) for p in roots)
+        raise RigError(f"the stage has {len(roots)} SkelRoots ({paths}); pass skel_root= to choose one",
+                       file=file)
+    return UsdSkel.Root(roots[0])
+
+
+# ----------------------------------------------------------------------------
+# small readers
+# ----------------------------------------------------------------------------
+
+def _earliest():
+    from pxr import Usd
+    return Usd.TimeCode.EarliestTime()
+
+
+def _get(attr, time=None):
+    if not attr or not attr.HasValue():
+        return None
+    return attr.Get(_earliest() if time is None else time)
+
+
+def _finite(arr, what, file, prim):
+    a = np.asarray(arr)
+    if a.size and not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a.reshape(a.shape[0], -1)))[0][0] if a.ndim else 0
+        raise RigError(f"{what} has a non-finite value at element {int(bad)} "
+                       f"({a.reshape(a.shape[0], -1)[bad].tolist() if a.ndim else a!r})",
+                       file=file, prim=prim)
+    return a
+
+
+def _material_path(prim) -> str | None:
+    from pxr import UsdShade
+
+    mat, _rel = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    return str(mat.GetPath()) if mat else None
+
+
+# ----------------------------------------------------------------------------
+# skeleton
+# ----------------------------------------------------------------------------
+
+def _read_skeleton(skel_query, file) -> Skeleton:
+    from pxr import Usd, UsdGeom
+
+    skel = skel_query.GetSkeleton()
+    prim_path = str(skel.GetPrim().GetPath())
+    joints = tuple(str(j) for j in (_get(skel.GetJointsAttr()) or ()))
+    if not joints:
+        raise RigError("skeleton has no joints (the 'joints' attribute is empty or unauthored)",
+                       file=file, prim=prim_path)
+    ok, reason = validate_joint_paths(joints)
+    if not ok:
+        raise RigError(f"invalid skeleton topology: {reason}", file=file, prim=prim_path)
+    parents = parents_from_paths(joints)
+    J = len(joints)
+
+    bind = _get(skel.GetBindTransformsAttr())
+    if bind is None or len(bind) != J:
+        n = "unauthored" if bind is None else f"{len(bind)} entries"
+        raise RigError(f"bindTransforms is {n}; expected {J} (one per joint)", file=file, prim=prim_path)
+    skel_from_joint_bind = _finite(from_usd_matrix(bind), "bindTransforms", file, prim_path)
+
+    rest = _get(skel.GetRestTransformsAttr())
+    if rest is None or len(rest) == 0:
+        # Derived from the bind pose (documented above).
+        inv = invert_affine(skel_from_joint_bind)
+        rest_m = skel_from_joint_bind.copy()
+        for j, p in enumerate(parents):
+            if p >= 0:
+                rest_m[j] = inv[p] @ skel_from_joint_bind[j]
+    elif len(rest) != J:
+        raise RigError(f"restTransforms has {len(rest)} entries; expected {J} (one per joint)",
+                       file=file, prim=prim_path)
+    else:
+        rest_m = _finite(from_usd_matrix(rest), "restTransforms", file, prim_path)
+
+    world_from_skel = from_usd_matrix(
+        UsdGeom.Xformable(skel.GetPrim()).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    return Skeleton(path=prim_path, joints=joints, parents=parents,
+                    skel_from_joint_bind=skel_from_joint_bind, parent_from_joint_rest=rest_m,
+                    world_from_skel=world_from_skel)
+
+
+# ----------------------------------------------------------------------------
+# animation
+# ----------------------------------------------------------------------------
+
+def _read_track(attr, dtype, width, file, prim, what) -> Track | None:
+    if not attr or not attr.HasValue():
+        return None
+    times = np.asarray(attr.GetTimeSamples(), dtype=np.float64)
+    if times.size:
+        vals = [attr.Get(t) for t in times]
+    else:
+        vals = [attr.Get()]
+    rows = []
+    for t, v in zip(times if times.size else [None], vals):
+        if dtype == "quat":
+            a = np.array([[q.GetReal(), *q.GetImaginary()] for q in v], dtype=np.float32).reshape(-1, 4)
+        else:
+            a = np.asarray(v, dtype=np.float32).reshape((-1, width) if width else (-1,))
+        at = "" if t is None else f" at time {t:g}"
+        if a.size and not np.all(np.isfinite(a)):
+            k = int(np.argwhere(~np.isfinite(a.reshape(a.shape[0], -1)))[0][0])
+            raise RigError(f"{what}{at} has a non-finite value at element {k} ({a[k].tolist()})",
+                           file=file, prim=prim)
+        rows.append(a)
+    sizes = {r.shape[0] for r in rows}
+    if len(sizes) > 1:
+        raise RigError(f"{what} changes length between time samples ({sorted(sizes)})", file=file, prim=prim)
+    return Track(times=times, values=np.stack(rows).astype(np.float32))
+
+
+def _read_animation(anim_prim, stage, file) -> Animation | None:
+    from pxr import Usd, UsdSkel
+
+    if not anim_prim:
+        return None
+    anim = UsdSkel.Animation(anim_prim)
+    path = str(anim_prim.GetPath())
+    if not anim:
+        raise RigError(f"skel:animationSource targets a {anim_prim.GetTypeName()!s}, not a SkelAnimation",
+                       file=file, prim=path)
+    joints = tuple(str(j) for j in (anim.GetJointsAttr().Get() or ()))
+    blend_shapes = tuple(str(s) for s in (anim.GetBlendShapesAttr().Get() or ()))
+    tr = _read_track(anim.GetTranslationsAttr(), np.float32, 3, file, path, "translations")
+    ro = _read_track(anim.GetRotationsAttr(), "quat", 4, file, path, "rotations")
+    sc = _read_track(anim.GetScalesAttr(), np.float32, 3, file, path, "scales")
+    bw = _read_track(anim.GetBlendShapeWeightsAttr(), np.float32, 0, file, path, "blendShapeWeights")
+    for name, track, n in (("translations", tr, len(joints)), ("rotations", ro, len(joints)),
+                           ("scales", sc, len(joints)), ("blendShapeWeights", bw, len(blend_shapes))):
+        if track is not None and track.values.shape[1] != n:
+            what = "joints" if name != "blendShapeWeights" else "blendShapes"
+            raise RigError(f"{name} has {track.values.shape[1]} entries per sample but {what} has {n}",
+                           file=file, prim=path)
+    held = stage.GetInterpolationType() == Usd.InterpolationTypeHeld
+    return Animation(path=path, joints=joints, translations=tr, rotations=ro, scales=sc,
+                     blend_shapes=blend_shapes, blend_shape_weights=bw, held=held)
+
+
+# ----------------------------------------------------------------------------
+# meshes
+# ----------------------------------------------------------------------------
+
+def _read_topology(prim, file) -> MeshTopology:
+    from pxr import Usd, UsdGeom
+
+    mesh = UsdGeom.Mesh(prim)
+    path = str(prim.GetPath())
+    pts = _get(mesh.GetPointsAttr())
+    if pts is None:
+        raise RigError("mesh has no points", file=file, prim=path)
+    points = _finite(np.asarray(pts, dtype=np.float32).reshape(-1, 3), "points", file, path)
+    N = points.shape[0]
+    counts = np.asarray(_get(mesh.GetFaceVertexCountsAttr()) or [], dtype=np.int32)
+    indices = np.asarray(_get(mesh.GetFaceVertexIndicesAttr()) or [], dtype=np.int32)
+    if counts.sum() != indices.size:
+        raise RigError(f"faceVertexCounts sums to {int(counts.sum())} but faceVertexIndices has "
+                       f"{indices.size} entries", file=file, prim=path)
+    if indices.size and (indices.min() < 0 or indices.max() >= N):
+        bad = int(indices[(indices < 0) | (indices >= N)][0])
+        raise RigError(f"faceVertexIndices has index {bad}, outside [0, {N})", file=file, prim=path)
+
+    pv_api = UsdGeom.PrimvarsAPI(prim)
+    normals, n_interp = None, None
+    pv = pv_api.GetPrimvar("normals")
+    if pv and pv.HasValue():
+        normals = pv.ComputeFlattened(_earliest())
+        n_interp = str(pv.GetInterpolation())
+    elif mesh.GetNormalsAttr().HasValue():
+        normals = _get(mesh.GetNormalsAttr())
+        n_interp = str(mesh.GetNormalsInterpolation())
+    if normals is not None:
+        normals = _finite(np.asarray(normals, dtype=np.float32).reshape(-1, 3), "normals", file, path)
+        expected = {"vertex": N, "varying": N, "faceVarying": indices.size}.get(n_interp)
+        if expected is None:
+            raise RigError(f"normals interpolation {n_interp!r} is not supported "
+                           "(vertex, varying or faceVarying)", file=file, prim=path)
+        if normals.shape[0] != expected:
+            raise RigError(f"normals has {normals.shape[0]} entries but {n_interp} interpolation needs "
+                           f"{expected}", file=file, prim=path)
+
+    st = st_idx = st_interp = None
+    pv = pv_api.GetPrimvar("st")
+    if not (pv and pv.HasValue()):
+        pv = next((p for p in pv_api.GetPrimvars()
+                   if p.HasValue() and p.GetTypeName().role == "TextureCoordinate"), None)
+    if pv is not None and pv and pv.HasValue():
+        st = np.asarray(pv.Get(_earliest()), dtype=np.float32).reshape(-1, 2)
+        st_interp = str(pv.GetInterpolation())
+        if pv.IsIndexed():
+            st_idx = np.asarray(pv.GetIndices(_earliest()), dtype=np.int32)
+
+    subsets, subset_mats = {}, {}
+    for sub in UsdGeom.Subset.GetAllGeomSubsets(mesh):
+        name = str(sub.GetPrim().GetName())
+        if str(sub.GetElementTypeAttr().Get()) != "face":
+            continue
+        faces = np.asarray(sub.GetIndicesAttr().Get(_earliest()) or [], dtype=np.int32)
+        if faces.size and (faces.min() < 0 or faces.max() >= counts.size):
+            raise RigError(f"GeomSubset face index {int(faces.max())} outside [0, {counts.size})",
+                           file=file, prim=str(sub.GetPrim().GetPath()))
+        subsets[name] = faces
+        subset_mats[name] = _material_path(sub.GetPrim())
+
+    world = from_usd_matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    orient = str(mesh.GetOrientationAttr().Get() or "rightHanded")
+    return MeshTopology(path=path, face_vertex_counts=counts, face_vertex_indices=indices,
+                        rest_points=points, rest_normals=normals, normals_interpolation=n_interp,
+                        st=st, st_indices=st_idx, st_interpolation=st_interp, subsets=subsets,
+                        subset_materials=subset_mats, material=_material_path(prim),
+                        world_from_mesh=world, orientation=orient)
+
+
+def _read_influences(sq, topo, skeleton, file):
+    """(joint_indices (N, E) int32 in skeleton order, weights (N, E) float32, rigid, skinned)."""
+    path = topo.path
+    N = topo.num_points
+    if not sq.HasJointInfluences():
+        return np.zeros((N, 1), np.int32), np.zeros((N, 1), np.float32), False, False
+    E = int(sq.GetNumInfluencesPerComponent())
+    idx_pv, w_pv = sq.GetJointIndicesPrimvar(), sq.GetJointWeightsPrimvar()
+    idx = np.asarray(idx_pv.ComputeFlattened(_earliest()) or [], dtype=np.int64)
+    w = np.asarray(w_pv.ComputeFlattened(_earliest()) or [], dtype=np.float32)
+    rigid = bool(sq.IsRigidlyDeformed())
+    need = E if rigid else N * E
+    for name, arr in (("primvars:skel:jointIndices", idx), ("primvars:skel:jointWeights", w)):
+        if arr.size != need:
+            how = "constant interpolation: elementSize" if rigid else f"{N} points × elementSize {E}"
+            raise RigError(f"{name} has {arr.size} values; expected {need} ({how})", file=file, prim=path)
+    if not np.all(np.isfinite(w)):
+        k = int(np.argwhere(~np.isfinite(w))[0][0])
+        raise RigError(f"primvars:skel:jointWeights has a non-finite value ({w[k]}) at point {k // E}, "
+                       f"influence {k % E}", file=file, prim=path)
+    order = sq.GetJointOrder()
+    skel_index = {j: i for i, j in enumerate(skeleton.joints)}
+    if order:
+        order = [str(j) for j in order]
+        remap = []
+        for j in order:
+            if j not in skel_index:
+                raise RigError(f"skel:joints names joint {j!r}, which skeleton <{skeleton.path}> lacks",
+                               file=file, prim=path)
+            remap.append(skel_index[j])
+        remap = np.asarray(remap, dtype=np.int64)
+    else:
+        remap = np.arange(len(skeleton.joints), dtype=np.int64)
+    bad = (idx < 0) | (idx >= remap.size)
+    if bad.any():
+        k = int(np.argwhere(bad)[0][0])
+        src = "skel:joints" if order else f"skeleton <{skeleton.path}> joints"
+        raise RigError(f"primvars:skel:jointIndices has joint index {int(idx[k])} at point {k // E}, "
+                       f"outside [0, {remap.size}) ({src})", file=file, prim=path)
+    idx = remap[idx].astype(np.int32).reshape(-1, E)
+    w = w.reshape(-1, E)
+    if rigid:
+        idx = np.repeat(idx, N, axis=0)
+        w = np.repeat(w, N, axis=0)
+    return np.ascontiguousarray(idx), np.ascontiguousarray(w), rigid, True
+
+
+def _read_offsets(attr, n, what, file, prim):
+    v = _get(attr)
+    if v is None or len(v) == 0:
+        return None
+    a = _finite(np.asarray(v, dtype=np.float32).reshape(-1, 3), what, file, prim)
+    if a.shape[0] != n:
+        raise RigError(f"{what} has {a.shape[0]} entries but the shape has {n} points "
+                       "(pointIndices length, or the mesh's point count when dense)", file=file, prim=prim)
+    return a
+
+
+def _read_blend_shapes(sq, topo, stage, file) -> tuple[BlendShape, ...]:
+    from pxr import UsdSkel
+
+    if not sq.HasBlendShapes():
+        return ()
+    path = topo.path
+    N = topo.num_points
+    channels = [str(c) for c in (sq.GetBlendShapeOrder() or [])]
+    targets = [str(t) for t in sq.GetBlendShapeTargetsRel().GetTargets()]
+    if len(channels) != len(targets):
+        raise RigError(f"skel:blendShapes has {len(channels)} names but skel:blendShapeTargets has "
+                       f"{len(targets)} targets (they must pair up)", file=file, prim=path)
+    shapes = []
+    for channel, target in zip(channels, targets):
+        prim = stage.GetPrimAtPath(target)
+        shape = UsdSkel.BlendShape(prim) if prim else None
+        if not shape:
+            raise RigError(f"skel:blendShapeTargets entry {target!r} (channel {channel!r}) is not a BlendShape",
+                           file=file, prim=path)
+        if not prim.IsActive():
+            continue  # UsdSkel: an inactive target contributes nothing
+        pi = _get(shape.GetPointIndicesAttr())
+        if pi is not None and len(pi):
+            pidx = np.asarray(pi, dtype=np.int64)
+            bad = (pidx < 0) | (pidx >= N)
+            if bad.any():
+                raise RigError(f"pointIndices has index {int(pidx[bad][0])}, outside [0, {N}) "
+                               f"(mesh <{path}> has {N} points)", file=file, prim=target)
+            pidx = pidx.astype(np.int32)
+            M = pidx.size
+        else:
+            pidx, M = None, N
+        offsets = _read_offsets(shape.GetOffsetsAttr(), M, "offsets", file, target)
+        if offsets is None:
+            offsets = np.zeros((M, 3), np.float32)
+        normal_offsets = _read_offsets(shape.GetNormalOffsetsAttr(), M, "normalOffsets", file, target)
+        inbetweens = []
+        for ib in shape.GetInbetweens():
+            ok_w = ib.GetWeight()
+            if ok_w is None:
+                continue
+            weight = float(ok_w)
+            name = str(ib.GetAttr().GetName())
+            if abs(weight) < _EPS_INBETWEEN or abs(weight - 1.0) < _EPS_INBETWEEN or not np.isfinite(weight):
+                continue  # UsdSkel skips these too (with a warning)
+            off = _read_offsets(ib.GetAttr(), M, name, file, target)
+            if off is None:
+                off = np.zeros((M, 3), np.float32)
+            noff = _read_offsets(ib.GetNormalOffsetsAttr(), M, f"{name}:normalOffsets", file, target) \
+                if ib.GetNormalOffsetsAttr() else None
+            inbetweens.append(InbetweenShape(name=name, weight=weight, offsets=off, normal_offsets=noff))
+        inbetweens.sort(key=lambda b: b.weight)
+        shapes.append(BlendShape(path=target, channel=channel, point_indices=pidx, offsets=offsets,
+                                 normal_offsets=normal_offsets, inbetweens=tuple(inbetweens)))
+    return tuple(shapes)
+
+
+# ----------------------------------------------------------------------------
+# entry point
+# ----------------------------------------------------------------------------
+
+def load_character(source, skel_root: str | None = None) -> Character:
+    """Resolve one UsdSkel character into arrays.
+
+    source: a path to a USD file (str or Path) or an open ``Usd.Stage``.
+    skel_root: the SkelRoot prim path; optional when the stage has exactly one.
+    Returns a :class:`rig.character.Character` (numpy only, no pxr objects).
+    Raises :class:`RigError` naming the file, the prim and the value.
+    """
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    stage, file = _open_stage(source)
+    root = _find_skel_root(stage, file, skel_root)
+    root_path = str(root.GetPrim().GetPath())
+    cache = UsdSkel.Cache()
+    pred = Usd.TraverseInstanceProxies()
+    cache.Populate(root, pred)
+    bindings = [b for b in cache.ComputeSkelBindings(root, pred) if b.GetSkeleton()]
+    skels = sorted({str(b.GetSkeleton().GetPrim().GetPath()) for b in bindings})
+    if not bindings:
+        raise RigError("SkelRoot binds no skinned meshes to a skeleton (check skel:skeleton and "
+                       "primvars:skel:jointIndices / skel:blendShapes)", file=file, prim=root_path)
+    if len(skels) > 1:
+        raise RigError(f"SkelRoot binds {len(skels)} skeletons ({', '.join(skels)}); one per character",
+                       file=file, prim=root_path)
+    skel_prim = bindings[0].GetSkeleton()
+    joints = tuple(str(j) for j in (_get(skel_prim.GetJointsAttr()) or ()))
+    ok, reason = validate_joint_paths(joints)
+    if not ok:  # said precisely, before UsdSkel refuses the skeleton with a warning
+        raise RigError(f"invalid skeleton topology: {reason}", file=file, prim=skels[0])
+    skel_query = cache.GetSkelQuery(skel_prim)
+    if not skel_query:
+        raise RigError("UsdSkel cannot resolve this skeleton (see the USD warnings above)",
+                       file=file, prim=skels[0])
+    skeleton = _read_skeleton(skel_query, file)
+
+    anim_query = skel_query.GetAnimQuery()
+    animation = _read_animation(anim_query.GetPrim() if anim_query else None, stage, file)
+
+    meshes, seen = [], set()
+    for b in bindings:
+        for sq in b.GetSkinningTargets():
+            prim = sq.GetPrim()
+            if not prim.IsA(UsdGeom.Mesh):
+                continue  # other skinnable prims (points, curves) are not rendered here
+            seen.add(str(prim.GetPath()))
+            topo = _read_topology(prim, file)
+            idx, w, rigid, skinned = _read_influences(sq, topo, skeleton, file)
+            shapes = _read_blend_shapes(sq, topo, stage, file)
+            gbt = _finite(from_usd_matrix(sq.GetGeomBindTransform(_earliest())),
+                          "skel:geomBindTransform", file, topo.path)
+            meshes.append(SkinnedMesh(topology=topo, skel_from_mesh_bind=gbt, joint_indices=idx,
+                                      joint_weights=w, rigid=rigid, blend_shapes=shapes, skinned=skinned))
+    # Meshes that carry influences but that UsdSkel refused as skinning targets.
+    for prim in Usd.PrimRange(root.GetPrim(), pred):
+        if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()) not in seen:
+            api = UsdSkel.BindingAPI(prim)
+            ji, jw = api.GetJointIndicesPrimvar(), api.GetJointWeightsPrimvar()
+            if ji and ji.HasAuthoredValue():
+                detail = (f"jointIndices elementSize {ji.GetElementSize()} / interpolation "
+                          f"{ji.GetInterpolation()}, jointWeights elementSize "
+                          f"{jw.GetElementSize() if jw else None} / interpolation "
+                          f"{jw.GetInterpolation() if jw else None}")
+                raise RigError(f"mesh has joint influences but UsdSkel does not accept its binding ({detail}; "
+                               "they must match, with constant or vertex interpolation, and a skel:skeleton "
+                               "must be bound)", file=file, prim=str(prim.GetPath()))
+    if not meshes:
+        raise RigError("SkelRoot has no skinned Mesh prims", file=file, prim=root_path)
+    meshes.sort(key=lambda m: m.path)
+    return Character(source=file, skel_root=root_path, skeleton=skeleton, meshes=tuple(meshes),
+                     animation=animation, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
+                     time_codes_per_second=float(stage.GetTimeCodesPerSecond()))
+
+
+__all__ = ["load_character"]

@@ -1,0 +1,60 @@
+"""Small USD shots for renderer and CLI tests, authored with pxr."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdSkel, Vt
+
+
+def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setting: str | None = None,
+               frames: tuple[int, int] = (1, 3)) -> Path:
+    """A one-joint character: a 2×2 quad at x = quad_x, rigidly bound to a joint
+    that rises by `rise` per frame; a camera on +Z looking down -Z; one light."""
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(frames[0])
+    stage.SetEndTimeCode(frames[1])
+    stage.SetFramesPerSecond(24)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdSkel.Root.Define(stage, "/Char")
+    skel = UsdSkel.Skeleton.Define(stage, "/Char/Skel")
+    skel.CreateJointsAttr(Vt.TokenArray(["j"]))
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    anim = UsdSkel.Animation.Define(stage, "/Char/Anim")
+    anim.CreateJointsAttr(Vt.TokenArray(["j"]))
+    anim.CreateRotationsAttr(Vt.QuatfArray([Gf.Quatf(1, 0, 0, 0)]))
+    anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))
+    tr = anim.CreateTranslationsAttr()
+    for f in range(frames[0], frames[1] + 1):
+        tr.Set(Vt.Vec3fArray([Gf.Vec3f(0, rise * (f - frames[0]), 0)]), f)
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    mesh = UsdGeom.Mesh.Define(stage, "/Char/Quad")
+    x = quad_x
+    mesh.CreatePointsAttr(Vt.Vec3fArray([(x - 1, -1, 0), (x + 1, -1, 0), (x + 1, 1, 0), (x - 1, 1, 0)]))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([4]))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray([0, 1, 2, 3]))
+    mesh.CreateNormalsAttr(Vt.Vec3fArray([(0, 0, 1)] * 4))
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    binding.CreateJointIndicesPrimvar(constant=True, elementSize=1).Set(Vt.IntArray([0]))
+    binding.CreateJointWeightsPrimvar(constant=True, elementSize=1).Set(Vt.FloatArray([1.0]))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, 100.0))
+    UsdGeom.Xformable(cam).AddTranslateOp().Set(Gf.Vec3d(0, 0, 12))
+    light = UsdLux.DistantLight.Define(stage, "/Sun")
+    light.CreateIntensityAttr(2.0)
+    light.CreateEnableColorTemperatureAttr(True)
+    light.CreateColorTemperatureAttr(6500.0)
+    settings = UsdRender.Settings.Define(stage, "/Render/Settings")
+    settings.CreateResolutionAttr(Gf.Vec2i(32, 24))
+    settings.CreateCameraRel().SetTargets([cam.GetPath()])
+    settings.GetPrim().CreateAttribute("facerender:samplesPerPixel", Sdf.ValueTypeNames.Int).Set(4)
+    if extra_setting:
+        settings.GetPrim().CreateAttribute(extra_setting, Sdf.ValueTypeNames.Int).Set(1)
+    stage.Save()
+    return path

@@ -1,0 +1,35 @@
+"""pipeline.bench_rig: the JSON shape and that the three peers agree (no timing claims here)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pipeline import bench_rig
+
+
+def test_bench_json_shape_and_agreement(ict_asset, capsys):
+    result = bench_rig.run(frame_counts=(1, 4), repeats=1, as_json=True, asset=ict_asset)
+    printed = capsys.readouterr().out
+    assert json.loads(printed) == json.loads(json.dumps(result))  # exactly one JSON object
+    assert printed.count("\n") == 1
+    for f in ("1", "4"):
+        assert set(result[f]) == {"project", "usdskel", "numpy"}
+        assert all(isinstance(v, float) and v > 0 for v in result[f].values())
+        assert result["cold_ms"][f] > 0
+        for pair in ("project_vs_usdskel", "numpy_vs_usdskel"):
+            a = result["agreement"][f][pair]
+            # points: 1e-5 × bbox diagonal (float32); normals are unit vectors
+            assert a["points"] <= 1e-5 * a["bbox_diagonal"], (f, pair, a)
+            assert a["normals"] <= 1e-5, (f, pair, a)
+    assert result["repeats"] == 1 and result["machine"]["cpus"] >= 1
+
+
+def test_bench_table_and_cli_arguments(ict_asset, capsys):
+    assert bench_rig.main(["--frames", "2", "--repeats", "1", "--asset", str(ict_asset)]) == 0
+    table = capsys.readouterr().out
+    assert "usdskel/project" in table and "numpy/project" in table
+    with pytest.raises(SystemExit):
+        bench_rig.main(["--frames", "0,x"])
+    assert bench_rig.main(["--asset", str(ict_asset.parent / "missing.usdc")]) == 2

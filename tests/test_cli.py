@@ -1,0 +1,36 @@
+"""The command line: thin subcommands that call tested library functions,
+and errors that name the file and exit with status 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from pipeline.cli import EXIT_BAD_INPUT, main
+from shot_builders import tiny_shot
+
+
+def test_render_subcommand_and_rerun(tmp_path, capsys):
+    shot = tiny_shot(tmp_path / "tiny.usda")
+    out = tmp_path / "out"
+    assert main(["-q", "render", str(shot), "-o", str(out), "--frames", "2-3", "--spp", "2"]) == 0
+    assert sorted(p.name for p in out.glob("*.exr")) == ["tiny.0002.exr", "tiny.0003.exr"]
+    assert main(["-q", "render", str(shot), "-o", str(out), "--frames", "2-3"]) == 0
+    assert "0 frame(s) rendered, 2 already complete" in capsys.readouterr().out
+
+
+def test_bad_input_exits_2_naming_the_file(tmp_path, capsys):
+    shot = tiny_shot(tmp_path / "tiny.usda")
+    assert main(["-q", "render", str(shot), "--frames", "5-1"]) == EXIT_BAD_INPUT
+    assert "ends before it starts" in capsys.readouterr().err
+    bad = tmp_path / "broken.usda"
+    bad.write_text("#usda 1.0\ndef Mesh \"M\" (\n")
+    assert main(["-q", "info", str(bad)]) == EXIT_BAD_INPUT
+    assert "broken.usda" in capsys.readouterr().err
+
+
+def test_console_script_help_lists_subcommands():
+    out = subprocess.run([sys.executable, "-m", "pipeline.cli", "--help"], capture_output=True, text=True,
+                         check=True).stdout
+    for name in ("render", "bake", "import-ict", "info", "bench"):
+        assert name in out
