@@ -56,10 +56,9 @@ def _cmd_import_ict(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from pipeline.shot import open_stage
     from rig.rig import Rig
 
-    print(repr(Rig.from_usd(open_stage(args.path))))
+    print(repr(Rig.from_usd(args.path)))
     return 0
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from rig import backend
 from rig.backend import dr
 from pipeline.shot import Light, Shot
-from shading.materials import bsdf_for
+from shading.materials import bsdf_for, vertex_attribute
 
 # Half turn about Y: Mitsuba camera/light local frame -> USD's.
 MITSUBA_FROM_USD_CAMERA = np.diag([-1.0, 1.0, -1.0, 1.0])
@@ -202,11 +202,17 @@ def build_scene(shot: Shot, rig) -> SceneHandle:
                 tris = tris[:, ::-1]
             point_ids, local = np.unique(tris.ravel(), return_inverse=True)
             material_path = mesh.subset_materials.get(name) if name in mesh.subset_materials else mesh.material
+            material = shot.materials.get(material_path)
+            wanted = {material.diffuse_primvar, material.opacity_primvar} if material else set()
+            attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
             props = mi.Properties()
-            props["bsdf"] = mi.load_dict(bsdf_for(shot.materials.get(material_path)))
+            props["bsdf"] = mi.load_dict(bsdf_for(material, attributes))
             key = _safe_key(f"{mesh.path}_{name}")
             mm = mi.Mesh(key, len(point_ids), len(tris), props, has_vertex_normals=has_normals,
                          has_vertex_texcoords=False)
+            for primvar, values in attributes.items():
+                values = values[point_ids].reshape(len(point_ids), -1)
+                mm.add_attribute(vertex_attribute(primvar), values.shape[1], values.ravel().tolist())
             mp = mi.traverse(mm)
             mp[KEY_FACES] = mi.UInt32(local.astype(np.uint32))
             mp[KEY_POSITIONS] = mi.Float(rest_world[point_ids].astype(np.float32).ravel())

@@ -21,6 +21,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, UsdSkel
 
 from rig.transforms import from_usd_matrix
+from rig.usd_import import open_stage
 from shading.colour import cct_to_linear_srgb
 from shading.materials import Material
 
@@ -95,24 +96,10 @@ def _fail(path, prim, what) -> ShotError:
     return ShotError(f"{path}: {prim}: {what}")
 
 
-def open_stage(path: str | Path) -> Usd.Stage:
-    """Open a USD file, turning pxr's errors into a ShotError naming the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise ShotError(f"{path}: no such shot file")
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Exception as exc:  # pxr raises Tf.ErrorException with the parser's message
-        raise ShotError(f"{path}: not a readable USD file: {exc}") from None
-    if stage is None:
-        raise ShotError(f"{path}: not a readable USD file")
-    return stage
-
-
 def read_shot(path: str | Path) -> Shot:
     """Resolve a shot file. Raises :class:`ShotError` for anything unrenderable."""
     path = Path(path)
-    stage = open_stage(path)
+    stage, _ = open_stage(path)
     start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
     if not stage.HasAuthoredTimeCodeRange():
         start = end = 1.0
@@ -267,15 +254,21 @@ def _materials(path: Path, stage: Usd.Stage) -> dict[str, Material]:
             warnings.warn(f"{path}: {prim.GetPath()}: surface is not a UsdPreviewSurface; grey used")
             out[str(prim.GetPath())] = Material(str(prim.GetPath()))
             continue
-        values = {}
+        values, primvars = {}, {}
         for name in _PREVIEW_INPUTS:
             inp = surface.GetInput(name)
             if not inp:
                 continue
-            if inp.HasConnectedSource():
-                warnings.warn(f"{path}: {surface.GetPath()}: inputs:{name} is connected to a texture, "
-                              "which is not read yet; its fallback value is used")
             value = inp.Get()
+            if inp.HasConnectedSource():
+                source = inp.GetConnectedSource()[0]
+                reader = UsdShade.Shader(source.GetPrim())
+                if str(reader.GetIdAttr().Get() or "").startswith("UsdPrimvarReader_"):
+                    primvars[name] = str(reader.GetInput("varname").Get())
+                    value = reader.GetInput("fallback").Get() if reader.GetInput("fallback") else value
+                else:
+                    warnings.warn(f"{path}: {surface.GetPath()}: inputs:{name} is connected to "
+                                  f"{source.GetPath()}, which is not read yet; its own value is used")
             if value is not None:
                 values[name] = value
         kwargs = {}
@@ -287,9 +280,11 @@ def _materials(path: Path, stage: Usd.Stage) -> dict[str, Material]:
                 kwargs[field_name] = float(values[usd_name])
         if "specularColor" in values:
             kwargs["specular_color"] = tuple(float(c) for c in values["specularColor"])
+        kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
+        kwargs["opacity_primvar"] = primvars.get("opacity")
         out[str(prim.GetPath())] = Material(str(prim.GetPath()), **kwargs)
     return out
 
 
-__all__ = ["Shot", "Camera", "Light", "Material", "ShotError", "read_shot", "open_stage",
+__all__ = ["Shot", "Camera", "Light", "Material", "ShotError", "read_shot",
            "SETTING_DEFAULTS"]

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import RigError
+from rig.usd_import import open_stage
 
 __all__ = ["bake_usd", "bake_times", "CHUNK_FRAMES"]
 
@@ -55,20 +56,6 @@ def bake_times(start: float, end: float, step: float = 1.0) -> np.ndarray:
     """(F,) float64 time codes start, start + step, … ≤ end (inclusive range)."""
     count = int(math.floor((end - start) / step + _EPS)) + 1
     return start + step * np.arange(count, dtype=np.float64)
-
-
-def _open_stage(in_path: Path):
-    from pxr import Usd
-
-    if not in_path.is_file():
-        raise RigError("no such USD file", file=in_path)
-    try:
-        stage = Usd.Stage.Open(str(in_path))
-    except Exception as err:  # pxr raises Tf.ErrorException for unreadable layers
-        raise RigError(f"USD could not open the file: {err}", file=in_path) from err
-    if stage is None:
-        raise RigError("USD could not open the file", file=in_path)
-    return stage
 
 
 def _skel_roots(stage, in_path: Path) -> list[str]:
@@ -224,7 +211,7 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     if chunk_frames < 1:
         raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
 
-    stage = _open_stage(in_path)
+    stage, _ = open_stage(in_path)
     roots = _skel_roots(stage, in_path)
     rigs = [Rig.from_usd(stage, skel_root=root) for root in roots]
     start, end = _frame_range(stage, rigs, in_path, frames, roots)

@@ -39,6 +39,10 @@ class MeshTopology:
     computed binding, purpose "allPurpose") or None.
     material: material bound to the whole mesh, or None.
     world_from_mesh: (4, 4) float64 column-vector at the default time.
+    vertex_primvars: name -> (N,) or (N, k) float32 for every numeric primvar
+    with vertex/varying interpolation other than normals, UVs and ``skel:*``
+    (e.g. ``displayColor``, ``displayOpacity``), flattened if indexed; static
+    (read at the default time), not deformed by the rig.
     """
 
     path: str
@@ -55,6 +59,7 @@ class MeshTopology:
     material: str | None
     world_from_mesh: np.ndarray
     orientation: str = "rightHanded"
+    vertex_primvars: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def num_points(self) -> int:

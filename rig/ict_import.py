@@ -210,10 +210,29 @@ LOOK = {
     "M_IrisLeft": {"diffuseColor": (0.16, 0.08, 0.035)},
     "M_IrisRight": {"diffuseColor": (0.16, 0.08, 0.035)},
     "M_EyeLashes": {"diffuseColor": (0.03, 0.02, 0.015), "opacity": 0.2},
-    "M_LacrimalFluid": {"diffuseColor": (0.9, 0.9, 0.9), "opacity": 0.1, "roughness": 0.1},
-    "M_EyeBlend": {"diffuseColor": SKIN_ALBEDO, "opacity": 0.3},
-    "M_EyeOcclusion": {"diffuseColor": (0.05, 0.03, 0.03), "opacity": 0.3},
+    "M_LacrimalFluid": {"diffuseColor": (0.9, 0.9, 0.9), "opacity": 0.05, "roughness": 0.1},
+    "M_EyeBlend": {"diffuseColor": SKIN_ALBEDO, "opacity": 0.15},
+    "M_EyeOcclusion": {"diffuseColor": (0.2, 0.11, 0.08), "opacity": 0.12},
 }
+
+#: ICT ships no textures, so the eyes are coloured per vertex, by the angle
+#: from each eye's optical axis (the eye joint towards the cornea bulge of
+#: its sclera shell), in degrees. The sclera shell's front cap is the clear
+#: cornea (``displayOpacity`` ramps 0 -> 1 across CORNEA_DEG); the inner
+#: eyeball carries pupil and iris (``displayColor`` ramps pupil -> iris across
+#: PUPIL_DEG and iris -> sclera across IRIS_DEG). The sclera and iris
+#: materials read those primvars through UsdPrimvarReader shaders.
+CORNEA_DEG = (18.0, 26.0)
+IRIS_DEG = (17.0, 23.0)
+PUPIL_DEG = (4.0, 8.0)
+PUPIL_ALBEDO = (0.012, 0.01, 0.009)
+#: Sclera-shell points farther than this (cm) from the eye centre, beyond the
+#: fitted sphere, form the cornea bulge that fixes the optical axis.
+CORNEA_BULGE_CM = 0.05
+_EYE_PRIMVAR_MATERIALS = {"M_ScleraLeft": ("displayColor", "displayOpacity"),
+                          "M_ScleraRight": ("displayColor", "displayOpacity"),
+                          "M_IrisLeft": ("displayColor", None),
+                          "M_IrisRight": ("displayColor", None)}
 
 _EYE_GROUPS = {
     _J_EYE_L: ("M_ScleraLeft", "M_IrisLeft"),
@@ -584,6 +603,49 @@ def _group_vertices(mesh: _ObjMesh, names: tuple[str, ...]) -> np.ndarray:
     return np.unique(np.concatenate(out))
 
 
+def _ramp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """0 below lo, 1 above hi, smoothstep between."""
+    return _smoothstep(np.clip((x - lo) / (hi - lo), 0.0, 1.0))
+
+
+def _vertex_shading(mesh: _ObjMesh, rig: _Derived) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex (displayColor (N, 3), displayOpacity (N,)) float32: each
+    group's LOOK albedo and opacity 1, with the eyes coloured procedurally
+    (see CORNEA_DEG)."""
+    n = len(mesh.points)
+    colour = np.tile(np.asarray(SKIN_ALBEDO, dtype=np.float32), (n, 1))
+    opacity = np.ones(n, dtype=np.float32)
+    for name in mesh.groups:
+        if name in LOOK:
+            colour[_group_vertices(mesh, (name,))] = LOOK[name]["diffuseColor"]
+    for j in (_J_EYE_L, _J_EYE_R):
+        centre = rig.joints[j]
+        sclera_name, iris_name = _EYE_GROUPS[j]
+        sclera = _group_vertices(mesh, (sclera_name,))
+        iris = _group_vertices(mesh, (iris_name,))
+        d = mesh.points[sclera] - centre
+        r = np.linalg.norm(d, axis=1)
+        bulge = r > rig.eye_radius[j] + CORNEA_BULGE_CM
+        if bulge.sum() < 3:
+            raise IctImportError(f"{mesh.path}: {sclera_name} has no cornea bulge to find the optical axis from")
+        axis = d[bulge].mean(axis=0)
+        axis /= np.linalg.norm(axis)
+
+        def angle(ids):
+            v = mesh.points[ids] - centre
+            cos = (v @ axis) / np.maximum(np.linalg.norm(v, axis=1), 1e-9)
+            return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+        opacity[sclera] = _ramp(angle(sclera), *CORNEA_DEG)
+        a = angle(iris)[:, None]
+        iris_c = np.asarray(LOOK[iris_name]["diffuseColor"], dtype=np.float32)
+        sclera_c = np.asarray(LOOK[sclera_name]["diffuseColor"], dtype=np.float32)
+        pupil_c = np.asarray(PUPIL_ALBEDO, dtype=np.float32)
+        inner = pupil_c + (iris_c - pupil_c) * _ramp(a, *PUPIL_DEG)
+        colour[iris] = inner + (sclera_c - inner) * _ramp(a, *IRIS_DEG)
+    return colour.astype(np.float32), opacity.astype(np.float32)
+
+
 def _derive_rig(mesh: _ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> _Derived:
     pts = mesh.points
     joints = np.zeros((len(JOINTS), 3))
@@ -845,6 +907,9 @@ def _write_stage(path: Path, mesh: _ObjMesh, normals: np.ndarray, rig: _Derived,
     st = UsdGeom.PrimvarsAPI(head).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
     st.Set(Vt.Vec2fArray.FromNumpy(mesh.uv.astype(np.float32)))
     st.SetIndices(Vt.IntArray.FromNumpy(mesh.face_uv_indices))
+    display_colour, display_opacity = _vertex_shading(mesh, rig)
+    head.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set(Vt.Vec3fArray.FromNumpy(display_colour))
+    head.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(display_opacity))
 
     binding = UsdSkel.BindingAPI.Apply(head.GetPrim())
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
@@ -887,6 +952,18 @@ def _write_stage(path: Path, mesh: _ObjMesh, normals: np.ndarray, rig: _Derived,
         shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
         opacity = look.get("opacity", m.get("d", [1.0])[0])
         shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(opacity))
+        for input_name, varname, value_type, shader_id in zip(
+                ("diffuseColor", "opacity"), _EYE_PRIMVAR_MATERIALS.get(name, (None, None)),
+                (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Float),
+                ("UsdPrimvarReader_float3", "UsdPrimvarReader_float")):
+            if varname is None:
+                continue
+            reader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/{varname}Reader")
+            reader.CreateIdAttr(shader_id)
+            reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set(varname)
+            reader.CreateInput("fallback", value_type).Set(shader.GetInput(input_name).Get())
+            shader.GetInput(input_name).ConnectToSource(reader.ConnectableAPI(), "result", UsdShade.AttributeType.Output,
+                                                        value_type)
         mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
         mat.GetPrim().SetCustomData({"facerender:mtl": {k: Vt.FloatArray(v) for k, v in m.items()}})
         subset = bind_api.CreateMaterialBindSubset(name, Vt.IntArray.FromNumpy(faces), UsdGeom.Tokens.face)

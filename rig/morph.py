@@ -124,6 +124,31 @@ def build_layout(blend_shapes, num_points: int) -> MorphLayout:
                        dnrm=None if n is None else np.ascontiguousarray(n), knots=tuple(knots))
 
 
+def restrict_layout(layout: MorphLayout, active: np.ndarray) -> MorphLayout:
+    """The CSR layout keeping only the entries of the sub-shapes where ``active``
+    ((K,) bool) is set, in the same order (so sums over a point's row add the
+    same terms in the same order, minus the dropped ones). Sub-shape indices
+    are unchanged."""
+    keep = np.asarray(active, bool)[layout.sub]
+    point = np.repeat(np.arange(layout.num_points), np.diff(layout.row_ptr.astype(np.int64)))
+    row_ptr = np.zeros(layout.num_points + 1, np.uint32)
+    np.cumsum(np.bincount(point[keep], minlength=layout.num_points), out=row_ptr[1:])
+    return MorphLayout(num_points=layout.num_points, num_sub=layout.num_sub, sub_channel=layout.sub_channel,
+                       row_ptr=row_ptr, sub=layout.sub[keep], dpos=np.ascontiguousarray(layout.dpos[keep]),
+                       dnrm=None if layout.dnrm is None else np.ascontiguousarray(layout.dnrm[keep]),
+                       knots=layout.knots)
+
+
+def drop_inactive(subw: np.ndarray, num_sub: int) -> np.ndarray:
+    """Zero, in place, the sub-shape weights that ``UsdSkelApplyBlendShape`` skips
+    (``|w| < EPS``) in a blocked table from :func:`sub_shape_weights_blocked_np`
+    (flat, K·Fb·B); returns the (K,) bool mask of sub-shapes with a non-zero
+    weight in some frame of the batch."""
+    w = subw.reshape(num_sub, -1)
+    w[np.abs(w.astype(np.float64)) < EPS] = 0.0
+    return np.any(w != 0.0, axis=1)
+
+
 @dataclass(frozen=True)
 class SubShapeTables:
     """Per sub-shape lookup tables for :func:`sub_shape_weights` (numpy, built once).
@@ -414,5 +439,5 @@ def apply_morph_np(rest: np.ndarray, layout: MorphLayout, subw: np.ndarray, norm
     return out.astype(np.float32)
 
 
-__all__ = ["MorphLayout", "SubShapeTables", "build_layout", "frame_blocking", "sub_shape_weights",
+__all__ = ["MorphLayout", "SubShapeTables", "build_layout", "restrict_layout", "drop_inactive", "frame_blocking", "sub_shape_weights",
            "sub_shape_weights_np", "sub_shape_weights_blocked_np", "JaggedLayout", "accumulate_blocked", "apply_morph_np", "EPS"]

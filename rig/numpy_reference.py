@@ -179,14 +179,9 @@ class UsdReader:
     def __init__(self, stage, skel_root: str | None = None):
         from pxr import Usd, UsdSkel
 
-        if not isinstance(stage, Usd.Stage):
-            path = Path(stage)
-            if not path.is_file():
-                raise RigError("no such USD file", file=path)
-            opened = Usd.Stage.Open(str(path))
-            if opened is None:
-                raise RigError("USD could not open the file", file=path)
-            stage = opened
+        from rig.usd_import import open_stage
+
+        stage, _ = open_stage(stage)
         self.stage = stage
         self.file = stage.GetRootLayer().identifier
 

@@ -66,8 +66,9 @@ from . import animation as anim_mod
 from .backend import Float, TensorXf, UInt32, dr, jit
 from .character import Character, MeshTopology, SkinnedMesh
 from .errors import RigError
-from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, frame_blocking,
-                    JaggedLayout, sub_shape_weights, sub_shape_weights_blocked_np)
+from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, drop_inactive,
+                    frame_blocking, JaggedLayout, restrict_layout, sub_shape_weights,
+                    sub_shape_weights_blocked_np)
 from .skeleton import ChainTable, bind_table, skinning_rows, skinning_rows_np
 from .skinning import influences_of, skinning_method
 from .transforms import matrix_dr, matrix_to_quat
@@ -113,6 +114,9 @@ class Pose:
     blend_shape_weights: TensorXf
 
     def __post_init__(self):
+        fields = ("translations", "rotations", "scales", "blend_shape_weights")
+        from_host = all(isinstance(getattr(self, k), np.ndarray) for k in fields)
+        host = {k: np.ascontiguousarray(getattr(self, k), np.float32) for k in fields} if from_host else None
         self.translations = _as_tensor(self.translations, (None, 3), "translations")
         self.rotations = _as_tensor(self.rotations, (None, 4), "rotations")
         self.scales = _as_tensor(self.scales, (None, 3), "scales")
@@ -125,12 +129,24 @@ class Pose:
                 raise RigError(f"Pose.{name} has {t.shape[0]} frames, translations has {F}")
             if name != "blend_shape_weights" and t.shape[1] != J:
                 raise RigError(f"Pose.{name} has {t.shape[1]} joints, translations has {J}")
+        # A host copy when built from numpy, so the rig need not read it back.
+        object.__setattr__(self, "_host", host)
+
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+        if name in ("translations", "rotations", "scales", "blend_shape_weights"):
+            object.__setattr__(self, "_host", None)
 
     @property
     def num_frames(self) -> int:
         return int(self.translations.shape[0])
 
     def numpy(self) -> dict[str, np.ndarray]:
+        """Copies as numpy: translations (F, J, 3), rotations (F, J, 4), scales
+        (F, J, 3), blend_shape_weights (F, S), float32."""
+        host = getattr(self, "_host", None)
+        if host is not None and all(h.ndim == len(getattr(self, k).shape) for k, h in host.items()):
+            return {k: v.copy() for k, v in host.items()}
         return {k: np.array(getattr(self, k)) for k in
                 ("translations", "rotations", "scales", "blend_shape_weights")}
 
@@ -221,6 +237,7 @@ class _MeshPlan:
             # CSR in point order: on the ICT head it beat jagged diagonals at
             # F = 240 (84 vs 111 ms kernel) and matched them at F = 1 and 16.
             self.csr = JaggedLayout.build(self.layout, self.morph_normals, sort=False).to_device()
+        self._active_tables: dict = {}  # active sub-shape mask -> restricted CSR (device)
 
         # Influences (skeleton joint order) and bind transforms (geomBindTransform folded in).
         if self.skinned:
@@ -239,6 +256,23 @@ class _MeshPlan:
         self.identity = {k: bool(np.allclose(v, np.eye(4), rtol=0, atol=1e-12)) for k, v in mats.items()}
         self.space = {k: _affine_dr(v) for k, v in mats.items()}
         self.space_np = mats
+
+    def table_for(self, active: np.ndarray):
+        """The CSR table (device) restricted to the sub-shapes in ``active`` ((K,)
+        bool); None when none is active. Built on first use, a few kept."""
+        if active.all():
+            return self.csr
+        if not active.any():
+            return None
+        key = active.tobytes()
+        hit = self._active_tables.get(key)
+        if hit is None:
+            hit = JaggedLayout.build(restrict_layout(self.layout, active), self.morph_normals,
+                                     sort=False).to_device()
+            if len(self._active_tables) >= 8:
+                self._active_tables.pop(next(iter(self._active_tables)))
+            self._active_tables[key] = hit
+        return hit
 
 
 def _apply_affine(m, p):
@@ -403,7 +437,7 @@ class Rig:
         self._lanes(plan.N, Fb)
         if want_n and plan.fv_map is not None:
             self._lanes(plan.num_normals, Fb)
-        rows = subw = None
+        rows = subw = table = None
         if host is not None:
             if plan.skinned:
                 # Normal matrices are formed in the kernel from the rows (cofactors).
@@ -411,13 +445,19 @@ class Rig:
                                      self.skeleton.parents, plan.bind_np)
                 rows = [Float(x) for x in r]
             if plan.K:
-                subw = Float(sub_shape_weights_blocked_np(host["blend_shape_weights"], plan.tables_np, B, Fb))
+                w_np = sub_shape_weights_blocked_np(host["blend_shape_weights"], plan.tables_np, B, Fb)
+                # Sub-shapes with |w| < 1e-6 in every frame of the batch are
+                # skipped (UsdSkelApplyBlendShape's early out): the kernel walks
+                # only the stored offsets of the active ones.
+                table = plan.table_for(drop_inactive(w_np, plan.K))
+                subw = Float(w_np) if table is not None else None
         else:
             if plan.skinned:
                 rows = skinning_rows(pose.translations.array, pose.rotations.array, pose.scales.array,
                                      F, self._chains, self._chains_dev, plan.bind)
             if plan.K:
                 subw = sub_shape_weights(pose.blend_shape_weights.array, F, S, plan.tables, B, Fb)
+                table = plan.csr
             dr.eval(rows, subw)
         m4, m3 = plan.space[space]
         ident = plan.identity[space]
@@ -450,7 +490,7 @@ class Rig:
             n0 = dr.gather(jit.Array3f, plan.rest_n, slot) if with_n else None
             P = [p0] * B
             Q = [n0] * B if (with_n and plan.morph_normals) else None
-            if plan.K:
+            if table is not None:
                 P0 = P if with_p else [jit.Array3f(0.0)] * B
                 P, Q = accumulate_blocked(position_of(elem), fb, Fb_op, B, table, subw, P0, Q)
             infl = influences_of(point, plan.E, plan.jidx, plan.jw) if plan.skinned else None
@@ -492,7 +532,6 @@ class Rig:
 
         N = plan.N
         vertex_n = want_n and plan.fv_map is None
-        table = plan.csr if plan.K else None
         p_flat, n_flat = run(N, lambda e: e, True, vertex_n, lambda e: e, lambda e: e)
         if want_n and not vertex_n:
             fv = plan.fv_map

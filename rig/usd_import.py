@@ -44,7 +44,9 @@ _EPS_INBETWEEN = 1e-6  # UsdSkelBlendShapeQuery skips in-betweens this close to 
 # stage
 # ----------------------------------------------------------------------------
 
-def _open_stage(source):
+def open_stage(source):
+    """(stage, file name) from a path or an open ``Usd.Stage``; a missing or
+    unreadable file is a :class:`RigError` naming it."""
     from pxr import Tf, Usd
 
     if isinstance(source, Usd.Stage):
@@ -278,6 +280,22 @@ def _read_topology(prim, file) -> MeshTopology:
         if pv.IsIndexed():
             st_idx = np.asarray(pv.GetIndices(_earliest()), dtype=np.int32)
 
+    vertex_primvars = {}
+    for pv in pv_api.GetPrimvars():
+        name = str(pv.GetPrimvarName())
+        if (name in ("normals", "st") or name.startswith("skel:") or not pv.HasValue()
+                or str(pv.GetInterpolation()) not in ("vertex", "varying")
+                or pv.GetTypeName().role == "TextureCoordinate"):
+            continue
+        try:
+            values = np.asarray(pv.ComputeFlattened(_earliest()), dtype=np.float32)
+        except (TypeError, ValueError):
+            continue  # strings, tokens, ...: not vertex data a renderer can use
+        if values.shape[0] != N:
+            raise RigError(f"primvars:{name} has {values.shape[0]} entries but vertex interpolation "
+                           f"needs {N}", file=file, prim=path)
+        vertex_primvars[name] = _finite(values, f"primvars:{name}", file, path)
+
     subsets, subset_mats = {}, {}
     for sub in UsdGeom.Subset.GetAllGeomSubsets(mesh):
         name = str(sub.GetPrim().GetName())
@@ -296,7 +314,7 @@ def _read_topology(prim, file) -> MeshTopology:
                         rest_points=points, rest_normals=normals, normals_interpolation=n_interp,
                         st=st, st_indices=st_idx, st_interpolation=st_interp, subsets=subsets,
                         subset_materials=subset_mats, material=_material_path(prim),
-                        world_from_mesh=world, orientation=orient)
+                        world_from_mesh=world, orientation=orient, vertex_primvars=vertex_primvars)
 
 
 def _read_influences(sq, topo, skeleton, file):
@@ -428,7 +446,7 @@ def load_character(source, skel_root: str | None = None) -> Character:
     """
     from pxr import Usd, UsdGeom, UsdSkel
 
-    stage, file = _open_stage(source)
+    stage, file = open_stage(source)
     root = _find_skel_root(stage, file, skel_root)
     root_path = str(root.GetPrim().GetPath())
     cache = UsdSkel.Cache()

@@ -21,6 +21,10 @@ class Material:
     opacity: float = 1.0
     ior: float = 1.5
     specular_color: tuple[float, float, float] | None = None
+    # Inputs driven by a UsdPrimvarReader: the vertex primvar's name (the
+    # constant value above is then its fallback).
+    diffuse_primvar: str | None = None
+    opacity_primvar: str | None = None
 
 
 # Below this opacity a material is a thin, see-through layer (the ICT eye
@@ -28,18 +32,33 @@ class Material:
 OPAQUE_ABOVE = 0.999
 
 
-def bsdf_for(material: Material | None) -> dict:
-    """A Mitsuba BSDF dict for one UsdPreviewSurface (grey diffuse when None)."""
+def vertex_attribute(primvar: str) -> str:
+    """Mitsuba mesh attribute name of a vertex primvar (Mitsuba wants a ``vertex_`` prefix)."""
+    return f"vertex_{primvar}"
+
+
+def bsdf_for(material: Material | None, vertex_primvars=()) -> dict:
+    """A Mitsuba BSDF dict for one UsdPreviewSurface (grey diffuse when None).
+
+    vertex_primvars: names of the vertex primvars the mesh carries; an input
+    read from one of them becomes a ``mesh_attribute`` texture."""
     if material is None:
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.18, 0.18, 0.18]}}
+    base = {"type": "rgb", "value": list(material.diffuse_color)}
+    if material.diffuse_primvar in vertex_primvars:
+        base = {"type": "mesh_attribute", "name": vertex_attribute(material.diffuse_primvar)}
+    opacity = None
+    if material.opacity_primvar in vertex_primvars:
+        opacity = {"type": "mesh_attribute", "name": vertex_attribute(material.opacity_primvar)}
+    elif material.opacity < OPAQUE_ABOVE:
+        opacity = {"type": "rgb", "value": [material.opacity] * 3}
     bsdf = {
         "type": "principled",
-        "base_color": {"type": "rgb", "value": list(material.diffuse_color)},
+        "base_color": base,
         "roughness": float(min(max(material.roughness, 0.0), 1.0)),
         "metallic": float(min(max(material.metallic, 0.0), 1.0)),
         "eta": float(max(material.ior, 1.01)),  # principled needs eta > 1
     }
-    if material.opacity < OPAQUE_ABOVE:
-        return {"type": "mask", "opacity": {"type": "rgb", "value": [material.opacity] * 3},
-                "material": {"type": "twosided", "material": bsdf}}
+    if opacity is not None:
+        return {"type": "mask", "opacity": opacity, "material": {"type": "twosided", "material": bsdf}}
     return bsdf

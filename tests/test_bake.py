@@ -136,7 +136,7 @@ def test_bad_frame_ranges_rejected(full_rig_file, tmp_path, frames, words):
 
 
 def test_bad_paths_rejected(full_rig_file, tmp_path):
-    with pytest.raises(RigError, match="no such USD file"):
+    with pytest.raises(RigError, match=r"missing\.usda: file not found"):
         bake.bake_usd(tmp_path / "missing.usda", tmp_path / "out.usdc", progress=False)
     with pytest.raises(RigError, match=r"\.usda, \.usdc or \.usd"):
         bake.bake_usd(full_rig_file, tmp_path / "out.abc", progress=False)

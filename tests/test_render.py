@@ -16,6 +16,7 @@ import pytest
 from pipeline import image_io
 from pipeline.render import RenderOptions, frame_path, parse_frame_range, render_shot
 from pipeline.shot import ShotError, read_shot
+from rig.errors import RigError
 from shot_builders import tiny_shot
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,9 +46,9 @@ def test_unknown_setting_is_an_error_naming_the_key(tmp_path):
 def test_malformed_and_missing_shot_files(tmp_path):
     bad = tmp_path / "bad.usda"
     bad.write_text("#usda 1.0\ndef Xform \"A\" {\n  float x = \n")
-    with pytest.raises(ShotError, match="bad.usda"):
+    with pytest.raises(RigError, match=r"bad\.usda: cannot open as a USD stage"):
         read_shot(bad)
-    with pytest.raises(ShotError, match="no such shot file"):
+    with pytest.raises(RigError, match=r"missing\.usda: file not found"):
         read_shot(tmp_path / "missing.usda")
 
 
