@@ -7,7 +7,8 @@
     facerender bench rig [--json] [--frames 1,240]
 
 Errors about input (a malformed USD, a bad frame range, a broken rig) print
-one line naming the file, the prim and the value, and exit with status 2.
+one line naming the file, the prim and the value, and exit with status 2; an
+I/O failure (a full disk) exits with status 1, keeping every finished frame.
 """
 
 from __future__ import annotations
@@ -120,6 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ShotError, RigError, ValueError, FileNotFoundError) as exc:
         print(f"facerender {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OSError as exc:  # a full disk, a read-only folder: nothing half-written stays behind
+        print(f"facerender {args.command}: error: {exc}; finished frames are kept, a rerun resumes",
+              file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"facerender {args.command}: interrupted; finished frames are kept", file=sys.stderr)
         return 130

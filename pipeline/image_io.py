@@ -36,11 +36,18 @@ def _write_atomic(path: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> Path:
         if not out.open(str(tmp), spec):
             raise ImageWriteError(f"{path}: cannot open for writing: {out.geterror()}")
         ok = out.write_image(np.ascontiguousarray(pixels))
-        ok = out.close() and ok
+        ok = out.close() and ok and not out.has_error
         if not ok:
             raise ImageWriteError(f"{path}: write failed: {out.geterror() or oiio.geterror()}")
         with open(tmp, "rb+") as fh:  # data on disk before the name points at it
             os.fsync(fh.fileno())
+        # OpenEXR's writer can report success for a file the OS cut short (a
+        # full disk, a quota): only a file that decodes completely gets the name.
+        try:
+            read_image(tmp)
+        except OSError as exc:
+            raise ImageWriteError(f"{path}: the written file does not read back ({exc}); "
+                                  "is the disk full?") from None
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

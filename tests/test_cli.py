@@ -34,3 +34,23 @@ def test_console_script_help_lists_subcommands():
                          check=True).stdout
     for name in ("render", "bake", "import-ict", "info", "bench"):
         assert name in out
+
+
+def test_write_failure_leaves_nothing_half_written(tmp_path):
+    """A real I/O failure (a file-size limit standing in for a full disk):
+    exit status 1, a message, and no EXR or temporary file left behind."""
+    import resource
+    import signal
+
+    shot = tiny_shot(tmp_path / "tiny.usda")
+    out = tmp_path / "out"
+
+    def limit_file_size():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # write() then fails with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (512, 512))
+
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-q", "render", str(shot), "-o", str(out),
+                           "--no-preview"], capture_output=True, text=True, preexec_fn=limit_file_size)
+    assert proc.returncode == 1, proc.stderr
+    assert "finished frames are kept" in proc.stderr
+    assert list(out.iterdir()) == []
