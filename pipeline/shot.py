@@ -118,6 +118,7 @@ def read_shot(path: str | Path) -> Shot:
         warnings.warn(f"{path}: the shot has no UsdLux lights; rendering with a dim grey environment")
     if not any(p.IsA(UsdSkel.Root) for p in stage.Traverse()):
         raise _fail(path, "/", "no UsdSkel SkelRoot (character) in the shot")
+    _warn_unrendered_geometry(path, stage)
 
     return Shot(
         path=path, name=path.stem, stage=stage,
@@ -128,6 +129,17 @@ def read_shot(path: str | Path) -> Shot:
         seed=int(settings["facerender:seed"]),
         camera=camera, lights=lights, materials=_materials(path, stage),
     )
+
+
+def _warn_unrendered_geometry(path: Path, stage: Usd.Stage) -> None:
+    """Only characters (geometry under a SkelRoot) are rendered so far: say so
+    for any other gprim instead of leaving it out silently."""
+    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
+    for prim in it:
+        if prim.IsA(UsdSkel.Root):
+            it.PruneChildren()
+        elif prim.IsA(UsdGeom.Gprim):
+            warnings.warn(f"{path}: {prim.GetPath()}: {prim.GetTypeName()} outside a SkelRoot is not rendered yet")
 
 
 def _render_settings(path: Path, stage: Usd.Stage) -> dict:

@@ -509,4 +509,4 @@ def load_character(source, skel_root: str | None = None) -> Character:
                      time_codes_per_second=float(stage.GetTimeCodesPerSecond()))
 
 
-__all__ = ["load_character"]
+__all__ = ["load_character", "open_stage"]
