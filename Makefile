@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.facerender-installed
 
-.PHONY: render test bench setup clean-venv
+.PHONY: render test bench golden emotions shots setup clean-venv
 
 setup: $(STAMP)
 
@@ -28,6 +28,19 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/facerender bench rig
+
+# Regenerate the golden references after an intended change to the look, the
+# rig or the renderer (then commit tests/data/golden).
+golden: $(STAMP)
+	$(BIN)/python tests/golden.py --bless
+
+emotions: $(STAMP)
+	$(BIN)/facerender render scenes/emotions.usda -o renders/emotions
+
+# Re-author the shots after re-importing the character.
+shots: $(STAMP)
+	$(BIN)/python scenes/make_default_shot.py
+	$(BIN)/python scenes/make_emotions_shot.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -20,6 +20,16 @@ in mesh space (what ``UsdSkel.BakeSkinning`` writes).
   deformation, batched over the F frames.
 
 The median of ``repeats`` runs is reported, in ms per frame.
+
+The expression layer (:mod:`rig.controls`): at the largest F (240 by
+default) the same stage with the character's controls keyed on every frame
+(emotions, the valence/arousal axes, gaze and head AUs; the ``facs`` rig's
+expressions all run) is evaluated through ``ControlledRig.evaluate(times)``
+(DOF sampling, expressions in drjit, pose composition, then the rig) and
+against ``Rig.evaluate_pose`` fed the very poses that produces. The ratio
+controlled / direct − 1 is the expressions' overhead (goal ≤ 10 %); best of
+at least 9 interleaved runs, as the difference is smaller than the noise of
+single runs on a shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -286,6 +296,85 @@ class NumpyPeer:
 
 
 # --------------------------------------------------------------------------
+# The expression layer
+# --------------------------------------------------------------------------
+
+EXPRESSION_GOAL = 0.10  # the expressions may add at most 10 % to the rig at F = 240
+CONTROLS_PRIM = ICT_ROOT + "/Controls"
+
+
+def key_bench_controls(stage, num_frames: int = DEFAULT_FRAMES) -> None:
+    """Key the character's high-level controls on every frame 1 … num_frames: the six
+    emotions (phase-shifted sines in [0, 1]), valence/arousal on a circle, gaze and
+    head AUs, two sided AUs. Needs the asset's Controls prim (rig/facs.py)."""
+    from rig.controls import key_dofs
+
+    f = np.arange(1, num_frames + 1, dtype=np.float64)
+    s = 2.0 * np.pi * (f - 1) / max(num_frames, 1)
+    curves = {
+        "joy": 0.5 + 0.5 * np.sin(s), "sadness": 0.5 + 0.5 * np.sin(s + 1.0),
+        "anger": 0.5 + 0.5 * np.sin(2 * s + 2.0), "fear": 0.5 + 0.5 * np.sin(2 * s + 3.0),
+        "disgust": 0.5 + 0.5 * np.sin(3 * s + 4.0), "surprise": 0.5 + 0.5 * np.sin(3 * s + 5.0),
+        "valence": np.cos(s), "arousal": np.sin(s),
+        "AU61": np.clip(np.sin(4 * s), 0, 1), "AU62": np.clip(-np.sin(4 * s), 0, 1),
+        "AU63": np.clip(np.cos(3 * s), 0, 1), "AU51": np.clip(np.sin(s), 0, 1),
+        "AU12_L": 0.5 + 0.5 * np.sin(5 * s), "AU45_R": np.clip(np.sin(7 * s), 0, 1),
+    }
+    key_dofs(stage, CONTROLS_PRIM, {n: list(zip(f, v)) for n, v in curves.items()})
+
+
+EXPRESSION_REPEATS = 9  # at least this many interleaved runs: the figure is a small difference
+
+
+def measure_expressions(asset, num_frames: int, f_count: int, repeats: int) -> dict:
+    """Controlled vs direct at F = ``f_count`` (see the module docstring).
+
+    Runs ``max(repeats, EXPRESSION_REPEATS)`` interleaved pairs and keeps the
+    best (minimum) of each: the difference being measured is a few per cent,
+    less than what other processes on a 2-core machine add to single runs.
+    Returns ``{"frames", "controlled", "direct" (ms per frame, best),
+    "controls_ms" (best whole call: DOF sampling + expressions + pose),
+    "overhead" (controlled / direct - 1), "controls_share" (controls_ms over the
+    direct call), "goal", "dofs", "expressions", "cold_ms", "repeats"}``."""
+    from rig.backend import dr
+    from rig.controls import ControlledRig, load_rig
+
+    stage = build_bench_stage(asset, num_frames)
+    key_bench_controls(stage, num_frames)
+    crig = load_rig(stage, skel_root=ICT_ROOT)
+    if not isinstance(crig, ControlledRig):
+        raise FileNotFoundError(f"{asset}: the character has no controls (re-import it: rig/facs.py)")
+
+    def finish(frames):
+        dr.eval(*[a for m in frames for a in (m.points, m.normals) if a is not None])
+        dr.sync_thread()
+
+    times = np.arange(1, f_count + 1, dtype=np.float64)
+    cold_ms, _ = _timed(crig.sample_pose, times)  # compiles the expression kernel
+    pose = crig.sample_pose(times)
+    finish(crig.rig.evaluate_pose(pose))  # warm-up of the rig's kernels for this F
+    controlled, direct, controls = [], [], []
+    repeats = max(repeats, EXPRESSION_REPEATS)
+    for _ in range(repeats):  # interleaved, so both see the same machine state
+        time.sleep(0.05)
+        t0 = time.perf_counter()
+        finish(crig.evaluate(times))
+        controlled.append((time.perf_counter() - t0) * 1e3 / f_count)
+        time.sleep(0.05)
+        t0 = time.perf_counter()
+        finish(crig.rig.evaluate_pose(pose))
+        direct.append((time.perf_counter() - t0) * 1e3 / f_count)
+        t0 = time.perf_counter()
+        crig.sample_pose(times)
+        controls.append((time.perf_counter() - t0) * 1e3)
+    c, d, k = min(controlled), min(direct), min(controls)
+    return {"frames": f_count, "controlled": c, "direct": d, "controls_ms": k,
+            "overhead": c / d - 1.0, "controls_share": k / (d * f_count), "goal": EXPRESSION_GOAL,
+            "dofs": len(crig.dofs), "expressions": len(crig.expressions), "cold_ms": cold_ms,
+            "repeats": repeats}
+
+
+# --------------------------------------------------------------------------
 # Measuring
 # --------------------------------------------------------------------------
 
@@ -325,7 +414,9 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     per frame). Extra keys: ``"cold_ms"`` (``"<F>"`` → ms of the project's first
     call, whole call), ``"agreement"`` (``"<F>"`` → max abs diffs of
     project/numpy vs usdskel), ``"resolve_ms"`` (per peer, one-off set-up),
-    ``"repeats"``, ``"machine"``. Each of the ``repeats`` samples times
+    ``"repeats"``, ``"machine"``, ``"expressions"`` (:func:`measure_expressions` at the
+    largest F: controlled vs direct ms per frame and their ``"overhead"`` ratio).
+    Each of the ``repeats`` samples times
     max(1, 16 // F) consecutive calls on different frames; the agreement check
     runs on one extra call per peer. ``as_json`` prints exactly one JSON object;
     otherwise a table with the ratios usdskel/project and numpy/project.
@@ -375,6 +466,7 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
                 samples[name].append((time.perf_counter() - t0) * 1e3 / (calls * f_count))
         result[str(f_count)] = {p: statistics.median(v) for p, v in samples.items()}
 
+    result["expressions"] = measure_expressions(asset, num_frames, max(frame_counts), repeats)
     result["cold_ms"] = cold
     result["agreement"] = agreement
     result["resolve_ms"] = resolve_ms
@@ -407,6 +499,13 @@ def format_table(result: dict, frame_counts) -> str:
                      f"numpy points {a['numpy_vs_usdskel']['points']:.3g} "
                      f"normals {a['numpy_vs_usdskel']['normals']:.3g} "
                      f"(bbox diagonal {a['numpy_vs_usdskel']['bbox_diagonal']:.3g})")
+    ex = result.get("expressions")
+    if ex:
+        lines.append(f"expressions (F={ex['frames']}, {ex['expressions']} expressions over {ex['dofs']} DOFs, "
+                     f"controls keyed every frame; best of {ex['repeats']}): controlled {ex['controlled']:.3f} "
+                     f"ms/frame vs direct {ex['direct']:.3f} ms/frame: overhead {100 * ex['overhead']:+.1f} % "
+                     f"(goal <= {100 * ex['goal']:.0f} %); the controls alone {ex['controls_ms']:.1f} ms per call "
+                     f"= {100 * ex['controls_share']:.1f} % of the direct call")
     rm = result["resolve_ms"]
     lines.append(f"one-off resolve ms: project {rm['project']:.0f}, usdskel {rm['usdskel']:.0f}, "
                  f"numpy {rm['numpy']:.0f}")

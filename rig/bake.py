@@ -197,7 +197,7 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     from pxr import Sdf
     from tqdm import tqdm
 
-    from rig.rig import Rig
+    from rig.controls import load_rig
 
     in_path = Path(in_path)
     out_path = Path(out_path)
@@ -213,7 +213,8 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
 
     stage, _ = open_stage(in_path)
     roots = _skel_roots(stage, in_path)
-    rigs = [Rig.from_usd(stage, skel_root=root) for root in roots]
+    # load_rig: characters with DOF controls bake their keyed controls too.
+    rigs = [load_rig(stage, skel_root=root) for root in roots]
     start, end = _frame_range(stage, rigs, in_path, frames, roots)
     tcps = stage.GetTimeCodesPerSecond()
     fps = stage.GetFramesPerSecond()

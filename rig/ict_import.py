@@ -971,6 +971,11 @@ def _write_stage(path: Path, mesh: _ObjMesh, normals: np.ndarray, rig: _Derived,
         UsdShade.MaterialBindingAPI(subset.GetPrim()).Bind(mat)
     bind_api.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
 
+    # FACS action units, emotions and gaze/head controls as DOFs + expressions (rig/facs.py)
+    from .facs import author_facs
+
+    author_facs(stage, "/ICTFace", [s.name for s in shapes])
+
     _validate(stage, path, len(mesh.points), len(shapes))
     stage.GetRootLayer().Save()
 
@@ -1251,4 +1256,11 @@ or `python -c "from rig.ict_import import import_ict; import_ict('/path/to/FaceX
   control that would replace them; never drive both.
 - Texture coordinates are kept as ICT has them: u spans 0..7, one unit tile per part.
   ICT ships no texture maps.
+- **Controls.** `/ICTFace/Controls` carries the rig's DOFs and expressions
+  (`rig.facs.author_facs`, schema in `rig/controls.py`): rig `facs` (default) maps FACS
+  action units, the six universal expressions and the valence/arousal axes onto the
+  shapes above, the eye/head/neck joints (gaze only through the eye joints; the `eyeLook*`
+  lid shapes follow the eye DOFs as correctives) and blush/wrinkle attributes; no DOF turns
+  the jaw joint (the jaw shapes open the mouth). Rig `shapes` keys every shape and joint
+  DOF directly. All DOFs rest at 0, which adds nothing to a SkelAnimation.
 """

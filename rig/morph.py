@@ -24,6 +24,14 @@ Two steps:
    frames. Lanes of the same point are adjacent, so SIMD lanes walk the same
    row; at F = 1 neighbouring lanes read neighbouring memory.
 
+   Per call, the rig zeroes the weights UsdSkel skips (|w| < 1e-6,
+   :func:`drop_inactive`) and hands the kernel the table restricted to the
+   sub-shapes active in some frame of the batch (:func:`restrict_layout`: the
+   same entries in the same order, minus the inactive ones, so the sums are
+   bit-for-bit those of the full table). On the bench (12 of 57 ICT shapes
+   driven, 22 % of the stored offsets) that took the F = 240 kernel from 81 to
+   67 ms and the F = 1 kernel from 2.8 to 0.6 ms.
+
 Measured on the ICT head (2 cores, AVX-512, kernel time): packing the entries
 as 8 floats per entry was ~2.3× slower than separate arrays plus a 2-entry
 unroll; B = 16 frames per lane beat B = 1/4/8 (and 32).

@@ -52,12 +52,36 @@ kernel: each lane owns one point and B ≤ 16 frames (rig.morph.frame_blocking),
 walks the point's stored blend-shape offsets (a CSR row, rig.morph.JaggedLayout
 with sort=False) once for its B frames, then skins, transforms and writes each
 frame.
-A Pose with AD enabled uses B = 1 (drjit local memory is not differentiable);
-reverse-mode AD through the symbolic morph loop is not exercised yet.
+
+On the numpy route (no derivatives) three things keep the work down:
+
+* Active sub-shapes only: weights with |w| < 1e-6 are zeroed (UsdSkel's
+  ``UsdSkelApplyBlendShape`` skips them) and the kernel walks a CSR table
+  restricted to the sub-shapes with a weight in some frame of the batch
+  (rig.morph.restrict_layout; built on first use per active set, a few kept
+  per mesh). Same terms in the same order: bit-for-bit the full table's sums.
+* Influences of weight 0 are not summed (rig.skinning.nonzero_first_np; a
+  per-point loop count), which on the ICT head (25,627 of 26,719 points have
+  one non-zero weight of two) halves the transform gathers.
+* The kernel is traced inside a drjit frozen function (:data:`FREEZE`), replayed
+  without Python tracing for later calls with the same F, space and active-set
+  layout (a new active set or F records once more).
+
+Measured on the ICT head (bench: 12 of 57 shapes driven, 2 cores, Zen 4,
+kernel time): F = 240 81 → 40 ms (active set 81 → 67, influences 67 → 40);
+F = 1 2.8 → 0.34 ms, whole call ~3.8 → ~0.7 ms (freeze saves ~0.2 ms of it).
+Tried and dropped: masked gathers for zero-weight influences (no gain),
+unrolling the B frames in Python instead of the local-memory loop (2× slower),
+frame-major lanes (1.7× slower), UNROLL 1 or 3 in the morph loop (no change).
+
+A Pose with AD enabled uses B = 1 (drjit local memory is not differentiable),
+the full CSR table, all E influences (no influence loop) and no frozen
+function; reverse-mode AD through the symbolic morph loop is not exercised yet.
 """
 
 from __future__ import annotations
 
+import gc
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,10 +94,13 @@ from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layou
                     frame_blocking, JaggedLayout, restrict_layout, sub_shape_weights,
                     sub_shape_weights_blocked_np)
 from .skeleton import ChainTable, bind_table, skinning_rows, skinning_rows_np
-from .skinning import influences_of, skinning_method
+from .skinning import influences_of, nonzero_first_np, skinning_method
 from .transforms import matrix_dr, matrix_to_quat
 
 SPACES = ("mesh", "world")
+# Replay the deformation kernel of a Pose without derivatives through a drjit
+# frozen function (no Python tracing per call). False: trace every call.
+FREEZE = True
 
 
 # ----------------------------------------------------------------------------
@@ -199,6 +226,17 @@ def _decompose_rest(rest: np.ndarray, file, skel_path, joints):
     return t.astype(np.float32), q.astype(np.float32), s.astype(np.float32)
 
 
+def _to_device(a: np.ndarray):
+    """A flat float32 numpy array as a drjit Float (which maps the memory), from
+    a fresh 64-byte-aligned copy: the caller may reuse ``a``, and a frozen
+    function sees the same alignment on every call (a change would retrace)."""
+    buf = np.empty(a.size + 16, np.float32)
+    off = (-buf.ctypes.data % 64) // 4
+    view = buf[off:off + a.size]
+    view[...] = a.reshape(-1)
+    return Float(view)
+
+
 def _affine_dr(m: np.ndarray):
     """(4, 4) -> width-1 Matrix4f, plus the inverse-transpose of its 3×3 (Matrix3f)."""
     it = np.linalg.inv(m[:3, :3]).T
@@ -241,8 +279,11 @@ class _MeshPlan:
 
         # Influences (skeleton joint order) and bind transforms (geomBindTransform folded in).
         if self.skinned:
-            self.jidx = UInt32(mesh.joint_indices.astype(np.uint32).reshape(-1))
-            self.jw = Float(mesh.joint_weights.astype(np.float32).reshape(-1))
+            # Non-zero weights first per point, so the kernel sums only those.
+            idx, w, count = nonzero_first_np(mesh.joint_indices, mesh.joint_weights)
+            self.jidx = UInt32(idx.reshape(-1))
+            self.jw = Float(w.reshape(-1))
+            self.jcount = UInt32(count)
             self.bind_np = bind_table(skeleton.skel_from_joint_bind, mesh.skel_from_mesh_bind)
             self.bind = Float(self.bind_np.astype(np.float32).reshape(-1))
 
@@ -256,6 +297,12 @@ class _MeshPlan:
         self.identity = {k: bool(np.allclose(v, np.eye(4), rtol=0, atol=1e-12)) for k, v in mats.items()}
         self.space = {k: _affine_dr(v) for k, v in mats.items()}
         self.space_np = mats
+
+    def arrays(self, space: str) -> dict:
+        """The drjit arrays the deformation kernel reads (None where absent)."""
+        return {"rest": self.rest, "rest_n": self.rest_n, "fv_map": self.fv_map,
+                "jidx": getattr(self, "jidx", None), "jw": getattr(self, "jw", None),
+                "jcount": getattr(self, "jcount", None), "space": self.space[space]}
 
     def table_for(self, active: np.ndarray):
         """The CSR table (device) restricted to the sub-shapes in ``active`` ((K,)
@@ -328,6 +375,7 @@ class Rig:
         self._rest_t, self._rest_q, self._rest_s = _decompose_rest(
             skel.parent_from_joint_rest, character.source, skel.path, skel.joints)
         self._lane_cache: dict = {}
+        self._frozen: dict = {}
         self._chains = ChainTable.from_parents(skel.parents)
         self._chains_dev = self._chains.to_device()
         self._plans = tuple(_MeshPlan(m, skel, self._channel_index) for m in character.meshes)
@@ -429,28 +477,27 @@ class Rig:
     def _evaluate_mesh(self, plan: _MeshPlan, pose: Pose, host, F, S, B, Fb, space) -> MeshFrames:
         """Skinning transforms (F·J), sub-shape weights (K·F), then one fused
         morph + skin + output kernel (one lane per point and B frames)."""
-        J = self.num_joints
         want_n = plan.rest_n is not None
         # Lane indices first: drjit orders kernel inputs by creation, so making
         # (or fetching) them before this call's rows/weights keeps one kernel
         # text -- one compile -- for first and later calls alike.
-        self._lanes(plan.N, Fb)
+        lanes = {plan.N: self._lanes(plan.N, Fb)}
         if want_n and plan.fv_map is not None:
-            self._lanes(plan.num_normals, Fb)
+            lanes[plan.num_normals] = self._lanes(plan.num_normals, Fb)
         rows = subw = table = None
         if host is not None:
             if plan.skinned:
                 # Normal matrices are formed in the kernel from the rows (cofactors).
                 r = skinning_rows_np(host["translations"], host["rotations"], host["scales"],
                                      self.skeleton.parents, plan.bind_np)
-                rows = [Float(x) for x in r]
+                rows = [_to_device(x) for x in r]
             if plan.K:
                 w_np = sub_shape_weights_blocked_np(host["blend_shape_weights"], plan.tables_np, B, Fb)
                 # Sub-shapes with |w| < 1e-6 in every frame of the batch are
                 # skipped (UsdSkelApplyBlendShape's early out): the kernel walks
                 # only the stored offsets of the active ones.
                 table = plan.table_for(drop_inactive(w_np, plan.K))
-                subw = Float(w_np) if table is not None else None
+                subw = _to_device(w_np) if table is not None else None
         else:
             if plan.skinned:
                 rows = skinning_rows(pose.translations.array, pose.rotations.array, pose.scales.array,
@@ -459,16 +506,64 @@ class Rig:
                 subw = sub_shape_weights(pose.blend_shape_weights.array, F, S, plan.tables, B, Fb)
                 table = plan.csr
             dr.eval(rows, subw)
-        m4, m3 = plan.space[space]
+        mesh = plan.arrays(space)
+        if host is None:
+            # AD: all E influences unrolled (no symbolic influence loop for
+            # reverse mode to differentiate); zero weights add exact zeros.
+            mesh["jcount"] = None
+        inputs = {"rows": rows, "subw": subw, "table": table, "lanes": lanes,
+                  "F": dr.opaque(UInt32, F), "Fb": dr.opaque(UInt32, Fb), "mesh": mesh}
+        if host is None or not FREEZE:
+            p_flat, n_flat = self._deform(plan, self._skin, inputs, F, B, Fb, space)
+        else:
+            # No garbage collection while a frozen function records or replays:
+            # the collector may free another Rig's frozen function then, which
+            # drjit 1.5 answers with an abort (seen in the test suite, where
+            # tracebacks keep Rigs in reference cycles).
+            gc_on = gc.isenabled()
+            gc.disable()
+            try:
+                p_flat, n_flat = self._frozen_deform(plan)(inputs, F, B, Fb, space)
+            finally:
+                if gc_on:
+                    gc.enable()
+        dr.eval(p_flat, n_flat)
+        N = plan.N
+        points = TensorXf(p_flat, (F, N, 3))
+        normals = None if n_flat is None else TensorXf(n_flat, (F, plan.num_normals, 3))
+        return MeshFrames(path=plan.path, points=points, normals=normals, space=space)
+
+    def _frozen_deform(self, plan: _MeshPlan):
+        """:meth:`_deform` of ``plan`` as a drjit frozen function: the kernel is
+        traced once per (F, B, space, table layout) and replayed after."""
+        fn = self._frozen.get(id(plan))
+        if fn is None:
+            # Closes over plan and the skinning kernel, not over self: no
+            # reference cycle through the frozen function (freed with the Rig).
+            deform, skin = Rig._deform, self._skin
+            fn = dr.freeze(lambda inputs, F, B, Fb, space: deform(plan, skin, inputs, F, B, Fb, space),
+                           limit=16, warn_after=32)
+            self._frozen[id(plan)] = fn
+        return fn
+
+    @staticmethod
+    def _deform(plan: _MeshPlan, skin, inputs: dict, F, B, Fb, space):
+        """The fused morph + skin + output kernel of one mesh: flat (F·N·3)
+        points and normals (or None). inputs: rows (12 Float) or None, subw
+        Float or None, table (CSR dict) or None, lanes ({count: (element, fb)}),
+        F and Fb opaque UInt32, mesh (:meth:`_MeshPlan.arrays`). Every drjit
+        array it reads comes through ``inputs`` (what a frozen function needs)."""
+        rows, subw, table = inputs["rows"], inputs["subw"], inputs["table"]
+        F_op, Fb_op = inputs["F"], inputs["Fb"]
+        mesh = inputs["mesh"]
+        want_n = plan.rest_n is not None
+        m4, m3 = mesh["space"]
         ident = plan.identity[space]
-        skin = self._skin
-        F_op = dr.opaque(UInt32, F)
-        Fb_op = dr.opaque(UInt32, Fb)
 
         def finish(point, f, p, n, infl):
             """One frame of one point: skin, output space, normalise."""
             if plan.skinned:
-                p, n = skin(point, f, F_op, plan.E, infl[0], infl[1], rows, p, n)
+                p, n = skin(point, f, F_op, plan.E, infl[0], infl[1], rows, p, n, count=infl[2])
             if not ident:
                 p = _apply_affine(m4, p) if p is not None else None
                 n = _apply_linear(m3, n) if n is not None else None
@@ -483,17 +578,20 @@ class Rig:
             # frame-major lanes on the ICT head). The lane indices and F, Fb
             # enter as evaluated arrays, not literals: one compiled kernel
             # serves every frame count with the same B.
-            elem, fb = self._lanes(count, Fb)
+            elem, fb = inputs["lanes"][count]
             point = point_of(elem)  # the mesh point whose offsets / influences apply
             slot = n_index(elem)    # the output element (== point, or a face-vertex)
-            p0 = dr.gather(jit.Array3f, plan.rest, point) if with_p else None
-            n0 = dr.gather(jit.Array3f, plan.rest_n, slot) if with_n else None
+            p0 = dr.gather(jit.Array3f, mesh["rest"], point) if with_p else None
+            n0 = dr.gather(jit.Array3f, mesh["rest_n"], slot) if with_n else None
             P = [p0] * B
             Q = [n0] * B if (with_n and plan.morph_normals) else None
             if table is not None:
                 P0 = P if with_p else [jit.Array3f(0.0)] * B
                 P, Q = accumulate_blocked(position_of(elem), fb, Fb_op, B, table, subw, P0, Q)
-            infl = influences_of(point, plan.E, plan.jidx, plan.jw) if plan.skinned else None
+            infl = None
+            if plan.skinned:  # (joints, weights, how many of them are non-zero)
+                used = None if mesh["jcount"] is None else dr.gather(UInt32, mesh["jcount"], point)
+                infl = (*influences_of(point, plan.E, mesh["jidx"], mesh["jw"]), used)
             out_p = dr.empty(Float, F * count * 3) if with_p else None
             out_n = dr.empty(Float, F * count * 3) if with_n else None
             if B == 1:
@@ -534,13 +632,10 @@ class Rig:
         vertex_n = want_n and plan.fv_map is None
         p_flat, n_flat = run(N, lambda e: e, True, vertex_n, lambda e: e, lambda e: e)
         if want_n and not vertex_n:
-            fv = plan.fv_map
+            fv = mesh["fv_map"]
             _unused, n_flat = run(plan.num_normals, lambda e: dr.gather(UInt32, fv, e), False, True,
                                   lambda e: e, lambda e: dr.gather(UInt32, fv, e))
-        dr.eval(p_flat, n_flat)
-        points = TensorXf(p_flat, (F, N, 3))
-        normals = None if n_flat is None else TensorXf(n_flat, (F, plan.num_normals, 3))
-        return MeshFrames(path=plan.path, points=points, normals=normals, space=space)
+        return p_flat, n_flat
 
     def _lanes(self, count: int, Fb: int):
         """(element, fb) UInt32 lane indices for ``count`` elements × Fb, cached."""
@@ -549,6 +644,7 @@ class Rig:
         if hit is None:
             lane = np.arange(count * Fb, dtype=np.uint32)
             hit = (UInt32(lane // Fb), UInt32(lane % Fb))
+            dr.make_opaque(hit)  # evaluated: a frozen function may capture them
             if len(self._lane_cache) >= 16:
                 self._lane_cache.pop(next(iter(self._lane_cache)))
             self._lane_cache[key] = hit

@@ -10,7 +10,12 @@ LBS, as ``UsdSkelSkinPointsLBS`` / ``UsdSkelSkinNormalsLBS`` compute it::
 are used as authored: UsdSkel's skinning does **not** renormalise them (a
 point whose weights sum to 0.5 is pulled halfway to the skeleton origin; we
 checked this against pxr, see tests/test_rig_vs_usdskel.py). Influences with
-weight 0 contribute nothing.
+weight 0 contribute nothing; the rig stores each point's non-zero ones first
+(:func:`nonzero_first_np`) and passes ``count`` to :func:`lbs`, which then
+sums only those in a loop (a SIMD packet of single-influence points gathers
+one transform per frame, not E). On the ICT head (E = 2, 96 % of the points
+with one non-zero weight) that took the F = 240 bench kernel from 67 to 40 ms;
+masking the gathers of zero-weight influences instead gained nothing.
 
 Interchangeable methods by name: ``SKINNING = {"lbs": lbs}``; look one up with
 :func:`skinning_method`, which names the known ones on a typo.
@@ -55,7 +60,22 @@ def influences_of(point, influences: int, joint_indices, joint_weights):
     return js, ws
 
 
-def lbs(point, frame, num_frames, influences: int, joint_indices, joint_weights, rows, p, n=None):
+def nonzero_first_np(joint_indices: np.ndarray, joint_weights: np.ndarray):
+    """Influences reordered per point so that those of non-zero weight come first
+    (in their authored order), and how many there are.
+
+    joint_indices: (N, E) int; joint_weights: (N, E) float32. Returns
+    (indices (N, E) uint32, weights (N, E) float32, count (N,) uint32). Skipping
+    the zero-weight tail changes no sum: each skipped term is exactly 0."""
+    w = np.asarray(joint_weights, np.float32)
+    order = np.argsort(w == 0.0, axis=1, kind="stable")
+    idx = np.take_along_axis(np.asarray(joint_indices), order, axis=1).astype(np.uint32)
+    return (np.ascontiguousarray(idx), np.ascontiguousarray(np.take_along_axis(w, order, axis=1)),
+            np.count_nonzero(w, axis=1).astype(np.uint32))
+
+
+def lbs(point, frame, num_frames, influences: int, joint_indices, joint_weights, rows, p, n=None,
+        count=None):
     """Inside a kernel: LBS of one (frame, point) lane.
 
     point, frame: UInt32 lanes. num_frames: F (int or opaque UInt32).
@@ -65,8 +85,12 @@ def lbs(point, frame, num_frames, influences: int, joint_indices, joint_weights,
     :func:`rig.skeleton.skinning_rows` (entry (r, c) of joint j at frame f at
     ``rows[4r + c][j·F + f]``). p: Array3f, mesh rest space (or None: normals
     only); n: Array3f or None, skinned with the inverse-transpose of each 3×3
-    formed in-kernel by cofactors. Returns (p, n) in skeleton space, n not yet
-    normalised (the caller normalises after its last transform).
+    formed in-kernel by cofactors. count: None (all E influences are summed)
+    or UInt32 lanes, the number of leading influences to sum (the rest have
+    weight 0, see :func:`nonzero_first_np`): then a loop runs ``count``
+    steps, so that a SIMD packet of single-influence points loads one
+    transform per frame instead of E. Returns (p, n) in skeleton space, n not
+    yet normalised (the caller normalises after its last transform).
     """
     E = influences
     acc_p = jit.Array3f(0.0) if p is not None else None
@@ -75,22 +99,39 @@ def lbs(point, frame, num_frames, influences: int, joint_indices, joint_weights,
         js, ws = joint_indices, joint_weights
     else:
         js, ws = influences_of(point, E, joint_indices, joint_weights)
+    if count is not None and E > 1:
+        def body(e, acc_p, acc_n):
+            j, w = js[0], ws[0]
+            for k in range(1, E):
+                j = dr.select(e == k, js[k], j)
+                w = dr.select(e == k, ws[k], w)
+            acc_p, acc_n = _add_influence(j * num_frames + frame, w, rows, p, n, acc_p, acc_n)
+            return e + 1, acc_p, acc_n
+
+        state = (dr.zeros(UInt32, dr.width(count)), acc_p if p is not None else [],
+                 acc_n if n is not None else [])
+        _e, acc_p, acc_n = dr.while_loop(state, lambda e, a, b: e < count, body,
+                                         labels=("e", "acc_p", "acc_n"), label="influences")
+        return (acc_p if p is not None else None), (acc_n if n is not None else None)
     for e in range(E):
-        j, w = js[e], ws[e]
-        at = j * num_frames + frame
-        a = [dr.gather(Float, rows[k], at) for k in range(12)]
-        r0, r1, r2 = a[0:4], a[4:8], a[8:12]
-        if p is not None:
-            q = jit.Array3f(
-                dr.fma(r0[0], p[0], dr.fma(r0[1], p[1], dr.fma(r0[2], p[2], r0[3]))),
-                dr.fma(r1[0], p[0], dr.fma(r1[1], p[1], dr.fma(r1[2], p[2], r1[3]))),
-                dr.fma(r2[0], p[0], dr.fma(r2[1], p[1], dr.fma(r2[2], p[2], r2[3]))),
-            )
-            acc_p = dr.fma(q, w, acc_p)
-        if n is not None:
-            acc_n = dr.fma(_inverse_transpose_times(r0, r1, r2, n), w, acc_n)
+        acc_p, acc_n = _add_influence(js[e] * num_frames + frame, ws[e], rows, p, n, acc_p, acc_n)
     return acc_p, acc_n
 
+
+def _add_influence(at, w, rows, p, n, acc_p, acc_n):
+    """acc += w · (M p) and w · (invT(M) n), M the 3×4 rows at index ``at``."""
+    a = [dr.gather(Float, rows[k], at) for k in range(12)]
+    r0, r1, r2 = a[0:4], a[4:8], a[8:12]
+    if p is not None:
+        q = jit.Array3f(
+            dr.fma(r0[0], p[0], dr.fma(r0[1], p[1], dr.fma(r0[2], p[2], r0[3]))),
+            dr.fma(r1[0], p[0], dr.fma(r1[1], p[1], dr.fma(r1[2], p[2], r1[3]))),
+            dr.fma(r2[0], p[0], dr.fma(r2[1], p[1], dr.fma(r2[2], p[2], r2[3]))),
+        )
+        acc_p = dr.fma(q, w, acc_p)
+    if n is not None:
+        acc_n = dr.fma(_inverse_transpose_times(r0, r1, r2, n), w, acc_n)
+    return acc_p, acc_n
 
 
 SKINNING = {"lbs": lbs}
@@ -117,4 +158,4 @@ def lbs_np(points: np.ndarray, joint_indices: np.ndarray, joint_weights: np.ndar
     return np.einsum("nei,ne->ni", q, np.asarray(joint_weights, np.float64))
 
 
-__all__ = ["SKINNING", "lbs", "lbs_np", "skinning_method", "influences_of"]
+__all__ = ["SKINNING", "lbs", "lbs_np", "skinning_method", "influences_of", "nonzero_first_np"]

@@ -33,3 +33,18 @@ def test_bench_table_and_cli_arguments(ict_asset, capsys):
     with pytest.raises(SystemExit):
         bench_rig.main(["--frames", "0,x"])
     assert bench_rig.main(["--asset", str(ict_asset.parent / "missing.usdc")]) == 2
+
+
+def test_bench_reports_the_expression_overhead(ict_asset, capsys):
+    """The expression layer is measured beside the rig (no timing claim: CI machines vary;
+    ``facerender bench rig`` shows the figure at F = 240, goal <= 10 %)."""
+    result = bench_rig.run(frame_counts=(3,), repeats=1, as_json=True, asset=ict_asset)
+    capsys.readouterr()
+    ex = result["expressions"]
+    assert ex["frames"] == 3 and ex["goal"] == bench_rig.EXPRESSION_GOAL == 0.10
+    assert ex["controlled"] > 0 and ex["direct"] > 0 and ex["controls_ms"] > 0
+    assert ex["overhead"] == ex["controlled"] / ex["direct"] - 1.0
+    assert 0 < ex["controls_share"] and ex["repeats"] >= bench_rig.EXPRESSION_REPEATS
+    assert ex["expressions"] >= 100 and ex["dofs"] > ex["expressions"]
+    table = bench_rig.format_table(result, (3,))
+    assert "expressions (F=3" in table and "overhead" in table and "goal <= 10 %" in table

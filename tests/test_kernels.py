@@ -309,3 +309,67 @@ def test_accumulate_blocked_equals_numpy_morph(sort):
             ok = f < F
             np.testing.assert_allclose(np.array(P[i]).T[ok], expect_p[f[ok], pts[ok]], atol=1e-5)
             np.testing.assert_allclose(np.array(Q[i]).T[ok], expect_n[f[ok], pts[ok]], atol=1e-5)
+
+
+def test_inactive_sub_shapes_dropped_bit_for_bit():
+    """Restricting the CSR table to the sub-shapes with a weight in the batch
+    (|w| >= 1e-6 in some frame, UsdSkelApplyBlendShape's early out) sums the same
+    terms in the same order: the morph is bit-for-bit that of the full table."""
+    from rig.character import BlendShape
+    N, K, F = 31, 5, 6
+    shapes = tuple(BlendShape(f"/s{k}", f"s{k}", np.sort(RNG.choice(N, 6 + 3 * k, replace=False)).astype(np.int32),
+                              RNG.normal(size=(6 + 3 * k, 3)).astype(np.float32),
+                              RNG.normal(size=(6 + 3 * k, 3)).astype(np.float32)) for k in range(K))
+    lay = morph.build_layout(shapes, N)
+    tables = morph.SubShapeTables.build(lay, np.arange(K))
+    W = RNG.uniform(-1, 2, (F, K)).astype(np.float32)
+    W[:, 1] = 0.0
+    W[:, 3] = 4e-7          # below UsdSkel's epsilon in every frame: skipped
+    W[2, 4] = -5e-7         # one frame below it: that frame's term is dropped
+    rest = Float(RNG.normal(size=N * 3).astype(np.float32))
+    for B in (1, 4):
+        Fb = -(-F // B)
+        w = morph.sub_shape_weights_blocked_np(W, tables, B, Fb)
+        active = morph.drop_inactive(w, K)
+        np.testing.assert_array_equal(active, [True, False, True, False, True])
+        table = w.reshape(K, -1)  # [k, frame]
+        assert np.all(table[3] == 0) and table[4, 2] == 0 and np.all(table[4, [0, 1, 3, 4, 5]] != 0)
+        sub = morph.restrict_layout(lay, active)
+        assert sub.nnz == int(np.isin(lay.sub, np.nonzero(active)[0]).sum())
+        lane = dr.arange(UInt32, N * Fb)
+        pos = lane // Fb
+        fb = lane - pos * Fb
+        p0 = dr.gather(jit.Array3f, rest, pos)
+        out = []
+        for layout in (lay, sub):
+            dev = morph.JaggedLayout.build(layout, True, sort=False).to_device()
+            P, Q = morph.accumulate_blocked(pos, fb, Fb, B, dev, Float(w), [p0] * B, [p0] * B)
+            out.append([np.array(x) for x in P + Q])
+        for full, restricted in zip(*out):
+            np.testing.assert_array_equal(restricted, full)
+
+
+def test_lbs_zero_weight_influences_skipped_bit_for_bit():
+    """Influences reordered non-zero first and summed ``count`` at a time (a
+    loop) give exactly the sum over all E influences in the authored order."""
+    N, E, J = 40, 3, 5
+    idx = RNG.integers(0, J, (N, E))
+    w = RNG.uniform(size=(N, E)).astype(np.float32)
+    w[RNG.uniform(size=(N, E)) < 0.4] = 0.0
+    w[0] = 0.0  # no influence at all
+    pts = RNG.normal(size=(N, 3)).astype(np.float32)
+    nrm = RNG.normal(size=(N, 3)).astype(np.float32)
+    t, q, s = _pose_arrays(1, J)
+    rows = _rows(transforms.compose_trs(t[0], q[0], s[0]))
+    ridx, rw, count = skinning.nonzero_first_np(idx, w)
+    assert np.all(rw[np.arange(E)[None] >= count[:, None]] == 0)
+    assert np.all(rw[np.arange(E)[None] < count[:, None]] != 0)
+    point = dr.arange(UInt32, N)
+    frame = dr.zeros(UInt32, N)
+    p, n = jit.Array3f(pts.T), jit.Array3f(nrm.T)
+    ref = skinning.lbs(point, frame, 1, E, UInt32(idx.astype(np.uint32).reshape(-1)),
+                       Float(w.reshape(-1)), rows, p, n)
+    got = skinning.lbs(point, frame, 1, E, UInt32(ridx.reshape(-1)), Float(rw.reshape(-1)), rows, p, n,
+                       count=UInt32(count))
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(np.array(a), np.array(b))

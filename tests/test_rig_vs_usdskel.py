@@ -169,3 +169,80 @@ def test_blend_shapes_without_joint_influences_match_bake_skinning():
     for f, t in enumerate(times):
         np.testing.assert_allclose(ours[f], np.asarray(baked.Get(t)), atol=1e-6)
     assert np.abs(ours[-1] - rest).max() > 1e-3  # the shape did move something
+
+
+def _traced_with_full_table(rig, pose):
+    """evaluate_pose traced afresh (no frozen replay) with every sub-shape's
+    offsets walked (no active-set restriction): the reference for the fast path."""
+    import rig.rig as rig_mod
+
+    plans = rig._plans
+    saved = rig_mod.FREEZE, [p.table_for for p in plans]
+    rig_mod.FREEZE = False
+    for p in plans:
+        p.table_for = lambda active, p=p: p.csr
+    try:
+        return [m.numpy() for m in rig.evaluate_pose(pose)]
+    finally:
+        rig_mod.FREEZE = saved[0]
+        for p, fn in zip(plans, saved[1]):
+            p.table_for = fn
+
+
+def test_active_set_and_frozen_replay_equal_full_trace_bit_for_bit(full_rig):
+    """Skipping the sub-shapes whose weight is 0 in every frame of the batch, and
+    replaying the frozen kernel, change no bit of the result."""
+    # t = 1.0: "blink" has weight 0 (an active subset); rest pose: none active.
+    poses = [full_rig.sample_pose(t) for t in ([1.0], [1.0, 2.5], [0.0, 4.0, 10.5, 11.0], [7.3])]
+    poses.append(full_rig.rest_pose(3))
+    for pose in poses * 2:  # the second round replays
+        fast = [m.numpy() for m in full_rig.evaluate_pose(pose)]
+        for (fp, fn), (rp, rn) in zip(fast, _traced_with_full_table(full_rig, pose)):
+            np.testing.assert_array_equal(fp, rp)
+            if rn is not None:
+                np.testing.assert_array_equal(fn, rn)
+
+
+def test_frozen_calls_replay_without_recompiling_or_aliasing(full_rig):
+    """Repeated calls with the same frame count (and the same active sub-shapes:
+    with in-betweens that set changes with the weight, and a new set records
+    once) replay: no new recording, no kernel compiled; and they return fresh
+    arrays (an earlier result is not overwritten)."""
+    from rig.backend import dr
+
+    # (Changing a JIT flag re-records a frozen function: set it before warming up.)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        first = full_rig.evaluate([2.5])
+        kept = [m.numpy() for m in first]
+        for t in (7.3, 3.0, 9.0):
+            full_rig.evaluate([t])
+        counts = [f.n_recordings for f in full_rig._frozen.values()]
+        dr.kernel_history()
+        again = [full_rig.evaluate([t]) for t in (3.0, 9.0, 2.5)]
+        history = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert history and all(k["cache_hit"] for k in history)
+    assert [f.n_recordings for f in full_rig._frozen.values()] == counts
+    for (kp, kn), m, m2 in zip(kept, first, again[-1]):
+        np.testing.assert_array_equal(m.numpy()[0], kp)
+        np.testing.assert_array_equal(m2.numpy()[0], kp)
+
+
+def test_ict_sparse_weights_match_usdskel(ict_asset):
+    """The ICT head with most channels at 0 (the active-set path), one frame and
+    a batch, against UsdSkel."""
+    from pxr import Vt
+
+    stage = with_random_animation(ict_asset, times=(0.0, 1.0), seed=5)
+    anim = next(UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    attr = anim.GetBlendShapeWeightsAttr()
+    for t in (0.0, 1.0):
+        w = np.asarray(attr.Get(t), np.float32).copy()
+        w[np.arange(w.size) % 5 != 0] = 0.0
+        w[1] = 3e-7  # below UsdSkel's epsilon: skipped by both
+        attr.Set(Vt.FloatArray.FromNumpy(w), t)
+    rig = Rig.from_usd(stage)
+    for times in ([0.3], [0.0, 0.6, 1.0]):
+        _check(rig.evaluate(times), usdskel_reference(stage, times))

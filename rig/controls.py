@@ -1,0 +1,565 @@
+"""Rig controls in USD, and the push model: Φ (F, D) → DOFs → expressions → Pose → skinning.
+
+USD schema (all on one prim, a child of the SkelRoot, by convention a Scope
+called ``Controls``; it is the child that has ``facerender:dofs``)::
+
+    uniform token[] facerender:dofs = [...]          the character's DOFs (definition order)
+    uniform token   facerender:dof:<n>:kind          rotate | translate | blendShape | attribute | control
+    uniform double  facerender:dof:<n>:default       (0 when absent)
+    uniform double  facerender:dof:<n>:min / :max    (0 / 1 when absent)
+    uniform bool    facerender:dof:<n>:clamp         (true when absent)
+    uniform string  facerender:dof:<n>:target        joint path, blend-shape channel or attribute name
+    uniform double3 facerender:dof:<n>:axis          rotate / translate
+    uniform string  facerender:dof:<n>:doc           one line for `facerender info`
+    float           facerender:dof:<n>               the DOF's animation: time samples (or one value)
+
+    uniform token[] facerender:rigs = [...]          rig names; the first is the default
+    uniform token   facerender:activeRig             optional: which rig a shot uses
+    uniform token[] facerender:rig:<r>:dofs          the rig's DOFs: Φ's columns, DOF[i] = entry i
+    uniform string  facerender:rig:<r>:expr:<n>      "<expression>" computing DOF <n> (a rig DOF)
+    uniform string  facerender:rig:<r>:doc           optional
+
+A shot keys a character by overriding ``facerender:dof:<n>`` on the Controls
+prim of the referenced character (``over "Controls"``). Any other
+``facerender:*`` attribute there is an error naming it, and so are keys on a
+DOF the active rig computes by an expression (the keys would be ignored) or
+does not list.
+
+Push model, per batch of F frames (:meth:`ControlledRig.pose_from_dofs`):
+
+1. Φ (F, D): column i is the rig's DOF i (:meth:`ControlledRig.sample_dofs`
+   samples the keys as ``attr.Get(t)`` does — linear, or held — and fills
+   un-keyed DOFs with their defaults). Columns of expression-driven DOFs are
+   ignored.
+2. Each free DOF gets its column (clamped when its DOF clamps).
+3. The expressions run in dependency order, vectorised over the F frames in
+   drjit; each result is clamped when its DOF clamps.
+4. The DOFs that act on the pose are applied on top of a base pose (the
+   SkelAnimation's, or the rest pose): blend-shape DOFs **add** to the
+   animation's channel weight; ``rotate`` DOFs compose after the animation's
+   joint-local rotation (``q = q_anim ⊗ q_dof1 ⊗ q_dof2 …``, DOF order);
+   ``translate`` DOFs add ``value · axis`` to its joint-local translation.
+   ``attribute`` DOFs are returned by :meth:`ControlledRig.attributes_from_dofs`.
+5. :meth:`rig.rig.Rig.evaluate_pose` does skeleton, blend shapes and skinning.
+
+This module touches pxr only when reading or writing controls (once), never
+in the frame loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .animation import sample_track, time_range as tracks_time_range
+from .character import Track
+from .dof import AXIS_KINDS, Dof, DofTable, suggest
+from .errors import RigError
+from .expressions import ExpressionGraph
+
+NS = "facerender"
+CONTROLS_PRIM = "Controls"
+_DOF_FIELDS = ("kind", "default", "min", "max", "clamp", "target", "axis", "doc")
+
+
+@dataclass(frozen=True)
+class RigSpec:
+    """A named rig: which DOFs it drives (Φ's columns, in order) and its expressions.
+
+    name: identifier. dofs: DOF names, the explicit, stable order. expressions:
+    target DOF name -> right-hand-side text (targets must be in ``dofs``).
+    doc: free text. The same spec binds to any character whose DOF table has
+    these names (:func:`load_rig` ``rig=spec``).
+    """
+
+    name: str
+    dofs: tuple[str, ...]
+    expressions: dict = field(default_factory=dict)
+    doc: str = ""
+
+    def __post_init__(self):
+        object.__setattr__(self, "dofs", tuple(self.dofs))
+        object.__setattr__(self, "expressions", dict(self.expressions))
+        from .dof import _NAME
+
+        if not _NAME.match(self.name or ""):
+            raise RigError(f"rig name {self.name!r} is not an identifier")
+        seen = set()
+        for n in self.dofs:
+            if n in seen:
+                raise RigError(f"rig {self.name!r} lists DOF {n!r} twice")
+            seen.add(n)
+        for t in self.expressions:
+            if t not in seen:
+                raise RigError(f"rig {self.name!r}: expression sets {t!r}, which the rig does not list"
+                               f"{suggest(t, self.dofs)}")
+
+
+@dataclass(frozen=True)
+class Controls:
+    """What a character's Controls prim says, read once (no pxr objects).
+
+    file, prim: where it came from. table: every DOF the character defines.
+    rigs: rig name -> :class:`RigSpec`, authored order. active: the rig to use.
+    animation: DOF name -> :class:`rig.character.Track` (values (T,) float32)
+    for keyed DOFs. held: the stage's interpolation is held.
+    """
+
+    file: str
+    prim: str
+    table: DofTable
+    rigs: dict
+    active: str
+    animation: dict
+    held: bool = False
+
+
+# ----------------------------------------------------------------------------
+# reading and writing USD
+# ----------------------------------------------------------------------------
+
+def find_controls_prim(stage, skel_root: str):
+    """The Controls prim of ``skel_root`` (the child with ``facerender:dofs``), or None."""
+    root = stage.GetPrimAtPath(skel_root)
+    found = [c for c in root.GetChildren() if c.HasAttribute(f"{NS}:dofs")]
+    if len(found) > 1:
+        raise RigError(f"{len(found)} control prims ({', '.join(str(c.GetPath()) for c in found)}); "
+                       "one per character", prim=skel_root)
+    return found[0] if found else None
+
+
+def read_controls(stage, skel_root: str, file: str | None = None) -> Controls | None:
+    """Read the Controls prim under ``skel_root`` (None when the character has none)."""
+    from pxr import Usd
+
+    prim = find_controls_prim(stage, skel_root)
+    if prim is None:
+        return None
+    path = str(prim.GetPath())
+    where = dict(file=file, prim=path)
+    attrs = {a.GetName(): a for a in prim.GetAttributes() if a.GetName().startswith(NS + ":")}
+
+    def value(name, default=None):
+        a = attrs.get(name)
+        if a is None or not a.HasAuthoredValue():
+            return default
+        return a.Get()
+
+    names = [str(n) for n in value(f"{NS}:dofs", [])]
+    dofs, used = [], {f"{NS}:dofs", f"{NS}:rigs", f"{NS}:activeRig"}
+    for n in names:
+        base = f"{NS}:dof:{n}"
+        kw = {}
+        for key in _DOF_FIELDS:
+            used.add(f"{base}:{key}")
+            v = value(f"{base}:{key}")
+            if v is None:
+                continue
+            if key == "axis":
+                v = tuple(float(x) for x in v)
+            kw[{"min": "minimum", "max": "maximum"}.get(key, key)] = v
+        kw["kind"] = str(kw.get("kind", "control"))
+        try:
+            dofs.append(Dof(n, **kw))
+        except RigError as err:
+            raise RigError(err.problem, **where) from None
+    try:
+        table = DofTable(tuple(dofs))
+    except RigError as err:
+        raise RigError(err.problem, **where) from None
+
+    rig_names = [str(r) for r in value(f"{NS}:rigs", [])]
+    if not rig_names:
+        raise RigError(f"{NS}:rigs is empty or missing: list at least one rig", **where)
+    rigs = {}
+    for r in rig_names:
+        base = f"{NS}:rig:{r}"
+        used.update({f"{base}:dofs", f"{base}:doc"})
+        listed = value(f"{base}:dofs")
+        if listed is None:
+            raise RigError(f"rig {r!r} has no {base}:dofs", **where)
+        listed = [str(n) for n in listed]
+        for n in listed:
+            if n not in table:
+                raise RigError(f"{base}:dofs lists {n!r}, which {NS}:dofs does not define"
+                               f"{suggest(n, table.names)}", **where)
+        exprs = {}
+        prefix = f"{base}:expr:"
+        for name in attrs:
+            if name.startswith(prefix):
+                target = name[len(prefix):]
+                text = value(name)
+                if not isinstance(text, str):
+                    raise RigError(f"{name} must be a string holding an expression, got {text!r}", **where)
+                if target not in listed:
+                    raise RigError(f"{name}: rig {r!r} does not list DOF {target!r}{suggest(target, listed)}",
+                                   **where)
+                exprs[target] = text
+                used.add(name)
+        order = {n: i for i, n in enumerate(listed)}
+        exprs = dict(sorted(exprs.items(), key=lambda kv: order[kv[0]]))
+        rigs[r] = RigSpec(r, tuple(listed), exprs, str(value(f"{base}:doc", "")))
+    active = str(value(f"{NS}:activeRig", rig_names[0]))
+    if active not in rigs:
+        raise RigError(f"{NS}:activeRig = {active!r} is not one of {NS}:rigs{suggest(active, rigs)} "
+                       f"({', '.join(rigs)})", **where)
+
+    animation = {}
+    for n in names:
+        a = attrs.get(f"{NS}:dof:{n}")
+        used.add(f"{NS}:dof:{n}")
+        if a is None:
+            continue
+        times = a.GetTimeSamples()
+        if times:
+            vals = np.array([a.Get(t) for t in times], np.float64)
+            tr = Track(np.asarray(times, np.float64), vals.astype(np.float32))
+        elif a.HasAuthoredValue():
+            tr = Track(np.zeros(0), np.array([a.Get()], np.float32))
+        else:
+            continue
+        if not np.all(np.isfinite(tr.values)):
+            raise RigError(f"{NS}:dof:{n} has a non-finite key", **where)
+        animation[n] = tr
+    unknown = sorted(set(attrs) - used)
+    if unknown:
+        raise RigError(f"unknown attribute {unknown[0]!r}{suggest(unknown[0], sorted(used))} "
+                       f"({len(unknown)} unknown facerender:* attribute(s) on the controls prim)", **where)
+    held = stage.GetInterpolationType() == Usd.InterpolationTypeHeld
+    return Controls(file=file or "", prim=path, table=table, rigs=rigs, active=active,
+                    animation=animation, held=held)
+
+
+def write_controls(stage, skel_root: str, table: DofTable, rigs, *, active: str | None = None,
+                   prim_name: str = CONTROLS_PRIM):
+    """Author ``table`` and ``rigs`` (RigSpecs, first = default) on ``<skel_root>/<prim_name>``
+    (a Scope) in the stage's edit target. Returns the prim. Deterministic."""
+    from pxr import Gf, Sdf, UsdGeom, Vt
+
+    rigs = list(rigs)
+    for spec in rigs:
+        for n in spec.dofs:
+            table.index(n)
+        ExpressionGraph(table.subset(spec.dofs), spec.expressions)  # refuse bad rigs before writing
+    prim = UsdGeom.Scope.Define(stage, f"{skel_root}/{prim_name}").GetPrim()
+    T = Sdf.ValueTypeNames
+
+    def put(name, type_name, v):
+        prim.CreateAttribute(name, type_name, custom=True, variability=Sdf.VariabilityUniform).Set(v)
+
+    put(f"{NS}:dofs", T.TokenArray, Vt.TokenArray(list(table.names)))
+    for d in table:
+        base = f"{NS}:dof:{d.name}"
+        put(f"{base}:kind", T.Token, d.kind)
+        put(f"{base}:default", T.Double, float(d.default))
+        put(f"{base}:min", T.Double, float(d.minimum))
+        put(f"{base}:max", T.Double, float(d.maximum))
+        put(f"{base}:clamp", T.Bool, bool(d.clamp))
+        if d.target is not None:
+            put(f"{base}:target", T.String, d.target)
+        if d.axis is not None:
+            put(f"{base}:axis", T.Double3, Gf.Vec3d(*d.axis))
+        if d.doc:
+            put(f"{base}:doc", T.String, d.doc)
+    put(f"{NS}:rigs", T.TokenArray, Vt.TokenArray([r.name for r in rigs]))
+    if active is not None:
+        put(f"{NS}:activeRig", T.Token, active)
+    for spec in rigs:
+        base = f"{NS}:rig:{spec.name}"
+        put(f"{base}:dofs", T.TokenArray, Vt.TokenArray(list(spec.dofs)))
+        if spec.doc:
+            put(f"{base}:doc", T.String, spec.doc)
+        for target, text in spec.expressions.items():
+            put(f"{base}:expr:{target}", T.String, text)
+    return prim
+
+
+def key_dofs(stage, controls_prim: str, keys: dict) -> None:
+    """Author animation: ``keys`` maps DOF name -> [(time code, value), ...] as time samples on
+    ``facerender:dof:<name>`` (a float attribute) of ``controls_prim`` (an ``over`` is fine)."""
+    from pxr import Sdf
+
+    prim = stage.OverridePrim(controls_prim)
+    defined = prim.GetAttribute(f"{NS}:dofs").Get() if prim.HasAttribute(f"{NS}:dofs") else None
+    for name, samples in keys.items():
+        if defined is not None and name not in defined:
+            raise RigError(f"cannot key unknown DOF {name!r}{suggest(name, [str(d) for d in defined])}",
+                           prim=controls_prim)
+        attr = prim.CreateAttribute(f"{NS}:dof:{name}", Sdf.ValueTypeNames.Float, custom=True)
+        for t, v in samples:
+            attr.Set(float(v), float(t))
+
+
+# ----------------------------------------------------------------------------
+# numpy helpers (pose composition, (F, ...) arrays)
+# ----------------------------------------------------------------------------
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of (..., 4) quaternions (real, i, j, k): R(a ⊗ b) = R(a) · R(b)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def axis_angle_quat(axis, degrees: np.ndarray) -> np.ndarray:
+    """(F, 4) quaternions turning by ``degrees`` (F,) about the unit ``axis`` (3,)."""
+    half = np.radians(np.asarray(degrees, np.float64)) * 0.5
+    s = np.sin(half)
+    a = np.asarray(axis, np.float64)
+    return np.stack([np.cos(half), a[0] * s, a[1] * s, a[2] * s], axis=-1)
+
+
+# ----------------------------------------------------------------------------
+# the controlled rig
+# ----------------------------------------------------------------------------
+
+class ControlledRig:
+    """A :class:`rig.rig.Rig` driven through DOFs and expressions (the push model above).
+
+    Same interface the renderer and bake use on ``Rig``: ``meshes``,
+    ``joint_names``, ``blend_shape_names``, ``time_range``,
+    ``sample_pose(times) -> Pose``, ``evaluate(times, space)``,
+    ``evaluate_pose(pose, space)``; plus ``dofs`` (the rig's
+    :class:`DofTable`, Φ's column order), ``expressions`` (an
+    :class:`ExpressionGraph`, ``.order`` is evaluation order),
+    ``sample_dofs(times) -> Φ``, ``pose_from_dofs(Φ, base)``,
+    ``attributes_from_dofs(Φ)``.
+    """
+
+    def __init__(self, rig, controls: Controls, spec: RigSpec | str | None = None):
+        self.rig = rig
+        self.controls = controls
+        where = dict(file=controls.file, prim=controls.prim)
+        if spec is None:
+            spec = controls.active
+        if isinstance(spec, str):
+            if spec not in controls.rigs:
+                raise RigError(f"no rig {spec!r}{suggest(spec, controls.rigs)}; the character has "
+                               f"{', '.join(controls.rigs)}", **where)
+            spec = controls.rigs[spec]
+        self.spec = spec
+        missing = [n for n in spec.dofs if n not in controls.table]
+        if missing:
+            raise RigError(f"rig {spec.name!r} needs DOF {missing[0]!r}, which this character does not define"
+                           f"{suggest(missing[0], controls.table.names)}", **where)
+        self.dofs: DofTable = controls.table.subset(spec.dofs)
+        self.expressions = ExpressionGraph(self.dofs, spec.expressions, **where)
+        self._check_targets(where)
+
+        driven = set(self.expressions.targets)
+        for n in controls.animation:
+            if n in driven:
+                raise RigError(f"{NS}:dof:{n} is keyed, but rig {spec.name!r} computes {n!r} by the expression "
+                               f"{self.expressions.by_target[n].text!r}; the keys would be ignored "
+                               f"(key its inputs instead)", **where)
+            if n not in self.dofs:
+                users = [r for r, s in controls.rigs.items() if n in s.dofs]
+                raise RigError(f"{NS}:dof:{n} is keyed, but rig {spec.name!r} does not drive {n!r}"
+                               + (f" (rigs that do: {', '.join(users)})" if users else ""), **where)
+        self._keyed = {n: controls.animation[n] for n in self.dofs.names if n in controls.animation}
+
+        names = self.dofs.names
+        col = {n: i for i, n in enumerate(names)}
+        needed = set()
+        for e in self.expressions.order:
+            needed.update(e.inputs)
+        self._outputs = [d for d in self.dofs if d.kind != "control"]
+        needed.update(d.name for d in self._outputs)
+        self._free = [(n, col[n]) for n in names if n in needed and n not in driven]
+        self._clamp = {d.name: (d.minimum, d.maximum) for d in self.dofs if d.clamp}
+        chan = {c: i for i, c in enumerate(rig.blend_shape_names)}
+        joint = {j: i for i, j in enumerate(rig.joint_names)}
+        self._shape_out = [(k, chan[d.target]) for k, d in enumerate(self._outputs) if d.kind == "blendShape"]
+        self._rot_out = [(k, joint[d.target], d.axis) for k, d in enumerate(self._outputs) if d.kind == "rotate"]
+        self._tr_out = [(k, joint[d.target], d.axis) for k, d in enumerate(self._outputs) if d.kind == "translate"]
+        self._attr_out = [(k, d.target) for k, d in enumerate(self._outputs) if d.kind == "attribute"]
+
+    def _check_targets(self, where):
+        rig = self.rig
+        for d in self.dofs:
+            if d.kind in AXIS_KINDS and d.target not in rig.joint_names:
+                raise RigError(f"DOF {d.name!r} targets joint {d.target!r}, which the skeleton lacks"
+                               f"{suggest(d.target, rig.joint_names)}", **where)
+            if d.kind == "blendShape" and d.target not in rig.blend_shape_names:
+                raise RigError(f"DOF {d.name!r} targets blend shape {d.target!r}, which no mesh has"
+                               f"{suggest(d.target, rig.blend_shape_names)}", **where)
+
+    # ------------------------------------------------------------ Rig interface
+    @property
+    def character(self):
+        return self.rig.character
+
+    @property
+    def skeleton(self):
+        return self.rig.skeleton
+
+    @property
+    def meshes(self):
+        return self.rig.meshes
+
+    @property
+    def joint_names(self):
+        return self.rig.joint_names
+
+    @property
+    def blend_shape_names(self):
+        return self.rig.blend_shape_names
+
+    @property
+    def num_joints(self) -> int:
+        return self.rig.num_joints
+
+    @property
+    def time_range(self):
+        """(first, last) time code over the SkelAnimation and the DOF keys, or None."""
+        spans = [s for s in (self.rig.time_range, tracks_time_range(self._keyed.values())) if s is not None]
+        if not spans:
+            return None
+        return min(a for a, _ in spans), max(b for _, b in spans)
+
+    def rest_pose(self, num_frames: int = 1):
+        return self.rig.rest_pose(num_frames)
+
+    def sample_dofs(self, times) -> np.ndarray:
+        """Φ: (F, D) float32 at ``times`` ((F,) time codes), the rig's DOF order: keyed DOFs
+        sampled as USD interpolates (linear or held, clamped outside the keys), others their default."""
+        t = np.atleast_1d(np.asarray(times, np.float64))
+        if t.ndim != 1 or not np.all(np.isfinite(t)):
+            raise RigError(f"sample_dofs: times must be a finite (F,) array, got {times!r}", file=self.controls.file)
+        phi = np.repeat(self.dofs.defaults()[None], t.size, axis=0)
+        for n, tr in self._keyed.items():
+            phi[:, self.dofs.index(n)] = sample_track(tr, t, "linear", self.controls.held)
+        return phi
+
+    def sample_pose(self, times):
+        """The SkelAnimation's pose at ``times`` with the DOFs (keys → expressions) applied on top."""
+        return self.pose_from_dofs(self.sample_dofs(times), self.rig.sample_pose(times))
+
+    def evaluate(self, times, space: str = "mesh"):
+        """``evaluate_pose(sample_pose(times), space)``: one MeshFrames per mesh."""
+        return self.rig.evaluate_pose(self.sample_pose(times), space)
+
+    def evaluate_pose(self, pose, space: str = "mesh"):
+        """:meth:`rig.rig.Rig.evaluate_pose` (the pose already carries the DOFs)."""
+        return self.rig.evaluate_pose(pose, space)
+
+    # ------------------------------------------------------------- push model
+    def _phi(self, phi) -> np.ndarray:
+        a = np.asarray(phi, dtype=np.float32)
+        if a.ndim == 1:
+            a = a[None]
+        if a.ndim != 2 or a.shape[1] != len(self.dofs):
+            raise RigError(f"Φ has shape {a.shape}; rig {self.spec.name!r} wants (F, {len(self.dofs)}) "
+                           f"({', '.join(self.dofs.names[:4])}, …)", file=self.controls.file)
+        return a
+
+    def evaluate_dofs(self, phi) -> dict:
+        """Push Φ (F, D) into the DOFs and run the expressions; returns name -> drjit ``Float``
+        (width F) for the free DOFs that are read and every computed DOF (unevaluated)."""
+        from .backend import Float, UInt32, dr
+
+        a = self._phi(phi)
+        F = a.shape[0]
+        flat = Float(np.ascontiguousarray(a.T).reshape(-1))  # column-major: column i at [i·F, (i+1)·F)
+        lane = dr.arange(UInt32, F)
+        F_op = dr.opaque(UInt32, F)  # not a literal: one kernel serves every F
+        env = {}
+        for name, i in self._free:
+            v = dr.gather(Float, flat, lane + F_op * i)
+            if name in self._clamp:
+                v = dr.clip(v, *self._clamp[name])
+            env[name] = v
+        return self.expressions.run_drjit(env, self._clamp)
+
+    def _output_values(self, phi) -> np.ndarray:
+        """(F, K) float32: the values of the pose-acting DOFs (``self._outputs`` order)."""
+        from .backend import Float, UInt32, dr
+
+        a = self._phi(phi)
+        F, K = a.shape[0], len(self._outputs)
+        if K == 0:
+            return np.zeros((F, 0), np.float32)
+        env = self.evaluate_dofs(a)
+        out = dr.zeros(Float, F * K)
+        lane = dr.arange(UInt32, F) * K
+        for k, d in enumerate(self._outputs):
+            dr.scatter(out, env[d.name], lane + k)
+        return np.array(out, dtype=np.float32).reshape(F, K)
+
+    def pose_from_dofs(self, phi, base=None):
+        """A :class:`rig.rig.Pose` for Φ (F, D): the DOFs applied on ``base`` (a Pose of F
+        frames; default the rest pose) by the rules in the module docstring."""
+        from .rig import Pose
+
+        a = self._phi(phi)
+        F = a.shape[0]
+        vals = self._output_values(a)
+        if base is None:
+            base = self.rig.rest_pose(F)
+        if base.num_frames != F:
+            raise RigError(f"base pose has {base.num_frames} frames, Φ has {F}", file=self.controls.file)
+        host = base.numpy()
+        w = host["blend_shape_weights"]
+        for k, c in self._shape_out:
+            w[:, c] += vals[:, k]
+        tr = host["translations"]
+        for k, j, axis in self._tr_out:
+            tr[:, j] += vals[:, k, None] * np.asarray(axis, np.float32)
+        if self._rot_out:
+            ro = host["rotations"].astype(np.float64)
+            for k, j, axis in self._rot_out:
+                ro[:, j] = quat_multiply(ro[:, j], axis_angle_quat(axis, vals[:, k]))
+            host["rotations"] = ro.astype(np.float32)
+        return Pose(host["translations"], host["rotations"], host["scales"], w)
+
+    def attributes_from_dofs(self, phi) -> dict:
+        """``attribute`` DOFs for Φ: attribute name -> (F,) float32 (summed when several DOFs
+        target one attribute; the shading stage clamps blush/wrinkle to [0, 1])."""
+        vals = self._output_values(phi)
+        out: dict = {}
+        for k, target in self._attr_out:
+            out[target] = out.get(target, 0.0) + vals[:, k]
+        return out
+
+    def sample_attributes(self, times) -> dict:
+        """``attributes_from_dofs(sample_dofs(times))``."""
+        return self.attributes_from_dofs(self.sample_dofs(times))
+
+    # ------------------------------------------------------------------ explain
+    def __repr__(self) -> str:
+        c = self.controls
+        free = [n for n in self.dofs.names if n not in self.expressions.by_target]
+        lines = [f"ControlledRig(rig {self.spec.name!r} of {c.prim}: {len(self.dofs)} DOFs, {len(free)} free, "
+                 f"{len(self.expressions)} expressions, {len(self._keyed)} keyed)"]
+        lines += ["  " + line for line in repr(self.rig).splitlines()]
+        return "\n".join(lines)
+
+
+def load_rig(source, skel_root: str | None = None, rig: RigSpec | str | None = None):
+    """The character in ``source`` (path or Usd.Stage) ready to evaluate.
+
+    Returns a :class:`rig.rig.Rig` when the character has no Controls prim (and
+    ``rig`` is None), else a :class:`ControlledRig` using ``rig`` (a rig name,
+    a :class:`RigSpec` from any character with the same DOF names, or None for
+    ``facerender:activeRig`` / the first of ``facerender:rigs``).
+    """
+    from .rig import Rig
+    from .usd_import import open_stage
+
+    stage, file = open_stage(source)
+    base = Rig.from_usd(stage, skel_root=skel_root)
+    controls = read_controls(stage, base.character.skel_root, file)
+    if controls is None:
+        if rig is not None:
+            raise RigError("the character has no controls prim (facerender:dofs), so no rig "
+                           f"{getattr(rig, 'name', rig)!r}", file=file, prim=base.character.skel_root)
+        return base
+    return ControlledRig(base, controls, rig)
+
+
+__all__ = ["RigSpec", "Controls", "ControlledRig", "load_rig", "read_controls", "write_controls", "key_dofs",
+           "find_controls_prim", "quat_multiply", "axis_angle_quat", "NS", "CONTROLS_PRIM"]

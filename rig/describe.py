@@ -1,0 +1,94 @@
+"""``facerender info``: a rig explained in text — joints, shapes, DOFs, expressions, what drives what.
+
+:func:`describe` loads every character (SkelRoot) of a shot or asset with
+:func:`rig.controls.load_rig` and prints, per character: the rig's joints,
+blend-shape channels and meshes (``Rig.__repr__``); then, when it has
+controls, the active rig's DOFs in Φ order with kind, target, range, default
+and whether they are keyed or computed; its expressions in evaluation order;
+and for each high-level control (a free DOF that feeds an expression) every
+DOF it drives transitively, grouped into shapes, joints and attributes.
+"""
+
+from __future__ import annotations
+
+
+def _skel_roots(stage) -> list[str]:
+    from pxr import Usd, UsdSkel
+
+    return [str(p.GetPath()) for p in Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies())
+            if p.IsA(UsdSkel.Root)]
+
+
+def describe_rig(rig) -> str:
+    """The text for one loaded rig (a ``Rig`` or a ``ControlledRig``)."""
+    from .controls import ControlledRig
+
+    lines = []
+    if not isinstance(rig, ControlledRig):
+        lines.append(repr(rig))
+        lines.append("  controls: none (drive it through the SkelAnimation; no facerender:dofs under the SkelRoot)")
+        return "\n".join(lines)
+    base = rig.rig
+    lines.append(repr(base))
+    lines.append(f"  joints ({base.num_joints}): " + ", ".join(base.joint_names))
+    lines.append(f"  blend shapes ({len(base.blend_shape_names)}): " + ", ".join(base.blend_shape_names))
+    c = rig.controls
+    others = [r for r in c.rigs if r != rig.spec.name]
+    lines.append(f"controls {c.prim}: rig {rig.spec.name!r}"
+                 + (f" (other rigs: {', '.join(f'{r} ({len(c.rigs[r].dofs)} DOFs)' for r in others)})" if others else ""))
+    if rig.spec.doc:
+        lines.append(f"  {rig.spec.doc}")
+    graph = rig.expressions
+    keyed = set(c.animation)
+    lines.append(f"  DOFs ({len(rig.dofs)}, Φ column = DOF[i]; {len(graph)} computed by expressions, "
+                 f"{len(keyed & set(rig.dofs.names))} keyed):")
+    width = max(len(n) for n in rig.dofs.names)
+    for i, d in enumerate(rig.dofs):
+        role = "= expression" if d.name in graph.by_target else ("keyed" if d.name in keyed else "input")
+        tgt = f" -> {d.target}" if d.target else ""
+        axis = f" axis ({', '.join(f'{a:g}' for a in d.axis)})" if d.axis else ""
+        lines.append(f"    [{i:3d}] {d.name:<{width}}  {d.kind}{tgt}{axis}  {d.describe_range()}  "
+                     f"default {d.default:g}  {role}")
+    lines.append(f"  expressions in evaluation order ({len(graph)}):")
+    for k, e in enumerate(graph.order):
+        lines.append(f"    {k + 1:3d}. {e.target} = {e.text}")
+    lines.append("  high-level controls and what they drive (transitively):")
+    kinds = {d.name: d.kind for d in rig.dofs}
+    any_control = False
+    for n in rig.dofs.names:
+        if n in graph.by_target:
+            continue
+        driven = graph.drives(n)
+        if not driven:
+            continue
+        any_control = True
+        groups = {"shapes": [], "joints": [], "attributes": [], "via": []}
+        for t in driven:
+            k = kinds[t]
+            key = {"blendShape": "shapes", "rotate": "joints", "translate": "joints",
+                   "attribute": "attributes"}.get(k, "via")
+            groups[key].append(t)
+        parts = [f"{g}: {', '.join(v)}" for g, v in groups.items() if v]
+        lines.append(f"    {n} -> " + "; ".join(parts))
+    if not any_control:
+        lines.append("    (none: every DOF is keyed directly)")
+    return "\n".join(lines)
+
+
+def describe(source) -> str:
+    """Text describing every character in ``source`` (a shot or an asset: path or Usd.Stage)."""
+    from .controls import load_rig
+    from .errors import RigError
+    from .usd_import import open_stage
+
+    stage, file = open_stage(source)
+    roots = _skel_roots(stage)
+    if not roots:
+        raise RigError("no SkelRoot in this stage: nothing to describe", file=file)
+    blocks = [f"{file}: {len(roots)} character(s)"]
+    for root in roots:
+        blocks.append(describe_rig(load_rig(stage, skel_root=root)))
+    return "\n\n".join(blocks)
+
+
+__all__ = ["describe", "describe_rig"]
