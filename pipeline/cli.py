@@ -1,14 +1,19 @@
 """``facerender`` command line: thin subcommands over importable, tested functions.
 
-    facerender render SHOT [-o DIR] [--frames A-B] [--width W --height H --spp N] [--force]
+    facerender render SHOT... [-o DIR] [--frames SPEC] [--width W --height H --spp N] [--force]
+                      [--workers N|auto | --scheduler ADDRESS] [--threads T] [--chunk K] [--retries R]
+    facerender status OUTDIR [--json]
     facerender bake IN.usd -o OUT.usd [--frames A-B]
     facerender import-ict DIR [-o OUT_DIR]
     facerender info SHOT_OR_ASSET
+    facerender diff REFERENCE TEST [...]      (pipeline/diff.py)
+    facerender bless RENDERS REFERENCES [...] (pipeline/bless.py)
     facerender bench rig [--json] [--frames 1,240]
 
 Errors about input (a malformed USD, a bad frame range, a broken rig) print
 one line naming the file, the prim and the value, and exit with status 2; an
-I/O failure (a full disk) exits with status 1, keeping every finished frame.
+I/O failure (a full disk) exits with status 1, keeping every finished frame,
+and so does a render in which some frames failed every attempt (they are listed).
 """
 
 from __future__ import annotations
@@ -20,26 +25,95 @@ from pathlib import Path
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 
 EXIT_BAD_INPUT = 2
+EXIT_FRAMES_FAILED = 1
+# Defaults shown in --help (kept equal to pipeline.farm / pipeline.render's; not imported
+# here so that `facerender --help` does not load Dask or Mitsuba).
+DEFAULT_CHUNK = 4
+DEFAULT_RETRIES = 2
 
 
 def _cmd_render(args) -> int:
-    from pipeline.render import RenderOptions, parse_frame_range, render_shot
+    from pipeline.frames import format_frames
+    from pipeline.render import FramesFailed, RenderOptions, render_shot
 
     opts = RenderOptions(
-        frames=parse_frame_range(args.frames) if args.frames else None,
-        width=args.width, height=args.height, spp=args.spp,
+        frames=args.frames, width=args.width, height=args.height, spp=args.spp,
         force=args.force, preview=not args.no_preview, progress=not args.quiet,
+        retries=args.retries, threads=args.threads,
     )
-    results = render_shot(args.shot, args.output, opts)
-    rendered = [r for r in results if not r.skipped]
-    skipped = len(results) - len(rendered)
-    out = results[0].path.parent if results else args.output
-    print(f"facerender: {len(rendered)} frame(s) rendered, {skipped} already complete, in {out}")
+    workers = _workers(args.workers)
+    from pipeline.farm import FarmOptions, plan_jobs, run_farm
+
+    jobs = plan_jobs(args.shots, args.output, opts)
+    results, failed = [], []
+    try:
+        if args.scheduler or workers is not None:
+            farm = FarmOptions(workers=workers or None, threads=args.threads, scheduler=args.scheduler,
+                               chunk=args.chunk)
+            results = run_farm(jobs, farm, progress=not args.quiet)
+        else:  # in-process: the default (see README: the farm path costs start-up on one machine)
+            for job in jobs:
+                try:
+                    results += render_shot(job.shot, job.out_dir, job.options)
+                except FramesFailed as exc:
+                    results += exc.results
+                    failed += exc.failed
+    except FramesFailed as exc:
+        results, failed = exc.results, exc.failed
+    rendered = [r for r in results if not r.skipped and r.ok]
+    skipped = sum(1 for r in results if r.skipped)
+    folders = sorted({str(j.out_dir) for j in jobs})
+    out = folders[0] if len(folders) == 1 else f"{len(folders)} folders"
+    print(f"facerender: {len(rendered)} frame(s) rendered, {skipped} already complete, "
+          f"{len(failed)} failed, in {out}")
+    if failed:
+        by_shot: dict[str, list] = {}
+        for r in failed:
+            by_shot.setdefault(r.shot, []).append(r)
+        for shot, rs in by_shot.items():
+            print(f"facerender render: error: {shot}: frame(s) {format_frames(r.frame for r in rs)} failed "
+                  f"after {rs[0].attempt} attempt(s):", file=sys.stderr)
+            for r in sorted(rs, key=lambda r: r.frame):
+                print(f"  {r.frame}: {r.error}  (log: {r.path.parent / r.log if r.log else '-'})", file=sys.stderr)
+        print(f"facerender render: rerun the same command to retry only the failed frames", file=sys.stderr)
+        return EXIT_FRAMES_FAILED
     return 0
 
 
+def _workers(text: str | None) -> int | None:
+    """--workers: None (in-process), 0 (in-process), N, or 'auto' (sized to the machine)."""
+    if text is None:
+        return None
+    if text == "auto":
+        from pipeline.farm import default_workers
+
+        return default_workers()
+    try:
+        n = int(text)
+    except ValueError:
+        raise ValueError(f"--workers '{text}' is not a number or 'auto'") from None
+    if n < 0:
+        raise ValueError(f"--workers must be 0 (in-process), a positive number or 'auto', got {n}")
+    return None if n == 0 else n
+
+
+def _cmd_status(args) -> int:
+    import json
+    from dataclasses import asdict
+
+    from pipeline.manifest import format_summary, summarise
+
+    summaries = summarise(args.outdir)
+    if args.json:
+        print(json.dumps([asdict(s) for s in summaries], indent=1))
+    else:
+        print(format_summary(args.outdir, summaries))
+    bad = any(s.failed or s.missing for s in summaries)
+    return EXIT_FRAMES_FAILED if bad else 0
+
+
 def _cmd_bake(args) -> int:
-    from pipeline.render import parse_frame_range
+    from pipeline.frames import parse_frame_range
     from rig.bake import bake_usd
 
     frames = parse_frame_range(args.frames) if args.frames else None
@@ -57,9 +131,9 @@ def _cmd_import_ict(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from rig.rig import Rig
+    from rig.describe import describe
 
-    print(repr(Rig.from_usd(args.path)))
+    print(describe(args.path))
     return 0
 
 
@@ -77,16 +151,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("render", help="render a USD shot to an EXR sequence")
-    r.add_argument("shot", type=Path)
-    r.add_argument("-o", "--output", type=Path, help="output folder (default renders/<shot>)")
-    r.add_argument("--frames", help="inclusive frame range 'A-B' or one frame 'N' (default: the shot's)")
+    r = sub.add_parser("render", help="render USD shots to EXR sequences (in this process or on a Dask cluster)")
+    r.add_argument("shots", nargs="+", type=Path, metavar="SHOT",
+                   help="USD shot files and/or TOML job files (see pipeline/farm.py read_job_file)")
+    r.add_argument("-o", "--output", type=Path,
+                   help="output folder (default renders/<shot>; with several shots, DIR/<shot>)")
+    r.add_argument("--frames", help="frames to render, e.g. '1-100', '1-100x2', '1,5,10-20', '-10--5' "
+                                    "(default: the shot's range)")
     r.add_argument("--width", type=int)
     r.add_argument("--height", type=int)
     r.add_argument("--spp", type=int, help="samples per pixel")
     r.add_argument("--force", action="store_true", help="re-render frames that are already complete")
     r.add_argument("--no-preview", action="store_true", help="skip the PNG preview per frame")
+    r.add_argument("--workers", metavar="N|auto",
+                   help="render on a Dask LocalCluster of N worker processes ('auto': one per 8 cores); "
+                        "0 or absent: in this process")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="submit to an existing Dask cluster, e.g. tcp://farm-head:8786")
+    r.add_argument("--threads", type=int,
+                   help="render threads per worker (default: cores / workers on the host)")
+    r.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help=f"frames per task (default {DEFAULT_CHUNK})")
+    r.add_argument("--retries", type=int, default=DEFAULT_RETRIES,
+                   help=f"retries of a frame that raises before it is marked failed (default {DEFAULT_RETRIES})")
     r.set_defaults(func=_cmd_render)
+
+    st = sub.add_parser("status", help="summarise an output folder's manifest")
+    st.add_argument("outdir", type=Path)
+    st.add_argument("--json", action="store_true", help="print the summary as JSON")
+    st.set_defaults(func=_cmd_status)
 
     b = sub.add_parser("bake", help="bake skinning into time-sampled points and normals")
     b.add_argument("input", type=Path)
@@ -99,7 +191,13 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("-o", "--output", type=Path, default=Path("scenes/assets/ict_face"))
     i.set_defaults(func=_cmd_import_ict)
 
-    n = sub.add_parser("info", help="print a shot's or asset's rig")
+    # Listed for --help only; main() forwards them to their own parsers.
+    sub.add_parser("diff", add_help=False,
+                   help="compare images, folders or sequences (exit 0 pass, 1 warn, 2 fail, 3 mismatch, 4 unreadable)")
+    sub.add_parser("bless", add_help=False, help="copy renders into a reference folder with a manifest")
+
+    n = sub.add_parser("info", help="print a shot's or asset's rig: joints, shapes, DOFs with ranges, "
+                                    "expressions in evaluation order, what each control drives")
     n.add_argument("path", type=Path)
     n.set_defaults(func=_cmd_info)
 
@@ -111,14 +209,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# Subcommands with their own argument parsers and exit codes (diff: 0 pass,
+# 1 warn, 2 fail, 3 mismatch, 4 unreadable): forwarded before argparse, never
+# wrapped by the exit-2 error handler below.
+FORWARDED = {"diff": ("pipeline.diff", "main_diff"), "bless": ("pipeline.bless", "main_bless")}
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    quiet = argv[:1] in (["-q"], ["--quiet"])
+    rest = argv[1:] if quiet else argv
+    if rest and rest[0] in FORWARDED:
+        import importlib
+
+        module, func = FORWARDED[rest[0]]
+        return getattr(importlib.import_module(module), func)(rest[1:] + (["-q"] if quiet else []))
     args = build_parser().parse_args(argv)
     from pipeline.shot import ShotError
     from rig.errors import RigError
+    from pipeline.manifest import ManifestError
 
     try:
         return args.func(args)
-    except (ShotError, RigError, ValueError, FileNotFoundError) as exc:
+    except (ShotError, RigError, ManifestError, ValueError, FileNotFoundError) as exc:
         print(f"facerender {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as exc:  # a full disk, a read-only folder: nothing half-written stays behind

@@ -2,22 +2,44 @@
 vertex positions and normals through ``mi.traverse`` parameters, ``update()``
 once, render with ``seed = shot seed + frame`` and write the EXR atomically.
 
+Two layers:
+
+- :class:`ShotRenderer` is one process's warm state for one shot: the resolved
+  shot, the rig and the Mitsuba scene, built on first use and kept. It renders
+  a list of frames and reports one :class:`FrameResult` per frame *attempt*
+  (an exception in one frame is caught, logged and reported; the other frames
+  go on). Both the in-process path below and the farm's Dask tasks
+  (:mod:`pipeline.farm`) render through it, so a frame is the same picture
+  whichever process renders it.
+- :func:`render_shot` is the in-process job: no cluster, frames in order in
+  this process, each failed frame retried ``options.retries`` times, the
+  folder's manifest (:mod:`pipeline.manifest`) and per-frame logs
+  (``<out>/logs/<shot>.####.log``) kept up to date. This is the default of
+  ``facerender render`` (and of ``make render``).
+
 Frames whose EXR already decodes completely are skipped (a rerun resumes);
-``force`` re-renders them.
+``force`` re-renders them. A write that fails (a full disk, a read-only folder)
+stops the in-process job with an OSError: every other frame would fail alike.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 import socket
 import time
-from dataclasses import dataclass, replace
+import traceback
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from rig import backend
-from rig.rig import Rig
+from rig.controls import load_rig
 from pipeline import image_io
+from pipeline.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.scene import build_scene
 from pipeline.shot import Shot, ShotError, read_shot
 from shading.colour import linear_to_display, working_chromaticities
@@ -26,61 +48,83 @@ from shading.colour import linear_to_display, working_chromaticities
 # kernel launch, small enough that (F, N, 3) stays a few MB.
 RIG_BATCH = 16
 
+# Failed attempts of one frame before it is given up (so 1 + RETRIES attempts).
+DEFAULT_RETRIES = 2
+
+LOG_DIR = "logs"
+
 
 @dataclass(frozen=True)
 class RenderOptions:
-    """Overrides of the shot's own settings (None = keep the shot's)."""
+    """Overrides of the shot's own settings (None = keep the shot's) and job knobs.
 
-    frames: tuple[int, int] | None = None
+    frames: a farm-style spec (``"1-100x2,120"``, see :mod:`pipeline.frames`) or
+        an explicit sequence of frames (``(1, 5, 9)``: those frames, *not* a
+        range); None renders the shot's own range. Every frame must lie in it.
+    retries: failed attempts of a frame before it is marked failed.
+    threads: Dr.Jit CPU threads in this process (None: Dr.Jit's default, all cores).
+    """
+
+    frames: str | Sequence[int] | None = None
     width: int | None = None
     height: int | None = None
     spp: int | None = None
     force: bool = False
     preview: bool = True
     progress: bool = True
+    retries: int = DEFAULT_RETRIES
+    threads: int | None = None
 
 
 @dataclass(frozen=True)
 class FrameResult:
+    """One frame attempt (or a skip). ``path`` is the frame's EXR."""
+
     frame: int
     path: Path
     skipped: bool
     seconds: float
+    status: str = "done"  # "done" or "failed"
+    attempt: int = 1
+    worker: str = ""
+    checksum: str = ""  # "sha256:<hex>" of the EXR file
+    error: str = ""  # one line; the traceback is in the log
+    log: str = ""  # the frame's log, relative to the output folder
+    shot: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "done"
 
 
-def parse_frame_range(text: str) -> tuple[int, int]:
-    """'12' or '1-48' → (first, last) inclusive; nonsense is a ValueError."""
-    parts = text.strip().split("-")
-    try:
-        if len(parts) == 1:
-            first = last = int(parts[0])
-        elif len(parts) == 2:
-            first, last = int(parts[0]), int(parts[1])
-        else:
-            raise ValueError
-    except ValueError:
-        raise ValueError(f"frame range '{text}' is not 'N' or 'FIRST-LAST'") from None
-    if last < first:
-        raise ValueError(f"frame range '{text}' ends before it starts")
-    return first, last
+class FramesFailed(RuntimeError):
+    """Some frames failed every attempt; the others were rendered.
+
+    results: the final result of every frame of the job."""
+
+    def __init__(self, results: list[FrameResult]):
+        self.results = results
+        self.failed = [r for r in results if not r.ok]
+        by_shot: dict[str, list[int]] = {}
+        for r in self.failed:
+            by_shot.setdefault(r.shot, []).append(r.frame)
+        what = "; ".join(f"{shot}: frames {format_frames(frames)}" for shot, frames in by_shot.items())
+        super().__init__(f"{len(self.failed)} frame(s) failed after retries ({what}); see the logs "
+                         f"in {self.failed[0].path.parent / LOG_DIR if self.failed else LOG_DIR}")
 
 
 def frame_path(out_dir: Path, shot_name: str, frame: int, ext: str = "exr") -> Path:
-    return out_dir / f"{shot_name}.{frame:04d}.{ext}"
+    return Path(out_dir) / f"{shot_name}.{frame:04d}.{ext}"
+
+
+def log_path(out_dir: Path, shot_name: str, frame: int) -> Path:
+    return Path(out_dir) / LOG_DIR / f"{shot_name}.{frame:04d}.log"
 
 
 def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
+    """The shot with ``opts``' width/height/spp overrides (the frame range is
+    checked by :func:`select_frames`, not changed: camera samples stay per shot frame)."""
     changes = {}
-    if opts.frames is not None:
-        first, last = opts.frames
-        if first < shot.frame_start or last > shot.frame_end:
-            raise ShotError(f"{shot.path}: frames {first}-{last} are outside the shot's range "
-                            f"{shot.frame_start}-{shot.frame_end}")
-        # Camera samples are per shot frame; keep the slice that matches.
-        cam = shot.camera
-        sl = slice(first - shot.frame_start, last - shot.frame_start + 1)
-        changes.update(frame_start=first, frame_end=last,
-                       camera=replace(cam, world_from_camera=cam.world_from_camera[sl]))
     for name in ("width", "height", "spp"):
         value = getattr(opts, name)
         if value is not None:
@@ -90,45 +134,326 @@ def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
     return replace(shot, **changes) if changes else shot
 
 
-def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
-                options: RenderOptions = RenderOptions()) -> list[FrameResult]:
-    """Render every frame of a shot (or ``options.frames``) to
-    ``output_dir/<shot>.####.exr`` (+ ``.png`` previews). Returns one result per frame."""
-    shot = apply_options(read_shot(shot_path), options)
-    out_dir = Path(output_dir) if output_dir is not None else Path("renders") / shot.name
-    out_dir.mkdir(parents=True, exist_ok=True)
+def select_frames(shot: Shot, frames: str | Sequence[int] | None) -> tuple[int, ...]:
+    """The frames to render: ``frames`` (spec or list), or the shot's range."""
+    wanted = normalise_frames(frames)
+    if wanted is None:
+        return tuple(shot.frames)
+    outside = [f for f in wanted if not shot.frame_start <= f <= shot.frame_end]
+    if outside:
+        raise ShotError(f"{shot.path}: frames {format_frames(outside)} are outside the shot's range "
+                        f"{shot.frame_start}-{shot.frame_end}")
+    return wanted
 
-    frames = shot.frames
-    todo = [f for f in frames if options.force or not image_io.image_is_complete(frame_path(out_dir, shot.name, f))]
-    results = [FrameResult(f, frame_path(out_dir, shot.name, f), True, 0.0) for f in frames if f not in todo]
-    if not todo:
-        return results
 
-    rig = Rig.from_usd(shot.stage)
-    handle = build_scene(shot, rig)
-    bar = _progress(len(todo), shot.name, options.progress)
+def shot_settings(shot: Shot) -> dict:
+    """The settings a frame is rendered with (recorded in the manifest)."""
+    from pipeline import __version__
+
+    return {"width": shot.width, "height": shot.height, "spp": shot.spp, "max_depth": shot.max_depth,
+            "seed": shot.seed, "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
+
+
+def configure_threads(threads: int | None) -> None:
+    """Dr.Jit's CPU thread pool size for this process (Mitsuba's LLVM variants
+    render on it). Call before the first kernel; None keeps Dr.Jit's default."""
+    if threads is None:
+        return
+    if threads < 1:
+        raise ValueError(f"render threads must be at least 1, got {threads}")
+    if not backend.USE_CUDA and backend.dr.thread_count() != threads:
+        backend.dr.set_thread_count(int(threads))
+
+
+def file_checksum(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return "sha256:" + h.hexdigest()
+
+
+def local_worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def exr_header(path: Path) -> dict | None:
+    """facerender's attributes of a complete EXR (None if it does not decode completely)."""
     try:
+        _, spec = image_io.read_image(path)
+    except OSError:
+        return None
+    keys = ("facerender:job", "facerender:worker", "facerender:renderSeconds")
+    return {k: spec.getattribute(k) for k in keys}
+
+
+# A fault hook: called mid-frame (after the render, before the EXR is written)
+# with (shot name, frame, attempt, EXR path); it may raise or end the process.
+# See pipeline.farm.fault_hook_from_env.
+FaultHook = Callable[[str, int, int, Path], None]
+
+
+class ShotRenderer:
+    """One process's warm state for one shot: the resolved shot (with the
+    job's width/height/spp overrides), the rig and the Mitsuba scene.
+
+    The rig and scene are built on the first frame and kept, so a farm worker
+    that gets several tasks of the same shot builds them once. Not thread-safe:
+    one render at a time per process (Dr.Jit's pool does the parallel work).
+    """
+
+    def __init__(self, shot_path: str | Path, options: RenderOptions = RenderOptions()):
+        self.shot_path = Path(shot_path)
+        self.shot = apply_options(read_shot(shot_path), options)
+        self.settings = shot_settings(self.shot)
+        self._rig = None  # rig.rig.Rig or rig.controls.ControlledRig
+        self._handle = None
+        self.frames_rendered = 0
+        self.build_seconds = 0.0
+
+    def __repr__(self) -> str:
+        state = repr(self._handle) if self._handle is not None else "scene not built yet"
+        return f"ShotRenderer({self.shot_path}, {state}, {self.frames_rendered} frame(s) rendered)"
+
+    def _ensure_scene(self) -> None:
+        if self._handle is None:
+            t0 = time.perf_counter()
+            self._rig = load_rig(self.shot.stage)
+            self._handle = build_scene(self.shot, self._rig)
+            self.build_seconds = time.perf_counter() - t0
+
+    def render(self, frames: Iterable[int], out_dir: str | Path, *, attempts: dict[int, int] | None = None,
+               preview: bool = True, job_id: str = "", worker: str = "", skip: Callable[[int], FrameResult | None]
+               | None = None, fault: FaultHook | None = None,
+               on_frame: Callable[[FrameResult], None] | None = None) -> list[FrameResult]:
+        """Render ``frames`` into ``out_dir``; one result per frame.
+
+        attempts: the attempt number of each frame (for its log; default 1).
+        skip: called per frame before rendering; a result means "already done, skip".
+        fault: the test hook (see :data:`FaultHook`).
+        on_frame: called with each result as soon as it is known.
+        A write that fails with OSError is raised (the output folder is unusable);
+        any other exception fails only that frame's attempt.
+        """
+        out_dir = Path(out_dir)
+        attempts = attempts or {}
+        worker = worker or local_worker_name()
+        results: list[FrameResult] = []
+
+        def report(result: FrameResult) -> None:
+            results.append(result)
+            if on_frame is not None:
+                on_frame(result)
+
+        todo = []
+        for f in frames:
+            done = skip(f) if skip is not None else None
+            if done is not None:
+                report(done)
+            else:
+                todo.append(int(f))
         for start in range(0, len(todo), RIG_BATCH):
             batch = todo[start:start + RIG_BATCH]
-            geometry = rig.evaluate(np.asarray(batch, dtype=np.float64), space="world")
+            t0 = time.perf_counter()
+            try:
+                self._ensure_scene()
+                geometry = self._rig.evaluate(np.asarray(batch, dtype=np.float64), space="world")
+            except Exception as exc:  # the whole batch fails this attempt
+                text = traceback.format_exc()
+                for f in batch:
+                    report(self._failed(out_dir, f, attempts.get(f, 1), worker, job_id, exc, text,
+                                        time.perf_counter() - t0))
+                continue
+            rig_seconds = (time.perf_counter() - t0) / len(batch)
             for i, frame in enumerate(batch):
-                t0 = time.perf_counter()
-                handle.set_frame(geometry, i, frame - shot.frame_start)
-                rgba = handle.render(seed=shot.seed + frame)
-                path = frame_path(out_dir, shot.name, frame)
+                report(self._frame(out_dir, geometry, i, frame, attempts.get(frame, 1), preview, job_id, worker,
+                                   fault, rig_seconds))
+        return results
+
+    def _frame(self, out_dir, geometry, i, frame, attempt, preview, job_id, worker, fault, rig_seconds):
+        shot = self.shot
+        path = frame_path(out_dir, shot.name, frame)
+        # A line before the work: a worker that dies mid-frame leaves "started" without an outcome.
+        self._log(out_dir, frame, attempt, worker, job_id, "started", None)
+        t0 = time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                self._handle.set_frame(geometry, i, frame - shot.frame_start)
+                rgba = self._handle.render(seed=shot.seed + frame)
+                if fault is not None:
+                    fault(shot.name, frame, attempt, path)
                 seconds = time.perf_counter() - t0
-                image_io.write_exr(path, rgba, _metadata(shot, frame, seconds))
-                if options.preview:
+                # OSError from a write is not caught: the output folder is unusable (see render()).
+                image_io.write_exr(path, rgba, _metadata(shot, frame, seconds, job_id, worker))
+                if preview:
                     image_io.write_png(frame_path(out_dir, shot.name, frame, "png"),
                                        linear_to_display(rgba[..., :3]))
-                results.append(FrameResult(frame, path, False, seconds))
-                bar.update(1)
+                checksum = file_checksum(path)
+            except OSError:
+                raise
+            except Exception as exc:
+                return self._failed(out_dir, frame, attempt, worker, job_id, exc, traceback.format_exc(),
+                                    time.perf_counter() - t0, caught)
+        self.frames_rendered += 1
+        seconds = time.perf_counter() - t0
+        log = self._log(out_dir, frame, attempt, worker, job_id, "done",
+                        f"rendered in {seconds:.3f} s (rig {rig_seconds:.3f} s/frame in its batch; scene built in "
+                        f"{self.build_seconds:.2f} s, {self.frames_rendered} frame(s) by this process)\n"
+                        f"wrote {path.name} {checksum}", caught)
+        return FrameResult(frame, path, False, seconds, "done", attempt, worker, checksum, "", log, shot.name)
+
+    def _failed(self, out_dir, frame, attempt, worker, job_id, exc, text, seconds, caught=()):
+        error = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
+        log = self._log(out_dir, frame, attempt, worker, job_id, "failed", text, caught)
+        return FrameResult(frame, frame_path(out_dir, self.shot.name, frame), False, seconds, "failed", attempt,
+                           worker, "", error, log, self.shot.name)
+
+    def _log(self, out_dir, frame, attempt, worker, job_id, status, body, caught=()) -> str:
+        """Append one block per attempt to the frame's log; returns its path
+        relative to ``out_dir``. A log that cannot be written is a warning only."""
+        path = log_path(out_dir, self.shot.name, frame)
+        stamp = time.strftime('%Y-%m-%dT%H:%M:%S%z')
+        if body is None:
+            lines = [f"--- {self.shot.name} frame {frame} attempt {attempt} started on {worker} ({stamp})"]
+            body = ""
+        else:
+            lines = [f"=== {self.shot.name} frame {frame} attempt {attempt}: {status} ({stamp})",
+                     f"worker {worker}, job {job_id or '-'}, shot {self.shot.path}",
+                     "settings " + ", ".join(f"{k}={v}" for k, v in self.settings.items())]
+            lines += [f"warning: {w.category.__name__}: {w.message}" for w in caught]
+            lines += [body.rstrip(), ""]
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "a", encoding="utf-8") as fh:
+                fh.write("\n".join(lines) + "\n")  # one write per entry
+        except OSError as exc:
+            warnings.warn(f"{path}: cannot write the frame log: {exc}")
+        return str(path.relative_to(out_dir))
+
+
+def skip_if_done(out_dir: Path, shot_name: str, *, force: bool, job_id: str) -> Callable[[int], FrameResult | None]:
+    """The skip rule of a job: a frame is done when its EXR decodes completely;
+    with ``force``, only when this job itself wrote it (a task rescheduled
+    after a worker died must not render its finished frames again)."""
+
+    def skip(frame: int) -> FrameResult | None:
+        path = frame_path(out_dir, shot_name, frame)
+        header = exr_header(path)
+        if header is None or (force and header.get("facerender:job") != job_id):
+            return None
+        return FrameResult(frame, path, True, float(header.get("facerender:renderSeconds") or 0.0), "done", 0,
+                           str(header.get("facerender:worker") or ""), file_checksum(path), "", "", shot_name)
+
+    return skip
+
+
+def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
+                options: RenderOptions = RenderOptions(), *, fault: FaultHook | None = None) -> list[FrameResult]:
+    """Render a shot's frames (``options.frames`` or its range) in this process
+    to ``output_dir/<shot>.####.exr`` (+ ``.png`` previews); default folder
+    ``renders/<shot>``. Returns the final result of every frame, in frame order.
+
+    A frame that raises is retried ``options.retries`` times; frames that fail
+    every attempt raise :class:`FramesFailed` once all others are done.
+    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm).
+    """
+    from pipeline.farm import fault_hook_from_env, new_job_id, remove_stale_temporaries
+    from pipeline.manifest import Manifest
+
+    renderer = ShotRenderer(shot_path, options)
+    shot = renderer.shot
+    frames = select_frames(shot, options.frames)
+    out_dir = Path(output_dir) if output_dir is not None else Path("renders") / shot.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if options.retries < 0:
+        raise ValueError(f"retries must be at least 0, got {options.retries}")
+    job_id = new_job_id()
+    fault = fault if fault is not None else fault_hook_from_env()
+
+    skip = skip_if_done(out_dir, shot.name, force=options.force, job_id=job_id)
+    final: dict[int, FrameResult] = {}
+    todo = []
+    for f in frames:
+        done = skip(f)
+        if done is not None:
+            final[f] = done
+        else:
+            todo.append(f)
+    if not todo:
+        return [final[f] for f in sorted(final)]
+
+    manifest = Manifest.load(out_dir)
+    manifest.shot(shot.name, shot.path, renderer.settings)
+    for r in final.values():  # frames rendered before manifests (or by hand) get a record
+        if (manifest.frame(shot.name, r.frame) or {}).get("status") != "done":
+            manifest.set_frame(shot.name, r.frame, status="done", file=r.path.name, checksum=r.checksum,
+                               worker=r.worker, seconds=r.seconds, settings=renderer.settings)
+    for f in todo:
+        manifest.set_frame(shot.name, f, status="pending", job=job_id)
+    manifest.begin_job({"id": job_id, "mode": "in-process", "workers": 1, "threads": options.threads,
+                        "shots": [str(Path(shot.path).resolve())], "frames": format_frames(todo),
+                        "retries": options.retries})
+    manifest.save()  # fails early, before any rendering, if the folder is not writable
+    configure_threads(options.threads)
+
+    bar = _progress(len(todo), shot.name, options.progress)
+    try:
+        pending = list(todo)
+        for attempt in range(1, options.retries + 2):
+            if not pending:
+                break
+            again = []
+            for r in renderer.render(pending, out_dir, attempts={f: attempt for f in pending},
+                                     preview=options.preview, job_id=job_id, fault=fault):
+                record_result(manifest, r, renderer.settings, job_id)
+                if r.ok or attempt > options.retries:
+                    final[r.frame] = r
+                    bar.done(r.ok)
+                else:
+                    again.append(r.frame)
+                    bar.retry()
+                manifest.save(at_most_every=1.0)
+            pending = again
+    except BaseException as exc:
+        manifest.end_job(job_id, interrupted=f"{type(exc).__name__}: {exc}")
+        try:
+            manifest.save()
+        except OSError:
+            pass  # the same full disk; the frames already written are complete
+        raise
     finally:
         bar.close()
-    return sorted(results, key=lambda r: r.frame)
+    remove_stale_temporaries(out_dir)  # of a process killed in an earlier job
+    failed = [r.frame for r in final.values() if not r.ok]
+    manifest.end_job(job_id, rendered=sum(1 for r in final.values() if r.ok and not r.skipped),
+                     failed=format_frames(failed))
+    manifest.save()
+    results = [final[f] for f in sorted(final)]
+    if failed:
+        raise FramesFailed(results)
+    return results
 
 
-def _metadata(shot: Shot, frame: int, seconds: float) -> dict:
+def record_result(manifest, r: FrameResult, settings: dict, job_id: str) -> None:
+    """One frame attempt's result into the manifest."""
+    prev = manifest.frame(r.shot, r.frame) or {}
+    if r.skipped:
+        if prev.get("status") != "done":
+            manifest.set_frame(r.shot, r.frame, status="done", file=r.path.name, checksum=r.checksum,
+                               worker=r.worker, seconds=r.seconds, settings=settings)
+        return
+    attempts = prev.get("attempts", 0) if prev.get("job") == job_id else 0
+    fields = dict(status="done" if r.ok else "failed", attempts=max(attempts, 0) + 1, worker=r.worker,
+                  seconds=round(r.seconds, 4), settings=settings, file=r.path.name, log=r.log, job=job_id)
+    if r.ok:
+        fields.update(checksum=r.checksum, error="")
+    else:
+        fields.update(error=r.error, checksum="")
+    manifest.set_frame(r.shot, r.frame, **fields)
+
+
+def _metadata(shot: Shot, frame: int, seconds: float, job_id: str = "", worker: str = "") -> dict:
     import mitsuba as mi
 
     from pipeline import __version__
@@ -144,23 +469,59 @@ def _metadata(shot: Shot, frame: int, seconds: float) -> dict:
         "facerender:spp": int(shot.spp),
         "facerender:seed": int(shot.seed + frame),
         "facerender:renderSeconds": float(round(seconds, 4)),
+        "facerender:job": job_id,
+        "facerender:worker": worker,
     }
 
 
-class _NoProgress:
-    def update(self, n):
-        pass
+@dataclass
+class JobProgress:
+    """One aggregated bar for a job: frames done, failed and retried, with ETA."""
 
-    def close(self):
-        pass
+    total: int
+    desc: str
+    enabled: bool = True
+    done_n: int = 0
+    failed_n: int = 0
+    retried_n: int = 0
+    _bar: object = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.enabled:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=self.total, desc=self.desc, unit="frame", dynamic_ncols=True)
+            self._postfix()
+
+    def _postfix(self):
+        if self._bar is not None:
+            self._bar.set_postfix_str(f"done={self.done_n} failed={self.failed_n} retried={self.retried_n}",
+                                      refresh=False)
+
+    def done(self, ok: bool = True) -> None:
+        if ok:
+            self.done_n += 1
+        else:
+            self.failed_n += 1
+        self._postfix()
+        if self._bar is not None:
+            self._bar.update(1)
+
+    def retry(self) -> None:
+        self.retried_n += 1
+        self._postfix()
+        if self._bar is not None:
+            self._bar.refresh()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
 
 
-def _progress(total: int, name: str, enabled: bool):
-    if not enabled:
-        return _NoProgress()
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=f"render {name}", unit="frame", dynamic_ncols=True)
+def _progress(total: int, name: str, enabled: bool) -> JobProgress:
+    return JobProgress(total, f"render {name}", enabled)
 
 
-__all__ = ["RenderOptions", "FrameResult", "render_shot", "parse_frame_range", "frame_path"]
+__all__ = ["RenderOptions", "FrameResult", "FramesFailed", "ShotRenderer", "render_shot", "parse_frame_range",
+           "frame_path", "log_path", "select_frames", "shot_settings", "configure_threads", "skip_if_done",
+           "record_result", "JobProgress", "DEFAULT_RETRIES"]

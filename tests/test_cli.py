@@ -32,7 +32,7 @@ def test_bad_input_exits_2_naming_the_file(tmp_path, capsys):
 def test_console_script_help_lists_subcommands():
     out = subprocess.run([sys.executable, "-m", "pipeline.cli", "--help"], capture_output=True, text=True,
                          check=True).stdout
-    for name in ("render", "bake", "import-ict", "info", "bench"):
+    for name in ("render", "status", "bake", "import-ict", "info", "bench"):
         assert name in out
 
 
@@ -54,3 +54,45 @@ def test_write_failure_leaves_nothing_half_written(tmp_path):
     assert proc.returncode == 1, proc.stderr
     assert "finished frames are kept" in proc.stderr
     assert list(out.iterdir()) == []
+
+
+def test_failed_frames_exit_1_listing_them_and_status(tmp_path, capsys, monkeypatch):
+    """In-process path: frame 2 raises every attempt (the FACERENDER_FAULT hook);
+    the other frames render, the command exits 1 naming frame 2 and its log,
+    and `facerender status` summarises the manifest."""
+    from pipeline.farm import FAULT_ENV
+
+    shot = tiny_shot(tmp_path / "tiny.usda")
+    out = tmp_path / "out"
+    monkeypatch.setenv(FAULT_ENV, "raise:2:99")
+    assert main(["-q", "render", str(shot), "-o", str(out), "--retries", "1", "--no-preview"]) == 1
+    captured = capsys.readouterr()
+    assert "2 frame(s) rendered, 0 already complete, 1 failed" in captured.out
+    assert "tiny: frame(s) 2 failed after 2 attempt(s)" in captured.err
+    assert "injected failure of tiny frame 2" in captured.err and "tiny.0002.log" in captured.err
+    assert sorted(p.name for p in out.glob("*.exr")) == ["tiny.0001.exr", "tiny.0003.exr"]
+
+    assert main(["status", str(out)]) == 1  # a failed frame: non-zero, like the render
+    text = capsys.readouterr().out
+    assert "tiny" in text and "2 done, 1 failed, 0 pending" in text and "failed: 2" in text
+
+    monkeypatch.delenv(FAULT_ENV)
+    assert main(["-q", "render", str(shot), "-o", str(out), "--no-preview"]) == 0
+    assert "1 frame(s) rendered, 2 already complete, 0 failed" in capsys.readouterr().out
+    assert main(["status", str(out)]) == 0
+    assert "3 done, 0 failed, 0 pending" in capsys.readouterr().out
+
+
+def test_status_of_a_folder_without_manifest(tmp_path, capsys):
+    assert main(["status", str(tmp_path)]) == EXIT_BAD_INPUT
+    assert "facerender.manifest.json: no manifest here" in capsys.readouterr().err
+
+
+def test_render_options_are_checked(tmp_path, capsys):
+    shot = tiny_shot(tmp_path / "tiny.usda")
+    assert main(["-q", "render", str(shot), "--frames", "1-x"]) == EXIT_BAD_INPUT
+    assert "'1-x' is not N, A-B or A-BxSTEP" in capsys.readouterr().err
+    assert main(["-q", "render", str(shot), "--workers", "many"]) == EXIT_BAD_INPUT
+    assert "--workers 'many'" in capsys.readouterr().err
+    assert main(["-q", "render", str(shot), "--frames", "2-9"]) == EXIT_BAD_INPUT
+    assert "tiny.usda: frames 4-9 are outside the shot's range 1-3" in capsys.readouterr().err

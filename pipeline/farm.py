@@ -1,0 +1,641 @@
+"""Spread a job's frames over Dask distributed workers: chunked tasks, a warm
+scene per worker, frame retries, resume, one progress bar and the manifest.
+
+The engine is Dask distributed, not a scheduler of our own: the driver (the
+``facerender render`` process) cuts each shot's missing frames into tasks of
+``chunk`` frames and submits them to a Dask cluster, either a LocalCluster it
+starts and stops itself (``--workers N``) or an existing one
+(``--scheduler tcp://HOST:8786``). Dask places the tasks, balances them and
+reschedules the tasks of a worker that dies. Workers run :func:`render_task`
+from this module; importing it imports ``pipeline``, whose ``__init__``
+imports ``rig.backend`` first, so every worker picks its libLLVM before drjit loads.
+
+Worker side (:func:`render_task`): each worker process keeps the
+:class:`~pipeline.render.ShotRenderer` of the last :data:`WARM_SHOTS` shots it
+rendered (resolved shot, rig, Mitsuba scene) in a module-level cache, so a
+shot's scene is built once per worker, not once per task. Dr.Jit's thread
+pool in each worker is sized so that workers × threads matches the host's
+cores (``--threads`` overrides). Tasks in one process run one at a time (a
+lock): a worker started with ``--nthreads 2`` still renders one frame at a time.
+
+Faults:
+
+- a frame that raises is caught in the task and reported as a failed
+  attempt (its traceback in ``<out>/logs/<shot>.####.log``); the driver
+  resubmits it on its own, up to ``retries`` times, then marks it failed; the
+  job goes on and ends with :class:`~pipeline.render.FramesFailed`.
+- a worker that dies mid-task: Dask reschedules the task elsewhere
+  (``distributed.scheduler.allowed-failures`` deaths at most, default 3); the
+  rerun skips the frames already written (by this job, under ``--force``), so
+  only the frame in flight is lost. Frames are written under a temporary name
+  and renamed once they read back, so no partial EXR gets a final name; stale
+  temporary files of a killed worker are removed when the job ends. If Dask
+  gives up on a task (KilledWorker), its unfinished frames count as failed
+  attempts and go through the retries above.
+
+Test hook (documented, real; no mocks): ``FACERENDER_FAULT`` in the rendering
+process's environment injects faults mid-frame, after the render and before
+the EXR is written. Its value is a comma-separated list of ``KIND:FRAME[:N]``:
+
+- ``raise:7:2``  raise RuntimeError on the first 2 attempts of frame 7;
+- ``exit:7``     end the process (``os._exit(70)``) on the first attempt of frame 7,
+  after writing half a temporary EXR, as a kill during the write would leave it;
+- ``sleep:7:30`` sleep 30 s in the first attempt of frame 7 (to interrupt a job at a known place).
+
+Attempts are counted with marker files in the directory ``FACERENDER_FAULT_STATE``
+(needed for ``exit``: a rescheduled task does not know it is a rerun); without
+it ``raise`` counts the job's own attempt numbers. Both the in-process path
+and Dask workers read it; workers inherit the variable from the process that
+starts a LocalCluster.
+"""
+
+from __future__ import annotations
+
+import collections
+import glob
+import os
+import queue
+import socket
+import threading
+import time
+import tomllib
+import uuid
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from urllib.parse import urlparse
+
+from pipeline.frames import chunk
+from pipeline.render import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer, apply_options,
+                             configure_threads, frame_path, record_result, select_frames, shot_settings,
+                             skip_if_done)
+from pipeline.shot import read_shot
+
+FAULT_ENV = "FACERENDER_FAULT"
+FAULT_STATE_ENV = "FACERENDER_FAULT_STATE"
+# Frames per task by default: small enough to balance the tail of a shot over
+# the workers, large enough that Dask's per-task cost (~ms) is noise next to a frame (~s).
+DEFAULT_CHUNK = 4
+# Shots whose warm state a worker keeps (two: the boundary between shots does not thrash).
+WARM_SHOTS = 2
+FAULT_EXIT_STATUS = 70
+
+
+def new_job_id() -> str:
+    return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:8]
+
+
+# ----------------------------------------------------------------------------
+# Fault injection (the documented test hook)
+# ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str  # "raise", "exit" or "sleep"
+    frame: int
+    times: int = 1  # attempts that fail ("raise", "exit"); seconds ("sleep")
+
+
+FAULT_KINDS = ("raise", "exit", "sleep")
+
+
+def parse_faults(text: str) -> list[Fault]:
+    faults = []
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        parts = item.split(":")
+        try:
+            if parts[0] not in FAULT_KINDS or len(parts) not in (2, 3):
+                raise ValueError
+            faults.append(Fault(parts[0], int(parts[1]), int(parts[2]) if len(parts) == 3 else 1))
+        except ValueError:
+            raise ValueError(f"{FAULT_ENV}={text!r}: '{item}' is KIND:FRAME[:N] with KIND one of "
+                             f"{', '.join(FAULT_KINDS)}") from None
+    return faults
+
+
+def fault_hook_from_env():
+    """The FACERENDER_FAULT hook of this process, or None when the variable is unset."""
+    text = os.environ.get(FAULT_ENV, "")
+    if not text.strip():
+        return None
+    faults = parse_faults(text)
+    state = os.environ.get(FAULT_STATE_ENV)
+
+    def fires(f: Fault, shot: str, attempt: int) -> bool:
+        times = 1 if f.kind == "sleep" else f.times
+        if state is None:
+            return attempt <= times
+        for i in range(times):  # claim the first free marker: one firing per marker, across processes
+            try:
+                os.close(os.open(os.path.join(state, f"{shot}.{f.kind}.{f.frame}.{i}"),
+                                 os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                return True
+            except FileExistsError:
+                continue
+        return False
+
+    def hook(shot: str, frame: int, attempt: int, path: Path) -> None:
+        for f in faults:
+            if f.frame == frame and fires(f, shot, attempt):
+                if f.kind == "sleep":
+                    time.sleep(f.times)
+                    continue
+                if f.kind == "exit":
+                    # What a kill during the EXR write leaves: a partial file under the temporary name.
+                    with open(path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}"), "wb") as fh:
+                        fh.write(b"\x76\x2f\x31\x01" + b"\0" * 100)
+                    os._exit(FAULT_EXIT_STATUS)
+                raise RuntimeError(f"{FAULT_ENV}: injected failure of {shot} frame {frame} (attempt {attempt})")
+
+    return hook
+
+
+# ----------------------------------------------------------------------------
+# Worker side
+# ----------------------------------------------------------------------------
+
+_WARM: "collections.OrderedDict[tuple, ShotRenderer]" = collections.OrderedDict()
+_RENDER_LOCK = threading.Lock()
+
+
+def _warm_renderer(shot_path: str, overrides: dict) -> ShotRenderer:
+    st = os.stat(shot_path)
+    key = (shot_path, st.st_mtime_ns, st.st_size, tuple(sorted(overrides.items())))
+    renderer = _WARM.get(key)
+    if renderer is None:
+        renderer = ShotRenderer(shot_path, RenderOptions(**overrides))
+        _WARM[key] = renderer
+        while len(_WARM) > WARM_SHOTS:
+            _WARM.popitem(last=False)
+    _WARM.move_to_end(key)
+    return renderer
+
+
+def _worker_identity() -> tuple[str, str | None]:
+    """(name for the manifest, the Dask worker's host) of this process."""
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+        return f"{w.address} ({socket.gethostname()} pid {os.getpid()})", urlparse(w.address).hostname
+    except ValueError:  # not inside a Dask worker
+        return f"{socket.gethostname()}:{os.getpid()}", None
+
+
+def _threads_for(host: str | None, plan: dict) -> int:
+    """Dr.Jit threads for this worker: the job's --threads, else this host's
+    cores divided by the job's workers on it."""
+    if plan.get("threads"):
+        return int(plan["threads"])
+    per_host = plan.get("workers_per_host", {}).get(host or "", 1)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count() or 1
+    return max(1, cores // max(1, per_host))
+
+
+def render_task(task: dict) -> list[dict]:
+    """The Dask task: render ``task['frames']`` of one shot on this worker.
+
+    task: shot (absolute path), shot_index, out_dir, overrides (width/height/spp),
+        frames, attempts ({frame: n}), preview, force, job_id, plan (threads), topic.
+    Returns one :class:`FrameResult` (as a dict) per frame; also sends each as
+    an event on ``topic`` for the driver's progress bar.
+    """
+    import rig.backend  # noqa: F401  (libLLVM before drjit, also in a bare worker)
+
+    worker_name, host = _worker_identity()
+    with _RENDER_LOCK:
+        configure_threads(_threads_for(host, task["plan"]))
+        renderer = _warm_renderer(task["shot"], task["overrides"])
+        out_dir = Path(task["out_dir"])
+        skip = skip_if_done(out_dir, renderer.shot.name, force=task["force"], job_id=task["job_id"])
+        send = _event_sender(task["topic"])
+
+        def on_frame(r: FrameResult) -> None:
+            if send is not None:
+                send(_to_msg(r, task["shot_index"]))
+
+        results = renderer.render(task["frames"], out_dir, attempts={int(k): v for k, v in task["attempts"].items()},
+                                  preview=task["preview"], job_id=task["job_id"], worker=worker_name, skip=skip,
+                                  fault=fault_hook_from_env(), on_frame=on_frame)
+    return [_to_msg(r, task["shot_index"]) for r in results]
+
+
+def _event_sender(topic: str | None):
+    if not topic:
+        return None
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except ValueError:
+        return None
+    return lambda msg: worker.log_event(topic, msg)
+
+
+def _to_msg(r: FrameResult, shot_index: int) -> dict:
+    msg = asdict(r)
+    msg["path"] = str(r.path)
+    msg["shot_index"] = shot_index
+    return msg
+
+
+def _from_msg(msg: dict) -> tuple[int, FrameResult]:
+    msg = dict(msg)
+    si = msg.pop("shot_index")
+    msg["path"] = Path(msg["path"])
+    return si, FrameResult(**msg)
+
+
+# ----------------------------------------------------------------------------
+# Jobs: which shots, frames and folders
+# ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ShotJob:
+    """One shot of a job: where it is, where its frames go, with what options."""
+
+    shot: Path
+    out_dir: Path
+    options: RenderOptions = RenderOptions()
+
+
+_JOB_KEYS = {"output", "frames", "width", "height", "spp"}
+_SHOT_KEYS = {"path", "output", "frames", "width", "height", "spp"}
+
+
+def read_job_file(path: str | Path) -> list[dict]:
+    """A TOML job file → per-shot dicts (path, output, frames, width, height, spp).
+
+        output = "renders"              # optional: each shot goes to <output>/<shot name>
+        frames = "1-48"                 # optional defaults for every shot
+        spp = 16
+        [[shot]]
+        path = "scenes/default.usda"    # relative to the job file
+        frames = "1-48x2"               # per-shot values win over the defaults
+        output = "renders/default"      # this shot's exact folder
+
+    Unknown keys are errors naming the file and the key."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: job file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not a valid TOML job file: {exc}") from None
+    base = path.parent
+    unknown = set(data) - _JOB_KEYS - {"shot"}
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {', '.join(sorted(unknown))} (known: "
+                         f"{', '.join(sorted(_JOB_KEYS | {'shot'}))})")
+    shots = data.get("shot")
+    if not isinstance(shots, list) or not shots:
+        raise ValueError(f"{path}: no [[shot]] entries")
+    defaults = {k: v for k, v in data.items() if k != "shot"}
+    out = []
+    for i, entry in enumerate(shots):
+        unknown = set(entry) - _SHOT_KEYS
+        if unknown:
+            raise ValueError(f"{path}: shot {i + 1}: unknown key(s) {', '.join(sorted(unknown))} "
+                             f"(known: {', '.join(sorted(_SHOT_KEYS))})")
+        if "path" not in entry:
+            raise ValueError(f"{path}: shot {i + 1} has no 'path'")
+        spec = {k: v for k, v in defaults.items() if k != "output"}
+        spec.update({k: v for k, v in entry.items() if k != "output"})
+        for k in ("width", "height", "spp"):
+            if k in spec and (not isinstance(spec[k], int) or isinstance(spec[k], bool)):
+                raise ValueError(f"{path}: shot {i + 1}: {k} = {spec[k]!r} is not a whole number")
+        if "frames" in spec and not isinstance(spec["frames"], str):
+            raise ValueError(f"{path}: shot {i + 1}: frames = {spec['frames']!r} must be a string like '1-48'")
+        spec["path"] = base / entry["path"]
+        if "output" in entry:
+            spec["output"] = base / entry["output"]
+        elif "output" in defaults:
+            spec["output"] = base / defaults["output"] / Path(entry["path"]).stem
+        out.append(spec)
+    return out
+
+
+def plan_jobs(inputs: Sequence[str | Path], output: str | Path | None, options: RenderOptions) -> list[ShotJob]:
+    """Shots named on the command line (USD files and/or TOML job files) → ShotJobs.
+
+    Folders: one shot and ``-o DIR``: DIR; several shots: DIR/<shot>; no -o:
+    renders/<shot>. Options given on the command line (not None) win over a
+    job file's values."""
+    entries = []
+    for item in inputs:
+        item = Path(item)
+        if item.suffix == ".toml":
+            entries.extend(read_job_file(item))
+        else:
+            entries.append({"path": item})
+    jobs, seen = [], {}
+    for e in entries:
+        shot = Path(e["path"])
+        if "output" in e:
+            out = Path(e["output"])
+        elif output is not None:
+            out = Path(output) if len(entries) == 1 else Path(output) / shot.stem
+        else:
+            out = Path("renders") / shot.stem
+        key = (out.resolve(), shot.stem)
+        if key in seen:
+            raise ValueError(f"{shot} and {seen[key]} would both write {out}/{shot.stem}.####.exr")
+        seen[key] = shot
+        changes = {k: e[k] for k in ("frames", "width", "height", "spp") if k in e and getattr(options, k) is None}
+        jobs.append(ShotJob(shot, out, replace(options, **changes)))
+    return jobs
+
+
+# ----------------------------------------------------------------------------
+# Driver
+# ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FarmOptions:
+    """How to distribute: ``scheduler`` (an existing cluster's address) or a
+    LocalCluster of ``workers`` processes (None: sized to the machine, see
+    :func:`default_workers`), ``threads`` Dr.Jit threads each (None: cores ÷ workers
+    per host), ``chunk`` frames per task."""
+
+    workers: int | None = None
+    threads: int | None = None
+    scheduler: str | None = None
+    chunk: int = DEFAULT_CHUNK
+
+
+def machine_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+# Dr.Jit threads per worker that --workers auto aims for. One worker per 8
+# cores: Mitsuba's pool scales well to that many threads on a 512² frame, the
+# serial parts of a frame (rig, scene update, EXR + PNG encode) of different
+# workers overlap, and a node holds a few scenes, not one per core. On the
+# 2-core development machine this gives 1 worker × 2 threads, which measured
+# as fast as or faster than 2 × 1 (README, farm figures).
+THREADS_PER_AUTO_WORKER = 8
+
+
+def default_workers(cores: int | None = None) -> int:
+    """LocalCluster size for ``--workers auto``: one worker per
+    :data:`THREADS_PER_AUTO_WORKER` cores, at least one."""
+    return max(1, (cores or machine_cores()) // THREADS_PER_AUTO_WORKER)
+
+
+@dataclass
+class _FrameState:
+    job: int
+    frame: int
+    attempts_seen: set = field(default_factory=set)
+    final: FrameResult | None = None
+
+
+class _Driver:
+    """The job's driver: plans the frames (before any cluster starts), submits
+    tasks, takes results (events and finished tasks), retries, keeps the manifests."""
+
+    def __init__(self, jobs: list[ShotJob], farm: FarmOptions, progress: bool):
+        from pipeline.manifest import Manifest
+
+        self.jobs, self.farm, self.progress = jobs, farm, progress
+        self.client, self.plan = None, {}
+        self.job_id = new_job_id()
+        self.topic = f"facerender-{self.job_id}"
+        self.events: queue.Queue = queue.Queue()
+        self.states: dict[tuple[int, int], _FrameState] = {}
+        self.futures: dict = {}
+        self.shots: list[tuple] = []  # (shot, todo frames) per job
+        self.manifests: dict[Path, Manifest] = {}
+        self.settings: list[dict] = []
+        # Every shot and frame list is checked before anything is submitted.
+        for si, job in enumerate(jobs):
+            if job.options.retries < 0:
+                raise ValueError(f"retries must be at least 0, got {job.options.retries}")
+            shot = apply_options(read_shot(job.shot), job.options)
+            frames = select_frames(shot, job.options.frames)
+            self.settings.append(shot_settings(shot))
+            job.out_dir.mkdir(parents=True, exist_ok=True)
+            man = self.manifests.setdefault(job.out_dir.resolve(), Manifest.load(job.out_dir))
+            man.shot(shot.name, shot.path, self.settings[si])
+            skip = skip_if_done(job.out_dir, shot.name, force=job.options.force, job_id=self.job_id)
+            todo = []
+            for f in frames:
+                st = self.states[(si, f)] = _FrameState(si, f)
+                done = skip(f)
+                if done is not None:
+                    st.final = replace(done, shot=shot.name)
+                    record_result(man, st.final, self.settings[si], self.job_id)
+                else:
+                    todo.append(f)
+                    man.set_frame(shot.name, f, status="pending", job=self.job_id)
+            self.shots.append((shot, todo))
+
+    @property
+    def todo(self) -> int:
+        return sum(len(todo) for _, todo in self.shots)
+
+    def _submit(self, si: int, frames: Sequence[int], attempts: dict[int, int]):
+        job = self.jobs[si]
+        shot, _ = self.shots[si]
+        o = job.options
+        task = {"shot": str(Path(job.shot).resolve()), "shot_index": si, "out_dir": str(job.out_dir.resolve()),
+                "overrides": {k: getattr(o, k) for k in ("width", "height", "spp") if getattr(o, k) is not None},
+                "frames": list(frames), "attempts": {str(f): attempts[f] for f in frames}, "preview": o.preview,
+                "force": o.force, "job_id": self.job_id, "plan": self.plan, "topic": self.topic}
+        fut = self.client.submit(render_task, task, pure=False, priority=-si,
+                                 key=f"facerender-{shot.name}-{frames[0]}-a{attempts[frames[0]]}-{uuid.uuid4().hex[:6]}")
+        self.futures[fut] = (si, tuple(frames), dict(attempts))
+
+    def _apply(self, si: int, r: FrameResult) -> None:
+        """Take one frame result (from an event or a finished task; idempotent)."""
+        st = self.states[(si, r.frame)]
+        if st.final is not None:
+            return
+        job = self.jobs[si]
+        man = self.manifests[job.out_dir.resolve()]
+        if r.skipped:  # written by this job on a worker that died before reporting it
+            st.final = r
+            record_result(man, r, self.settings[si], self.job_id)
+            self.bar.done(True)
+            return
+        if r.attempt in st.attempts_seen:
+            return
+        st.attempts_seen.add(r.attempt)
+        record_result(man, r, self.settings[si], self.job_id)
+        if r.ok or r.attempt > job.options.retries:
+            st.final = r
+            self.bar.done(r.ok)
+        else:
+            self.bar.retry()
+            self._submit(si, [r.frame], {r.frame: r.attempt + 1})
+        man.save(at_most_every=1.0)
+
+    def _task_failed(self, si: int, frames: tuple, attempts: dict, exc: BaseException) -> None:
+        """A task that raised as a whole (KilledWorker, a shot missing on a worker)."""
+        shot, _ = self.shots[si]
+        job = self.jobs[si]
+        skip = skip_if_done(job.out_dir, shot.name, force=job.options.force, job_id=self.job_id)
+        for f in frames:
+            st = self.states[(si, f)]
+            if st.final is not None or attempts[f] in st.attempts_seen:
+                continue
+            done = skip(f)
+            if done is not None:
+                self._apply(si, replace(done, shot=shot.name))
+                continue
+            error = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
+            self._apply(si, FrameResult(f, frame_path(job.out_dir, shot.name, f), False, 0.0, "failed",
+                                        attempts[f], "", "", error, "", shot.name))
+
+    def _drain_events(self) -> None:
+        while True:
+            try:
+                _, msg = self.events.get_nowait()
+            except queue.Empty:
+                return
+            si, r = _from_msg(msg)
+            self._apply(si, r)
+
+    def run(self, client, plan: dict, where: str) -> list[FrameResult]:
+        self.client, self.plan = client, plan
+        for man in self.manifests.values():
+            man.begin_job({"id": self.job_id, "mode": f"dask {where}", "workers": plan.get("workers"),
+                           "threads": self.farm.threads, "chunk": self.farm.chunk,
+                           "shots": [str(Path(j.shot).resolve()) for j in self.jobs]})
+            man.save()
+        name = self.shots[0][0].name if len(self.shots) == 1 else f"{len(self.shots)} shots"
+        self.bar = JobProgress(self.todo, f"render {name}", self.progress)
+        self.client.subscribe_topic(self.topic, self.events.put)
+        try:
+            for si, (shot, todo) in enumerate(self.shots):
+                for frames in chunk(todo, self.farm.chunk):
+                    self._submit(si, frames, {f: 1 for f in frames})
+            while self.futures:
+                self._drain_events()
+                done = [fut for fut in self.futures if fut.done()]
+                if not done:
+                    time.sleep(0.05)
+                for fut in done:
+                    si, frames, attempts = self.futures.pop(fut)
+                    if fut.status == "finished":
+                        for msg in fut.result():
+                            self._apply(*_from_msg(msg))
+                    else:
+                        self._task_failed(si, frames, attempts, fut.exception())
+                    fut.release()
+            self._drain_events()
+        except BaseException as exc:
+            for fut in list(self.futures):
+                fut.cancel()
+            self._finish(interrupted=f"{type(exc).__name__}: {exc}")
+            raise
+        finally:
+            self.bar.close()
+            try:
+                self.client.unsubscribe_topic(self.topic)
+            except Exception:  # the client is already closing
+                pass
+        return self._finish()
+
+    def _finish(self, interrupted: str | None = None) -> list[FrameResult]:
+        results = [st.final for st in self.states.values() if st.final is not None]
+        if not interrupted:  # (interrupted: workers may still be writing; the next job cleans up)
+            for job in self.jobs:
+                remove_stale_temporaries(job.out_dir)
+        for man in self.manifests.values():
+            failed = [f"{r.shot}:{r.frame}" for r in results if not r.ok]
+            fields = {"failed": ",".join(failed)}
+            if interrupted:
+                fields["interrupted"] = interrupted
+            man.end_job(self.job_id, **fields)
+            try:
+                man.save()
+            except OSError:
+                if not interrupted:
+                    raise
+        return sorted(results, key=lambda r: (r.shot, r.frame))
+
+
+def remove_stale_temporaries(out_dir: Path) -> list[Path]:
+    """Temporary image files (``.<shot>.####.tmp<pid>.exr``) a killed process
+    left behind. Only called when the job that owns the folder has finished."""
+    gone = []
+    for p in glob.glob(str(Path(out_dir) / ".*.tmp*.*")):
+        if Path(p).suffix in (".exr", ".png"):
+            Path(p).unlink(missing_ok=True)
+            gone.append(Path(p))
+    return gone
+
+
+def local_cluster(workers: int):
+    """A LocalCluster of ``workers`` processes with one Dask task slot each
+    (rendering parallelism is Dr.Jit's pool, not Dask threads); no dashboard."""
+    import logging
+
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                        silence_logs=logging.ERROR)
+
+
+def run_farm(jobs: list[ShotJob], farm: FarmOptions = FarmOptions(), *, progress: bool = True,
+             client=None) -> list[FrameResult]:
+    """Render ``jobs`` on Dask: ``client`` if given, else the cluster at
+    ``farm.scheduler``, else a LocalCluster started and stopped here.
+    Returns the final result of every frame; raises FramesFailed when some failed."""
+    from distributed import Client
+
+    if farm.chunk < 1:
+        raise ValueError(f"--chunk must be at least 1, got {farm.chunk}")
+    if farm.threads is not None and farm.threads < 1:
+        raise ValueError(f"--threads must be at least 1, got {farm.threads}")
+    driver = _Driver(jobs, farm, progress)
+    if driver.todo == 0:  # nothing missing: no cluster to start
+        results = driver._finish()
+    else:
+        cluster = None
+        own_client = client is None
+        try:
+            if client is None:
+                if farm.scheduler:
+                    client = Client(farm.scheduler, timeout="20s")
+                    where = farm.scheduler
+                else:
+                    workers = farm.workers or default_workers()
+                    if workers < 1:
+                        raise ValueError(f"--workers must be at least 1 for a LocalCluster, got {workers}")
+                    cluster = local_cluster(workers)
+                    client = Client(cluster)
+                    where = f"LocalCluster({workers} workers)"
+            else:
+                where = str(client.scheduler.address)
+            infos = client.scheduler_info(n_workers=-1)["workers"] if _accepts_n_workers(client) else \
+                client.scheduler_info()["workers"]
+            per_host = collections.Counter(w.get("host", "") for w in infos.values())
+            plan = {"threads": farm.threads, "workers_per_host": dict(per_host), "workers": len(infos)}
+            results = driver.run(client, plan, where)
+        finally:
+            if own_client and client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+    if any(not r.ok for r in results):
+        raise FramesFailed(results)
+    return results
+
+
+def _accepts_n_workers(client) -> bool:
+    import inspect
+
+    return "n_workers" in inspect.signature(client.scheduler_info).parameters
+
+
+__all__ = ["FarmOptions", "ShotJob", "run_farm", "render_task", "plan_jobs", "read_job_file", "local_cluster",
+           "default_workers", "fault_hook_from_env", "parse_faults", "new_job_id", "remove_stale_temporaries",
+           "FAULT_ENV", "FAULT_STATE_ENV", "DEFAULT_CHUNK"]
