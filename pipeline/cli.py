@@ -9,6 +9,7 @@
     facerender diff REFERENCE TEST [...]      (pipeline/diff.py)
     facerender bless RENDERS REFERENCES [...] (pipeline/bless.py)
     facerender bench rig [--json] [--frames 1,240]
+    facerender bench farm [--json] [--frames 16 --width 256 --height 256 --spp 16]
 
 Errors about input (a malformed USD, a bad frame range, a broken rig) print
 one line naming the file, the prim and the value, and exit with status 2; an
@@ -19,6 +20,7 @@ and so does a render in which some frames failed every attempt (they are listed)
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from pathlib import Path
 
@@ -137,15 +139,6 @@ def _cmd_info(args) -> int:
     return 0
 
 
-def _cmd_bench(args) -> int:
-    if args.what == "rig":
-        from pipeline.bench_rig import main as bench_rig_main
-
-        argv = ["--frames", args.frames] if args.frames else []
-        return bench_rig_main(argv + (["--json"] if args.json else []))
-    raise AssertionError(args.what)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="facerender", description=__doc__.split("\n\n")[0])
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -201,11 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("path", type=Path)
     n.set_defaults(func=_cmd_info)
 
-    be = sub.add_parser("bench", help="benchmarks that print the project's figures beside its peers'")
-    be.add_argument("what", choices=["rig"])
-    be.add_argument("--json", action="store_true", help="print one JSON object")
-    be.add_argument("--frames", help="comma-separated frame counts, e.g. 1,240")
-    be.set_defaults(func=_cmd_bench)
+    sub.add_parser("bench", add_help=False,
+                   help="benchmarks printing the project's figures beside its peers': "
+                        "'bench rig [--json] [--frames 1,240]', 'bench farm [--json]'")
     return p
 
 
@@ -213,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
 # 1 warn, 2 fail, 3 mismatch, 4 unreadable): forwarded before argparse, never
 # wrapped by the exit-2 error handler below.
 FORWARDED = {"diff": ("pipeline.diff", "main_diff"), "bless": ("pipeline.bless", "main_bless")}
+BENCHES = {"rig": ("pipeline.bench_rig", "main"), "farm": ("pipeline.bench_farm", "main")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -220,10 +212,14 @@ def main(argv: list[str] | None = None) -> int:
     quiet = argv[:1] in (["-q"], ["--quiet"])
     rest = argv[1:] if quiet else argv
     if rest and rest[0] in FORWARDED:
-        import importlib
-
         module, func = FORWARDED[rest[0]]
         return getattr(importlib.import_module(module), func)(rest[1:] + (["-q"] if quiet else []))
+    if rest[:1] == ["bench"]:
+        if len(rest) < 2 or rest[1] not in BENCHES:
+            print(f"facerender bench: choose one of {', '.join(BENCHES)}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        module, func = BENCHES[rest[1]]
+        return getattr(importlib.import_module(module), func)(rest[2:])
     args = build_parser().parse_args(argv)
     from pipeline.shot import ShotError
     from rig.errors import RigError
