@@ -35,7 +35,8 @@ from pathlib import Path
 
 import OpenImageIO as oiio
 
-from pipeline.diff import (SETTING_KEYS, UNREADABLE, DiffError, UnreadableImage, _write_text_atomic,
+from pipeline.atomic import write_text
+from pipeline.diff import (SETTING_KEYS, UNREADABLE, DiffError, UnreadableImage,
                            find_frames, read_image)
 
 MANIFEST_NAME = "manifest.json"
@@ -175,7 +176,7 @@ def bless(renders: str | Path, references: str | Path, *, note: str | None = Non
         "versions": package_versions(),
         "frames": dict(sorted(entries.items())),
     }
-    _write_text_atomic(manifest_path, json.dumps(manifest, indent=2) + "\n")
+    write_text(manifest_path, json.dumps(manifest, indent=2) + "\n")
     return manifest
 
 

@@ -77,7 +77,7 @@ def _cmd_render(args) -> int:
                   f"after {rs[0].attempt} attempt(s):", file=sys.stderr)
             for r in sorted(rs, key=lambda r: r.frame):
                 print(f"  {r.frame}: {r.error}  (log: {r.path.parent / r.log if r.log else '-'})", file=sys.stderr)
-        print(f"facerender render: rerun the same command to retry only the failed frames", file=sys.stderr)
+        print("facerender render: rerun the same command to retry only the failed frames", file=sys.stderr)
         return EXIT_FRAMES_FAILED
     return 0
 

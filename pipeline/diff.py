@@ -74,6 +74,8 @@ from pathlib import Path
 
 import OpenImageIO as oiio
 
+from pipeline.atomic import write_text
+
 IBA = oiio.ImageBufAlgo
 
 PASS, WARN, FAIL, MISMATCH, UNREADABLE = 0, 1, 2, 3, 4
@@ -698,20 +700,6 @@ def to_json(result: DiffResult) -> dict:
     }
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 # --------------------------------------------------------------------------- command line
 
 
@@ -769,7 +757,7 @@ def main_diff(argv: list[str] | None = None) -> int:
         print(json.dumps(to_json(result), indent=2))
     else:
         if args.json:
-            _write_text_atomic(Path(args.json), json.dumps(to_json(result), indent=2) + "\n")
+            write_text(Path(args.json), json.dumps(to_json(result), indent=2) + "\n")
         if not args.quiet:
             print(format_table(result, args.limit))
     if args.html:

@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
+from pipeline.atomic import write_text
 from pipeline import image_io
 from pipeline.diff import (BEAUTY, EXIT_CODES, DiffResult, FrameResult, UnreadableImage, _fmt,
-                           _pooled, _subset, _write_text_atomic, channel_sets, read_image, to_json)
+                           _pooled, _subset, channel_sets, read_image, to_json)
 from shading.colour import linear_to_display
 
 IBA = oiio.ImageBufAlgo
@@ -194,7 +195,7 @@ Display: sRGB transfer function, exposure {exposure:+g} stops.</p>
 </body></html>
 """
     index = out_dir / "index.html"
-    _write_text_atomic(index, page)
+    write_text(index, page)
     return index
 
 

@@ -26,13 +26,13 @@ Layout (``format`` names the version)::
 from __future__ import annotations
 
 import json
-import os
 import time
 import warnings
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+from pipeline.atomic import write_text
 from pipeline.frames import format_frames
 
 MANIFEST_NAME = "facerender.manifest.json"
@@ -56,18 +56,7 @@ def utc_now() -> str:
 
 def write_json_atomic(path: Path, data: dict) -> None:
     """Write JSON under ``path`` only once it is complete and on disk."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1, sort_keys=False)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_text(path, json.dumps(data, indent=1, sort_keys=False) + "\n")
 
 
 class Manifest:

@@ -34,7 +34,6 @@ Units are whatever the asset uses (the ICT face: cm).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 

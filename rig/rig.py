@@ -411,7 +411,7 @@ class Rig:
         if t.ndim != 1 or not np.all(np.isfinite(t)):
             raise RigError(f"sample_pose: times must be a finite (F,) array, got {times!r}",
                            file=self.character.source)
-        F, J, S = t.size, self.num_joints, len(self.blend_shape_names)
+        F, S = t.size, len(self.blend_shape_names)
         tr = np.repeat(self._rest_t[None], F, axis=0)
         ro = np.repeat(self._rest_q[None], F, axis=0)
         sc = np.repeat(self._rest_s[None], F, axis=0)
