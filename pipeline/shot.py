@@ -112,7 +112,7 @@ def read_shot(path: str | Path) -> Shot:
 
     settings = _render_settings(path, stage)
     width, height = settings["resolution"]
-    camera = _camera(path, stage, settings["camera"], frames, width / height)
+    camera = _camera(path, stage, settings["camera"], frames)
     lights = tuple(_lights(path, stage, frames[0]))
     if not lights:
         warnings.warn(f"{path}: the shot has no UsdLux lights; rendering with a dim grey environment")
@@ -142,17 +142,23 @@ def _warn_unrendered_geometry(path: Path, stage: Usd.Stage) -> None:
             warnings.warn(f"{path}: {prim.GetPath()}: {prim.GetTypeName()} outside a SkelRoot is not rendered yet")
 
 
+def _named_or_first(path: Path, stage: Usd.Stage, wanted, schema, what: str):
+    """The prim at ``wanted`` (which must be a ``schema``; ``what`` says who named
+    it), or with nothing named the first ``schema`` prim in the stage, or None."""
+    if wanted:
+        prim = stage.GetPrimAtPath(wanted)
+        if not prim or not prim.IsA(schema):
+            type_name = Usd.SchemaRegistry.GetSchemaTypeName(schema)
+            raise _fail(path, wanted, f"{what} does not name a {type_name} prim")
+        return prim
+    return next((p for p in stage.Traverse() if p.IsA(schema)), None)
+
+
 def _render_settings(path: Path, stage: Usd.Stage) -> dict:
     """Resolution, camera and facerender's own settings from UsdRender.Settings."""
     out = dict(SETTING_DEFAULTS, resolution=DEFAULT_RESOLUTION, camera=None)
-    prim = None
-    wanted = stage.GetMetadata("renderSettingsPrimPath")
-    if wanted:
-        prim = stage.GetPrimAtPath(wanted)
-        if not prim or not prim.IsA(UsdRender.Settings):
-            raise _fail(path, wanted, "renderSettingsPrimPath does not name a RenderSettings prim")
-    else:
-        prim = next((p for p in stage.Traverse() if p.IsA(UsdRender.Settings)), None)
+    prim = _named_or_first(path, stage, stage.GetMetadata("renderSettingsPrimPath"), UsdRender.Settings,
+                           "renderSettingsPrimPath")
     if prim is None:
         return out
     rs = UsdRender.Settings(prim)
@@ -180,16 +186,10 @@ def _render_settings(path: Path, stage: Usd.Stage) -> dict:
     return out
 
 
-def _camera(path: Path, stage: Usd.Stage, wanted: Sdf.Path | None, frames: np.ndarray,
-            aspect: float) -> Camera:
-    if wanted is not None:
-        prim = stage.GetPrimAtPath(wanted)
-        if not prim or not prim.IsA(UsdGeom.Camera):
-            raise _fail(path, wanted, "render settings name a camera that is not a UsdGeom.Camera")
-    else:
-        prim = next((p for p in stage.Traverse() if p.IsA(UsdGeom.Camera)), None)
-        if prim is None:
-            raise _fail(path, "/", "no UsdGeom.Camera in the shot")
+def _camera(path: Path, stage: Usd.Stage, wanted: Sdf.Path | None, frames: np.ndarray) -> Camera:
+    prim = _named_or_first(path, stage, wanted, UsdGeom.Camera, "the render settings' camera")
+    if prim is None:
+        raise _fail(path, "/", "no UsdGeom.Camera in the shot")
     cam = UsdGeom.Camera(prim)
     if cam.GetProjectionAttr().Get() not in (None, UsdGeom.Tokens.perspective):
         raise _fail(path, prim.GetPath(), f"projection '{cam.GetProjectionAttr().Get()}' is not supported")

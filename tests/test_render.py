@@ -143,3 +143,14 @@ def test_geometry_outside_characters_is_reported_not_dropped(tmp_path):
     stage.Save()
     with pytest.warns(UserWarning, match=r"/Set/Backdrop: Cube outside a SkelRoot is not rendered"):
         read_shot(path)
+
+
+def test_render_settings_naming_a_non_camera_is_an_error(tmp_path):
+    from pxr import Usd
+
+    path = tiny_shot(tmp_path / "tiny.usda")
+    stage = Usd.Stage.Open(str(path))
+    stage.GetPrimAtPath("/Render/Settings").GetRelationship("camera").SetTargets(["/Sun"])
+    stage.Save()
+    with pytest.raises(ShotError, match=r"tiny\.usda: /Sun: the render settings' camera does not name a Camera prim"):
+        read_shot(path)
