@@ -196,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("bench", add_help=False,
                    help="benchmarks printing the project's figures beside its peers': "
-                        "'bench rig [--json] [--frames 1,240]', 'bench farm [--json]'")
+                        "'bench rig [--json] [--frames 1,240]', 'bench farm [--json]', 'bench maps [--json]'")
     return p
 
 
@@ -204,7 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
 # 1 warn, 2 fail, 3 mismatch, 4 unreadable): forwarded before argparse, never
 # wrapped by the exit-2 error handler below.
 FORWARDED = {"diff": ("pipeline.diff", "main_diff"), "bless": ("pipeline.bless", "main_bless")}
-BENCHES = {"rig": ("pipeline.bench_rig", "main"), "farm": ("pipeline.bench_farm", "main")}
+BENCHES = {"rig": ("pipeline.bench_rig", "main"), "farm": ("pipeline.bench_farm", "main"),
+           "maps": ("pipeline.bench_maps", "main")}
 
 
 def main(argv: list[str] | None = None) -> int:
