@@ -404,8 +404,9 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
             if not pending:
                 break
             again = []
-            for r in renderer.render(pending, out_dir, attempts={f: attempt for f in pending},
-                                     preview=options.preview, job_id=job_id, fault=fault):
+
+            def on_frame(r: FrameResult, attempt=attempt, again=again) -> None:
+                # Called as each frame finishes, so the bar and the manifest move with the work.
                 record_result(manifest, r, renderer.settings, job_id)
                 if r.ok or attempt > options.retries:
                     final[r.frame] = r
@@ -414,6 +415,9 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
                     again.append(r.frame)
                     bar.retry()
                 manifest.save(at_most_every=1.0)
+
+            renderer.render(pending, out_dir, attempts={f: attempt for f in pending}, preview=options.preview,
+                            job_id=job_id, fault=fault, on_frame=on_frame)
             pending = again
     except BaseException as exc:
         manifest.end_job(job_id, interrupted=f"{type(exc).__name__}: {exc}")

@@ -96,3 +96,23 @@ def test_render_options_are_checked(tmp_path, capsys):
     assert "--workers 'many'" in capsys.readouterr().err
     assert main(["-q", "render", str(shot), "--frames", "2-9"]) == EXIT_BAD_INPUT
     assert "tiny.usda: frames 4-9 are outside the shot's range 1-3" in capsys.readouterr().err
+
+
+def test_frames_finished_before_a_crash_are_recorded_as_they_finish(tmp_path):
+    """The process dies in frame 3 (FACERENDER_FAULT exit:3): frames 1 and 2
+    were recorded in the manifest as they finished, not at the end of the job.
+    (Frame 2 stalls 2 s first, past the manifest's 1 s write throttle.)"""
+    import json
+    import os
+
+    shot = tiny_shot(tmp_path / "tiny.usda")
+    out = tmp_path / "out"
+    env = dict(os.environ, FACERENDER_FAULT="sleep:2:2,exit:3")
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-q", "render", str(shot), "-o", str(out),
+                           "--no-preview"], capture_output=True, text=True, env=env)
+    assert proc.returncode != 0
+    frames = json.loads((out / "facerender.manifest.json").read_text())["shots"]["tiny"]["frames"]
+    status = {int(k): v["status"] for k, v in frames.items()}
+    assert status[1] == "done" and status[2] == "done" and status[3] != "done", status
+    # Under final names only the finished frames (the dead frame's temporary file goes at the next job).
+    assert sorted(p.name for p in out.glob("tiny.*.exr")) == ["tiny.0001.exr", "tiny.0002.exr"]
