@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
+from pipeline.bench_args import positive_int_list
 from rig.backend import Float, dr
 
 REPO = Path(__file__).resolve().parents[1]
@@ -135,21 +136,11 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
     return result
 
 
-def _resolutions(text: str) -> tuple[int, ...]:
-    try:
-        vals = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a comma-separated list of resolutions: {text!r}") from None
-    if not vals or min(vals) < 1:
-        raise argparse.ArgumentTypeError(f"resolutions must be >= 1: {text!r}")
-    return vals
-
-
 def main(argv=None) -> int:
     """``facerender bench maps [--json] [--resolutions 1024,2048] [--frames N] [--asset PATH]``."""
     parser = argparse.ArgumentParser(prog="facerender bench maps", description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object")
-    parser.add_argument("--resolutions", type=_resolutions, default=DEFAULT_RESOLUTIONS,
+    parser.add_argument("--resolutions", type=positive_int_list("--resolutions"), default=DEFAULT_RESOLUTIONS,
                         help="comma-separated map resolutions R (default 1024,2048)")
     parser.add_argument("--frames", type=int, default=20, help="timed frames of the project (median)")
     parser.add_argument("--numpy-frames", type=int, default=3, help="timed frames of the NumPy peer")

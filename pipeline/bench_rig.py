@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
+from pipeline.bench_args import positive_int_list
 
 REPO = Path(__file__).resolve().parents[1]
 ICT_ASSET = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
@@ -514,21 +515,11 @@ def format_table(result: dict, frame_counts) -> str:
     return "\n".join(lines)
 
 
-def _frame_counts(text: str) -> tuple[int, ...]:
-    try:
-        counts = tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--frames wants comma-separated integers, got {text!r}")
-    if not counts or min(counts) < 1:
-        raise argparse.ArgumentTypeError(f"--frames wants integers >= 1, got {text!r}")
-    return counts
-
-
 def main(argv=None) -> int:
     """``facerender bench rig [--json] [--frames 1,240] [--repeats N] [--asset PATH]``."""
     parser = argparse.ArgumentParser(prog="facerender bench rig", description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object")
-    parser.add_argument("--frames", type=_frame_counts, default=(1, DEFAULT_FRAMES),
+    parser.add_argument("--frames", type=positive_int_list("--frames"), default=(1, DEFAULT_FRAMES),
                         help="comma-separated frame counts F (default 1,240)")
     parser.add_argument("--repeats", type=int, default=5, help="runs per measurement (median)")
     parser.add_argument("--asset", default=str(ICT_ASSET), help="the character asset")
