@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.facerender-installed
 
-.PHONY: render test bench golden emotions shots setup clean-venv
+.PHONY: render test bench golden emotions turntable shots setup clean-venv
 
 setup: $(STAMP)
 
@@ -36,6 +36,10 @@ golden: $(STAMP)
 
 emotions: $(STAMP)
 	$(BIN)/facerender render scenes/emotions.usda -o renders/emotions
+
+# One turn around the character holding a smile: frames, contact sheet and MP4.
+turntable: $(STAMP)
+	$(BIN)/facerender turntable scenes/assets/ict_face/ict_face.usdc --expression joy -o renders/turntable
 
 # Re-author the shots after re-importing the character.
 shots: $(STAMP)

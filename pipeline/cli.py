@@ -139,6 +139,31 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _cmd_turntable(args) -> int:
+    from pipeline.render import FramesFailed
+    from pipeline.turntable import TurntableOptions, parse_expression, parse_resolution, turntable
+
+    opts = TurntableOptions(
+        frames=args.frames, resolution=parse_resolution(args.resolution), spp=args.spp, mode=args.mode,
+        expressions=tuple(parse_expression(e) for e in args.expression or ()), force=args.force,
+        progress=not args.quiet)
+    try:
+        result = turntable(args.input, args.output, opts)
+    except FramesFailed as exc:
+        for r in exc.failed:
+            print(f"facerender turntable: error: frame {r.frame}: {r.error}", file=sys.stderr)
+        print("facerender turntable: rerun the same command to retry only the failed frames", file=sys.stderr)
+        return EXIT_FRAMES_FAILED
+    print(f"facerender: {result.rendered} frame(s) rendered, {result.skipped} already complete, "
+          f"in {result.shot.parent}")
+    print(f"facerender: shot {result.shot.name}, contact sheet {result.contact_sheet.name}")
+    if result.movie is not None:
+        print(f"facerender: movie {result.movie.name}")
+    else:
+        print(f"facerender turntable: MP4 skipped: {result.movie_note}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="facerender", description=__doc__.split("\n\n")[0])
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -193,6 +218,19 @@ def build_parser() -> argparse.ArgumentParser:
                                     "expressions in evaluation order, what each control drives")
     n.add_argument("path", type=Path)
     n.set_defaults(func=_cmd_info)
+
+    t = sub.add_parser("turntable", help="one turn around a shot's or asset's head: frames, contact sheet, MP4")
+    t.add_argument("input", type=Path, metavar="SHOT_OR_ASSET")
+    t.add_argument("-o", "--output", type=Path, help="output folder (default renders/<input>_turntable, or _headturn)")
+    t.add_argument("--expression", action="append", metavar="NAME[=VALUE]",
+                   help="hold a control (joy, AU12, ...) at VALUE (default 1) on every frame; repeatable")
+    t.add_argument("--frames", type=int, default=48, help="frames in the turn (default 48)")
+    t.add_argument("--resolution", default="512", metavar="N|WxH", help="image size (default 512, square)")
+    t.add_argument("--spp", type=int, help="samples per pixel (default: the shot's)")
+    t.add_argument("--mode", choices=("orbit", "head"), default="orbit",
+                   help="orbit: the camera circles the head; head: the camera stays, the head turns (default orbit)")
+    t.add_argument("--force", action="store_true", help="re-render frames that are already complete")
+    t.set_defaults(func=_cmd_turntable)
 
     sub.add_parser("bench", add_help=False,
                    help="benchmarks printing the project's figures beside its peers': "

@@ -67,7 +67,7 @@ from urllib.parse import urlparse
 
 from pipeline.frames import chunk
 from pipeline.render import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer, apply_options,
-                             configure_threads, frame_path, record_result, select_frames, shot_settings,
+                             configure_threads, frame_path, job_settings, record_result, select_frames,
                              skip_if_done)
 from pipeline.shot import read_shot
 
@@ -210,7 +210,8 @@ def render_task(task: dict) -> list[dict]:
         configure_threads(_threads_for(host, task["plan"]))
         renderer = _warm_renderer(task["shot"], task["overrides"])
         out_dir = Path(task["out_dir"])
-        skip = skip_if_done(out_dir, renderer.shot.name, force=task["force"], job_id=task["job_id"])
+        skip = skip_if_done(out_dir, renderer.shot.name, force=task["force"], job_id=task["job_id"],
+                            settings=renderer.settings, pattern=renderer.shot.product_pattern)
         send = _event_sender(task["topic"])
 
         def on_frame(r: FrameResult) -> None:
@@ -419,11 +420,12 @@ class _Driver:
                 raise ValueError(f"retries must be at least 0, got {job.options.retries}")
             shot = apply_options(read_shot(job.shot), job.options)
             frames = select_frames(shot, job.options.frames)
-            self.settings.append(shot_settings(shot))
+            self.settings.append(job_settings(shot, job.options))
             job.out_dir.mkdir(parents=True, exist_ok=True)
             man = self.manifests.setdefault(job.out_dir.resolve(), Manifest.load(job.out_dir))
             man.shot(shot.name, shot.path, self.settings[si])
-            skip = skip_if_done(job.out_dir, shot.name, force=job.options.force, job_id=self.job_id)
+            skip = skip_if_done(job.out_dir, shot.name, force=job.options.force, job_id=self.job_id,
+                                settings=self.settings[si], pattern=shot.product_pattern)
             todo = []
             for f in frames:
                 st = self.states[(si, f)] = _FrameState(si, f)
@@ -445,7 +447,8 @@ class _Driver:
         shot, _ = self.shots[si]
         o = job.options
         task = {"shot": str(Path(job.shot).resolve()), "shot_index": si, "out_dir": str(job.out_dir.resolve()),
-                "overrides": {k: getattr(o, k) for k in ("width", "height", "spp") if getattr(o, k) is not None},
+                "overrides": {k: getattr(o, k) for k in ("width", "height", "spp", "texture_resolution")
+                              if getattr(o, k) is not None},
                 "frames": list(frames), "attempts": {str(f): attempts[f] for f in frames}, "preview": o.preview,
                 "force": o.force, "job_id": self.job_id, "plan": self.plan, "topic": self.topic}
         fut = self.client.submit(render_task, task, pure=False, priority=-si,
@@ -480,7 +483,8 @@ class _Driver:
         """A task that raised as a whole (KilledWorker, a shot missing on a worker)."""
         shot, _ = self.shots[si]
         job = self.jobs[si]
-        skip = skip_if_done(job.out_dir, shot.name, force=job.options.force, job_id=self.job_id)
+        skip = skip_if_done(job.out_dir, shot.name, force=job.options.force, job_id=self.job_id,
+                            settings=self.settings[si], pattern=shot.product_pattern)
         for f in frames:
             st = self.states[(si, f)]
             if st.final is not None or attempts[f] in st.attempts_seen:
@@ -490,7 +494,8 @@ class _Driver:
                 self._apply(si, replace(done, shot=shot.name))
                 continue
             error = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
-            self._apply(si, FrameResult(f, frame_path(job.out_dir, shot.name, f), False, 0.0, "failed",
+            self._apply(si, FrameResult(f, frame_path(job.out_dir, shot.name, f, pattern=shot.product_pattern),
+                                        False, 0.0, "failed",
                                         attempts[f], "", "", error, "", shot.name))
 
     def _drain_events(self) -> None:

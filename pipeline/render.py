@@ -1,6 +1,9 @@
 """Render a shot: build the Mitsuba scene once, then per frame write the rig's
-vertex positions and normals through ``mi.traverse`` parameters, ``update()``
-once, render with ``seed = shot seed + frame`` and write the EXR atomically.
+vertex positions and normals, the skin maps (blush and wrinkle blended in)
+and the camera and lights through ``mi.traverse`` parameters, ``update()``
+once, render with ``seed = shot seed + frame`` (AOV layers beside the beauty,
+denoised when the shot asks) and write the layered EXR atomically
+(:func:`pipeline.image_io.write_exr_layers`, its header contract there).
 
 Two layers:
 
@@ -17,14 +20,17 @@ Two layers:
   (``<out>/logs/<shot>.####.log``) kept up to date. This is the default of
   ``facerender render`` (and of ``make render``).
 
-Frames whose EXR already decodes completely are skipped (a rerun resumes);
-``force`` re-renders them. A write that fails (a full disk, a read-only folder)
+Frames whose EXR already decodes completely and was rendered with the same
+settings (``facerender:settings`` in its header) are skipped (a rerun
+resumes); ``force`` re-renders them. A write that fails (a full disk, a read-only folder)
 stops the in-process job with an OSError: every other frame would fail alike.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import json
 import os
 import socket
 import time
@@ -40,8 +46,10 @@ from rig import backend
 from rig.controls import load_rig
 from pipeline import image_io
 from pipeline.frames import format_frames, normalise_frames, parse_frame_range
-from pipeline.scene import build_scene
-from pipeline.shot import Shot, ShotError, read_shot
+from pipeline.denoise import denoise
+from pipeline.scene import AOV_NAMES, build_scene
+from pipeline.shot import Shot, ShotError, format_product, read_shot
+from pipeline.version_info import git_commit
 from shading.colour import linear_to_display, working_chromaticities
 
 # Frames evaluated by the rig in one batch: large enough to amortise the
@@ -52,6 +60,7 @@ RIG_BATCH = 16
 DEFAULT_RETRIES = 2
 
 LOG_DIR = "logs"
+MASK_DIR = "masks"
 
 
 @dataclass(frozen=True)
@@ -63,6 +72,10 @@ class RenderOptions:
         range); None renders the shot's own range. Every frame must lie in it.
     retries: failed attempts of a frame before it is marked failed.
     threads: Dr.Jit CPU threads in this process (None: Dr.Jit's default, all cores).
+    texture_resolution: texels per side of the skin texture sets (None: the
+        materials' own ``facerender:skinMaps:resolution``).
+    write_masks: also write each skin group's UV-space blush and wrinkle masks per
+        frame (:func:`mask_path`), for inspection.
     """
 
     frames: str | Sequence[int] | None = None
@@ -74,6 +87,8 @@ class RenderOptions:
     progress: bool = True
     retries: int = DEFAULT_RETRIES
     threads: int | None = None
+    texture_resolution: int | None = None
+    write_masks: bool = False
 
 
 @dataclass(frozen=True)
@@ -113,8 +128,19 @@ class FramesFailed(RuntimeError):
                          f"in {self.failed[0].path.parent / LOG_DIR if self.failed else LOG_DIR}")
 
 
-def frame_path(out_dir: Path, shot_name: str, frame: int, ext: str = "exr") -> Path:
+def frame_path(out_dir: Path, shot_name: str, frame: int, ext: str = "exr", pattern: str | None = None) -> Path:
+    """``out_dir/<shot>.####.<ext>``, or with a render product's ``pattern`` its file name
+    for ``frame`` (:func:`pipeline.shot.format_product`; only the name: the folder is
+    ``out_dir``), the extension swapped for ``ext``."""
+    if pattern:
+        name = Path(format_product(pattern, frame)).name
+        return Path(out_dir) / (name if ext == "exr" else str(Path(name).with_suffix(f".{ext}")))
     return Path(out_dir) / f"{shot_name}.{frame:04d}.{ext}"
+
+
+def mask_path(out_dir: Path, shot_name: str, subset: str, frame: int) -> Path:
+    """UV-space blush/wrinkle masks of one skin group (``--write-masks``)."""
+    return Path(out_dir) / MASK_DIR / f"{shot_name}.{subset}.{frame:04d}.exr"
 
 
 def log_path(out_dir: Path, shot_name: str, frame: int) -> Path:
@@ -154,6 +180,14 @@ def shot_settings(shot: Shot) -> dict:
             "seed": shot.seed, "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
 
 
+def job_settings(shot: Shot, options: RenderOptions) -> dict:
+    """:func:`shot_settings` plus the job's own knobs that change the pixels."""
+    out = shot_settings(shot)
+    if options.texture_resolution is not None:
+        out["texture_resolution"] = int(options.texture_resolution)
+    return out
+
+
 def configure_threads(threads: int | None) -> None:
     """Dr.Jit's CPU thread pool size for this process (Mitsuba's LLVM variants
     render on it). Call before the first kernel; None keeps Dr.Jit's default."""
@@ -183,8 +217,13 @@ def exr_header(path: Path) -> dict | None:
         _, spec = image_io.read_image(path)
     except OSError:
         return None
-    keys = ("facerender:job", "facerender:worker", "facerender:renderSeconds")
+    keys = ("facerender:job", "facerender:worker", "facerender:renderSeconds", "facerender:settings")
     return {k: spec.getattribute(k) for k in keys}
+
+
+def settings_text(settings: dict) -> str:
+    """The settings as one canonical string (an EXR header attribute: a rerun compares it)."""
+    return json.dumps(settings, sort_keys=True, separators=(",", ":"))
 
 
 # A fault hook: called mid-frame (after the render, before the EXR is written)
@@ -205,7 +244,10 @@ class ShotRenderer:
     def __init__(self, shot_path: str | Path, options: RenderOptions = RenderOptions()):
         self.shot_path = Path(shot_path)
         self.shot = apply_options(read_shot(shot_path), options)
-        self.settings = shot_settings(self.shot)
+        self.options = options
+        if options.texture_resolution is not None and not 16 <= options.texture_resolution <= 8192:
+            raise ValueError(f"texture resolution must be 16..8192 texels, got {options.texture_resolution}")
+        self.settings = job_settings(self.shot, options)
         self._rig = None  # rig.rig.Rig or rig.controls.ControlledRig
         self._handle = None
         self.frames_rendered = 0
@@ -219,7 +261,7 @@ class ShotRenderer:
         if self._handle is None:
             t0 = time.perf_counter()
             self._rig = load_rig(self.shot.stage)
-            self._handle = build_scene(self.shot, self._rig)
+            self._handle = build_scene(self.shot, self._rig, self.options.texture_resolution)
             self.build_seconds = time.perf_counter() - t0
 
     def render(self, frames: Iterable[int], out_dir: str | Path, *, attempts: dict[int, int] | None = None,
@@ -270,25 +312,46 @@ class ShotRenderer:
                                    fault, rig_seconds))
         return results
 
+    def frame_path(self, out_dir, frame: int, ext: str = "exr") -> Path:
+        """Where ``frame`` goes (the render product's pattern, if the shot has one)."""
+        return frame_path(out_dir, self.shot.name, frame, ext, self.shot.product_pattern)
+
     def _frame(self, out_dir, geometry, i, frame, attempt, preview, job_id, worker, fault, rig_seconds):
         shot = self.shot
-        path = frame_path(out_dir, shot.name, frame)
+        path = self.frame_path(out_dir, frame)
         # A line before the work: a worker that dies mid-frame leaves "started" without an outcome.
         self._log(out_dir, frame, attempt, worker, job_id, "started", None)
         t0 = time.perf_counter()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                self._handle.set_frame(geometry, i, frame - shot.frame_start)
-                rgba = self._handle.render(seed=shot.seed + frame)
+                handle = self._handle
+                handle.set_frame(geometry, i, frame - shot.frame_start)
+                # Denoising needs the albedo and normal guides even when the product omits them.
+                wanted = set(shot.aovs) | ({"albedo", "N"} if shot.denoise else set())
+                rgba, layers = handle.render_layers(shot.seed + frame, tuple(a for a in AOV_NAMES if a in wanted))
+                if shot.denoise:
+                    rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"])
+                    rgba = np.concatenate([rgb, rgba[..., 3:]], axis=-1)
+                layers = {k: v for k, v in layers.items() if k in shot.aovs}
                 if fault is not None:
                     fault(shot.name, frame, attempt, path)
                 seconds = time.perf_counter() - t0
+                meta = _metadata(shot, frame, seconds, job_id, worker)
+                meta.update({"facerender:settings": settings_text(self.settings),
+                             "facerender:objectIds": handle.object_names if "objectId" in layers else None,
+                             "facerender:materialIds": handle.material_names if "materialId" in layers else None})
                 # OSError from a write is not caught: the output folder is unusable (see render()).
-                image_io.write_exr(path, rgba, _metadata(shot, frame, seconds, job_id, worker))
+                image_io.write_exr_layers(path, rgba, layers, meta)
                 if preview:
-                    image_io.write_png(frame_path(out_dir, shot.name, frame, "png"),
-                                       linear_to_display(rgba[..., :3]))
+                    image_io.write_png(self.frame_path(out_dir, frame, "png"), linear_to_display(rgba[..., :3]))
+                if self.options.write_masks:
+                    for part in handle.parts:
+                        maps = handle.maps.get(part.key)
+                        if maps is not None:
+                            image_io.write_masks_exr(mask_path(out_dir, shot.name, part.name, frame),
+                                                     {"blush": np.array(maps["blush_mask"]),
+                                                      "wrinkle": np.array(maps["wrinkle_mask"])}, meta)
                 checksum = file_checksum(path)
             except OSError:
                 raise
@@ -306,7 +369,7 @@ class ShotRenderer:
     def _failed(self, out_dir, frame, attempt, worker, job_id, exc, text, seconds, caught=()):
         error = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
         log = self._log(out_dir, frame, attempt, worker, job_id, "failed", text, caught)
-        return FrameResult(frame, frame_path(out_dir, self.shot.name, frame), False, seconds, "failed", attempt,
+        return FrameResult(frame, self.frame_path(out_dir, frame), False, seconds, "failed", attempt,
                            worker, "", error, log, self.shot.name)
 
     def _log(self, out_dir, frame, attempt, worker, job_id, status, body, caught=()) -> str:
@@ -332,15 +395,20 @@ class ShotRenderer:
         return str(path.relative_to(out_dir))
 
 
-def skip_if_done(out_dir: Path, shot_name: str, *, force: bool, job_id: str) -> Callable[[int], FrameResult | None]:
-    """The skip rule of a job: a frame is done when its EXR decodes completely;
-    with ``force``, only when this job itself wrote it (a task rescheduled
-    after a worker died must not render its finished frames again)."""
+def skip_if_done(out_dir: Path, shot_name: str, *, force: bool, job_id: str, settings: dict | None = None,
+                 pattern: str | None = None) -> Callable[[int], FrameResult | None]:
+    """The skip rule of a job: a frame is done when its EXR decodes completely and was
+    rendered with ``settings`` (when given; a frame of another resolution, spp, quality …
+    is rendered again); with ``force``, only when this job itself wrote it (a task
+    rescheduled after a worker died must not render its finished frames again)."""
+    wanted = settings_text(settings) if settings is not None else None
 
     def skip(frame: int) -> FrameResult | None:
-        path = frame_path(out_dir, shot_name, frame)
+        path = frame_path(out_dir, shot_name, frame, pattern=pattern)
         header = exr_header(path)
         if header is None or (force and header.get("facerender:job") != job_id):
+            return None
+        if wanted is not None and header.get("facerender:settings") != wanted:
             return None
         return FrameResult(frame, path, True, float(header.get("facerender:renderSeconds") or 0.0), "done", 0,
                            str(header.get("facerender:worker") or ""), file_checksum(path), "", "", shot_name)
@@ -371,7 +439,8 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
     job_id = new_job_id()
     fault = fault if fault is not None else fault_hook_from_env()
 
-    skip = skip_if_done(out_dir, shot.name, force=options.force, job_id=job_id)
+    skip = skip_if_done(out_dir, shot.name, force=options.force, job_id=job_id, settings=renderer.settings,
+                        pattern=shot.product_pattern)
     final: dict[int, FrameResult] = {}
     todo = []
     for f in frames:
@@ -457,6 +526,11 @@ def record_result(manifest, r: FrameResult, settings: dict, job_id: str) -> None
     manifest.set_frame(r.shot, r.frame, **fields)
 
 
+@functools.lru_cache(maxsize=1)
+def _git_commit() -> str | None:
+    return git_commit()  # once per process: it runs git
+
+
 def _metadata(shot: Shot, frame: int, seconds: float, job_id: str = "", worker: str = "") -> dict:
     import mitsuba as mi
 
@@ -468,6 +542,9 @@ def _metadata(shot: Shot, frame: int, seconds: float, job_id: str = "", worker: 
         "capDate": time.strftime("%Y:%m:%d %H:%M:%S"),
         "Software": f"facerender {__version__} (Mitsuba {mi.__version__}, {backend.MITSUBA_VARIANT})",
         "HostComputer": socket.gethostname(),
+        "facerender:version": __version__,
+        "facerender:gitCommit": _git_commit(),
+        "facerender:quality": shot.quality,
         "facerender:shot": str(shot.path),
         "facerender:frame": int(frame),
         "facerender:spp": int(shot.spp),
@@ -527,5 +604,5 @@ def _progress(total: int, name: str, enabled: bool) -> JobProgress:
 
 
 __all__ = ["RenderOptions", "FrameResult", "FramesFailed", "ShotRenderer", "render_shot", "parse_frame_range",
-           "frame_path", "log_path", "select_frames", "shot_settings", "configure_threads", "skip_if_done",
+           "frame_path", "log_path", "select_frames", "shot_settings", "job_settings", "configure_threads", "skip_if_done",
            "record_result", "JobProgress", "DEFAULT_RETRIES"]

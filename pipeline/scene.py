@@ -4,9 +4,11 @@ Built once per process from a resolved :class:`~pipeline.shot.Shot` and a
 :class:`~rig.rig.Rig`: one Mitsuba mesh per (USD mesh, material subset), with
 its faces triangulated and its vertices compacted once. Per frame,
 :meth:`SceneHandle.set_frame` gathers the subset's vertices out of the rig's
-world-space output, writes them through ``mi.traverse`` parameters and calls
-``update()`` once. Mitsuba's parameter key names live only in this module
-(they change between releases).
+world-space output, writes them (and the camera's and lights' per-frame values
+from :mod:`pipeline.camera` / :mod:`pipeline.lights`) through ``mi.traverse``
+parameters and calls ``update()`` once. Mitsuba's mesh parameter key names
+live only in this module, the sensor's and emitters' in those two (they change
+between releases).
 
 Spaces: the rig hands over world-space points/normals; Mitsuba meshes are
 stored in world space (identity ``to_world``). Mitsuba's camera looks down +Z
@@ -23,17 +25,27 @@ import numpy as np
 
 from rig import backend
 from rig.backend import dr
-from pipeline.shot import Light, Shot
-from shading.materials import bsdf_for, vertex_attribute
-
-# Half turn about Y: Mitsuba camera/light local frame -> USD's.
-MITSUBA_FROM_USD_CAMERA = np.diag([-1.0, 1.0, -1.0, 1.0])
+from pipeline.camera import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported: it used to live here)
+from pipeline.camera import camera_updates, sensor_dict
+from pipeline.lights import emitter_dicts, light_updates
+from pipeline.shot import Shot
+from shading.materials import bsdf_for, skin_bsdf, vertex_attribute
+from shading.skin_shader import SkinTextureSet, frame_values
+from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
 
 # Mitsuba 3.9 parameter names (see module docstring).
 KEY_POSITIONS = "vertex_positions"
 KEY_NORMALS = "vertex_normals"
 KEY_FACES = "faces"
-KEY_SENSOR_TO_WORLD = "sensor.to_world"
+# AOVs: name -> (Mitsuba aov type, channels). Beauty AOVs ride on the beauty's samples;
+# the data pass is one more sample per pixel (SceneHandle.render_layers).
+BEAUTY_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
+DATA_PASS = {"depth": ("depth", 1), "position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
+AOV_NAMES = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle")
+KEY_TEXCOORDS = "vertex_texcoords"
+# The skin BSDF's bitmaps (shading.materials.skin_bsdf: normalmap around principled).
+KEY_MAPS = {"albedo": "bsdf.nested_bsdf.base_color.data", "roughness": "bsdf.nested_bsdf.roughness.data",
+            "normal": "bsdf.normalmap.data"}
 
 
 def triangulate(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray,
@@ -64,53 +76,83 @@ class _Part:
 
     key: str
     mesh_index: int  # into rig.meshes / the rig's per-mesh outputs
-    point_ids: np.ndarray  # (V,) rig point index of each Mitsuba vertex
+    point_ids: np.ndarray  # (V,) rig point index of each Mitsuba vertex (repeats where UVs split)
     gather3: object  # UInt32 (3V,): flat xyz offsets into one frame's (N, 3) array
     has_normals: bool
+    skin: SkinTextureSet | None = None  # per-frame maps of a skin group
+    name: str = ""  # the material subset
+    tile: tuple[int, int] | None = None  # UV tile of its texcoords (Mitsuba's are tile-relative)
+    material: str | None = None  # bound material path
+    mesh_path: str = ""
+
+
+def split_vertices(mesh, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Mitsuba vertices of a subset: one per distinct (point, UV) pair, so faceVarying UVs
+    keep their seams. Returns (point_ids (V,) int64, triangles (T, 3) int64 into the V
+    vertices, st (V, 2) float64 USD UVs or None when the mesh has none).
+
+    Fan triangulation (corners 0, j, j+1) of each face, winding as authored."""
+    corners = fan_triangles(mesh, np.asarray(faces, np.int64))  # (T, 3) face-vertex indices
+    if len(corners) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3), np.int64), None
+    fvi = np.asarray(mesh.face_vertex_indices, np.int64)
+    point = fvi[corners.ravel()]
+    if mesh.st is None:
+        ids, local = np.unique(point, return_inverse=True)
+        return ids, local.reshape(-1, 3), None
+    uv = face_corner_uvs(mesh)[corners.ravel()]
+    # identity of a vertex: its point and its UV (exact float compare: the same st entry)
+    key = np.column_stack([point.astype(np.float64), uv])
+    uniq, local = np.unique(key, axis=0, return_inverse=True)
+    return uniq[:, 0].astype(np.int64), local.reshape(-1, 3), uniq[:, 1:]
 
 
 def _safe_key(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", text).strip("_")
 
 
-def _emitter(light: Light) -> dict | None:
-    m = light.world_from_light
-    rgb = {"type": "rgb", "value": list(light.rgb)}
-    if light.kind == "DistantLight":
-        direction = -m[:3, 2]  # UsdLux lights shine down their local -Z
-        return {"type": "directional", "direction": (direction / np.linalg.norm(direction)).tolist(),
-                "irradiance": rgb}
-    if light.kind == "DomeLight":
-        return {"type": "constant", "radiance": rgb}
+def _param_value(value):
+    """A plain per-frame value from pipeline.camera / pipeline.lights as the
+    Mitsuba type its parameter holds: (4, 4) -> Transform4f, (3,) -> Point3f,
+    a number -> float."""
     import mitsuba as mi
 
-    # Area lights: Mitsuba's shapes face +Z, UsdLux's emit towards -Z. A half
-    # turn about X (diag(1, -1, -1)) maps one onto the other.
-    if light.kind == "SphereLight":
-        r = max(light.params["radius"], 1e-4)
-        return {"type": "sphere", "center": m[:3, 3].tolist(), "radius": r,
-                "emitter": {"type": "area", "radiance": rgb}}
-    if light.kind == "RectLight":
-        scale = np.diag([light.params["width"] / 2, -light.params["height"] / 2, -1.0, 1.0])
-        return {"type": "rectangle", "to_world": mi.ScalarTransform4f(m @ scale),
-                "emitter": {"type": "area", "radiance": rgb}}
-    if light.kind == "DiskLight":
-        r = light.params["radius"]
-        return {"type": "disk", "to_world": mi.ScalarTransform4f(m @ np.diag([r, -r, -1.0, 1.0])),
-                "emitter": {"type": "area", "radiance": rgb}}
-    return None
+    value = np.asarray(value)
+    if value.shape == (4, 4):
+        return mi.Transform4f(value)
+    if value.shape == (3,):
+        return mi.Point3f(*(float(v) for v in value))
+    return float(value)
 
 
 class SceneHandle:
     """The Mitsuba scene plus everything needed to move it to another frame."""
 
-    def __init__(self, scene, params, parts: list[_Part], shot: Shot, n_points: list[int]):
+    def __init__(self, scene, params, parts: list[_Part], shot: Shot, n_points: list[int],
+                 integrator_dict: dict | None = None):
+        import mitsuba as mi
+
         self.scene = scene
         self.params = params
         self.parts = parts
         self.shot = shot
         self._n_points = n_points
-        self._camera_index = 0
+        self._integrator_dict = integrator_dict or {"type": "path"}
+        self._integrators: dict = {}
+        # Registry id of each part's Mitsuba shape (what the shape_index AOV holds).
+        self._shape_ids = {s.id(): int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in scene.shapes()}
+        # Ids for the objectId / materialId layers: 1.. in order of first appearance, 0 = nothing.
+        meshes = list(dict.fromkeys(p.mesh_index for p in parts))
+        materials = list(dict.fromkeys(p.material or f"<none>:{p.key}" for p in parts))
+        self.object_id_of = {p.key: meshes.index(p.mesh_index) + 1 for p in parts}
+        self.material_id_of = {p.key: materials.index(p.material or f"<none>:{p.key}") + 1 for p in parts}
+        mesh_paths = {p.mesh_index: p.mesh_path for p in parts}
+        self.object_names = {i + 1: mesh_paths[m] for i, m in enumerate(meshes)}
+        self.material_names = {i + 1: n for i, n in enumerate(materials)}
+        # The skin maps of the current frame, by part key (for AOVs and mask output).
+        self.maps: dict[str, dict] = {}
+        # Camera/light values the scene holds now (it is built at frame 0).
+        self._written = {**camera_updates(shot, 0), **light_updates(shot, 0)}
 
     def __repr__(self) -> str:
         verts = sum(len(p.point_ids) for p in self.parts)
@@ -122,7 +164,8 @@ class SceneHandle:
 
         geometry: the rig's per-mesh outputs for a batch of frames, world space,
             points (F, N, 3) float32 (and normals) as drjit tensors.
-        camera_index: index into ``shot.camera.world_from_camera``.
+        camera_index: frame index into the shot's per-frame camera and light
+            data (0 = the shot's first frame).
         """
         import mitsuba as mi
 
@@ -136,10 +179,17 @@ class SceneHandle:
             self.params[f"{part.key}.{KEY_POSITIONS}"] = dr.gather(mi.Float, frames.points.array, idx)
             if part.has_normals and frames.normals is not None:
                 self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, frames.normals.array, idx)
-        cams = self.shot.camera.world_from_camera
-        if camera_index != self._camera_index and not np.array_equal(cams[camera_index], cams[self._camera_index]):
-            self.params[KEY_SENSOR_TO_WORLD] = mi.Transform4f(cams[camera_index] @ MITSUBA_FROM_USD_CAMERA)
-        self._camera_index = camera_index
+            if part.skin is not None and frames.attributes:
+                maps = part.skin.frame(frame_values(frames.attributes, "blush", batch_index, n),
+                                       frame_values(frames.attributes, "wrinkle", batch_index, n))
+                for name, key in KEY_MAPS.items():
+                    self.params[f"{part.key}.{key}"] = maps[name]
+                self.maps[part.key] = maps
+        updates = {**camera_updates(self.shot, camera_index), **light_updates(self.shot, camera_index)}
+        for key, value in updates.items():
+            if not np.array_equal(self._written.get(key), value):  # write only what changed
+                self.params[key] = _param_value(value)
+                self._written[key] = value
         self.params.update()
 
     def render(self, seed: int) -> np.ndarray:
@@ -149,9 +199,104 @@ class SceneHandle:
         img = mi.render(self.scene, spp=self.shot.spp, seed=seed)
         return np.array(img, dtype=np.float32)  # np.array copies out of drjit memory
 
+    def render_layers(self, seed: int, aovs=AOV_NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).
 
-def build_scene(shot: Shot, rig) -> SceneHandle:
-    """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose."""
+        Returns (RGBA (H, W, 4), {name: (H, W, C) float32}); units and spaces as
+        ``pipeline.image_io.LAYERS`` says. ``albedo`` and ``N`` come from the
+        beauty's own samples (anti-aliased like it); ``Z``, ``P``, ``uv``, the ids
+        and the screen-space ``blush`` / ``wrinkle`` masks from one more sample
+        per pixel (data passes must not average across an edge: an id or a depth
+        halfway between two surfaces is neither)."""
+        import mitsuba as mi
+
+        unknown = [a for a in aovs if a not in AOV_NAMES]
+        if unknown:
+            raise ValueError(f"unknown AOV(s) {unknown}; known: {', '.join(AOV_NAMES)}")
+        beauty_aovs = [a for a in BEAUTY_AOVS if a in aovs]
+        img = np.array(mi.render(self.scene, integrator=self._integrator(tuple(beauty_aovs)),
+                                 spp=self.shot.spp, seed=seed), dtype=np.float32)
+        layers, c = {}, 4
+        for a in beauty_aovs:
+            n = BEAUTY_AOVS[a][1]
+            layers[a] = img[..., c:c + n]
+            c += n
+        if any(a not in BEAUTY_AOVS for a in aovs):
+            data = np.array(mi.render(self.scene, integrator=self._integrator(("data",)), spp=1, seed=seed),
+                            dtype=np.float32)
+            layers.update(self._data_layers(data, [a for a in aovs if a not in BEAUTY_AOVS]))
+        return img[..., :4], layers
+
+    def _integrator(self, which: tuple):
+        """The beauty integrator wrapped in an ``aov`` integrator (cached per AOV set);
+        ``("data",)``: an AOV-only integrator for the one-sample data pass."""
+        import mitsuba as mi
+
+        hit = self._integrators.get(which)
+        if hit is None:
+            if which == ("data",):
+                spec = ",".join(f"{k}:{v}" for k, (v, _) in DATA_PASS.items())
+                hit = mi.load_dict({"type": "aov", "aovs": spec})
+            else:
+                spec = ",".join(f"{a}:{BEAUTY_AOVS[a][0]}" for a in which)
+                hit = mi.load_dict({"type": "aov", "aovs": spec, "integrator": dict(self._integrator_dict)}) \
+                    if which else mi.load_dict(dict(self._integrator_dict))
+            self._integrators[which] = hit
+        return hit
+
+    def _data_layers(self, data: np.ndarray, wanted) -> dict[str, np.ndarray]:
+        """Z, P, uv, ids and screen-space masks from the data pass (channels: DATA_PASS order)."""
+        ch, c = {}, 0
+        for k, (_, n) in DATA_PASS.items():
+            ch[k] = data[..., c:c + n]
+            c += n
+        shape = np.rint(ch["shape"][..., 0]).astype(np.int64)  # registry id of the hit shape, 0 = none
+        part_of = np.full(max(self._shape_ids.values(), default=0) + 1, -1, np.int64)
+        for i, part in enumerate(self.parts):
+            part_of[self._shape_ids[part.key]] = i
+        hit = part_of[np.clip(shape, 0, len(part_of) - 1)]
+        out = {}
+        if "Z" in wanted:
+            out["Z"] = ch["depth"]
+        if "P" in wanted:
+            out["P"] = np.where(hit[..., None] >= 0, ch["position"], 0.0).astype(np.float32)
+        uv_usd = np.zeros(hit.shape + (2,), np.float32)
+        for i, part in enumerate(self.parts):
+            sel = hit == i
+            if sel.any() and part.tile is not None:
+                m = ch["uv"][sel]
+                uv_usd[sel] = np.column_stack([m[:, 0] + part.tile[0], 1.0 - m[:, 1] + part.tile[1]])
+        if "uv" in wanted:
+            out["uv"] = uv_usd
+        if "objectId" in wanted:
+            ids = np.array([self.object_id_of[p.key] for p in self.parts], np.float32)
+            out["objectId"] = np.where(hit >= 0, ids[np.maximum(hit, 0)], 0.0)[..., None].astype(np.float32)
+        if "materialId" in wanted:
+            ids = np.array([self.material_id_of[p.key] for p in self.parts], np.float32)
+            out["materialId"] = np.where(hit >= 0, ids[np.maximum(hit, 0)], 0.0)[..., None].astype(np.float32)
+        for mask in ("blush", "wrinkle"):
+            if mask not in wanted:
+                continue
+            m = np.zeros(hit.shape, np.float32)
+            for i, part in enumerate(self.parts):
+                maps = self.maps.get(part.key)
+                sel = hit == i
+                if part.skin is None or not sel.any():
+                    continue
+                tex = np.array(maps[f"{mask}_mask"]) if maps else None
+                if tex is None:
+                    continue
+                rc = part.skin.layout.texel_of_uv(uv_usd[sel])
+                m[sel] = tex[rc[:, 0], rc[:, 1]]
+            out[mask] = m[..., None]
+        return out
+
+
+def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> SceneHandle:
+    """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose.
+
+    texture_resolution: texels per side of the skin texture sets (None: each
+    material's own ``facerender:skinMaps:resolution``)."""
     import mitsuba as mi
 
     mi.set_variant(backend.MITSUBA_VARIANT)
@@ -161,20 +306,14 @@ def build_scene(shot: Shot, rig) -> SceneHandle:
         # count as covered); the dome still lights the face.
         "integrator": {"type": "path", "max_depth": shot.max_depth, "hide_emitters": True},
         "sensor": {
-            "type": "perspective",
-            "fov": shot.camera.fov_x, "fov_axis": "x",
-            "near_clip": shot.camera.near, "far_clip": shot.camera.far,
-            "to_world": mi.ScalarTransform4f(shot.camera.world_from_camera[0] @ MITSUBA_FROM_USD_CAMERA),
+            **sensor_dict(shot),
             # Box filter: no splatting across pixels, so frames are repeatable.
             "film": {"type": "hdrfilm", "width": shot.width, "height": shot.height,
                      "pixel_format": "rgba", "rfilter": {"type": "box"}},
             "sampler": {"type": "independent"},
         },
     }
-    for i, light in enumerate(shot.lights):
-        emitter = _emitter(light)
-        if emitter is not None:
-            scene_dict[f"light_{i}_{_safe_key(light.path)}"] = emitter
+    scene_dict.update(emitter_dicts(shot))
     if not shot.lights:
         scene_dict["light_default"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.2] * 3}}
 
@@ -195,27 +334,36 @@ def build_scene(shot: Shot, rig) -> SceneHandle:
         # would need split vertices, so such meshes shade with face normals for now.
         has_normals = mesh.rest_normals is not None and mesh.normals_interpolation in ("vertex", "varying")
         for name, faces in groups.items():
-            tris = triangulate(mesh.face_vertex_counts, mesh.face_vertex_indices, faces)
-            if len(tris) == 0:
+            point_ids, local, st = split_vertices(mesh, faces)
+            if len(local) == 0:
                 continue
             if mesh.orientation == "leftHanded":  # clockwise front faces: flip to Mitsuba's CCW
-                tris = tris[:, ::-1]
-            point_ids, local = np.unique(tris.ravel(), return_inverse=True)
+                local = local[:, ::-1]
             material_path = mesh.subset_materials.get(name) if name in mesh.subset_materials else mesh.material
             material = shot.materials.get(material_path)
             wanted = {material.diffuse_primvar, material.opacity_primvar} if material else set()
             attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
+            skin = None
+            if material is not None and material.skin_maps is not None and st is not None:
+                skin = SkinTextureSet(mesh, faces, material, texture_resolution)
+                maps = skin.frame(None, None)
+                bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"])
+            else:
+                bsdf = bsdf_for(material, attributes)
             props = mi.Properties()
-            props["bsdf"] = mi.load_dict(bsdf_for(material, attributes))
+            props["bsdf"] = mi.load_dict(bsdf)
             key = _safe_key(f"{mesh.path}_{name}")
-            mm = mi.Mesh(key, len(point_ids), len(tris), props, has_vertex_normals=has_normals,
-                         has_vertex_texcoords=False)
+            mm = mi.Mesh(key, len(point_ids), len(local), props, has_vertex_normals=has_normals,
+                         has_vertex_texcoords=st is not None)
             for primvar, values in attributes.items():
                 values = values[point_ids].reshape(len(point_ids), -1)
                 mm.add_attribute(vertex_attribute(primvar), values.shape[1], values.ravel().tolist())
             mp = mi.traverse(mm)
-            mp[KEY_FACES] = mi.UInt32(local.astype(np.uint32))
+            mp[KEY_FACES] = mi.UInt32(local.astype(np.uint32).ravel())
             mp[KEY_POSITIONS] = mi.Float(rest_world[point_ids].astype(np.float32).ravel())
+            if st is not None:
+                tile = skin.tile if skin is not None else tuple(int(t) for t in np.floor(st.min(axis=0) + 1e-7))
+                mp[KEY_TEXCOORDS] = mi.Float(mitsuba_texcoords(st, tile).ravel())
             if has_normals:
                 nrm = mesh.rest_normals[point_ids] @ np.linalg.inv(world[:3, :3])
                 nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
@@ -223,6 +371,7 @@ def build_scene(shot: Shot, rig) -> SceneHandle:
             mp.update()
             scene_dict[key] = mm
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
-            parts.append(_Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals))
+            parts.append(_Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin, name,
+                               tile if st is not None else None, material_path, mesh.path))
     scene = mi.load_dict(scene_dict)
-    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points)
+    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, scene_dict["integrator"])

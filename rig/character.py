@@ -102,12 +102,14 @@ class InbetweenShape:
     weight: the blend-shape weight at which it is fully on (not 0 or 1).
     offsets: (M, 3) float32, mesh rest space, for the blend shape's points.
     normal_offsets: (M, 3) float32 or None.
+    attribute_offsets: attribute name -> (M,) float32 (see :class:`MeshAttribute`).
     """
 
     name: str
     weight: float
     offsets: np.ndarray
     normal_offsets: np.ndarray | None
+    attribute_offsets: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -117,7 +119,9 @@ class BlendShape:
     path: prim path. channel: the name it answers to (the mesh's
     ``skel:blendShapes`` entry). point_indices: (M,) int32 or None (dense:
     M == N). offsets: (M, 3) float32 and normal_offsets (M, 3) float32 or None,
-    mesh rest space. inbetweens: sorted by weight.
+    mesh rest space. inbetweens: sorted by weight. attribute_offsets:
+    attribute name -> (M,) float32 deltas of the mesh's shading attributes
+    (``facerender:offsets:<name>``, see :class:`MeshAttribute`).
     """
 
     path: str
@@ -126,6 +130,25 @@ class BlendShape:
     offsets: np.ndarray
     normal_offsets: np.ndarray | None
     inbetweens: tuple[InbetweenShape, ...] = ()
+    attribute_offsets: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MeshAttribute:
+    """A per-point shading attribute that the rig blends like positions (blush, wrinkle).
+
+    Declared on the Mesh by ``uniform token[] facerender:attributes``.
+    name: the attribute. rest: (N,) float32 neutral values in [0, 1]
+    (``primvars:facerender:<name>``, 0 where unauthored). region: (N,) float32
+    weight of an ``attribute`` DOF's value at each point
+    (``primvars:facerender:<name>:region``, 1 where unauthored). Per frame:
+    ``clamp(rest + Σ_k w_k Δ_k + dof · region, 0, 1)``, Δ_k the sub-shapes'
+    ``facerender:offsets:<name>`` (:mod:`rig.attributes`).
+    """
+
+    name: str
+    rest: np.ndarray
+    region: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -144,6 +167,7 @@ class SkinnedMesh:
     skinned: False for a mesh with no joint influences (blend shapes only): it
     is morphed but not skinned and stays in its own space, as UsdSkel does
     (joint_indices / joint_weights are then (N, 1) zeros, unused).
+    attributes: the shading attributes it declares (:class:`MeshAttribute`).
     """
 
     topology: MeshTopology
@@ -153,6 +177,7 @@ class SkinnedMesh:
     rigid: bool
     blend_shapes: tuple[BlendShape, ...]
     skinned: bool = True
+    attributes: tuple[MeshAttribute, ...] = ()
 
     @property
     def path(self) -> str:
@@ -217,6 +242,6 @@ class Character:
 
 
 __all__ = [
-    "MeshTopology", "Skeleton", "InbetweenShape", "BlendShape", "SkinnedMesh", "Track",
+    "MeshTopology", "Skeleton", "InbetweenShape", "BlendShape", "MeshAttribute", "SkinnedMesh", "Track",
     "Animation", "Character",
 ]

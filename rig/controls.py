@@ -384,6 +384,9 @@ class ControlledRig:
             if d.kind in AXIS_KINDS and d.target not in rig.joint_names:
                 raise RigError(f"DOF {d.name!r} targets joint {d.target!r}, which the skeleton lacks"
                                f"{suggest(d.target, rig.joint_names)}", **where)
+            if d.kind == "attribute" and d.target not in rig.attribute_names:
+                raise RigError(f"DOF {d.name!r} targets shading attribute {d.target!r}, which no mesh declares "
+                               f"(facerender:attributes){suggest(d.target, rig.attribute_names)}", **where)
             if d.kind == "blendShape" and d.target not in rig.blend_shape_names:
                 raise RigError(f"DOF {d.name!r} targets blend shape {d.target!r}, which no mesh has"
                                f"{suggest(d.target, rig.blend_shape_names)}", **where)
@@ -439,13 +442,19 @@ class ControlledRig:
         """The SkelAnimation's pose at ``times`` with the DOFs (keys → expressions) applied on top."""
         return self.pose_from_dofs(self.sample_dofs(times), self.rig.sample_pose(times))
 
-    def evaluate(self, times, space: str = "mesh"):
-        """``evaluate_pose(sample_pose(times), space)``: one MeshFrames per mesh."""
-        return self.rig.evaluate_pose(self.sample_pose(times), space)
+    def evaluate(self, times, space: str = "mesh", attributes: bool = True):
+        """The DOFs at ``times`` applied on the SkelAnimation's pose, evaluated: one
+        MeshFrames per mesh, with the shading attributes the ``attribute`` DOFs drive."""
+        phi = self.sample_dofs(times)
+        vals = self._output_values(phi)
+        pose = self._apply(vals, self.rig.sample_pose(times))
+        dofs = self._attribute_values(vals) if attributes else None
+        return self.rig.evaluate_pose(pose, space, attribute_dofs=dofs, attributes=attributes)
 
-    def evaluate_pose(self, pose, space: str = "mesh"):
+    def evaluate_pose(self, pose, space: str = "mesh", attribute_dofs: dict | None = None,
+                      attributes: bool = True):
         """:meth:`rig.rig.Rig.evaluate_pose` (the pose already carries the DOFs)."""
-        return self.rig.evaluate_pose(pose, space)
+        return self.rig.evaluate_pose(pose, space, attribute_dofs=attribute_dofs, attributes=attributes)
 
     # ------------------------------------------------------------- push model
     def _phi(self, phi) -> np.ndarray:
@@ -493,11 +502,13 @@ class ControlledRig:
     def pose_from_dofs(self, phi, base=None):
         """A :class:`rig.rig.Pose` for Φ (F, D): the DOFs applied on ``base`` (a Pose of F
         frames; default the rest pose) by the rules in the module docstring."""
+        return self._apply(self._output_values(phi), base)
+
+    def _apply(self, vals: np.ndarray, base=None):
+        """The Pose of output DOF values ``vals`` (F, K) on ``base``."""
         from .rig import Pose
 
-        a = self._phi(phi)
-        F = a.shape[0]
-        vals = self._output_values(a)
+        F = vals.shape[0]
         if base is None:
             base = self.rig.rest_pose(F)
         if base.num_frames != F:
@@ -519,7 +530,9 @@ class ControlledRig:
     def attributes_from_dofs(self, phi) -> dict:
         """``attribute`` DOFs for Φ: attribute name -> (F,) float32 (summed when several DOFs
         target one attribute; the shading stage clamps blush/wrinkle to [0, 1])."""
-        vals = self._output_values(phi)
+        return self._attribute_values(self._output_values(phi))
+
+    def _attribute_values(self, vals: np.ndarray) -> dict:
         out: dict = {}
         for k, target in self._attr_out:
             out[target] = out.get(target, 0.0) + vals[:, k]

@@ -153,13 +153,12 @@ EMOTION_ANGLES: dict[str, float] = {
 #: Each emotion's share falls from 1 on its direction to 0 at the neighbouring anchors.
 NEUTRAL_ANGLE = 300.0
 
-#: Attribute DOFs for the shading stage (0..1): name -> expression.
+#: Attribute DOFs for the shading stage (0..1): name -> expression. The DOF's value
+#: scales the mesh's ``primvars:facerender:blush:region`` (a whole-face flush, for
+#: anger and the ``flush`` control); the cheek blush of a smile and every wrinkle
+#: come with the blend shapes themselves (rig/ict_attributes.py).
 ATTRIBUTES: dict[str, str] = {
-    "blush": "flush + 0.6 * angerMix + 0.25 * joyMix",
-    "wrinkleForehead": "max(net_AU1_L, net_AU1_R, net_AU2_L, net_AU2_R)",
-    "wrinkleBrow": "max(net_AU4_L, net_AU4_R)",
-    "wrinkleNose": "max(net_AU9_L, net_AU9_R)",
-    "wrinkleEyes": "max(net_AU6_L, net_AU6_R)",
+    "blush": "flush + 0.6 * angerMix",
 }
 
 

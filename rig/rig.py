@@ -82,11 +82,12 @@ function; reverse-mode AD through the symbolic morph loop is not exercised yet.
 from __future__ import annotations
 
 import gc
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import animation as anim_mod
+from .attributes import AttributeLayout, blend_attributes, check_dof_values
 from .backend import Float, TensorXf, UInt32, dr, jit
 from .character import Character, MeshTopology, SkinnedMesh
 from .errors import RigError
@@ -186,12 +187,16 @@ class MeshFrames:
     space, stage units. normals: TensorXf (F, N, 3) unit length (or
     (F, sum(faceVertexCounts), 3) for faceVarying normals), or None when the
     mesh has no authored normals. space: "mesh" or "world".
+    attributes: shading attribute name -> TensorXf (F, N) in [0, 1]
+    (:mod:`rig.attributes`); empty when the mesh declares none or they were
+    not asked for.
     """
 
     path: str
     points: TensorXf
     normals: TensorXf | None
     space: str = "mesh"
+    attributes: dict = field(default_factory=dict)
 
     def numpy(self) -> tuple[np.ndarray, np.ndarray | None]:
         """(points (F, N, 3) float32, normals (F, N, 3) float32 or None)."""
@@ -276,6 +281,10 @@ class _MeshPlan:
             # F = 240 (84 vs 111 ms kernel) and matched them at F = 1 and 16.
             self.csr = JaggedLayout.build(self.layout, self.morph_normals, sort=False).to_device()
         self._active_tables: dict = {}  # active sub-shape mask -> restricted CSR (device)
+        self.attrs = AttributeLayout.build(mesh)
+        if self.attrs is not None:
+            assert np.array_equal(self.attrs.sub_channel, self.layout.sub_channel), "sub-shape order drifted"
+            self.attrs_dev = self.attrs.to_device()
 
         # Influences (skeleton joint order) and bind transforms (geomBindTransform folded in).
         if self.skinned:
@@ -350,6 +359,7 @@ class Rig:
     blend_shape_names: the animation's blend-shape channels in its order,
     followed by any channel a mesh uses that the animation does not drive.
     time_range: (first, last) animation time code, or None if not animated.
+    attribute_names: the shading attributes any mesh declares (blush, wrinkle, ...).
     """
 
     def __init__(self, character: Character, skinning: str = "lbs"):
@@ -368,6 +378,7 @@ class Rig:
         self.blend_shape_names = tuple(names)
         self._channel_index = {n: i for i, n in reversed(list(enumerate(names)))}  # first wins
         self.meshes: tuple[MeshTopology, ...] = tuple(m.topology for m in character.meshes)
+        self.attribute_names = tuple(dict.fromkeys(a.name for m in character.meshes for a in m.attributes))
         self.time_range = None
         if anim is not None:
             self.time_range = anim_mod.time_range(
@@ -435,17 +446,26 @@ class Rig:
         return Pose(tr, ro, sc, w)
 
     # -------------------------------------------------------------- evaluate
-    def evaluate(self, times, space: str = "mesh") -> list[MeshFrames]:
-        """``evaluate_pose(sample_pose(times), space)``."""
-        return self.evaluate_pose(self.sample_pose(times), space)
+    def evaluate(self, times, space: str = "mesh", attributes: bool = True) -> list[MeshFrames]:
+        """``evaluate_pose(sample_pose(times), space, attributes=attributes)``."""
+        return self.evaluate_pose(self.sample_pose(times), space, attributes=attributes)
 
-    def evaluate_pose(self, pose: Pose, space: str = "mesh") -> list[MeshFrames]:
+    def evaluate_pose(self, pose: Pose, space: str = "mesh", attribute_dofs: dict | None = None,
+                      attributes: bool = True) -> list[MeshFrames]:
         """Deform every mesh for the F frames of ``pose``.
 
         pose: :class:`Pose` (J = len(joint_names), S = len(blend_shape_names)).
         space: "mesh" (what UsdSkel.BakeSkinning writes) or "world".
+        attribute_dofs: attribute name -> (F,) values of the ``attribute`` DOFs
+            (:mod:`rig.attributes`); None: no DOF drives them.
+        attributes: False skips the shading attributes (points and normals only).
         Returns one :class:`MeshFrames` per mesh, in :attr:`meshes` order.
         """
+        unknown = sorted(set(attribute_dofs or ()) - set(self.attribute_names))
+        if unknown:
+            raise RigError(f"attribute DOF values for {unknown[0]!r}, which no mesh declares "
+                           f"(attributes: {', '.join(self.attribute_names) or 'none'})",
+                           file=self.character.source)
         if space not in SPACES:
             raise RigError(f"unknown space {space!r}; known: {', '.join(SPACES)}")
         if not isinstance(pose, Pose):
@@ -469,12 +489,14 @@ class Rig:
             # drjit's local memory (used to carry B frames per lane) is not
             # differentiable: one frame per lane on this path.
             B, Fb = 1, F
+        dof_values = check_dof_values(self.attribute_names, attribute_dofs, F,
+                                      dict(file=self.character.source)) if attributes else None
         out = []
         for plan in self._plans:
-            out.append(self._evaluate_mesh(plan, pose, host, F, S, B, Fb, space))
+            out.append(self._evaluate_mesh(plan, pose, host, F, S, B, Fb, space, dof_values))
         return out
 
-    def _evaluate_mesh(self, plan: _MeshPlan, pose: Pose, host, F, S, B, Fb, space) -> MeshFrames:
+    def _evaluate_mesh(self, plan: _MeshPlan, pose: Pose, host, F, S, B, Fb, space, dof_values) -> MeshFrames:
         """Skinning transforms (F·J), sub-shape weights (K·F), then one fused
         morph + skin + output kernel (one lane per point and B frames)."""
         want_n = plan.rest_n is not None
@@ -531,7 +553,10 @@ class Rig:
         N = plan.N
         points = TensorXf(p_flat, (F, N, 3))
         normals = None if n_flat is None else TensorXf(n_flat, (F, plan.num_normals, 3))
-        return MeshFrames(path=plan.path, points=points, normals=normals, space=space)
+        attrs = {}
+        if dof_values is not None and plan.attrs is not None:
+            attrs = blend_attributes(plan.attrs_dev, plan.attrs.names, N, subw, B * Fb, F, dof_values)
+        return MeshFrames(path=plan.path, points=points, normals=normals, space=space, attributes=attrs)
 
     def _frozen_deform(self, plan: _MeshPlan):
         """:meth:`_deform` of ``plan`` as a drjit frozen function: the kernel is

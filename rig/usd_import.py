@@ -22,16 +22,23 @@ Decisions (where UsdSkel only warns, we refuse):
 * Rest data (points, normals, weights, offsets) are read at
   ``Usd.TimeCode.EarliestTime()`` (default value, or the first sample);
   ``world_from_mesh`` / ``world_from_skel`` at the default time.
+* Shading attributes (blush, wrinkle; :class:`rig.character.MeshAttribute`):
+  a mesh declares them in ``facerender:attributes``; a blend shape's
+  ``facerender:offsets:<name>`` (and an in-between's
+  ``facerender:inbetweens:<in-between>:offsets:<name>``) float[] pairs with its
+  pointIndices. Offsets for an undeclared attribute, a length mismatch, NaN,
+  or a neutral value outside [0, 1] are errors.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 
 from .character import (
-    Animation, BlendShape, Character, InbetweenShape, MeshTopology, Skeleton, SkinnedMesh, Track,
+    Animation, BlendShape, Character, InbetweenShape, MeshAttribute, MeshTopology, Skeleton, SkinnedMesh, Track,
 )
 from .errors import RigError
 from .topology import parents_from_paths, validate_joint_paths
@@ -283,7 +290,7 @@ def _read_topology(prim, file) -> MeshTopology:
     vertex_primvars = {}
     for pv in pv_api.GetPrimvars():
         name = str(pv.GetPrimvarName())
-        if (name in ("normals", "st") or name.startswith("skel:") or not pv.HasValue()
+        if (name in ("normals", "st") or name.startswith(("skel:", "facerender:")) or not pv.HasValue()
                 or str(pv.GetInterpolation()) not in ("vertex", "varying")
                 or pv.GetTypeName().role == "TextureCoordinate"):
             continue
@@ -375,7 +382,69 @@ def _read_offsets(attr, n, what, file, prim):
     return a
 
 
-def _read_blend_shapes(sq, topo, stage, file) -> tuple[BlendShape, ...]:
+ATTRIBUTES_DECL = "facerender:attributes"  # uniform token[] on the Mesh
+_ATTR_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def _read_mesh_attributes(prim, topo, file) -> tuple[MeshAttribute, ...]:
+    """The shading attributes a mesh declares (:class:`rig.character.MeshAttribute`)."""
+    from pxr import UsdGeom
+
+    path = topo.path
+    decl = prim.GetAttribute(ATTRIBUTES_DECL)
+    names = [str(n) for n in (decl.Get() or [])] if decl else []
+    N = topo.num_points
+    pv_api = UsdGeom.PrimvarsAPI(prim)
+    out = []
+    for name in names:
+        if not _ATTR_NAME.match(name) or names.count(name) > 1:
+            raise RigError(f"{ATTRIBUTES_DECL} entry {name!r} must be a unique identifier", file=file, prim=path)
+
+        def values(primvar, default, check_unit):
+            pv = pv_api.GetPrimvar(primvar)
+            if not (pv and pv.HasValue()):
+                return np.full(N, default, np.float32)
+            if str(pv.GetInterpolation()) not in ("vertex", "varying"):
+                raise RigError(f"primvars:{primvar} must have vertex interpolation, not "
+                               f"{pv.GetInterpolation()}", file=file, prim=path)
+            v = _finite(np.asarray(pv.ComputeFlattened(_earliest()), np.float32).reshape(-1),
+                        f"primvars:{primvar}", file, path)
+            if v.size != N:
+                raise RigError(f"primvars:{primvar} has {v.size} entries but the mesh has {N} points",
+                               file=file, prim=path)
+            if check_unit and (v.min() < 0 or v.max() > 1):
+                bad = float(v[(v < 0) | (v > 1)][0])
+                raise RigError(f"primvars:{primvar} has value {bad}, outside [0, 1]", file=file, prim=path)
+            return v
+
+        out.append(MeshAttribute(name, values(f"facerender:{name}", 0.0, True),
+                                 values(f"facerender:{name}:region", 1.0, False)))
+    return tuple(out)
+
+
+def _read_attribute_offsets(prim, prefix, declared, M, file, target, mesh_path) -> dict:
+    """``<prefix><name>`` float[] attributes of a BlendShape prim -> {name: (M,) float32}."""
+    out = {}
+    for attr in prim.GetAttributes():
+        full = attr.GetName()
+        if not full.startswith(prefix) or ":" in full[len(prefix):]:
+            continue
+        name = full[len(prefix):]
+        if name not in declared:
+            raise RigError(f"{full} is for attribute {name!r}, which mesh <{mesh_path}> does not declare "
+                           f"({ATTRIBUTES_DECL} = {sorted(declared)})", file=file, prim=target)
+        v = _get(attr)
+        if v is None:
+            continue
+        a = _finite(np.asarray(v, np.float32).reshape(-1), full, file, target)
+        if a.size != M:
+            raise RigError(f"{full} has {a.size} entries but the shape has {M} points "
+                           "(pointIndices length, or the mesh's point count when dense)", file=file, prim=target)
+        out[name] = a
+    return out
+
+
+def _read_blend_shapes(sq, topo, stage, file, declared=()) -> tuple[BlendShape, ...]:
     from pxr import UsdSkel
 
     if not sq.HasBlendShapes():
@@ -425,10 +494,16 @@ def _read_blend_shapes(sq, topo, stage, file) -> tuple[BlendShape, ...]:
                 off = np.zeros((M, 3), np.float32)
             noff = _read_offsets(ib.GetNormalOffsetsAttr(), M, f"{name}:normalOffsets", file, target) \
                 if ib.GetNormalOffsetsAttr() else None
-            inbetweens.append(InbetweenShape(name=name, weight=weight, offsets=off, normal_offsets=noff))
+            short = name.split(":", 1)[1]
+            ib_attrs = _read_attribute_offsets(prim, f"facerender:inbetweens:{short}:offsets:", declared, M,
+                                               file, target, path)
+            inbetweens.append(InbetweenShape(name=name, weight=weight, offsets=off, normal_offsets=noff,
+                                             attribute_offsets=ib_attrs))
         inbetweens.sort(key=lambda b: b.weight)
+        attrs = _read_attribute_offsets(prim, "facerender:offsets:", declared, M, file, target, path)
         shapes.append(BlendShape(path=target, channel=channel, point_indices=pidx, offsets=offsets,
-                                 normal_offsets=normal_offsets, inbetweens=tuple(inbetweens)))
+                                 normal_offsets=normal_offsets, inbetweens=tuple(inbetweens),
+                                 attribute_offsets=attrs))
     return tuple(shapes)
 
 
@@ -483,11 +558,13 @@ def load_character(source, skel_root: str | None = None) -> Character:
             seen.add(str(prim.GetPath()))
             topo = _read_topology(prim, file)
             idx, w, rigid, skinned = _read_influences(sq, topo, skeleton, file)
-            shapes = _read_blend_shapes(sq, topo, stage, file)
+            attributes = _read_mesh_attributes(prim, topo, file)
+            shapes = _read_blend_shapes(sq, topo, stage, file, {a.name for a in attributes})
             gbt = _finite(from_usd_matrix(sq.GetGeomBindTransform(_earliest())),
                           "skel:geomBindTransform", file, topo.path)
             meshes.append(SkinnedMesh(topology=topo, skel_from_mesh_bind=gbt, joint_indices=idx,
-                                      joint_weights=w, rigid=rigid, blend_shapes=shapes, skinned=skinned))
+                                      joint_weights=w, rigid=rigid, blend_shapes=shapes, skinned=skinned,
+                                      attributes=attributes))
     # Meshes that carry influences but that UsdSkel refused as skinning targets.
     for prim in Usd.PrimRange(root.GetPrim(), pred):
         if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()) not in seen:

@@ -268,11 +268,16 @@ class SkinMaps:
         return f"SkinMaps({R}x{R}, seed={self.seed}, wrinkle regions={list(self.wrinkle_height)})"
 
 
-def base_maps(resolution: int, seed: int = DEFAULT_SEED) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(albedo (R,R,3), roughness (R,R), normal (R,R,3)) float32, deterministic in ``seed``."""
+def base_maps(resolution: int, seed: int = DEFAULT_SEED,
+              tone_linear=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(albedo (R,R,3), roughness (R,R), normal (R,R,3)) float32, deterministic in ``seed``.
+
+    tone_linear: (3,) linear Rec.709 mean albedo (a material's diffuseColor);
+    default :data:`SKIN_TONE_SRGB` decoded."""
     R = int(resolution)
     rng = np.random.default_rng(seed)
-    tone = display_to_linear(np.asarray(SKIN_TONE_SRGB, np.float64))
+    tone = (display_to_linear(np.asarray(SKIN_TONE_SRGB, np.float64)) if tone_linear is None
+            else np.asarray(tone_linear, np.float64).reshape(3))
     bright = 0.06 * (0.7 * value_noise(rng, R, 8) + 0.3 * value_noise(rng, R, 32))
     red = 0.04 * value_noise(rng, R, 12)
     speck = (rng.random((R, R)) < 2e-4).astype(np.float32)
@@ -295,10 +300,11 @@ def base_maps(resolution: int, seed: int = DEFAULT_SEED) -> tuple[np.ndarray, np
 
 
 def skin_maps(mesh: MeshTopology, layout: UVLayout, seed: int = DEFAULT_SEED,
-              landmarks: Landmarks | None = None, face_subset: str = "M_Face") -> SkinMaps:
-    """The face's texture set at ``layout.resolution``: base maps plus wrinkle detail placed
-    from ``landmarks`` (default: :meth:`Landmarks.from_mesh`)."""
-    albedo, roughness, normal = base_maps(layout.resolution, seed)
+              landmarks: Landmarks | None = None, face_subset: str = "M_Face", tone_linear=None) -> SkinMaps:
+    """The face's texture set at ``layout.resolution``: base maps (``tone_linear``, see
+    :func:`base_maps`) plus wrinkle detail placed from ``landmarks`` (default:
+    :meth:`Landmarks.from_mesh`)."""
+    albedo, roughness, normal = base_maps(layout.resolution, seed, tone_linear)
     lm = landmarks or Landmarks.from_mesh(mesh, face_subset)
     pos = layout.interpolate_np(mesh.rest_points)  # (R, R, 3) cm, 0 outside the layout
     filled = layout.filled_np

@@ -208,6 +208,24 @@ def full_rig_stage(held: bool = False) -> Usd.Stage:
     bs_jaw = _blend_shape(stage, "/Char/Geo/Face/JawOpen", rng.normal(0, 0.1, (len(jp), 3)), jp,
                           inbetweens=[("over", 1.5, rng.normal(0, 0.2, (len(jp), 3)), None)])
     bs_unused = _blend_shape(stage, "/Char/Geo/Face/Unused", rng.normal(0, 0.1, (2, 3)), [10, 11])
+    # Shading attributes: a neutral blush and a DOF region, blush on the smile and two of
+    # its in-betweens ("neg" carries none), wrinkle on the blink (dense).
+    face.GetPrim().CreateAttribute("facerender:attributes", Sdf.ValueTypeNames.TokenArray,
+                                   variability=Sdf.VariabilityUniform).Set(["blush", "wrinkle"])
+    pv = UsdGeom.PrimvarsAPI(face)
+    pv.CreatePrimvar("facerender:blush", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex).Set(
+        Vt.FloatArray.FromNumpy(rng.uniform(0.0, 0.3, N).astype(np.float32)))
+    pv.CreatePrimvar("facerender:blush:region", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex).Set(
+        Vt.FloatArray.FromNumpy(np.linspace(0.0, 1.0, N).astype(np.float32)))
+    float_array = Sdf.ValueTypeNames.FloatArray
+    smile_blush = rng.uniform(0.0, 0.8, len(sp)).astype(np.float32)
+    bs_smile.GetPrim().CreateAttribute("facerender:offsets:blush", float_array).Set(Vt.FloatArray.FromNumpy(smile_blush))
+    bs_smile.GetPrim().CreateAttribute("facerender:inbetweens:mid:offsets:blush", float_array).Set(
+        Vt.FloatArray.FromNumpy(0.3 * smile_blush))
+    bs_smile.GetPrim().CreateAttribute("facerender:inbetweens:late:offsets:wrinkle", float_array).Set(
+        Vt.FloatArray.FromNumpy(rng.uniform(-0.2, 0.5, len(sp)).astype(np.float32)))
+    bs_blink.GetPrim().CreateAttribute("facerender:offsets:wrinkle", float_array).Set(
+        Vt.FloatArray.FromNumpy(rng.uniform(0.0, 0.6, N).astype(np.float32)))
     api = UsdSkel.BindingAPI(face.GetPrim())
     # Mesh channel order differs from the animation's.
     api.CreateBlendShapesAttr(["jawOpen", "unused", "smile", "blink"])
@@ -402,3 +420,61 @@ STAGES = {"full": full_rig_stage, "full_held": lambda: full_rig_stage(held=True)
 
 __all__ = ["full_rig_stage", "simple_rig_stage", "save", "usdskel_reference", "with_random_animation", "grid", "STAGES", "SKEL_JOINTS", "ANIM_JOINTS",
            "ANIM_TIMES", "FACE_JOINT_ORDER"]
+
+
+def attribute_reference(stage: Usd.Stage, times, dof_values: dict | None = None) -> dict:
+    """The shading attributes computed from pxr's own sub-shape weights (the oracle for
+    rig.attributes): per mesh that declares ``facerender:attributes``,
+    ``clamp(rest + Σ_k w_k Δ_k + dof · region, 0, 1)`` with ``w_k`` from
+    ``UsdSkel.BlendShapeQuery.ComputeSubShapeWeights`` and Δ_k read straight from
+    the BlendShape prims' ``facerender:offsets:<name>`` /
+    ``facerender:inbetweens:<ib>:offsets:<name>``.
+
+    Returns {mesh path: {name: (unclamped (F, N) float64, clamped (F, N))}}."""
+    root = UsdSkel.Root(next(p for p in stage.Traverse() if p.IsA(UsdSkel.Root)))
+    cache = UsdSkel.Cache()
+    pred = Usd.TraverseInstanceProxies()
+    cache.Populate(root, pred)
+    times = np.atleast_1d(np.asarray(times, np.float64))
+    out: dict = {}
+    for b in cache.ComputeSkelBindings(root, pred):
+        aq = cache.GetSkelQuery(b.GetSkeleton()).GetAnimQuery()
+        for sq in b.GetSkinningTargets():
+            prim = sq.GetPrim()
+            decl = prim.GetAttribute("facerender:attributes")
+            if not decl or not decl.Get():
+                continue
+            N = len(UsdGeom.Mesh(prim).GetPointsAttr().Get())
+            pv = UsdGeom.PrimvarsAPI(prim)
+            res = {}
+            for name in decl.Get():
+                rest = pv.GetPrimvar(f"facerender:{name}")
+                region = pv.GetPrimvar(f"facerender:{name}:region")
+                rest = np.asarray(rest.Get(), np.float64) if rest and rest.HasValue() else np.zeros(N)
+                region = np.asarray(region.Get(), np.float64) if region and region.HasValue() else np.ones(N)
+                acc = np.zeros((len(times), N))
+                for f, t in enumerate(times):
+                    acc[f] = rest
+                    if dof_values and name in dof_values:
+                        acc[f] += float(np.asarray(dof_values[name]).reshape(-1)[f]) * region
+                    if not (sq.HasBlendShapes() and aq):
+                        continue
+                    bq = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
+                    w = sq.GetBlendShapeMapper().Remap(aq.ComputeBlendShapeWeights(float(t)))
+                    sw, bi, si = bq.ComputeSubShapeWeights(w)
+                    pidx = bq.ComputeBlendShapePointIndices()
+                    for weight, bsi, ssi in zip(sw, bi, si):
+                        shape_prim = bq.GetBlendShape(bsi).GetPrim()
+                        ib = bq.GetInbetween(ssi)
+                        if ib and ib.IsDefined():
+                            ib_name = ib.GetAttr().GetName().split(":", 1)[1]
+                            attr = shape_prim.GetAttribute(f"facerender:inbetweens:{ib_name}:offsets:{name}")
+                        else:
+                            attr = shape_prim.GetAttribute(f"facerender:offsets:{name}")
+                        if not attr or attr.Get() is None:
+                            continue
+                        ind = np.asarray(pidx[bsi]) if len(pidx[bsi]) else np.arange(N)
+                        np.add.at(acc[f], ind, weight * np.asarray(attr.Get(), np.float64))
+                res[str(name)] = (acc, np.clip(acc, 0.0, 1.0))
+            out[str(prim.GetPath())] = res
+    return out

@@ -15,8 +15,11 @@ def test_render_subcommand_and_rerun(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["-q", "render", str(shot), "-o", str(out), "--frames", "2-3", "--spp", "2"]) == 0
     assert sorted(p.name for p in out.glob("*.exr")) == ["tiny.0002.exr", "tiny.0003.exr"]
-    assert main(["-q", "render", str(shot), "-o", str(out), "--frames", "2-3"]) == 0
+    assert main(["-q", "render", str(shot), "-o", str(out), "--frames", "2-3", "--spp", "2"]) == 0
     assert "0 frame(s) rendered, 2 already complete" in capsys.readouterr().out
+    # other settings: the finished frames are not theirs, so they render again
+    assert main(["-q", "render", str(shot), "-o", str(out), "--frames", "2-3"]) == 0
+    assert "2 frame(s) rendered, 0 already complete" in capsys.readouterr().out
 
 
 def test_bad_input_exits_2_naming_the_file(tmp_path, capsys):

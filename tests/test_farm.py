@@ -33,7 +33,7 @@ QUIET = dict(progress=False)
 
 
 def _pixels(path: Path) -> np.ndarray:
-    return image_io.read_image(path)[0]
+    return image_io.read_exr_layers(path)[0]
 
 
 def _manifest(out: Path) -> dict:

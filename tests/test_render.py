@@ -77,7 +77,7 @@ def test_camera_convention_and_per_frame_update(tmp_path):
     assert [r.frame for r in results] == [1, 2, 3] and not any(r.skipped for r in results)
     centroids = []
     for r in results:
-        rgba, spec = image_io.read_image(r.path)
+        rgba, _, spec = image_io.read_exr_layers(r.path)
         assert rgba.shape == (24, 32, 4)
         centroids.append(_coverage_centroid(rgba[..., 3]))
         lit = rgba[..., :3][rgba[..., 3] > 0.5]
@@ -93,12 +93,25 @@ def test_exr_contract_and_resume(tmp_path):
     out = tmp_path / "out"
     render_shot(shot, out, RenderOptions(progress=False))
     exr = frame_path(out, "tiny", 2)
-    rgba, spec = image_io.read_image(exr)
-    assert spec.format == "half" and tuple(spec.channelnames) == ("R", "G", "B", "A")
+    rgba, layers, spec = image_io.read_exr_layers(exr)
+    names = tuple(spec.channelnames)
+    formats = dict(zip(names, (str(f) for f in spec.channelformats)))
+    assert names[:4] == ("R", "G", "B", "A") and all(formats[c] == "half" for c in "RGBA")
+    assert set(layers) == {"albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle"}
+    assert formats["Z"] == formats["P.X"] == formats["objectId"] == "float" and formats["albedo.R"] == "half"
     assert spec.getattribute("compression") == "zip"
     assert spec.getattribute("facerender:frame") == 2
     assert spec.getattribute("framesPerSecond") == (24, 1)
     assert len(spec.getattribute("chromaticities")) == 8
+    assert spec.getattribute("facerender:quality") == "preview" and spec.getattribute("facerender:version")
+    assert spec.getattribute("facerender:objectIds") == "1=/Char/Quad"
+    # the quad: covered pixels have its id and a depth about the camera distance (12)
+    covered = rgba[..., 3] > 0.99
+    empty = rgba[..., 3] == 0
+    assert covered.any() and np.all(layers["objectId"][covered] == 1)
+    # the data layers take one sample per pixel: at the quad's edge it may hit where the beauty's missed
+    assert np.mean(layers["objectId"][empty] == 0) > 0.95
+    assert np.all(np.abs(layers["Z"][covered] - 12.0) < 1.0)
     assert frame_path(out, "tiny", 2, "png").is_file()
     assert not [p for p in os.listdir(out) if p.startswith(".")], "temporary files left behind"
 
@@ -110,8 +123,11 @@ def test_exr_contract_and_resume(tmp_path):
     assert not image_io.image_is_complete(exr)
     third = render_shot(shot, out, RenderOptions(progress=False))
     assert [r.frame for r in third if not r.skipped] == [2]
-    rerendered, _ = image_io.read_image(exr)
+    rerendered, _, _ = image_io.read_exr_layers(exr)
     np.testing.assert_array_equal(rerendered, rgba)  # same seed, box filter: bit-identical
+    # Other settings (more samples): the finished frames do not match, so all render again.
+    fourth = render_shot(shot, out, RenderOptions(spp=6, progress=False))
+    assert not any(r.skipped for r in fourth)
 
 
 def test_frames_outside_the_shot_are_rejected(tmp_path):
@@ -127,8 +143,8 @@ def test_default_shot_renders_the_face(tmp_path):
     opts = dict(width=48, height=48, spp=2, progress=False, preview=False)
     (neutral,) = render_shot(DEFAULT_SHOT, tmp_path, RenderOptions(frames=(1, 1), **opts))
     (smiling,) = render_shot(DEFAULT_SHOT, tmp_path, RenderOptions(frames=(16, 16), **opts))
-    first, _ = image_io.read_image(neutral.path)
-    last, _ = image_io.read_image(smiling.path)
+    first, _, _ = image_io.read_exr_layers(neutral.path)
+    last, _, _ = image_io.read_exr_layers(smiling.path)
     assert first[24, 24, 3] == 1.0 and first[0, 0, 3] == 0.0
     assert 0.15 < first[..., 3].mean() < 0.9
     assert np.abs(first[..., :3] - last[..., :3]).mean() > 1e-3

@@ -1,0 +1,108 @@
+"""Denoising a rendered frame with Intel Open Image Denoise (OIDN), on the CPU.
+
+OIDN comes from the ``mitsuba-oidn`` package (Mitsuba's own binding; it runs
+on Dr.Jit's thread pool, so it does not start a second pool beside the
+renderer's). The RT filter is run in HDR mode because our beauty is linear
+radiance without an upper bound.
+
+Inputs, all (H, W, 3) float, one pixel grid:
+
+========  =====================================================================
+beauty    linear working-space radiance, >= 0, finite (the noisy render)
+albedo    first-hit diffuse reflectance in [0, 1] (Mitsuba's ``albedo`` AOV)
+normal    first-hit shading normal in [-1, 1] (Mitsuba's ``sh_normal`` AOV,
+          world space). OIDN uses normals only to find edges, so world or
+          camera space both work as long as one image uses one space; they
+          need not be exactly unit length.
+========  =====================================================================
+
+The auxiliary images help the filter keep texture and geometric edges. OIDN
+accepts a normal only together with an albedo. They are treated as noisy
+(OIDN's ``cleanAux`` off), which is right for AOVs rendered at the same low
+spp as the beauty, where edges and depth of field are still sampled.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import rig.backend  # noqa: F401  (mitsuba_oidn loads drjit: libLLVM must be chosen first)
+
+INSTALL_HINT = "pip install mitsuba-oidn==0.1.2 (pinned in requirements.txt)"
+
+
+class DenoiserUnavailable(ImportError):
+    """The OIDN binding is not installed; the message says what to install."""
+
+
+def _oidn():
+    try:
+        import mitsuba_oidn
+    except ImportError as exc:
+        raise DenoiserUnavailable(f"denoising needs Intel Open Image Denoise from the 'mitsuba-oidn' "
+                                  f"package, which is not importable ({exc}); install it with: "
+                                  f"{INSTALL_HINT}") from exc
+    return mitsuba_oidn
+
+
+def _image(name: str, image, shape: tuple[int, ...] | None) -> np.ndarray:
+    """A private float32 copy of an (H, W, 3) image, checked.
+
+    The copy matters: the binding binds NumPy memory directly (no copy), and
+    its filter cache keeps the last images bound, so the caller's arrays must
+    never be what OIDN holds on to.
+    """
+    image = np.array(image, dtype=np.float32, copy=True, order="C")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"denoise: {name} must be (H, W, 3), got shape {image.shape}")
+    if shape is not None and image.shape != shape:
+        raise ValueError(f"denoise: {name} has shape {image.shape} but beauty has {shape}; "
+                         "the auxiliary images must be rendered on the beauty's pixel grid")
+    bad = ~np.isfinite(image)
+    if bad.any():
+        raise ValueError(f"denoise: {name} has {int(bad.sum())} non-finite values")
+    return image
+
+
+def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np.ndarray | None = None, *,
+            clean_aux: bool = False) -> np.ndarray:
+    """Denoise a linear HDR render with OIDN's RT filter on the CPU.
+
+    beauty_rgb: (H, W, 3) float, linear working space, radiance >= 0.
+    albedo: optional (H, W, 3) float in [0, 1], first-hit albedo.
+    normal: optional (H, W, 3) float in [-1, 1], first-hit shading normal,
+        world space (camera space works too); needs ``albedo``.
+    clean_aux: True when albedo and normal are noise-free (e.g. rendered at
+        high spp separately); False for AOVs from the same noisy render.
+    Returns a new (H, W, 3) float32 array, linear working space; the inputs
+    are never modified. The same inputs give a bit-identical result.
+    Raises ValueError on bad shapes or values, DenoiserUnavailable when
+    mitsuba-oidn is not installed.
+    """
+    color = _image("beauty", beauty_rgb, None)
+    if (color < 0).any():
+        raise ValueError(f"denoise: beauty has {int((color < 0).sum())} negative values; OIDN's HDR mode "
+                         "expects radiance >= 0 (clamp a filter's negative lobes first)")
+    if normal is not None and albedo is None:
+        raise ValueError("denoise: OIDN uses a normal image only together with an albedo image; pass both")
+    aux_albedo = _image("albedo", albedo, color.shape) if albedo is not None else None
+    aux_normal = _image("normal", normal, color.shape) if normal is not None else None
+    oidn = _oidn()
+    # Pin the CPU device: the binding would otherwise pick the fastest device,
+    # a GPU where one is present, and frames would denoise differently per host.
+    device = _cpu_device(oidn)
+    out = oidn.denoise(color, aux_albedo, aux_normal, hdr=True, clean_aux=clean_aux, device=device)
+    # A copy that owns its memory, not a view of the binding's output buffer.
+    return np.array(out, dtype=np.float32, copy=True)
+
+
+_CPU_DEVICE = None
+
+
+def _cpu_device(oidn):
+    # One device per process: creating one loads OIDN's kernels, and the
+    # binding caches filters per device.
+    global _CPU_DEVICE
+    if _CPU_DEVICE is None:
+        _CPU_DEVICE = oidn.Device(oidn.DeviceType.CPU)
+    return _CPU_DEVICE

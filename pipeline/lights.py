@@ -1,0 +1,267 @@
+"""The shot's UsdLux lights as Mitsuba emitters, and their per-frame transforms.
+
+:func:`emitter_dicts` builds every emitter once (at the shot's first frame);
+:func:`light_updates` gives the ``mi.traverse`` values that move the animated
+ones to another frame. What the shot asks for that has no Mitsuba counterpart
+is warned about when the shot is read (:mod:`pipeline.shot`), not here.
+
+Mapping (UsdLux -> Mitsuba 3.9.1 plugin):
+
+=================  ===========================================================
+DistantLight       ``directional``; ``rgb`` is the irradiance whether or not
+                   ``inputs:normalize`` is on (UsdLux's normalized meaning: the
+                   unnormalized one, radiance of a disc ``inputs:angle`` wide,
+                   means nothing at the 0° that is rendered).
+SphereLight        ``sphere`` + ``area``; ``treatAsPoint`` (or radius 0) ->
+                   ``point`` with the sphere's power: intensity
+                   ``L π r²`` (``L / 4`` when normalized); a ShapingAPI cone
+                   under 90° -> ``spot`` with the same on-axis intensity,
+                   ``cutoff_angle`` = cone angle, ``beam_width`` = cone
+                   angle × (1 - softness).
+RectLight          ``rectangle`` + ``area``, width × height in local XY.
+DiskLight          ``disk`` + ``area``, radius in local XY.
+CylinderLight      ``cylinder`` + ``area``, along local X, centred, no caps
+                   (UsdLux's cylinder does not emit from its caps either).
+DomeLight(_1)      ``envmap``: the latlong texture × ``rgb``, or without a
+                   texture the procedural sky (:func:`procedural_sky`).
+=================  ===========================================================
+
+Frames: UsdLux lights emit along their local -Z, Mitsuba's area shapes,
+spot and directional lights along +Z: a half turn about X (:data:`FLIP_Z`)
+maps one onto the other. Dome orientation: UsdLux's DomeLight follows the
+OpenEXR latlong convention (+Y pole; image centre = +Z, a quarter in from the
+left = +X, left edge = -Z) and so does Mitsuba's ``envmap`` (u = atan2(x, -z) /
+2π, v = acos(y) / π): the envmap's ``to_world`` is the dome's rotation alone
+(DomeLight_1 with a +Z pole adds a quarter turn about +X, +Y onto +Z).
+
+``inputs:normalize`` divides radiance by the *world-space* emitting area
+(the transform's scale included), as UsdLux defines it: rect ``w h``, disk
+``π r²``, sphere ``4 π r²``, cylinder ``2 π r l``.
+
+Radiance units are UsdLux's (``colour × intensity × 2^exposure``, linear
+Rec.709), handed to Mitsuba unchanged.
+
+Mitsuba 3.9.1 parameter keys (from ``mi.traverse``), under the emitter's key
+(:func:`light_key`): ``<key>.to_world`` (shapes, ``directional``, ``spot``,
+``envmap``), ``<key>.position`` (``point``). Every kind above can be moved
+through them in 3.9.1 (tests/test_shot_import.py writes each one per frame).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from rig import backend
+
+if TYPE_CHECKING:
+    from pipeline.shot import Light, Shot
+
+# Half turn about X: a Mitsuba +Z emitter onto UsdLux's -Z.
+FLIP_Z = np.diag([1.0, -1.0, -1.0, 1.0])
+
+# Mitsuba's cylinder runs along local +Z from 0 to 1; UsdLux's along X, centred.
+_CYLINDER_FROM_UNIT = np.array([
+    [0.0, 0.0, 1.0, -0.5],
+    [1.0, 0.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 0.0, 1.0],
+])
+
+# Quarter turn about +X (+Y onto +Z): DomeLight_1 with a +Z pole.
+_POLE_Z = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+
+# Procedural sky (a dome without a texture): radiance relative to the light's
+# colour at the zenith, horizon and nadir, linear in sin(elevation) between
+# them, then scaled so its mean over the sphere is the light's rgb. A soft
+# overhead key and a darker ground, as an overcast day gives a face.
+SKY_ZENITH, SKY_HORIZON, SKY_GROUND = 1.3, 1.0, 0.5
+SKY_HEIGHT = 32  # latlong rows (width 2×): the gradient is smooth, more is wasted
+
+KEY_TO_WORLD = "to_world"
+KEY_POSITION = "position"
+
+_FORMS = {"DistantLight": "directional", "RectLight": "rectangle", "DiskLight": "disk",
+          "CylinderLight": "cylinder", "DomeLight": "envmap", "DomeLight_1": "envmap"}
+
+
+def _mitsuba():
+    """mitsuba, with the project's variant if none is set yet (so these dicts
+    can be built and checked outside :func:`pipeline.scene.build_scene`)."""
+    import mitsuba as mi
+
+    if mi.variant() is None:
+        mi.set_variant(backend.MITSUBA_VARIANT)
+    return mi
+
+
+def light_key(index: int, light: Light) -> str:
+    """The scene-dict key of ``shot.lights[index]`` (and the prefix of its traverse keys)."""
+    return f"light_{index}_" + re.sub(r"[^A-Za-z0-9_]", "_", light.path).strip("_")
+
+
+def mitsuba_form(light: Light) -> str:
+    """The Mitsuba plugin a light becomes (see the module table)."""
+    if light.kind == "SphereLight":
+        if "cone_angle" in light.params:
+            return "spot"
+        if light.params["treat_as_point"] or light.params["radius"] <= 0:
+            return "point"
+        return "sphere"
+    return _FORMS[light.kind]
+
+
+def _scales(m: np.ndarray) -> np.ndarray:
+    """(3,) lengths of the local axes in world space."""
+    return np.linalg.norm(m[:3, :3], axis=0)
+
+
+def _rotation(m: np.ndarray) -> np.ndarray:
+    """(4, 4) the rotation of ``m`` alone (nearest orthonormal matrix, no translation)."""
+    u, _, vt = np.linalg.svd(m[:3, :3])
+    out = np.eye(4)
+    out[:3, :3] = u @ vt
+    return out
+
+
+def _rigid(m: np.ndarray) -> np.ndarray:
+    out = _rotation(m)
+    out[:3, 3] = m[:3, 3]
+    return out
+
+
+def world_area(light: Light, frame_index: int = 0) -> float:
+    """World-space emitting area of an area light (scene units²), the
+    transform's scale included; 0 for lights without an area."""
+    p = light.params
+    s = _scales(light.world_from_light[frame_index])
+    form = mitsuba_form(light)
+    if form == "rectangle":
+        return p["width"] * p["height"] * s[0] * s[1]
+    if form == "disk":
+        return math.pi * p["radius"] ** 2 * s[0] * s[1]
+    if form in ("sphere", "point", "spot"):
+        return 4.0 * math.pi * (p["radius"] * float(np.cbrt(np.prod(s)))) ** 2
+    if form == "cylinder":
+        return 2.0 * math.pi * p["radius"] * math.sqrt(s[1] * s[2]) * p["length"] * s[0]
+    return 0.0
+
+
+def emitted_rgb(light: Light) -> np.ndarray:
+    """(3,) what the Mitsuba emitter is given: radiance (area lights, dome
+    scale), irradiance (directional) or radiant intensity (point, spot), with
+    ``inputs:normalize`` applied."""
+    rgb = np.asarray(light.rgb, dtype=np.float64)
+    form = mitsuba_form(light)
+    normalize = light.params.get("normalize", False)
+    if form in ("point", "spot"):
+        # A sphere of radiance L radiates L·πr² per steradian in every direction.
+        area = world_area(light)
+        return rgb / 4.0 if normalize else rgb * area / 4.0
+    if normalize and form in ("rectangle", "disk", "sphere", "cylinder"):
+        area = world_area(light)
+        return rgb / area if area > 0 else np.zeros(3)
+    return rgb
+
+
+def _placement(light: Light, m: np.ndarray) -> tuple[str, np.ndarray]:
+    """(traverse key suffix, value) placing ``light`` at world matrix ``m``:
+    a (4, 4) ``to_world`` or, for a point light, a (3,) ``position``."""
+    p = light.params
+    form = mitsuba_form(light)
+    if form == "point":
+        return KEY_POSITION, m[:3, 3].copy()
+    if form == "directional":
+        return KEY_TO_WORLD, _rotation(m) @ FLIP_Z
+    if form == "spot":
+        return KEY_TO_WORLD, _rigid(m) @ FLIP_Z
+    if form == "envmap":
+        pole = _POLE_Z if p.get("pole_axis") == "Z" else np.eye(4)
+        return KEY_TO_WORLD, _rotation(m) @ pole
+    if form == "sphere":
+        return KEY_TO_WORLD, m @ np.diag([p["radius"]] * 3 + [1.0])
+    if form == "rectangle":
+        return KEY_TO_WORLD, m @ np.diag([p["width"] / 2, p["height"] / 2, 1.0, 1.0]) @ FLIP_Z
+    if form == "disk":
+        return KEY_TO_WORLD, m @ np.diag([p["radius"], p["radius"], 1.0, 1.0]) @ FLIP_Z
+    if form == "cylinder":
+        return KEY_TO_WORLD, m @ np.diag([p["length"], p["radius"], p["radius"], 1.0]) @ _CYLINDER_FROM_UNIT
+    raise AssertionError(form)
+
+
+def procedural_sky(rgb, height: int = SKY_HEIGHT) -> np.ndarray:
+    """(height, 2·height, 3) float32 latlong radiance (row 0 = zenith), the
+    gradient of SKY_ZENITH / SKY_HORIZON / SKY_GROUND × ``rgb``, scaled so its
+    solid-angle mean is exactly ``rgb``."""
+    theta = (np.arange(height) + 0.5) / height * math.pi  # polar angle of each row's centre
+    t = np.cos(theta)  # sin(elevation)
+    rel = np.where(t >= 0, SKY_HORIZON + (SKY_ZENITH - SKY_HORIZON) * t, SKY_HORIZON + (SKY_HORIZON - SKY_GROUND) * t)
+    weights = np.sin(theta)  # solid angle of a latlong row
+    rel = rel / (np.sum(rel * weights) / np.sum(weights))
+    rows = rel[:, None] * np.asarray(rgb, dtype=np.float64)[None, :]
+    return np.repeat(rows[:, None, :], 2 * height, axis=1).astype(np.float32)
+
+
+def _dome_pixels(shot: Shot, light: Light) -> np.ndarray:
+    """(H, W, 3) float32 linear radiance of a dome: its texture × rgb, or the sky."""
+    from pipeline.shot import ShotError
+
+    mi = _mitsuba()
+    texture = light.params.get("texture")
+    if not texture:
+        return procedural_sky(light.rgb)
+    try:
+        bitmap = mi.Bitmap(texture).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
+    except Exception as exc:  # Mitsuba raises RuntimeError with its own reason
+        raise ShotError(f"{shot.path}: {light.path}: cannot read the dome texture '{texture}': {exc}") from exc
+    pixels = np.array(bitmap, dtype=np.float32).reshape(bitmap.height(), bitmap.width(), 3)
+    h, w = pixels.shape[:2]
+    if light.params.get("texture_format") == "automatic" and w != 2 * h:
+        raise ShotError(f"{shot.path}: {light.path}: dome texture '{texture}' is {w}x{h}; with "
+                        "inputs:texture:format 'automatic' only a 2:1 latlong image is understood")
+    return pixels * np.asarray(light.rgb, dtype=np.float32)
+
+
+def _emitter(shot: Shot, light: Light) -> dict:
+    mi = _mitsuba()
+    form = mitsuba_form(light)
+    _, value = _placement(light, light.world_from_light[0])
+    rgb = {"type": "rgb", "value": emitted_rgb(light).tolist()}
+    if form == "point":
+        return {"type": "point", "position": value.tolist(), "intensity": rgb}
+    to_world = mi.ScalarTransform4f(value)
+    if form == "directional":
+        return {"type": "directional", "to_world": to_world, "irradiance": rgb}
+    if form == "spot":
+        cone = light.params["cone_angle"]
+        # Softness 1 would make a zero-width beam: keep it positive.
+        beam = max(cone * (1.0 - light.params["cone_softness"]), 1e-3)
+        return {"type": "spot", "to_world": to_world, "intensity": rgb, "cutoff_angle": cone, "beam_width": beam}
+    if form == "envmap":
+        return {"type": "envmap", "bitmap": mi.Bitmap(_dome_pixels(shot, light)), "to_world": to_world}
+    return {"type": form, "to_world": to_world, "emitter": {"type": "area", "radiance": rgb}}
+
+
+def emitter_dicts(shot: Shot) -> dict[str, dict]:
+    """Mitsuba dicts of every light of the shot at its first frame, by
+    :func:`light_key`. Raises ShotError for a dome texture that cannot be used."""
+    return {light_key(i, light): _emitter(shot, light) for i, light in enumerate(shot.lights)}
+
+
+def light_updates(shot: Shot, frame_index: int) -> dict[str, np.ndarray]:
+    """``mi.traverse`` values placing every *animated* light at frame
+    ``frame_index`` (0 = the shot's first frame): ``<key>.to_world`` (4, 4)
+    float64 or ``<key>.position`` (3,) float64. Static lights are left out."""
+    out = {}
+    for i, light in enumerate(shot.lights):
+        if light.animated:
+            suffix, value = _placement(light, light.world_from_light[frame_index])
+            out[f"{light_key(i, light)}.{suffix}"] = value
+    return out
+
+
+__all__ = ["emitter_dicts", "light_updates", "light_key", "mitsuba_form", "world_area", "emitted_rgb",
+           "procedural_sky", "FLIP_Z"]

@@ -1,0 +1,106 @@
+"""One skin material group's texture set, rebuilt every frame from the rig's blush and wrinkle.
+
+Built once per (mesh, material subset) whose material carries a
+:class:`shading.materials.SkinMapsSpec`: a :class:`shading.uv_layout.UVLayout`
+of the subset's faces, the procedural base maps (tone = the material's
+``diffuseColor``) and, when the spec asks for them, the wrinkle detail maps,
+all uploaded to the device once. Per frame, :meth:`SkinTextureSet.frame`
+takes the mesh's per-point blush and wrinkle values ((N,) drjit ``Float``)
+and returns the maps the renderer binds, evaluated in one go
+(:func:`shading.maps.blend_frame`).
+
+Colour spaces of what it hands out (also what the renderer expects):
+
+* ``albedo``: (R, R, 3) linear Rec.709 reflectance (the working space);
+* ``normal``: (R, R, 3) tangent-space normal **encoded** as ``0.5 · n + 0.5``
+  (x along +u, y along +v, z out; Mitsuba's ``normalmap`` decodes ``2 v − 1``);
+* ``roughness``: (R, R, 1) linear, ``principled`` roughness (one channel, as a bitmap holds it);
+* ``blush_mask`` / ``wrinkle_mask``: (R, R) in [0, 1].
+
+Image order is :mod:`shading.uv_layout`'s (row 0 at the top, v = 1); the
+renderer gives Mitsuba texcoords through :func:`shading.uv_layout.mitsuba_texcoords`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rig.backend import Float, TensorXf, UInt32, dr
+from rig.character import MeshTopology
+from shading.maps import blend_frame, blush_tint
+from shading.materials import Material
+from shading.skin_textures import base_maps, skin_maps
+from shading.uv_layout import UVLayout, face_corner_uvs
+
+
+def _subset_tile(mesh: MeshTopology, faces: np.ndarray) -> tuple[int, int]:
+    """The UV tile most of the faces' corners lie in (ICT: one tile per group)."""
+    counts = np.asarray(mesh.face_vertex_counts, np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    k = starts[np.asarray(faces, np.int64)]  # each face's first corner
+    uv = face_corner_uvs(mesh)[k]
+    tiles, n = np.unique(np.floor(uv + 1e-7).astype(np.int64), axis=0, return_counts=True)
+    t = tiles[np.argmax(n)]
+    return int(t[0]), int(t[1])
+
+
+class SkinTextureSet:
+    """The per-frame maps of one skin material group (module docstring).
+
+    mesh: the group's mesh; faces: the subset's face indices; material: its
+    :class:`Material` (``skin_maps`` set); resolution: override of the spec's
+    texels per side (a job's quality setting), or None.
+    """
+
+    def __init__(self, mesh: MeshTopology, faces: np.ndarray, material: Material, resolution: int | None = None):
+        spec = material.skin_maps
+        if spec is None:
+            raise ValueError(f"{material.path}: the material has no facerender:skinMaps recipe")
+        R = int(resolution or spec.resolution)
+        self.material = material
+        self.tile = _subset_tile(mesh, faces)
+        self.layout = UVLayout.build(mesh, R, faces=np.asarray(faces), tile=self.tile)
+        tone = np.asarray(material.diffuse_color, np.float64)
+        if spec.wrinkles:
+            maps = skin_maps(mesh, self.layout, seed=spec.seed, tone_linear=tone).arrays()
+        else:
+            albedo, roughness, normal = base_maps(R, spec.seed, tone_linear=tone)
+            maps = {"albedo": albedo, "roughness": roughness, "normal": normal,
+                    "wrinkle_normal": np.broadcast_to(np.float32([0, 0, 1]), normal.shape).copy(),
+                    "wrinkle_roughness": np.zeros_like(roughness)}
+        self.maps = {k: TensorXf(np.ascontiguousarray(v, np.float32)) for k, v in maps.items()}
+        self.tint = blush_tint()
+        self.num_points = mesh.num_points
+        self._zeros = dr.zeros(Float, mesh.num_points)
+
+    @property
+    def resolution(self) -> int:
+        return self.layout.resolution
+
+    def __repr__(self) -> str:
+        return f"SkinTextureSet({self.material.path}, {self.resolution}x{self.resolution}, tile={self.tile})"
+
+    def frame(self, blush: Float | None, wrinkle: Float | None) -> dict[str, TensorXf]:
+        """The blended maps for per-point ``blush`` / ``wrinkle`` ((N,) Float in [0, 1];
+        None: 0 everywhere). Returns TensorXf: ``albedo``, ``normal`` (encoded),
+        ``roughness``, ``blush_mask``, ``wrinkle_mask`` (module docstring), evaluated."""
+        out = blend_frame(self.layout, self.maps, self._zeros if blush is None else blush,
+                          self._zeros if wrinkle is None else wrinkle, self.tint)
+        encoded = TensorXf(dr.fma(out["normal"].array, 0.5, 0.5), out["normal"].shape)
+        dr.eval(encoded)
+        R = self.resolution
+        return {"albedo": out["albedo"], "normal": encoded, "roughness": TensorXf(out["roughness"].array, (R, R, 1)),
+                "blush_mask": out["blush_mask"], "wrinkle_mask": out["wrinkle_mask"]}
+
+
+def frame_values(attributes: dict, name: str, frame: int, num_points: int) -> Float | None:
+    """Frame ``frame`` of a rig attribute (TensorXf (F, N)) as a (N,) Float, or None when absent.
+    The frame offset is opaque so one kernel serves every frame."""
+    t = attributes.get(name)
+    if t is None:
+        return None
+    idx = dr.arange(UInt32, num_points) + dr.opaque(UInt32, frame * num_points)
+    return dr.gather(Float, t.array, idx)
+
+
+__all__ = ["SkinTextureSet", "frame_values"]

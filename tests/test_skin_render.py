@@ -1,0 +1,123 @@
+"""Skin texture sets in the renderer, tested by rendering: faceVarying UVs split into
+Mitsuba vertices, the tangent-space convention of the normal maps in Mitsuba, and a
+measured blush in the cheeks of a joyful frame's rendered albedo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.render import RenderOptions, ShotRenderer
+from pipeline.scene import split_vertices
+from rig.usd_import import load_character
+from shading.materials import Material, skin_bsdf
+from shading.uv_layout import face_corner_uvs, mitsuba_texcoords
+
+REPO = Path(__file__).resolve().parents[1]
+ICT = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
+EMOTIONS = REPO / "scenes" / "emotions.usda"
+NEUTRAL_FRAME, JOY_FRAME = 1, 16  # scenes/make_emotions_shot.py: joy = 1 at 10..16, head still
+
+
+def test_split_vertices_keep_every_corner_uv():
+    mesh = load_character(ICT).meshes[0].topology
+    faces = np.arange(mesh.num_faces)  # all groups: the UV charts meet at seams (face / back of head)
+    point_ids, tris, st = split_vertices(mesh, faces)
+    assert len(point_ids) == len(st) and tris.max() < len(point_ids)
+    # every triangle corner's vertex carries that corner's own point and UV
+    counts = np.asarray(mesh.face_vertex_counts, np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    first = starts[faces[0]]  # face 0's fan: corners (0, 1, 2)
+    corner_uv = face_corner_uvs(mesh)[[first, first + 1, first + 2]]
+    corner_pt = mesh.face_vertex_indices[[first, first + 1, first + 2]]
+    np.testing.assert_array_equal(point_ids[tris[0]], corner_pt)
+    np.testing.assert_array_equal(st[tris[0]], corner_uv)
+    # seams split: more vertices than points, but no duplicate (point, uv) pair
+    assert len(point_ids) > len(np.unique(point_ids))
+    assert len(np.unique(np.column_stack([point_ids, st]), axis=0)) == len(point_ids)
+
+
+def _quad_brightness(tilt, light_dir):
+    """A quad facing +z (u along +x, USD v along +y) with a constant normal map tilted by
+    ``tilt`` (tangent space), lit by a directional light from ``light_dir``."""
+    import mitsuba as mi
+
+    from rig import backend
+
+    mi.set_variant(backend.MITSUBA_VARIANT)
+    n = np.asarray(tilt, np.float64) / np.linalg.norm(tilt)
+    R = 4
+    bsdf = skin_bsdf(Material("/quad"), mi.TensorXf(np.full((R, R, 3), 0.5, np.float32)),
+                     mi.TensorXf(np.full((R, R, 1), 0.9, np.float32)),
+                     mi.TensorXf(np.tile((0.5 * n + 0.5).astype(np.float32), (R, R, 1))))
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict(bsdf)
+    mesh = mi.Mesh("quad", 4, 2, props, has_vertex_normals=False, has_vertex_texcoords=True)
+    p = mi.traverse(mesh)
+    p["vertex_positions"] = mi.Float(np.float32([-1, -1, 0, 1, -1, 0, 1, 1, 0, -1, 1, 0]))
+    p["faces"] = mi.UInt32(np.uint32([0, 1, 2, 0, 2, 3]))
+    p["vertex_texcoords"] = mi.Float(mitsuba_texcoords(np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)).ravel())
+    p.update()
+    scene = mi.load_dict({
+        "type": "scene", "quad": mesh, "integrator": {"type": "direct"},
+        "sensor": {"type": "perspective", "fov": 30,
+                   "to_world": mi.ScalarTransform4f.look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
+        "sun": {"type": "directional", "direction": list(-np.asarray(light_dir, float)),
+                "irradiance": {"type": "rgb", "value": 1.0}}})
+    return float(np.array(mi.render(scene, spp=4))[..., 0].mean())
+
+
+@pytest.mark.parametrize("tilt, towards, away", [
+    ((0.5, 0, 1), (1, 0, 0.3), (-1, 0, 0.3)),   # x along +u
+    ((0, 0.5, 1), (0, 1, 0.3), (0, -1, 0.3)),   # y along +v (USD's v, up; Mitsuba's texcoords flip it)
+])
+def test_normal_maps_tilt_the_way_the_maps_say(tilt, towards, away):
+    lit, unlit = _quad_brightness(tilt, towards), _quad_brightness(tilt, away)
+    assert lit > 1.5 * unlit + 0.01, (lit, unlit)
+
+
+@pytest.fixture(scope="module")
+def emotions_albedo():
+    renderer = ShotRenderer(EMOTIONS, RenderOptions(width=96, height=96, spp=4, texture_resolution=256))
+    renderer._ensure_scene()
+    handle, rig = renderer._handle, renderer._rig
+    geometry = rig.evaluate(np.array([NEUTRAL_FRAME, JOY_FRAME], np.float64), space="world")
+    out = []
+    for i, frame in enumerate((NEUTRAL_FRAME, JOY_FRAME)):
+        handle.set_frame(geometry, i, frame - renderer.shot.frame_start)
+        _, layers = handle.render_layers(seed=7, aovs=("albedo", "P", "materialId", "blush"))
+        out.append(layers)
+    world_from_mesh = rig.meshes[0].world_from_mesh
+    return out, np.linalg.inv(world_from_mesh)
+
+
+def _region(layers, mesh_from_world, box):
+    """Pixels of the face material whose surface point (mesh space, cm) lies in ``box``."""
+    P = layers["P"] @ mesh_from_world[:3, :3].T + mesh_from_world[:3, 3]
+    x, y, z = P[..., 0], P[..., 1], P[..., 2]
+    (xa, xb), (ya, yb), (za, zb) = box
+    return (layers["materialId"][..., 0] == 1) & (np.abs(x) > xa) & (np.abs(x) < xb) & (y > ya) & (y < yb) \
+        & (z > za) & (z < zb)
+
+
+def test_joy_blushes_the_cheeks_in_the_rendered_albedo(emotions_albedo):
+    (neutral, joy), mesh_from_world = emotions_albedo
+    cheeks = (2.0, 6.0), (-1.5, 2.5), (7.0, 20.0)
+    forehead = (0.0, 3.0), (6.5, 11.0), (6.0, 20.0)
+    for name, box in (("cheeks", cheeks), ("forehead", forehead)):
+        assert _region(neutral, mesh_from_world, box).sum() > 40, f"{name}: too few pixels to measure"
+    c0, c1 = (_region(layers, mesh_from_world, cheeks) for layers in (neutral, joy))
+    f0, f1 = (_region(layers, mesh_from_world, forehead) for layers in (neutral, joy))
+    a0, a1 = neutral["albedo"][c0].mean(axis=0), joy["albedo"][c1].mean(axis=0)
+    redness = lambda a: a[0] / a[1]  # noqa: E731  R/G rises as haemoglobin absorbs green
+    print(f"cheek albedo neutral {a0.round(4)} joy {a1.round(4)}; R/G {redness(a0):.4f} -> {redness(a1):.4f}")
+    assert redness(a1) > 1.03 * redness(a0)
+    assert a1[1] < 0.97 * a0[1] and a1[0] > 0.97 * a0[0]  # greener light absorbed, red kept
+    # the forehead barely changes (joy's blush is on the cheeks)
+    b0, b1 = neutral["albedo"][f0].mean(axis=0), joy["albedo"][f1].mean(axis=0)
+    assert abs(redness(b1) / redness(b0) - 1.0) < 0.01
+    # the screen-space blush layer agrees: on the cheeks in joy, nowhere in neutral
+    assert neutral["blush"].max() == 0.0 and joy["blush"][..., 0][c1].mean() > 0.15
