@@ -29,6 +29,12 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/facerender bench rig
 
+# Where a frame's time goes (rig, maps, scene update, render, write) per quality preset,
+# and the kernels compiled after the first frame (must be 0); about 1½ minutes here.
+.PHONY: bench-render
+bench-render: $(STAMP)
+	$(BIN)/facerender bench render
+
 # Regenerate the golden references after an intended change to the look, the
 # rig or the renderer (then commit tests/data/golden).
 golden: $(STAMP)

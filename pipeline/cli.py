@@ -41,7 +41,8 @@ def _cmd_render(args) -> int:
     opts = RenderOptions(
         frames=args.frames, width=args.width, height=args.height, spp=args.spp,
         force=args.force, preview=not args.no_preview, progress=not args.quiet,
-        retries=args.retries, threads=args.threads,
+        retries=args.retries, threads=args.threads, quality=args.quality, denoise=args.denoise,
+        texture_resolution=args.texture_resolution, write_masks=args.write_masks,
     )
     workers = _workers(args.workers)
     from pipeline.farm import FarmOptions, plan_jobs, run_farm
@@ -179,6 +180,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--width", type=int)
     r.add_argument("--height", type=int)
     r.add_argument("--spp", type=int, help="samples per pixel")
+    r.add_argument("--quality", choices=("preview", "final"),
+                   help="preview: surface skin, fast; final: volumetric subsurface scattering, refractive "
+                        "eyes (default: the shot's facerender:quality, else preview)")
+    r.add_argument("--denoise", action=argparse.BooleanOptionalAction, default=None,
+                   help="denoise the beauty with Intel OIDN (albedo and normal guides) "
+                        "(default: the shot's facerender:denoise)")
+    r.add_argument("--texture-resolution", type=int, metavar="TEXELS",
+                   help="texels per side of the skin texture maps (default: the material's, 1024 for ICT)")
+    r.add_argument("--write-masks", action="store_true",
+                   help="also write each skin group's UV-space blush/wrinkle masks to OUT/masks/")
     r.add_argument("--force", action="store_true", help="re-render frames that are already complete")
     r.add_argument("--no-preview", action="store_true", help="skip the PNG preview per frame")
     r.add_argument("--workers", metavar="N|auto",
@@ -243,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
 # wrapped by the exit-2 error handler below.
 FORWARDED = {"diff": ("pipeline.diff", "main_diff"), "bless": ("pipeline.bless", "main_bless")}
 BENCHES = {"rig": ("pipeline.bench_rig", "main"), "farm": ("pipeline.bench_farm", "main"),
-           "maps": ("pipeline.bench_maps", "main")}
+           "maps": ("pipeline.bench_maps", "main"), "render": ("pipeline.bench_render", "main")}
 
 
 def main(argv: list[str] | None = None) -> int:

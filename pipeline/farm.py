@@ -198,7 +198,8 @@ def _threads_for(host: str | None, plan: dict) -> int:
 def render_task(task: dict) -> list[dict]:
     """The Dask task: render ``task['frames']`` of one shot on this worker.
 
-    task: shot (absolute path), shot_index, out_dir, overrides (width/height/spp),
+    task: shot (absolute path), shot_index, out_dir, overrides (RenderOptions fields: width, height, spp,
+        texture resolution, quality, denoise, write_masks),
         frames, attempts ({frame: n}), preview, force, job_id, plan (threads), topic.
     Returns one :class:`FrameResult` (as a dict) per frame; also sends each as
     an event on ``topic`` for the driver's progress bar.
@@ -447,8 +448,8 @@ class _Driver:
         shot, _ = self.shots[si]
         o = job.options
         task = {"shot": str(Path(job.shot).resolve()), "shot_index": si, "out_dir": str(job.out_dir.resolve()),
-                "overrides": {k: getattr(o, k) for k in ("width", "height", "spp", "texture_resolution")
-                              if getattr(o, k) is not None},
+                "overrides": {k: getattr(o, k) for k in ("width", "height", "spp", "texture_resolution", "quality",
+                                                          "denoise", "write_masks") if getattr(o, k) is not None},
                 "frames": list(frames), "attempts": {str(f): attempts[f] for f in frames}, "preview": o.preview,
                 "force": o.force, "job_id": self.job_id, "plan": self.plan, "topic": self.topic}
         fut = self.client.submit(render_task, task, pure=False, priority=-si,

@@ -48,7 +48,7 @@ from pipeline import image_io
 from pipeline.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.denoise import denoise
 from pipeline.scene import AOV_NAMES, build_scene
-from pipeline.shot import Shot, ShotError, format_product, read_shot
+from pipeline.shot import QUALITY_LEVELS, Shot, ShotError, format_product, read_shot
 from pipeline.version_info import git_commit
 from shading.colour import linear_to_display, working_chromaticities
 
@@ -76,6 +76,8 @@ class RenderOptions:
         materials' own ``facerender:skinMaps:resolution``).
     write_masks: also write each skin group's UV-space blush and wrinkle masks per
         frame (:func:`mask_path`), for inspection.
+    quality: ``preview`` or ``final`` (:data:`pipeline.shot.QUALITY_LEVELS`), over the
+        shot's ``facerender:quality``; denoise: over the shot's ``facerender:denoise``.
     """
 
     frames: str | Sequence[int] | None = None
@@ -89,6 +91,8 @@ class RenderOptions:
     threads: int | None = None
     texture_resolution: int | None = None
     write_masks: bool = False
+    quality: str | None = None
+    denoise: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -148,9 +152,15 @@ def log_path(out_dir: Path, shot_name: str, frame: int) -> Path:
 
 
 def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
-    """The shot with ``opts``' width/height/spp overrides (the frame range is
+    """The shot with ``opts``' width/height/spp/quality/denoise overrides (the frame range is
     checked by :func:`select_frames`, not changed: camera samples stay per shot frame)."""
     changes = {}
+    if opts.quality is not None:
+        if opts.quality not in QUALITY_LEVELS:
+            raise ValueError(f"--quality {opts.quality!r}: choose one of {', '.join(QUALITY_LEVELS)}")
+        changes["quality"] = opts.quality
+    if opts.denoise is not None:
+        changes["denoise"] = bool(opts.denoise)
     for name in ("width", "height", "spp"):
         value = getattr(opts, name)
         if value is not None:
@@ -177,7 +187,8 @@ def shot_settings(shot: Shot) -> dict:
     from pipeline import __version__
 
     return {"width": shot.width, "height": shot.height, "spp": shot.spp, "max_depth": shot.max_depth,
-            "seed": shot.seed, "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
+            "seed": shot.seed, "quality": shot.quality, "denoise": shot.denoise, "aovs": list(shot.aovs),
+            "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
 
 
 def job_settings(shot: Shot, options: RenderOptions) -> dict:

@@ -19,7 +19,8 @@ differ by a half turn about Y (:data:`MITSUBA_FROM_USD_CAMERA`).
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,7 +30,8 @@ from pipeline.camera import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported:
 from pipeline.camera import camera_updates, sensor_dict
 from pipeline.lights import emitter_dicts, light_updates
 from pipeline.shot import Shot
-from shading.materials import bsdf_for, skin_bsdf, vertex_attribute
+from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf, skin_medium,
+                               vertex_attribute)
 from shading.skin_shader import SkinTextureSet, frame_values
 from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
 
@@ -43,9 +45,9 @@ BEAUTY_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
 DATA_PASS = {"depth": ("depth", 1), "position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
 AOV_NAMES = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle")
 KEY_TEXCOORDS = "vertex_texcoords"
-# The skin BSDF's bitmaps (shading.materials.skin_bsdf: normalmap around principled).
-KEY_MAPS = {"albedo": "bsdf.nested_bsdf.base_color.data", "roughness": "bsdf.nested_bsdf.roughness.data",
-            "normal": "bsdf.normalmap.data"}
+# The skin BSDF's bitmaps (shading.materials.skin_bsdf), by the end of their parameter
+# key (the nesting above them differs between quality presets).
+KEY_MAP_SUFFIXES = {"albedo": "base_color.data", "roughness": "roughness.data", "normal": "normalmap.data"}
 
 
 def triangulate(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray,
@@ -82,6 +84,7 @@ class _Part:
     skin: SkinTextureSet | None = None  # per-frame maps of a skin group
     name: str = ""  # the material subset
     tile: tuple[int, int] | None = None  # UV tile of its texcoords (Mitsuba's are tile-relative)
+    map_keys: dict = field(default_factory=dict)  # skin map name -> its bitmap's parameter key
     material: str | None = None  # bound material path
     mesh_path: str = ""
 
@@ -138,6 +141,11 @@ class SceneHandle:
         self.shot = shot
         self._n_points = n_points
         self._integrator_dict = integrator_dict or {"type": "path"}
+        for part in parts:
+            if part.skin is not None:
+                keys = [k for k in params.keys() if k.startswith(part.key + ".")]
+                part.map_keys = {name: next(k for k in keys if k.endswith(suffix))
+                                 for name, suffix in KEY_MAP_SUFFIXES.items()}
         self._integrators: dict = {}
         # Registry id of each part's Mitsuba shape (what the shape_index AOV holds).
         self._shape_ids = {s.id(): int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in scene.shapes()}
@@ -151,6 +159,8 @@ class SceneHandle:
         self.material_names = {i + 1: n for i, n in enumerate(materials)}
         # The skin maps of the current frame, by part key (for AOVs and mask output).
         self.maps: dict[str, dict] = {}
+        # Seconds of the last set_frame: blending the skin maps, and everything else it did.
+        self.timings = {"maps": 0.0, "update": 0.0}
         # Camera/light values the scene holds now (it is built at frame 0).
         self._written = {**camera_updates(shot, 0), **light_updates(shot, 0)}
 
@@ -169,6 +179,8 @@ class SceneHandle:
         """
         import mitsuba as mi
 
+        maps_seconds = 0.0
+        t_start = time.perf_counter()
         for part in self.parts:
             frames = geometry[part.mesh_index]
             n = self._n_points[part.mesh_index]
@@ -180,17 +192,22 @@ class SceneHandle:
             if part.has_normals and frames.normals is not None:
                 self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, frames.normals.array, idx)
             if part.skin is not None and frames.attributes:
+                t_maps = time.perf_counter()
                 maps = part.skin.frame(frame_values(frames.attributes, "blush", batch_index, n),
                                        frame_values(frames.attributes, "wrinkle", batch_index, n))
-                for name, key in KEY_MAPS.items():
-                    self.params[f"{part.key}.{key}"] = maps[name]
+                for name, key in part.map_keys.items():
+                    self.params[key] = maps[name]
                 self.maps[part.key] = maps
+                maps_seconds += time.perf_counter() - t_maps
         updates = {**camera_updates(self.shot, camera_index), **light_updates(self.shot, camera_index)}
         for key, value in updates.items():
             if not np.array_equal(self._written.get(key), value):  # write only what changed
                 self.params[key] = _param_value(value)
                 self._written[key] = value
         self.params.update()
+        dr.sync_thread()  # the update's kernels belong to this frame's update time
+        total = time.perf_counter() - t_start
+        self.timings = {"maps": maps_seconds, "update": total - maps_seconds}
 
     def render(self, seed: int) -> np.ndarray:
         """Render the current frame. Returns (H, W, 4) float32 linear RGBA."""
@@ -292,6 +309,35 @@ class SceneHandle:
         return out
 
 
+# Mitsuba 3.9.1 (llvm_ad_rgb) renders a medium wrongly once an earlier scene's medium has
+# been freed in the same process (a second scene's skin came out 5x too dark, same seed;
+# keeping the first medium alive fixes it). Media are therefore made once per parameter
+# set and kept for the life of the process; they are small.
+_MEDIA: dict[str, object] = {}
+
+
+def _medium(spec: dict):
+    import json
+
+    import mitsuba as mi
+
+    key = json.dumps(spec, sort_keys=True)
+    if key not in _MEDIA:
+        _MEDIA[key] = mi.load_dict(spec)
+    return _MEDIA[key]
+
+
+def integrator_dict(shot: Shot) -> dict:
+    """``preview``: a unidirectional path tracer at the shot's depth; ``final``: the volume
+    path tracer the skin's random walk needs, unbounded (FINAL_MAX_DEPTH; the shot's
+    ``facerender:maxDepth`` applies to preview).
+    hide_emitters: alpha is coverage (with a visible dome every pixel would count as
+    covered); the dome still lights the face."""
+    if shot.quality == "final":
+        return {"type": FINAL_INTEGRATOR, "max_depth": FINAL_MAX_DEPTH, "hide_emitters": True}
+    return {"type": "path", "max_depth": shot.max_depth, "hide_emitters": True}
+
+
 def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> SceneHandle:
     """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose.
 
@@ -302,9 +348,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
     mi.set_variant(backend.MITSUBA_VARIANT)
     scene_dict: dict = {
         "type": "scene",
-        # hide_emitters: alpha is coverage (with a visible dome every pixel would
-        # count as covered); the dome still lights the face.
-        "integrator": {"type": "path", "max_depth": shot.max_depth, "hide_emitters": True},
+        "integrator": integrator_dict(shot),
         "sensor": {
             **sensor_dict(shot),
             # Box filter: no splatting across pixels, so frames are repeatable.
@@ -344,13 +388,18 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
             wanted = {material.diffuse_primvar, material.opacity_primvar} if material else set()
             attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
             skin = None
-            if material is not None and material.skin_maps is not None and st is not None:
-                skin = SkinTextureSet(mesh, faces, material, texture_resolution)
-                maps = skin.frame(None, None)
-                bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"])
-            else:
-                bsdf = bsdf_for(material, attributes)
             props = mi.Properties()
+            if material is not None and material.skin_maps is not None and st is not None:
+                gain = final_albedo_gain(material.diffuse_color) if shot.quality == "final" else None
+                skin = SkinTextureSet(mesh, faces, material, texture_resolution, albedo_gain=gain)
+                maps = skin.frame(None, None)
+                bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
+                if shot.quality == "final":
+                    # one medium per skin tone, shared by the groups: a walk may cross between them
+                    props["interior"] = _medium(skin_medium(material.diffuse_color,
+                                                            getattr(rig.character, "meters_per_unit", 0.01)))
+            else:
+                bsdf = bsdf_for(material, attributes, shot.quality)
             props["bsdf"] = mi.load_dict(bsdf)
             key = _safe_key(f"{mesh.path}_{name}")
             mm = mi.Mesh(key, len(point_ids), len(local), props, has_vertex_normals=has_normals,
@@ -371,7 +420,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
             mp.update()
             scene_dict[key] = mm
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
-            parts.append(_Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin, name,
-                               tile if st is not None else None, material_path, mesh.path))
+            parts.append(_Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
+                               name=name, tile=tile if st is not None else None, material=material_path,
+                               mesh_path=mesh.path))
     scene = mi.load_dict(scene_dict)
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, scene_dict["integrator"])

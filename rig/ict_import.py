@@ -199,21 +199,35 @@ SPINE_DEPTH_FRACTION = 0.4
 #: brown iris). ICT's thin, Unreal-style eye layers (LacrimalFluid, EyeBlend,
 #: EyeOcclusion) and the lash cards get opacity < 1 so they soften and shadow
 #: the eye instead of covering it.
+#: ``ior`` follows UsdPreviewSurface: a translucent surface refracts with it
+#: (the cornea, 1.376, and the tear film, 1.336, at final quality); ior 1 marks
+#: a layer that only softens and shadows (occlusion, blend, lashes).
 SKIN_ALBEDO = (0.56, 0.36, 0.27)
 LOOK = {
-    "M_Face": {"diffuseColor": SKIN_ALBEDO},
-    "M_BackHead": {"diffuseColor": SKIN_ALBEDO},
-    "M_GumsTongue": {"diffuseColor": (0.45, 0.13, 0.13)},
-    "M_Teeth": {"diffuseColor": (0.78, 0.74, 0.64)},
-    "M_ScleraLeft": {"diffuseColor": (0.78, 0.74, 0.70)},
-    "M_ScleraRight": {"diffuseColor": (0.78, 0.74, 0.70)},
+    "M_Face": {"diffuseColor": SKIN_ALBEDO, "ior": 1.4},
+    "M_BackHead": {"diffuseColor": SKIN_ALBEDO, "ior": 1.4},
+    "M_GumsTongue": {"diffuseColor": (0.45, 0.13, 0.13), "roughness": 0.3},
+    "M_Teeth": {"diffuseColor": (0.78, 0.74, 0.64), "roughness": 0.25},
+    "M_ScleraLeft": {"diffuseColor": (0.78, 0.74, 0.70), "roughness": 0.15, "ior": 1.376},
+    "M_ScleraRight": {"diffuseColor": (0.78, 0.74, 0.70), "roughness": 0.15, "ior": 1.376},
     "M_IrisLeft": {"diffuseColor": (0.16, 0.08, 0.035)},
     "M_IrisRight": {"diffuseColor": (0.16, 0.08, 0.035)},
-    "M_EyeLashes": {"diffuseColor": (0.03, 0.02, 0.015), "opacity": 0.2},
-    "M_LacrimalFluid": {"diffuseColor": (0.9, 0.9, 0.9), "opacity": 0.05, "roughness": 0.1},
-    "M_EyeBlend": {"diffuseColor": SKIN_ALBEDO, "opacity": 0.15},
-    "M_EyeOcclusion": {"diffuseColor": (0.2, 0.11, 0.08), "opacity": 0.12},
+    "M_EyeLashes": {"diffuseColor": (0.03, 0.02, 0.015), "opacity": 0.5, "ior": 1.0},
+    "M_LacrimalFluid": {"diffuseColor": (0.9, 0.9, 0.9), "opacity": 0.05, "roughness": 0.25, "ior": 1.336},
+    "M_EyeBlend": {"diffuseColor": SKIN_ALBEDO, "opacity": 0.15, "ior": 1.0},
+    "M_EyeOcclusion": {"diffuseColor": (0.06, 0.035, 0.025), "opacity": 0.5, "ior": 1.0},
 }
+#: Eye occlusion (ICT's Unreal-style shadow layer between the lids and the
+#: eyeball), per vertex from its UVs (u across the eye, v = 1 at the upper lid):
+#: dark under the upper lid and in the corners, clear over the iris.
+OCCLUSION_OPACITY = 0.45
+OCCLUSION_UPPER_V = (0.55, 0.95)
+OCCLUSION_CORNER_U = (0.28, 0.5)  # |u - 0.5|
+#: Lash cards (no alpha texture ships): dense at the root on the lid margin,
+#: thinning towards the tips — opacity by distance from the lid skin, cm.
+LASH_OPACITY = 0.35
+LASH_FADE_CM = (0.03, 0.4)
+LOWER_LASH_SCALE = 0.15
 
 #: ICT ships no textures, so the eyes are coloured per vertex, by the angle
 #: from each eye's optical axis (the eye joint towards the cornea bulge of
@@ -232,7 +246,9 @@ CORNEA_BULGE_CM = 0.05
 _EYE_PRIMVAR_MATERIALS = {"M_ScleraLeft": ("displayColor", "displayOpacity"),
                           "M_ScleraRight": ("displayColor", "displayOpacity"),
                           "M_IrisLeft": ("displayColor", None),
-                          "M_IrisRight": ("displayColor", None)}
+                          "M_IrisRight": ("displayColor", None),
+                          "M_EyeOcclusion": (None, "displayOpacity"),
+                          "M_EyeLashes": (None, "displayOpacity")}
 
 _EYE_GROUPS = {
     _J_EYE_L: ("M_ScleraLeft", "M_IrisLeft"),
@@ -646,6 +662,25 @@ def _vertex_shading(mesh: _ObjMesh, rig: _Derived) -> tuple[np.ndarray, np.ndarr
         pupil_c = np.asarray(PUPIL_ALBEDO, dtype=np.float32)
         inner = pupil_c + (iris_c - pupil_c) * _ramp(a, *PUPIL_DEG)
         colour[iris] = inner + (sclera_c - inner) * _ramp(a, *IRIS_DEG)
+
+    # eye occlusion: by UV (first corner's UV per point; the layer has no seams)
+    occ = _group_vertices(mesh, ("M_EyeOcclusion",))
+    uv = np.zeros((n, 2))
+    uv[mesh.face_vertex_indices] = mesh.uv[mesh.face_uv_indices]
+    upper = _ramp(uv[occ, 1], *OCCLUSION_UPPER_V)
+    corner = _ramp(np.abs(uv[occ, 0] - 0.5), *OCCLUSION_CORNER_U)
+    opacity[occ] = OCCLUSION_OPACITY * np.maximum(upper, corner)
+    # lashes: by distance from the nearest lid-skin point
+    lashes = _group_vertices(mesh, ("M_EyeLashes",))
+    face = _group_vertices(mesh, ("M_Face",))
+    lid = face[np.linalg.norm(mesh.points[face][:, None, :2] - mesh.points[lashes][None, :, :2],
+                              axis=2).min(axis=1) < 1.5]  # skin near the lashes (xy), to keep this small
+    dist = np.array([np.linalg.norm(mesh.points[lid] - p, axis=1).min() for p in mesh.points[lashes]])
+    opacity[lashes] = LASH_OPACITY * (1.0 - _ramp(dist, *LASH_FADE_CM))
+    for j in (_J_EYE_L, _J_EYE_R):  # lower lashes are shorter and sparser
+        side = lashes[(np.sign(mesh.points[lashes, 0]) == np.sign(rig.joints[j, 0]))
+                      & (mesh.points[lashes, 1] < rig.joints[j, 1])]
+        opacity[side] *= LOWER_LASH_SCALE
     return colour.astype(np.float32), opacity.astype(np.float32)
 
 
@@ -986,6 +1021,8 @@ def _write_stage(path: Path, mesh: _ObjMesh, normals: np.ndarray, rig: _Derived,
         shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
         opacity = look.get("opacity", m.get("d", [1.0])[0])
         shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(opacity))
+        if "ior" in look:
+            shader.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(float(look["ior"]))
         for input_name, varname, value_type, shader_id in zip(
                 ("diffuseColor", "opacity"), _EYE_PRIMVAR_MATERIALS.get(name, (None, None)),
                 (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Float),

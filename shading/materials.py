@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class SkinMapsSpec:
@@ -59,11 +61,131 @@ def vertex_attribute(primvar: str) -> str:
     return f"vertex_{primvar}"
 
 
-def bsdf_for(material: Material | None, vertex_primvars=()) -> dict:
+QUALITIES = ("preview", "final")
+
+# --- final quality: skin as a random walk in a participating medium ------------------
+# Mitsuba 3 has no diffusion-SSS BSDF; its route is a boundary around a scattering
+# medium, rendered with a volume path tracer (see skin_boundary for why the boundary is
+# index-matched, FINAL_INTEGRATOR for the integrator). The medium is set so that its multiple
+# scattering reproduces the material's own diffuseColor A as the skin's overall colour
+# (so final and preview agree in tone), with skin's mean free paths per channel:
+#   single-scattering albedo  α = 1 − (4.09712 + 4.20863 A − √(9.59217 + 41.6808 A + 17.7126 A²))²
+#   extinction                σt = 1 / (d · (1.9 − A + 3.5 (A − 0.8)²))
+# (van de Hulst's semi-infinite-slab inversion and Christensen–Burley's scaling, as the
+# random-walk SSS of production renderers uses them), d the diffuse mean free path:
+# Jensen et al. 2001 measured 3.67, 1.37, 0.68 mm (R, G, B) for skin — red light
+# travels farthest, which softens shadow edges and reddens thin parts (ears, nostrils).
+SKIN_MEAN_FREE_PATH_CM = (0.367, 0.137, 0.068)
+# Share of the light that enters the skin's volume at the boundary; the rest meets
+# the textured surface layer (albedo, blush and wrinkle maps). A blend, not physics:
+# it keeps the maps visible while the volume carries the soft red transport.
+SUBSURFACE_WEIGHT = 0.5
+# The skin's two specular lobes: the principled layer's own (roughness map) and a
+# sharper sheen of the oily surface film (clearcoat).
+SKIN_CLEARCOAT, SKIN_CLEARCOAT_GLOSS = 0.25, 0.6
+# Random walks need hundreds of bounces in red (single-scattering albedo ~0.99): the
+# volume path of `final` is unbounded and ends by Russian roulette (Mitsuba's rr_depth),
+# which stays unbiased. A cap of 128 rendered the red of skin 40 % too dark.
+FINAL_MAX_DEPTH = -1
+# volpathmis: spectral MIS for distance sampling. Skin's extinction differs 3x between
+# red and blue; volpath samples distances by one channel and its estimate of the skin's
+# brightness wandered by 30 % at 1024 spp.
+FINAL_INTEGRATOR = "volpathmis"
+
+
+# How bright the final skin renders (volpathmis, under uniform white light) when its
+# volume is set up by the inversion above for a grey albedo a and its surface layer
+# (skin_final_surface) has albedo a: measured by `python -m shading.skin_calibration`
+# (4096 spp). calibrated_albedo inverts it per channel; the renderer then sets the
+# volume up for that a and scales the surface layer's albedo map by a / A
+# (final_albedo_gain), so that the skin renders with the material's colour A.
+SKIN_BOUNDARY_RESPONSE = (  # (grey albedo in, rendered R, G, B)
+    (0.05, (0.0372, 0.0359, 0.0356)),
+    (0.1, (0.0745, 0.0720, 0.0714)),
+    (0.2, (0.1497, 0.1451, 0.1438)),
+    (0.3, (0.2268, 0.2200, 0.2184)),
+    (0.4, (0.3076, 0.2984, 0.2965)),
+    (0.5, (0.3934, 0.3825, 0.3798)),
+    (0.6, (0.4862, 0.4733, 0.4695)),
+    (0.7, (0.5887, 0.5734, 0.5686)),
+    (0.8, (0.7031, 0.6850, 0.6779)),
+    (0.85, (0.7675, 0.7421, 0.7341)),
+    (0.9, (0.8220, 0.7974, 0.7879)),
+    (0.95, (0.8772, 0.8478, 0.8368)),
+    (0.98, (0.9061, 0.8746, 0.8627)),
+    (0.999, (0.9229, 0.8895, 0.8773)),
+)
+
+
+def skin_boundary() -> dict:
+    """The surface that light enters the skin's volume through: index-matched (``null``),
+    so that the volume path tracer's light samples reach every scattering event inside
+    (behind a dielectric they are blocked and only walks that happen to leave towards a
+    light find it: with the shot's small area lights that was 20 % noise in the mean of
+    131 k samples). The skin's specular reflection comes from the surface layer."""
+    return {"type": "null"}
+
+
+def calibrated_albedo(albedo) -> np.ndarray:
+    """The albedo to set the volume up for so that it renders as ``albedo`` (per channel,
+    inverting :data:`SKIN_BOUNDARY_RESPONSE`; beyond its brightest entry: that entry)."""
+    A = np.asarray(albedo, np.float64).reshape(3)
+    if not SKIN_BOUNDARY_RESPONSE:
+        return A
+    grid = np.array([g for g, _ in SKIN_BOUNDARY_RESPONSE])
+    resp = np.maximum.accumulate(np.array([r for _, r in SKIN_BOUNDARY_RESPONSE]), axis=0)  # monotone for interp
+    return np.array([np.interp(A[c], resp[:, c], grid) for c in range(3)])
+
+
+def final_albedo_gain(albedo) -> np.ndarray:
+    """(3,) factor on a skin group's albedo map at ``final`` quality (see SKIN_BOUNDARY_RESPONSE)."""
+    A = np.asarray(albedo, np.float64).reshape(3)
+    return calibrated_albedo(A) / np.maximum(A, 1e-6)
+
+
+def skin_scattering(albedo, meters_per_unit: float = 0.01) -> tuple[list[float], list[float]]:
+    """(single-scattering albedo (3,), extinction σt (3,) per stage unit) that give the
+    diffuse colour ``albedo`` (linear RGB) with skin's mean free paths (see above),
+    before the boundary's calibration."""
+    A = np.clip(np.asarray(albedo, np.float64), 1e-3, 0.999)
+    alpha = 1.0 - (4.09712 + 4.20863 * A - np.sqrt(9.59217 + 41.6808 * A + 17.7126 * A * A)) ** 2
+    d_units = np.asarray(SKIN_MEAN_FREE_PATH_CM) * (0.01 / meters_per_unit)
+    sigma_t = 1.0 / (d_units * (1.9 - A + 3.5 * (A - 0.8) ** 2))
+    return np.clip(alpha, 0.0, 0.9999).tolist(), sigma_t.tolist()
+
+
+def skin_medium(albedo, meters_per_unit: float = 0.01) -> dict:
+    """The skin's interior medium for ``final`` (Mitsuba ``homogeneous``), in stage units,
+    calibrated so that behind :func:`skin_boundary` it renders as ``albedo``."""
+    return skin_medium_raw(calibrated_albedo(albedo), meters_per_unit)
+
+
+def skin_medium_raw(albedo, meters_per_unit: float = 0.01) -> dict:
+    """:func:`skin_medium` without the boundary's calibration."""
+    single, sigma_t = skin_scattering(albedo, meters_per_unit)
+    top = max(sigma_t)  # an RGB texture holds values <= 1: the magnitude goes into scale
+    return {"type": "homogeneous", "sigma_t": {"type": "rgb", "value": [v / top for v in sigma_t]},
+            "scale": top, "albedo": {"type": "rgb", "value": single}, "phase": {"type": "isotropic"}}
+
+
+def _check_quality(quality: str) -> None:
+    if quality not in QUALITIES:
+        raise ValueError(f"quality {quality!r}: choose one of {', '.join(QUALITIES)}")
+
+
+def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "preview") -> dict:
     """A Mitsuba BSDF dict for one UsdPreviewSurface (grey diffuse when None).
 
     vertex_primvars: names of the vertex primvars the mesh carries; an input
-    read from one of them becomes a ``mesh_attribute`` texture."""
+    read from one of them becomes a ``mesh_attribute`` texture.
+
+    Opacity < 1 (or an opacity primvar): ``preview`` renders a see-through
+    ``mask`` layer. ``final`` follows UsdPreviewSurface's meaning of a
+    translucent surface with an ``ior``: where it is not opaque it is a
+    refractive ``dielectric`` (the ICT cornea, ior 1.376, and tear film); a
+    translucent material with ior 1 stays a mask (the eye-occlusion and
+    eye-blend layers and lash cards, which soften and shadow rather than refract)."""
+    _check_quality(quality)
     if material is None:
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.18, 0.18, 0.18]}}
     base = {"type": "rgb", "value": list(material.diffuse_color)}
@@ -73,7 +195,7 @@ def bsdf_for(material: Material | None, vertex_primvars=()) -> dict:
     if material.opacity_primvar in vertex_primvars:
         opacity = {"type": "mesh_attribute", "name": vertex_attribute(material.opacity_primvar)}
     elif material.opacity < OPAQUE_ABOVE:
-        opacity = {"type": "rgb", "value": [material.opacity] * 3}
+        opacity = float(material.opacity)
     bsdf = {
         "type": "principled",
         "base_color": base,
@@ -81,17 +203,40 @@ def bsdf_for(material: Material | None, vertex_primvars=()) -> dict:
         "metallic": float(min(max(material.metallic, 0.0), 1.0)),
         "eta": float(max(material.ior, 1.01)),  # principled needs eta > 1
     }
-    if opacity is not None:
-        return {"type": "mask", "opacity": opacity, "material": {"type": "twosided", "material": bsdf}}
-    return bsdf
+    if opacity is None:
+        return bsdf
+    if quality == "final" and material.ior > 1.01:
+        # weight 0 selects bsdf_0: the clear part refracts, the opaque part is the surface
+        return {"type": "blendbsdf", "weight": opacity,
+                "bsdf_0": {"type": "dielectric", "int_ior": float(material.ior), "ext_ior": 1.0},
+                "bsdf_1": bsdf}
+    if isinstance(opacity, float):
+        opacity = {"type": "rgb", "value": [opacity] * 3}
+    return {"type": "mask", "opacity": opacity, "material": {"type": "twosided", "material": bsdf}}
 
 
-def skin_bsdf(material: Material, albedo, roughness, normal) -> dict:
-    """The BSDF of a skin group with per-frame maps (:mod:`shading.skin_shader`):
-    ``principled`` with bitmap base colour (linear Rec.709) and roughness, inside a
-    ``normalmap`` (tangent-space normals encoded ``0.5 n + 0.5``). The tensors are
-    (R, R, 3), (R, R, 1) and (R, R, 3) drjit TensorXf; the renderer replaces their data
-    every frame (pipeline/scene.py ``KEY_MAPS``)."""
+def skin_final_surface(principled: dict) -> dict:
+    """The ``final`` skin surface around ``principled`` (the textured layer): a blend of it
+    and :func:`skin_boundary`, :data:`SUBSURFACE_WEIGHT` into the volume. Two-sided: a
+    walk that meets the surface from inside is sent back in (as total internal
+    reflection does), not lost; a one-sided layer dropped half of every exit."""
+    return {"type": "blendbsdf", "weight": SUBSURFACE_WEIGHT,
+            "bsdf_0": {"type": "twosided", "material": principled}, "bsdf_1": skin_boundary()}
+
+
+def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "preview") -> dict:
+    """The BSDF of a skin group with per-frame maps (:mod:`shading.skin_shader`).
+
+    ``preview``: ``principled`` with bitmap base colour (linear Rec.709) and
+    roughness, inside a ``normalmap`` (tangent-space normals encoded
+    ``0.5 n + 0.5``). ``final``: inside the same normal map, a blend of that
+    surface layer (with a clearcoat: two specular lobes) and the index-matched
+    boundary into the skin's volume (:func:`skin_boundary`; the volume,
+    :func:`skin_medium`, is the shape's interior), :data:`SUBSURFACE_WEIGHT` of it.
+    The tensors are (R, R, 3), (R, R, 1) and (R, R, 3) drjit TensorXf; the
+    renderer replaces their data every frame (keys ending ``base_color.data``,
+    ``roughness.data``, ``normalmap.data``)."""
+    _check_quality(quality)
     principled = {
         "type": "principled",
         # raw: the data is already linear reflectance, no colour conversion
@@ -100,4 +245,8 @@ def skin_bsdf(material: Material, albedo, roughness, normal) -> dict:
         "metallic": float(min(max(material.metallic, 0.0), 1.0)),
         "eta": float(max(material.ior, 1.01)),
     }
-    return {"type": "normalmap", "normalmap": {"type": "bitmap", "data": normal, "raw": True}, "bsdf": principled}
+    surface = principled
+    if quality == "final":
+        principled.update(clearcoat=SKIN_CLEARCOAT, clearcoat_gloss=SKIN_CLEARCOAT_GLOSS)
+        surface = skin_final_surface(principled)
+    return {"type": "normalmap", "normalmap": {"type": "bitmap", "data": normal, "raw": True}, "bsdf": surface}

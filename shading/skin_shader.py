@@ -49,10 +49,13 @@ class SkinTextureSet:
 
     mesh: the group's mesh; faces: the subset's face indices; material: its
     :class:`Material` (``skin_maps`` set); resolution: override of the spec's
-    texels per side (a job's quality setting), or None.
+    texels per side (a job's quality setting), or None; albedo_gain: (3,) factor
+    on the albedo handed out (``final`` quality's calibration,
+    :func:`shading.materials.final_albedo_gain`), or None.
     """
 
-    def __init__(self, mesh: MeshTopology, faces: np.ndarray, material: Material, resolution: int | None = None):
+    def __init__(self, mesh: MeshTopology, faces: np.ndarray, material: Material, resolution: int | None = None,
+                 albedo_gain=None):
         spec = material.skin_maps
         if spec is None:
             raise ValueError(f"{material.path}: the material has no facerender:skinMaps recipe")
@@ -70,6 +73,7 @@ class SkinTextureSet:
                     "wrinkle_roughness": np.zeros_like(roughness)}
         self.maps = {k: TensorXf(np.ascontiguousarray(v, np.float32)) for k, v in maps.items()}
         self.tint = blush_tint()
+        self.albedo_gain = None if albedo_gain is None else [float(g) for g in np.asarray(albedo_gain).reshape(3)]
         self.num_points = mesh.num_points
         self._zeros = dr.zeros(Float, mesh.num_points)
 
@@ -89,7 +93,12 @@ class SkinTextureSet:
         encoded = TensorXf(dr.fma(out["normal"].array, 0.5, 0.5), out["normal"].shape)
         dr.eval(encoded)
         R = self.resolution
-        return {"albedo": out["albedo"], "normal": encoded, "roughness": TensorXf(out["roughness"].array, (R, R, 1)),
+        albedo = out["albedo"]
+        if self.albedo_gain is not None:
+            gain = dr.tile(Float(self.albedo_gain), R * R)  # interleaved RGB
+            albedo = TensorXf(albedo.array * gain, albedo.shape)
+            dr.eval(albedo)
+        return {"albedo": albedo, "normal": encoded, "roughness": TensorXf(out["roughness"].array, (R, R, 1)),
                 "blush_mask": out["blush_mask"], "wrinkle_mask": out["wrinkle_mask"]}
 
 
