@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import re
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,6 +34,7 @@ from pipeline.shot import Shot
 from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf, skin_medium,
                                vertex_attribute)
 from shading.skin_shader import SkinTextureSet, frame_values
+from shading.texture_files import load_inputs
 from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
 
 # Mitsuba 3.9 parameter names (see module docstring).
@@ -399,7 +401,10 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
                     props["interior"] = _medium(skin_medium(material.diffuse_color,
                                                             getattr(rig.character, "meters_per_unit", 0.01)))
             else:
-                bsdf = bsdf_for(material, attributes, shot.quality)
+                if material is not None and material.textures and st is None:
+                    warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
+                                  "primvars:st; its textures are not used")
+                bsdf = bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
             props["bsdf"] = mi.load_dict(bsdf)
             key = _safe_key(f"{mesh.path}_{name}")
             mm = mi.Mesh(key, len(point_ids), len(local), props, has_vertex_normals=has_normals,

@@ -33,7 +33,7 @@ from pipeline.camera import horizontal_fov
 from rig.transforms import from_usd_matrix
 from rig.usd_import import open_stage
 from shading.colour import cct_to_linear_srgb
-from shading.materials import Material, SkinMapsSpec
+from shading.materials import TEXTURE_INPUTS, Material, SkinMapsSpec, TextureFile
 
 QUALITY_LEVELS = ("preview", "final")
 
@@ -573,6 +573,47 @@ def _lights(path: Path, stage: Usd.Stage, frames: np.ndarray):
 _PREVIEW_INPUTS = ("diffuseColor", "roughness", "metallic", "opacity", "ior", "specularColor")
 
 
+_WRAP = {"repeat": "repeat", "useMetadata": "repeat", "mirror": "mirror", "clamp": "clamp", "black": "clamp"}
+_TEXTURE_OUTPUTS = ("rgb", "r", "g", "b", "a")
+
+
+def _texture_file(path: Path, surface, name: str, tex, output: str) -> TextureFile:
+    """A UsdUVTexture feeding ``inputs:<name>`` of ``surface`` (see shading.materials.TextureFile)."""
+    where = tex.GetPath()
+
+    def get(input_name, default):
+        inp = tex.GetInput(input_name)
+        v = inp.Get() if inp else None
+        return default if v is None else v
+
+    asset = get("file", None)
+    if asset is None or not asset.path:
+        raise _fail(path, where, f"UsdUVTexture for inputs:{name} has no inputs:file")
+    if not asset.resolvedPath:
+        raise _fail(path, where, f"texture file '{asset.path}' (inputs:{name}) does not exist")
+    if output not in _TEXTURE_OUTPUTS:
+        raise _fail(path, where, f"output '{output}' is not one of {', '.join(_TEXTURE_OUTPUTS)}")
+    space = str(get("sourceColorSpace", "auto"))
+    if space not in ("auto", "raw", "sRGB"):
+        raise _fail(path, where, f"sourceColorSpace '{space}' is not auto, raw or sRGB")
+    wrap_s, wrap_t = str(get("wrapS", "useMetadata")), str(get("wrapT", "useMetadata"))
+    for w in (wrap_s, wrap_t):
+        if w not in _WRAP:
+            raise _fail(path, where, f"wrap mode '{w}' is not one of {', '.join(_WRAP)}")
+    if "black" in (wrap_s, wrap_t) or _WRAP[wrap_s] != _WRAP[wrap_t]:
+        warnings.warn(f"{path}: {where}: wrapS '{wrap_s}' / wrapT '{wrap_t}': Mitsuba has one wrap mode per "
+                      f"texture; '{_WRAP[wrap_s]}' is used for both (black borders become clamp)")
+    st = tex.GetInput("st")
+    if st and st.HasConnectedSource():
+        reader = UsdShade.Shader(st.GetConnectedSource()[0].GetPrim())
+        varname = reader.GetInput("varname").Get() if reader.GetInput("varname") else None
+        if varname not in (None, "st"):
+            warnings.warn(f"{path}: {where}: texture coordinates from primvar '{varname}'; the mesh's "
+                          "primvars:st is used (one UV set per mesh)")
+    scale, bias = tuple(float(v) for v in get("scale", (1, 1, 1, 1))), tuple(float(v) for v in get("bias", (0, 0, 0, 0)))
+    return TextureFile(str(asset.resolvedPath), output, space, _WRAP[wrap_s], scale, bias)
+
+
 def _skin_maps_spec(path: Path, prim) -> SkinMapsSpec | None:
     """``facerender:skinMaps*`` on a Material prim (see :class:`shading.materials.SkinMapsSpec`)."""
     attr = prim.GetAttribute("facerender:skinMaps")
@@ -604,18 +645,25 @@ def _materials(path: Path, stage: Usd.Stage) -> dict[str, Material]:
             warnings.warn(f"{path}: {prim.GetPath()}: surface is not a UsdPreviewSurface; grey used")
             out[str(prim.GetPath())] = Material(str(prim.GetPath()))
             continue
-        values, primvars = {}, {}
-        for name in _PREVIEW_INPUTS:
+        values, primvars, textures = {}, {}, {}
+        for name in _PREVIEW_INPUTS + ("normal",):
             inp = surface.GetInput(name)
             if not inp:
                 continue
             value = inp.Get()
             if inp.HasConnectedSource():
-                source = inp.GetConnectedSource()[0]
+                source, output, _ = inp.GetConnectedSource()
                 reader = UsdShade.Shader(source.GetPrim())
-                if str(reader.GetIdAttr().Get() or "").startswith("UsdPrimvarReader_"):
+                shader_id = str(reader.GetIdAttr().Get() or "")
+                if shader_id.startswith("UsdPrimvarReader_"):
                     primvars[name] = str(reader.GetInput("varname").Get())
                     value = reader.GetInput("fallback").Get() if reader.GetInput("fallback") else value
+                elif shader_id == "UsdUVTexture" and name in TEXTURE_INPUTS:
+                    textures[name] = _texture_file(path, surface, name, reader, str(output))
+                    fallback = reader.GetInput("fallback")
+                    if value is None and fallback and fallback.Get() is not None and name != "normal":
+                        fb = fallback.Get()
+                        value = tuple(fb)[:3] if name == "diffuseColor" else tuple(fb)[0]
                 else:
                     warnings.warn(f"{path}: {surface.GetPath()}: inputs:{name} is connected to "
                                   f"{source.GetPath()}, which is not read yet; its own value is used")
@@ -633,6 +681,7 @@ def _materials(path: Path, stage: Usd.Stage) -> dict[str, Material]:
         kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
         kwargs["opacity_primvar"] = primvars.get("opacity")
         kwargs["skin_maps"] = _skin_maps_spec(path, prim)
+        kwargs["textures"] = textures
         out[str(prim.GetPath())] = Material(str(prim.GetPath()), **kwargs)
     return out
 

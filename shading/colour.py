@@ -46,6 +46,11 @@ def linear_to_display(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     return np.round(encoded * 255.0).astype(np.uint8)
 
 
+def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] → linear (the IEC 61966-2-1 decoding), float32."""
+    return colour.cctf_decoding(np.asarray(encoded, dtype=np.float64), function="sRGB").astype(np.float32)
+
+
 def display_to_linear(values: np.ndarray) -> np.ndarray:
     """8-bit sRGB display values → linear working-space floats (inverse of the above)."""
     return colour.cctf_decoding(np.asarray(values, dtype=np.float64) / 255.0, function="sRGB")

@@ -7,7 +7,7 @@ is what UsdPreviewSurface's ``diffuseColor`` holds.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +33,29 @@ class SkinMapsSpec:
 
 
 @dataclass(frozen=True)
+class TextureFile:
+    """A ``UsdUVTexture`` that feeds one UsdPreviewSurface input (:mod:`shading.texture_files`).
+
+    path: the resolved file. channels: the output read (``rgb``, ``r``, ``g``,
+    ``b``, ``a``). colour_space: ``inputs:sourceColorSpace`` (``raw``, ``sRGB``,
+    ``auto``). wrap: Mitsuba's wrap mode (``repeat``, ``mirror``, ``clamp``).
+    scale, bias: ``inputs:scale`` / ``inputs:bias`` (RGBA), applied after decoding.
+    """
+
+    path: str
+    channels: str = "rgb"
+    colour_space: str = "auto"
+    wrap: str = "repeat"
+    scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    bias: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+
+#: UsdPreviewSurface inputs a texture may feed, and whether they are colours
+#: (decoded from sRGB under ``auto``) or data.
+TEXTURE_INPUTS = {"diffuseColor": True, "roughness": False, "metallic": False, "opacity": False, "normal": False}
+
+
+@dataclass(frozen=True)
 class Material:
     """A UsdPreviewSurface's inputs (linear values) for one bound material."""
 
@@ -49,6 +72,8 @@ class Material:
     opacity_primvar: str | None = None
     # A per-frame skin texture set (blush and wrinkle blended in), or None.
     skin_maps: SkinMapsSpec | None = None
+    # Inputs read from texture files: input name -> TextureFile (TEXTURE_INPUTS).
+    textures: dict = field(default_factory=dict)
 
 
 # Below this opacity a material is a thin, see-through layer (the ICT eye
@@ -173,11 +198,15 @@ def _check_quality(quality: str) -> None:
         raise ValueError(f"quality {quality!r}: choose one of {', '.join(QUALITIES)}")
 
 
-def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "preview") -> dict:
+def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "preview", textures=None) -> dict:
     """A Mitsuba BSDF dict for one UsdPreviewSurface (grey diffuse when None).
 
     vertex_primvars: names of the vertex primvars the mesh carries; an input
     read from one of them becomes a ``mesh_attribute`` texture.
+    textures: input name -> decoded pixels (TensorXf (H, W, C), linear; ``normal``
+    encoded ``0.5 n + 0.5``) of the material's texture files
+    (:func:`shading.texture_files.load_inputs`); a textured input becomes a
+    ``bitmap``, a normal texture wraps the BSDF in a ``normalmap``.
 
     Opacity < 1 (or an opacity primvar): ``preview`` renders a see-through
     ``mask`` layer. ``final`` follows UsdPreviewSurface's meaning of a
@@ -188,21 +217,34 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
     _check_quality(quality)
     if material is None:
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.18, 0.18, 0.18]}}
+    textures = textures or {}
+
+    def bitmap(name):
+        wrap = material.textures[name].wrap if name in material.textures else "repeat"
+        return {"type": "bitmap", "data": textures[name], "raw": True, "wrap_mode": wrap}
+
     base = {"type": "rgb", "value": list(material.diffuse_color)}
-    if material.diffuse_primvar in vertex_primvars:
+    if "diffuseColor" in textures:
+        base = bitmap("diffuseColor")
+    elif material.diffuse_primvar in vertex_primvars:
         base = {"type": "mesh_attribute", "name": vertex_attribute(material.diffuse_primvar)}
     opacity = None
-    if material.opacity_primvar in vertex_primvars:
+    if "opacity" in textures:
+        opacity = bitmap("opacity")
+    elif material.opacity_primvar in vertex_primvars:
         opacity = {"type": "mesh_attribute", "name": vertex_attribute(material.opacity_primvar)}
     elif material.opacity < OPAQUE_ABOVE:
         opacity = float(material.opacity)
     bsdf = {
         "type": "principled",
         "base_color": base,
-        "roughness": float(min(max(material.roughness, 0.0), 1.0)),
-        "metallic": float(min(max(material.metallic, 0.0), 1.0)),
+        "roughness": bitmap("roughness") if "roughness" in textures
+        else float(min(max(material.roughness, 0.0), 1.0)),
+        "metallic": bitmap("metallic") if "metallic" in textures else float(min(max(material.metallic, 0.0), 1.0)),
         "eta": float(max(material.ior, 1.01)),  # principled needs eta > 1
     }
+    if "normal" in textures:
+        bsdf = {"type": "normalmap", "normalmap": bitmap("normal"), "bsdf": bsdf}
     if opacity is None:
         return bsdf
     if quality == "final" and material.ior > 1.01:

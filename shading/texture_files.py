@@ -1,0 +1,98 @@
+"""Texture files of UsdPreviewSurface inputs (``UsdUVTexture``), decoded once for Mitsuba.
+
+OpenImageIO reads the file; the pixels become linear working-space values the
+way UsdUVTexture defines them: ``sourceColorSpace`` ``sRGB`` (or ``auto`` on an
+8/16-bit integer file feeding a colour input) is decoded with the sRGB transfer
+function (colour-science), ``raw`` (and float files under ``auto``) is kept;
+then the output's channels are taken (``rgb``, ``r``, ``g``, ``b``, ``a``) and
+``value · scale + bias`` applied. A ``normal`` input gives tangent-space
+normals (x along +u, y along +v; UsdPreviewSurface's convention), handed to
+Mitsuba's ``normalmap`` re-encoded as ``0.5 n + 0.5``.
+
+Image order: row 0 is the top of the file (v = 1), as Mitsuba's ``bitmap``
+reads it with the texcoords of :func:`shading.uv_layout.mitsuba_texcoords`.
+Pixels are decoded once per (file, channels, colour space, scale, bias) in a
+process and shared by every material that uses them.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from shading.colour import srgb_to_linear
+from shading.materials import TEXTURE_INPUTS, Material, TextureFile
+
+_CHANNEL = {"r": 0, "g": 1, "b": 2, "a": 3}
+
+
+class TextureError(ValueError):
+    """A texture file that cannot be used; the message names the material, the input and the file."""
+
+
+def decode(tex: TextureFile, colour: bool) -> np.ndarray:
+    """(H, W, C) float32 linear pixels of ``tex`` (C = 3 for ``rgb``, else 1), scale and bias applied."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(tex.path)
+    if inp is None:
+        raise TextureError(f"{tex.path}: cannot read the texture: {oiio.geterror()}")
+    try:
+        spec = inp.spec()
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        if pixels is None:
+            raise TextureError(f"{tex.path}: incomplete texture: {inp.geterror()}")
+        is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+    finally:
+        inp.close()
+    img = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    if img.shape[2] == 1:  # grey: every colour channel is the grey one, alpha is 1
+        img = np.concatenate([np.repeat(img, 3, axis=2), np.ones_like(img)], axis=2)
+    elif img.shape[2] == 2:  # grey + alpha
+        img = np.concatenate([np.repeat(img[..., :1], 3, axis=2), img[..., 1:2]], axis=2)
+    elif img.shape[2] == 3:
+        img = np.concatenate([img, np.ones_like(img[..., :1])], axis=2)
+    img = img[..., :4]
+    srgb = tex.colour_space == "sRGB" or (tex.colour_space == "auto" and colour and not is_float)
+    if srgb:
+        img[..., :3] = srgb_to_linear(np.clip(img[..., :3], 0.0, 1.0))
+    img = img * np.asarray(tex.scale, np.float32) + np.asarray(tex.bias, np.float32)
+    if tex.channels == "rgb":
+        return np.ascontiguousarray(img[..., :3])
+    return np.ascontiguousarray(img[..., _CHANNEL[tex.channels]][..., None])
+
+
+@lru_cache(maxsize=64)
+def _decoded(tex: TextureFile, colour: bool, normal: bool):
+    from rig.backend import TensorXf
+
+    img = decode(tex, colour)
+    if normal:
+        if img.shape[2] != 3:
+            raise TextureError(f"{tex.path}: a normal map needs the rgb output, not {tex.channels!r}")
+        n = img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-8)
+        img = (0.5 * n + 0.5).astype(np.float32)
+    return TensorXf(np.array(img, np.float32))  # a copy: drjit must not share NumPy's buffer
+
+
+def load_inputs(material: Material | None) -> dict:
+    """Input name -> TensorXf (H, W, C) for every texture file of ``material``.
+    Raises TextureError naming the material, the input and the file."""
+    out = {}
+    if material is None:
+        return out
+    for name, tex in material.textures.items():
+        if name not in TEXTURE_INPUTS:
+            continue
+        if not Path(tex.path).is_file():
+            raise TextureError(f"{material.path}: inputs:{name} reads {tex.path}, which does not exist")
+        try:
+            out[name] = _decoded(tex, TEXTURE_INPUTS[name], name == "normal")
+        except TextureError as exc:
+            raise TextureError(f"{material.path}: inputs:{name}: {exc}") from None
+    return out
+
+
+__all__ = ["TextureError", "decode", "load_inputs"]
