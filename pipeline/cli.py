@@ -42,7 +42,7 @@ def _cmd_render(args) -> int:
         frames=args.frames, width=args.width, height=args.height, spp=args.spp,
         force=args.force, preview=not args.no_preview, progress=not args.quiet,
         retries=args.retries, threads=args.threads, quality=args.quality, denoise=args.denoise,
-        texture_resolution=args.texture_resolution, write_masks=args.write_masks,
+        texture_resolution=args.texture_resolution, write_masks=args.write_masks, aovs=args.aovs,
     )
     workers = _workers(args.workers)
     from pipeline.farm import FarmOptions, plan_jobs, run_farm
@@ -188,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: the shot's facerender:denoise)")
     r.add_argument("--texture-resolution", type=int, metavar="TEXELS",
                    help="texels per side of the skin texture maps (default: the material's, 1024 for ICT)")
+    r.add_argument("--aovs", type=lambda t: tuple(a for a in t.split(",") if a), metavar="LIST",
+                   help="AOV layers beside the beauty, e.g. 'albedo,N,Z' ('' for the beauty only; "
+                        "default: the shot's render product, else all)")
     r.add_argument("--write-masks", action="store_true",
                    help="also write each skin group's UV-space blush/wrinkle masks to OUT/masks/")
     r.add_argument("--force", action="store_true", help="re-render frames that are already complete")

@@ -449,7 +449,7 @@ class _Driver:
         o = job.options
         task = {"shot": str(Path(job.shot).resolve()), "shot_index": si, "out_dir": str(job.out_dir.resolve()),
                 "overrides": {k: getattr(o, k) for k in ("width", "height", "spp", "texture_resolution", "quality",
-                                                          "denoise", "write_masks") if getattr(o, k) is not None},
+                                                          "denoise", "write_masks", "aovs") if getattr(o, k) is not None},
                 "frames": list(frames), "attempts": {str(f): attempts[f] for f in frames}, "preview": o.preview,
                 "force": o.force, "job_id": self.job_id, "plan": self.plan, "topic": self.topic}
         fut = self.client.submit(render_task, task, pure=False, priority=-si,

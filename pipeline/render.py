@@ -78,6 +78,8 @@ class RenderOptions:
         frame (:func:`mask_path`), for inspection.
     quality: ``preview`` or ``final`` (:data:`pipeline.shot.QUALITY_LEVELS`), over the
         shot's ``facerender:quality``; denoise: over the shot's ``facerender:denoise``.
+    aovs: the AOV layers to write beside the beauty (names of
+        :data:`pipeline.scene.AOV_NAMES`; ``()``: the beauty only), over the shot's.
     """
 
     frames: str | Sequence[int] | None = None
@@ -93,6 +95,7 @@ class RenderOptions:
     write_masks: bool = False
     quality: str | None = None
     denoise: bool | None = None
+    aovs: Sequence[str] | None = None
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,11 @@ def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
         changes["quality"] = opts.quality
     if opts.denoise is not None:
         changes["denoise"] = bool(opts.denoise)
+    if opts.aovs is not None:
+        unknown = [a for a in opts.aovs if a not in AOV_NAMES]
+        if unknown:
+            raise ValueError(f"--aovs: unknown AOV(s) {', '.join(unknown)}; known: {', '.join(AOV_NAMES)}")
+        changes["aovs"] = tuple(a for a in AOV_NAMES if a in opts.aovs)
     for name in ("width", "height", "spp"):
         value = getattr(opts, name)
         if value is not None:

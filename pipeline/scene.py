@@ -2,11 +2,14 @@
 
 Built once per process from a resolved :class:`~pipeline.shot.Shot` and a
 :class:`~rig.rig.Rig`: one Mitsuba mesh per (USD mesh, material subset), with
-its faces triangulated and its vertices compacted once. Per frame,
-:meth:`SceneHandle.set_frame` gathers the subset's vertices out of the rig's
-world-space output, writes them (and the camera's and lights' per-frame values
+its faces triangulated and its vertices split once where faceVarying UVs have
+seams; a skin group also gets its texture set (:mod:`shading.skin_shader`).
+Per frame, :meth:`SceneHandle.set_frame` gathers the subset's vertices out of
+the rig's world-space output, blends the skin maps from the rig's blush and
+wrinkle values, writes them (and the camera's and lights' per-frame values
 from :mod:`pipeline.camera` / :mod:`pipeline.lights`) through ``mi.traverse``
-parameters and calls ``update()`` once. Mitsuba's mesh parameter key names
+parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
+renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
 live only in this module, the sensor's and emitters' in those two (they change
 between releases).
 
@@ -41,37 +44,16 @@ from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
 KEY_POSITIONS = "vertex_positions"
 KEY_NORMALS = "vertex_normals"
 KEY_FACES = "faces"
-# AOVs: name -> (Mitsuba aov type, channels). Beauty AOVs ride on the beauty's samples;
-# the data pass is one more sample per pixel (SceneHandle.render_layers).
-BEAUTY_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
-DATA_PASS = {"depth": ("depth", 1), "position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
-AOV_NAMES = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle")
 KEY_TEXCOORDS = "vertex_texcoords"
 # The skin BSDF's bitmaps (shading.materials.skin_bsdf), by the end of their parameter
 # key (the nesting above them differs between quality presets).
 KEY_MAP_SUFFIXES = {"albedo": "base_color.data", "roughness": "roughness.data", "normal": "normalmap.data"}
 
-
-def triangulate(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray,
-                faces: np.ndarray | None = None) -> np.ndarray:
-    """Fan-triangulate polygons. Returns (T, 3) int64 point indices.
-
-    faces: optional face indices to keep (a GeomSubset); default all faces.
-    Winding is kept (USD's default right-handed, counter-clockwise front)."""
-    counts = np.asarray(face_vertex_counts, dtype=np.int64)
-    indices = np.asarray(face_vertex_indices, dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    if faces is not None:
-        counts, starts = counts[faces], starts[faces]
-    tris = []
-    for k in range(1, int(counts.max(initial=0)) - 1):
-        sel = counts > k + 1
-        s = starts[sel]
-        tris.append(np.stack([indices[s], indices[s + k], indices[s + k + 1]], axis=1))
-    if not tris:
-        return np.zeros((0, 3), dtype=np.int64)
-    # Keep each face's triangles together (stable order helps debugging, not correctness).
-    return np.concatenate(tris, axis=0)
+# AOVs: name -> (Mitsuba aov type, channels). Beauty AOVs ride on the beauty's samples;
+# the data pass is one more sample per pixel (SceneHandle.render_layers).
+BEAUTY_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
+DATA_PASS = {"depth": ("depth", 1), "position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
+AOV_NAMES = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle")
 
 
 @dataclass
@@ -212,11 +194,8 @@ class SceneHandle:
         self.timings = {"maps": maps_seconds, "update": total - maps_seconds}
 
     def render(self, seed: int) -> np.ndarray:
-        """Render the current frame. Returns (H, W, 4) float32 linear RGBA."""
-        import mitsuba as mi
-
-        img = mi.render(self.scene, spp=self.shot.spp, seed=seed)
-        return np.array(img, dtype=np.float32)  # np.array copies out of drjit memory
+        """Render the current frame's beauty alone: (H, W, 4) float32 linear RGBA."""
+        return self.render_layers(seed, ())[0]
 
     def render_layers(self, seed: int, aovs=AOV_NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).
@@ -233,6 +212,7 @@ class SceneHandle:
         if unknown:
             raise ValueError(f"unknown AOV(s) {unknown}; known: {', '.join(AOV_NAMES)}")
         beauty_aovs = [a for a in BEAUTY_AOVS if a in aovs]
+        # np.array copies out of drjit memory
         img = np.array(mi.render(self.scene, integrator=self._integrator(tuple(beauty_aovs)),
                                  spp=self.shot.spp, seed=seed), dtype=np.float32)
         layers, c = {}, 4
@@ -430,3 +410,6 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
                                mesh_path=mesh.path))
     scene = mi.load_dict(scene_dict)
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, scene_dict["integrator"])
+
+
+__all__ = ["MITSUBA_FROM_USD_CAMERA", "SceneHandle", "build_scene", "split_vertices", "integrator_dict", "AOV_NAMES"]
