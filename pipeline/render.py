@@ -204,6 +204,8 @@ def job_settings(shot: Shot, options: RenderOptions) -> dict:
     out = shot_settings(shot)
     if options.texture_resolution is not None:
         out["texture_resolution"] = int(options.texture_resolution)
+    if options.write_masks:  # a frame rendered without its masks is not done for a job that wants them
+        out["write_masks"] = True
     return out
 
 

@@ -291,24 +291,6 @@ class SceneHandle:
         return out
 
 
-# Mitsuba 3.9.1 (llvm_ad_rgb) renders a medium wrongly once an earlier scene's medium has
-# been freed in the same process (a second scene's skin came out 5x too dark, same seed;
-# keeping the first medium alive fixes it). Media are therefore made once per parameter
-# set and kept for the life of the process; they are small.
-_MEDIA: dict[str, object] = {}
-
-
-def _medium(spec: dict):
-    import json
-
-    import mitsuba as mi
-
-    key = json.dumps(spec, sort_keys=True)
-    if key not in _MEDIA:
-        _MEDIA[key] = mi.load_dict(spec)
-    return _MEDIA[key]
-
-
 def integrator_dict(shot: Shot) -> dict:
     """``preview``: a unidirectional path tracer at the shot's depth; ``final``: the volume
     path tracer the skin's random walk needs, unbounded (FINAL_MAX_DEPTH; the shot's
@@ -345,6 +327,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
 
     parts: list[_Part] = []
     n_points = []
+    media: dict = {}
     for mesh_index, mesh in enumerate(rig.meshes):
         n = len(mesh.rest_points)
         n_points.append(n)
@@ -378,8 +361,10 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
                 bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
                 if shot.quality == "final":
                     # one medium per skin tone, shared by the groups: a walk may cross between them
-                    props["interior"] = _medium(skin_medium(material.diffuse_color,
-                                                            getattr(rig.character, "meters_per_unit", 0.01)))
+                    tone = tuple(material.diffuse_color)
+                    if tone not in media:
+                        media[tone] = mi.load_dict(skin_medium(tone, getattr(rig.character, "meters_per_unit", 0.01)))
+                    props["interior"] = media[tone]
             else:
                 if material is not None and material.textures and st is None:
                     warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "

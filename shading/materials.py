@@ -257,13 +257,15 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
     return {"type": "mask", "opacity": opacity, "material": {"type": "twosided", "material": bsdf}}
 
 
-def skin_final_surface(principled: dict) -> dict:
-    """The ``final`` skin surface around ``principled`` (the textured layer): a blend of it
-    and :func:`skin_boundary`, :data:`SUBSURFACE_WEIGHT` into the volume. Two-sided: a
-    walk that meets the surface from inside is sent back in (as total internal
-    reflection does), not lost; a one-sided layer dropped half of every exit."""
+def skin_final_surface(surface: dict) -> dict:
+    """The ``final`` skin boundary around ``surface`` (the textured layer, normal map
+    included): a blend of it and :func:`skin_boundary`, :data:`SUBSURFACE_WEIGHT` into the
+    volume. Two-sided: a walk that meets the surface from inside is sent back in (as total
+    internal reflection does), not lost; a one-sided layer dropped half of every exit.
+    The normal map wraps only the surface layer: around the blend, Mitsuba 3.9's
+    ``normalmap`` halved the light leaving through the index-matched part."""
     return {"type": "blendbsdf", "weight": SUBSURFACE_WEIGHT,
-            "bsdf_0": {"type": "twosided", "material": principled}, "bsdf_1": skin_boundary()}
+            "bsdf_0": {"type": "twosided", "material": surface}, "bsdf_1": skin_boundary()}
 
 
 def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "preview") -> dict:
@@ -271,10 +273,10 @@ def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "pre
 
     ``preview``: ``principled`` with bitmap base colour (linear Rec.709) and
     roughness, inside a ``normalmap`` (tangent-space normals encoded
-    ``0.5 n + 0.5``). ``final``: inside the same normal map, a blend of that
-    surface layer (with a clearcoat: two specular lobes) and the index-matched
-    boundary into the skin's volume (:func:`skin_boundary`; the volume,
-    :func:`skin_medium`, is the shape's interior), :data:`SUBSURFACE_WEIGHT` of it.
+    ``0.5 n + 0.5``). ``final``: a blend of that surface layer (with a
+    clearcoat: two specular lobes) and the index-matched boundary into the
+    skin's volume (:func:`skin_final_surface`; the volume, :func:`skin_medium`,
+    is the shape's interior), :data:`SUBSURFACE_WEIGHT` of it.
     The tensors are (R, R, 3), (R, R, 1) and (R, R, 3) drjit TensorXf; the
     renderer replaces their data every frame (keys ending ``base_color.data``,
     ``roughness.data``, ``normalmap.data``)."""
@@ -287,8 +289,7 @@ def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "pre
         "metallic": float(min(max(material.metallic, 0.0), 1.0)),
         "eta": float(max(material.ior, 1.01)),
     }
-    surface = principled
     if quality == "final":
         principled.update(clearcoat=SKIN_CLEARCOAT, clearcoat_gloss=SKIN_CLEARCOAT_GLOSS)
-        surface = skin_final_surface(principled)
-    return {"type": "normalmap", "normalmap": {"type": "bitmap", "data": normal, "raw": True}, "bsdf": surface}
+    surface = {"type": "normalmap", "normalmap": {"type": "bitmap", "data": normal, "raw": True}, "bsdf": principled}
+    return skin_final_surface(surface) if quality == "final" else surface

@@ -35,15 +35,14 @@ def measure_response(inputs, spp: int = 4096, seed: int = 0) -> np.ndarray:
     from shading.materials import FINAL_INTEGRATOR, FINAL_MAX_DEPTH, skin_final_surface, skin_medium_raw
 
     mi.set_variant(backend.MITSUBA_VARIANT)
-    out, media = [], []  # media stay alive: see pipeline/scene.py _MEDIA (a freed medium spoils the next)
+    out = []
     for a in inputs:
-        media.append(mi.load_dict(skin_medium_raw((a, a, a))))
         scene = mi.load_dict({
             "type": "scene", "integrator": {"type": FINAL_INTEGRATOR, "max_depth": FINAL_MAX_DEPTH},
             "sphere": {"type": "sphere", "radius": SPHERE_RADIUS_CM,
                        "bsdf": skin_final_surface({"type": "principled", "base_color": {"type": "rgb", "value": [a] * 3},
                                                    "roughness": 0.5, "specular": 0.0}),
-                       "interior": media[-1]},
+                       "interior": mi.load_dict(skin_medium_raw((a, a, a)))},
             "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
             "sensor": {"type": "perspective", "fov": 5,
                        "to_world": mi.ScalarTransform4f.look_at(origin=[0, 0, 60], target=[0, 0, 0], up=[0, 1, 0]),

@@ -2,7 +2,7 @@
 default shot, the skin calibration table against a fresh measurement, the BSDFs each
 preset builds, and the process-lifetime media cache of pipeline/scene.py.
 
-Renders are tiny (≤ 64×64, few spp, skin textures 64²): the file runs in about 25 s
+Renders are tiny (≤ 64×64, few spp, skin textures 64²): the file runs in 6-10 s
 on two cores. Every comparison is of pixels or numbers; nothing is mocked.
 """
 
@@ -76,12 +76,6 @@ def test_final_renders_another_picture_and_says_so(preview_and_final):
 
 
 @needs_default_shot
-@pytest.mark.xfail(strict=True, reason=(
-    "final skin renders 20-27 % darker than preview (measured final/preview = 0.73, 0.79, 0.81 here; "
-    "0.78, 0.81, 0.81 under a uniform white dome): skin_bsdf wraps the final surface, null boundary "
-    "included, in a `normalmap`, which in Mitsuba 3.9.1 halves what comes back through the null "
-    "boundary, while the calibration (measure_response) was measured without it; see "
-    "test_a_flat_normal_map_leaves_the_final_skin_unchanged"))
 def test_final_skin_keeps_the_preview_tone(preview_and_final):
     """The calibration's purpose (shading/materials.py): final and preview agree in tone."""
     pre, fin = preview_and_final["preview"][0], preview_and_final["final"][0]
@@ -192,12 +186,13 @@ def _maps(res: int = 4, albedo=0.5, normal=(0.0, 0.0, 1.0)):
 
 def test_final_skin_bsdf_has_the_null_boundary_and_a_two_sided_surface():
     final = skin_bsdf(OPAQUE, *_maps(), "final")
-    assert final["type"] == "normalmap"
-    surface = final["bsdf"]
-    assert surface["type"] == "blendbsdf" and surface["weight"] == SUBSURFACE_WEIGHT
-    assert surface["bsdf_1"] == {"type": "null"}
-    assert surface["bsdf_0"]["type"] == "twosided" and surface["bsdf_0"]["material"]["type"] == "principled"
-    assert surface["bsdf_0"]["material"]["clearcoat"] == SKIN_CLEARCOAT
+    assert final["type"] == "blendbsdf" and final["weight"] == SUBSURFACE_WEIGHT
+    assert final["bsdf_1"] == {"type": "null"}
+    # the normal map wraps the surface layer only, inside the two-sided wrapper
+    layer = final["bsdf_0"]
+    assert layer["type"] == "twosided" and layer["material"]["type"] == "normalmap"
+    assert layer["material"]["bsdf"]["type"] == "principled"
+    assert layer["material"]["bsdf"]["clearcoat"] == SKIN_CLEARCOAT
     preview = skin_bsdf(OPAQUE, *_maps(), "preview")
     assert preview["type"] == "normalmap" and preview["bsdf"]["type"] == "principled"
     assert "null" not in _types(preview) and "clearcoat" not in preview["bsdf"]
@@ -222,42 +217,39 @@ def _calibration_sphere(bsdf: dict, medium, spp: int = 256) -> np.ndarray:
     return np.array(mi.render(scene, spp=spp, seed=0))[..., :3].reshape(-1, 3).mean(axis=0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Mitsuba 3.9.1's normalmap around the final skin surface halves the light that returns through "
-    "its null boundary: measured 0.536, 0.444, 0.409 without the wrapper, 0.427, 0.380, 0.365 with a "
-    "flat map (a bare null boundary over a skin medium: 0.82 -> 0.40), so shading/materials.py "
-    "skin_bsdf(..., 'final') renders darker than the calibration (measured without it) assumes"))
 def test_a_flat_normal_map_leaves_the_final_skin_unchanged():
     """A flat tangent-space normal map (0, 0, 1) is the identity: the final skin as skin_bsdf
-    builds it must render like its own surface without the wrapper, under the calibration's
-    uniform sky. Both halves share one medium (pipeline/scene.py's cache, see _MEDIA)."""
-    from pipeline.scene import _medium
+    builds it must render like the same skin without the normal map, under the
+    calibration's uniform sky (a normalmap around the whole blend once halved the light
+    leaving through its null part)."""
+    import mitsuba as mi
 
     A = (0.56, 0.36, 0.27)  # the default shot's M_Face
-    medium = _medium(skin_medium(A))
+    medium = mi.load_dict(skin_medium(A))
     wrapped = skin_bsdf(OPAQUE, *_maps(albedo=0.6), "final")
-    assert wrapped["type"] == "normalmap"
+    assert wrapped["type"] == "blendbsdf" and wrapped["bsdf_0"]["material"]["type"] == "normalmap"
     with_map = _calibration_sphere(wrapped, medium)
-    without = _calibration_sphere(skin_bsdf(OPAQUE, *_maps(albedo=0.6), "final")["bsdf"], medium)
+    fresh = skin_bsdf(OPAQUE, *_maps(albedo=0.6), "final")  # new tensors: a loaded bitmap takes its data over
+    bare = dict(fresh, bsdf_0={"type": "twosided", "material": fresh["bsdf_0"]["material"]["bsdf"]})
+    without = _calibration_sphere(bare, medium)
     print(f"final skin on the calibration sphere: without normal map {without.round(4)}, "
           f"flat normal map {with_map.round(4)}")
     # 256 spp over 64 pixels: ~1 % noise; 5 % is a broken wrapper, not noise.
     np.testing.assert_allclose(with_map, without, rtol=0.05)
 
 
-# --- the media cache (pipeline/scene.py _MEDIA) -------------------------------------------------
+# --- several scenes in one process (a farm worker renders shot after shot) ----------------------
 
 # Run in a fresh interpreter: renders scenes named on the command line one after the other,
 # each a closed mesh (like build_scene's skin groups: a mi.Mesh with the final skin surface
-# and an interior medium from scene._medium), and prints their pixels as JSON. Between two
-# scenes the first is dropped and collected, as a farm worker drops a shot for the next.
-_MEDIA_SCRIPT = textwrap.dedent("""
+# and an interior medium), and prints their pixels as JSON. Between two scenes the first is
+# dropped and collected, as a farm worker drops a shot for the next.
+_SCENES_SCRIPT = textwrap.dedent("""
     import gc, json, sys
     import rig.backend
     import numpy as np
     import mitsuba as mi
     mi.set_variant(rig.backend.MITSUBA_VARIANT)
-    from pipeline import scene
     from shading.materials import FINAL_INTEGRATOR, FINAL_MAX_DEPTH, skin_final_surface, skin_medium
 
     def sphere_mesh(radius=8.0, n=12):
@@ -276,7 +268,7 @@ _MEDIA_SCRIPT = textwrap.dedent("""
         props = mi.Properties()
         props["bsdf"] = mi.load_dict(skin_final_surface(
             {"type": "principled", "base_color": {"type": "rgb", "value": list(albedo)}, "roughness": 0.5}))
-        props["interior"] = scene._medium(skin_medium(albedo))
+        props["interior"] = mi.load_dict(skin_medium(albedo))
         mesh = mi.Mesh("skin", len(pts), len(tris), props)
         p = mi.traverse(mesh)
         p["vertex_positions"] = mi.Float(pts.ravel())
@@ -294,26 +286,25 @@ _MEDIA_SCRIPT = textwrap.dedent("""
     for albedo in json.loads(sys.argv[1]):
         out.append(render(albedo).tolist())
         gc.collect()
-    print(json.dumps({"images": out, "media": len(scene._MEDIA)}))
+    print(json.dumps({"images": out}))
 """)
 
 
 def _render_in_fresh_process(albedos) -> dict:
-    proc = subprocess.run([sys.executable, "-c", _MEDIA_SCRIPT, json.dumps(albedos)], cwd=REPO,
+    proc = subprocess.run([sys.executable, "-c", _SCENES_SCRIPT, json.dumps(albedos)], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def test_a_second_scene_with_a_medium_renders_as_it_does_alone():
-    """Guards the Mitsuba 3.9.1 bug that pipeline/scene.py's _MEDIA works around (a scene's
-    medium rendered wrongly once an earlier scene's medium had been freed in the process)."""
+    """A scene with a medium renders the same after other scenes (with other media) were built,
+    rendered and freed in the process as it does in a fresh one."""
     pale, dark = (0.75, 0.55, 0.45), (0.35, 0.2, 0.12)
     both = _render_in_fresh_process([pale, dark, pale])
     alone = _render_in_fresh_process([dark])
-    assert both["media"] == 2 and alone["media"] == 1  # one medium per parameter set, kept
     first, second, third = (np.array(i) for i in both["images"])
-    np.testing.assert_array_equal(third, first)  # the cached medium, reused, renders as before
+    np.testing.assert_array_equal(third, first)  # the same scene again renders bit for bit as before
     reference = np.array(alone["images"][0])
     # The two scenes really differ (the comparison below would be empty otherwise) ...
     assert np.all(first.mean(axis=(0, 1)) > 1.3 * second.mean(axis=(0, 1)))
