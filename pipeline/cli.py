@@ -1,7 +1,9 @@
 """``facerender`` command line: thin subcommands over importable, tested functions.
 
-    facerender render SHOT... [-o DIR] [--frames SPEC] [--width W --height H --spp N] [--force]
+    facerender render SHOT... [-o DIR] [--frames SPEC] [--quality preview|final] [--denoise] [--aovs LIST]
+                      [--width W --height H --spp N] [--texture-resolution R] [--write-masks] [--force]
                       [--workers N|auto | --scheduler ADDRESS] [--threads T] [--chunk K] [--retries R]
+    facerender turntable SHOT_OR_ASSET [-o DIR] [--expression NAME[=V]]... [--frames N] [--mode orbit|head]
     facerender status OUTDIR [--json]
     facerender bake IN.usd -o OUT.usd [--frames A-B]
     facerender import-ict DIR [-o OUT_DIR]
@@ -10,6 +12,8 @@
     facerender bless RENDERS REFERENCES [...] (pipeline/bless.py)
     facerender bench rig [--json] [--frames 1,240]
     facerender bench farm [--json] [--frames 16 --width 256 --height 256 --spp 16]
+    facerender bench maps [--json] [--resolutions 1024,2048]
+    facerender bench render [--json] [--frames 2-5] [--qualities preview,final]
 
 Errors about input (a malformed USD, a bad frame range, a broken rig) print
 one line naming the file, the prim and the value, and exit with status 2; an
@@ -248,7 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("bench", add_help=False,
                    help="benchmarks printing the project's figures beside its peers': "
-                        "'bench rig [--json] [--frames 1,240]', 'bench farm [--json]', 'bench maps [--json]'")
+                        "'bench rig [--json] [--frames 1,240]', 'bench farm [--json]', 'bench maps [--json]', "
+                        "'bench render [--json]'")
     return p
 
 

@@ -4,7 +4,10 @@ Built once per (mesh, material subset) whose material carries a
 :class:`shading.materials.SkinMapsSpec`: a :class:`shading.uv_layout.UVLayout`
 of the subset's faces, the procedural base maps (tone = the material's
 ``diffuseColor``) and, when the spec asks for them, the wrinkle detail maps,
-all uploaded to the device once. Per frame, :meth:`SkinTextureSet.frame`
+all uploaded to the device once. Where the material reads ``diffuseColor``,
+``roughness`` or ``normal`` from a texture file (``UsdUVTexture``), that file,
+resampled to the layout's resolution, is the base map instead of the
+procedural one; blush and wrinkle blend into it the same way. Per frame, :meth:`SkinTextureSet.frame`
 takes the mesh's per-point blush and wrinkle values ((N,) drjit ``Float``)
 and returns the maps the renderer binds, evaluated in one go
 (:func:`shading.maps.blend_frame`).
@@ -30,6 +33,7 @@ from rig.character import MeshTopology
 from shading.maps import blend_frame, blush_tint
 from shading.materials import Material
 from shading.skin_textures import base_maps, skin_maps
+from shading.texture_files import decode
 from shading.uv_layout import UVLayout, face_corner_uvs
 
 
@@ -71,7 +75,19 @@ class SkinTextureSet:
             maps = {"albedo": albedo, "roughness": roughness, "normal": normal,
                     "wrinkle_normal": np.broadcast_to(np.float32([0, 0, 1]), normal.shape).copy(),
                     "wrinkle_roughness": np.zeros_like(roughness)}
-        self.maps = {k: TensorXf(np.ascontiguousarray(v, np.float32)) for k, v in maps.items()}
+        self.from_files = []
+        for name, usd_input in (("albedo", "diffuseColor"), ("roughness", "roughness"), ("normal", "normal")):
+            tex = material.textures.get(usd_input)
+            if tex is None:
+                continue
+            img = decode(tex, usd_input == "diffuseColor", R)
+            if name == "roughness":
+                img = img[..., 0]
+            elif name == "normal":  # tangent space in [-1, 1] after scale/bias, renormalised
+                img = img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-8)
+            maps[name] = img
+            self.from_files.append(name)
+        self.maps = {k: TensorXf(np.array(v, np.float32)) for k, v in maps.items()}  # copies: no shared buffers
         self.tint = blush_tint()
         self.albedo_gain = None if albedo_gain is None else [float(g) for g in np.asarray(albedo_gain).reshape(3)]
         self.num_points = mesh.num_points

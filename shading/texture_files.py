@@ -32,8 +32,9 @@ class TextureError(ValueError):
     """A texture file that cannot be used; the message names the material, the input and the file."""
 
 
-def decode(tex: TextureFile, colour: bool) -> np.ndarray:
-    """(H, W, C) float32 linear pixels of ``tex`` (C = 3 for ``rgb``, else 1), scale and bias applied."""
+def decode(tex: TextureFile, colour: bool, resolution: int | None = None) -> np.ndarray:
+    """(H, W, C) float32 linear pixels of ``tex`` (C = 3 for ``rgb``, else 1), scale and bias applied;
+    with ``resolution`` R resampled to (R, R) after decoding (filtered in linear light)."""
     import OpenImageIO as oiio
 
     inp = oiio.ImageInput.open(tex.path)
@@ -59,6 +60,10 @@ def decode(tex: TextureFile, colour: bool) -> np.ndarray:
     if srgb:
         img[..., :3] = srgb_to_linear(np.clip(img[..., :3], 0.0, 1.0))
     img = img * np.asarray(tex.scale, np.float32) + np.asarray(tex.bias, np.float32)
+    if resolution is not None and img.shape[:2] != (resolution, resolution):
+        buf = oiio.ImageBuf(np.ascontiguousarray(img))
+        buf = oiio.ImageBufAlgo.resize(buf, roi=oiio.ROI(0, resolution, 0, resolution, 0, 1, 0, 4))
+        img = np.asarray(buf.get_pixels(oiio.FLOAT), np.float32).reshape(resolution, resolution, 4)
     if tex.channels == "rgb":
         return np.ascontiguousarray(img[..., :3])
     return np.ascontiguousarray(img[..., _CHANNEL[tex.channels]][..., None])

@@ -121,3 +121,41 @@ def test_joy_blushes_the_cheeks_in_the_rendered_albedo(emotions_albedo):
     assert abs(redness(b1) / redness(b0) - 1.0) < 0.01
     # the screen-space blush layer agrees: on the cheeks in joy, nowhere in neutral
     assert neutral["blush"].max() == 0.0 and joy["blush"][..., 0][c1].mean() > 0.15
+
+
+def test_a_skin_albedo_from_a_texture_file_replaces_the_procedural_one(tmp_path):
+    """An asset that provides the skin's albedo as a file: the file is the base map (blush
+    and wrinkle still blend into it), not the procedural one."""
+    import OpenImageIO as oiio
+    from pxr import Sdf, Usd, UsdShade
+
+    colour8 = (60, 120, 200)
+    png = tmp_path / "albedo.png"
+    out = oiio.ImageOutput.create(str(png))
+    assert out.open(str(png), oiio.ImageSpec(16, 16, 3, "uint8"))
+    assert out.write_image(np.full((16, 16, 3), colour8, np.uint8)) and out.close()
+    stage = Usd.Stage.CreateNew(str(tmp_path / "textured.usda"))
+    src = Usd.Stage.Open(str(EMOTIONS))
+    for key in ("startTimeCode", "endTimeCode", "framesPerSecond", "upAxis", "metersPerUnit",
+                "renderSettingsPrimPath"):
+        stage.SetMetadata(key, src.GetMetadata(key))
+    stage.GetRootLayer().subLayerPaths.append(str(EMOTIONS))
+    looks = "/Shot/Character/Looks/M_Face"
+    surface = UsdShade.Shader(stage.OverridePrim(f"{looks}/PreviewSurface"))
+    tex = UsdShade.Shader.Define(stage, f"{looks}/AlbedoFile")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(png.name)
+    tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    stage.GetRootLayer().Save()
+
+    renderer = ShotRenderer(tmp_path / "textured.usda", RenderOptions(width=64, height=64, spp=2, texture_resolution=64))
+    renderer._ensure_scene()
+    face = next(p for p in renderer._handle.parts if p.name == "M_Face")
+    assert face.skin is not None and face.skin.from_files == ["albedo"]
+    geometry = renderer._rig.evaluate(np.array([NEUTRAL_FRAME], np.float64), space="world")
+    renderer._handle.set_frame(geometry, 0, 0)
+    _, layers = renderer._handle.render_layers(seed=1, aovs=("albedo", "materialId"))
+    on_face = layers["materialId"][..., 0] == 1
+    want = ((np.asarray(colour8) / 255 + 0.055) / 1.055) ** 2.4  # sRGB decoding of the file
+    np.testing.assert_allclose(np.median(layers["albedo"][on_face], axis=0), want, rtol=0.02)
