@@ -5,7 +5,9 @@ The workload: the ICT face (``scenes/assets/ict_face/ict_face.usdc``,
 referenced into an in-memory stage with a 240-frame SkelAnimation authored
 here (head turn and nod, jaw, both eyes, a dozen blend-shape weights). Each
 peer does the same work: time codes in, skinned points *and* normals out,
-in mesh space (what ``UsdSkel.BakeSkinning`` writes).
+in mesh space (what ``UsdSkel.BakeSkinning`` writes). The shading attributes
+(blush, wrinkle) are not part of the workload — UsdSkel has none — so the
+project evaluates with ``attributes=False``.
 
 - ``project``: ``Rig.evaluate(times)`` for all F frames at once, forced to
   completion (``dr.eval`` + ``dr.sync_thread``); one warm-up call first so JIT
@@ -271,7 +273,7 @@ class ProjectPeer:
     def evaluate(self, times):
         from rig.backend import dr
 
-        frames = self.rig.evaluate(np.asarray(times, dtype=np.float64), space="mesh")
+        frames = self.rig.evaluate(np.asarray(times, dtype=np.float64), space="mesh", attributes=False)
         arrays = [a for m in frames for a in (m.points, m.normals) if a is not None]
         dr.eval(*arrays)
         dr.sync_thread()
@@ -353,17 +355,17 @@ def measure_expressions(asset, num_frames: int, f_count: int, repeats: int) -> d
     times = np.arange(1, f_count + 1, dtype=np.float64)
     cold_ms, _ = _timed(crig.sample_pose, times)  # compiles the expression kernel
     pose = crig.sample_pose(times)
-    finish(crig.rig.evaluate_pose(pose))  # warm-up of the rig's kernels for this F
+    finish(crig.rig.evaluate_pose(pose, attributes=False))  # warm-up of the rig's kernels for this F
     controlled, direct, controls = [], [], []
     repeats = max(repeats, EXPRESSION_REPEATS)
     for _ in range(repeats):  # interleaved, so both see the same machine state
         time.sleep(0.05)
         t0 = time.perf_counter()
-        finish(crig.evaluate(times))
+        finish(crig.evaluate(times, attributes=False))
         controlled.append((time.perf_counter() - t0) * 1e3 / f_count)
         time.sleep(0.05)
         t0 = time.perf_counter()
-        finish(crig.rig.evaluate_pose(pose))
+        finish(crig.rig.evaluate_pose(pose, attributes=False))
         direct.append((time.perf_counter() - t0) * 1e3 / f_count)
         t0 = time.perf_counter()
         crig.sample_pose(times)

@@ -244,7 +244,7 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
                   disable=not progress) as bar:
             for a in range(0, len(times), chunk_frames):
                 chunk = times[a:a + chunk_frames]
-                results = [rig.evaluate(chunk, space="mesh") for rig in rigs]
+                results = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
                 with Sdf.ChangeBlock():
                     for w in writers:
                         points, normals = results[w.rig][w.mesh].numpy()
