@@ -49,9 +49,10 @@ KEY_TEXCOORDS = "vertex_texcoords"
 # key (the nesting above them differs between quality presets).
 KEY_MAP_SUFFIXES = {"albedo": "base_color.data", "roughness": "roughness.data", "normal": "normalmap.data"}
 
-# AOVs: name -> (Mitsuba aov type, channels). Beauty AOVs ride on the beauty's samples;
-# the data pass is one more sample per pixel (SceneHandle.render_layers).
-BEAUTY_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
+# AOVs: name -> (Mitsuba aov type, channels). The guides are an AOV-only pass at
+# GUIDE_SPP samples; the data pass is one sample per pixel (SceneHandle.render_layers).
+GUIDE_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
+GUIDE_SPP = 16
 DATA_PASS = {"depth": ("depth", 1), "position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
 AOV_NAMES = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle")
 
@@ -115,8 +116,7 @@ def _param_value(value):
 class SceneHandle:
     """The Mitsuba scene plus everything needed to move it to another frame."""
 
-    def __init__(self, scene, params, parts: list[_Part], shot: Shot, n_points: list[int],
-                 integrator_dict: dict | None = None):
+    def __init__(self, scene, params, parts: list[_Part], shot: Shot, n_points: list[int]):
         import mitsuba as mi
 
         self.scene = scene
@@ -124,7 +124,6 @@ class SceneHandle:
         self.parts = parts
         self.shot = shot
         self._n_points = n_points
-        self._integrator_dict = integrator_dict or {"type": "path"}
         for part in parts:
             if part.skin is not None:
                 keys = [k for k in params.keys() if k.startswith(part.key + ".")]
@@ -201,45 +200,47 @@ class SceneHandle:
         """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).
 
         Returns (RGBA (H, W, 4), {name: (H, W, C) float32}); units and spaces as
-        ``pipeline.image_io.LAYERS`` says. ``albedo`` and ``N`` come from the
-        beauty's own samples (anti-aliased like it); ``Z``, ``P``, ``uv``, the ids
-        and the screen-space ``blush`` / ``wrinkle`` masks from one more sample
-        per pixel (data passes must not average across an edge: an id or a depth
-        halfway between two surfaces is neither)."""
+        ``pipeline.image_io.LAYERS`` says. Three passes, each only when needed:
+        the beauty with the scene's own integrator; ``albedo`` and ``N`` from an
+        AOV-only pass at min(spp, :data:`GUIDE_SPP`) samples per pixel
+        (anti-aliased like the beauty, and noise-free enough to guide a
+        denoiser; riding on the beauty's samples through Mitsuba's ``aov``
+        integrator doubled the render time); ``Z``, ``P``, ``uv``, the ids and
+        the screen-space ``blush`` / ``wrinkle`` masks from one sample per pixel
+        (data must not average across an edge: an id or a depth halfway between
+        two surfaces is neither)."""
         import mitsuba as mi
 
         unknown = [a for a in aovs if a not in AOV_NAMES]
         if unknown:
             raise ValueError(f"unknown AOV(s) {unknown}; known: {', '.join(AOV_NAMES)}")
-        beauty_aovs = [a for a in BEAUTY_AOVS if a in aovs]
         # np.array copies out of drjit memory
-        img = np.array(mi.render(self.scene, integrator=self._integrator(tuple(beauty_aovs)),
-                                 spp=self.shot.spp, seed=seed), dtype=np.float32)
-        layers, c = {}, 4
-        for a in beauty_aovs:
-            n = BEAUTY_AOVS[a][1]
-            layers[a] = img[..., c:c + n]
-            c += n
-        if any(a not in BEAUTY_AOVS for a in aovs):
+        rgba = np.array(mi.render(self.scene, spp=self.shot.spp, seed=seed), dtype=np.float32)
+        layers = {}
+        guides = [a for a in GUIDE_AOVS if a in aovs]
+        if guides:
+            img = np.array(mi.render(self.scene, integrator=self._integrator(("guides",)),
+                                     spp=min(self.shot.spp, GUIDE_SPP), seed=seed), dtype=np.float32)
+            c = 0
+            for a, (_, n) in GUIDE_AOVS.items():
+                if a in guides:
+                    layers[a] = img[..., c:c + n]
+                c += n
+        if any(a not in GUIDE_AOVS for a in aovs):
             data = np.array(mi.render(self.scene, integrator=self._integrator(("data",)), spp=1, seed=seed),
                             dtype=np.float32)
-            layers.update(self._data_layers(data, [a for a in aovs if a not in BEAUTY_AOVS]))
-        return img[..., :4], layers
+            layers.update(self._data_layers(data, [a for a in aovs if a not in GUIDE_AOVS]))
+        return rgba, layers
 
     def _integrator(self, which: tuple):
-        """The beauty integrator wrapped in an ``aov`` integrator (cached per AOV set);
-        ``("data",)``: an AOV-only integrator for the one-sample data pass."""
+        """An AOV-only ``aov`` integrator (cached): ``("guides",)`` for albedo and normals,
+        ``("data",)`` for the one-sample data pass."""
         import mitsuba as mi
 
         hit = self._integrators.get(which)
         if hit is None:
-            if which == ("data",):
-                spec = ",".join(f"{k}:{v}" for k, (v, _) in DATA_PASS.items())
-                hit = mi.load_dict({"type": "aov", "aovs": spec})
-            else:
-                spec = ",".join(f"{a}:{BEAUTY_AOVS[a][0]}" for a in which)
-                hit = mi.load_dict({"type": "aov", "aovs": spec, "integrator": dict(self._integrator_dict)}) \
-                    if which else mi.load_dict(dict(self._integrator_dict))
+            table = GUIDE_AOVS if which == ("guides",) else DATA_PASS
+            hit = mi.load_dict({"type": "aov", "aovs": ",".join(f"{k}:{v}" for k, (v, _) in table.items())})
             self._integrators[which] = hit
         return hit
 
@@ -394,7 +395,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
                                name=name, tile=tile if st is not None else None, material=material_path,
                                mesh_path=mesh.path))
     scene = mi.load_dict(scene_dict)
-    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, scene_dict["integrator"])
+    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points)
 
 
 __all__ = ["MITSUBA_FROM_USD_CAMERA", "SceneHandle", "build_scene", "split_vertices", "integrator_dict", "AOV_NAMES"]
