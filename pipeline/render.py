@@ -363,16 +363,16 @@ class ShotRenderer:
                              "facerender:objectIds": handle.object_names if "objectId" in layers else None,
                              "facerender:materialIds": handle.material_names if "materialId" in layers else None})
                 # OSError from a write is not caught: the output folder is unusable (see render()).
-                image_io.write_exr_layers(path, rgba, layers, meta)
-                if preview:
-                    image_io.write_png(self.frame_path(out_dir, frame, "png"), linear_to_display(rgba[..., :3]))
-                if self.options.write_masks:
+                if self.options.write_masks:  # before the EXR: a frame whose EXR exists has its masks
                     for part in handle.parts:
                         maps = handle.maps.get(part.key)
                         if maps is not None:
                             image_io.write_masks_exr(mask_path(out_dir, shot.name, part.name, frame),
                                                      {"blush": np.array(maps["blush_mask"]),
                                                       "wrinkle": np.array(maps["wrinkle_mask"])}, meta)
+                image_io.write_exr_layers(path, rgba, layers, meta)
+                if preview:
+                    image_io.write_png(self.frame_path(out_dir, frame, "png"), linear_to_display(rgba[..., :3]))
                 checksum = file_checksum(path)
             except OSError:
                 raise

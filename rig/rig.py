@@ -25,7 +25,9 @@ Order of operations (per frame; all frames of a batch in the same kernels)
 3. Blend shapes, in mesh rest space: ``p' = p + Σ w_k Δ_k`` and
    ``n' = n + Σ w_k Δn_k`` over sub-shapes (primaries and in-betweens, with
    UsdSkel's in-between weight rule, :mod:`rig.morph`). Blend shapes precede
-   skinning, as in UsdSkel.
+   skinning, as in UsdSkel. The shading attributes a mesh declares (blush,
+   wrinkle) blend with the same sub-shape weights and are clamped to [0, 1]
+   (:mod:`rig.attributes`, a kernel of their own).
 4. LBS (:mod:`rig.skinning`): ``p_skel = Σ w_i M_{j_i} p'`` (weights as
    authored) and ``n_skel = Σ w_i invT(M_{j_i}) n'``: skeleton space.
 5. Output space: ``space="mesh"`` — the space ``UsdSkel.BakeSkinning``
