@@ -150,11 +150,11 @@ def test_failure_mid_bake_leaves_no_output(full_rig_file, tmp_path, monkeypatch)
     calls = {"n": 0}
     real = Rig.evaluate
 
-    def fail_on_second_chunk(self, times, space="mesh"):
+    def fail_on_second_chunk(self, times, space="mesh", **kwargs):
         calls["n"] += 1
         if calls["n"] == 2:
             raise RuntimeError("simulated failure in the middle of the bake")
-        return real(self, times, space=space)
+        return real(self, times, space=space, **kwargs)
 
     monkeypatch.setattr(Rig, "evaluate", fail_on_second_chunk)
     out = tmp_path / "baked.usdc"
