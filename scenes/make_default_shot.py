@@ -156,6 +156,10 @@ def author(out_path: Path = HERE / "default.usda") -> Path:
     prim.CreateAttribute("facerender:samplesPerPixel", Sdf.ValueTypeNames.Int).Set(64)
     prim.CreateAttribute("facerender:maxDepth", Sdf.ValueTypeNames.Int).Set(6)
     prim.CreateAttribute("facerender:seed", Sdf.ValueTypeNames.Int).Set(0)
+    # Preview at 64 spp leaves specular speckle in the eyes; OIDN (albedo and normal
+    # guides) cleans it for ~0.3 s a frame. Explicit preview quality.
+    prim.CreateAttribute("facerender:quality", Sdf.ValueTypeNames.Token).Set("preview")
+    prim.CreateAttribute("facerender:denoise", Sdf.ValueTypeNames.Bool).Set(True)
     stage.SetMetadata("renderSettingsPrimPath", str(settings.GetPath()))
     stage.GetRootLayer().documentation = (
         "facerender default shot: ICT FaceKit character (MIT, USC ICT), smile, blink, surprise, "

@@ -57,9 +57,10 @@ _STAGE_METADATA = ("startTimeCode", "endTimeCode", "framesPerSecond", "timeCodes
 def render_options(frame: int):
     from pipeline.render import RenderOptions
 
-    # The beauty only: the AOV layers' one-sample data passes are not noise-gated the same way.
+    # The renderer's own beauty: no AOV layers (their one-sample data passes are not
+    # noise-gated the same way) and no denoiser (the shot asks for one).
     return RenderOptions(frames=(frame, frame), width=WIDTH, height=HEIGHT, spp=SPP,
-                         force=True, progress=False, preview=False, aovs=())
+                         force=True, progress=False, preview=False, aovs=(), denoise=False)
 
 
 def render_frames(out_dir: Path, shot: Path = DEFAULT_SHOT, frames=tuple(CASES.values())) -> list[Path]:
