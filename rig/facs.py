@@ -288,7 +288,7 @@ def facs_rigs(shape_names) -> tuple[RigSpec, RigSpec]:
     table = facs_dofs(shape_names)
     facs = RigSpec("facs", table.names, _ordered(facs_expressions(shape_names), table),
                    "FACS action units, six emotions and the valence/arousal axes drive the ICT shapes, "
-                   "eye/head/neck joints and blush/wrinkle attributes")
+                   "eye/head/neck joints and the blush attribute (wrinkles come with the shapes)")
     raw = RigSpec("shapes", tuple(shape_names) + tuple(JOINT_DOFS), {},
                   "every ICT blend shape and the eye/head/neck rotations keyed directly")
     return facs, raw

@@ -706,6 +706,11 @@ class Rig:
             lines.append(f"    {plan.path}: {plan.N} points, {m.topology.num_faces} faces, {infl}, "
                          f"{len(m.blend_shapes)} blend shapes ({ib} in-betweens, {plan.layout.nnz} "
                          f"stored offsets), normals {nrm}")
+            if plan.attrs is not None:
+                names = plan.attrs.names
+                carrying = {n: sum(1 for b in m.blend_shapes if n in b.attribute_offsets) for n in names}
+                lines.append("      shading attributes: " + ", ".join(
+                    f"{n} (offsets on {carrying[n]} shapes)" for n in names))
         return "\n".join(lines)
 
 
