@@ -35,7 +35,7 @@ from pathlib import Path
 
 import OpenImageIO as oiio
 
-from pipeline.atomic import write_text
+from pipeline.atomic import replacing, write_text
 from pipeline.diff import (SETTING_KEYS, UNREADABLE, DiffError, UnreadableImage,
                            find_frames, read_image)
 
@@ -80,15 +80,8 @@ def _header(spec: oiio.ImageSpec) -> dict:
 
 
 def _copy_atomic(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
-    try:
+    with replacing(dst, dst.with_name(f".{dst.name}.tmp{os.getpid()}")) as tmp:
         shutil.copyfile(src, tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, dst)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _same_pixels(new: Path, old: Path) -> bool:

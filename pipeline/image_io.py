@@ -62,7 +62,6 @@ attribute. Other keys may be str, int or float.
 
 from __future__ import annotations
 
-import os
 import re
 from dataclasses import dataclass
 from fractions import Fraction
@@ -71,22 +70,16 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
+from pipeline.atomic import replacing
+
 
 class ImageWriteError(OSError):
     """An image could not be written; the message names the file and OIIO's reason."""
 
 
-def _temporary_name(path: Path) -> Path:
-    # Same folder (so the rename is atomic), same extension (so OIIO picks the
-    # format), hidden, and unique per process.
-    return path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-
-
 def _write_atomic(path: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary_name(path)
-    try:
+    with replacing(path) as tmp:  # the temporary keeps the extension: OIIO picks the format by it
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
             raise ImageWriteError(f"{path}: OpenImageIO cannot write this format: {oiio.geterror()}")
@@ -96,8 +89,6 @@ def _write_atomic(path: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> Path:
         ok = out.close() and ok and not out.has_error
         if not ok:
             raise ImageWriteError(f"{path}: write failed: {out.geterror() or oiio.geterror()}")
-        with open(tmp, "rb+") as fh:  # data on disk before the name points at it
-            os.fsync(fh.fileno())
         # OpenEXR's writer can report success for a file the OS cut short (a
         # full disk, a quota): only a file that decodes completely gets the name.
         try:
@@ -105,10 +96,6 @@ def _write_atomic(path: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> Path:
         except OSError as exc:
             raise ImageWriteError(f"{path}: the written file does not read back ({exc}); "
                                   "is the disk full?") from None
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path
 
 

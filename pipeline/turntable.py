@@ -554,8 +554,7 @@ def write_mp4(exr_paths, out_path: str | Path, fps: float) -> Path:
     frames = list(exr_paths)
     h, w = read_rgb(frames[0]).shape[:2]
     size = (w + w % 2, h + h % 2)
-    tmp = out_path.with_name(f".{out_path.stem}.tmp{os.getpid()}{out_path.suffix}")
-    try:
+    with atomic.replacing(out_path) as tmp:
         writer = ffmpeg.write_frames(str(tmp), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p",
                                      quality=None, macro_block_size=1,
                                      output_params=["-crf", str(MP4_CRF), "-movflags", "+faststart"])
@@ -564,12 +563,6 @@ def write_mp4(exr_paths, out_path: str | Path, fps: float) -> Path:
             rgb8 = np.pad(linear_to_display(read_rgb(p)), ((0, size[1] - h), (0, size[0] - w), (0, 0)))
             writer.send(np.ascontiguousarray(rgb8))
         writer.close()
-        with open(tmp, "rb+") as fh:  # on disk before the name points at it
-            os.fsync(fh.fileno())
-        os.replace(tmp, out_path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return out_path
 
 
