@@ -192,10 +192,6 @@ class SceneHandle:
         total = time.perf_counter() - t_start
         self.timings = {"maps": maps_seconds, "update": total - maps_seconds}
 
-    def render(self, seed: int) -> np.ndarray:
-        """Render the current frame's beauty alone: (H, W, 4) float32 linear RGBA."""
-        return self.render_layers(seed, ())[0]
-
     def render_layers(self, seed: int, aovs=AOV_NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).
 

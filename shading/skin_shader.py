@@ -89,7 +89,9 @@ class SkinTextureSet:
             self.from_files.append(name)
         self.maps = {k: TensorXf(np.array(v, np.float32)) for k, v in maps.items()}  # copies: no shared buffers
         self.tint = blush_tint()
-        self.albedo_gain = None if albedo_gain is None else [float(g) for g in np.asarray(albedo_gain).reshape(3)]
+        # (R·R·3,) interleaved per-texel gain, made once (not per frame)
+        self._gain = None if albedo_gain is None else \
+            dr.tile(Float([float(g) for g in np.asarray(albedo_gain).reshape(3)]), R * R)
         self.num_points = mesh.num_points
         self._zeros = dr.zeros(Float, mesh.num_points)
 
@@ -107,13 +109,11 @@ class SkinTextureSet:
         out = blend_frame(self.layout, self.maps, self._zeros if blush is None else blush,
                           self._zeros if wrinkle is None else wrinkle, self.tint)
         encoded = TensorXf(dr.fma(out["normal"].array, 0.5, 0.5), out["normal"].shape)
-        dr.eval(encoded)
-        R = self.resolution
         albedo = out["albedo"]
-        if self.albedo_gain is not None:
-            gain = dr.tile(Float(self.albedo_gain), R * R)  # interleaved RGB
-            albedo = TensorXf(albedo.array * gain, albedo.shape)
-            dr.eval(albedo)
+        if self._gain is not None:
+            albedo = TensorXf(albedo.array * self._gain, albedo.shape)
+        dr.eval(encoded, albedo)  # one kernel for both
+        R = self.resolution
         return {"albedo": albedo, "normal": encoded, "roughness": TensorXf(out["roughness"].array, (R, R, 1)),
                 "blush_mask": out["blush_mask"], "wrinkle_mask": out["wrinkle_mask"]}
 
