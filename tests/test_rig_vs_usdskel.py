@@ -218,10 +218,6 @@ def test_frozen_calls_replay_without_recompiling_or_aliasing(full_rig):
         for t in (7.3, 3.0, 9.0):
             full_rig.evaluate([t])
         counts = [f.n_recordings for f in full_rig._frozen.values()]
-        # Launch whatever work other code left pending (drjit merges it into the next
-        # kernel, a new one) before the window opens, then clear the history.
-        dr.eval()
-        dr.sync_thread()
         dr.kernel_history()
         again = [full_rig.evaluate([t]) for t in (3.0, 9.0, 2.5)]
         history = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
