@@ -14,6 +14,7 @@
     facerender bench farm [--json] [--frames 16 --width 256 --height 256 --spp 16]
     facerender bench maps [--json] [--resolutions 1024,2048]
     facerender bench render [--json] [--frames 2-5] [--qualities preview,final]
+    facerender bench volume [--json] [--frame 16] [--width 256 --height 256 --spp 16]
 
 Errors about input (a malformed USD, a bad frame range, a broken rig) print
 one line naming the file, the prim and the value, and exit with status 2; an
@@ -253,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("bench", add_help=False,
                    help="benchmarks printing the project's figures beside its peers': "
                         "'bench rig [--json] [--frames 1,240]', 'bench farm [--json]', 'bench maps [--json]', "
-                        "'bench render [--json]'")
+                        "'bench render [--json]', 'bench volume [--json]'")
     return p
 
 
@@ -262,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
 # wrapped by the exit-2 error handler below.
 FORWARDED = {"diff": ("pipeline.diff", "main_diff"), "bless": ("pipeline.bless", "main_bless")}
 BENCHES = {"rig": ("pipeline.bench_rig", "main"), "farm": ("pipeline.bench_farm", "main"),
-           "maps": ("pipeline.bench_maps", "main"), "render": ("pipeline.bench_render", "main")}
+           "maps": ("pipeline.bench_maps", "main"), "render": ("pipeline.bench_render", "main"),
+           "volume": ("pipeline.bench_volume", "main")}
 
 
 def main(argv: list[str] | None = None) -> int:

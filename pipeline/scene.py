@@ -6,7 +6,8 @@ its faces triangulated and its vertices split once where faceVarying UVs have
 seams; a skin group also gets its texture set (:mod:`shading.skin_shader`).
 Per frame, :meth:`SceneHandle.set_frame` gathers the subset's vertices out of
 the rig's world-space output, blends the skin maps from the rig's blush and
-wrinkle values, writes them (and the camera's and lights' per-frame values
+wrinkle values (at ``final`` also the skin volume's albedo grid from those maps,
+:mod:`shading.skin_volume`), writes them (and the camera's and lights' per-frame values
 from :mod:`pipeline.camera` / :mod:`pipeline.lights`) through ``mi.traverse``
 parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
 renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
@@ -34,9 +35,11 @@ from pipeline.camera import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported:
 from pipeline.camera import camera_updates, sensor_dict
 from pipeline.lights import emitter_dicts, light_updates
 from pipeline.shot import Shot
-from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf, skin_medium,
+from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf,
                                vertex_attribute)
+from shading.materials import skin_medium as skin_medium_homogeneous
 from shading.skin_shader import SkinTextureSet, frame_values
+from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
 from shading.texture_files import load_inputs
 from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
 
@@ -48,6 +51,8 @@ KEY_TEXCOORDS = "vertex_texcoords"
 # The skin BSDF's bitmaps (shading.materials.skin_bsdf), by the end of their parameter
 # key (the nesting above them differs between quality presets).
 KEY_MAP_SUFFIXES = {"albedo": "base_color.data", "roughness": "roughness.data", "normal": "normalmap.data"}
+# The final skin's volume (shading.skin_volume), under its shapes' interior medium.
+KEY_VOLUME_SUFFIXES = ("interior_medium.albedo_grid", "interior_medium.bbox_min", "interior_medium.inv_size")
 
 # AOVs: name -> (Mitsuba aov type, channels). The guides are an AOV-only pass at
 # GUIDE_SPP samples; the data pass is one sample per pixel (SceneHandle.render_layers).
@@ -72,6 +77,16 @@ class _Part:
     map_keys: dict = field(default_factory=dict)  # skin map name -> its bitmap's parameter key
     material: str | None = None  # bound material path
     mesh_path: str = ""
+
+
+@dataclass
+class _Volume:
+    """The final skin volume of one skin tone and the skin groups (parts) inside it."""
+
+    grid: SkinVolumeGrid
+    part_indices: list[int]  # into SceneHandle.parts, in the grid's group order
+    rest_albedo: list  # per group: its albedo map without blush or wrinkle (frames without attributes)
+    keys: tuple = ()  # its albedo_grid, bbox_min, inv_size parameter keys
 
 
 def split_vertices(mesh, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -116,12 +131,18 @@ def _param_value(value):
 class SceneHandle:
     """The Mitsuba scene plus everything needed to move it to another frame."""
 
-    def __init__(self, scene, params, parts: list[_Part], shot: Shot, n_points: list[int]):
+    def __init__(self, scene, params, parts: list[_Part], shot: Shot, n_points: list[int],
+                 volumes: list[_Volume] = ()):
         import mitsuba as mi
 
         self.scene = scene
         self.params = params
         self.parts = parts
+        self.volumes = list(volumes)
+        for volume in self.volumes:  # a shared medium is listed under each of its shapes: take the first
+            first = parts[volume.part_indices[0]].key + "."
+            volume.keys = tuple(next(k for k in params.keys() if k.startswith(first) and k.endswith(suffix))
+                                for suffix in KEY_VOLUME_SUFFIXES)
         self.shot = shot
         self._n_points = n_points
         for part in parts:
@@ -164,6 +185,7 @@ class SceneHandle:
 
         maps_seconds = 0.0
         t_start = time.perf_counter()
+        positions = []
         for part in self.parts:
             frames = geometry[part.mesh_index]
             n = self._n_points[part.mesh_index]
@@ -171,7 +193,8 @@ class SceneHandle:
             # gather kernel and force a recompilation every frame.
             offset = dr.opaque(backend.UInt32, batch_index * n * 3)
             idx = part.gather3 + offset
-            self.params[f"{part.key}.{KEY_POSITIONS}"] = dr.gather(mi.Float, frames.points.array, idx)
+            positions.append(dr.gather(mi.Float, frames.points.array, idx))
+            self.params[f"{part.key}.{KEY_POSITIONS}"] = positions[-1]
             if part.has_normals and frames.normals is not None:
                 self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, frames.normals.array, idx)
             if part.skin is not None and frames.attributes:
@@ -181,7 +204,17 @@ class SceneHandle:
                 for name, key in part.map_keys.items():
                     self.params[key] = maps[name]
                 self.maps[part.key] = maps
+                dr.sync_thread()  # kernels run asynchronously: count them here, not in the update
                 maps_seconds += time.perf_counter() - t_maps
+        for volume in self.volumes:  # the skin's scattering albedo follows the maps and the vertices
+            t_maps = time.perf_counter()
+            albedo = [self.maps[self.parts[i].key]["albedo"] if self.parts[i].key in self.maps else rest
+                      for i, rest in zip(volume.part_indices, volume.rest_albedo)]
+            values = volume.grid.frame([positions[i] for i in volume.part_indices], albedo)
+            for key, value in zip(volume.keys, values):
+                self.params[key] = value
+            dr.sync_thread()
+            maps_seconds += time.perf_counter() - t_maps
         updates = {**camera_updates(self.shot, camera_index), **light_updates(self.shot, camera_index)}
         for key, value in updates.items():
             if not np.array_equal(self._written.get(key), value):  # write only what changed
@@ -299,12 +332,21 @@ def integrator_dict(shot: Shot) -> dict:
     return {"type": "path", "max_depth": shot.max_depth, "hide_emitters": True}
 
 
-def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> SceneHandle:
+SKIN_MEDIA = ("maps", "homogeneous")
+
+
+def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_medium: str = "maps") -> SceneHandle:
     """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose.
 
     texture_resolution: texels per side of the skin texture sets (None: each
-    material's own ``facerender:skinMaps:resolution``)."""
+    material's own ``facerender:skinMaps:resolution``).
+    skin_medium: the final skin's volume: ``maps`` (coloured by the skin maps,
+    :mod:`shading.skin_volume`) or ``homogeneous`` (Mitsuba's, one colour per skin
+    tone: what ``facerender bench volume`` compares against)."""
     import mitsuba as mi
+
+    if skin_medium not in SKIN_MEDIA:
+        raise ValueError(f"skin_medium {skin_medium!r}: choose one of {', '.join(SKIN_MEDIA)}")
 
     mi.set_variant(backend.MITSUBA_VARIANT)
     scene_dict: dict = {
@@ -324,7 +366,11 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
 
     parts: list[_Part] = []
     n_points = []
+    # final: skin tone -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
     media: dict = {}
+    if shot.quality == "final":
+        register_skin_volume()
+    meters_per_unit = getattr(rig.character, "meters_per_unit", 0.01)
     for mesh_index, mesh in enumerate(rig.meshes):
         n = len(mesh.rest_points)
         n_points.append(n)
@@ -360,8 +406,13 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
                     # one medium per skin tone, shared by the groups: a walk may cross between them
                     tone = tuple(material.diffuse_color)
                     if tone not in media:
-                        media[tone] = mi.load_dict(skin_medium(tone, getattr(rig.character, "meters_per_unit", 0.01)))
-                    props["interior"] = media[tone]
+                        medium = skin_volume_dict(tone, meters_per_unit) if skin_medium == "maps" else \
+                            skin_medium_homogeneous(tone, meters_per_unit)
+                        media[tone] = (mi.load_dict(medium), [])
+                    props["interior"] = media[tone][0]
+                    if skin_medium == "maps":
+                        media[tone][1].append((len(parts), mitsuba_texcoords(st, skin.tile), skin.resolution,
+                                               gain, maps["albedo"]))
             else:
                 if material is not None and material.textures and st is None:
                     warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
@@ -390,8 +441,12 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None) -> Scene
             parts.append(_Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
                                name=name, tile=tile if st is not None else None, material=material_path,
                                mesh_path=mesh.path))
+    volumes = [_Volume(SkinVolumeGrid([(uv, res, gain) for _, uv, res, gain, _ in groups], tone),
+                       [g[0] for g in groups], [g[4] for g in groups]) for tone, (_, groups) in media.items()
+               if groups]
     scene = mi.load_dict(scene_dict)
-    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points)
+    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes)
 
 
-__all__ = ["MITSUBA_FROM_USD_CAMERA", "SceneHandle", "build_scene", "split_vertices", "integrator_dict", "AOV_NAMES"]
+__all__ = ["MITSUBA_FROM_USD_CAMERA", "SKIN_MEDIA", "SceneHandle", "build_scene", "split_vertices", "integrator_dict",
+           "AOV_NAMES"]

@@ -153,13 +153,16 @@ def skin_boundary() -> dict:
 
 def calibrated_albedo(albedo) -> np.ndarray:
     """The albedo to set the volume up for so that it renders as ``albedo`` (per channel,
-    inverting :data:`SKIN_BOUNDARY_RESPONSE`; beyond its brightest entry: that entry)."""
-    A = np.asarray(albedo, np.float64).reshape(3)
+    inverting :data:`SKIN_BOUNDARY_RESPONSE`; beyond its brightest entry: that entry).
+    ``albedo``: (3,) or any (..., 3) array of colours."""
+    A = np.asarray(albedo, np.float64)
+    if A.shape[-1:] != (3,):
+        A = A.reshape(3)
     if not SKIN_BOUNDARY_RESPONSE:
-        return A
+        return A.copy()
     grid = np.array([g for g, _ in SKIN_BOUNDARY_RESPONSE])
     resp = np.maximum.accumulate(np.array([r for _, r in SKIN_BOUNDARY_RESPONSE]), axis=0)  # monotone for interp
-    return np.array([np.interp(A[c], resp[:, c], grid) for c in range(3)])
+    return np.stack([np.interp(A[..., c], resp[:, c], grid) for c in range(3)], axis=-1)
 
 
 def final_albedo_gain(albedo) -> np.ndarray:
@@ -168,20 +171,28 @@ def final_albedo_gain(albedo) -> np.ndarray:
     return calibrated_albedo(A) / np.maximum(A, 1e-6)
 
 
+def single_scattering_albedo(albedo) -> np.ndarray:
+    """The medium's single-scattering albedo whose multiple scattering gives the diffuse
+    colour ``albedo`` (any shape; van de Hulst's inversion, see above)."""
+    A = np.clip(np.asarray(albedo, np.float64), 1e-3, 0.999)
+    alpha = 1.0 - (4.09712 + 4.20863 * A - np.sqrt(9.59217 + 41.6808 * A + 17.7126 * A * A)) ** 2
+    return np.clip(alpha, 0.0, 0.9999)
+
+
 def skin_scattering(albedo, meters_per_unit: float = 0.01) -> tuple[list[float], list[float]]:
     """(single-scattering albedo (3,), extinction σt (3,) per stage unit) that give the
     diffuse colour ``albedo`` (linear RGB) with skin's mean free paths (see above),
     before the boundary's calibration."""
     A = np.clip(np.asarray(albedo, np.float64), 1e-3, 0.999)
-    alpha = 1.0 - (4.09712 + 4.20863 * A - np.sqrt(9.59217 + 41.6808 * A + 17.7126 * A * A)) ** 2
     d_units = np.asarray(SKIN_MEAN_FREE_PATH_CM) * (0.01 / meters_per_unit)
     sigma_t = 1.0 / (d_units * (1.9 - A + 3.5 * (A - 0.8) ** 2))
-    return np.clip(alpha, 0.0, 0.9999).tolist(), sigma_t.tolist()
+    return single_scattering_albedo(A).tolist(), sigma_t.tolist()
 
 
 def skin_medium(albedo, meters_per_unit: float = 0.01) -> dict:
-    """The skin's interior medium for ``final`` (Mitsuba ``homogeneous``), in stage units,
-    calibrated so that behind :func:`skin_boundary` it renders as ``albedo``."""
+    """A skin medium of one colour (Mitsuba ``homogeneous``), in stage units, calibrated so
+    that behind :func:`skin_boundary` it renders as ``albedo``. The renderer's own medium,
+    coloured by the maps, is :mod:`shading.skin_volume`'s, which this is for a constant map."""
     return skin_medium_raw(calibrated_albedo(albedo), meters_per_unit)
 
 
@@ -275,7 +286,7 @@ def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "pre
     roughness, inside a ``normalmap`` (tangent-space normals encoded
     ``0.5 n + 0.5``). ``final``: a blend of that surface layer (with a
     clearcoat: two specular lobes) and the index-matched boundary into the
-    skin's volume (:func:`skin_final_surface`; the volume, :func:`skin_medium`,
+    skin's volume (:func:`skin_final_surface`; the volume, :mod:`shading.skin_volume`,
     is the shape's interior), :data:`SUBSURFACE_WEIGHT` of it.
     The tensors are (R, R, 3), (R, R, 1) and (R, R, 3) drjit TensorXf; the
     renderer replaces their data every frame (keys ending ``base_color.data``,

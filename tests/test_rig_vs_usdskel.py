@@ -213,9 +213,10 @@ def test_frozen_calls_replay_without_recompiling_or_aliasing(full_rig):
     # (Changing a JIT flag re-records a frozen function: set it before warming up.)
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
+        dr.eval()  # earlier tests' pending work is launched now, not inside the first call
         first = full_rig.evaluate([2.5])
         kept = [m.numpy() for m in first]
-        for t in (7.3, 3.0, 9.0):
+        for t in (7.3, 3.0, 9.0, 2.5):  # every measured time has been seen after the first call
             full_rig.evaluate([t])
         counts = [f.n_recordings for f in full_rig._frozen.values()]
         dr.kernel_history()
@@ -223,7 +224,9 @@ def test_frozen_calls_replay_without_recompiling_or_aliasing(full_rig):
         history = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
-    assert history and all(k["cache_hit"] for k in history)
+    compiled = [f"{k['hash']} size {k['size']} ops {k['operation_count']}:\n"
+                + (k["ir"].getvalue()[:1500] if "ir" in k else "") for k in history if not k["cache_hit"]]
+    assert history and not compiled, "kernels compiled while replaying:\n" + "\n".join(compiled)
     assert [f.n_recordings for f in full_rig._frozen.values()] == counts
     for (kp, kn), m, m2 in zip(kept, first, again[-1]):
         np.testing.assert_array_equal(m.numpy()[0], kp)

@@ -159,3 +159,43 @@ def test_a_skin_albedo_from_a_texture_file_replaces_the_procedural_one(tmp_path)
     on_face = layers["materialId"][..., 0] == 1
     want = ((np.asarray(colour8) / 255 + 0.055) / 1.055) ** 2.4  # sRGB decoding of the file
     np.testing.assert_allclose(np.median(layers["albedo"][on_face], axis=0), want, rtol=0.02)
+
+
+def test_joy_blushes_the_final_skin_volume():
+    """At final quality the blush also colours the skin's scattering volume
+    (shading.skin_volume): under the cheeks its single-scattering albedo loses green
+    in joy; under the forehead it stays."""
+    renderer = ShotRenderer(EMOTIONS, RenderOptions(width=16, height=16, spp=1, quality="final",
+                                                    texture_resolution=256))
+    renderer._ensure_scene()
+    handle, rig = renderer._handle, renderer._rig
+    (volume,) = handle.volumes  # one skin tone: face and back of the head share it
+    geometry = rig.evaluate(np.array([NEUTRAL_FRAME, JOY_FRAME], np.float64), space="world")
+    rest = rig.meshes[0].rest_points  # mesh space, cm
+
+    def ids(box):
+        (xa, xb), (ya, yb), (za, zb) = box
+        x, y, z = rest.T
+        return np.flatnonzero((np.abs(x) > xa) & (np.abs(x) < xb) & (y > ya) & (y < yb) & (z > za) & (z < zb))
+
+    regions = {"cheeks": ids(((2.0, 6.0), (-1.5, 2.5), (7.0, 20.0))),  # the boxes of the albedo test above
+               "forehead": ids(((0.0, 3.0), (6.5, 11.0), (6.0, 20.0)))}
+    albedo = {}
+    for i, frame in enumerate((NEUTRAL_FRAME, JOY_FRAME)):
+        handle.set_frame(geometry, i, frame - renderer.shot.frame_start)
+        grid, lo, inv = (handle.params[k] for k in volume.keys)
+        grid = grid.numpy()
+        R = grid.shape[0]
+        points = geometry[0].points.numpy()[i]
+        normals = geometry[0].normals.numpy()[i]
+        for name, pid in regions.items():
+            under = points[pid] - 0.3 * normals[pid]  # 3 mm into the skin
+            v = np.clip(np.floor((under - np.asarray(lo).ravel()) * float(np.asarray(inv).ravel()[0]) * R), 0, R - 1)
+            v = v.astype(int)
+            albedo[name, frame] = grid[v[:, 2], v[:, 1], v[:, 0]].mean(axis=0)
+    c0, c1 = albedo["cheeks", NEUTRAL_FRAME], albedo["cheeks", JOY_FRAME]
+    f0, f1 = albedo["forehead", NEUTRAL_FRAME], albedo["forehead", JOY_FRAME]
+    print(f"volume albedo under the cheeks: neutral {c0.round(4)} joy {c1.round(4)}")
+    assert len(regions["cheeks"]) > 50 and len(regions["forehead"]) > 50
+    assert c1[1] < c0[1] - 0.01 and abs(c1[0] - c0[0]) < 0.01  # green absorbed, red kept
+    assert np.abs(f1 - f0).max() < 0.3 * (c0[1] - c1[1])  # the forehead changes far less
