@@ -131,7 +131,8 @@ def test_resume_after_an_interrupted_job(tmp_path):
     out = tmp_path / "out"
     state = tmp_path / "state"
     state.mkdir()
-    env = dict(os.environ, **{FAULT_ENV: "sleep:4:120", FAULT_STATE_ENV: str(state)})
+    # PYTHONFAULTHANDLER: a process that hangs is aborted below and prints where its threads were
+    env = dict(os.environ, **{FAULT_ENV: "sleep:4:120", FAULT_STATE_ENV: str(state), "PYTHONFAULTHANDLER": "1"})
     proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "-q", "render", str(shot), "-o", str(out),
                              "--workers", "1", "--chunk", "1", "--no-preview"], env=env, cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -142,7 +143,12 @@ def test_resume_after_an_interrupted_job(tmp_path):
             assert time.monotonic() < deadline, "frame 4 never started"
             time.sleep(0.05)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        try:
+            _, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            _, err = proc.communicate(timeout=30)
+            pytest.fail(f"facerender did not exit within 60 s of Ctrl-C; its threads then:\n{err[-6000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
