@@ -133,8 +133,12 @@ def test_resume_after_an_interrupted_job(tmp_path):
     state.mkdir()
     # PYTHONFAULTHANDLER: a process that hangs is aborted below and prints where its threads were
     env = dict(os.environ, **{FAULT_ENV: "sleep:4:120", FAULT_STATE_ENV: str(state), "PYTHONFAULTHANDLER": "1"})
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "-q", "render", str(shot), "-o", str(out),
-                             "--workers", "1", "--chunk", "1", "--no-preview"], env=env, cwd=REPO,
+    # Ctrl-C's handler is installed explicitly: a process started from a background job of a
+    # non-interactive shell inherits SIGINT ignored, and Python then leaves it ignored.
+    args = ["-q", "render", str(shot), "-o", str(out), "--workers", "1", "--chunk", "1", "--no-preview"]
+    with_ctrl_c = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                   "sys.argv[0] = 'facerender'; runpy.run_module('pipeline.cli', run_name='__main__')")
+    proc = subprocess.Popen([sys.executable, "-c", with_ctrl_c, *args], env=env, cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
