@@ -20,19 +20,35 @@ Errors about input (a malformed USD, a bad frame range, a broken rig) print
 one line naming the file, the prim and the value, and exit with status 2; an
 I/O failure (a full disk) exits with status 1, keeping every finished frame,
 and so does a render in which some frames failed every attempt (they are listed).
+Ctrl-C exits with 130 and SIGTERM with 143, both after recording the job as
+interrupted; the finished frames are kept and a rerun resumes.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 
 EXIT_BAD_INPUT = 2
 EXIT_FRAMES_FAILED = 1
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports Ctrl-C
+EXIT_TERMINATED = 143  # 128 + SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a farm scheduler or ``kill`` stopping the job), raised in the main thread
+    so that the job ends as Ctrl-C ends it: the manifest records the interruption,
+    finished frames stay, workers are shut down, and a rerun resumes."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(f"signal {signum} (SIGTERM)")
 # Defaults shown in --help (kept equal to pipeline.farm / pipeline.render's; not imported
 # here so that `facerender --help` does not load Dask or Mitsuba).
 DEFAULT_CHUNK = 4
@@ -285,6 +301,10 @@ def main(argv: list[str] | None = None) -> int:
     from rig.errors import RigError
     from pipeline.manifest import ManifestError
 
+    # (only the main thread may set a handler; the previous one is back afterwards, for callers
+    # that run main() in their own process, such as the tests)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
     try:
         return args.func(args)
     except (ShotError, RigError, ManifestError, ValueError, FileNotFoundError) as exc:
@@ -294,9 +314,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"facerender {args.command}: error: {exc}; finished frames are kept, a rerun resumes",
               file=sys.stderr)
         return 1
+    except Terminated:
+        print(f"facerender {args.command}: terminated (SIGTERM); finished frames are kept", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print(f"facerender {args.command}: interrupted; finished frames are kept", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 if __name__ == "__main__":

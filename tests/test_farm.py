@@ -124,9 +124,12 @@ def test_worker_killed_mid_frame(tmp_path, faults):
     assert all(frames[str(f)]["status"] == "done" for f in range(1, 7))
 
 
-def test_resume_after_an_interrupted_job(tmp_path):
-    """Interrupt a farm job (Ctrl-C to the facerender process) while frame 4
-    renders; a rerun renders only the frames that are missing or invalid."""
+@pytest.mark.parametrize("sig, code, reason", [(signal.SIGINT, 130, "KeyboardInterrupt"),
+                                               (signal.SIGTERM, 143, "Terminated")], ids=["ctrl-c", "sigterm"])
+def test_resume_after_an_interrupted_job(tmp_path, sig, code, reason):
+    """Interrupt a farm job (Ctrl-C, or SIGTERM as a farm scheduler sends it, to the
+    facerender process) while frame 4 renders; a rerun renders only the frames that
+    are missing or invalid."""
     shot = tiny_shot(tmp_path / "tiny.usda", frames=(1, 6))
     out = tmp_path / "out"
     state = tmp_path / "state"
@@ -146,21 +149,21 @@ def test_resume_after_an_interrupted_job(tmp_path):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "frame 4 never started"
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         try:
             _, err = proc.communicate(timeout=60)
         except subprocess.TimeoutExpired:
             proc.send_signal(signal.SIGABRT)
             _, err = proc.communicate(timeout=30)
-            pytest.fail(f"facerender did not exit within 60 s of Ctrl-C; its threads then:\n{err[-6000:]}")
+            pytest.fail(f"facerender did not exit within 60 s of {sig.name}; its threads then:\n{err[-6000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, err
+    assert proc.returncode == code, err
     done = sorted(f for f in range(1, 7) if image_io.image_is_complete(frame_path(out, "tiny", f)))
     assert done == [1, 2, 3]
-    assert "interrupted" in _manifest(out)["jobs"][-1]
+    assert _manifest(out)["jobs"][-1]["interrupted"].startswith(reason)
     # An invalid frame counts as missing too.
     exr = frame_path(out, "tiny", 2)
     exr.write_bytes(exr.read_bytes()[:200])
