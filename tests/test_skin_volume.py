@@ -63,7 +63,8 @@ def albedo_map(R, left, right):
     return TensorXf(Float(m.ravel()), (R, R, 3))
 
 
-def write_frame(scene, grid, frame_values):
+def write_frame(scene, frame_values):
+    """Write a SkinVolumeGrid.frame result into the scene's medium, as set_frame does."""
     params = mi.traverse(scene)
     for key, value in zip(("albedo_grid", "bbox_min", "inv_size"), frame_values):
         params[next(k for k in params.keys() if k.endswith("interior_medium." + key))] = value
@@ -154,8 +155,7 @@ def test_constant_maps_render_as_mitsubas_homogeneous_medium():
     medium = mi.load_dict(sv.skin_volume_dict(TONE))
     scene = sphere_scene(medium, pts, tri, uv)
     builder = sv.SkinVolumeGrid([(uv, 64, (1.0, 1.0, 1.0))], TONE)
-    write_frame(scene, builder, builder.frame([Float(pts.astype(np.float32).ravel())],
-                                              [albedo_map(64, TONE, TONE)]))
+    write_frame(scene, builder.frame([Float(pts.astype(np.float32).ravel())], [albedo_map(64, TONE, TONE)]))
     ours = np.asarray(mi.render(scene, seed=5))
     np.testing.assert_allclose(ours.mean(axis=(0, 1)), reference.mean(axis=(0, 1)), rtol=2e-3)
     np.testing.assert_allclose(ours, reference, atol=0.02)
@@ -176,7 +176,7 @@ def test_map_colours_the_volume_and_frames_reuse_kernels():
         params = mi.traverse(scene)
         params["sphere.vertex_positions"] = mi.Float(moved.ravel())
         params.update()
-        write_frame(scene, builder, builder.frame([Float(moved.ravel())], [albedo_map(64, left, right)]))
+        write_frame(scene, builder.frame([Float(moved.ravel())], [albedo_map(64, left, right)]))
         img = np.asarray(mi.render(scene, seed=1))
         half = img.shape[1] // 2
         rg = lambda part: part[..., 0].sum() / part[..., 1].sum()  # noqa: E731
