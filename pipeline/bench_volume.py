@@ -3,7 +3,8 @@ beside Mitsuba's own ``homogeneous`` medium (one colour per skin tone), from one
 
 The workload: one frame of a shot (default: frame 16 of ``scenes/default.usda``, a
 smile) at ``final`` quality, built twice through :func:`pipeline.scene.build_scene`,
-once per ``skin_medium`` (``maps``: :mod:`shading.skin_volume`; ``homogeneous``).
+once per ``skin_medium`` (``maps``, the renderer's own: :mod:`shading.skin_volume`;
+``homogeneous``).
 Both are moved to the frame by ``set_frame`` and rendered (the beauty only, the same
 seed) in alternation, ``--repeats`` times each after a warm-up; medians are printed
 with their ratio. Also printed: the time ``set_frame`` spends building the volume's
@@ -39,7 +40,7 @@ def run(shot=DEFAULT_SHOT, frame: int = 16, width: int = 256, height: int = 256,
 
     from pipeline.bench_render import machine
     from pipeline.render import RenderOptions, ShotRenderer
-    from pipeline.scene import SKIN_MEDIA, build_scene
+    from pipeline.scene import build_scene
 
     if repeats < 1 or spp < 1 or width < 1 or height < 1:
         raise ValueError("--repeats, --spp, --width and --height must be at least 1")
@@ -48,10 +49,10 @@ def run(shot=DEFAULT_SHOT, frame: int = 16, width: int = 256, height: int = 256,
     shot_ = renderer.shot
     if not shot_.frame_start <= frame <= shot_.frame_end:
         raise ValueError(f"--frame {frame} is outside the shot's range {shot_.frame_start}-{shot_.frame_end}")
-    renderer._ensure_scene()
+    renderer._ensure_scene()  # the renderer's own scene: skin_medium="maps"
     rig_ = renderer._rig
     geometry = rig_.evaluate(np.array([frame], np.float64), space="world")
-    handles = {kind: build_scene(shot_, rig_, skin_medium=kind) for kind in SKIN_MEDIA}
+    handles = {"maps": renderer._handle, "homogeneous": build_scene(shot_, rig_, skin_medium="homogeneous")}
     grid_ms = {}
     for kind, handle in handles.items():
         handle.set_frame(geometry, 0, frame - shot_.frame_start)
@@ -65,12 +66,12 @@ def run(shot=DEFAULT_SHOT, frame: int = 16, width: int = 256, height: int = 256,
         dr.sync_thread()
         return time.perf_counter() - t0, np.asarray(image)
 
-    seconds = {kind: [] for kind in SKIN_MEDIA}
+    seconds = {kind: [] for kind in handles}
     colour = {}
-    for kind in SKIN_MEDIA:  # warm-up: the first render of each compiles its kernels
+    for kind in handles:  # warm-up: the first render of each compiles its kernels
         render(kind)
     for _ in range(repeats):
-        for kind in SKIN_MEDIA:
+        for kind in handles:
             s, image = render(kind)
             seconds[kind].append(s)
             covered = image[..., 3] > 0.99

@@ -441,9 +441,11 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             parts.append(_Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
                                name=name, tile=tile if st is not None else None, material=material_path,
                                mesh_path=mesh.path))
-    volumes = [_Volume(SkinVolumeGrid([(uv, res, gain) for _, uv, res, gain, _ in groups], tone),
-                       [g[0] for g in groups], [g[4] for g in groups]) for tone, (_, groups) in media.items()
-               if groups]
+    volumes = []
+    for tone, (_, groups) in media.items():
+        if groups:  # (none with skin_medium="homogeneous")
+            index, uv, res, gain, rest = zip(*groups)
+            volumes.append(_Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))
     scene = mi.load_dict(scene_dict)
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes)
 
