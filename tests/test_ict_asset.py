@@ -425,6 +425,20 @@ def _arrays(stage) -> dict[str, np.ndarray]:
     return out
 
 
+def _assert_same_data(want, got, where: str) -> None:
+    """customData equal, except fitted floats (residuals, rotations) to 1e-9: see above."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and want.keys() == got.keys(), where
+        for key in want:
+            _assert_same_data(want[key], got[key], f"{where}:{key}")
+    elif isinstance(want, (float, Gf.Quatf, Gf.Quatd, Gf.Vec3f, Gf.Vec3d)):
+        assert type(got) is type(want), where
+        flat = (lambda v: [v.GetReal(), *v.GetImaginary()]) if isinstance(want, (Gf.Quatf, Gf.Quatd)) else np.ravel
+        np.testing.assert_allclose(flat(got), flat(want), rtol=0, atol=1e-9, err_msg=where)
+    else:
+        assert got == want, where
+
+
 @needs_sources
 def test_reimport_is_deterministic_and_fits_gaze(tmp_path, stage, head, skinning):
     """One import from the shared sources reproduces the committed arrays.
@@ -452,11 +466,16 @@ def test_reimport_is_deterministic_and_fits_gaze(tmp_path, stage, head, skinning
     a, b = _arrays(stage), _arrays(new)
     assert a.keys() == b.keys()
     for key in a:
-        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        if a[key].dtype == np.float64:
+            # The joint fits are float64 least squares through OpenBLAS, which picks its
+            # kernels per CPU: another machine's sums differ in the last bits (1e-14 cm).
+            np.testing.assert_allclose(b[key], a[key], rtol=0, atol=1e-12, err_msg=key)
+        else:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     for prim in stage.Traverse():
         other = new.GetPrimAtPath(prim.GetPath())
         if prim.GetName() != "eyeLookUp_L":
-            assert prim.GetCustomData() == other.GetCustomData(), prim.GetPath()
+            _assert_same_data(prim.GetCustomData(), other.GetCustomData(), str(prim.GetPath()))
 
     data = new.GetPrimAtPath("/ICTFace/BlendShapes/eyeLookUp_L").GetCustomData()
     assert data["facerender:eyeballVerticesMoved"] == len(verts)
