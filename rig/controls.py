@@ -33,7 +33,10 @@ Push model, per batch of F frames (:meth:`ControlledRig.pose_from_dofs`):
    ignored.
 2. Each free DOF gets its column (clamped when its DOF clamps).
 3. The expressions run in dependency order, vectorised over the F frames in
-   drjit; each result is clamped when its DOF clamps.
+   drjit; each result is clamped when its DOF clamps. A DOF that is NaN or
+   ±inf at any frame (``0/0``, ``sqrt(x - 2)`` where x < 2, ``log(0)``), in Φ
+   or computed, is a RigError naming the DOF, the frame and the expression:
+   it would make broken geometry.
 4. The DOFs that act on the pose are applied on top of a base pose (the
    SkelAnimation's, or the rest pose): blend-shape DOFs **add** to the
    animation's channel weight; ``rotate`` DOFs compose after the animation's
@@ -440,13 +443,13 @@ class ControlledRig:
 
     def sample_pose(self, times):
         """The SkelAnimation's pose at ``times`` with the DOFs (keys → expressions) applied on top."""
-        return self.pose_from_dofs(self.sample_dofs(times), self.rig.sample_pose(times))
+        return self._apply(self._output_values(self.sample_dofs(times), times), self.rig.sample_pose(times))
 
     def evaluate(self, times, space: str = "mesh", attributes: bool = True):
         """The DOFs at ``times`` applied on the SkelAnimation's pose, evaluated: one
         MeshFrames per mesh, with the shading attributes the ``attribute`` DOFs drive."""
         phi = self.sample_dofs(times)
-        vals = self._output_values(phi)
+        vals = self._output_values(phi, times)
         pose = self._apply(vals, self.rig.sample_pose(times))
         dofs = self._attribute_values(vals) if attributes else None
         return self.rig.evaluate_pose(pose, space, attribute_dofs=dofs, attributes=attributes)
@@ -466,13 +469,28 @@ class ControlledRig:
                            f"({', '.join(self.dofs.names[:4])}, …)", file=self.controls.file)
         return a
 
-    def evaluate_dofs(self, phi) -> dict:
+    def evaluate_dofs(self, phi, times=None) -> dict:
         """Push Φ (F, D) into the DOFs and run the expressions; returns name -> drjit ``Float``
-        (width F) for the free DOFs that are read and every computed DOF (unevaluated)."""
+        (width F) for the free DOFs that are read and every computed DOF (unevaluated).
+
+        A free DOF whose column is not finite, or a computed DOF that is NaN or ±inf at some
+        frame, is a RigError naming the DOF, the frame (``times`` (F,), the time codes of Φ's
+        rows, when given; else the row) and the expression. The check of the computed DOFs
+        is one drjit reduction over the batch.
+        """
         from .backend import Float, UInt32, dr
 
         a = self._phi(phi)
         F = a.shape[0]
+        if times is not None and np.size(times) != F:
+            raise RigError(f"{np.size(times)} times for {F} rows of Φ", file=self.controls.file)
+        cols = [i for _, i in self._free]
+        if cols and not np.isfinite(a[:, cols]).all():
+            row, k = np.argwhere(~np.isfinite(a[:, cols]))[0]
+            name = self._free[k][0]
+            at = f"frame {np.atleast_1d(times)[row]:g}" if times is not None else f"row {row}"
+            raise RigError(f"DOF {name!r} is {a[row, cols[k]]} at {at} of Φ (DOF values must be finite)",
+                           file=self.controls.file, prim=self.controls.prim)
         flat = Float(np.ascontiguousarray(a.T).reshape(-1))  # column-major: column i at [i·F, (i+1)·F)
         lane = dr.arange(UInt32, F)
         F_op = dr.opaque(UInt32, F)  # not a literal: one kernel serves every F
@@ -482,17 +500,18 @@ class ControlledRig:
             if name in self._clamp:
                 v = dr.clip(v, *self._clamp[name])
             env[name] = v
-        return self.expressions.run_drjit(env, self._clamp)
+        return self.expressions.run_drjit(env, self._clamp, check=True, times=times)
 
-    def _output_values(self, phi) -> np.ndarray:
-        """(F, K) float32: the values of the pose-acting DOFs (``self._outputs`` order)."""
+    def _output_values(self, phi, times=None) -> np.ndarray:
+        """(F, K) float32: the values of the pose-acting DOFs (``self._outputs`` order);
+        ``times``: Φ's time codes, for :meth:`evaluate_dofs`'s errors."""
         from .backend import Float, UInt32, dr
 
         a = self._phi(phi)
         F, K = a.shape[0], len(self._outputs)
         if K == 0:
             return np.zeros((F, 0), np.float32)
-        env = self.evaluate_dofs(a)
+        env = self.evaluate_dofs(a, times)
         out = dr.zeros(Float, F * K)
         lane = dr.arange(UInt32, F) * K
         for k, d in enumerate(self._outputs):

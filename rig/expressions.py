@@ -44,6 +44,7 @@ members of any cycle.
 from __future__ import annotations
 
 import math
+import operator
 import re
 from dataclasses import dataclass
 
@@ -78,11 +79,36 @@ class ExpressionError(RigError):
         self.position = position
         self.target = target
         head = f"expression for DOF {target!r}: " if target else "expression: "
-        body = f"{head}{problem}\n    {text}"
-        if position is not None:
-            body += "\n    " + " " * max(0, min(position, len(text))) + "^"
+        shown, caret = _excerpt(text, position)
+        body = f"{head}{problem}\n    {shown}"
+        if caret is not None:
+            body += "\n    " + " " * caret + "^"
         super().__init__(body, file=file, prim=prim)
         self.problem_only = problem
+
+
+#: Characters of an expression shown in a message; a longer text is cut around the caret.
+_SHOWN = 120
+
+
+def _excerpt(text: str, position: int | None) -> tuple[str, int | None]:
+    """(the text as shown under a message, the caret's column in it): the whole text when
+    short, else a window of :data:`_SHOWN` characters around ``position`` with '…' at the cuts;
+    characters that do not print (line breaks, tabs, control characters) are shown as spaces
+    so that the caret stays under its character."""
+    caret = None if position is None else max(0, min(position, len(text)))
+    start = 0
+    if len(text) > _SHOWN:
+        start = max(0, min((caret or 0) - _SHOWN // 2, len(text) - _SHOWN))
+    end = min(len(text), start + _SHOWN)
+    shown = "".join(c if c.isprintable() else " " for c in text[start:end])
+    if start > 0:
+        shown = "…" + shown
+    if end < len(text):
+        shown += "…"
+    if caret is not None:
+        caret = caret - start + (1 if start > 0 else 0)
+    return shown, caret
 
 
 # ----------------------------------------------------------------------------
@@ -97,32 +123,67 @@ class Token:
     value: float | None = None
 
 
-_NUMBER = re.compile(r"(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+#: Longest expression text accepted, in characters. The longest in the ICT rig is under 200.
+MAX_LENGTH = 10_000
+#: Deepest nesting accepted: each parenthesised group, function call, sign (``-x``),
+#: exponent (``^``) and conditional (``?:``) opens one level inside the one it is in. Hand-
+#: written rigs stay under 10. Sums and products of any length are flat (one :class:`Chain`),
+#: so this limit also bounds the depth of the tree: the parser and every walk over the tree
+#: stay far from Python's recursion limit.
+MAX_DEPTH = 64
+#: Largest magnitude of a number literal: the rig evaluates in float32 (beyond it, ``inf``).
+MAX_LITERAL = float(np.finfo(np.float32).max)
+
+_DIGITS = frozenset("0123456789")
+_LETTERS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ_")
+_SPACE = frozenset(" \t\n\r\f\v")
+_NUMBER = re.compile(r"([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _OPS = ("<=", ">=", "==", "!=", "+", "-", "*", "/", "^", "(", ")", "[", "]", ",", "?", ":", "<", ">", "=")
+#: Every character the language has (names, numbers, operators, spaces); '.', quotes and ';'
+#: are in it only to be refused with their own message in :func:`tokenize`.
+_CHARSET = _DIGITS | _LETTERS | _SPACE | frozenset("".join(_OPS) + ".'\";")
 
 
 def tokenize(text: str) -> list[Token]:
-    """Tokens of ``text``; refuses what is not part of the language (with a caret)."""
+    """Tokens of ``text``; refuses what is not part of the language (with a caret).
+
+    Refused before anything else: a text longer than :data:`MAX_LENGTH` characters, and any
+    character outside the language's ASCII set (non-ASCII letters and digits such as ``π``,
+    ``ａ`` or ``٣``, other Unicode spaces, control characters), named by repr, code point and
+    column. A number literal beyond ±:data:`MAX_LITERAL` (``1e999``) is refused too.
+    """
     if not isinstance(text, str):
-        raise ExpressionError(f"expression must be text, got {type(text).__name__}", repr(text))
+        raise ExpressionError(f"expression must be text, got {type(text).__name__}", repr(text)[:_SHOWN])
+    n = len(text)
+    if n > MAX_LENGTH:
+        raise ExpressionError(f"the expression is {n} characters long; the limit is {MAX_LENGTH} "
+                              "(MAX_LENGTH): split it over helper control DOFs", text)
+    for i, c in enumerate(text):
+        if c not in _CHARSET:
+            raise ExpressionError(f"unexpected character {c!r} (U+{ord(c):04X}) at column {i + 1}: "
+                                  "expressions are ASCII names, numbers, operators and spaces", text, i)
     out: list[Token] = []
-    i, n = 0, len(text)
+    i = 0
     while i < n:
         c = text[i]
-        if c.isspace():
+        if c in _SPACE:
             i += 1
             continue
-        m = _NUMBER.match(text, i)
-        if m and (c.isdigit() or (c == "." and i + 1 < n and text[i + 1].isdigit())):
+        if c in _DIGITS or (c == "." and i + 1 < n and text[i + 1] in _DIGITS):
+            m = _NUMBER.match(text, i)
             s = m.group(0)
             end = m.end()
-            if end < n and (text[end].isalpha() or text[end] == "_"):
+            if end < n and text[end] in _LETTERS:
                 raise ExpressionError(f"a number runs into a name ({text[i:end + 1]!r})", text, end)
-            out.append(Token("num", s, i, float(s)))
+            value = float(s)
+            if not value <= MAX_LITERAL:
+                raise ExpressionError(f"the number {s} is too large: the rig computes in float32, whose "
+                                      f"largest value is {MAX_LITERAL:.4g}", text, i)
+            out.append(Token("num", s, i, value))
             i = end
             continue
-        if c.isalpha() or c == "_":
+        if c in _LETTERS:
             m = _IDENT.match(text, i)
             out.append(Token("name", m.group(0), i))
             i = m.end()
@@ -171,8 +232,20 @@ class Unary:
 
 
 @dataclass(frozen=True)
+class Chain:
+    """A left-associative run at one precedence level: ``first op x op y …`` =
+    ``((first op x) op y) …``, ops all '+'/'-' or all '*'/'/'. Kept flat rather than
+    as nested :class:`Binary` nodes so that a long sum is a shallow tree.
+
+    rest: ((op, operand, pos of op), ...), at least one."""
+    first: object
+    rest: tuple
+    pos: int = 0
+
+
+@dataclass(frozen=True)
 class Binary:
-    op: str  # + - * / ^ < <= > >= == !=
+    op: str  # ^ < <= > >= == !=
     left: object
     right: object
     pos: int = 0
@@ -202,6 +275,19 @@ class _Parser:
         self.target = target
         self.toks = tokenize(text)
         self.i = 0
+        self.depth = 0  # levels open (see MAX_DEPTH)
+
+    def nested(self, at: Token, parse):
+        """``parse()`` one level deeper, refusing to go past :data:`MAX_DEPTH` (the caret at ``at``,
+        the token that opened the level)."""
+        if self.depth >= MAX_DEPTH:
+            self.error(f"the expression nests more than {MAX_DEPTH} levels deep at column {at.pos + 1} (the "
+                       "limit, MAX_DEPTH; each '(', function call, sign, '^' and '?:' opens a level): split "
+                       "it over helper control DOFs", at.pos)
+        self.depth += 1
+        node = parse()
+        self.depth -= 1
+        return node
 
     def error(self, problem, pos):
         raise ExpressionError(problem, self.text, pos, target=self.target)
@@ -239,9 +325,9 @@ class _Parser:
         test = self.compare()
         if self.at("?"):
             q = self.take()
-            then = self.expr()
+            then = self.nested(q, self.expr)
             self.expect(":", "':' of the conditional 'c ? a : b'")
-            other = self.expr()
+            other = self.nested(q, self.expr)
             return Cond(test, then, other, q.pos)
         return test
 
@@ -253,31 +339,33 @@ class _Parser:
             return Binary(op.text, left, right, op.pos)
         return left
 
+    # sum and product each build one flat Chain (the same loop twice: one Python frame
+    # fewer per level than a shared helper, see MAX_DEPTH)
     def sum(self):
-        node = self.product()
+        first, rest = self.product(), []
         while self.at("+", "-"):
             op = self.take()
-            node = Binary(op.text, node, self.product(), op.pos)
-        return node
+            rest.append((op.text, self.product(), op.pos))
+        return Chain(first, tuple(rest), rest[0][2]) if rest else first
 
     def product(self):
-        node = self.unary()
+        first, rest = self.unary(), []
         while self.at("*", "/"):
             op = self.take()
-            node = Binary(op.text, node, self.unary(), op.pos)
-        return node
+            rest.append((op.text, self.unary(), op.pos))
+        return Chain(first, tuple(rest), rest[0][2]) if rest else first
 
     def unary(self):
         if self.at("-", "+"):
             op = self.take()
-            return Unary(op.text, self.unary(), op.pos)
+            return Unary(op.text, self.nested(op, self.unary), op.pos)
         return self.power()
 
     def power(self):
         base = self.atom()
         if self.at("^"):
             op = self.take()
-            return Binary("^", base, self.unary(), op.pos)
+            return Binary("^", base, self.nested(op, self.unary), op.pos)
         return base
 
     def index_ref(self, name_tok):
@@ -311,11 +399,11 @@ class _Parser:
                 if name not in FUNCTIONS:
                     self.error(f"{name!r} is not a function of the expression language{suggest(name, FUNCTIONS)}; "
                                "the functions are " + ", ".join(FUNCTIONS), t.pos)
-                self.take()
-                args = [self.expr()]
+                opening = self.take()
+                args = [self.nested(opening, self.expr)]
                 while self.at(","):
                     self.take()
-                    args.append(self.expr())
+                    args.append(self.nested(opening, self.expr))
                 self.expect(")", f"')' closing {name}(")
                 lo, hi = FUNCTIONS[name]
                 if len(args) < lo or (hi is not None and len(args) > hi):
@@ -331,8 +419,8 @@ class _Parser:
                 return Num(CONSTANTS[name], t.pos)
             return Ref(name, t.pos)
         if self.at("("):
-            self.take()
-            node = self.expr()
+            opening = self.take()
+            node = self.nested(opening, self.expr)
             self.expect(")", "')'")
             return node
         if t.kind == "end":
@@ -381,6 +469,10 @@ def references(node) -> list[Ref]:
             out.append(n)
         elif isinstance(n, Unary):
             walk(n.operand)
+        elif isinstance(n, Chain):
+            walk(n.first)
+            for _, x, _ in n.rest:
+                walk(x)
         elif isinstance(n, Binary):
             walk(n.left)
             walk(n.right)
@@ -411,6 +503,8 @@ def resolve(node, table: DofTable, text: str, target: str):
             return n
         if isinstance(n, Unary):
             return Unary(n.op, fix(n.operand), n.pos)
+        if isinstance(n, Chain):
+            return Chain(fix(n.first), tuple((op, fix(x), pos) for op, x, pos in n.rest), n.pos)
         if isinstance(n, Binary):
             return Binary(n.op, fix(n.left), fix(n.right), n.pos)
         if isinstance(n, Cond):
@@ -430,6 +524,11 @@ def to_text(node) -> str:
         return node.name if node.name is not None else f"DOF[{node.index}]"
     if isinstance(node, Unary):
         return f"({node.op}{to_text(node.operand)})"
+    if isinstance(node, Chain):
+        out = to_text(node.first)
+        for op, x, _ in node.rest:
+            out = f"({out} {op} {to_text(x)})"
+        return out
     if isinstance(node, Binary):
         return f"({to_text(node.left)} {node.op} {to_text(node.right)})"
     if isinstance(node, Cond):
@@ -442,6 +541,10 @@ def to_text(node) -> str:
 # ----------------------------------------------------------------------------
 # drjit compilation
 # ----------------------------------------------------------------------------
+
+#: The operators of a :class:`Chain` (drjit and NumPy arrays alike; '/' is IEEE division in both).
+_ARITHMETIC = {"+": operator.add, "-": operator.sub, "*": operator.mul, "/": operator.truediv}
+
 
 def _dr():
     from .backend import dr, Float
@@ -506,17 +609,20 @@ def compile_drjit(node):
         if isinstance(n, Unary):
             f = build(n.operand)
             return (lambda env: -as_float(f(env))) if n.op == "-" else f
+        if isinstance(n, Chain):
+            first = build(n.first)
+            rest = [(_ARITHMETIC[op], build(x)) for op, x, _ in n.rest]
+
+            def chain(env):  # a loop, not nested calls: a 1000-term sum is one frame deep
+                v = as_float(first(env))
+                for f, g in rest:
+                    v = f(v, g(env))
+                return v
+
+            return chain
         if isinstance(n, Binary):
             a, b = build(n.left), build(n.right)
             op = n.op
-            if op == "+":
-                return lambda env: as_float(a(env)) + b(env)
-            if op == "-":
-                return lambda env: as_float(a(env)) - b(env)
-            if op == "*":
-                return lambda env: as_float(a(env)) * b(env)
-            if op == "/":
-                return lambda env: as_float(a(env)) / b(env)
             if op == "^":
                 return lambda env: _pow_dr(a(env), b(env))
             cmp = {"<": lambda x, y: x < y, "<=": lambda x, y: x <= y, ">": lambda x, y: x > y,
@@ -572,17 +678,15 @@ def evaluate_numpy(node, env: dict) -> np.ndarray:
         if isinstance(n, Unary):
             v = ev(n.operand)
             return -v if n.op == "-" else v
+        if isinstance(n, Chain):
+            v = ev(n.first)
+            with np.errstate(all="ignore"):
+                for op, x, _ in n.rest:
+                    v = _ARITHMETIC[op](v, ev(x))
+            return v
         if isinstance(n, Binary):
             a, b = ev(n.left), ev(n.right)
             with np.errstate(all="ignore"):
-                if n.op == "+":
-                    return a + b
-                if n.op == "-":
-                    return a - b
-                if n.op == "*":
-                    return a * b
-                if n.op == "/":
-                    return np.divide(a, b)
                 if n.op == "^":
                     return _pow_np(a, b)
                 ops = {"<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equal,
@@ -634,10 +738,14 @@ class ExpressionGraph:
     names to values (drjit ``Float`` of width F, or floats; NumPy arrays for
     the oracle); results are written into a copy of ``env`` in order (each
     passed through ``clamp[target]`` when given) and the copy is returned.
+    Both keep IEEE semantics (``0/0`` is NaN); ``run_drjit(..., check=True)``
+    instead refuses a computed DOF that is NaN or ±inf (see there): the rig's
+    push model (:meth:`rig.controls.ControlledRig.evaluate_dofs`) runs so.
     """
 
     def __init__(self, table: DofTable, expressions, *, file=None, prim=None):
         self.table = table
+        self.file, self.prim = file, prim
         items: list[tuple[str, str, object]] = []
         if isinstance(expressions, dict):
             for target, text in expressions.items():
@@ -652,7 +760,11 @@ class ExpressionGraph:
                 items.append((target, text.strip(), tree))
         else:
             for stmt in expressions:
-                ref, tree, rhs = parse_statement(stmt)
+                try:
+                    ref, tree, rhs = parse_statement(stmt)
+                except ExpressionError as err:
+                    raise ExpressionError(err.problem_only, err.text, err.position, target=err.target,
+                                          file=file, prim=prim) from None
                 if ref.name is None:
                     if not 0 <= ref.index < len(table):
                         raise ExpressionError(f"DOF[{ref.index}] is out of range: the rig has {len(table)} DOFs",
@@ -731,15 +843,58 @@ class ExpressionGraph:
     def targets(self) -> tuple[str, ...]:
         return tuple(e.target for e in self.order)
 
-    def run_drjit(self, env: dict, clamp: dict | None = None) -> dict:
+    def run_drjit(self, env: dict, clamp: dict | None = None, *, check: bool = False, times=None) -> dict:
+        """The expressions over ``env`` (see the class docstring).
+
+        check: refuse a value that is NaN or ±inf at any frame with a RigError naming the DOF,
+        the frame (``times[i]``, (F,) time codes, when given; else the lane i) and the
+        expression, the first in evaluation order (a NaN spreads to the DOFs computed from it).
+        The value is checked before its clamp, which would turn ±inf into a bound. Cost: one
+        reduction over the batch for all expressions together; the values stay unevaluated.
+        """
+        dr = _dr()[0]
         env = dict(env)
+        finite, computed = None, []
         for target, fn in self._compiled:
             v = fn(env)
+            if check:
+                ok = dr.isfinite(v)
+                finite = ok if finite is None else finite & ok
+                computed.append((target, v))
             if clamp and target in clamp:
                 lo, hi = clamp[target]
-                v = _dr()[0].clip(v, lo, hi)
+                v = dr.clip(v, lo, hi)
             env[target] = v
+        if finite is not None and not dr.all(finite):
+            self._refuse_non_finite(computed, times)
         return env
+
+    def _refuse_non_finite(self, computed, times):
+        """The RigError (one line) for the first of ``computed`` ((target, Float)) that is not
+        finite somewhere. Only runs when the check failed, so it may copy to the host."""
+        for target, v in computed:
+            values = np.atleast_1d(np.array(v, np.float64))
+            bad = np.flatnonzero(~np.isfinite(values))
+            if bad.size == 0:
+                continue
+            i = int(bad[0])
+            what = {math.inf: "inf", -math.inf: "-inf"}.get(float(values[i]), "NaN")
+            label = "frame" if times is not None else "row"
+            keys = np.atleast_1d(np.asarray(times, np.float64)) if times is not None else None
+            if values.size == 1 and keys is not None and keys.size > 1:  # a value that is the same every frame
+                at = f"every frame ({keys[0]:g} to {keys[-1]:g})"
+            elif values.size == 1:
+                at = f"{label} {keys[0]:g}" if keys is not None else "every row of the batch"
+            else:
+                at = f"{label} {keys[i]:g}" if keys is not None else f"row {i} of the batch"
+                if bad.size > 1:
+                    at += f" ({bad.size} of {values.size} {label}s)"
+            text = " ".join(self.by_target[target].text.split())
+            if len(text) > _SHOWN:
+                text = text[:_SHOWN] + "…"
+            raise RigError(f"DOF {target!r} is {what} at {at}: expression {target} = {text} "
+                           "(a NaN or inf value would break the geometry)", file=self.file, prim=self.prim)
+        raise RigError("an expression is NaN or inf at some frame", file=self.file, prim=self.prim)
 
     def run_numpy(self, env: dict, clamp: dict | None = None) -> dict:
         env = {k: np.asarray(v, np.float64) for k, v in env.items()}
@@ -763,4 +918,5 @@ class ExpressionGraph:
 
 __all__ = ["ExpressionError", "ExpressionGraph", "Expression", "FUNCTIONS", "CONSTANTS", "KEYWORDS",
            "tokenize", "parse", "parse_statement", "resolve", "references", "compile_drjit",
-           "evaluate_numpy", "to_text", "Num", "Ref", "Unary", "Binary", "Cond", "Call"]
+           "evaluate_numpy", "to_text", "Num", "Ref", "Unary", "Chain", "Binary", "Cond", "Call", "MAX_LENGTH",
+           "MAX_DEPTH", "MAX_LITERAL"]
