@@ -30,6 +30,17 @@ where ``c != 0``. IEEE semantics throughout (``log(0) = -inf``,
 ``sqrt(-1) = nan``; ``pow`` follows C: negative bases need integral
 exponents, ``0 ^ 0 = 1``).
 
+Limits (hostile or generated input, never reached by hand-written rigs): a text
+of at most :data:`MAX_LENGTH` = 10,000 characters, nesting at most
+:data:`MAX_DEPTH` = 64 levels deep (each parenthesised group, function call,
+sign, ``^`` exponent and ``?:`` branch opens a level), number literals within
+float32 (:data:`MAX_LITERAL`, so ``1e999`` is refused). Sums and products of
+any length are one flat :class:`Chain` node, so the tree is at most a few times
+``MAX_DEPTH`` deep: parsing and every walk over the tree (resolving, compiling,
+evaluating) stay far below Python's recursion limit. Only ASCII: any other
+character (``π``, a full-width ``ａ``, an Arabic-Indic ``٣``, a no-break space)
+is refused, named by repr, code point and column.
+
 Refused with a :class:`ExpressionError` (a :class:`rig.errors.RigError`) that
 shows the text with a caret under the problem: syntax errors, attribute
 access (``a.b``), strings, Python keywords and imports, dunder names, calls
@@ -38,7 +49,9 @@ than ``DOF[<integer literal>]``, ``**`` and ``;``. Names are resolved against
 the rig's DOF table when a graph is built: an unknown name suggests the
 nearest (difflib); ``DOF[n]`` out of range says the range. The graph sorts
 expressions into dependency order (stable: ties in DOF order) and names the
-members of any cycle.
+members of any cycle. A value that is NaN or ±inf at some frame is legal
+here (IEEE semantics, the oracle agrees); the rig refuses it when it pushes
+DOFs (``run_drjit(..., check=True)``, :mod:`rig.controls`).
 """
 
 from __future__ import annotations
@@ -266,6 +279,16 @@ class Call:
     pos: int = 0
 
 
+def _node_repr(node) -> str:
+    return f"{type(node).__name__}<{to_text(node)}>"
+
+
+# A node's repr is its canonical text (to_text), not the dataclass repr, which takes
+# four Python frames per level of the tree.
+for _cls in (Num, Ref, Unary, Chain, Binary, Cond, Call):
+    _cls.__repr__ = _node_repr
+del _cls
+
 _COMPARE = ("<", "<=", ">", ">=", "==", "!=")
 
 
@@ -277,17 +300,14 @@ class _Parser:
         self.i = 0
         self.depth = 0  # levels open (see MAX_DEPTH)
 
-    def nested(self, at: Token, parse):
-        """``parse()`` one level deeper, refusing to go past :data:`MAX_DEPTH` (the caret at ``at``,
-        the token that opened the level)."""
-        if self.depth >= MAX_DEPTH:
+    def open(self, at: Token, levels: int = 1):
+        """Go ``levels`` deeper (the caller goes back with ``self.depth -= levels``), refusing to go
+        past :data:`MAX_DEPTH`; ``at`` is the token that opened the level, for the caret."""
+        self.depth += levels
+        if self.depth > MAX_DEPTH:
             self.error(f"the expression nests more than {MAX_DEPTH} levels deep at column {at.pos + 1} (the "
                        "limit, MAX_DEPTH; each '(', function call, sign, '^' and '?:' opens a level): split "
                        "it over helper control DOFs", at.pos)
-        self.depth += 1
-        node = parse()
-        self.depth -= 1
-        return node
 
     def error(self, problem, pos):
         raise ExpressionError(problem, self.text, pos, target=self.target)
@@ -320,53 +340,60 @@ class _Parser:
                 self.error("comparisons do not chain; use parentheses", t.pos)
             self.error(f"unexpected {t.text!r} after a complete expression", t.pos)
 
-    # expr := compare ('?' expr ':' expr)?
+    # The grammar's levels are folded into few methods (compare into expr, product into sum,
+    # power and the signs into unary): a nesting level then costs 4 Python frames
+    # (atom -> expr -> sum -> unary -> atom), so MAX_DEPTH levels stay far from the recursion limit.
+
+    # expr := compare ('?' expr ':' expr)?      compare := sum (CMP sum)?
     def expr(self):
-        test = self.compare()
+        test = self.sum()
+        if self.at(*_COMPARE):
+            op = self.take()
+            test = Binary(op.text, test, self.sum(), op.pos)
         if self.at("?"):
             q = self.take()
-            then = self.nested(q, self.expr)
+            self.open(q)
+            then = self.expr()
             self.expect(":", "':' of the conditional 'c ? a : b'")
-            other = self.nested(q, self.expr)
+            other = self.expr()
+            self.depth -= 1
             return Cond(test, then, other, q.pos)
         return test
 
-    def compare(self):
-        left = self.sum()
-        if self.at(*_COMPARE):
-            op = self.take()
-            right = self.sum()
-            return Binary(op.text, left, right, op.pos)
-        return left
-
-    # sum and product each build one flat Chain (the same loop twice: one Python frame
-    # fewer per level than a shared helper, see MAX_DEPTH)
+    # sum := product (('+'|'-') product)*      product := unary (('*'|'/') unary)*
     def sum(self):
-        first, rest = self.product(), []
-        while self.at("+", "-"):
+        terms = []  # (op, product, pos); the first op is None
+        op = None
+        while True:
+            first, rest = self.unary(), []
+            while self.at("*", "/"):
+                t = self.take()
+                rest.append((t.text, self.unary(), t.pos))
+            product = Chain(first, tuple(rest), rest[0][2]) if rest else first
+            terms.append((op and op.text, product, op and op.pos))
+            if not self.at("+", "-"):
+                break
             op = self.take()
-            rest.append((op.text, self.product(), op.pos))
-        return Chain(first, tuple(rest), rest[0][2]) if rest else first
+        if len(terms) == 1:
+            return terms[0][1]
+        return Chain(terms[0][1], tuple(terms[1:]), terms[1][2])
 
-    def product(self):
-        first, rest = self.unary(), []
-        while self.at("*", "/"):
-            op = self.take()
-            rest.append((op.text, self.unary(), op.pos))
-        return Chain(first, tuple(rest), rest[0][2]) if rest else first
-
+    # unary := ('-'|'+') unary | power          power := atom ('^' unary)?
     def unary(self):
-        if self.at("-", "+"):
-            op = self.take()
-            return Unary(op.text, self.nested(op, self.unary), op.pos)
-        return self.power()
-
-    def power(self):
-        base = self.atom()
+        signs = []
+        while self.at("-", "+"):
+            signs.append(self.take())
+            self.open(signs[-1])
+        node = self.atom()
         if self.at("^"):
             op = self.take()
-            return Binary("^", base, self.nested(op, self.unary), op.pos)
-        return base
+            self.open(op)
+            node = Binary("^", node, self.unary(), op.pos)
+            self.depth -= 1
+        for sign in reversed(signs):
+            node = Unary(sign.text, node, sign.pos)
+        self.depth -= len(signs)
+        return node
 
     def index_ref(self, name_tok):
         lb = self.expect("[", "'[' after DOF")
@@ -400,11 +427,13 @@ class _Parser:
                     self.error(f"{name!r} is not a function of the expression language{suggest(name, FUNCTIONS)}; "
                                "the functions are " + ", ".join(FUNCTIONS), t.pos)
                 opening = self.take()
-                args = [self.nested(opening, self.expr)]
+                self.open(opening)
+                args = [self.expr()]
                 while self.at(","):
                     self.take()
-                    args.append(self.nested(opening, self.expr))
+                    args.append(self.expr())
                 self.expect(")", f"')' closing {name}(")
+                self.depth -= 1
                 lo, hi = FUNCTIONS[name]
                 if len(args) < lo or (hi is not None and len(args) > hi):
                     want = f"{lo}" if lo == hi else (f"{lo} or more" if hi is None else f"{lo} to {hi}")
@@ -420,8 +449,10 @@ class _Parser:
             return Ref(name, t.pos)
         if self.at("("):
             opening = self.take()
-            node = self.nested(opening, self.expr)
+            self.open(opening)
+            node = self.expr()
             self.expect(")", "')'")
+            self.depth -= 1
             return node
         if t.kind == "end":
             self.error("the expression ends too early", t.pos)
@@ -504,13 +535,16 @@ def resolve(node, table: DofTable, text: str, target: str):
         if isinstance(n, Unary):
             return Unary(n.op, fix(n.operand), n.pos)
         if isinstance(n, Chain):
-            return Chain(fix(n.first), tuple((op, fix(x), pos) for op, x, pos in n.rest), n.pos)
+            first, rest = fix(n.first), []
+            for op, x, pos in n.rest:  # loops and map(), not comprehensions: one frame per level
+                rest.append((op, fix(x), pos))
+            return Chain(first, tuple(rest), n.pos)
         if isinstance(n, Binary):
             return Binary(n.op, fix(n.left), fix(n.right), n.pos)
         if isinstance(n, Cond):
             return Cond(fix(n.test), fix(n.then), fix(n.other), n.pos)
         if isinstance(n, Call):
-            return Call(n.func, tuple(fix(a) for a in n.args), n.pos)
+            return Call(n.func, tuple(map(fix, n.args)), n.pos)
         return n
 
     return fix(node)
@@ -534,7 +568,7 @@ def to_text(node) -> str:
     if isinstance(node, Cond):
         return f"({to_text(node.test)} ? {to_text(node.then)} : {to_text(node.other)})"
     if isinstance(node, Call):
-        return f"{node.func}({', '.join(to_text(a) for a in node.args)})"
+        return f"{node.func}({', '.join(map(to_text, node.args))})"
     raise TypeError(node)
 
 
@@ -611,7 +645,9 @@ def compile_drjit(node):
             return (lambda env: -as_float(f(env))) if n.op == "-" else f
         if isinstance(n, Chain):
             first = build(n.first)
-            rest = [(_ARITHMETIC[op], build(x)) for op, x, _ in n.rest]
+            rest = []
+            for op, x, _ in n.rest:  # loops and map(), not comprehensions: one frame per level
+                rest.append((_ARITHMETIC[op], build(x)))
 
             def chain(env):  # a loop, not nested calls: a 1000-term sum is one frame deep
                 v = as_float(first(env))
@@ -633,8 +669,15 @@ def compile_drjit(node):
             return lambda env: dr.select(as_float(t(env)) != 0, as_float(x(env)), as_float(y(env)))
         if isinstance(n, Call):
             f = funcs[n.func]
-            args = [build(a) for a in n.args]
-            return lambda env: f(*[as_float(g(env)) for g in args])
+            args = list(map(build, n.args))
+
+            def call(env):
+                values = []
+                for g in args:
+                    values.append(as_float(g(env)))
+                return f(*values)
+
+            return call
         raise TypeError(n)
 
     body = build(node)
@@ -696,7 +739,7 @@ def evaluate_numpy(node, env: dict) -> np.ndarray:
             return np.where(ev(n.test) != 0, ev(n.then), ev(n.other))
         if isinstance(n, Call):
             with np.errstate(all="ignore"):
-                return np.asarray(_NP_FUNCS[n.func](*[ev(a) for a in n.args]), np.float64)
+                return np.asarray(_NP_FUNCS[n.func](*map(ev, n.args)), np.float64)
         raise TypeError(n)
 
     return ev(node)
