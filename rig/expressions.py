@@ -551,7 +551,8 @@ def resolve(node, table: DofTable, text: str, target: str):
 
 
 def to_text(node) -> str:
-    """Canonical text of a tree (fully parenthesised where it matters); parses back to the same tree."""
+    """Canonical text of a tree (fully parenthesised where it matters); parses back to the same tree
+    (within :data:`MAX_DEPTH`: the parentheses of a long chain each open a level)."""
     if isinstance(node, Num):
         return repr(float(node.value))
     if isinstance(node, Ref):
