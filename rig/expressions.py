@@ -30,6 +30,17 @@ where ``c != 0``. IEEE semantics throughout (``log(0) = -inf``,
 ``sqrt(-1) = nan``; ``pow`` follows C: negative bases need integral
 exponents, ``0 ^ 0 = 1``).
 
+Limits (hostile or generated input, never reached by hand-written rigs): a text
+of at most :data:`MAX_LENGTH` = 10,000 characters, nesting at most
+:data:`MAX_DEPTH` = 64 levels deep (each parenthesised group, function call,
+sign, ``^`` exponent and ``?:`` branch opens a level), number literals within
+float32 (:data:`MAX_LITERAL`, so ``1e999`` is refused). Sums and products of
+any length are one flat :class:`Chain` node, so the tree is at most a few times
+``MAX_DEPTH`` deep: parsing and every walk over the tree (resolving, compiling,
+evaluating) stay far below Python's recursion limit. Only ASCII: any other
+character (``π``, a full-width ``ａ``, an Arabic-Indic ``٣``, a no-break space)
+is refused, named by repr, code point and column.
+
 Refused with a :class:`ExpressionError` (a :class:`rig.errors.RigError`) that
 shows the text with a caret under the problem: syntax errors, attribute
 access (``a.b``), strings, Python keywords and imports, dunder names, calls
@@ -38,12 +49,15 @@ than ``DOF[<integer literal>]``, ``**`` and ``;``. Names are resolved against
 the rig's DOF table when a graph is built: an unknown name suggests the
 nearest (difflib); ``DOF[n]`` out of range says the range. The graph sorts
 expressions into dependency order (stable: ties in DOF order) and names the
-members of any cycle.
+members of any cycle. A value that is NaN or ±inf at some frame is legal
+here (IEEE semantics, the oracle agrees); the rig refuses it when it pushes
+DOFs (``run_drjit(..., check=True)``, :mod:`rig.controls`).
 """
 
 from __future__ import annotations
 
 import math
+import operator
 import re
 from dataclasses import dataclass
 
@@ -78,11 +92,36 @@ class ExpressionError(RigError):
         self.position = position
         self.target = target
         head = f"expression for DOF {target!r}: " if target else "expression: "
-        body = f"{head}{problem}\n    {text}"
-        if position is not None:
-            body += "\n    " + " " * max(0, min(position, len(text))) + "^"
+        shown, caret = _excerpt(text, position)
+        body = f"{head}{problem}\n    {shown}"
+        if caret is not None:
+            body += "\n    " + " " * caret + "^"
         super().__init__(body, file=file, prim=prim)
         self.problem_only = problem
+
+
+#: Characters of an expression shown in a message; a longer text is cut around the caret.
+_SHOWN = 120
+
+
+def _excerpt(text: str, position: int | None) -> tuple[str, int | None]:
+    """(the text as shown under a message, the caret's column in it): the whole text when
+    short, else a window of :data:`_SHOWN` characters around ``position`` with '…' at the cuts;
+    characters that do not print (line breaks, tabs, control characters) are shown as spaces
+    so that the caret stays under its character."""
+    caret = None if position is None else max(0, min(position, len(text)))
+    start = 0
+    if len(text) > _SHOWN:
+        start = max(0, min((caret or 0) - _SHOWN // 2, len(text) - _SHOWN))
+    end = min(len(text), start + _SHOWN)
+    shown = "".join(c if c.isprintable() else " " for c in text[start:end])
+    if start > 0:
+        shown = "…" + shown
+    if end < len(text):
+        shown += "…"
+    if caret is not None:
+        caret = caret - start + (1 if start > 0 else 0)
+    return shown, caret
 
 
 # ----------------------------------------------------------------------------
@@ -97,32 +136,67 @@ class Token:
     value: float | None = None
 
 
-_NUMBER = re.compile(r"(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+#: Longest expression text accepted, in characters. The longest in the ICT rig is under 200.
+MAX_LENGTH = 10_000
+#: Deepest nesting accepted: each parenthesised group, function call, sign (``-x``),
+#: exponent (``^``) and conditional (``?:``) opens one level inside the one it is in. Hand-
+#: written rigs stay under 10. Sums and products of any length are flat (one :class:`Chain`),
+#: so this limit also bounds the depth of the tree: the parser and every walk over the tree
+#: stay far from Python's recursion limit.
+MAX_DEPTH = 64
+#: Largest magnitude of a number literal: the rig evaluates in float32 (beyond it, ``inf``).
+MAX_LITERAL = float(np.finfo(np.float32).max)
+
+_DIGITS = frozenset("0123456789")
+_LETTERS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ_")
+_SPACE = frozenset(" \t\n\r\f\v")
+_NUMBER = re.compile(r"([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _OPS = ("<=", ">=", "==", "!=", "+", "-", "*", "/", "^", "(", ")", "[", "]", ",", "?", ":", "<", ">", "=")
+#: Every character the language has (names, numbers, operators, spaces); '.', quotes and ';'
+#: are in it only to be refused with their own message in :func:`tokenize`.
+_CHARSET = _DIGITS | _LETTERS | _SPACE | frozenset("".join(_OPS) + ".'\";")
 
 
 def tokenize(text: str) -> list[Token]:
-    """Tokens of ``text``; refuses what is not part of the language (with a caret)."""
+    """Tokens of ``text``; refuses what is not part of the language (with a caret).
+
+    Refused before anything else: a text longer than :data:`MAX_LENGTH` characters, and any
+    character outside the language's ASCII set (non-ASCII letters and digits such as ``π``,
+    ``ａ`` or ``٣``, other Unicode spaces, control characters), named by repr, code point and
+    column. A number literal beyond ±:data:`MAX_LITERAL` (``1e999``) is refused too.
+    """
     if not isinstance(text, str):
-        raise ExpressionError(f"expression must be text, got {type(text).__name__}", repr(text))
+        raise ExpressionError(f"expression must be text, got {type(text).__name__}", repr(text)[:_SHOWN])
+    n = len(text)
+    if n > MAX_LENGTH:
+        raise ExpressionError(f"the expression is {n} characters long; the limit is {MAX_LENGTH} "
+                              "(MAX_LENGTH): split it over helper control DOFs", text)
+    for i, c in enumerate(text):
+        if c not in _CHARSET:
+            raise ExpressionError(f"unexpected character {c!r} (U+{ord(c):04X}) at column {i + 1}: "
+                                  "expressions are ASCII names, numbers, operators and spaces", text, i)
     out: list[Token] = []
-    i, n = 0, len(text)
+    i = 0
     while i < n:
         c = text[i]
-        if c.isspace():
+        if c in _SPACE:
             i += 1
             continue
-        m = _NUMBER.match(text, i)
-        if m and (c.isdigit() or (c == "." and i + 1 < n and text[i + 1].isdigit())):
+        if c in _DIGITS or (c == "." and i + 1 < n and text[i + 1] in _DIGITS):
+            m = _NUMBER.match(text, i)
             s = m.group(0)
             end = m.end()
-            if end < n and (text[end].isalpha() or text[end] == "_"):
+            if end < n and text[end] in _LETTERS:
                 raise ExpressionError(f"a number runs into a name ({text[i:end + 1]!r})", text, end)
-            out.append(Token("num", s, i, float(s)))
+            value = float(s)
+            if not value <= MAX_LITERAL:
+                raise ExpressionError(f"the number {s} is too large: the rig computes in float32, whose "
+                                      f"largest value is {MAX_LITERAL:.4g}", text, i)
+            out.append(Token("num", s, i, value))
             i = end
             continue
-        if c.isalpha() or c == "_":
+        if c in _LETTERS:
             m = _IDENT.match(text, i)
             out.append(Token("name", m.group(0), i))
             i = m.end()
@@ -171,8 +245,20 @@ class Unary:
 
 
 @dataclass(frozen=True)
+class Chain:
+    """A left-associative run at one precedence level: ``first op x op y …`` =
+    ``((first op x) op y) …``, ops all '+'/'-' or all '*'/'/'. Kept flat rather than
+    as nested :class:`Binary` nodes so that a long sum is a shallow tree.
+
+    rest: ((op, operand, pos of op), ...), at least one."""
+    first: object
+    rest: tuple
+    pos: int = 0
+
+
+@dataclass(frozen=True)
 class Binary:
-    op: str  # + - * / ^ < <= > >= == !=
+    op: str  # ^ < <= > >= == !=
     left: object
     right: object
     pos: int = 0
@@ -193,6 +279,16 @@ class Call:
     pos: int = 0
 
 
+def _node_repr(node) -> str:
+    return f"{type(node).__name__}<{to_text(node)}>"
+
+
+# A node's repr is its canonical text (to_text), not the dataclass repr, which takes
+# four Python frames per level of the tree.
+for _cls in (Num, Ref, Unary, Chain, Binary, Cond, Call):
+    _cls.__repr__ = _node_repr
+del _cls
+
 _COMPARE = ("<", "<=", ">", ">=", "==", "!=")
 
 
@@ -202,6 +298,16 @@ class _Parser:
         self.target = target
         self.toks = tokenize(text)
         self.i = 0
+        self.depth = 0  # levels open (see MAX_DEPTH)
+
+    def open(self, at: Token, levels: int = 1):
+        """Go ``levels`` deeper (the caller goes back with ``self.depth -= levels``), refusing to go
+        past :data:`MAX_DEPTH`; ``at`` is the token that opened the level, for the caret."""
+        self.depth += levels
+        if self.depth > MAX_DEPTH:
+            self.error(f"the expression nests more than {MAX_DEPTH} levels deep at column {at.pos + 1} (the "
+                       "limit, MAX_DEPTH; each '(', function call, sign, '^' and '?:' opens a level): split "
+                       "it over helper control DOFs", at.pos)
 
     def error(self, problem, pos):
         raise ExpressionError(problem, self.text, pos, target=self.target)
@@ -234,51 +340,60 @@ class _Parser:
                 self.error("comparisons do not chain; use parentheses", t.pos)
             self.error(f"unexpected {t.text!r} after a complete expression", t.pos)
 
-    # expr := compare ('?' expr ':' expr)?
+    # The grammar's levels are folded into few methods (compare into expr, product into sum,
+    # power and the signs into unary): a nesting level then costs 4 Python frames
+    # (atom -> expr -> sum -> unary -> atom), so MAX_DEPTH levels stay far from the recursion limit.
+
+    # expr := compare ('?' expr ':' expr)?      compare := sum (CMP sum)?
     def expr(self):
-        test = self.compare()
+        test = self.sum()
+        if self.at(*_COMPARE):
+            op = self.take()
+            test = Binary(op.text, test, self.sum(), op.pos)
         if self.at("?"):
             q = self.take()
+            self.open(q)
             then = self.expr()
             self.expect(":", "':' of the conditional 'c ? a : b'")
             other = self.expr()
+            self.depth -= 1
             return Cond(test, then, other, q.pos)
         return test
 
-    def compare(self):
-        left = self.sum()
-        if self.at(*_COMPARE):
-            op = self.take()
-            right = self.sum()
-            return Binary(op.text, left, right, op.pos)
-        return left
-
+    # sum := product (('+'|'-') product)*      product := unary (('*'|'/') unary)*
     def sum(self):
-        node = self.product()
-        while self.at("+", "-"):
+        terms = []  # (op, product, pos); the first op is None
+        op = None
+        while True:
+            first, rest = self.unary(), []
+            while self.at("*", "/"):
+                t = self.take()
+                rest.append((t.text, self.unary(), t.pos))
+            product = Chain(first, tuple(rest), rest[0][2]) if rest else first
+            terms.append((op and op.text, product, op and op.pos))
+            if not self.at("+", "-"):
+                break
             op = self.take()
-            node = Binary(op.text, node, self.product(), op.pos)
-        return node
+        if len(terms) == 1:
+            return terms[0][1]
+        return Chain(terms[0][1], tuple(terms[1:]), terms[1][2])
 
-    def product(self):
-        node = self.unary()
-        while self.at("*", "/"):
-            op = self.take()
-            node = Binary(op.text, node, self.unary(), op.pos)
-        return node
-
+    # unary := ('-'|'+') unary | power          power := atom ('^' unary)?
     def unary(self):
-        if self.at("-", "+"):
-            op = self.take()
-            return Unary(op.text, self.unary(), op.pos)
-        return self.power()
-
-    def power(self):
-        base = self.atom()
+        signs = []
+        while self.at("-", "+"):
+            signs.append(self.take())
+            self.open(signs[-1])
+        node = self.atom()
         if self.at("^"):
             op = self.take()
-            return Binary("^", base, self.unary(), op.pos)
-        return base
+            self.open(op)
+            node = Binary("^", node, self.unary(), op.pos)
+            self.depth -= 1
+        for sign in reversed(signs):
+            node = Unary(sign.text, node, sign.pos)
+        self.depth -= len(signs)
+        return node
 
     def index_ref(self, name_tok):
         lb = self.expect("[", "'[' after DOF")
@@ -311,12 +426,14 @@ class _Parser:
                 if name not in FUNCTIONS:
                     self.error(f"{name!r} is not a function of the expression language{suggest(name, FUNCTIONS)}; "
                                "the functions are " + ", ".join(FUNCTIONS), t.pos)
-                self.take()
+                opening = self.take()
+                self.open(opening)
                 args = [self.expr()]
                 while self.at(","):
                     self.take()
                     args.append(self.expr())
                 self.expect(")", f"')' closing {name}(")
+                self.depth -= 1
                 lo, hi = FUNCTIONS[name]
                 if len(args) < lo or (hi is not None and len(args) > hi):
                     want = f"{lo}" if lo == hi else (f"{lo} or more" if hi is None else f"{lo} to {hi}")
@@ -331,9 +448,11 @@ class _Parser:
                 return Num(CONSTANTS[name], t.pos)
             return Ref(name, t.pos)
         if self.at("("):
-            self.take()
+            opening = self.take()
+            self.open(opening)
             node = self.expr()
             self.expect(")", "')'")
+            self.depth -= 1
             return node
         if t.kind == "end":
             self.error("the expression ends too early", t.pos)
@@ -381,6 +500,10 @@ def references(node) -> list[Ref]:
             out.append(n)
         elif isinstance(n, Unary):
             walk(n.operand)
+        elif isinstance(n, Chain):
+            walk(n.first)
+            for _, x, _ in n.rest:
+                walk(x)
         elif isinstance(n, Binary):
             walk(n.left)
             walk(n.right)
@@ -411,37 +534,52 @@ def resolve(node, table: DofTable, text: str, target: str):
             return n
         if isinstance(n, Unary):
             return Unary(n.op, fix(n.operand), n.pos)
+        if isinstance(n, Chain):
+            first, rest = fix(n.first), []
+            for op, x, pos in n.rest:  # loops and map(), not comprehensions: one frame per level
+                rest.append((op, fix(x), pos))
+            return Chain(first, tuple(rest), n.pos)
         if isinstance(n, Binary):
             return Binary(n.op, fix(n.left), fix(n.right), n.pos)
         if isinstance(n, Cond):
             return Cond(fix(n.test), fix(n.then), fix(n.other), n.pos)
         if isinstance(n, Call):
-            return Call(n.func, tuple(fix(a) for a in n.args), n.pos)
+            return Call(n.func, tuple(map(fix, n.args)), n.pos)
         return n
 
     return fix(node)
 
 
 def to_text(node) -> str:
-    """Canonical text of a tree (fully parenthesised where it matters); parses back to the same tree."""
+    """Canonical text of a tree (fully parenthesised where it matters); parses back to the same tree
+    (within :data:`MAX_DEPTH`: the parentheses of a long chain each open a level)."""
     if isinstance(node, Num):
         return repr(float(node.value))
     if isinstance(node, Ref):
         return node.name if node.name is not None else f"DOF[{node.index}]"
     if isinstance(node, Unary):
         return f"({node.op}{to_text(node.operand)})"
+    if isinstance(node, Chain):
+        out = to_text(node.first)
+        for op, x, _ in node.rest:
+            out = f"({out} {op} {to_text(x)})"
+        return out
     if isinstance(node, Binary):
         return f"({to_text(node.left)} {node.op} {to_text(node.right)})"
     if isinstance(node, Cond):
         return f"({to_text(node.test)} ? {to_text(node.then)} : {to_text(node.other)})"
     if isinstance(node, Call):
-        return f"{node.func}({', '.join(to_text(a) for a in node.args)})"
+        return f"{node.func}({', '.join(map(to_text, node.args))})"
     raise TypeError(node)
 
 
 # ----------------------------------------------------------------------------
 # drjit compilation
 # ----------------------------------------------------------------------------
+
+#: The operators of a :class:`Chain` (drjit and NumPy arrays alike; '/' is IEEE division in both).
+_ARITHMETIC = {"+": operator.add, "-": operator.sub, "*": operator.mul, "/": operator.truediv}
+
 
 def _dr():
     from .backend import dr, Float
@@ -506,17 +644,22 @@ def compile_drjit(node):
         if isinstance(n, Unary):
             f = build(n.operand)
             return (lambda env: -as_float(f(env))) if n.op == "-" else f
+        if isinstance(n, Chain):
+            first = build(n.first)
+            rest = []
+            for op, x, _ in n.rest:  # loops and map(), not comprehensions: one frame per level
+                rest.append((_ARITHMETIC[op], build(x)))
+
+            def chain(env):  # a loop, not nested calls: a 1000-term sum is one frame deep
+                v = as_float(first(env))
+                for f, g in rest:
+                    v = f(v, g(env))
+                return v
+
+            return chain
         if isinstance(n, Binary):
             a, b = build(n.left), build(n.right)
             op = n.op
-            if op == "+":
-                return lambda env: as_float(a(env)) + b(env)
-            if op == "-":
-                return lambda env: as_float(a(env)) - b(env)
-            if op == "*":
-                return lambda env: as_float(a(env)) * b(env)
-            if op == "/":
-                return lambda env: as_float(a(env)) / b(env)
             if op == "^":
                 return lambda env: _pow_dr(a(env), b(env))
             cmp = {"<": lambda x, y: x < y, "<=": lambda x, y: x <= y, ">": lambda x, y: x > y,
@@ -527,8 +670,15 @@ def compile_drjit(node):
             return lambda env: dr.select(as_float(t(env)) != 0, as_float(x(env)), as_float(y(env)))
         if isinstance(n, Call):
             f = funcs[n.func]
-            args = [build(a) for a in n.args]
-            return lambda env: f(*[as_float(g(env)) for g in args])
+            args = list(map(build, n.args))
+
+            def call(env):
+                values = []
+                for g in args:
+                    values.append(as_float(g(env)))
+                return f(*values)
+
+            return call
         raise TypeError(n)
 
     body = build(node)
@@ -572,17 +722,15 @@ def evaluate_numpy(node, env: dict) -> np.ndarray:
         if isinstance(n, Unary):
             v = ev(n.operand)
             return -v if n.op == "-" else v
+        if isinstance(n, Chain):
+            v = ev(n.first)
+            with np.errstate(all="ignore"):
+                for op, x, _ in n.rest:
+                    v = _ARITHMETIC[op](v, ev(x))
+            return v
         if isinstance(n, Binary):
             a, b = ev(n.left), ev(n.right)
             with np.errstate(all="ignore"):
-                if n.op == "+":
-                    return a + b
-                if n.op == "-":
-                    return a - b
-                if n.op == "*":
-                    return a * b
-                if n.op == "/":
-                    return np.divide(a, b)
                 if n.op == "^":
                     return _pow_np(a, b)
                 ops = {"<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equal,
@@ -592,7 +740,7 @@ def evaluate_numpy(node, env: dict) -> np.ndarray:
             return np.where(ev(n.test) != 0, ev(n.then), ev(n.other))
         if isinstance(n, Call):
             with np.errstate(all="ignore"):
-                return np.asarray(_NP_FUNCS[n.func](*[ev(a) for a in n.args]), np.float64)
+                return np.asarray(_NP_FUNCS[n.func](*map(ev, n.args)), np.float64)
         raise TypeError(n)
 
     return ev(node)
@@ -634,10 +782,14 @@ class ExpressionGraph:
     names to values (drjit ``Float`` of width F, or floats; NumPy arrays for
     the oracle); results are written into a copy of ``env`` in order (each
     passed through ``clamp[target]`` when given) and the copy is returned.
+    Both keep IEEE semantics (``0/0`` is NaN); ``run_drjit(..., check=True)``
+    instead refuses a computed DOF that is NaN or ±inf (see there): the rig's
+    push model (:meth:`rig.controls.ControlledRig.evaluate_dofs`) runs so.
     """
 
     def __init__(self, table: DofTable, expressions, *, file=None, prim=None):
         self.table = table
+        self.file, self.prim = file, prim
         items: list[tuple[str, str, object]] = []
         if isinstance(expressions, dict):
             for target, text in expressions.items():
@@ -652,7 +804,11 @@ class ExpressionGraph:
                 items.append((target, text.strip(), tree))
         else:
             for stmt in expressions:
-                ref, tree, rhs = parse_statement(stmt)
+                try:
+                    ref, tree, rhs = parse_statement(stmt)
+                except ExpressionError as err:
+                    raise ExpressionError(err.problem_only, err.text, err.position, target=err.target,
+                                          file=file, prim=prim) from None
                 if ref.name is None:
                     if not 0 <= ref.index < len(table):
                         raise ExpressionError(f"DOF[{ref.index}] is out of range: the rig has {len(table)} DOFs",
@@ -731,15 +887,58 @@ class ExpressionGraph:
     def targets(self) -> tuple[str, ...]:
         return tuple(e.target for e in self.order)
 
-    def run_drjit(self, env: dict, clamp: dict | None = None) -> dict:
+    def run_drjit(self, env: dict, clamp: dict | None = None, *, check: bool = False, times=None) -> dict:
+        """The expressions over ``env`` (see the class docstring).
+
+        check: refuse a value that is NaN or ±inf at any frame with a RigError naming the DOF,
+        the frame (``times[i]``, (F,) time codes, when given; else the lane i) and the
+        expression, the first in evaluation order (a NaN spreads to the DOFs computed from it).
+        The value is checked before its clamp, which would turn ±inf into a bound. Cost: one
+        reduction over the batch for all expressions together; the values stay unevaluated.
+        """
+        dr = _dr()[0]
         env = dict(env)
+        finite, computed = None, []
         for target, fn in self._compiled:
             v = fn(env)
+            if check:
+                ok = dr.isfinite(v)
+                finite = ok if finite is None else finite & ok
+                computed.append((target, v))
             if clamp and target in clamp:
                 lo, hi = clamp[target]
-                v = _dr()[0].clip(v, lo, hi)
+                v = dr.clip(v, lo, hi)
             env[target] = v
+        if finite is not None and not dr.all(finite):
+            self._refuse_non_finite(computed, times)
         return env
+
+    def _refuse_non_finite(self, computed, times):
+        """The RigError (one line) for the first of ``computed`` ((target, Float)) that is not
+        finite somewhere. Only runs when the check failed, so it may copy to the host."""
+        for target, v in computed:
+            values = np.atleast_1d(np.array(v, np.float64))
+            bad = np.flatnonzero(~np.isfinite(values))
+            if bad.size == 0:
+                continue
+            i = int(bad[0])
+            what = {math.inf: "inf", -math.inf: "-inf"}.get(float(values[i]), "NaN")
+            label = "frame" if times is not None else "row"
+            keys = np.atleast_1d(np.asarray(times, np.float64)) if times is not None else None
+            if values.size == 1 and keys is not None and keys.size > 1:  # a value that is the same every frame
+                at = f"every frame ({keys[0]:g} to {keys[-1]:g})"
+            elif values.size == 1:
+                at = f"{label} {keys[0]:g}" if keys is not None else "every row of the batch"
+            else:
+                at = f"{label} {keys[i]:g}" if keys is not None else f"row {i} of the batch"
+                if bad.size > 1:
+                    at += f" ({bad.size} of {values.size} {label}s)"
+            text = " ".join(self.by_target[target].text.split())
+            if len(text) > _SHOWN:
+                text = text[:_SHOWN] + "…"
+            raise RigError(f"DOF {target!r} is {what} at {at}: expression {target} = {text} "
+                           "(a NaN or inf value would break the geometry)", file=self.file, prim=self.prim)
+        raise RigError("an expression is NaN or inf at some frame", file=self.file, prim=self.prim)
 
     def run_numpy(self, env: dict, clamp: dict | None = None) -> dict:
         env = {k: np.asarray(v, np.float64) for k, v in env.items()}
@@ -763,4 +962,5 @@ class ExpressionGraph:
 
 __all__ = ["ExpressionError", "ExpressionGraph", "Expression", "FUNCTIONS", "CONSTANTS", "KEYWORDS",
            "tokenize", "parse", "parse_statement", "resolve", "references", "compile_drjit",
-           "evaluate_numpy", "to_text", "Num", "Ref", "Unary", "Binary", "Cond", "Call"]
+           "evaluate_numpy", "to_text", "Num", "Ref", "Unary", "Chain", "Binary", "Cond", "Call", "MAX_LENGTH",
+           "MAX_DEPTH", "MAX_LITERAL"]
