@@ -147,7 +147,7 @@ def _cmd_bake(args) -> int:
 
 
 def _cmd_import_ict(args) -> int:
-    from rig.ict_import import import_ict
+    from rig.ict import import_ict
 
     out = import_ict(args.source, args.output, progress=not args.quiet)
     print(f"facerender: wrote {out}")

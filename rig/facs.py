@@ -1,7 +1,7 @@
 """FACS on the ICT character: action units, the six universal expressions, a two-axis emotion control.
 
 Everything here becomes DOFs and expressions in the character's USD
-(:func:`author_facs`; :mod:`rig.ict_import` calls it), so a shot keys a
+(:func:`author_facs`; :mod:`rig.ict` calls it), so a shot keys a
 handful of controls and :mod:`rig.controls` does the rest. Layers, top down
 (each line is one set of DOFs; arrows are expressions):
 
@@ -156,7 +156,7 @@ NEUTRAL_ANGLE = 300.0
 #: Attribute DOFs for the shading stage (0..1): name -> expression. The DOF's value
 #: scales the mesh's ``primvars:facerender:blush:region`` (a whole-face flush, for
 #: anger and the ``flush`` control); the cheek blush of a smile and every wrinkle
-#: come with the blend shapes themselves (rig/ict_attributes.py).
+#: come with the blend shapes themselves (rig/ict/blush_wrinkle.py).
 ATTRIBUTES: dict[str, str] = {
     "blush": "flush + 0.6 * angerMix",
 }

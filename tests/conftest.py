@@ -38,7 +38,7 @@ def full_rig(full_stage):
 
 @pytest.fixture(scope="session")
 def ict_asset():
-    """Path of the ICT face asset, or skip (it is produced by rig/ict_import.py)."""
+    """Path of the ICT face asset, or skip (it is produced by rig/ict/importer.py)."""
     if not ICT_ASSET.exists():
-        pytest.skip(f"ICT asset not built yet ({ICT_ASSET.relative_to(REPO)}; see rig/ict_import.py)")
+        pytest.skip(f"ICT asset not built yet ({ICT_ASSET.relative_to(REPO)}; see rig/ict/importer.py)")
     return ICT_ASSET

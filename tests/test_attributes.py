@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pxr import Sdf, UsdGeom, Vt
 
-from rig import ict_attributes
+from rig.ict import blush_wrinkle as ict_attributes
 from rig.attributes import AttributeLayout, blend_attributes_np
 from rig.controls import load_rig
 from rig.errors import RigError

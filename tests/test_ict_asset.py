@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Usd, UsdGeom, UsdShade, UsdSkel, UsdValidation, Vt
 
-from rig.ict_import import EPSILON_CM, EXPRESSIONS, IctImportError, import_ict
+from rig.ict import EPSILON_CM, EXPRESSIONS, IctImportError, import_ict
 
 REPO = Path(__file__).resolve().parents[1]
 ASSET_DIR = REPO / "scenes" / "assets" / "ict_face"

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rig.ict_import import EPSILON_CM
+from rig.ict import EPSILON_CM
 from rig.rig import Pose, Rig
 from test_ict_asset import ASSET, F32_SLACK_CM, SOURCES, needs_sources, obj_points
 

@@ -835,13 +835,13 @@ class _Shape:
     normal_offsets: np.ndarray
     max_dropped_cm: float
     custom: dict
-    attributes: dict = field(default_factory=dict)  # name -> (K,) float32 offsets, rig/ict_attributes.py
+    attributes: dict = field(default_factory=dict)  # name -> (K,) float32 offsets, rig/ict/blush_wrinkle.py
 
 
 def _with_attributes(shape: _Shape, values: dict[str, np.ndarray]) -> _Shape:
     """The shape with its blush/wrinkle offsets; points that only change an attribute
     join pointIndices with zero position and normal offsets (exact: they add nothing)."""
-    from .ict_attributes import STORE_ABOVE
+    from .blush_wrinkle import STORE_ABOVE
 
     extra = np.zeros(len(next(iter(values.values()))), bool)
     for v in values.values():
@@ -968,8 +968,8 @@ def _write_stage(path: Path, mesh: _ObjMesh, normals: np.ndarray, rig: _Derived,
     head.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set(Vt.Vec3fArray.FromNumpy(display_colour))
     head.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(display_opacity))
 
-    # Shading attributes the rig blends (rig/character.py MeshAttribute; rig/ict_attributes.py)
-    from .ict_attributes import ATTRIBUTES
+    # Shading attributes the rig blends (rig/character.py MeshAttribute; rig/ict/blush_wrinkle.py)
+    from .blush_wrinkle import ATTRIBUTES
 
     head.GetPrim().CreateAttribute("facerender:attributes", Sdf.ValueTypeNames.TokenArray,
                                    variability=Sdf.VariabilityUniform).Set(list(ATTRIBUTES))
@@ -1052,7 +1052,7 @@ def _write_stage(path: Path, mesh: _ObjMesh, normals: np.ndarray, rig: _Derived,
     bind_api.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
 
     # FACS action units, emotions and gaze/head controls as DOFs + expressions (rig/facs.py)
-    from .facs import author_facs
+    from ..facs import author_facs
 
     author_facs(stage, "/ICTFace", [s.name for s in shapes])
 
@@ -1189,7 +1189,7 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
         side = np.sign(rig.joints[j, 0])
         lid_layers[j] = layer[np.sign(mesh.points[layer, 0]) == side]
 
-    from .ict_attributes import FaceContext, flush_region, shape_attributes
+    from .blush_wrinkle import FaceContext, flush_region, shape_attributes
 
     skin = np.zeros(len(mesh.points), bool)
     skin[_group_vertices(mesh, _SKIN_GROUPS)] = True
@@ -1260,7 +1260,7 @@ def _attribution(src: Path, mesh: _ObjMesh, rig: _Derived, shapes: list[_Shape],
                 f"| {c['facerender:lidRotationDegrees']:.2f} | {c['facerender:lidRotationResidualCm']:.3f} |"
             )
     jaw = next(s for s in shapes if s.name == "jawOpen").custom
-    from .ict_attributes import BLUSH_BY_SHAPE, WRINKLE_COMPRESSION, WRINKLE_SMOOTHING
+    from .blush_wrinkle import BLUSH_BY_SHAPE, WRINKLE_COMPRESSION, WRINKLE_SMOOTHING
 
     blush_rows = "\n".join(f"| {n} | " + "; ".join(f"{r}, {side}, {w:g}" for r, side, w in v) + " |"
                            for n, v in BLUSH_BY_SHAPE.items())
