@@ -20,17 +20,6 @@ identity and the skeleton has no transform). Y up, the face looks down +Z, cm.
 Order of operations, as UsdSkel defines it: blend shapes first (in skin space), then
 linear blend skinning.
 
-Normals
-    Vertex normals (``vertex`` interpolation) are area weighted: each polygon adds its
-    vector area (the sum of its fan triangles' cross products, Newell's normal, whose
-    length is twice the polygon area) to each of its corners; the sum is normalised.
-    The OBJ winding is counter-clockwise seen from outside (checked on the data: the
-    sclera polygons' normals point away from the fitted eyeball centre), so
-    ``orientation = rightHanded``. ``normalOffsets`` of a blend shape are the normals of
-    the expression mesh (computed the same way) minus the neutral's. ICT's
-    PupilDilate_L/R collapse 140 iris vertices each onto polygons of zero area; those
-    vertices have no normal in the expression and keep the neutral's (normal offset 0).
-
 Sparse blend shapes
     A shape stores a vertex if it moves more than ``epsilon`` (default
     ``EPSILON_CM = 1e-3`` cm = 10 um) **or** its normal turns by more than
@@ -130,6 +119,7 @@ import numpy as np
 from .facekit import (ASSET_NAME, EXPRESSIONS, EYE_GROUPS, J_EYE_L, J_EYE_R, J_HEAD, J_JAW, J_NECK, J_ROOT,
                       JAW_CANDIDATE_GROUPS, JAW_SHAPES, JOINTS, LID_LAYERS, MTL_NAME, NEUTRAL_OBJ, SCLERA, SKIN_GROUPS,
                       UPSTREAM, IctImportError)
+from .geometry import boundary_loops, fan_triangles, polygon_vertex_normals, ramp, smoothstep
 from .obj import ObjMesh, group_vertices, read_expression_points, read_mtl, read_neutral_obj
 
 __all__ = [
@@ -151,8 +141,6 @@ EPSILON_CM = 1e-3
 #: ... or if its unit normal changes by more than this (|n_shape - n_neutral|).
 NORMAL_EPSILON = 1e-3
 
-#: Summed vector areas (cm^2, x2) at or below this leave a vertex without a normal.
-_DEGENERATE_AREA2_CM2 = 1e-12
 
 #: Vertices that follow the fitted jaw motion to within this (cm) are jaw-rigid.
 JAW_RIGID_TOLERANCE_CM = 0.05
@@ -227,51 +215,6 @@ SKIN_MAP_SEED = 20240601
 # --------------------------------------------------------------------------- geometry kernels
 
 
-def _fan_triangles(face_counts: np.ndarray, face_vertex_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Fan-triangulate polygons.
-
-    Returns tris: (T, 3) int vertex indices and face_of_tri: (T,) int polygon index.
-    """
-    counts = face_counts.astype(np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ntri = counts - 2
-    face_of_tri = np.repeat(np.arange(len(counts)), ntri)
-    k = np.arange(len(face_of_tri)) - np.repeat(np.cumsum(ntri) - ntri, ntri)  # 0..ntri-1
-    s = starts[face_of_tri]
-    fvi = face_vertex_indices.astype(np.int64)
-    tris = np.stack([fvi[s], fvi[s + k + 1], fvi[s + k + 2]], axis=1)
-    return tris, face_of_tri
-
-
-def _polygon_vertex_normals(points: np.ndarray, face_counts: np.ndarray, face_vertex_indices: np.ndarray,
-                            tris: np.ndarray, face_of_tri: np.ndarray,
-                            fallback: np.ndarray | None = None) -> np.ndarray:
-    """Area-weighted unit vertex normals of a polygon mesh.
-
-    points: (N, 3) float64, skin space, cm. Returns (N, 3) float64 unit normals.
-    Each polygon's vector area (the sum of its fan triangles' cross products / 2, i.e.
-    Newell's normal times the area) is added to each of its corners; sums are normalised.
-    A vertex whose polygons all have zero area (ICT's PupilDilate shapes collapse part of
-    the iris) has no normal: it gets ``fallback``'s (N, 3) normal, or zero without one.
-    """
-    p0, p1, p2 = points[tris[:, 0]], points[tris[:, 1]], points[tris[:, 2]]
-    tri_area2 = np.cross(p1 - p0, p2 - p0)  # (T, 3), twice the triangle's vector area
-    nfaces = len(face_counts)
-    face_area2 = np.zeros((nfaces, 3))
-    for c in range(3):
-        face_area2[:, c] = np.bincount(face_of_tri, weights=tri_area2[:, c], minlength=nfaces)
-    corner_face = np.repeat(np.arange(nfaces), face_counts)
-    n = len(points)
-    out = np.empty((n, 3))
-    for c in range(3):
-        out[:, c] = np.bincount(face_vertex_indices, weights=face_area2[corner_face, c], minlength=n)
-    length = np.linalg.norm(out, axis=1, keepdims=True)
-    degenerate = length[:, 0] <= _DEGENERATE_AREA2_CM2
-    out = out / np.where(degenerate[:, None], 1.0, length)
-    out[degenerate] = 0.0 if fallback is None else fallback[degenerate]
-    return out
-
-
 def _fit_sphere(points: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Linear least-squares sphere |p - c|^2 = r^2.
 
@@ -337,41 +280,6 @@ def _screw_axis_point(r: np.ndarray, t: np.ndarray, near: np.ndarray) -> np.ndar
     return x0 + ((near - x0) @ axis) * axis
 
 
-def _smoothstep(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
-
-
-def _boundary_loops(face_counts: np.ndarray, face_vertex_indices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
-    """Vertex sets of the boundary components (edges used by one face) of a face subset."""
-    starts = np.concatenate([[0], np.cumsum(face_counts)[:-1]])
-    a_list, b_list = [], []
-    for f in faces:
-        s, c = starts[f], face_counts[f]
-        ring = face_vertex_indices[s:s + c]
-        a_list.append(ring)
-        b_list.append(np.roll(ring, -1))
-    a, b = np.concatenate(a_list), np.concatenate(b_list)
-    edges = np.sort(np.stack([a, b], 1), axis=1)
-    uniq, cnt = np.unique(edges, axis=0, return_counts=True)
-    bd = uniq[cnt == 1]
-    # connected components of the boundary edges (union-find)
-    parent: dict[int, int] = {}
-
-    def find(x: int) -> int:
-        while parent.setdefault(x, x) != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for u, v in bd:
-        parent[find(int(u))] = find(int(v))
-    comps: dict[int, list[int]] = {}
-    for x in list(parent):
-        comps.setdefault(find(x), []).append(x)
-    return [np.array(sorted(c)) for c in comps.values()]
-
-
 # --------------------------------------------------------------------------- rig derivation
 
 
@@ -392,11 +300,6 @@ class _Derived:
     head_plane_tilt_deg: float
     joint_indices: np.ndarray        # (N, 2) int32
     joint_weights: np.ndarray        # (N, 2) float32
-
-
-def _ramp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """0 below lo, 1 above hi, smoothstep between."""
-    return _smoothstep(np.clip((x - lo) / (hi - lo), 0.0, 1.0))
 
 
 def _vertex_shading(mesh: ObjMesh, rig: _Derived) -> tuple[np.ndarray, np.ndarray]:
@@ -427,20 +330,20 @@ def _vertex_shading(mesh: ObjMesh, rig: _Derived) -> tuple[np.ndarray, np.ndarra
             cos = (v @ axis) / np.maximum(np.linalg.norm(v, axis=1), 1e-9)
             return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
-        opacity[sclera] = _ramp(angle(sclera), *CORNEA_DEG)
+        opacity[sclera] = ramp(angle(sclera), *CORNEA_DEG)
         a = angle(iris)[:, None]
         iris_c = np.asarray(LOOK[iris_name]["diffuseColor"], dtype=np.float32)
         sclera_c = np.asarray(LOOK[sclera_name]["diffuseColor"], dtype=np.float32)
         pupil_c = np.asarray(PUPIL_ALBEDO, dtype=np.float32)
-        inner = pupil_c + (iris_c - pupil_c) * _ramp(a, *PUPIL_DEG)
-        colour[iris] = inner + (sclera_c - inner) * _ramp(a, *IRIS_DEG)
+        inner = pupil_c + (iris_c - pupil_c) * ramp(a, *PUPIL_DEG)
+        colour[iris] = inner + (sclera_c - inner) * ramp(a, *IRIS_DEG)
 
     # eye occlusion: by UV (first corner's UV per point; the layer has no seams)
     occ = group_vertices(mesh, ("M_EyeOcclusion",))
     uv = np.zeros((n, 2))
     uv[mesh.face_vertex_indices] = mesh.uv[mesh.face_uv_indices]
-    upper = _ramp(uv[occ, 1], *OCCLUSION_UPPER_V)
-    corner = _ramp(np.abs(uv[occ, 0] - 0.5), *OCCLUSION_CORNER_U)
+    upper = ramp(uv[occ, 1], *OCCLUSION_UPPER_V)
+    corner = ramp(np.abs(uv[occ, 0] - 0.5), *OCCLUSION_CORNER_U)
     opacity[occ] = OCCLUSION_OPACITY * np.maximum(upper, corner)
     # lashes: by distance from the nearest lid-skin point
     lashes = group_vertices(mesh, ("M_EyeLashes",))
@@ -448,7 +351,7 @@ def _vertex_shading(mesh: ObjMesh, rig: _Derived) -> tuple[np.ndarray, np.ndarra
     lid = face[np.linalg.norm(mesh.points[face][:, None, :2] - mesh.points[lashes][None, :, :2],
                               axis=2).min(axis=1) < 1.5]  # skin near the lashes (xy), to keep this small
     dist = np.array([np.linalg.norm(mesh.points[lid] - p, axis=1).min() for p in mesh.points[lashes]])
-    opacity[lashes] = LASH_OPACITY * (1.0 - _ramp(dist, *LASH_FADE_CM))
+    opacity[lashes] = LASH_OPACITY * (1.0 - ramp(dist, *LASH_FADE_CM))
     for j in (J_EYE_L, J_EYE_R):  # lower lashes are shorter and sparser
         side = lashes[(np.sign(mesh.points[lashes, 0]) == np.sign(rig.joints[j, 0]))
                       & (mesh.points[lashes, 1] < rig.joints[j, 1])]
@@ -490,7 +393,7 @@ def _derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> _De
     # neck: bottom boundary loop of the skin, midline profiles, ear lobe
     skin_v = group_vertices(mesh, SKIN_GROUPS)
     skin_faces = np.concatenate([mesh.groups[g] for g in SKIN_GROUPS])
-    loops = _boundary_loops(mesh.face_counts, mesh.face_vertex_indices, skin_faces)
+    loops = boundary_loops(mesh.face_counts, mesh.face_vertex_indices, skin_faces)
     bottom = min(loops, key=lambda lp: pts[lp, 1].mean())
     joints[J_ROOT] = pts[bottom].mean(0)
     # plane of the bottom loop
@@ -554,8 +457,8 @@ def _derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> _De
     idx = np.zeros((n, 2), dtype=np.int32)
     wgt = np.zeros((n, 2), dtype=np.float64)
     upper = t_all >= neck_t
-    w_head = _smoothstep((t_all - neck_t) / (1.0 - neck_t))
-    w_neck_low = _smoothstep(t_all / neck_t)
+    w_head = smoothstep((t_all - neck_t) / (1.0 - neck_t))
+    w_neck_low = smoothstep(t_all / neck_t)
     idx[upper] = (J_HEAD, J_NECK)
     wgt[upper, 0] = w_head[upper]
     wgt[upper, 1] = 1.0 - w_head[upper]
@@ -929,10 +832,10 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
     mesh = read_neutral_obj(src / NEUTRAL_OBJ)
     mtl_path = src / (mesh.mtllib or MTL_NAME)
     mtl = read_mtl(mtl_path)
-    tris, face_of_tri = _fan_triangles(mesh.face_counts, mesh.face_vertex_indices)
+    tris, face_of_tri = fan_triangles(mesh.face_counts, mesh.face_vertex_indices)
 
     def normals_of(p: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
-        return _polygon_vertex_normals(p, mesh.face_counts, mesh.face_vertex_indices, tris, face_of_tri, fallback)
+        return polygon_vertex_normals(p, mesh.face_counts, mesh.face_vertex_indices, tris, face_of_tri, fallback)
 
     neutral_nrm = normals_of(mesh.points)
     no_normal = np.flatnonzero(~neutral_nrm.any(axis=1))
