@@ -119,6 +119,7 @@ import numpy as np
 from .facekit import (ASSET_NAME, EXPRESSIONS, EYE_GROUPS, J_EYE_L, J_EYE_R, J_HEAD, J_JAW, J_NECK, J_ROOT,
                       JAW_CANDIDATE_GROUPS, JAW_SHAPES, JOINTS, LID_LAYERS, MTL_NAME, NEUTRAL_OBJ, SCLERA, SKIN_GROUPS,
                       UPSTREAM, IctImportError)
+from .fitting import fit_sphere, kabsch, rotation_degrees, rotation_quat, screw_axis_point
 from .geometry import boundary_loops, fan_triangles, polygon_vertex_normals, ramp, smoothstep
 from .obj import ObjMesh, group_vertices, read_expression_points, read_mtl, read_neutral_obj
 
@@ -212,74 +213,6 @@ SKIN_MAP_RESOLUTION = 1024
 SKIN_MAP_SEED = 20240601
 
 
-# --------------------------------------------------------------------------- geometry kernels
-
-
-def _fit_sphere(points: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Linear least-squares sphere |p - c|^2 = r^2.
-
-    points: (M, 3) float64, cm. Returns centre (3,), radius, rms radial residual (cm).
-    """
-    a = np.c_[2.0 * points, np.ones(len(points))]
-    b = (points * points).sum(1)
-    x, *_ = np.linalg.lstsq(a, b, rcond=None)
-    centre = x[:3]
-    radius = float(np.sqrt(x[3] + centre @ centre))
-    rms = float(np.sqrt(np.mean((np.linalg.norm(points - centre, axis=1) - radius) ** 2)))
-    return centre, radius, rms
-
-
-def _kabsch(p: np.ndarray, q: np.ndarray, centre: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
-    """Rigid fit q ~ R p + t (column vectors); with ``centre``, a pure rotation about it.
-
-    p, q: (M, 3) float64, cm. Returns R (3, 3), t (3,), max residual (cm).
-    """
-    if centre is None:
-        pc, qc = p.mean(0), q.mean(0)
-    else:
-        pc = qc = np.asarray(centre, dtype=np.float64)
-    h = (p - pc).T @ (q - qc)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    t = qc - r @ pc
-    res = float(np.linalg.norm(p @ r.T + t - q, axis=1).max()) if len(p) else 0.0
-    return r, t, res
-
-
-def _rotation_quat(r: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion (w, x, y, z), w >= 0, of a column-vector rotation matrix (Shepperd)."""
-    m = r
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    k = int(np.argmax([tr, m[0, 0], m[1, 1], m[2, 2]]))
-    if k == 0:
-        q = np.array([1.0 + tr, m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
-    elif k == 1:
-        q = np.array([m[2, 1] - m[1, 2], 1.0 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0], m[0, 2] + m[2, 0]])
-    elif k == 2:
-        q = np.array([m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], 1.0 - m[0, 0] + m[1, 1] - m[2, 2], m[1, 2] + m[2, 1]])
-    else:
-        q = np.array([m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 1.0 - m[0, 0] - m[1, 1] + m[2, 2]])
-    q /= np.linalg.norm(q)
-    if q[0] < 0:
-        q = -q
-    return tuple(float(v) for v in q)
-
-
-def _rotation_degrees(r: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
-
-
-def _screw_axis_point(r: np.ndarray, t: np.ndarray, near: np.ndarray) -> np.ndarray:
-    """Point of the rigid motion x -> R x + t's screw axis closest to ``near`` (cm)."""
-    w, v = np.linalg.eig(r)
-    axis = np.real(v[:, np.argmin(np.abs(w - 1.0))])
-    axis /= np.linalg.norm(axis)
-    # points x on the axis satisfy (I - R) x = t - (t . a) a
-    x0, *_ = np.linalg.lstsq(np.eye(3) - r, t - (t @ axis) * axis, rcond=None)
-    return x0 + ((near - x0) @ axis) * axis
-
-
 # --------------------------------------------------------------------------- rig derivation
 
 
@@ -367,7 +300,7 @@ def _derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> _De
     eye_radius, eye_rms, eye_verts = {}, {}, {}
     for j in (J_EYE_L, J_EYE_R):
         sclera = group_vertices(mesh, (SCLERA[j],))
-        c, r, rms = _fit_sphere(pts[sclera])
+        c, r, rms = fit_sphere(pts[sclera])
         joints[j], eye_radius[j], eye_rms[j] = c, r, rms
         eye_verts[j] = group_vertices(mesh, EYE_GROUPS[j])
     if not joints[J_EYE_L, 0] > 0.0 > joints[J_EYE_R, 0]:
@@ -382,10 +315,10 @@ def _derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> _De
     lower = teeth[motion[teeth] > 0.1]
     if len(lower) < 10:
         raise IctImportError(f"{jaw_open_path}: jawOpen moves only {len(lower)} teeth vertices by > 1 mm; cannot fit the jaw")
-    r, t, res = _kabsch(pts[lower], jaw_open[lower])
+    r, t, res = kabsch(pts[lower], jaw_open[lower])
     if res > JAW_RIGID_TOLERANCE_CM:
         raise IctImportError(f"{jaw_open_path}: the lower teeth do not move rigidly in jawOpen (residual {res:.4f} cm)")
-    joints[J_JAW] = _screw_axis_point(r, t, pts[lower].mean(0))
+    joints[J_JAW] = screw_axis_point(r, t, pts[lower].mean(0))
     cand = group_vertices(mesh, JAW_CANDIDATE_GROUPS)
     rigid_err = np.linalg.norm(pts[cand] @ r.T + t - jaw_open[cand], axis=1)
     jaw_verts = cand[(motion[cand] > 0.1) & (rigid_err < JAW_RIGID_TOLERANCE_CM)]
@@ -542,20 +475,20 @@ def _make_shape(name: str, path: Path, shape_pts: np.ndarray, shape_nrm: np.ndar
         j = J_EYE_L if name.endswith("_L") else J_EYE_R
         verts = rig.eye_vertices[j]
         centre = rig.joints[j]
-        r, _, res = _kabsch(neutral_pts[verts], shape_pts[verts], centre)
+        r, _, res = kabsch(neutral_pts[verts], shape_pts[verts], centre)
         moved = int((np.linalg.norm(delta[verts], axis=1) > epsilon).sum())
         custom.update({
             "facerender:eyeJoint": JOINTS[j],
-            "facerender:eyeRotation": _rotation_quat(r),
-            "facerender:eyeRotationDegrees": _rotation_degrees(r),
+            "facerender:eyeRotation": rotation_quat(r),
+            "facerender:eyeRotationDegrees": rotation_degrees(r),
             "facerender:eyeRotationResidualCm": res,
             "facerender:eyeballVerticesMoved": moved,
         })
         lid = lid_layers[j]
-        lr, _, lres = _kabsch(neutral_pts[lid], shape_pts[lid], centre)
+        lr, _, lres = kabsch(neutral_pts[lid], shape_pts[lid], centre)
         custom.update({
-            "facerender:lidRotation": _rotation_quat(lr),
-            "facerender:lidRotationDegrees": _rotation_degrees(lr),
+            "facerender:lidRotation": rotation_quat(lr),
+            "facerender:lidRotationDegrees": rotation_degrees(lr),
             "facerender:lidRotationResidualCm": lres,
         })
         other = rig.eye_vertices[J_EYE_R if j == J_EYE_L else J_EYE_L]
@@ -563,12 +496,12 @@ def _make_shape(name: str, path: Path, shape_pts: np.ndarray, shape_nrm: np.ndar
             raise IctImportError(f"{path}: {name} moves the other eye's eyeball ({JOINTS[J_EYE_R if j == J_EYE_L else J_EYE_L]})")
         keep_mask[all_eyeballs] = False
     elif name in JAW_SHAPES:
-        jr, jt, jres = _kabsch(neutral_pts[rig.jaw_vertices], shape_pts[rig.jaw_vertices])
+        jr, jt, jres = kabsch(neutral_pts[rig.jaw_vertices], shape_pts[rig.jaw_vertices])
         c = rig.joints[J_JAW]
         custom.update({
             "facerender:jawJoint": JOINTS[J_JAW],
-            "facerender:jawRotation": _rotation_quat(jr),
-            "facerender:jawRotationDegrees": _rotation_degrees(jr),
+            "facerender:jawRotation": rotation_quat(jr),
+            "facerender:jawRotationDegrees": rotation_degrees(jr),
             # x -> c + R (x - c) + T  with T = R c + t - c
             "facerender:jawTranslationCm": tuple(float(v) for v in (jr @ c + jt - c)),
             "facerender:jawRigidResidualCm": jres,
