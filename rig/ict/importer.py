@@ -20,17 +20,6 @@ identity and the skeleton has no transform). Y up, the face looks down +Z, cm.
 Order of operations, as UsdSkel defines it: blend shapes first (in skin space), then
 linear blend skinning.
 
-Materials
-    One ``UsdPreviewSurface`` per MTL material: ``roughness`` from the Phong exponent Ns
-    via the Beckmann equivalence alpha = sqrt(2 / (Ns + 2)) and UsdPreviewSurface's
-    perceptual roughness = sqrt(alpha); ``metallic`` 0. The MTL's Kd are greys and it gives
-    no opacity, so ``LOOK`` (a look choice, not data) sets the albedos and opacity < 1 on
-    the thin eye layers and the lash cards. The raw MTL values are kept in the
-    material's customData (``facerender:mtl``) for the shading stage.
-
-Texture coordinates: ``primvars:st`` is faceVarying and indexed exactly as the OBJ's
-``vt`` / ``f`` indices. ICT's u runs over 0..7 (one unit tile per part, UDIM-like); the
-values are kept as they are.
 """
 
 from __future__ import annotations
@@ -39,7 +28,6 @@ import math
 import os
 import re
 import tempfile
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -48,8 +36,9 @@ from .facekit import (ASSET_NAME, EXPRESSIONS, J_EYE_L, J_EYE_R, JOINTS, LID_LAY
                       SKIN_GROUPS, UPSTREAM, IctImportError)
 from .geometry import fan_triangles, polygon_vertex_normals
 from .rigging import HEAD_PLANE_MARGIN_CM, JAW_REGION_MOTION_CM, SPINE_DEPTH_FRACTION, DerivedRig, derive_rig
-from .look import EYE_PRIMVAR_MATERIALS, LOOK, SKIN_MAP_RESOLUTION, SKIN_MAP_SEED, vertex_shading
+from .look import SKIN_MAP_RESOLUTION, SKIN_MAP_SEED
 from .blend_shapes import EPSILON_CM, NORMAL_EPSILON, SparseShape, make_shape, with_attributes
+from .usd_writer import write_stage
 from .obj import ObjMesh, group_vertices, read_expression_points, read_mtl, read_neutral_obj
 
 __all__ = [
@@ -62,180 +51,6 @@ __all__ = [
     "ASSET_NAME",
     "IctImportError",
 ]
-
-# --------------------------------------------------------------------------- USD writing
-
-
-def _gf_translate(p: np.ndarray):
-    from pxr import Gf
-
-    return Gf.Matrix4d(1.0).SetTranslate(Gf.Vec3d(*(float(v) for v in p)))
-
-
-def _roughness_from_ns(ns: float) -> float:
-    alpha = math.sqrt(2.0 / (ns + 2.0))
-    return math.sqrt(alpha)
-
-
-def _write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig, shapes: list[SparseShape],
-                 mtl: dict, mtl_path: Path, layer_data: dict, orientation: str, flush: np.ndarray) -> None:
-    from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
-
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
-    stage.GetRootLayer().customLayerData = layer_data
-
-    root = UsdSkel.Root.Define(stage, "/ICTFace")
-    stage.SetDefaultPrim(root.GetPrim())
-    Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
-
-    skel = UsdSkel.Skeleton.Define(stage, "/ICTFace/Skeleton")
-    skel.CreateJointsAttr(list(JOINTS))
-    skel.CreateJointNamesAttr([j.rsplit("/", 1)[-1] for j in JOINTS])
-    bind = [_gf_translate(p) for p in rig.joints]
-    parent = [JOINTS.index(j.rsplit("/", 1)[0]) if "/" in j else -1 for j in JOINTS]
-    rest = [_gf_translate(rig.joints[i] - (rig.joints[parent[i]] if parent[i] >= 0 else 0.0)) for i in range(len(JOINTS))]
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(bind))
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(rest))
-
-    head = UsdGeom.Mesh.Define(stage, "/ICTFace/Head")
-    pts32 = mesh.points.astype(np.float32)
-    head.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts32))
-    head.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(mesh.face_counts))
-    head.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh.face_vertex_indices))
-    head.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    head.CreateOrientationAttr(orientation)
-    head.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals.astype(np.float32)))
-    head.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-    head.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, pts32.min(0))), Gf.Vec3f(*map(float, pts32.max(0)))]))
-    st = UsdGeom.PrimvarsAPI(head).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
-    st.Set(Vt.Vec2fArray.FromNumpy(mesh.uv.astype(np.float32)))
-    st.SetIndices(Vt.IntArray.FromNumpy(mesh.face_uv_indices))
-    display_colour, display_opacity = vertex_shading(mesh, rig)
-    head.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set(Vt.Vec3fArray.FromNumpy(display_colour))
-    head.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(display_opacity))
-
-    # Shading attributes the rig blends (rig/character.py MeshAttribute; rig/ict/blush_wrinkle.py)
-    from .blush_wrinkle import ATTRIBUTES
-
-    head.GetPrim().CreateAttribute("facerender:attributes", Sdf.ValueTypeNames.TokenArray,
-                                   variability=Sdf.VariabilityUniform).Set(list(ATTRIBUTES))
-    UsdGeom.PrimvarsAPI(head).CreatePrimvar("facerender:blush:region", Sdf.ValueTypeNames.FloatArray,
-                                            UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(flush))
-
-    binding = UsdSkel.BindingAPI.Apply(head.GetPrim())
-    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-    binding.CreateJointIndicesPrimvar(False, 2).Set(Vt.IntArray.FromNumpy(rig.joint_indices.reshape(-1)))
-    binding.CreateJointWeightsPrimvar(False, 2).Set(Vt.FloatArray.FromNumpy(rig.joint_weights.reshape(-1)))
-    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
-    binding.CreateBlendShapesAttr([s.name for s in shapes])
-    binding.CreateBlendShapeTargetsRel().SetTargets([Sdf.Path(f"/ICTFace/BlendShapes/{s.name}") for s in shapes])
-
-    UsdGeom.Scope.Define(stage, "/ICTFace/BlendShapes")
-    for s in shapes:
-        bs = UsdSkel.BlendShape.Define(stage, f"/ICTFace/BlendShapes/{s.name}")
-        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(s.offsets))
-        bs.CreateNormalOffsetsAttr(Vt.Vec3fArray.FromNumpy(s.normal_offsets))
-        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(s.indices))
-        for attr_name, values in s.attributes.items():
-            if np.any(values):
-                bs.GetPrim().CreateAttribute(f"facerender:offsets:{attr_name}", Sdf.ValueTypeNames.FloatArray
-                                             ).Set(Vt.FloatArray.FromNumpy(values))
-        data = {"facerender:source": f"{s.name}.obj", "facerender:maxDroppedOffsetCm": s.max_dropped_cm}
-        for k, v in s.custom.items():
-            if k.endswith("Rotation"):
-                v = Gf.Quatf(v[0], Gf.Vec3f(v[1], v[2], v[3]))
-            elif k.endswith("TranslationCm"):
-                v = Gf.Vec3f(*v)
-            data[k] = v
-        bs.GetPrim().SetCustomData(data)
-
-    UsdGeom.Scope.Define(stage, "/ICTFace/Looks")
-    UsdShade.MaterialBindingAPI.Apply(head.GetPrim())
-    bind_api = UsdShade.MaterialBindingAPI(head.GetPrim())
-    for name, faces in mesh.groups.items():
-        if name not in mtl:
-            raise IctImportError(f"{mtl_path}: material {name!r} (used by {mesh.path.name}) is not defined")
-        m = mtl[name]
-        mat = UsdShade.Material.Define(stage, f"/ICTFace/Looks/{name}")
-        shader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/PreviewSurface")
-        shader.CreateIdAttr("UsdPreviewSurface")
-        look = LOOK.get(name, {})
-        kd = look.get("diffuseColor", m.get("Kd", [0.18, 0.18, 0.18])[:3])
-        shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*kd))
-        roughness = look.get("roughness", _roughness_from_ns(m.get("Ns", [18.0])[0]))
-        shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
-        shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
-        opacity = look.get("opacity", m.get("d", [1.0])[0])
-        shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(opacity))
-        if "ior" in look:
-            shader.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(float(look["ior"]))
-        for input_name, varname, value_type, shader_id in zip(
-                ("diffuseColor", "opacity"), EYE_PRIMVAR_MATERIALS.get(name, (None, None)),
-                (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Float),
-                ("UsdPrimvarReader_float3", "UsdPrimvarReader_float")):
-            if varname is None:
-                continue
-            reader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/{varname}Reader")
-            reader.CreateIdAttr(shader_id)
-            reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set(varname)
-            reader.CreateInput("fallback", value_type).Set(shader.GetInput(input_name).Get())
-            shader.GetInput(input_name).ConnectToSource(reader.ConnectableAPI(), "result", UsdShade.AttributeType.Output,
-                                                        value_type)
-        mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
-        if name in SKIN_GROUPS:  # a per-frame skin texture set (shading/materials.py SkinMapsSpec)
-            uniform = Sdf.VariabilityUniform
-            mp = mat.GetPrim()
-            mp.CreateAttribute("facerender:skinMaps", Sdf.ValueTypeNames.Token, variability=uniform).Set("procedural")
-            mp.CreateAttribute("facerender:skinMaps:resolution", Sdf.ValueTypeNames.Int,
-                               variability=uniform).Set(SKIN_MAP_RESOLUTION)
-            mp.CreateAttribute("facerender:skinMaps:seed", Sdf.ValueTypeNames.Int, variability=uniform).Set(SKIN_MAP_SEED)
-            mp.CreateAttribute("facerender:skinMaps:wrinkles", Sdf.ValueTypeNames.Bool,
-                               variability=uniform).Set(name == "M_Face")
-        mat.GetPrim().SetCustomData({"facerender:mtl": {k: Vt.FloatArray(v) for k, v in m.items()}})
-        subset = bind_api.CreateMaterialBindSubset(name, Vt.IntArray.FromNumpy(faces), UsdGeom.Tokens.face)
-        UsdShade.MaterialBindingAPI.Apply(subset.GetPrim())
-        UsdShade.MaterialBindingAPI(subset.GetPrim()).Bind(mat)
-    bind_api.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
-
-    # FACS action units, emotions and gaze/head controls as DOFs + expressions (rig/facs.py)
-    from ..facs import author_facs
-
-    author_facs(stage, "/ICTFace", [s.name for s in shapes])
-
-    _validate(stage, path, len(mesh.points), len(shapes))
-    stage.GetRootLayer().Save()
-
-
-def _validate(stage, path: Path, npoints: int, nshapes: int) -> None:
-    """UsdSkel must see the head as skinned with valid influences and all blend shapes."""
-    from pxr import Usd, UsdGeom, UsdSkel
-
-    cache = UsdSkel.Cache()
-    root = UsdSkel.Root(stage.GetPrimAtPath("/ICTFace"))
-    cache.Populate(root, Usd.PrimDefaultPredicate)
-    bindings = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
-    targets = [q for b in bindings for q in b.GetSkinningTargets()]
-    if len(targets) != 1 or targets[0].GetPrim().GetPath() != "/ICTFace/Head":
-        raise IctImportError(f"{path}: UsdSkel sees skinning targets {[str(q.GetPrim().GetPath()) for q in targets]}, want /ICTFace/Head")
-    q = targets[0]
-    if not q.HasJointInfluences() or q.GetNumInfluencesPerComponent() > 4:
-        raise IctImportError(f"{path}: /ICTFace/Head: invalid joint influences")
-    ok = q.ComputeJointInfluences()
-    if not ok or len(ok[0]) != npoints * q.GetNumInfluencesPerComponent():
-        raise IctImportError(f"{path}: /ICTFace/Head: UsdSkel cannot compute the joint influences")
-    bsq = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(stage.GetPrimAtPath("/ICTFace/Head")))
-    if bsq.GetNumBlendShapes() != nshapes:
-        raise IctImportError(f"{path}: /ICTFace/Head: UsdSkel sees {bsq.GetNumBlendShapes()} blend shapes, want {nshapes}")
-    ok, reason = UsdGeom.Mesh(stage.GetPrimAtPath("/ICTFace/Head")).ValidateTopology(
-        stage.GetPrimAtPath("/ICTFace/Head").GetAttribute("faceVertexIndices").Get(),
-        stage.GetPrimAtPath("/ICTFace/Head").GetAttribute("faceVertexCounts").Get(),
-        npoints,
-    )
-    if not ok:
-        raise IctImportError(f"{path}: /ICTFace/Head: invalid topology: {reason}")
-
 
 # --------------------------------------------------------------------------- driver
 
@@ -383,7 +198,7 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
         tmp = Path(tmp_name)
         tmp.unlink()  # Usd.Stage.CreateNew wants to create the file itself
         temps.append((tmp, final))
-        _write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
+        write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
         for name, data in (("LICENSE", license_path.read_bytes()), ("ATTRIBUTION.md", attribution)):
             temps.append((_write_temp(out, name, data), out / name))
         for tmp, dst in temps:
