@@ -85,10 +85,45 @@ class DerivedRig:
 
 
 def derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> DerivedRig:
+    """The skeleton and skin weights (module docstring) from the neutral ``mesh`` and the
+    ``jawOpen`` points (N, 3) float64, skin space, cm, read from ``jaw_open_path``."""
     pts = mesh.points
     joints = np.zeros((len(JOINTS), 3))
+    eye_radius, eye_rms, eye_verts = _place_eyes(mesh, joints)
+    motion = np.linalg.norm(jaw_open - pts, axis=1)
+    jaw_fit, jaw_verts = _place_jaw(mesh, jaw_open, jaw_open_path, motion, joints)
+    bottom, root_n = _place_root(mesh, joints)
+    head_p, spine_depth = _place_head_and_neck(mesh, bottom, joints)
+    joints[[J_ROOT, J_JAW], 0] = 0.0  # on the mid-plane (exact for a symmetric mesh)
+    jaw_region = np.flatnonzero(motion > JAW_REGION_MOTION_CM)
+    head_n, deg = _head_plane_normal(pts[jaw_region] - head_p, head_p, jaw_open_path)
+    root_plane = (joints[J_ROOT].copy(), root_n)
 
-    # eyes: sphere fit to the sclera
+    idx, wgt, neck_t = _neck_fade_weights(mesh, joints, (head_p, head_n), root_plane)
+    rigid_parts = ((J_JAW, jaw_verts), (J_EYE_L, eye_verts[J_EYE_L]), (J_EYE_R, eye_verts[J_EYE_R]))
+    _make_rigid(idx, wgt, rigid_parts, mesh.path)
+    _order_influences(idx, wgt)
+    return DerivedRig(
+        joints=joints,
+        eye_radius=eye_radius,
+        eye_fit_rms=eye_rms,
+        eye_vertices=eye_verts,
+        jaw_vertices=jaw_verts,
+        jaw_fit=jaw_fit,
+        head_plane=(head_p, head_n),
+        root_plane=root_plane,
+        neck_t=neck_t,
+        spine_depth=spine_depth,
+        head_plane_tilt_deg=float(deg),
+        joint_indices=idx,
+        joint_weights=wgt.astype(np.float32),
+    )
+
+
+def _place_eyes(mesh: ObjMesh, joints: np.ndarray) -> tuple[dict, dict, dict]:
+    """Set the eye joints to the centres of sphere fits to the sclera groups; return
+    joint -> fitted radius, joint -> rms residual (cm) and joint -> eyeball vertices."""
+    pts = mesh.points
     eye_radius, eye_rms, eye_verts = {}, {}, {}
     for j in (J_EYE_L, J_EYE_R):
         sclera = group_vertices(mesh, (SCLERA[j],))
@@ -100,9 +135,14 @@ def derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> Deri
             f"{mesh.path}: expected M_ScleraLeft at x > 0 (the character's left, facing +Z), "
             f"got eye centres {joints[J_EYE_L].round(3)} (left) and {joints[J_EYE_R].round(3)} (right)"
         )
+    return eye_radius, eye_rms, eye_verts
 
-    # jaw: rigid fit of the lower teeth in jawOpen
-    motion = np.linalg.norm(jaw_open - pts, axis=1)
+
+def _place_jaw(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path, motion: np.ndarray,
+               joints: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray, float], np.ndarray]:
+    """Set the jaw joint to the hinge of the lower teeth's rigid motion in jawOpen (``motion``:
+    (N,) cm each vertex moves); return that motion (R, t, residual) and the jaw-rigid vertices."""
+    pts = mesh.points
     teeth = group_vertices(mesh, ("M_Teeth",))
     lower = teeth[motion[teeth] > 0.1]
     if len(lower) < 10:
@@ -114,9 +154,13 @@ def derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> Deri
     cand = group_vertices(mesh, JAW_CANDIDATE_GROUPS)
     rigid_err = np.linalg.norm(pts[cand] @ r.T + t - jaw_open[cand], axis=1)
     jaw_verts = cand[(motion[cand] > 0.1) & (rigid_err < JAW_RIGID_TOLERANCE_CM)]
+    return (r, t, res), jaw_verts
 
-    # neck: bottom boundary loop of the skin, midline profiles, ear lobe
-    skin_v = group_vertices(mesh, SKIN_GROUPS)
+
+def _place_root(mesh: ObjMesh, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Set the root joint to the centroid of the skin's bottom boundary loop (the neck's);
+    return the loop's vertices and the unit normal (up) of its least-squares plane."""
+    pts = mesh.points
     skin_faces = np.concatenate([mesh.groups[g] for g in SKIN_GROUPS])
     loops = boundary_loops(mesh.face_counts, mesh.face_vertex_indices, skin_faces)
     bottom = min(loops, key=lambda lp: pts[lp, 1].mean())
@@ -126,16 +170,26 @@ def derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> Deri
     root_n = np.linalg.svd(centred)[2][2]
     if root_n[1] < 0:
         root_n = -root_n
+    return bottom, root_n
 
-    jaw_region = np.flatnonzero(motion > JAW_REGION_MOTION_CM)
-    y_shoulder = pts[bottom, 1].max()
+
+def _ear_lobe_height(pts: np.ndarray, skin_v: np.ndarray, joints: np.ndarray) -> float:
+    """y (cm) of the ear lobe: the lowest vertex of the most lateral skin between the jaw hinge
+    and above the eyes (the height of the skull base)."""
     eye_y = 0.5 * (joints[J_EYE_L, 1] + joints[J_EYE_R, 1])
-    # the ear: the most lateral skin between the jaw hinge and above the eyes; its lowest
-    # vertex (the lobe) gives the height of the skull base
     band = skin_v[(pts[skin_v, 1] > joints[J_JAW, 1] - 3.0) & (pts[skin_v, 1] < eye_y + 3.0)]
     ax = np.abs(pts[band, 0])
     ear = band[ax > 0.85 * ax.max()]
-    y_head = float(pts[ear, 1].min())
+    return float(pts[ear, 1].min())
+
+
+def _place_head_and_neck(mesh: ObjMesh, bottom: np.ndarray, joints: np.ndarray) -> tuple[np.ndarray, float]:
+    """Set the head and neck joints on the mid-plane, SPINE_DEPTH_FRACTION of the neck's depth
+    in front of the nape; return the nape point at the head's height and that distance (cm)."""
+    pts = mesh.points
+    skin_v = group_vertices(mesh, SKIN_GROUPS)
+    y_shoulder = pts[bottom, 1].max()
+    y_head = _ear_lobe_height(pts, skin_v, joints)
     y_neck = 0.5 * (joints[J_ROOT, 1] + y_head)
     # midline profiles of the nape (back) and the throat (front, below the chin)
     seam = skin_v[np.abs(pts[skin_v, 0]) < 1e-3]
@@ -155,27 +209,36 @@ def derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> Deri
     spine_depth = SPINE_DEPTH_FRACTION * float(np.median(depth))
     joints[J_HEAD] = (0.0, y_head, z_back(y_head) + spine_depth)
     joints[J_NECK] = (0.0, y_neck, z_back(y_neck) + spine_depth)
-    joints[[J_ROOT, J_JAW], 0] = 0.0  # on the mid-plane (exact for a symmetric mesh)
+    return np.array([0.0, y_head, z_back(y_head)]), spine_depth
 
-    # head/neck plane: through the nape at the head joint's height, containing the
-    # left-right axis, tilted down to the front until the jaw region is above it
-    head_p = np.array([0.0, y_head, z_back(y_head)])
-    rel = pts[jaw_region] - head_p
+
+def _head_plane_normal(rel: np.ndarray, head_p: np.ndarray, jaw_open_path: Path) -> tuple[np.ndarray, float]:
+    """Unit normal (up) of the head/neck plane through the nape point ``head_p``: it contains
+    the left-right axis and tilts down to the front, in 0.25 deg steps, until every point
+    ``rel`` ((M, 3): the jaw region relative to ``head_p``, cm) lies HEAD_PLANE_MARGIN_CM above it.
+    Returns the normal and the tilt (deg)."""
     for deg in np.arange(0.0, 80.0, 0.25):
         th = math.radians(deg)
         head_n = np.array([0.0, math.cos(th), math.sin(th)])
         if (rel @ head_n).min() >= HEAD_PLANE_MARGIN_CM:
-            break
-    else:
-        raise IctImportError(f"{jaw_open_path}: no head/neck plane through the nape at {head_p.round(3)} clears the jaw")
+            return head_n, deg
+    raise IctImportError(f"{jaw_open_path}: no head/neck plane through the nape at {head_p.round(3)} clears the jaw")
 
-    # skin weights
+
+def _neck_fade_weights(mesh: ObjMesh, joints: np.ndarray, head_plane: tuple[np.ndarray, np.ndarray],
+                       root_plane: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
+    """Every vertex on head, fading by smoothstep into neck and root between the head/neck
+    plane and the root plane (module docstring). Returns joint indices (N, 2) int32,
+    weights (N, 2) float64 and the neck joint's relative position t_n between the planes."""
+    pts = mesh.points
+    head_p, head_n = head_plane
+    root_p, root_n = root_plane
     n = len(pts)
     h_top = (pts - head_p) @ head_n
-    h_bot = (pts - joints[J_ROOT]) @ root_n
+    h_bot = (pts - root_p) @ root_n
     with np.errstate(divide="ignore", invalid="ignore"):
         t_all = np.where(h_top >= 0.0, 1.0, np.where(h_bot <= 0.0, 0.0, h_bot / (h_bot - h_top)))
-    ht, hb = (joints[J_NECK] - head_p) @ head_n, (joints[J_NECK] - joints[J_ROOT]) @ root_n
+    ht, hb = (joints[J_NECK] - head_p) @ head_n, (joints[J_NECK] - root_p) @ root_n
     neck_t = float(hb / (hb - ht))
     if not 0.2 < neck_t < 0.8:
         raise IctImportError(f"{mesh.path}: neck joint {joints[J_NECK].round(3)} is not between the head and root planes (t={neck_t:.3f})")
@@ -190,13 +253,23 @@ def derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> Deri
     idx[~upper] = (J_NECK, J_ROOT)
     wgt[~upper, 0] = w_neck_low[~upper]
     wgt[~upper, 1] = 1.0 - w_neck_low[~upper]
-    rigid = np.zeros(n, dtype=bool)
-    for j, verts in ((J_JAW, jaw_verts), (J_EYE_L, eye_verts[J_EYE_L]), (J_EYE_R, eye_verts[J_EYE_R])):
+    return idx, wgt, neck_t
+
+
+def _make_rigid(idx: np.ndarray, wgt: np.ndarray, parts, path: Path) -> None:
+    """Bind each (joint, vertices) of ``parts`` rigidly (weight 1) to its joint, in place;
+    a vertex may be rigid to one joint only."""
+    rigid = np.zeros(len(idx), dtype=bool)
+    for j, verts in parts:
         if rigid[verts].any():
-            raise IctImportError(f"{mesh.path}: vertex {verts[rigid[verts]][0]} would be rigid to two joints")
+            raise IctImportError(f"{path}: vertex {verts[rigid[verts]][0]} would be rigid to two joints")
         rigid[verts] = True
         idx[verts] = (j, J_HEAD)
         wgt[verts] = (1.0, 0.0)
+
+
+def _order_influences(idx: np.ndarray, wgt: np.ndarray) -> None:
+    """In place: the larger weight first; an unused slot (weight 0) points at joint 0."""
     # single-influence vertices: point the unused slot at joint 0 with weight 0
     solo = wgt[:, 1] == 0.0
     idx[solo, 1] = 0
@@ -205,18 +278,3 @@ def derive_rig(mesh: ObjMesh, jaw_open: np.ndarray, jaw_open_path: Path) -> Deri
     idx[swap] = idx[swap][:, ::-1]
     wgt[swap] = wgt[swap][:, ::-1]
     idx[wgt[:, 1] == 0.0, 1] = 0
-    return DerivedRig(
-        joints=joints,
-        eye_radius=eye_radius,
-        eye_fit_rms=eye_rms,
-        eye_vertices=eye_verts,
-        jaw_vertices=jaw_verts,
-        jaw_fit=(r, t, res),
-        head_plane=(head_p, head_n),
-        root_plane=(joints[J_ROOT].copy(), root_n),
-        neck_t=neck_t,
-        spine_depth=spine_depth,
-        head_plane_tilt_deg=float(deg),
-        joint_indices=idx,
-        joint_weights=wgt.astype(np.float32),
-    )
