@@ -41,8 +41,15 @@ def _roughness_from_ns(ns: float) -> float:
 
 
 def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig, shapes: list[SparseShape],
-                 mtl: dict, mtl_path: Path, layer_data: dict, orientation: str, flush: np.ndarray) -> None:
-    from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
+                mtl: dict, mtl_path: Path, layer_data: dict, orientation: str, flush: np.ndarray) -> None:
+    """Write the character to the new file ``path`` (crate) and check it with UsdSkel.
+
+    normals: (N, 3) float64 unit vertex normals of the neutral, skin space. mtl: the MTL's
+    materials (:func:`rig.ict.obj.read_mtl`), read from ``mtl_path``. layer_data: the layer's
+    customLayerData. orientation: ``rightHanded`` or ``leftHanded``. flush: (N,) float32,
+    where the ``blush`` DOF shows (``primvars:facerender:blush:region``).
+    """
+    from pxr import Kind, Usd, UsdGeom, UsdSkel
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -53,6 +60,24 @@ def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig,
     stage.SetDefaultPrim(root.GetPrim())
     Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
 
+    skel = _define_skeleton(stage, rig)
+    head = _define_head(stage, mesh, normals, rig, orientation, flush)
+    _bind_skinning(head, skel, rig, shapes)
+    _define_blend_shapes(stage, shapes)
+    _define_materials(stage, head, mesh, mtl, mtl_path)
+
+    # FACS action units, emotions and gaze/head controls as DOFs + expressions (rig/facs.py)
+    author_facs(stage, "/ICTFace", [s.name for s in shapes])
+
+    _validate(stage, path, len(mesh.points), len(shapes))
+    stage.GetRootLayer().Save()
+
+
+def _define_skeleton(stage, rig: DerivedRig):
+    """/ICTFace/Skeleton: the joints, bindTransforms at the joint positions (skel space),
+    restTransforms the offsets from the parent."""
+    from pxr import UsdSkel, Vt
+
     skel = UsdSkel.Skeleton.Define(stage, "/ICTFace/Skeleton")
     skel.CreateJointsAttr(list(JOINTS))
     skel.CreateJointNamesAttr([j.rsplit("/", 1)[-1] for j in JOINTS])
@@ -61,6 +86,13 @@ def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig,
     rest = [_gf_translate(rig.joints[i] - (rig.joints[parent[i]] if parent[i] >= 0 else 0.0)) for i in range(len(JOINTS))]
     skel.CreateBindTransformsAttr(Vt.Matrix4dArray(bind))
     skel.CreateRestTransformsAttr(Vt.Matrix4dArray(rest))
+    return skel
+
+
+def _define_head(stage, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig, orientation: str, flush: np.ndarray):
+    """/ICTFace/Head: the neutral mesh with its normals, UVs, display colours and the shading
+    attributes the rig blends."""
+    from pxr import Gf, Sdf, UsdGeom, Vt
 
     head = UsdGeom.Mesh.Define(stage, "/ICTFace/Head")
     pts32 = mesh.points.astype(np.float32)
@@ -84,6 +116,13 @@ def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig,
                                    variability=Sdf.VariabilityUniform).Set(list(ATTRIBUTES))
     UsdGeom.PrimvarsAPI(head).CreatePrimvar("facerender:blush:region", Sdf.ValueTypeNames.FloatArray,
                                             UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(flush))
+    return head
+
+
+def _bind_skinning(head, skel, rig: DerivedRig, shapes: list[SparseShape]) -> None:
+    """The head's UsdSkel binding: skeleton, joint influences (2 per vertex), the identity
+    geomBindTransform and the blend-shape targets."""
+    from pxr import Gf, Sdf, UsdSkel, Vt
 
     binding = UsdSkel.BindingAPI.Apply(head.GetPrim())
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
@@ -92,6 +131,12 @@ def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig,
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
     binding.CreateBlendShapesAttr([s.name for s in shapes])
     binding.CreateBlendShapeTargetsRel().SetTargets([Sdf.Path(f"/ICTFace/BlendShapes/{s.name}") for s in shapes])
+
+
+def _define_blend_shapes(stage, shapes: list[SparseShape]) -> None:
+    """/ICTFace/BlendShapes/<name>: offsets, normal offsets, point indices, the non-zero
+    attribute offsets and each shape's customData (gaze and jaw fits)."""
+    from pxr import Gf, Sdf, UsdGeom, UsdSkel, Vt
 
     UsdGeom.Scope.Define(stage, "/ICTFace/BlendShapes")
     for s in shapes:
@@ -112,59 +157,68 @@ def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig,
             data[k] = v
         bs.GetPrim().SetCustomData(data)
 
+
+def _define_materials(stage, head, mesh: ObjMesh, mtl: dict, mtl_path: Path) -> None:
+    """/ICTFace/Looks/<M_Name>: one material per OBJ group, bound to the group's GeomSubset
+    of the head (a partition of its faces)."""
+    from pxr import UsdGeom, UsdShade, Vt
+
     UsdGeom.Scope.Define(stage, "/ICTFace/Looks")
     UsdShade.MaterialBindingAPI.Apply(head.GetPrim())
     bind_api = UsdShade.MaterialBindingAPI(head.GetPrim())
     for name, faces in mesh.groups.items():
         if name not in mtl:
             raise IctImportError(f"{mtl_path}: material {name!r} (used by {mesh.path.name}) is not defined")
-        m = mtl[name]
-        mat = UsdShade.Material.Define(stage, f"/ICTFace/Looks/{name}")
-        shader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/PreviewSurface")
-        shader.CreateIdAttr("UsdPreviewSurface")
-        look = LOOK.get(name, {})
-        kd = look.get("diffuseColor", m.get("Kd", [0.18, 0.18, 0.18])[:3])
-        shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*kd))
-        roughness = look.get("roughness", _roughness_from_ns(m.get("Ns", [18.0])[0]))
-        shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
-        shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
-        opacity = look.get("opacity", m.get("d", [1.0])[0])
-        shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(opacity))
-        if "ior" in look:
-            shader.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(float(look["ior"]))
-        for input_name, varname, value_type, shader_id in zip(
-                ("diffuseColor", "opacity"), EYE_PRIMVAR_MATERIALS.get(name, (None, None)),
-                (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Float),
-                ("UsdPrimvarReader_float3", "UsdPrimvarReader_float")):
-            if varname is None:
-                continue
-            reader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/{varname}Reader")
-            reader.CreateIdAttr(shader_id)
-            reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set(varname)
-            reader.CreateInput("fallback", value_type).Set(shader.GetInput(input_name).Get())
-            shader.GetInput(input_name).ConnectToSource(reader.ConnectableAPI(), "result", UsdShade.AttributeType.Output,
-                                                        value_type)
-        mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
-        if name in SKIN_GROUPS:  # a per-frame skin texture set (shading/materials.py SkinMapsSpec)
-            uniform = Sdf.VariabilityUniform
-            mp = mat.GetPrim()
-            mp.CreateAttribute("facerender:skinMaps", Sdf.ValueTypeNames.Token, variability=uniform).Set("procedural")
-            mp.CreateAttribute("facerender:skinMaps:resolution", Sdf.ValueTypeNames.Int,
-                               variability=uniform).Set(SKIN_MAP_RESOLUTION)
-            mp.CreateAttribute("facerender:skinMaps:seed", Sdf.ValueTypeNames.Int, variability=uniform).Set(SKIN_MAP_SEED)
-            mp.CreateAttribute("facerender:skinMaps:wrinkles", Sdf.ValueTypeNames.Bool,
-                               variability=uniform).Set(name == "M_Face")
-        mat.GetPrim().SetCustomData({"facerender:mtl": {k: Vt.FloatArray(v) for k, v in m.items()}})
+        mat = _define_material(stage, name, mtl[name])
         subset = bind_api.CreateMaterialBindSubset(name, Vt.IntArray.FromNumpy(faces), UsdGeom.Tokens.face)
         UsdShade.MaterialBindingAPI.Apply(subset.GetPrim())
         UsdShade.MaterialBindingAPI(subset.GetPrim()).Bind(mat)
     bind_api.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
 
-    # FACS action units, emotions and gaze/head controls as DOFs + expressions (rig/facs.py)
-    author_facs(stage, "/ICTFace", [s.name for s in shapes])
 
-    _validate(stage, path, len(mesh.points), len(shapes))
-    stage.GetRootLayer().Save()
+def _define_material(stage, name: str, m: dict):
+    """/ICTFace/Looks/<name>: a UsdPreviewSurface from the MTL values ``m`` and the LOOK; the
+    eye and lash materials read their colour or opacity from primvars; skin materials get
+    the procedural skin-map recipe."""
+    from pxr import Gf, Sdf, UsdShade, Vt
+
+    mat = UsdShade.Material.Define(stage, f"/ICTFace/Looks/{name}")
+    shader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/PreviewSurface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    look = LOOK.get(name, {})
+    kd = look.get("diffuseColor", m.get("Kd", [0.18, 0.18, 0.18])[:3])
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*kd))
+    roughness = look.get("roughness", _roughness_from_ns(m.get("Ns", [18.0])[0]))
+    shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
+    shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    opacity = look.get("opacity", m.get("d", [1.0])[0])
+    shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(opacity))
+    if "ior" in look:
+        shader.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(float(look["ior"]))
+    for input_name, varname, value_type, shader_id in zip(
+            ("diffuseColor", "opacity"), EYE_PRIMVAR_MATERIALS.get(name, (None, None)),
+            (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Float),
+            ("UsdPrimvarReader_float3", "UsdPrimvarReader_float")):
+        if varname is None:
+            continue
+        reader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/{varname}Reader")
+        reader.CreateIdAttr(shader_id)
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set(varname)
+        reader.CreateInput("fallback", value_type).Set(shader.GetInput(input_name).Get())
+        shader.GetInput(input_name).ConnectToSource(reader.ConnectableAPI(), "result", UsdShade.AttributeType.Output,
+                                                    value_type)
+    mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    if name in SKIN_GROUPS:  # a per-frame skin texture set (shading/materials.py SkinMapsSpec)
+        uniform = Sdf.VariabilityUniform
+        mp = mat.GetPrim()
+        mp.CreateAttribute("facerender:skinMaps", Sdf.ValueTypeNames.Token, variability=uniform).Set("procedural")
+        mp.CreateAttribute("facerender:skinMaps:resolution", Sdf.ValueTypeNames.Int,
+                           variability=uniform).Set(SKIN_MAP_RESOLUTION)
+        mp.CreateAttribute("facerender:skinMaps:seed", Sdf.ValueTypeNames.Int, variability=uniform).Set(SKIN_MAP_SEED)
+        mp.CreateAttribute("facerender:skinMaps:wrinkles", Sdf.ValueTypeNames.Bool,
+                           variability=uniform).Set(name == "M_Face")
+    mat.GetPrim().SetCustomData({"facerender:mtl": {k: Vt.FloatArray(v) for k, v in m.items()}})
+    return mat
 
 
 def _validate(stage, path: Path, npoints: int, nshapes: int) -> None:
