@@ -3,8 +3,6 @@ importer derived it, with the numbers it measured (joints, fits, sparsity, blush
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from .blend_shapes import NORMAL_EPSILON, SparseShape
@@ -15,25 +13,19 @@ from .obj import ObjMesh
 from .rigging import HEAD_PLANE_MARGIN_CM, JAW_REGION_MOTION_CM, SPINE_DEPTH_FRACTION, DerivedRig
 
 
-def attribution_markdown(src: Path, mesh: ObjMesh, rig: DerivedRig, shapes: list[SparseShape], stats: dict,
+def attribution_markdown(mesh: ObjMesh, rig: DerivedRig, shapes: list[SparseShape], stats: dict,
                          orientation: str) -> str:
-    counts = np.array([len(s.indices) for s in shapes])
-    j = rig.joints
-    joint_rows = "\n".join(f"| `{name}` | {j[i, 0]:.3f} | {j[i, 1]:.3f} | {j[i, 2]:.3f} |" for i, name in enumerate(JOINTS))
-    eye_rows = []
-    for s in shapes:
-        if "facerender:eyeJoint" in s.custom:
-            c = s.custom
-            eye_rows.append(
-                f"| {s.name} | {c['facerender:eyeballVerticesMoved']} | {c['facerender:eyeRotationDegrees']:.2f} "
-                f"| {c['facerender:lidRotationDegrees']:.2f} | {c['facerender:lidRotationResidualCm']:.3f} |"
-            )
-    jaw = next(s for s in shapes if s.name == "jawOpen").custom
-    blush_rows = "\n".join(f"| {n} | " + "; ".join(f"{r}, {side}, {w:g}" for r, side, w in v) + " |"
-                           for n, v in BLUSH_BY_SHAPE.items())
-    wrinkle_rounds, (wrinkle_lo, wrinkle_hi) = WRINKLE_SMOOTHING, WRINKLE_COMPRESSION
-    iod = float(np.linalg.norm(rig.joints[J_EYE_L] - rig.joints[J_EYE_R]))
-    commit = stats["facerender:sourceCommit"]
+    """The asset's ATTRIBUTION.md (Markdown): the source and its license, how the character was
+    derived, with the numbers measured on the way (``stats``: the layer's customLayerData), and
+    the decisions taken."""
+    return (_source_and_license(stats["facerender:sourceCommit"])
+            + _mesh_and_shapes(mesh, shapes, stats, orientation)
+            + _skeleton_and_weights(rig, shapes)
+            + _shading_attributes(rig)
+            + _decisions(shapes))
+
+
+def _source_and_license(commit: str) -> str:
     return f"""# ICT FaceKit default character: attribution and derivation
 
 `ict_face.usdc` is derived from **ICT-FaceKit, USC ICT** (USC Institute for Creative
@@ -41,7 +33,14 @@ Technologies), {UPSTREAM}, commit `{commit}`, folder `FaceXModel/`, released und
 MIT license (`LICENSE` beside this file, copied verbatim from the source). Keep both files
 with the asset and anything derived from it.
 
-## How it was derived
+"""
+
+
+def _mesh_and_shapes(mesh: ObjMesh, shapes: list[SparseShape], stats: dict, orientation: str) -> str:
+    counts = np.array([len(s.indices) for s in shapes])
+    # rig.ict_import / rig/ict_attributes.py: the pre-package names, kept so the output stays what the
+    # committed asset has (renaming them changes ATTRIBUTION.md; re-import and commit the asset then)
+    return f"""## How it was derived
 
 Generated, not edited by hand: `rig.ict_import.import_ict` (facerender) read
 `{NEUTRAL_OBJ}`, the {len(shapes)} expression OBJs and `{MTL_NAME}`, and wrote one UsdSkel
@@ -67,7 +66,14 @@ or `python -c "from rig.ict_import import import_ict; import_ict('/path/to/FaceX
   {stats["facerender:maxDroppedOffsetCm"]:.2e} cm; all {len(shapes)} shapes at weight 1 together:
   {stats["facerender:maxDroppedOffsetAllShapesCm"]:.2e} cm. Points per shape: min {counts.min()}, median
   {int(np.median(counts))}, max {counts.max()} (of {len(mesh.points)}).
-- `/ICTFace/Skeleton`: joints placed from the mesh (cm, skin space = skel space; joint axes
+"""
+
+
+def _skeleton_and_weights(rig: DerivedRig, shapes: list[SparseShape]) -> str:
+    j = rig.joints
+    joint_rows = "\n".join(f"| `{name}` | {j[i, 0]:.3f} | {j[i, 1]:.3f} | {j[i, 2]:.3f} |" for i, name in enumerate(JOINTS))
+    jaw = next(s for s in shapes if s.name == "jawOpen").custom
+    return f"""- `/ICTFace/Skeleton`: joints placed from the mesh (cm, skin space = skel space; joint axes
   = stage axes; bindTransforms are the joint positions, restTransforms the offsets from the
   parent):
 
@@ -91,7 +97,15 @@ or `python -c "from rig.ict_import import import_ict; import_ict('/path/to/FaceX
   height (tilted {rig.head_plane_tilt_deg:.2f} deg down to the front, to pass {HEAD_PLANE_MARGIN_CM:g} cm below every
   vertex that jawOpen moves by more than {JAW_REGION_MOTION_CM:g} cm) and the plane of the neck's bottom loop.
   `skel:geomBindTransform` is the identity.
-- Shading attributes (`facerender:attributes = [blush, wrinkle]` on the Head; derived by
+"""
+
+
+def _shading_attributes(rig: DerivedRig) -> str:
+    blush_rows = "\n".join(f"| {n} | " + "; ".join(f"{r}, {side}, {w:g}" for r, side, w in v) + " |"
+                           for n, v in BLUSH_BY_SHAPE.items())
+    wrinkle_rounds, (wrinkle_lo, wrinkle_hi) = WRINKLE_SMOOTHING, WRINKLE_COMPRESSION
+    iod = float(np.linalg.norm(rig.joints[J_EYE_L] - rig.joints[J_EYE_R]))
+    return f"""- Shading attributes (`facerender:attributes = [blush, wrinkle]` on the Head; derived by
   `rig/ict_attributes.py`, deterministic): every BlendShape carries
   `facerender:offsets:wrinkle` — the expression's edge compression max(0, 1 − |e'|/|e|),
   the largest per point, {wrinkle_rounds} rounds of neighbour averaging, smoothstep from
@@ -111,7 +125,19 @@ or `python -c "from rig.ict_import import import_ict; import_ict('/path/to/FaceX
   generates their texture set (`shading/skin_textures.py`) and blends blush and wrinkle into
   it every frame.
 
-## Decisions
+"""
+
+
+def _decisions(shapes: list[SparseShape]) -> str:
+    eye_rows = []
+    for s in shapes:
+        if "facerender:eyeJoint" in s.custom:
+            c = s.custom
+            eye_rows.append(
+                f"| {s.name} | {c['facerender:eyeballVerticesMoved']} | {c['facerender:eyeRotationDegrees']:.2f} "
+                f"| {c['facerender:lidRotationDegrees']:.2f} | {c['facerender:lidRotationResidualCm']:.3f} |"
+            )
+    return f"""## Decisions
 
 - **Gaze is applied once, by the eye joints.** The eyeball vertices (sclera, iris) are
   removed from the `eyeLook*` shapes (their lid and skin part is kept) and the eyeball

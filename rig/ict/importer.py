@@ -178,7 +178,7 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
     stats = {
         "facerender:source": UPSTREAM,
         "facerender:sourceCommit": _upstream_commit(src),
-        "facerender:converter": "rig.ict_import.import_ict",
+        "facerender:converter": "rig.ict_import.import_ict",  # the name the committed asset records
         "facerender:epsilonCm": float(epsilon),
         "facerender:normalEpsilon": float(NORMAL_EPSILON),
         "facerender:maxDroppedOffsetCm": float(max(s.max_dropped_cm for s in shapes)),
@@ -187,7 +187,7 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
                                       "max": int(counts.max())},
     }
 
-    attribution = attribution_markdown(src, mesh, rig, shapes, stats, orientation).encode()
+    attribution = attribution_markdown(mesh, rig, shapes, stats, orientation).encode()
     out.mkdir(parents=True, exist_ok=True)
     final = out / ASSET_NAME
     # everything goes to temporary names first; renames happen only once all are written
