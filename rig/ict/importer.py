@@ -3,7 +3,8 @@
 ``import_ict(source_dir, out_dir)`` reads the ICT FaceKit ``FaceXModel`` folder and writes
 ``ict_face.usdc`` (plus the upstream ``LICENSE`` copied verbatim and a generated
 ``ATTRIBUTION.md``) into ``out_dir``. The result is the project's default character
-(``scenes/assets/ict_face/``). Only numpy and ``pxr`` are used; no rig code.
+(``scenes/assets/ict_face/``). Uses numpy and ``pxr``; of the rest of rig only
+:func:`rig.facs.author_facs` (the controls).
 
 Stage layout (``upAxis = Y``, ``metersPerUnit = 0.01``: positions are cm, defaultPrim /ICTFace)::
 
@@ -20,6 +21,13 @@ identity and the skeleton has no transform). Y up, the face looks down +Z, cm.
 Order of operations, as UsdSkel defines it: blend shapes first (in skin space), then
 linear blend skinning.
 
+The steps, one module each: read the OBJs and the MTL (:mod:`~rig.ict.obj`), place the
+joints and derive the skin weights (:mod:`~rig.ict.rigging`, on the kernels of
+:mod:`~rig.ict.geometry` and :mod:`~rig.ict.fitting`), make the sparse blend shapes
+(:mod:`~rig.ict.blend_shapes`) with their blush and wrinkle offsets
+(:mod:`~rig.ict.blush_wrinkle`), colour the vertices and materials (:mod:`~rig.ict.look`),
+write and check the stage (:mod:`~rig.ict.usd_writer`) and ATTRIBUTION.md
+(:mod:`~rig.ict.attribution`). :mod:`~rig.ict.facekit` names the source's files and groups.
 """
 
 from __future__ import annotations
@@ -32,27 +40,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .facekit import (ASSET_NAME, EXPRESSIONS, J_EYE_L, J_EYE_R, JOINTS, LID_LAYERS, MTL_NAME, NEUTRAL_OBJ, SCLERA,
-                      SKIN_GROUPS, UPSTREAM, IctImportError)
-from .geometry import fan_triangles, polygon_vertex_normals
-from .rigging import derive_rig
-from .blend_shapes import EPSILON_CM, NORMAL_EPSILON, SparseShape, make_shape, with_attributes
-from .usd_writer import write_stage
 from .attribution import attribution_markdown
-from .obj import group_vertices, read_expression_points, read_mtl, read_neutral_obj
+from .blend_shapes import EPSILON_CM, NORMAL_EPSILON, SparseShape, make_shape, with_attributes
+from .blush_wrinkle import FaceContext, flush_region, shape_attributes
+from .facekit import (ASSET_NAME, EXPRESSIONS, J_EYE_L, J_EYE_R, LID_LAYERS, MTL_NAME, NEUTRAL_OBJ, SCLERA, SKIN_GROUPS,
+                      UPSTREAM, IctImportError)
+from .geometry import fan_triangles, polygon_vertex_normals
+from .obj import ObjMesh, group_vertices, read_expression_points, read_mtl, read_neutral_obj
+from .rigging import DerivedRig, derive_rig
+from .usd_writer import write_stage
 
-__all__ = [
-    "import_ict",
-    "EXPRESSIONS",
-    "EPSILON_CM",
-    "NORMAL_EPSILON",
-    "JOINTS",
-    "NEUTRAL_OBJ",
-    "ASSET_NAME",
-    "IctImportError",
-]
-
-# --------------------------------------------------------------------------- driver
+__all__ = ["import_ict"]
 
 
 def _upstream_commit(source_dir: Path) -> str:
@@ -102,10 +100,33 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
     file, an expression whose vertex or face count differs from the neutral's, or an
     unparsable line.
     """
-    from tqdm import tqdm
-
     src = Path(source_dir)
     out = Path(out_dir)
+    license_path = _check_source(src, epsilon)
+    mesh = read_neutral_obj(src / NEUTRAL_OBJ)
+    mtl_path = src / (mesh.mtllib or MTL_NAME)
+    mtl = read_mtl(mtl_path)
+    normals_of = _normals_function(mesh)
+    neutral_nrm = _neutral_normals(mesh, normals_of)
+    jaw_open_path = src / "jawOpen.obj"
+    jaw_open = read_expression_points(jaw_open_path, mesh)
+    rig = derive_rig(mesh, jaw_open, jaw_open_path)
+    orientation, neutral_nrm = _winding(mesh, rig, neutral_nrm)
+    lid_layers = _lid_layers(mesh, rig)
+    face_ctx = _face_context(mesh, rig)
+    shapes, dropped_sum = _convert_expressions(src, mesh, rig, normals_of, neutral_nrm, orientation, lid_layers,
+                                               face_ctx, epsilon, progress, {"jawOpen": jaw_open})
+    stats = _layer_data(src, shapes, dropped_sum, epsilon)
+    attribution = attribution_markdown(mesh, rig, shapes, stats, orientation).encode()
+
+    def write_usd(tmp: Path) -> None:
+        write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
+
+    return _write_outputs(out, write_usd, (("LICENSE", license_path.read_bytes()), ("ATTRIBUTION.md", attribution)))
+
+
+def _check_source(src: Path, epsilon: float) -> Path:
+    """Refuse a missing folder, LICENSE or expression OBJ and a bad ``epsilon``; returns the LICENSE's path."""
     if not src.is_dir():
         raise IctImportError(f"{src}: ICT FaceKit folder not found")
     if not (epsilon >= 0.0 and math.isfinite(epsilon)):
@@ -116,15 +137,22 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
     missing = [src / f"{n}.obj" for n in EXPRESSIONS if not (src / f"{n}.obj").is_file()]
     if missing:
         raise IctImportError(f"{missing[0]}: file not found ({len(missing)} of {len(EXPRESSIONS)} expression OBJs missing)")
+    return license_path
 
-    mesh = read_neutral_obj(src / NEUTRAL_OBJ)
-    mtl_path = src / (mesh.mtllib or MTL_NAME)
-    mtl = read_mtl(mtl_path)
+
+def _normals_function(mesh: ObjMesh):
+    """``normals_of(points, fallback=None)``: (N, 3) area-weighted unit vertex normals of
+    ``points`` (N, 3) on the neutral's polygons (:func:`rig.ict.geometry.polygon_vertex_normals`)."""
     tris, face_of_tri = fan_triangles(mesh.face_counts, mesh.face_vertex_indices)
 
     def normals_of(p: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
         return polygon_vertex_normals(p, mesh.face_counts, mesh.face_vertex_indices, tris, face_of_tri, fallback)
 
+    return normals_of
+
+
+def _neutral_normals(mesh: ObjMesh, normals_of) -> np.ndarray:
+    """(N, 3) unit normals of the neutral; every vertex must have one."""
     neutral_nrm = normals_of(mesh.points)
     no_normal = np.flatnonzero(~neutral_nrm.any(axis=1))
     if len(no_normal):
@@ -132,35 +160,49 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
             f"{mesh.path}: {len(no_normal)} vertices (first: {no_normal[0] + 1}, 1-based) belong to no polygon "
             "of non-zero area, so they have no normal"
         )
-    jaw_open_path = src / "jawOpen.obj"
-    shape_pts = {"jawOpen": read_expression_points(jaw_open_path, mesh)}
-    rig = derive_rig(mesh, shape_pts["jawOpen"], jaw_open_path)
+    return neutral_nrm
 
-    # winding: sclera normals must point away from the eyeball centre
+
+def _winding(mesh: ObjMesh, rig: DerivedRig, neutral_nrm: np.ndarray) -> tuple[str, np.ndarray]:
+    """The mesh's ``orientation`` and its outward normals: sclera normals must point away
+    from the eyeball centre."""
     sclera = group_vertices(mesh, (SCLERA[J_EYE_L],))
     outward = np.einsum("ij,ij->i", neutral_nrm[sclera], mesh.points[sclera] - rig.joints[J_EYE_L])
     if (outward > 0).mean() > 0.5:
-        orientation = "rightHanded"
-    else:
-        orientation = "leftHanded"  # clockwise winding: USD flips the geometric normal
-        neutral_nrm = -neutral_nrm
+        return "rightHanded", neutral_nrm
+    return "leftHanded", -neutral_nrm  # clockwise winding: USD flips the geometric normal
 
-    all_eyeballs = np.concatenate([rig.eye_vertices[J_EYE_L], rig.eye_vertices[J_EYE_R]])
+
+def _lid_layers(mesh: ObjMesh, rig: DerivedRig) -> dict[int, np.ndarray]:
+    """Eye joint -> the vertices of the lid-margin layers on that eye's side."""
     lid_layers = {}
     for j in (J_EYE_L, J_EYE_R):
         layer = group_vertices(mesh, LID_LAYERS[j])
         side = np.sign(rig.joints[j, 0])
         lid_layers[j] = layer[np.sign(mesh.points[layer, 0]) == side]
+    return lid_layers
 
-    from .blush_wrinkle import FaceContext, flush_region, shape_attributes
 
+def _face_context(mesh: ObjMesh, rig: DerivedRig) -> FaceContext:
+    """What the blush and wrinkle derivation shares: skin, edges, landmarks (eye centres, nose tip)."""
     skin = np.zeros(len(mesh.points), bool)
     skin[group_vertices(mesh, SKIN_GROUPS)] = True
     face = group_vertices(mesh, ("M_Face",))
     landmarks = {"eye_left": rig.joints[J_EYE_L], "eye_right": rig.joints[J_EYE_R],
                  "nose_tip": mesh.points[face[np.argmax(mesh.points[face, 2])]]}
-    face_ctx = FaceContext.build(mesh.points, mesh.face_counts, mesh.face_vertex_indices, skin, landmarks)
+    return FaceContext.build(mesh.points, mesh.face_counts, mesh.face_vertex_indices, skin, landmarks)
 
+
+def _convert_expressions(src: Path, mesh: ObjMesh, rig: DerivedRig, normals_of, neutral_nrm: np.ndarray,
+                         orientation: str, lid_layers: dict[int, np.ndarray], face_ctx: FaceContext,
+                         epsilon: float, progress: bool,
+                         shape_pts: dict[str, np.ndarray]) -> tuple[list[SparseShape], np.ndarray]:
+    """Every expression OBJ as a sparse blend shape with its blush and wrinkle offsets, in
+    EXPRESSIONS order (``shape_pts``: points already read, by name), and (N,) the sum over
+    the shapes of the motion each dropped per vertex (cm)."""
+    from tqdm import tqdm
+
+    all_eyeballs = np.concatenate([rig.eye_vertices[J_EYE_L], rig.eye_vertices[J_EYE_R]])
     sign = 1.0 if orientation == "rightHanded" else -1.0
     shapes: list[SparseShape] = []
     dropped_sum = np.zeros(len(mesh.points))
@@ -173,9 +215,13 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
                                     epsilon, all_eyeballs, lid_layers)
         shapes.append(with_attributes(shape, shape_attributes(face_ctx, name, pts)))
         dropped_sum += np.linalg.norm(dropped, axis=1)
+    return shapes, dropped_sum
 
+
+def _layer_data(src: Path, shapes: list[SparseShape], dropped_sum: np.ndarray, epsilon: float) -> dict:
+    """The layer's customLayerData: the source, the converter, the sparsity it kept."""
     counts = np.array([len(s.indices) for s in shapes])
-    stats = {
+    return {
         "facerender:source": UPSTREAM,
         "facerender:sourceCommit": _upstream_commit(src),
         "facerender:converter": "rig.ict_import.import_ict",  # the name the committed asset records
@@ -187,10 +233,12 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
                                       "max": int(counts.max())},
     }
 
-    attribution = attribution_markdown(mesh, rig, shapes, stats, orientation).encode()
+
+def _write_outputs(out: Path, write_usd, files) -> Path:
+    """Write the .usdc (``write_usd(path)``) and ``files`` ((name, bytes) pairs) into ``out``:
+    everything goes to temporary names first; renames happen only once all are written."""
     out.mkdir(parents=True, exist_ok=True)
     final = out / ASSET_NAME
-    # everything goes to temporary names first; renames happen only once all are written
     temps: list[tuple[Path, Path]] = []
     try:
         fd, tmp_name = tempfile.mkstemp(dir=out, prefix=".ict_face.", suffix=".usdc")
@@ -198,8 +246,8 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
         tmp = Path(tmp_name)
         tmp.unlink()  # Usd.Stage.CreateNew wants to create the file itself
         temps.append((tmp, final))
-        write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
-        for name, data in (("LICENSE", license_path.read_bytes()), ("ATTRIBUTION.md", attribution)):
+        write_usd(tmp)
+        for name, data in files:
             temps.append((_write_temp(out, name, data), out / name))
         for tmp, dst in temps:
             os.replace(tmp, dst)
@@ -208,5 +256,3 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
             tmp.unlink(missing_ok=True)
         raise
     return final
-
-
