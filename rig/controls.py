@@ -136,24 +136,54 @@ def read_controls(stage, skel_root: str, file: str | None = None) -> Controls | 
     prim = find_controls_prim(stage, skel_root)
     if prim is None:
         return None
-    path = str(prim.GetPath())
-    where = dict(file=file, prim=path)
-    attrs = {a.GetName(): a for a in prim.GetAttributes() if a.GetName().startswith(NS + ":")}
+    attrs = _ControlsAttributes(prim, file)
+    attrs.used.update({f"{NS}:dofs", f"{NS}:rigs", f"{NS}:activeRig"})
+    names = [str(n) for n in attrs.value(f"{NS}:dofs", [])]
+    table = _read_dof_table(attrs, names)
+    rigs, rig_names = _read_rigs(attrs, table)
+    active = str(attrs.value(f"{NS}:activeRig", rig_names[0]))
+    if active not in rigs:
+        raise RigError(f"{NS}:activeRig = {active!r} is not one of {NS}:rigs{suggest(active, rigs)} "
+                       f"({', '.join(rigs)})", **attrs.where)
+    animation = _read_dof_animation(attrs, names)
+    attrs.refuse_unknown()
+    held = stage.GetInterpolationType() == Usd.InterpolationTypeHeld
+    return Controls(file=file or "", prim=attrs.prim_path, table=table, rigs=rigs, active=active,
+                    animation=animation, held=held)
 
-    def value(name, default=None):
-        a = attrs.get(name)
+
+class _ControlsAttributes:
+    """The ``facerender:*`` attributes of one controls prim while it is read: their authored
+    values, and the names the schema accounts for (``used``); any other is an error."""
+
+    def __init__(self, prim, file: str | None):
+        self.prim_path = str(prim.GetPath())
+        self.where = dict(file=file, prim=self.prim_path)
+        self.by_name = {a.GetName(): a for a in prim.GetAttributes() if a.GetName().startswith(NS + ":")}
+        self.used: set[str] = set()
+
+    def value(self, name, default=None):
+        a = self.by_name.get(name)
         if a is None or not a.HasAuthoredValue():
             return default
         return a.Get()
 
-    names = [str(n) for n in value(f"{NS}:dofs", [])]
-    dofs, used = [], {f"{NS}:dofs", f"{NS}:rigs", f"{NS}:activeRig"}
+    def refuse_unknown(self) -> None:
+        unknown = sorted(set(self.by_name) - self.used)
+        if unknown:
+            raise RigError(f"unknown attribute {unknown[0]!r}{suggest(unknown[0], sorted(self.used))} "
+                           f"({len(unknown)} unknown facerender:* attribute(s) on the controls prim)", **self.where)
+
+
+def _read_dof_table(attrs: _ControlsAttributes, names: list[str]) -> DofTable:
+    """The DOFs ``names`` from their ``facerender:dof:<n>:<field>`` attributes."""
+    dofs = []
     for n in names:
         base = f"{NS}:dof:{n}"
         kw = {}
         for key in _DOF_FIELDS:
-            used.add(f"{base}:{key}")
-            v = value(f"{base}:{key}")
+            attrs.used.add(f"{base}:{key}")
+            v = attrs.value(f"{base}:{key}")
             if v is None:
                 continue
             if key == "axis":
@@ -163,52 +193,62 @@ def read_controls(stage, skel_root: str, file: str | None = None) -> Controls | 
         try:
             dofs.append(Dof(n, **kw))
         except RigError as err:
-            raise RigError(err.problem, **where) from None
+            raise RigError(err.problem, **attrs.where) from None
     try:
-        table = DofTable(tuple(dofs))
+        return DofTable(tuple(dofs))
     except RigError as err:
-        raise RigError(err.problem, **where) from None
+        raise RigError(err.problem, **attrs.where) from None
 
-    rig_names = [str(r) for r in value(f"{NS}:rigs", [])]
+
+def _read_rigs(attrs: _ControlsAttributes, table: DofTable) -> tuple[dict, list[str]]:
+    """rig name -> :class:`RigSpec` for every rig ``facerender:rigs`` lists, and that list."""
+    rig_names = [str(r) for r in attrs.value(f"{NS}:rigs", [])]
     if not rig_names:
-        raise RigError(f"{NS}:rigs is empty or missing: list at least one rig", **where)
+        raise RigError(f"{NS}:rigs is empty or missing: list at least one rig", **attrs.where)
     rigs = {}
     for r in rig_names:
         base = f"{NS}:rig:{r}"
-        used.update({f"{base}:dofs", f"{base}:doc"})
-        listed = value(f"{base}:dofs")
+        attrs.used.update({f"{base}:dofs", f"{base}:doc"})
+        listed = attrs.value(f"{base}:dofs")
         if listed is None:
-            raise RigError(f"rig {r!r} has no {base}:dofs", **where)
+            raise RigError(f"rig {r!r} has no {base}:dofs", **attrs.where)
         listed = [str(n) for n in listed]
         for n in listed:
             if n not in table:
                 raise RigError(f"{base}:dofs lists {n!r}, which {NS}:dofs does not define"
-                               f"{suggest(n, table.names)}", **where)
-        exprs = {}
-        prefix = f"{base}:expr:"
-        for name in attrs:
-            if name.startswith(prefix):
-                target = name[len(prefix):]
-                text = value(name)
-                if not isinstance(text, str):
-                    raise RigError(f"{name} must be a string holding an expression, got {text!r}", **where)
-                if target not in listed:
-                    raise RigError(f"{name}: rig {r!r} does not list DOF {target!r}{suggest(target, listed)}",
-                                   **where)
-                exprs[target] = text
-                used.add(name)
-        order = {n: i for i, n in enumerate(listed)}
-        exprs = dict(sorted(exprs.items(), key=lambda kv: order[kv[0]]))
-        rigs[r] = RigSpec(r, tuple(listed), exprs, str(value(f"{base}:doc", "")))
-    active = str(value(f"{NS}:activeRig", rig_names[0]))
-    if active not in rigs:
-        raise RigError(f"{NS}:activeRig = {active!r} is not one of {NS}:rigs{suggest(active, rigs)} "
-                       f"({', '.join(rigs)})", **where)
+                               f"{suggest(n, table.names)}", **attrs.where)
+        exprs = _read_rig_expressions(attrs, r, listed)
+        rigs[r] = RigSpec(r, tuple(listed), exprs, str(attrs.value(f"{base}:doc", "")))
+    return rigs, rig_names
 
+
+def _read_rig_expressions(attrs: _ControlsAttributes, rig: str, listed: list[str]) -> dict:
+    """target DOF -> expression text of rig ``rig`` (``facerender:rig:<r>:expr:<n>``), in the
+    order of the rig's DOFs ``listed``."""
+    exprs = {}
+    prefix = f"{NS}:rig:{rig}:expr:"
+    for name in attrs.by_name:
+        if name.startswith(prefix):
+            target = name[len(prefix):]
+            text = attrs.value(name)
+            if not isinstance(text, str):
+                raise RigError(f"{name} must be a string holding an expression, got {text!r}", **attrs.where)
+            if target not in listed:
+                raise RigError(f"{name}: rig {rig!r} does not list DOF {target!r}{suggest(target, listed)}",
+                               **attrs.where)
+            exprs[target] = text
+            attrs.used.add(name)
+    order = {n: i for i, n in enumerate(listed)}
+    return dict(sorted(exprs.items(), key=lambda kv: order[kv[0]]))
+
+
+def _read_dof_animation(attrs: _ControlsAttributes, names: list[str]) -> dict:
+    """DOF name -> :class:`rig.character.Track` for the DOFs ``names`` that are keyed (time
+    samples) or hold one authored value."""
     animation = {}
     for n in names:
-        a = attrs.get(f"{NS}:dof:{n}")
-        used.add(f"{NS}:dof:{n}")
+        a = attrs.by_name.get(f"{NS}:dof:{n}")
+        attrs.used.add(f"{NS}:dof:{n}")
         if a is None:
             continue
         times = a.GetTimeSamples()
@@ -220,15 +260,9 @@ def read_controls(stage, skel_root: str, file: str | None = None) -> Controls | 
         else:
             continue
         if not np.all(np.isfinite(tr.values)):
-            raise RigError(f"{NS}:dof:{n} has a non-finite key", **where)
+            raise RigError(f"{NS}:dof:{n} has a non-finite key", **attrs.where)
         animation[n] = tr
-    unknown = sorted(set(attrs) - used)
-    if unknown:
-        raise RigError(f"unknown attribute {unknown[0]!r}{suggest(unknown[0], sorted(used))} "
-                       f"({len(unknown)} unknown facerender:* attribute(s) on the controls prim)", **where)
-    held = stage.GetInterpolationType() == Usd.InterpolationTypeHeld
-    return Controls(file=file or "", prim=path, table=table, rigs=rigs, active=active,
-                    animation=animation, held=held)
+    return animation
 
 
 def write_controls(stage, skel_root: str, table: DofTable, rigs, *, active: str | None = None,
