@@ -194,22 +194,11 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     progress: a tqdm bar on stderr. chunk_frames: frames per ``Rig.evaluate``.
     Returns the output path. Nothing is left at ``out_path`` if anything fails.
     """
-    from pxr import Sdf
-    from tqdm import tqdm
-
     from rig.controls import load_rig
 
     in_path = Path(in_path)
     out_path = Path(out_path)
-    if out_path.suffix.lower() not in _SUFFIXES:
-        raise RigError(f"output must end in .usda, .usdc or .usd, got {out_path.name!r}",
-                       file=out_path)
-    if not out_path.parent.is_dir():
-        raise RigError("output folder does not exist", file=out_path.parent)
-    if in_path.exists() and out_path.exists() and in_path.resolve() == out_path.resolve():
-        raise RigError("output would overwrite the input; choose another path", file=out_path)
-    if chunk_frames < 1:
-        raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+    _check_output(in_path, out_path, chunk_frames)
 
     stage, _ = open_stage(in_path)
     roots = _skel_roots(stage, in_path)
@@ -220,55 +209,101 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     fps = stage.GetFramesPerSecond()
     step = tcps / fps if tcps > 0 and fps > 0 else 1.0
     times = bake_times(start, end, step)
-
-    layer = stage.Flatten()
-    layer.startTimeCode = float(times[0])
-    layer.endTimeCode = float(times[-1])
-    layer.framesPerSecond = fps
-    layer.timeCodesPerSecond = tcps
+    layer = _flattened_layer(stage, times, fps, tcps)
 
     fd, tmp_name = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.stem}.",
                                     suffix=out_path.suffix)
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        writers = []
-        for r, rig in enumerate(rigs):
-            for m, mesh in enumerate(rig.meshes):
-                where = dict(file=in_path, prim=mesh.path)
-                writers.append(_MeshWriter(
-                    r, m, mesh.path,
-                    points=_attr_spec(layer, mesh.path, "points", Sdf.ValueTypeNames.Point3fArray, where),
-                    extent=_attr_spec(layer, mesh.path, "extent", Sdf.ValueTypeNames.Float3Array, where)))
-        with tqdm(total=len(times) * len(rigs), desc=f"bake {in_path.name}", unit="frame",
-                  disable=not progress) as bar:
-            for a in range(0, len(times), chunk_frames):
-                chunk = times[a:a + chunk_frames]
-                results = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
-                with Sdf.ChangeBlock():
-                    for w in writers:
-                        points, normals = results[w.rig][w.mesh].numpy()
-                        if normals is not None and w.normals is None:
-                            w.normals = _attr_spec(layer, w.path, "normals",
-                                                   Sdf.ValueTypeNames.Normal3fArray,
-                                                   dict(file=in_path, prim=w.path))
-                        w.write(layer, chunk, points, normals)
-                bar.update(len(chunk) * len(rigs))
-
-        # Disable the skinning, as BakeSkinning does: SkelRoot -> Xform.
-        for root in roots:
-            spec = layer.GetPrimAtPath(root)
-            spec.typeName = "Xform"
-            spec.specifier = Sdf.SpecifierDef
+        writers = _mesh_writers(layer, rigs, in_path)
+        _write_samples(layer, rigs, writers, times, in_path, chunk_frames, progress)
+        _disable_skinning(layer, roots)
         _update_extents_hints(layer, [w.path for w in writers], times)
-
-        if not layer.Export(str(tmp)):
-            raise RigError("USD could not write the baked layer", file=tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; give it a normal file's mode
+        _export(layer, tmp)
         os.replace(tmp, out_path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return out_path
+
+
+def _check_output(in_path: Path, out_path: Path, chunk_frames: int) -> None:
+    """Refuse an output that is not a USD file name, has no folder or is the input, and a
+    chunk size below 1."""
+    if out_path.suffix.lower() not in _SUFFIXES:
+        raise RigError(f"output must end in .usda, .usdc or .usd, got {out_path.name!r}",
+                       file=out_path)
+    if not out_path.parent.is_dir():
+        raise RigError("output folder does not exist", file=out_path.parent)
+    if in_path.exists() and out_path.exists() and in_path.resolve() == out_path.resolve():
+        raise RigError("output would overwrite the input; choose another path", file=out_path)
+    if chunk_frames < 1:
+        raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+
+
+def _flattened_layer(stage, times: np.ndarray, fps: float, tcps: float):
+    """The stage flattened into one layer whose time range is ``times``' first to last."""
+    layer = stage.Flatten()
+    layer.startTimeCode = float(times[0])
+    layer.endTimeCode = float(times[-1])
+    layer.framesPerSecond = fps
+    layer.timeCodesPerSecond = tcps
+    return layer
+
+
+def _mesh_writers(layer, rigs, in_path: Path) -> list[_MeshWriter]:
+    """One writer per skinned mesh of every rig, its points and extent specs ready."""
+    from pxr import Sdf
+
+    writers = []
+    for r, rig in enumerate(rigs):
+        for m, mesh in enumerate(rig.meshes):
+            where = dict(file=in_path, prim=mesh.path)
+            writers.append(_MeshWriter(
+                r, m, mesh.path,
+                points=_attr_spec(layer, mesh.path, "points", Sdf.ValueTypeNames.Point3fArray, where),
+                extent=_attr_spec(layer, mesh.path, "extent", Sdf.ValueTypeNames.Float3Array, where)))
+    return writers
+
+
+def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, in_path: Path,
+                   chunk_frames: int, progress: bool) -> None:
+    """Evaluate the rigs ``chunk_frames`` frames at a time (mesh space) and write every mesh's
+    samples; a mesh's normals spec is made on the first chunk that has normals."""
+    from pxr import Sdf
+    from tqdm import tqdm
+
+    with tqdm(total=len(times) * len(rigs), desc=f"bake {in_path.name}", unit="frame",
+              disable=not progress) as bar:
+        for a in range(0, len(times), chunk_frames):
+            chunk = times[a:a + chunk_frames]
+            results = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
+            with Sdf.ChangeBlock():
+                for w in writers:
+                    points, normals = results[w.rig][w.mesh].numpy()
+                    if normals is not None and w.normals is None:
+                        w.normals = _attr_spec(layer, w.path, "normals",
+                                               Sdf.ValueTypeNames.Normal3fArray,
+                                               dict(file=in_path, prim=w.path))
+                    w.write(layer, chunk, points, normals)
+            bar.update(len(chunk) * len(rigs))
+
+
+def _disable_skinning(layer, roots: list[str]) -> None:
+    """Disable the skinning, as BakeSkinning does: SkelRoot -> Xform."""
+    from pxr import Sdf
+
+    for root in roots:
+        spec = layer.GetPrimAtPath(root)
+        spec.typeName = "Xform"
+        spec.specifier = Sdf.SpecifierDef
+
+
+def _export(layer, tmp: Path) -> None:
+    """Export ``layer`` to ``tmp`` with a normal file's mode (mkstemp makes it 0600)."""
+    if not layer.Export(str(tmp)):
+        raise RigError("USD could not write the baked layer", file=tmp)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; give it a normal file's mode
