@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import RigError
+from .reserved_names import CONSTANTS, FUNCTIONS, KEYWORDS
 
 KINDS = ("rotate", "translate", "blendShape", "attribute", "control")
 #: Kinds that need a ``target`` (joint path, blend-shape channel, attribute name).
@@ -56,8 +57,6 @@ _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 def reserved_names() -> frozenset[str]:
     """Names a DOF may not have: the expression language's functions and constants, ``DOF``."""
-    from .expressions import CONSTANTS, FUNCTIONS, KEYWORDS
-
     return frozenset(FUNCTIONS) | frozenset(CONSTANTS) | frozenset(KEYWORDS) | {"DOF"}
 
 
