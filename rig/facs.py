@@ -166,10 +166,6 @@ def _g(x: float) -> str:
     return f"{x:.6g}"
 
 
-def _au(number: int) -> ActionUnit:
-    return next(a for a in ACTION_UNITS if a.number == number)
-
-
 def net_names(au: ActionUnit) -> tuple[str, ...]:
     """The driven DOFs holding the AU's total activation (one per side, or one)."""
     return tuple(f"net_AU{au.number}{s}" for s in SIDES) if au.sided else (f"net_AU{au.number}",)
@@ -319,29 +315,7 @@ def emotion_au_values(emotion: str, intensity: float = 1.0) -> dict[str, float]:
     return {f"AU{n}": g * intensity for n, g in EMOTION_AUS[emotion].items()}
 
 
-def emotion_table_markdown() -> str:
-    """The FACS/EMFACS table as Markdown (README, ``facerender info``)."""
-    rows = ["| emotion | AUs (gain at intensity 1) | (valence, arousal) direction |", "|---|---|---|"]
-    for e in EMOTIONS:
-        aus = " + ".join(f"AU{n}·{_g(g)}" for n, g in EMOTION_AUS[e].items())
-        a = np.radians(EMOTION_ANGLES[e])
-        rows.append(f"| {e} | {aus} | {EMOTION_ANGLES[e]:g}° ({np.cos(a):+.2f}, {np.sin(a):+.2f}) |")
-    return "\n".join(rows)
-
-
-def au_table_markdown() -> str:
-    """AU -> ICT shapes / joints as Markdown."""
-    rows = ["| AU | name | sides | drives |", "|---|---|---|---|"]
-    for au in ACTION_UNITS:
-        drives = ", ".join(f"{t.replace('{s}', '_L/_R')}·{_g(g)}" for t, g in au.shapes)
-        rows.append(f"| {au.number} | {au.name} | {'L, R' if au.sided else 'both'} | {drives} |")
-    for n, (name, targets) in JOINT_UNITS.items():
-        drives = ", ".join(f"{d} {_g(deg)}°" for d, deg in targets)
-        rows.append(f"| {n} | {name} | both | {drives} |")
-    return "\n".join(rows)
-
-
 __all__ = ["ActionUnit", "ACTION_UNITS", "JOINT_UNITS", "JOINT_DOFS", "GAZE_CORRECTIVES", "EMOTIONS",
            "EMOTION_AUS", "EMOTION_ANGLES", "NEUTRAL_ANGLE", "ATTRIBUTES", "facs_dofs", "facs_expressions",
            "facs_rigs", "author_facs", "emotion_au_values", "emotion_expressions", "net_names",
-           "au_shape_gains", "emotion_table_markdown", "au_table_markdown"]
+           "au_shape_gains"]

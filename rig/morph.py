@@ -74,10 +74,6 @@ class MorphLayout:
     def nnz(self) -> int:
         return int(self.sub.shape[0])
 
-    @property
-    def max_row(self) -> int:
-        return int(np.diff(self.row_ptr).max(initial=0))
-
 
 def build_layout(blend_shapes, num_points: int) -> MorphLayout:
     """CSR layout from :class:`rig.character.BlendShape` records (mesh order).
