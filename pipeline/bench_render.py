@@ -5,7 +5,7 @@ The workload: a shot (default ``scenes/default.usda``), a few of its frames
 (default 2-5), rendered through the same calls :meth:`pipeline.render.
 ShotRenderer._frame` makes — ``_ensure_scene``, the rig's ``evaluate`` for the
 batch, ``SceneHandle.set_frame``, ``SceneHandle.render_layers``, the layered EXR
-and the PNG preview (:mod:`pipeline.image_io`) — into a scratch folder that is
+and the PNG preview (:mod:`pipeline.output.image_io`) — into a scratch folder that is
 removed afterwards. Per frame, in ms:
 
 - ``rig``: the rig's ``evaluate`` of the whole batch (outputs forced:
@@ -192,7 +192,8 @@ def _force(geometry) -> None:
 def _frame(renderer, out_dir: Path, geometry, i: int, frame: int, clock: _Clock, kernels: list,
            keep_ir: bool) -> dict:
     """Frame ``frame`` (index ``i`` of the batch) as ``ShotRenderer._frame`` renders it; seconds per step."""
-    from pipeline import image_io, render as render_mod
+    from pipeline import render as render_mod
+    from pipeline.output import image_io
     from pipeline.denoise import denoise
     from pipeline.scene import AOV_NAMES
     from shading.colour import linear_to_display

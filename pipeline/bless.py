@@ -35,7 +35,7 @@ from pathlib import Path
 
 import OpenImageIO as oiio
 
-from pipeline.atomic import replacing, write_text
+from pipeline.output.atomic import replacing, write_text
 from pipeline.diff import (SETTING_KEYS, UNREADABLE, DiffError, UnreadableImage,
                            find_frames, read_image)
 

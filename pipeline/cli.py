@@ -125,7 +125,7 @@ def _cmd_status(args) -> int:
     import json
     from dataclasses import asdict
 
-    from pipeline.manifest import format_summary, summarise
+    from pipeline.output.manifest import format_summary, summarise
 
     summaries = summarise(args.outdir)
     if args.json:
@@ -299,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from pipeline.shot import ShotError
     from rig.errors import RigError
-    from pipeline.manifest import ManifestError
+    from pipeline.output.manifest import ManifestError
 
     # (only the main thread may set a handler; the previous one is back afterwards, for callers
     # that run main() in their own process, such as the tests)

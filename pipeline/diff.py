@@ -74,7 +74,7 @@ from pathlib import Path
 
 import OpenImageIO as oiio
 
-from pipeline.atomic import write_text
+from pipeline.output.atomic import write_text
 
 IBA = oiio.ImageBufAlgo
 

@@ -403,7 +403,7 @@ class _Driver:
     tasks, takes results (events and finished tasks), retries, keeps the manifests."""
 
     def __init__(self, jobs: list[ShotJob], farm: FarmOptions, progress: bool):
-        from pipeline.manifest import Manifest
+        from pipeline.output.manifest import Manifest
 
         self.jobs, self.farm, self.progress = jobs, farm, progress
         self.client, self.plan = None, {}

@@ -3,7 +3,7 @@ vertex positions and normals, the skin maps (blush and wrinkle blended in)
 and the camera and lights through ``mi.traverse`` parameters, ``update()``
 once, render with ``seed = shot seed + frame`` (AOV layers beside the beauty,
 denoised when the shot asks) and write the layered EXR atomically
-(:func:`pipeline.image_io.write_exr_layers`, its header contract there).
+(:func:`pipeline.output.image_io.write_exr_layers`, its header contract there).
 
 Two layers:
 
@@ -16,7 +16,7 @@ Two layers:
   whichever process renders it.
 - :func:`render_shot` is the in-process job: no cluster, frames in order in
   this process, each failed frame retried ``options.retries`` times, the
-  folder's manifest (:mod:`pipeline.manifest`) and per-frame logs
+  folder's manifest (:mod:`pipeline.output.manifest`) and per-frame logs
   (``<out>/logs/<shot>.####.log``) kept up to date. This is the default of
   ``facerender render`` (and of ``make render``).
 
@@ -44,12 +44,12 @@ import numpy as np
 
 from rig import backend
 from rig.controls import load_rig
-from pipeline import image_io
+from pipeline.output import image_io
 from pipeline.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.denoise import denoise
 from pipeline.scene import AOV_NAMES, build_scene
 from pipeline.shot import QUALITY_LEVELS, Shot, ShotError, format_product, read_shot
-from pipeline.version_info import git_commit
+from pipeline.output.version_info import git_commit
 from shading.colour import linear_to_display, working_chromaticities
 
 # Frames evaluated by the rig in one batch: large enough to amortise the
@@ -448,7 +448,7 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
     ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm).
     """
     from pipeline.farm import fault_hook_from_env, new_job_id, remove_stale_temporaries
-    from pipeline.manifest import Manifest
+    from pipeline.output.manifest import Manifest
 
     renderer = ShotRenderer(shot_path, options)
     shot = renderer.shot

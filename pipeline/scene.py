@@ -229,7 +229,7 @@ class SceneHandle:
         """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).
 
         Returns (RGBA (H, W, 4), {name: (H, W, C) float32}); units and spaces as
-        ``pipeline.image_io.LAYERS`` says. Three passes, each only when needed:
+        ``pipeline.output.image_io.LAYERS`` says. Three passes, each only when needed:
         the beauty with the scene's own integrator; ``albedo`` and ``N`` from an
         AOV-only pass at min(spp, :data:`GUIDE_SPP`) samples per pixel
         (anti-aliased like the beauty, and noise-free enough to guide a

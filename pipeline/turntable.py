@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import atomic, image_io
+from pipeline.output import atomic, image_io
 from pipeline.shot import SETTING_DEFAULTS, ShotError
 
 MODES = ("orbit", "head")

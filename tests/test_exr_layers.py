@@ -1,5 +1,5 @@
-"""The layered EXR contract (pipeline.image_io.write_exr_layers / read_exr_layers)
-and the git commit recorded in its header (pipeline.version_info)."""
+"""The layered EXR contract (pipeline.output.image_io.write_exr_layers / read_exr_layers)
+and the git commit recorded in its header (pipeline.output.version_info)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from pipeline import image_io
-from pipeline.image_io import ImageWriteError, image_is_complete, read_exr_layers, write_exr_layers
-from pipeline.version_info import git_commit
+from pipeline.output import image_io
+from pipeline.output.image_io import ImageWriteError, image_is_complete, read_exr_layers, write_exr_layers
+from pipeline.output.version_info import git_commit
 
 REPO = Path(__file__).resolve().parents[1]
 H, W = 24, 32  # small, and more than one ZIP block (16 scanlines) so truncation cuts a block
@@ -260,7 +260,7 @@ def test_write_failure_leaves_nothing_behind(tmp_path):
         import sys
         sys.path.insert(0, {str(REPO / 'tests')!r})
         from test_exr_layers import _frame, _metadata
-        from pipeline.image_io import ImageWriteError, write_exr_layers
+        from pipeline.output.image_io import ImageWriteError, write_exr_layers
         beauty, layers = _frame()
         try:
             write_exr_layers({str(out / 'a.exr')!r}, beauty, layers, _metadata())

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import image_io
+from pipeline.output import image_io
 from pipeline.farm import FAULT_ENV, FAULT_STATE_ENV, FarmOptions, ShotJob, run_farm
-from pipeline.manifest import MANIFEST_NAME, summarise
+from pipeline.output.manifest import MANIFEST_NAME, summarise
 from pipeline.render import FramesFailed, RenderOptions, frame_path, log_path, render_shot
 from shot_builders import tiny_shot
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import image_io
+from pipeline.output import image_io
 from pipeline.render import RenderOptions, render_shot
 from shading.materials import (SKIN_BOUNDARY_RESPONSE, SKIN_CLEARCOAT, SUBSURFACE_WEIGHT, Material, bsdf_for,
                                calibrated_albedo, final_albedo_gain, skin_bsdf, skin_medium)

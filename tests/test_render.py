@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import image_io
+from pipeline.output import image_io
 from pipeline.render import RenderOptions, frame_path, parse_frame_range, render_shot
 from pipeline.shot import ShotError, read_shot
 from rig.errors import RigError

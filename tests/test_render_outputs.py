@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import image_io
+from pipeline.output import image_io
 from pipeline.farm import FAULT_ENV, FAULT_EXIT_STATUS, FAULT_STATE_ENV
 from pipeline.render import RenderOptions, frame_path, mask_path, render_shot
 from shot_builders import tiny_shot

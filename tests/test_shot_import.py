@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender
 
-from pipeline import image_io
+from pipeline.output import image_io
 from pipeline.camera import MITSUBA_FROM_USD_CAMERA, camera_updates, sensor_dict
 from pipeline.lights import emitted_rgb, emitter_dicts, light_key, light_updates, procedural_sky, world_area
 from pipeline.render import RenderOptions, render_shot

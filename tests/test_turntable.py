@@ -15,7 +15,7 @@ import pytest
 
 from pipeline import turntable as tt
 from pipeline.cli import EXIT_BAD_INPUT, main
-from pipeline.image_io import read_image
+from pipeline.output.image_io import read_image
 from pipeline.shot import read_shot
 from rig.errors import RigError
 from shading.colour import linear_to_display

@@ -48,7 +48,7 @@ Header contract (``metadata``; :data:`HEADER_TYPES`):
 ``facerender:seed``      int        the sampler seed of this frame
 ``facerender:quality``   string     the quality preset's name
 ``facerender:renderSeconds`` float  wall time of the render
-``facerender:gitCommit`` string     :func:`pipeline.version_info.git_commit`
+``facerender:gitCommit`` string     :func:`pipeline.output.version_info.git_commit`
 ``facerender:objectIds`` string     ``id=name`` pairs joined by ``;``, e.g.
                                     ``1=/Face/Head;2=/Face/EyeL``; required
                                     with an ``objectId`` layer. Pass a dict
@@ -70,7 +70,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from pipeline.atomic import replacing
+from pipeline.output.atomic import replacing
 
 
 class ImageWriteError(OSError):

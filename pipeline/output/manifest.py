@@ -32,7 +32,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.atomic import write_text
+from pipeline.output.atomic import write_text
 from pipeline.frames import format_frames
 
 MANIFEST_NAME = "facerender.manifest.json"

@@ -11,8 +11,8 @@ import os
 import subprocess
 from pathlib import Path
 
-# The repository root when facerender runs from a checkout (pipeline/..).
-REPO_ROOT = Path(__file__).resolve().parents[1]
+# The repository root when facerender runs from a checkout (pipeline/output/../..).
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # git answers in milliseconds; a hung network filesystem must not hang a render.
 GIT_TIMEOUT_S = 5.0

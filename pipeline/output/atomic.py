@@ -3,7 +3,7 @@ rename, so a reader never sees half a file and a crash, a full disk or a kill
 leaves the previous version (or nothing) under the final name.
 
 :func:`replacing` is the one mechanism; :func:`write_text` (manifests,
-reports), :mod:`pipeline.image_io` (EXR/PNG), bless's copies and the
+reports), :mod:`pipeline.output.image_io` (EXR/PNG), bless's copies and the
 turntable's MP4 write through it.
 """
 
