@@ -49,14 +49,14 @@ class Terminated(KeyboardInterrupt):
 
 def _raise_terminated(signum, frame):
     raise Terminated(f"signal {signum} (SIGTERM)")
-# Defaults shown in --help (kept equal to pipeline.farm / pipeline.render's; not imported
+# Defaults shown in --help (kept equal to pipeline.farm.cluster / pipeline.render's; not imported
 # here so that `facerender --help` does not load Dask or Mitsuba).
 DEFAULT_CHUNK = 4
 DEFAULT_RETRIES = 2
 
 
 def _cmd_render(args) -> int:
-    from pipeline.frames import format_frames
+    from pipeline.farm.frames import format_frames
     from pipeline.render import FramesFailed, RenderOptions, render_shot
 
     opts = RenderOptions(
@@ -66,7 +66,7 @@ def _cmd_render(args) -> int:
         texture_resolution=args.texture_resolution, write_masks=args.write_masks, aovs=args.aovs,
     )
     workers = _workers(args.workers)
-    from pipeline.farm import FarmOptions, plan_jobs, run_farm
+    from pipeline.farm.cluster import FarmOptions, plan_jobs, run_farm
 
     jobs = plan_jobs(args.shots, args.output, opts)
     results, failed = [], []
@@ -109,7 +109,7 @@ def _workers(text: str | None) -> int | None:
     if text is None:
         return None
     if text == "auto":
-        from pipeline.farm import default_workers
+        from pipeline.farm.cluster import default_workers
 
         return default_workers()
     try:
@@ -137,7 +137,7 @@ def _cmd_status(args) -> int:
 
 
 def _cmd_bake(args) -> int:
-    from pipeline.frames import parse_frame_range
+    from pipeline.farm.frames import parse_frame_range
     from rig.bake import bake_usd
 
     frames = parse_frame_range(args.frames) if args.frames else None
@@ -193,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="render USD shots to EXR sequences (in this process or on a Dask cluster)")
     r.add_argument("shots", nargs="+", type=Path, metavar="SHOT",
-                   help="USD shot files and/or TOML job files (see pipeline/farm.py read_job_file)")
+                   help="USD shot files and/or TOML job files (see pipeline/farm/cluster.py read_job_file)")
     r.add_argument("-o", "--output", type=Path,
                    help="output folder (default renders/<shot>; with several shots, DIR/<shot>)")
     r.add_argument("--frames", help="frames to render, e.g. '1-100', '1-100x2', '1,5,10-20', '-10--5' "

@@ -12,7 +12,7 @@ Two layers:
   a list of frames and reports one :class:`FrameResult` per frame *attempt*
   (an exception in one frame is caught, logged and reported; the other frames
   go on). Both the in-process path below and the farm's Dask tasks
-  (:mod:`pipeline.farm`) render through it, so a frame is the same picture
+  (:mod:`pipeline.farm.cluster`) render through it, so a frame is the same picture
   whichever process renders it.
 - :func:`render_shot` is the in-process job: no cluster, frames in order in
   this process, each failed frame retried ``options.retries`` times, the
@@ -45,7 +45,7 @@ import numpy as np
 from rig import backend
 from rig.controls import load_rig
 from pipeline.output import image_io
-from pipeline.frames import format_frames, normalise_frames, parse_frame_range
+from pipeline.farm.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.denoise import denoise
 from pipeline.scene import AOV_NAMES, build_scene
 from pipeline.shot import QUALITY_LEVELS, Shot, ShotError, format_product, read_shot
@@ -67,7 +67,7 @@ MASK_DIR = "masks"
 class RenderOptions:
     """Overrides of the shot's own settings (None = keep the shot's) and job knobs.
 
-    frames: a farm-style spec (``"1-100x2,120"``, see :mod:`pipeline.frames`) or
+    frames: a farm-style spec (``"1-100x2,120"``, see :mod:`pipeline.farm.frames`) or
         an explicit sequence of frames (``(1, 5, 9)``: those frames, *not* a
         range); None renders the shot's own range. Every frame must lie in it.
     retries: failed attempts of a frame before it is marked failed.
@@ -249,7 +249,7 @@ def settings_text(settings: dict) -> str:
 
 # A fault hook: called mid-frame (after the render, before the EXR is written)
 # with (shot name, frame, attempt, EXR path); it may raise or end the process.
-# See pipeline.farm.fault_hook_from_env.
+# See pipeline.farm.cluster.fault_hook_from_env.
 FaultHook = Callable[[str, int, int, Path], None]
 
 
@@ -445,9 +445,9 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
 
     A frame that raises is retried ``options.retries`` times; frames that fail
     every attempt raise :class:`FramesFailed` once all others are done.
-    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm).
+    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm.cluster).
     """
-    from pipeline.farm import fault_hook_from_env, new_job_id, remove_stale_temporaries
+    from pipeline.farm.cluster import fault_hook_from_env, new_job_id, remove_stale_temporaries
     from pipeline.output.manifest import Manifest
 
     renderer = ShotRenderer(shot_path, options)

@@ -1,12 +1,12 @@
-"""Frame specs as render farms write them (pipeline/frames.py), the job file,
+"""Frame specs as render farms write them (pipeline/farm/frames.py), the job file,
 and the fault-injection hook's own parser. Pure Python: no rendering."""
 
 from __future__ import annotations
 
 import pytest
 
-from pipeline.farm import parse_faults, plan_jobs, read_job_file
-from pipeline.frames import chunk, format_frames, normalise_frames, parse_frame_range, parse_frames
+from pipeline.farm.cluster import parse_faults, plan_jobs, read_job_file
+from pipeline.farm.frames import chunk, format_frames, normalise_frames, parse_frame_range, parse_frames
 from pipeline.render import RenderOptions
 
 
@@ -113,6 +113,6 @@ def test_fault_spec():
 
 
 def test_auto_workers_size_the_cluster_to_the_machine():
-    from pipeline.farm import default_workers
+    from pipeline.farm.cluster import default_workers
 
     assert [default_workers(c) for c in (1, 2, 7, 8, 16, 64)] == [1, 1, 1, 1, 2, 8]

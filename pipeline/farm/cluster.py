@@ -65,7 +65,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from urllib.parse import urlparse
 
-from pipeline.frames import chunk
+from pipeline.farm.frames import chunk
 from pipeline.render import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer, apply_options,
                              configure_threads, frame_path, job_settings, record_result, select_frames,
                              skip_if_done)
