@@ -2,7 +2,7 @@
 beside Mitsuba's own ``homogeneous`` medium (one colour per skin tone), from one run.
 
 The workload: one frame of a shot (default: frame 16 of ``scenes/default.usda``, a
-smile) at ``final`` quality, built twice through :func:`pipeline.scene.build_scene`,
+smile) at ``final`` quality, built twice through :func:`pipeline.scene.build.build_scene`,
 once per ``skin_medium`` (``maps``, the renderer's own: :mod:`shading.skin_volume`;
 ``homogeneous``).
 Both are moved to the frame by ``set_frame`` and rendered (the beauty only, the same
@@ -39,8 +39,8 @@ def run(shot=DEFAULT_SHOT, frame: int = 16, width: int = 256, height: int = 256,
     import mitsuba as mi
 
     from pipeline.bench_render import machine
-    from pipeline.render import RenderOptions, ShotRenderer
-    from pipeline.scene import build_scene
+    from pipeline.scene.frame_loop import RenderOptions, ShotRenderer
+    from pipeline.scene.build import build_scene
 
     if repeats < 1 or spp < 1 or width < 1 or height < 1:
         raise ValueError("--repeats, --spp, --width and --height must be at least 1")

@@ -4,14 +4,14 @@ render settings and products, and the materials its characters are bound to.
 Nothing here is called per frame; after :func:`read_shot` the frame loop never
 touches ``pxr``. Everything the shot asks for that facerender cannot do yet is
 reported with a warning naming the prim, never dropped silently. How the
-camera and the lights become Mitsuba objects is :mod:`pipeline.camera`'s and
-:mod:`pipeline.lights`' business; this module only reads and validates.
+camera and the lights become Mitsuba objects is :mod:`pipeline.scene.sensor`'s and
+:mod:`pipeline.scene.emitters`' business; this module only reads and validates.
 
 Spaces and units: transforms are 4×4 float64 **column-vector** matrices
 (``world_from_camera``, ``world_from_light``), one per frame of the shot,
 converted from USD's row-vector form by :func:`rig.transforms.from_usd_matrix`;
 lengths are in the stage's units, except the camera's lens lengths, which keep
-USD's tenths of a scene unit (see :mod:`pipeline.camera`).
+USD's tenths of a scene unit (see :mod:`pipeline.scene.sensor`).
 
 Render products: the settings' first ``UsdRender.Product`` gives the output
 file pattern (``productName``; see :func:`format_product` for the frame
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, UsdSkel
 
-from pipeline.camera import horizontal_fov
+from pipeline.scene.sensor import horizontal_fov
 from rig.transforms import from_usd_matrix
 from rig.usd_import import open_stage
 from shading.colour import cct_to_linear_srgb
@@ -94,7 +94,7 @@ LIGHT_KINDS = ("DistantLight", "SphereLight", "RectLight", "DiskLight", "Cylinde
                "DomeLight_1")
 
 # Dome texture layouts Mitsuba's envmap can take ("automatic" is checked to be
-# a 2:1 image when the texture is loaded, see pipeline/lights.py).
+# a 2:1 image when the texture is loaded, see pipeline/scene/emitters.py).
 DOME_FORMATS = ("automatic", "latlong")
 
 
@@ -105,7 +105,7 @@ class ShotError(ValueError):
 @dataclass(frozen=True)
 class Camera:
     """A perspective camera, per frame (F = the shot's frame count). The
-    conventions and units are written down in :mod:`pipeline.camera`.
+    conventions and units are written down in :mod:`pipeline.scene.sensor`.
 
     world_from_camera: (F, 4, 4) float64 column-vector, USD camera convention
         (looks down -Z, +Y up).
@@ -133,7 +133,7 @@ class Light:
     ``colour * intensity * 2**exposure`` (times the colour temperature's
     colour) in linear Rec.709 at the shot's first frame: radiance for area and
     dome lights, irradiance for a DistantLight. ``inputs:normalize`` is *not*
-    applied yet: it depends on the world-space size (:mod:`pipeline.lights`).
+    applied yet: it depends on the world-space size (:mod:`pipeline.scene.emitters`).
 
     world_from_light: (F, 4, 4) float64 column-vector, one per frame of the shot.
     params: light-local sizes in scene units at the first frame, by kind:
@@ -419,7 +419,7 @@ def _camera(path: Path, stage: Usd.Stage, wanted: Sdf.Path | None, frames: np.nd
         values = [attr.Get(t) for t in times]
         return np.array([fallback if v is None else v for v in values], dtype=np.float64)
 
-    # Lens lengths stay in USD's tenths of a scene unit; pipeline/camera.py converts.
+    # Lens lengths stay in USD's tenths of a scene unit; pipeline/scene/sensor.py converts.
     focal = per_frame(cam.GetFocalLengthAttr(), 50.0)
     h_ap = per_frame(cam.GetHorizontalApertureAttr(), 20.955)
     f_stop = per_frame(cam.GetFStopAttr(), 0.0)

@@ -1,4 +1,4 @@
-"""OIDN denoising (pipeline.denoise) on a real, small Mitsuba render: it brings a
+"""OIDN denoising (pipeline.scene.denoise) on a real, small Mitsuba render: it brings a
 4 spp image closer to a 1024 spp reference, leaves its inputs alone, and is
 deterministic."""
 
@@ -11,7 +11,7 @@ import pytest
 
 # Not skipped when mitsuba-oidn is missing: it is pinned in requirements.txt,
 # so its absence is a broken install, and denoise() then says what to install.
-from pipeline.denoise import DenoiserUnavailable, denoise
+from pipeline.scene.denoise import DenoiserUnavailable, denoise
 
 RES = 96  # at 64 px OIDN has too little context: its gain is closer to 2x and seed-dependent
 NOISY_SPP, REFERENCE_SPP = 4, 1024

@@ -24,7 +24,7 @@ import pytest
 from pipeline.output import image_io
 from pipeline.farm.cluster import FAULT_ENV, FAULT_STATE_ENV, FarmOptions, ShotJob, run_farm
 from pipeline.output.manifest import MANIFEST_NAME, summarise
-from pipeline.render import FramesFailed, RenderOptions, frame_path, log_path, render_shot
+from pipeline.scene.frame_loop import FramesFailed, RenderOptions, frame_path, log_path, render_shot
 from shot_builders import tiny_shot
 
 REPO = Path(__file__).resolve().parents[1]

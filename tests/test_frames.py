@@ -7,7 +7,7 @@ import pytest
 
 from pipeline.farm.cluster import parse_faults, plan_jobs, read_job_file
 from pipeline.farm.frames import chunk, format_frames, normalise_frames, parse_frame_range, parse_frames
-from pipeline.render import RenderOptions
+from pipeline.scene.frame_loop import RenderOptions
 
 
 @pytest.mark.parametrize("spec,expected", [

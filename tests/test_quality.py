@@ -1,6 +1,6 @@
 """The ``final`` quality preset, tested by rendering: final against preview on the
 default shot, the skin calibration table against a fresh measurement, the BSDFs each
-preset builds, and the process-lifetime media cache of pipeline/scene.py.
+preset builds, and the process-lifetime media cache of pipeline/scene/build.py.
 
 Renders are tiny (≤ 64×64, few spp, skin textures 64²): the file runs in 6-10 s
 on two cores. Every comparison is of pixels or numbers; nothing is mocked.
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from pipeline.output import image_io
-from pipeline.render import RenderOptions, render_shot
+from pipeline.scene.frame_loop import RenderOptions, render_shot
 from shading.materials import (SKIN_BOUNDARY_RESPONSE, SKIN_CLEARCOAT, SUBSURFACE_WEIGHT, Material, bsdf_for,
                                calibrated_albedo, final_albedo_gain, skin_bsdf, skin_medium)
 

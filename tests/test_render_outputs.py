@@ -22,7 +22,7 @@ import pytest
 
 from pipeline.output import image_io
 from pipeline.farm.cluster import FAULT_ENV, FAULT_EXIT_STATUS, FAULT_STATE_ENV
-from pipeline.render import RenderOptions, frame_path, mask_path, render_shot
+from pipeline.scene.frame_loop import RenderOptions, frame_path, mask_path, render_shot
 from shot_builders import tiny_shot
 
 REPO = Path(__file__).resolve().parents[1]
@@ -161,7 +161,7 @@ def test_denoise_brings_a_noisy_frame_closer_to_many_samples(tmp_path):
 _THREADS_SCRIPT = textwrap.dedent("""
     import json, sys
     import rig.backend
-    from pipeline.render import RenderOptions, render_shot
+    from pipeline.scene.frame_loop import RenderOptions, render_shot
     from rig.backend import dr
     shot, out, threads = sys.argv[1], sys.argv[2], int(sys.argv[3])
     paths = {}
@@ -200,7 +200,7 @@ def test_frames_are_bit_identical_whatever_the_thread_count(tmp_path):
 _KILLED_SCRIPT = textwrap.dedent("""
     import sys
     import rig.backend
-    from pipeline.render import RenderOptions, render_shot
+    from pipeline.scene.frame_loop import RenderOptions, render_shot
     render_shot(sys.argv[1], sys.argv[2], RenderOptions(progress=False, preview=False))
     print("not killed")
 """)

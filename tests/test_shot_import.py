@@ -18,9 +18,9 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender
 
 from pipeline.output import image_io
-from pipeline.camera import MITSUBA_FROM_USD_CAMERA, camera_updates, sensor_dict
-from pipeline.lights import emitted_rgb, emitter_dicts, light_key, light_updates, procedural_sky, world_area
-from pipeline.render import RenderOptions, render_shot
+from pipeline.scene.sensor import MITSUBA_FROM_USD_CAMERA, camera_updates, sensor_dict
+from pipeline.scene.emitters import emitted_rgb, emitter_dicts, light_key, light_updates, procedural_sky, world_area
+from pipeline.scene.frame_loop import RenderOptions, render_shot
 from pipeline.shot import DEFAULT_AOVS, ShotError, format_product, read_shot
 from rig import backend
 from shot_builders import tiny_shot

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.render import RenderOptions, ShotRenderer
-from pipeline.scene import split_vertices
+from pipeline.scene.frame_loop import RenderOptions, ShotRenderer
+from pipeline.scene.build import split_vertices
 from rig.usd_import import load_character
 from shading.materials import Material, skin_bsdf
 from shading.uv_layout import face_corner_uvs, mitsuba_texcoords

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pxr import Sdf, UsdGeom, UsdShade, Vt
 
-from pipeline.render import RenderOptions, ShotRenderer
+from pipeline.scene.frame_loop import RenderOptions, ShotRenderer
 from pipeline.shot import ShotError, read_shot
 from shot_builders import tiny_shot
 

@@ -11,7 +11,7 @@ from this module; importing it imports ``pipeline``, whose ``__init__``
 imports ``rig.backend`` first, so every worker picks its libLLVM before drjit loads.
 
 Worker side (:func:`render_task`): each worker process keeps the
-:class:`~pipeline.render.ShotRenderer` of the last :data:`WARM_SHOTS` shots it
+:class:`~pipeline.scene.frame_loop.ShotRenderer` of the last :data:`WARM_SHOTS` shots it
 rendered (resolved shot, rig, Mitsuba scene) in a module-level cache, so a
 shot's scene is built once per worker, not once per task. Dr.Jit's thread
 pool in each worker is sized so that workers × threads matches the host's
@@ -23,7 +23,7 @@ Faults:
 - a frame that raises is caught in the task and reported as a failed
   attempt (its traceback in ``<out>/logs/<shot>.####.log``); the driver
   resubmits it on its own, up to ``retries`` times, then marks it failed; the
-  job goes on and ends with :class:`~pipeline.render.FramesFailed`.
+  job goes on and ends with :class:`~pipeline.scene.frame_loop.FramesFailed`.
 - a worker that dies mid-task: Dask reschedules the task elsewhere
   (``distributed.scheduler.allowed-failures`` deaths at most, default 3); the
   rerun skips the frames already written (by this job, under ``--force``), so
@@ -66,7 +66,7 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 from pipeline.farm.frames import chunk
-from pipeline.render import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer, apply_options,
+from pipeline.scene.frame_loop import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer, apply_options,
                              configure_threads, frame_path, job_settings, record_result, select_frames,
                              skip_if_done)
 from pipeline.shot import read_shot

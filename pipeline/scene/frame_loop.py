@@ -46,8 +46,8 @@ from rig import backend
 from rig.controls import load_rig
 from pipeline.output import image_io
 from pipeline.farm.frames import format_frames, normalise_frames, parse_frame_range
-from pipeline.denoise import denoise
-from pipeline.scene import AOV_NAMES, build_scene
+from pipeline.scene.denoise import denoise
+from pipeline.scene.build import AOV_NAMES, build_scene
 from pipeline.shot import QUALITY_LEVELS, Shot, ShotError, format_product, read_shot
 from pipeline.output.version_info import git_commit
 from shading.colour import linear_to_display, working_chromaticities
@@ -79,7 +79,7 @@ class RenderOptions:
     quality: ``preview`` or ``final`` (:data:`pipeline.shot.QUALITY_LEVELS`), over the
         shot's ``facerender:quality``; denoise: over the shot's ``facerender:denoise``.
     aovs: the AOV layers to write beside the beauty (names of
-        :data:`pipeline.scene.AOV_NAMES`; ``()``: the beauty only), over the shot's.
+        :data:`pipeline.scene.build.AOV_NAMES`; ``()``: the beauty only), over the shot's.
     """
 
     frames: str | Sequence[int] | None = None

@@ -8,7 +8,7 @@ Per frame, :meth:`SceneHandle.set_frame` gathers the subset's vertices out of
 the rig's world-space output, blends the skin maps from the rig's blush and
 wrinkle values (at ``final`` also the skin volume's albedo grid from those maps,
 :mod:`shading.skin_volume`), writes them (and the camera's and lights' per-frame values
-from :mod:`pipeline.camera` / :mod:`pipeline.lights`) through ``mi.traverse``
+from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`) through ``mi.traverse``
 parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
 renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
 live only in this module, the sensor's and emitters' in those two (they change
@@ -31,9 +31,9 @@ import numpy as np
 
 from rig import backend
 from rig.backend import dr
-from pipeline.camera import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported: it used to live here)
-from pipeline.camera import camera_updates, sensor_dict
-from pipeline.lights import emitter_dicts, light_updates
+from pipeline.scene.sensor import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported: it used to live here)
+from pipeline.scene.sensor import camera_updates, sensor_dict
+from pipeline.scene.emitters import emitter_dicts, light_updates
 from pipeline.shot import Shot
 from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf,
                                vertex_attribute)
@@ -115,7 +115,7 @@ def _safe_key(text: str) -> str:
 
 
 def _param_value(value):
-    """A plain per-frame value from pipeline.camera / pipeline.lights as the
+    """A plain per-frame value from pipeline.scene.sensor / pipeline.scene.emitters as the
     Mitsuba type its parameter holds: (4, 4) -> Transform4f, (3,) -> Point3f,
     a number -> float."""
     import mitsuba as mi

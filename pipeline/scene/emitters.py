@@ -90,7 +90,7 @@ _FORMS = {"DistantLight": "directional", "RectLight": "rectangle", "DiskLight": 
 
 def _mitsuba():
     """mitsuba, with the project's variant if none is set yet (so these dicts
-    can be built and checked outside :func:`pipeline.scene.build_scene`)."""
+    can be built and checked outside :func:`pipeline.scene.build.build_scene`)."""
     import mitsuba as mi
 
     if mi.variant() is None:

@@ -52,7 +52,7 @@ KEY_APERTURE_RADIUS = "sensor.aperture_radius"
 
 def _mitsuba():
     """mitsuba, with the project's variant if none is set yet (so these dicts
-    can be built and checked outside :func:`pipeline.scene.build_scene`)."""
+    can be built and checked outside :func:`pipeline.scene.build.build_scene`)."""
     import mitsuba as mi
 
     if mi.variant() is None:
