@@ -153,7 +153,7 @@ def test_rest_controls_leave_a_skel_animation_untouched(ict_asset):
 
 
 def test_the_emotions_shot_loads_and_evaluates(ict_asset):
-    from pipeline.shot import read_shot
+    from pipeline.shot.reader import read_shot
     from rig.describe import describe
 
     shot = read_shot(EMOTIONS_SHOT)

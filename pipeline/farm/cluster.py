@@ -69,7 +69,7 @@ from pipeline.farm.frames import chunk
 from pipeline.scene.frame_loop import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer, apply_options,
                              configure_threads, frame_path, job_settings, record_result, select_frames,
                              skip_if_done)
-from pipeline.shot import read_shot
+from pipeline.shot.reader import read_shot
 
 FAULT_ENV = "FACERENDER_FAULT"
 FAULT_STATE_ENV = "FACERENDER_FAULT_STATE"

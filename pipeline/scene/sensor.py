@@ -32,7 +32,7 @@ import numpy as np
 from rig import backend
 
 if TYPE_CHECKING:  # shot.py imports this module: no runtime import back
-    from pipeline.shot import Camera, Shot
+    from pipeline.shot.reader import Camera, Shot
 
 # Half turn about Y: Mitsuba camera local frame -> USD's (see module docstring).
 MITSUBA_FROM_USD_CAMERA = np.diag([-1.0, 1.0, -1.0, 1.0])
