@@ -107,8 +107,8 @@ def save_artifacts(result, renders: Path, artifacts: Path = ARTIFACTS) -> Path:
     ``<frame>_ref.exr``, ``<frame>_error.exr`` (|A − B|) and ``report/index.html``."""
     import OpenImageIO as oiio
 
-    from pipeline.diff import read_image
-    from pipeline.diff_report import write_report
+    from pipeline.review.diff import read_image
+    from pipeline.review.diff_report import write_report
 
     artifacts.mkdir(parents=True, exist_ok=True)
     for stale in [*artifacts.glob("*_img.exr"), *artifacts.glob("*_ref.exr"), *artifacts.glob("*_error.exr")]:
@@ -133,7 +133,7 @@ def check(out_dir: Path | None = None, references: Path = GOLDEN_DIR, verbose: b
     """Render the cases and compare them with the references using ``facerender
     diff`` semantics (the references' thresholds.toml); returns the DiffResult.
     On anything but a pass, artefacts are saved under tests/artifacts/golden/."""
-    from pipeline.diff import PASS, compare, format_table
+    from pipeline.review.diff import PASS, compare, format_table
 
     renders = out_dir or (ARTIFACTS / "render")
     if renders.exists():
@@ -151,7 +151,7 @@ def check(out_dir: Path | None = None, references: Path = GOLDEN_DIR, verbose: b
 
 def bless_golden(references: Path = GOLDEN_DIR) -> dict:
     """Render the cases and bless them as the references (replacing old frames)."""
-    from pipeline.bless import bless
+    from pipeline.review.bless import bless
 
     with tempfile.TemporaryDirectory() as tmp:
         paths = render_frames(Path(tmp))

@@ -16,11 +16,11 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from pipeline import diff
-from pipeline.bless import MANIFEST_NAME, bless, main_bless, read_manifest
-from pipeline.diff import (FAIL, MISMATCH, PASS, UNREADABLE, WARN, DiffError, compare, find_frames,
+from pipeline.review import diff
+from pipeline.review.bless import MANIFEST_NAME, bless, main_bless, read_manifest
+from pipeline.review.diff import (FAIL, MISMATCH, PASS, UNREADABLE, WARN, DiffError, compare, find_frames,
                            load_config, main_diff)
-from pipeline.diff_report import write_report
+from pipeline.review.diff_report import write_report
 
 RGBA = ("R", "G", "B", "A")
 

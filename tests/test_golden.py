@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 import golden
-from pipeline.diff import DEFAULT_THRESHOLDS, FAIL, PASS, compare, format_table, main_diff
+from pipeline.review.diff import DEFAULT_THRESHOLDS, FAIL, PASS, compare, format_table, main_diff
 
 pytestmark = pytest.mark.slow
 

@@ -36,7 +36,7 @@ from pathlib import Path
 import OpenImageIO as oiio
 
 from pipeline.output.atomic import replacing, write_text
-from pipeline.diff import (SETTING_KEYS, UNREADABLE, DiffError, UnreadableImage,
+from pipeline.review.diff import (SETTING_KEYS, UNREADABLE, DiffError, UnreadableImage,
                            find_frames, read_image)
 
 MANIFEST_NAME = "manifest.json"

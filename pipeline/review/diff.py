@@ -491,7 +491,7 @@ def compare_frame(frame, a_path: Path | None, b_path: Path | None, config: Thres
         a = read_image(a_path)
         b = read_image(b_path)
         if manifest is not None:
-            from pipeline.bless import verify_reference
+            from pipeline.review.bless import verify_reference
 
             changed = verify_reference(manifest, a_path)
             if changed:
@@ -524,7 +524,7 @@ def settings_notes(a: oiio.ImageBuf, b: oiio.ImageBuf, a_path: Path, manifest: d
         if va != vb and not (va is None and vb is None):
             notes.append(f"{key}: reference {va!r}, test {vb!r}")
     if manifest is not None:
-        from pipeline.bless import manifest_notes
+        from pipeline.review.bless import manifest_notes
 
         notes.extend(manifest_notes(manifest, a_path, sb))
     return notes
@@ -554,7 +554,7 @@ def compare(a: str | Path, b: str | Path, thresholds: dict | None = None, *, fli
         raise DiffError(f"unknown threshold '{unknown[0]}' (known: {', '.join(_THRESHOLD_NAMES)})")
     config = config.with_overrides(**(thresholds or {}))
 
-    from pipeline.bless import MANIFEST_NAME, read_manifest
+    from pipeline.review.bless import MANIFEST_NAME, read_manifest
 
     manifest = read_manifest(sa.directory / MANIFEST_NAME) if (sa.directory / MANIFEST_NAME).is_file() else None
 
@@ -761,7 +761,7 @@ def main_diff(argv: list[str] | None = None) -> int:
         if not args.quiet:
             print(format_table(result, args.limit))
     if args.html:
-        from pipeline.diff_report import write_report
+        from pipeline.review.diff_report import write_report
 
         index = write_report(result, args.html, exposure=args.exposure, image_frames=args.html_frames)
         if not args.quiet:

@@ -27,7 +27,7 @@ import OpenImageIO as oiio
 
 from pipeline.output.atomic import write_text
 from pipeline.output import image_io
-from pipeline.diff import (BEAUTY, EXIT_CODES, DiffResult, FrameResult, UnreadableImage, _fmt,
+from pipeline.review.diff import (BEAUTY, EXIT_CODES, DiffResult, FrameResult, UnreadableImage, _fmt,
                            _pooled, _subset, channel_sets, read_image, to_json)
 from shading.colour import linear_to_display
 
