@@ -278,9 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
 # 1 warn, 2 fail, 3 mismatch, 4 unreadable): forwarded before argparse, never
 # wrapped by the exit-2 error handler below.
 FORWARDED = {"diff": ("pipeline.review.diff", "main_diff"), "bless": ("pipeline.review.bless", "main_bless")}
-BENCHES = {"rig": ("pipeline.bench_rig", "main"), "farm": ("pipeline.bench_farm", "main"),
-           "maps": ("pipeline.bench_maps", "main"), "render": ("pipeline.bench_render", "main"),
-           "volume": ("pipeline.bench_volume", "main")}
+BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "farm": ("pipeline.bench.bench_farm", "main"),
+           "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
+           "volume": ("pipeline.bench.bench_volume", "main")}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""pipeline.bench_render: the JSON shape, that the steps add up to the frame, that the kernel
+"""pipeline.bench.bench_render: the JSON shape, that the steps add up to the frame, that the kernel
 counter tells a compiled kernel from a cached one, and that a steady frame of the default
 shot compiles nothing (no timing claims here: CI machines vary)."""
 
@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from pipeline import bench_render
+from pipeline.bench import bench_render
 from pipeline.cli import main as cli_main
 from rig.backend import Float, dr
 from shot_builders import tiny_shot

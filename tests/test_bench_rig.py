@@ -1,4 +1,4 @@
-"""pipeline.bench_rig: the JSON shape and that the three peers agree (no timing claims here)."""
+"""pipeline.bench.bench_rig: the JSON shape and that the three peers agree (no timing claims here)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from pipeline import bench_rig
+from pipeline.bench import bench_rig
 
 
 def test_bench_json_shape_and_agreement(ict_asset, capsys):

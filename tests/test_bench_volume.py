@@ -3,7 +3,7 @@
 import json
 from pathlib import Path
 
-from pipeline import bench_volume
+from pipeline.bench import bench_volume
 from pipeline.cli import main as cli_main
 
 EMOTIONS = Path(__file__).resolve().parents[1] / "scenes" / "emotions.usda"

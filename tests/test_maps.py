@@ -407,7 +407,7 @@ def test_wrinkle_regions_sit_where_the_anatomy_says(head, layout, skin):
 # --------------------------------------------------------------------------
 
 def test_bench_maps_json_and_table(ict_asset, capsys):
-    from pipeline import bench_maps
+    from pipeline.bench import bench_maps
 
     result = bench_maps.run(resolutions=(64, 128), frames=2, numpy_frames=1, as_json=True, asset=ict_asset)
     printed = capsys.readouterr().out

@@ -48,9 +48,9 @@ from pathlib import Path
 import numpy as np
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
-from pipeline.bench_args import positive_int_list
+from pipeline.bench.bench_args import positive_int_list
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ICT_ASSET = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
 ICT_ROOT = "/ICTFace"
 ANIM_PATH = ICT_ROOT + "/BenchAnimation"

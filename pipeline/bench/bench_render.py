@@ -60,7 +60,7 @@ import numpy as np
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 from rig.backend import dr
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_SHOT = REPO / "scenes" / "default.usda"
 DEFAULT_FRAMES = "2-5"
 DEFAULT_QUALITIES = ("preview", "final")

@@ -29,7 +29,7 @@ import numpy as np
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 from rig.backend import dr
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_SHOT = REPO / "scenes" / "default.usda"
 
 
@@ -38,7 +38,7 @@ def run(shot=DEFAULT_SHOT, frame: int = 16, width: int = 256, height: int = 256,
     """The figures (see the module docstring) as a dict."""
     import mitsuba as mi
 
-    from pipeline.bench_render import machine
+    from pipeline.bench.bench_render import machine
     from pipeline.scene.frame_loop import RenderOptions, ShotRenderer
     from pipeline.scene.build import build_scene
 

@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
-from pipeline.bench_args import positive_int_list
+from pipeline.bench.bench_args import positive_int_list
 from rig.backend import Float, dr
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ICT_ASSET = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
 FACE_SUBSET = "M_Face"
 DEFAULT_RESOLUTIONS = (1024, 2048)

@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_SHOT = REPO / "scenes" / "default.usda"
 
 # name -> extra `facerender render` arguments
