@@ -297,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
         module, func = BENCHES[rest[1]]
         return getattr(importlib.import_module(module), func)(rest[2:])
     args = build_parser().parse_args(argv)
-    from pipeline.shot.reader import ShotError
+    from pipeline.shot.data import ShotError
     from rig.errors import RigError
     from pipeline.output.manifest import ManifestError
 

@@ -24,7 +24,7 @@ What the authored layer says:
   (default 1) on every frame: keys on ``facerender:dof:NAME`` of its Controls.
 - **render settings**: the resolution, the samples per pixel if given, the
   turntable camera, and ``facerender:quality = "preview"`` when the renderer
-  knows that setting (:data:`pipeline.shot.reader.SETTING_DEFAULTS`).
+  knows that setting (:data:`pipeline.shot.settings.SETTING_DEFAULTS`).
 
 Geometry: the head's extent is the rest-pose bound of the meshes under the
 SkelRoot (``UsdGeom.BBoxCache``), in world space, stage units. The stage must
@@ -48,7 +48,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.output import atomic, image_io
-from pipeline.shot.reader import SETTING_DEFAULTS, ShotError
+from pipeline.shot.data import ShotError
+from pipeline.shot.settings import SETTING_DEFAULTS
 
 MODES = ("orbit", "head")
 #: Fraction of the frame height the head's rest extent fills (orbit camera).

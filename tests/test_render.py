@@ -15,7 +15,8 @@ import pytest
 
 from pipeline.output import image_io
 from pipeline.scene.frame_loop import RenderOptions, frame_path, parse_frame_range, render_shot
-from pipeline.shot.reader import ShotError, read_shot
+from pipeline.shot.data import ShotError
+from pipeline.shot.reader import read_shot
 from rig.errors import RigError
 from shot_builders import tiny_shot
 

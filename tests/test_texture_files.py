@@ -9,7 +9,8 @@ import pytest
 from pxr import Sdf, UsdGeom, UsdShade, Vt
 
 from pipeline.scene.frame_loop import RenderOptions, ShotRenderer
-from pipeline.shot.reader import ShotError, read_shot
+from pipeline.shot.data import ShotError
+from pipeline.shot.reader import read_shot
 from shot_builders import tiny_shot
 
 

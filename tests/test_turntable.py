@@ -195,7 +195,7 @@ def test_head_mode_turns_the_head_through_its_controls(ict_asset, tmp_path):
 
 
 def test_head_mode_without_a_head_turn_control_says_so(tmp_path):
-    from pipeline.shot.reader import ShotError
+    from pipeline.shot.data import ShotError
     from shot_builders import tiny_shot
 
     shot = tiny_shot(tmp_path / "tiny.usda")
@@ -230,7 +230,7 @@ def test_a_changed_turntable_removes_its_stale_frames(ict_asset, tmp_path):
 
 
 def test_preview_quality_is_asked_for_when_the_renderer_knows_it(rendered):
-    from pipeline.shot.reader import SETTING_DEFAULTS
+    from pipeline.shot.settings import SETTING_DEFAULTS
 
     text = rendered.shot.read_text()
     assert ('facerender:quality = "preview"' in text) == ("facerender:quality" in SETTING_DEFAULTS)

@@ -313,7 +313,7 @@ def run(shot=DEFAULT_SHOT, frames: str | None = DEFAULT_FRAMES, qualities=DEFAUL
     over the frames after the warm-up; ``first_frame``; ``kernels_compiled_after_first`` …),
     ``"overhead"`` (share, goal, met; at preview), ``"settings"``, ``"machine"``.
     ``spp`` applies to ``preview`` (None: the shot's), ``final_spp`` to ``final``."""
-    from pipeline.shot.reader import QUALITY_LEVELS
+    from pipeline.shot.data import QUALITY_LEVELS
 
     qualities = tuple(qualities)
     bad = [q for q in qualities if q not in QUALITY_LEVELS]
@@ -409,7 +409,7 @@ def main(argv=None) -> int:
     parser.add_argument("--texture-resolution", type=int, metavar="TEXELS",
                         help="texels per side of the skin maps (default: the material's)")
     args = parser.parse_args(argv)
-    from pipeline.shot.reader import ShotError
+    from pipeline.shot.data import ShotError
 
     try:
         run(args.shot, args.frames, [q.strip() for q in args.qualities.split(",") if q.strip()],

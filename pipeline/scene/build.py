@@ -1,6 +1,6 @@
 """The Mitsuba scene of a shot and the one handle on its per-frame state.
 
-Built once per process from a resolved :class:`~pipeline.shot.reader.Shot` and a
+Built once per process from a resolved :class:`~pipeline.shot.data.Shot` and a
 :class:`~rig.rig.Rig`: one Mitsuba mesh per (USD mesh, material subset), with
 its faces triangulated and its vertices split once where faceVarying UVs have
 seams; a skin group also gets its texture set (:mod:`shading.skin_shader`).
@@ -34,7 +34,7 @@ from rig.backend import dr
 from pipeline.scene.sensor import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported: it used to live here)
 from pipeline.scene.sensor import camera_updates, sensor_dict
 from pipeline.scene.emitters import emitter_dicts, light_updates
-from pipeline.shot.reader import Shot
+from pipeline.shot.data import Shot
 from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf,
                                vertex_attribute)
 from shading.materials import skin_medium as skin_medium_homogeneous

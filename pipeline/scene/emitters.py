@@ -3,7 +3,7 @@
 :func:`emitter_dicts` builds every emitter once (at the shot's first frame);
 :func:`light_updates` gives the ``mi.traverse`` values that move the animated
 ones to another frame. What the shot asks for that has no Mitsuba counterpart
-is warned about when the shot is read (:mod:`pipeline.shot.reader`), not here.
+is warned about when the shot is read (:mod:`pipeline.shot.lights`), not here.
 
 Mapping (UsdLux -> Mitsuba 3.9.1 plugin):
 
@@ -58,7 +58,7 @@ import numpy as np
 from rig import backend
 
 if TYPE_CHECKING:
-    from pipeline.shot.reader import Light, Shot
+    from pipeline.shot.data import Light, Shot
 
 # Half turn about X: a Mitsuba +Z emitter onto UsdLux's -Z.
 FLIP_Z = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -207,7 +207,7 @@ def procedural_sky(rgb, height: int = SKY_HEIGHT) -> np.ndarray:
 
 def _dome_pixels(shot: Shot, light: Light) -> np.ndarray:
     """(H, W, 3) float32 linear radiance of a dome: its texture × rgb, or the sky."""
-    from pipeline.shot.reader import ShotError
+    from pipeline.shot.data import ShotError
 
     mi = _mitsuba()
     texture = light.params.get("texture")

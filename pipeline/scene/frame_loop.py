@@ -48,7 +48,9 @@ from pipeline.output import image_io
 from pipeline.farm.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.scene.denoise import denoise
 from pipeline.scene.build import AOV_NAMES, build_scene
-from pipeline.shot.reader import QUALITY_LEVELS, Shot, ShotError, format_product, read_shot
+from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
+from pipeline.shot.reader import read_shot
+from pipeline.shot.settings import format_product
 from pipeline.output.version_info import git_commit
 from shading.colour import linear_to_display, working_chromaticities
 
@@ -76,7 +78,7 @@ class RenderOptions:
         materials' own ``facerender:skinMaps:resolution``).
     write_masks: also write each skin group's UV-space blush and wrinkle masks per
         frame (:func:`mask_path`), for inspection.
-    quality: ``preview`` or ``final`` (:data:`pipeline.shot.reader.QUALITY_LEVELS`), over the
+    quality: ``preview`` or ``final`` (:data:`pipeline.shot.data.QUALITY_LEVELS`), over the
         shot's ``facerender:quality``; denoise: over the shot's ``facerender:denoise``.
     aovs: the AOV layers to write beside the beauty (names of
         :data:`pipeline.scene.build.AOV_NAMES`; ``()``: the beauty only), over the shot's.
@@ -137,7 +139,7 @@ class FramesFailed(RuntimeError):
 
 def frame_path(out_dir: Path, shot_name: str, frame: int, ext: str = "exr", pattern: str | None = None) -> Path:
     """``out_dir/<shot>.####.<ext>``, or with a render product's ``pattern`` its file name
-    for ``frame`` (:func:`pipeline.shot.reader.format_product`; only the name: the folder is
+    for ``frame`` (:func:`pipeline.shot.settings.format_product`; only the name: the folder is
     ``out_dir``), the extension swapped for ``ext``."""
     if pattern:
         name = Path(format_product(pattern, frame)).name

@@ -29,10 +29,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pipeline.shot.camera import horizontal_fov
 from rig import backend
 
-if TYPE_CHECKING:  # shot.py imports this module: no runtime import back
-    from pipeline.shot.reader import Camera, Shot
+if TYPE_CHECKING:
+    from pipeline.shot.data import Camera, Shot
 
 # Half turn about Y: Mitsuba camera local frame -> USD's (see module docstring).
 MITSUBA_FROM_USD_CAMERA = np.diag([-1.0, 1.0, -1.0, 1.0])
@@ -58,12 +59,6 @@ def _mitsuba():
     if mi.variant() is None:
         mi.set_variant(backend.MITSUBA_VARIANT)
     return mi
-
-
-def horizontal_fov(focal_length, horizontal_aperture):
-    """Horizontal field of view in degrees. Both inputs in the same unit (USD:
-    tenths of a scene unit), scalars or (F,) arrays."""
-    return np.degrees(2.0 * np.arctan(0.5 * np.asarray(horizontal_aperture) / np.asarray(focal_length)))
 
 
 def has_depth_of_field(camera: Camera) -> bool:

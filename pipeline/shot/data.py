@@ -1,0 +1,135 @@
+"""The plain data a shot is read into (:mod:`pipeline.shot.reader`), and the
+error every reader raises. Nothing here imports ``pxr``'s API or any other
+pipeline module: the Mitsuba side (:mod:`pipeline.scene`) and the readers
+both build on these types.
+
+Spaces and units: transforms are 4×4 float64 **column-vector** matrices
+(``world_from_camera``, ``world_from_light``), one per frame of the shot;
+lengths are in the stage's units, except the camera's lens lengths, which keep
+USD's tenths of a scene unit (see :mod:`pipeline.scene.sensor`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from pxr import Usd
+
+    from shading.materials import Material
+
+QUALITY_LEVELS = ("preview", "final")
+
+# AOVs written beside the beauty when the shot names no render product.
+DEFAULT_AOVS = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle")
+
+
+
+class ShotError(ValueError):
+    """A shot that cannot be rendered as written; the message names file, prim and value."""
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A perspective camera, per frame (F = the shot's frame count). The
+    conventions and units are written down in :mod:`pipeline.scene.sensor`.
+
+    world_from_camera: (F, 4, 4) float64 column-vector, USD camera convention
+        (looks down -Z, +Y up).
+    fov_x: horizontal field of view in degrees at the first frame.
+    near, far: clipping range at the first frame, scene units.
+    focal_length, horizontal_aperture: (F,) float64, tenths of a scene unit.
+    f_stop: (F,) float64, unitless; 0 = no depth of field.
+    focus_distance: (F,) float64, scene units; 0 = not set.
+    """
+
+    path: str
+    world_from_camera: np.ndarray
+    fov_x: float
+    near: float
+    far: float
+    focal_length: np.ndarray
+    horizontal_aperture: np.ndarray
+    f_stop: np.ndarray
+    focus_distance: np.ndarray
+
+
+@dataclass(frozen=True)
+class Light:
+    """One light. ``kind`` is the UsdLux type name; ``rgb`` is
+    ``colour * intensity * 2**exposure`` (times the colour temperature's
+    colour) in linear Rec.709 at the shot's first frame: radiance for area and
+    dome lights, irradiance for a DistantLight. ``inputs:normalize`` is *not*
+    applied yet: it depends on the world-space size (:mod:`pipeline.scene.emitters`).
+
+    world_from_light: (F, 4, 4) float64 column-vector, one per frame of the shot.
+    params: light-local sizes in scene units at the first frame, by kind:
+        all: ``normalize`` (bool);
+        DistantLight: ``angle`` (degrees);
+        SphereLight: ``radius``, ``treat_as_point`` and, when shaped by a
+            ShapingAPI cone under 90°, ``cone_angle`` (degrees off the -Z axis)
+            and ``cone_softness`` (0..1);
+        RectLight: ``width``, ``height``; DiskLight: ``radius``;
+        CylinderLight: ``radius``, ``length`` (along local X);
+        DomeLight / DomeLight_1: ``texture`` (resolved file path or None),
+        ``texture_format``, ``pole_axis`` ("Y" or "Z").
+    """
+
+    path: str
+    kind: str
+    world_from_light: np.ndarray
+    rgb: tuple[float, float, float]
+    params: dict = field(default_factory=dict)
+
+    @property
+    def animated(self) -> bool:
+        """True when the light's transform changes over the shot."""
+        return bool(np.any(self.world_from_light != self.world_from_light[0]))
+
+
+@dataclass(frozen=True)
+class Shot:
+    """Everything the renderer needs from a shot file, resolved once.
+
+    product_pattern: the render product's ``productName`` (frame tokens as in
+        :func:`format_product`), or None when the shot names no product.
+    aovs: AOV names to write beside the beauty, in the product's order
+        (:data:`DEFAULT_AOVS` without a product).
+    quality: one of :data:`QUALITY_LEVELS`; denoise: run the denoiser.
+    """
+
+    path: Path
+    name: str
+    stage: Usd.Stage  # kept for the rig's own one-time resolve step
+    frame_start: int
+    frame_end: int
+    fps: float
+    width: int
+    height: int
+    spp: int
+    max_depth: int
+    seed: int
+    camera: Camera
+    lights: tuple[Light, ...]
+    materials: dict[str, Material]
+    product_pattern: str | None = None
+    aovs: tuple[str, ...] = DEFAULT_AOVS
+    quality: str = "preview"
+    denoise: bool = False
+
+    @property
+    def frames(self) -> list[int]:
+        return list(range(self.frame_start, self.frame_end + 1))
+
+
+
+def shot_error(path, prim, what) -> ShotError:
+    """The error for ``what`` is wrong with ``prim`` of the shot file ``path``."""
+    return ShotError(f"{path}: {prim}: {what}")
+
+
+__all__ = ["Shot", "Camera", "Light", "ShotError", "shot_error", "QUALITY_LEVELS", "DEFAULT_AOVS"]
