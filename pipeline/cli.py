@@ -66,7 +66,8 @@ def _cmd_render(args) -> int:
         texture_resolution=args.texture_resolution, write_masks=args.write_masks, aovs=args.aovs,
     )
     workers = _workers(args.workers)
-    from pipeline.farm.cluster import FarmOptions, plan_jobs, run_farm
+    from pipeline.farm.cluster import FarmOptions, run_farm
+    from pipeline.farm.plan import plan_jobs
 
     jobs = plan_jobs(args.shots, args.output, opts)
     results, failed = [], []
@@ -193,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="render USD shots to EXR sequences (in this process or on a Dask cluster)")
     r.add_argument("shots", nargs="+", type=Path, metavar="SHOT",
-                   help="USD shot files and/or TOML job files (see pipeline/farm/cluster.py read_job_file)")
+                   help="USD shot files and/or TOML job files (see pipeline/farm/plan.py read_job_file)")
     r.add_argument("-o", "--output", type=Path,
                    help="output folder (default renders/<shot>; with several shots, DIR/<shot>)")
     r.add_argument("--frames", help="frames to render, e.g. '1-100', '1-100x2', '1,5,10-20', '-10--5' "

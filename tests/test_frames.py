@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import pytest
 
-from pipeline.farm.cluster import parse_faults, plan_jobs, read_job_file
 from pipeline.farm.frames import chunk, format_frames, normalise_frames, parse_frame_range, parse_frames
+from pipeline.farm.jobs import parse_faults
+from pipeline.farm.plan import plan_jobs, read_job_file
 from pipeline.scene.frame_loop import RenderOptions
 
 

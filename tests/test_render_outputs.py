@@ -5,7 +5,7 @@ process is killed mid-sequence.
 
 Renders are tiny (≤ 48×48, ≤ 64 spp, skin textures 64²); the file runs in 10-15
 s on two cores. Nothing is mocked: faults come from the documented
-FACERENDER_FAULT hook (pipeline/farm/cluster.py), threads from fresh processes.
+FACERENDER_FAULT hook (pipeline/farm/jobs.py), threads from fresh processes.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from pipeline.output import image_io
-from pipeline.farm.cluster import FAULT_ENV, FAULT_EXIT_STATUS, FAULT_STATE_ENV
+from pipeline.farm.jobs import FAULT_ENV, FAULT_EXIT_STATUS, FAULT_STATE_ENV
 from pipeline.scene.frame_loop import RenderOptions, frame_path, mask_path, render_shot
 from shot_builders import tiny_shot
 

@@ -33,32 +33,19 @@ Faults:
   gives up on a task (KilledWorker), its unfinished frames count as failed
   attempts and go through the retries above.
 
-Test hook (documented, real; no mocks): ``FACERENDER_FAULT`` in the rendering
-process's environment injects faults mid-frame, after the render and before
-the EXR is written. Its value is a comma-separated list of ``KIND:FRAME[:N]``:
-
-- ``raise:7:2``  raise RuntimeError on the first 2 attempts of frame 7;
-- ``exit:7``     end the process (``os._exit(70)``) on the first attempt of frame 7,
-  after writing half a temporary EXR, as a kill during the write would leave it;
-- ``sleep:7:30`` sleep 30 s in the first attempt of frame 7 (to interrupt a job at a known place).
-
-Attempts are counted with marker files in the directory ``FACERENDER_FAULT_STATE``
-(needed for ``exit``: a rescheduled task does not know it is a rerun); without
-it ``raise`` counts the job's own attempt numbers. Both the in-process path
-and Dask workers read it; workers inherit the variable from the process that
-starts a LocalCluster.
+Faults can be injected for tests through ``FACERENDER_FAULT`` (:mod:`pipeline.farm.jobs`);
+workers inherit it from the process that starts a LocalCluster. Which shots
+and folders a job has is :mod:`pipeline.farm.plan`'s.
 """
 
 from __future__ import annotations
 
 import collections
-import glob
 import os
 import queue
 import socket
 import threading
 import time
-import tomllib
 import uuid
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -66,88 +53,18 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 from pipeline.farm.frames import chunk
-from pipeline.scene.frame_loop import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer, apply_options,
-                             configure_threads, frame_path, job_settings, record_result, select_frames,
-                             skip_if_done)
+from pipeline.farm.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
+from pipeline.farm.plan import ShotJob
+from pipeline.scene.frame_loop import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer,
+                                       apply_options, configure_threads, frame_path, job_settings, record_result,
+                                       select_frames, skip_if_done)
 from pipeline.shot.reader import read_shot
 
-FAULT_ENV = "FACERENDER_FAULT"
-FAULT_STATE_ENV = "FACERENDER_FAULT_STATE"
 # Frames per task by default: small enough to balance the tail of a shot over
 # the workers, large enough that Dask's per-task cost (~ms) is noise next to a frame (~s).
 DEFAULT_CHUNK = 4
 # Shots whose warm state a worker keeps (two: the boundary between shots does not thrash).
 WARM_SHOTS = 2
-FAULT_EXIT_STATUS = 70
-
-
-def new_job_id() -> str:
-    return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:8]
-
-
-# ----------------------------------------------------------------------------
-# Fault injection (the documented test hook)
-# ----------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Fault:
-    kind: str  # "raise", "exit" or "sleep"
-    frame: int
-    times: int = 1  # attempts that fail ("raise", "exit"); seconds ("sleep")
-
-
-FAULT_KINDS = ("raise", "exit", "sleep")
-
-
-def parse_faults(text: str) -> list[Fault]:
-    faults = []
-    for item in filter(None, (s.strip() for s in text.split(","))):
-        parts = item.split(":")
-        try:
-            if parts[0] not in FAULT_KINDS or len(parts) not in (2, 3):
-                raise ValueError
-            faults.append(Fault(parts[0], int(parts[1]), int(parts[2]) if len(parts) == 3 else 1))
-        except ValueError:
-            raise ValueError(f"{FAULT_ENV}={text!r}: '{item}' is KIND:FRAME[:N] with KIND one of "
-                             f"{', '.join(FAULT_KINDS)}") from None
-    return faults
-
-
-def fault_hook_from_env():
-    """The FACERENDER_FAULT hook of this process, or None when the variable is unset."""
-    text = os.environ.get(FAULT_ENV, "")
-    if not text.strip():
-        return None
-    faults = parse_faults(text)
-    state = os.environ.get(FAULT_STATE_ENV)
-
-    def fires(f: Fault, shot: str, attempt: int) -> bool:
-        times = 1 if f.kind == "sleep" else f.times
-        if state is None:
-            return attempt <= times
-        for i in range(times):  # claim the first free marker: one firing per marker, across processes
-            try:
-                os.close(os.open(os.path.join(state, f"{shot}.{f.kind}.{f.frame}.{i}"),
-                                 os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-                return True
-            except FileExistsError:
-                continue
-        return False
-
-    def hook(shot: str, frame: int, attempt: int, path: Path) -> None:
-        for f in faults:
-            if f.frame == frame and fires(f, shot, attempt):
-                if f.kind == "sleep":
-                    time.sleep(f.times)
-                    continue
-                if f.kind == "exit":
-                    # What a kill during the EXR write leaves: a partial file under the temporary name.
-                    with open(path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}"), "wb") as fh:
-                        fh.write(b"\x76\x2f\x31\x01" + b"\0" * 100)
-                    os._exit(FAULT_EXIT_STATUS)
-                raise RuntimeError(f"{FAULT_ENV}: injected failure of {shot} frame {frame} (attempt {attempt})")
-
-    return hook
 
 
 # ----------------------------------------------------------------------------
@@ -249,106 +166,6 @@ def _from_msg(msg: dict) -> tuple[int, FrameResult]:
     si = msg.pop("shot_index")
     msg["path"] = Path(msg["path"])
     return si, FrameResult(**msg)
-
-
-# ----------------------------------------------------------------------------
-# Jobs: which shots, frames and folders
-# ----------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class ShotJob:
-    """One shot of a job: where it is, where its frames go, with what options."""
-
-    shot: Path
-    out_dir: Path
-    options: RenderOptions = RenderOptions()
-
-
-_JOB_KEYS = {"output", "frames", "width", "height", "spp"}
-_SHOT_KEYS = {"path", "output", "frames", "width", "height", "spp"}
-
-
-def read_job_file(path: str | Path) -> list[dict]:
-    """A TOML job file → per-shot dicts (path, output, frames, width, height, spp).
-
-        output = "renders"              # optional: each shot goes to <output>/<shot name>
-        frames = "1-48"                 # optional defaults for every shot
-        spp = 16
-        [[shot]]
-        path = "scenes/default.usda"    # relative to the job file
-        frames = "1-48x2"               # per-shot values win over the defaults
-        output = "renders/default"      # this shot's exact folder
-
-    Unknown keys are errors naming the file and the key."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: job file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not a valid TOML job file: {exc}") from None
-    base = path.parent
-    unknown = set(data) - _JOB_KEYS - {"shot"}
-    if unknown:
-        raise ValueError(f"{path}: unknown key(s) {', '.join(sorted(unknown))} (known: "
-                         f"{', '.join(sorted(_JOB_KEYS | {'shot'}))})")
-    shots = data.get("shot")
-    if not isinstance(shots, list) or not shots:
-        raise ValueError(f"{path}: no [[shot]] entries")
-    defaults = {k: v for k, v in data.items() if k != "shot"}
-    out = []
-    for i, entry in enumerate(shots):
-        unknown = set(entry) - _SHOT_KEYS
-        if unknown:
-            raise ValueError(f"{path}: shot {i + 1}: unknown key(s) {', '.join(sorted(unknown))} "
-                             f"(known: {', '.join(sorted(_SHOT_KEYS))})")
-        if "path" not in entry:
-            raise ValueError(f"{path}: shot {i + 1} has no 'path'")
-        spec = {k: v for k, v in defaults.items() if k != "output"}
-        spec.update({k: v for k, v in entry.items() if k != "output"})
-        for k in ("width", "height", "spp"):
-            if k in spec and (not isinstance(spec[k], int) or isinstance(spec[k], bool)):
-                raise ValueError(f"{path}: shot {i + 1}: {k} = {spec[k]!r} is not a whole number")
-        if "frames" in spec and not isinstance(spec["frames"], str):
-            raise ValueError(f"{path}: shot {i + 1}: frames = {spec['frames']!r} must be a string like '1-48'")
-        spec["path"] = base / entry["path"]
-        if "output" in entry:
-            spec["output"] = base / entry["output"]
-        elif "output" in defaults:
-            spec["output"] = base / defaults["output"] / Path(entry["path"]).stem
-        out.append(spec)
-    return out
-
-
-def plan_jobs(inputs: Sequence[str | Path], output: str | Path | None, options: RenderOptions) -> list[ShotJob]:
-    """Shots named on the command line (USD files and/or TOML job files) → ShotJobs.
-
-    Folders: one shot and ``-o DIR``: DIR; several shots: DIR/<shot>; no -o:
-    renders/<shot>. Options given on the command line (not None) win over a
-    job file's values."""
-    entries = []
-    for item in inputs:
-        item = Path(item)
-        if item.suffix == ".toml":
-            entries.extend(read_job_file(item))
-        else:
-            entries.append({"path": item})
-    jobs, seen = [], {}
-    for e in entries:
-        shot = Path(e["path"])
-        if "output" in e:
-            out = Path(e["output"])
-        elif output is not None:
-            out = Path(output) if len(entries) == 1 else Path(output) / shot.stem
-        else:
-            out = Path("renders") / shot.stem
-        key = (out.resolve(), shot.stem)
-        if key in seen:
-            raise ValueError(f"{shot} and {seen[key]} would both write {out}/{shot.stem}.####.exr")
-        seen[key] = shot
-        changes = {k: e[k] for k in ("frames", "width", "height", "spp") if k in e and getattr(options, k) is None}
-        jobs.append(ShotJob(shot, out, replace(options, **changes)))
-    return jobs
 
 
 # ----------------------------------------------------------------------------
@@ -568,17 +385,6 @@ class _Driver:
         return sorted(results, key=lambda r: (r.shot, r.frame))
 
 
-def remove_stale_temporaries(out_dir: Path) -> list[Path]:
-    """Temporary image files (``.<shot>.####.tmp<pid>.exr``) a killed process
-    left behind. Only called when the job that owns the folder has finished."""
-    gone = []
-    for p in glob.glob(str(Path(out_dir) / ".*.tmp*.*")):
-        if Path(p).suffix in (".exr", ".png"):
-            Path(p).unlink(missing_ok=True)
-            gone.append(Path(p))
-    return gone
-
-
 def local_cluster(workers: int):
     """A LocalCluster of ``workers`` processes with one Dask task slot each
     (rendering parallelism is Dr.Jit's pool, not Dask threads); no dashboard."""
@@ -642,6 +448,4 @@ def _accepts_n_workers(client) -> bool:
     return "n_workers" in inspect.signature(client.scheduler_info).parameters
 
 
-__all__ = ["FarmOptions", "ShotJob", "run_farm", "render_task", "plan_jobs", "read_job_file", "local_cluster",
-           "default_workers", "fault_hook_from_env", "parse_faults", "new_job_id", "remove_stale_temporaries",
-           "FAULT_ENV", "FAULT_STATE_ENV", "DEFAULT_CHUNK"]
+__all__ = ["FarmOptions", "run_farm", "render_task", "local_cluster", "default_workers", "DEFAULT_CHUNK"]

@@ -46,6 +46,7 @@ from rig import backend
 from rig.controls import load_rig
 from pipeline.output import image_io
 from pipeline.farm.frames import format_frames, normalise_frames, parse_frame_range
+from pipeline.farm.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
 from pipeline.scene.denoise import denoise
 from pipeline.scene.build import AOV_NAMES, build_scene
 from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
@@ -251,7 +252,7 @@ def settings_text(settings: dict) -> str:
 
 # A fault hook: called mid-frame (after the render, before the EXR is written)
 # with (shot name, frame, attempt, EXR path); it may raise or end the process.
-# See pipeline.farm.cluster.fault_hook_from_env.
+# See pipeline.farm.jobs.fault_hook_from_env.
 FaultHook = Callable[[str, int, int, Path], None]
 
 
@@ -447,9 +448,8 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
 
     A frame that raises is retried ``options.retries`` times; frames that fail
     every attempt raise :class:`FramesFailed` once all others are done.
-    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm.cluster).
+    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm.jobs).
     """
-    from pipeline.farm.cluster import fault_hook_from_env, new_job_id, remove_stale_temporaries
     from pipeline.output.manifest import Manifest
 
     renderer = ShotRenderer(shot_path, options)
