@@ -8,7 +8,7 @@
     facerender bake IN.usd -o OUT.usd [--frames A-B]
     facerender import-ict DIR [-o OUT_DIR]
     facerender info SHOT_OR_ASSET
-    facerender diff REFERENCE TEST [...]      (pipeline/review/diff.py)
+    facerender diff REFERENCE TEST [...]      (pipeline/review/diff_cli.py)
     facerender bless RENDERS REFERENCES [...] (pipeline/review/bless.py)
     facerender bench rig [--json] [--frames 1,240]
     facerender bench farm [--json] [--frames 16 --width 256 --height 256 --spp 16]
@@ -278,7 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
 # Subcommands with their own argument parsers and exit codes (diff: 0 pass,
 # 1 warn, 2 fail, 3 mismatch, 4 unreadable): forwarded before argparse, never
 # wrapped by the exit-2 error handler below.
-FORWARDED = {"diff": ("pipeline.review.diff", "main_diff"), "bless": ("pipeline.review.bless", "main_bless")}
+FORWARDED = {"diff": ("pipeline.review.diff_cli", "main_diff"), "bless": ("pipeline.review.bless", "main_bless")}
 BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "farm": ("pipeline.bench.bench_farm", "main"),
            "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
            "volume": ("pipeline.bench.bench_volume", "main")}

@@ -17,10 +17,12 @@ import OpenImageIO as oiio
 import pytest
 
 from pipeline.review import diff
-from pipeline.review.bless import MANIFEST_NAME, bless, main_bless, read_manifest
+from pipeline.review.bless import bless, main_bless
 from pipeline.review.diff import (FAIL, MISMATCH, PASS, UNREADABLE, WARN, DiffError, compare, find_frames,
-                           load_config, main_diff)
+                                  load_config)
+from pipeline.review.diff_cli import main_diff
 from pipeline.review.diff_report import write_report
+from pipeline.review.references import MANIFEST_NAME, read_manifest
 
 RGBA = ("R", "G", "B", "A")
 

@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 
 import golden
-from pipeline.review.diff import DEFAULT_THRESHOLDS, FAIL, PASS, compare, format_table, main_diff
+from pipeline.review.diff import DEFAULT_THRESHOLDS, FAIL, PASS, compare, format_table
+from pipeline.review.diff_cli import main_diff
 
 pytestmark = pytest.mark.slow
 

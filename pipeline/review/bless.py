@@ -23,51 +23,26 @@ would only churn the repository); ``--force`` copies it anyway.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
-import platform
 import shutil
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import OpenImageIO as oiio
 
 from pipeline.output.atomic import replacing, write_text
-from pipeline.review.diff import (SETTING_KEYS, UNREADABLE, DiffError, UnreadableImage,
-                           find_frames, read_image)
+from pipeline.review.diff import SETTING_KEYS, UNREADABLE, find_frames, read_image
+from pipeline.review.errors import DiffError, UnreadableImage
+from pipeline.review.references import (MANIFEST_FORMAT, MANIFEST_NAME, package_versions, read_manifest, sha256,
+                                        verify_reference)
 
-MANIFEST_NAME = "manifest.json"
-MANIFEST_FORMAT = "facerender-bless/1"
 EXIT_BAD_INPUT = 2
 
-# Packages whose version can change pixels; recorded at bless time.
-VERSION_PACKAGES = ("facerender", "mitsuba", "drjit", "usd-core", "OpenImageIO", "colour-science", "numpy")
 # Header attributes kept in the manifest (the volatile ones — capDate,
 # renderSeconds, HostComputer — are left out: they differ on every render).
 HEADER_KEYS = SETTING_KEYS + ("facerender:frame", "framesPerSecond", "compression")
-
-
-def package_versions() -> dict:
-    """{distribution name: version} of the packages that can change pixels, plus Python."""
-    out = {}
-    for name in VERSION_PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    out["python"] = platform.python_version()
-    return out
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _header(spec: oiio.ImageSpec) -> dict:
@@ -96,18 +71,6 @@ def _same_pixels(new: Path, old: Path) -> bool:
             (sb.width, sb.height, sb.x, sb.y, tuple(sb.channelnames), str(sb.format)):
         return False
     return oiio.ImageBufAlgo.compare(a, b, 0.0, 0.0).maxerror == 0.0
-
-
-def read_manifest(path: str | Path) -> dict:
-    """Load a manifest.json; a malformed one is a DiffError naming the file."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise DiffError(f"{path}: cannot read bless manifest: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") != MANIFEST_FORMAT or not isinstance(data.get("frames"), dict):
-        raise DiffError(f"{path}: not a {MANIFEST_FORMAT} manifest (format = {data.get('format') if isinstance(data, dict) else data!r})")
-    return data
 
 
 def bless(renders: str | Path, references: str | Path, *, note: str | None = None,
@@ -173,35 +136,6 @@ def bless(renders: str | Path, references: str | Path, *, note: str | None = Non
     return manifest
 
 
-def verify_reference(manifest: dict, path: Path) -> str:
-    """'' when ``path`` still has the checksum it was blessed with (or is not in
-    the manifest), else why not."""
-    entry = manifest["frames"].get(path.name)
-    if entry is None:
-        return ""
-    actual = sha256(path)
-    if actual != entry.get("sha256"):
-        return f"{path}: reference changed since it was blessed (sha256 {actual[:12]}…, manifest {str(entry.get('sha256'))[:12]}…)"
-    return ""
-
-
-def manifest_notes(manifest: dict, a_path: Path, test_spec: oiio.ImageSpec) -> list:
-    """Sentences on what the manifest knows and the headers do not: the frame is
-    not in the manifest, or a package version at bless time differs from the one
-    running now. (Render settings are compared header to header by the diff.)"""
-    notes = []
-    entry = manifest["frames"].get(Path(a_path).name)
-    if entry is None:
-        notes.append(f"{Path(a_path).name} is not in the reference manifest")
-        return notes
-    blessed_versions = manifest.get("versions", {})
-    now = package_versions()
-    for name, v in blessed_versions.items():
-        if name in now and now[name] != v:
-            notes.append(f"{name}: blessed with {v}, now {now[name]}")
-    return notes
-
-
 def build_parser(prog: str = "facerender bless") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Copy renders into a reference folder with a manifest.")
     p.add_argument("renders", metavar="RENDERS", help="image, folder or pattern (shot.####.exr)")
@@ -231,8 +165,7 @@ def main_bless(argv: list[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["bless", "read_manifest", "verify_reference", "manifest_notes", "package_versions",
-           "main_bless", "MANIFEST_NAME"]
+__all__ = ["bless", "main_bless"]
 
 if __name__ == "__main__":
     sys.exit(main_bless())

@@ -59,9 +59,7 @@ is compared: OIIO would otherwise compare over the union of the two windows.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
 import os
 import re
@@ -74,7 +72,8 @@ from pathlib import Path
 
 import OpenImageIO as oiio
 
-from pipeline.output.atomic import write_text
+from pipeline.review.errors import DiffError, UnreadableImage
+from pipeline.review.references import MANIFEST_NAME, manifest_notes, read_manifest, verify_reference
 
 IBA = oiio.ImageBufAlgo
 
@@ -95,14 +94,6 @@ BEAUTY = "beauty"
 # reported beside the pixels ("settings differ") so that a failure caused by
 # a changed sample count is not blamed on the change under test.
 SETTING_KEYS = ("facerender:spp", "facerender:seed", "facerender:shot", "Software")
-
-
-class DiffError(ValueError):
-    """Bad input to a comparison (no images, ambiguous folder, bad config); names the path and value."""
-
-
-class UnreadableImage(OSError):
-    """An image that is missing, unreadable or truncated; the message names the file."""
 
 
 # --------------------------------------------------------------------------- thresholds
@@ -150,7 +141,7 @@ class Thresholds:
 # Be gentle raising these: every step up lets a real change through.
 DEFAULT_THRESHOLDS = Thresholds()
 
-_THRESHOLD_NAMES = tuple(f.name for f in dataclasses.fields(Thresholds))
+THRESHOLD_NAMES = tuple(f.name for f in dataclasses.fields(Thresholds))
 
 
 @dataclass(frozen=True)
@@ -183,9 +174,9 @@ def load_config(path: str | Path, base: Thresholds = DEFAULT_THRESHOLDS) -> Thre
         raise DiffError(f"{path}: not valid TOML: {exc}") from None
 
     def parse(table: dict, where: str, start: Thresholds) -> Thresholds:
-        unknown = sorted(set(table) - set(_THRESHOLD_NAMES))
+        unknown = sorted(set(table) - set(THRESHOLD_NAMES))
         if unknown:
-            raise DiffError(f"{path}: unknown key '{where}{unknown[0]}' (known: {', '.join(_THRESHOLD_NAMES)})")
+            raise DiffError(f"{path}: unknown key '{where}{unknown[0]}' (known: {', '.join(THRESHOLD_NAMES)})")
         try:
             return start.replace(**table)
         except DiffError as exc:
@@ -491,8 +482,6 @@ def compare_frame(frame, a_path: Path | None, b_path: Path | None, config: Thres
         a = read_image(a_path)
         b = read_image(b_path)
         if manifest is not None:
-            from pipeline.review.bless import verify_reference
-
             changed = verify_reference(manifest, a_path)
             if changed:
                 raise UnreadableImage(changed)
@@ -524,8 +513,6 @@ def settings_notes(a: oiio.ImageBuf, b: oiio.ImageBuf, a_path: Path, manifest: d
         if va != vb and not (va is None and vb is None):
             notes.append(f"{key}: reference {va!r}, test {vb!r}")
     if manifest is not None:
-        from pipeline.review.bless import manifest_notes
-
         notes.extend(manifest_notes(manifest, a_path, sb))
     return notes
 
@@ -549,12 +536,10 @@ def compare(a: str | Path, b: str | Path, thresholds: dict | None = None, *, fli
         raise UnreadableImage(f"{b}: no images found")
     config_path = sa.directory / CONFIG_NAME
     config = load_config(config_path) if config_path.is_file() else ThresholdConfig()
-    unknown = sorted(set(thresholds or {}) - set(_THRESHOLD_NAMES))
+    unknown = sorted(set(thresholds or {}) - set(THRESHOLD_NAMES))
     if unknown:
-        raise DiffError(f"unknown threshold '{unknown[0]}' (known: {', '.join(_THRESHOLD_NAMES)})")
+        raise DiffError(f"unknown threshold '{unknown[0]}' (known: {', '.join(THRESHOLD_NAMES)})")
     config = config.with_overrides(**(thresholds or {}))
-
-    from pipeline.review.bless import MANIFEST_NAME, read_manifest
 
     manifest = read_manifest(sa.directory / MANIFEST_NAME) if (sa.directory / MANIFEST_NAME).is_file() else None
 
@@ -700,79 +685,7 @@ def to_json(result: DiffResult) -> dict:
     }
 
 
-# --------------------------------------------------------------------------- command line
-
-
-def build_parser(prog: str = "facerender diff") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=prog, description="Compare rendered images with references (A = reference, B = test).",
-        epilog="exit codes: 0 pass, 1 warnings only, 2 failure or missing frame, "
-               "3 size/window/channel mismatch, 4 unreadable or truncated file")
-    p.add_argument("a", metavar="REFERENCE", help="image, folder or pattern (shot.####.exr)")
-    p.add_argument("b", metavar="TEST", help="image, folder or pattern")
-    g = p.add_argument_group("thresholds (defaults, then REFERENCE's thresholds.toml, then these)")
-    for name, kind, text in (
-            ("fail", float, "a cell fails if a channel differs by more"),
-            ("failrelative", float, "... and by more than this × its value"),
-            ("failpercent", float, "allow this percentage of failing cells"),
-            ("hardfail", float, "fail if any cell differs by more"),
-            ("allowfailures", int, "OK for this many cells to fail by any amount"),
-            ("warn", float, "a cell warns if a channel differs by more"),
-            ("warnrelative", float, "... and by more than this × its value"),
-            ("warnpercent", float, "allow this percentage of warning cells"),
-            ("hardwarn", float, "warn if any cell differs by more"),
-            ("pool", int, "cell size in pixels (box average before thresholds; 1 = per pixel)"),
-            ("flipfail", float, "fail if the mean FLIP exceeds this"),
-            ("flipwarn", float, "warn if the mean FLIP exceeds this")):
-        g.add_argument(f"--{name}", type=kind, help=text)
-    p.add_argument("--flip", choices=FLIP_MODES, default="auto",
-                   help="FLIP for every frame, none, or (auto) for images up to 1 Mpixel and frames that "
-                        "warn or fail (FLIP takes ~5-15 s per 1080p frame here)")
-    p.add_argument("--no-flip", dest="flip", action="store_const", const="none", help="same as --flip none")
-    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write JSON (to stdout when no FILE)")
-    p.add_argument("--html", type=Path, metavar="DIR", help="write a static HTML report into DIR")
-    p.add_argument("--exposure", type=float, default=0.0, help="display exposure (stops) for the HTML images")
-    p.add_argument("--html-frames", type=int, default=100, metavar="N",
-                   help="images for the worst N frames in the HTML report (default 100)")
-    p.add_argument("-j", "--jobs", type=int, help="frames compared in parallel (default: CPU count)")
-    p.add_argument("--limit", type=int, help="rows of the terminal table (worst first)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no table (exit code only)")
-    return p
-
-
-def main_diff(argv: list[str] | None = None) -> int:
-    """``facerender diff``: returns the exit code (see :data:`EXIT_CODES`)."""
-    args = build_parser().parse_args(argv)
-    overrides = {name: getattr(args, name) for name in _THRESHOLD_NAMES}
-    try:
-        result = compare(args.a, args.b, overrides, flip=args.flip, jobs=args.jobs,
-                         progress=not args.quiet and args.json != "-")
-    except UnreadableImage as exc:
-        print(f"facerender diff: error: {exc}", file=sys.stderr)
-        return UNREADABLE
-    except DiffError as exc:
-        print(f"facerender diff: error: {exc}", file=sys.stderr)
-        return FAIL
-    if args.json == "-":
-        print(json.dumps(to_json(result), indent=2))
-    else:
-        if args.json:
-            write_text(Path(args.json), json.dumps(to_json(result), indent=2) + "\n")
-        if not args.quiet:
-            print(format_table(result, args.limit))
-    if args.html:
-        from pipeline.review.diff_report import write_report
-
-        index = write_report(result, args.html, exposure=args.exposure, image_frames=args.html_frames)
-        if not args.quiet:
-            print(f"facerender diff: report {index}", file=sys.stderr)
-    return result.code
-
-
 __all__ = ["Thresholds", "ThresholdConfig", "DEFAULT_THRESHOLDS", "load_config", "find_frames", "compare",
-           "compare_frame", "read_image", "channel_sets", "format_table", "to_json", "main_diff",
-           "DiffResult", "FrameResult", "SetResult", "DiffError", "UnreadableImage", "FLIP_MODES",
+           "compare_frame", "read_image", "channel_sets", "format_table", "to_json",
+           "DiffResult", "FrameResult", "SetResult", "DiffError", "UnreadableImage", "FLIP_MODES", "THRESHOLD_NAMES",
            "PASS", "WARN", "FAIL", "MISMATCH", "UNREADABLE", "EXIT_CODES"]
-
-if __name__ == "__main__":
-    sys.exit(main_diff())
