@@ -195,7 +195,7 @@ def _frame(renderer, out_dir: Path, geometry, i: int, frame: int, clock: _Clock,
     from pipeline.scene import frame_loop as render_mod
     from pipeline.output import image_io
     from pipeline.scene.denoise import denoise
-    from pipeline.scene.build import AOV_NAMES
+    from pipeline.scene.handle import AOV_NAMES
     from shading.colour import linear_to_display
 
     shot, handle = renderer.shot, renderer._handle

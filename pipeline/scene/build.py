@@ -1,18 +1,13 @@
-"""The Mitsuba scene of a shot and the one handle on its per-frame state.
+"""The Mitsuba scene of a shot, built once per process (:func:`build_scene`).
 
-Built once per process from a resolved :class:`~pipeline.shot.data.Shot` and a
-:class:`~rig.rig.Rig`: one Mitsuba mesh per (USD mesh, material subset), with
-its faces triangulated and its vertices split once where faceVarying UVs have
-seams; a skin group also gets its texture set (:mod:`shading.skin_shader`).
-Per frame, :meth:`SceneHandle.set_frame` gathers the subset's vertices out of
-the rig's world-space output, blends the skin maps from the rig's blush and
-wrinkle values (at ``final`` also the skin volume's albedo grid from those maps,
-:mod:`shading.skin_volume`), writes them (and the camera's and lights' per-frame values
-from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`) through ``mi.traverse``
-parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
-renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
-live only in this module, the sensor's and emitters' in those two (they change
-between releases).
+From a resolved :class:`~pipeline.shot.data.Shot` and a :class:`~rig.rig.Rig`:
+one Mitsuba mesh per (USD mesh, material subset), with its faces triangulated
+and its vertices split once where faceVarying UVs have seams; a skin group
+also gets its texture set (:mod:`shading.skin_shader`) and, at ``final``, its
+skin tone's volume (:mod:`shading.skin_volume`). The camera and lights come
+from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`. What
+changes per frame is written through the :class:`~pipeline.scene.handle.SceneHandle`
+it returns.
 
 Spaces: the rig hands over world-space points/normals; Mitsuba meshes are
 stored in world space (identity ``to_world``). Mitsuba's camera looks down +Z
@@ -23,70 +18,23 @@ differ by a half turn about Y (:data:`MITSUBA_FROM_USD_CAMERA`).
 from __future__ import annotations
 
 import re
-import time
 import warnings
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from rig import backend
-from rig.backend import dr
 from pipeline.scene.sensor import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported: it used to live here)
-from pipeline.scene.sensor import camera_updates, sensor_dict
-from pipeline.scene.emitters import emitter_dicts, light_updates
+from pipeline.scene.emitters import emitter_dicts
+from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
+from pipeline.scene.sensor import sensor_dict
 from pipeline.shot.data import Shot
 from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf,
                                vertex_attribute)
 from shading.materials import skin_medium as skin_medium_homogeneous
-from shading.skin_shader import SkinTextureSet, frame_values
+from shading.skin_shader import SkinTextureSet
 from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
 from shading.texture_files import load_inputs
 from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
-
-# Mitsuba 3.9 parameter names (see module docstring).
-KEY_POSITIONS = "vertex_positions"
-KEY_NORMALS = "vertex_normals"
-KEY_FACES = "faces"
-KEY_TEXCOORDS = "vertex_texcoords"
-# The skin BSDF's bitmaps (shading.materials.skin_bsdf), by the end of their parameter
-# key (the nesting above them differs between quality presets).
-KEY_MAP_SUFFIXES = {"albedo": "base_color.data", "roughness": "roughness.data", "normal": "normalmap.data"}
-# The final skin's volume (shading.skin_volume), under its shapes' interior medium.
-KEY_VOLUME_SUFFIXES = ("interior_medium.albedo_grid", "interior_medium.bbox_min", "interior_medium.inv_size")
-
-# AOVs: name -> (Mitsuba aov type, channels). The guides are an AOV-only pass at
-# GUIDE_SPP samples; the data pass is one sample per pixel (SceneHandle.render_layers).
-GUIDE_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
-GUIDE_SPP = 16
-DATA_PASS = {"depth": ("depth", 1), "position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
-AOV_NAMES = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle")
-
-
-@dataclass
-class _Part:
-    """One Mitsuba mesh: a material group of one rig mesh."""
-
-    key: str
-    mesh_index: int  # into rig.meshes / the rig's per-mesh outputs
-    point_ids: np.ndarray  # (V,) rig point index of each Mitsuba vertex (repeats where UVs split)
-    gather3: object  # UInt32 (3V,): flat xyz offsets into one frame's (N, 3) array
-    has_normals: bool
-    skin: SkinTextureSet | None = None  # per-frame maps of a skin group
-    name: str = ""  # the material subset
-    tile: tuple[int, int] | None = None  # UV tile of its texcoords (Mitsuba's are tile-relative)
-    map_keys: dict = field(default_factory=dict)  # skin map name -> its bitmap's parameter key
-    material: str | None = None  # bound material path
-    mesh_path: str = ""
-
-
-@dataclass
-class _Volume:
-    """The final skin volume of one skin tone and the skin groups (parts) inside it."""
-
-    grid: SkinVolumeGrid
-    part_indices: list[int]  # into SceneHandle.parts, in the grid's group order
-    rest_albedo: list  # per group: its albedo map without blush or wrinkle (frames without attributes)
-    keys: tuple = ()  # its albedo_grid, bbox_min, inv_size parameter keys
 
 
 def split_vertices(mesh, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -113,212 +61,6 @@ def split_vertices(mesh, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
 def _safe_key(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", text).strip("_")
 
-
-def _param_value(value):
-    """A plain per-frame value from pipeline.scene.sensor / pipeline.scene.emitters as the
-    Mitsuba type its parameter holds: (4, 4) -> Transform4f, (3,) -> Point3f,
-    a number -> float."""
-    import mitsuba as mi
-
-    value = np.asarray(value)
-    if value.shape == (4, 4):
-        return mi.Transform4f(value)
-    if value.shape == (3,):
-        return mi.Point3f(*(float(v) for v in value))
-    return float(value)
-
-
-class SceneHandle:
-    """The Mitsuba scene plus everything needed to move it to another frame."""
-
-    def __init__(self, scene, params, parts: list[_Part], shot: Shot, n_points: list[int],
-                 volumes: list[_Volume] = ()):
-        import mitsuba as mi
-
-        self.scene = scene
-        self.params = params
-        self.parts = parts
-        self.volumes = list(volumes)
-        for volume in self.volumes:  # a shared medium is listed under each of its shapes: take the first
-            first = parts[volume.part_indices[0]].key + "."
-            volume.keys = tuple(next(k for k in params.keys() if k.startswith(first) and k.endswith(suffix))
-                                for suffix in KEY_VOLUME_SUFFIXES)
-        self.shot = shot
-        self._n_points = n_points
-        for part in parts:
-            if part.skin is not None:
-                keys = [k for k in params.keys() if k.startswith(part.key + ".")]
-                part.map_keys = {name: next(k for k in keys if k.endswith(suffix))
-                                 for name, suffix in KEY_MAP_SUFFIXES.items()}
-        self._integrators: dict = {}
-        # Registry id of each part's Mitsuba shape (what the shape_index AOV holds).
-        self._shape_ids = {s.id(): int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in scene.shapes()}
-        # Ids for the objectId / materialId layers: 1.. in order of first appearance, 0 = nothing.
-        meshes = list(dict.fromkeys(p.mesh_index for p in parts))
-        materials = list(dict.fromkeys(p.material or f"<none>:{p.key}" for p in parts))
-        self.object_id_of = {p.key: meshes.index(p.mesh_index) + 1 for p in parts}
-        self.material_id_of = {p.key: materials.index(p.material or f"<none>:{p.key}") + 1 for p in parts}
-        mesh_paths = {p.mesh_index: p.mesh_path for p in parts}
-        self.object_names = {i + 1: mesh_paths[m] for i, m in enumerate(meshes)}
-        self.material_names = {i + 1: n for i, n in enumerate(materials)}
-        # The skin maps of the current frame, by part key (for AOVs and mask output).
-        self.maps: dict[str, dict] = {}
-        # Seconds of the last set_frame: blending the skin maps, and everything else it did.
-        self.timings = {"maps": 0.0, "update": 0.0}
-        # Camera/light values the scene holds now (it is built at frame 0).
-        self._written = {**camera_updates(shot, 0), **light_updates(shot, 0)}
-
-    def __repr__(self) -> str:
-        verts = sum(len(p.point_ids) for p in self.parts)
-        return (f"SceneHandle({self.shot.name}: {len(self.parts)} meshes, {verts} vertices, "
-                f"{self.shot.width}x{self.shot.height}, {self.shot.spp} spp)")
-
-    def set_frame(self, geometry, batch_index: int, camera_index: int) -> None:
-        """Write frame ``batch_index`` of the rig output into the scene.
-
-        geometry: the rig's per-mesh outputs for a batch of frames, world space,
-            points (F, N, 3) float32 (and normals) as drjit tensors.
-        camera_index: frame index into the shot's per-frame camera and light
-            data (0 = the shot's first frame).
-        """
-        import mitsuba as mi
-
-        maps_seconds = 0.0
-        t_start = time.perf_counter()
-        positions = []
-        for part in self.parts:
-            frames = geometry[part.mesh_index]
-            n = self._n_points[part.mesh_index]
-            # The offset must be opaque: a Python literal would be baked into the
-            # gather kernel and force a recompilation every frame.
-            offset = dr.opaque(backend.UInt32, batch_index * n * 3)
-            idx = part.gather3 + offset
-            positions.append(dr.gather(mi.Float, frames.points.array, idx))
-            self.params[f"{part.key}.{KEY_POSITIONS}"] = positions[-1]
-            if part.has_normals and frames.normals is not None:
-                self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, frames.normals.array, idx)
-            if part.skin is not None and frames.attributes:
-                t_maps = time.perf_counter()
-                maps = part.skin.frame(frame_values(frames.attributes, "blush", batch_index, n),
-                                       frame_values(frames.attributes, "wrinkle", batch_index, n))
-                for name, key in part.map_keys.items():
-                    self.params[key] = maps[name]
-                self.maps[part.key] = maps
-                dr.sync_thread()  # kernels run asynchronously: count them here, not in the update
-                maps_seconds += time.perf_counter() - t_maps
-        for volume in self.volumes:  # the skin's scattering albedo follows the maps and the vertices
-            t_maps = time.perf_counter()
-            albedo = [self.maps[self.parts[i].key]["albedo"] if self.parts[i].key in self.maps else rest
-                      for i, rest in zip(volume.part_indices, volume.rest_albedo)]
-            values = volume.grid.frame([positions[i] for i in volume.part_indices], albedo)
-            for key, value in zip(volume.keys, values):
-                self.params[key] = value
-            dr.sync_thread()
-            maps_seconds += time.perf_counter() - t_maps
-        updates = {**camera_updates(self.shot, camera_index), **light_updates(self.shot, camera_index)}
-        for key, value in updates.items():
-            if not np.array_equal(self._written.get(key), value):  # write only what changed
-                self.params[key] = _param_value(value)
-                self._written[key] = value
-        self.params.update()
-        dr.sync_thread()  # the update's kernels belong to this frame's update time
-        total = time.perf_counter() - t_start
-        self.timings = {"maps": maps_seconds, "update": total - maps_seconds}
-
-    def render_layers(self, seed: int, aovs=AOV_NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).
-
-        Returns (RGBA (H, W, 4), {name: (H, W, C) float32}); units and spaces as
-        ``pipeline.output.image_io.LAYERS`` says. Three passes, each only when needed:
-        the beauty with the scene's own integrator; ``albedo`` and ``N`` from an
-        AOV-only pass at min(spp, :data:`GUIDE_SPP`) samples per pixel
-        (anti-aliased like the beauty, and noise-free enough to guide a
-        denoiser; riding on the beauty's samples through Mitsuba's ``aov``
-        integrator doubled the render time); ``Z``, ``P``, ``uv``, the ids and
-        the screen-space ``blush`` / ``wrinkle`` masks from one sample per pixel
-        (data must not average across an edge: an id or a depth halfway between
-        two surfaces is neither)."""
-        import mitsuba as mi
-
-        unknown = [a for a in aovs if a not in AOV_NAMES]
-        if unknown:
-            raise ValueError(f"unknown AOV(s) {unknown}; known: {', '.join(AOV_NAMES)}")
-        # np.array copies out of drjit memory
-        rgba = np.array(mi.render(self.scene, spp=self.shot.spp, seed=seed), dtype=np.float32)
-        layers = {}
-        guides = [a for a in GUIDE_AOVS if a in aovs]
-        if guides:
-            img = np.array(mi.render(self.scene, integrator=self._integrator(("guides",)),
-                                     spp=min(self.shot.spp, GUIDE_SPP), seed=seed), dtype=np.float32)
-            c = 0
-            for a, (_, n) in GUIDE_AOVS.items():
-                if a in guides:
-                    layers[a] = img[..., c:c + n]
-                c += n
-        if any(a not in GUIDE_AOVS for a in aovs):
-            data = np.array(mi.render(self.scene, integrator=self._integrator(("data",)), spp=1, seed=seed),
-                            dtype=np.float32)
-            layers.update(self._data_layers(data, [a for a in aovs if a not in GUIDE_AOVS]))
-        return rgba, layers
-
-    def _integrator(self, which: tuple):
-        """An AOV-only ``aov`` integrator (cached): ``("guides",)`` for albedo and normals,
-        ``("data",)`` for the one-sample data pass."""
-        import mitsuba as mi
-
-        hit = self._integrators.get(which)
-        if hit is None:
-            table = GUIDE_AOVS if which == ("guides",) else DATA_PASS
-            hit = mi.load_dict({"type": "aov", "aovs": ",".join(f"{k}:{v}" for k, (v, _) in table.items())})
-            self._integrators[which] = hit
-        return hit
-
-    def _data_layers(self, data: np.ndarray, wanted) -> dict[str, np.ndarray]:
-        """Z, P, uv, ids and screen-space masks from the data pass (channels: DATA_PASS order)."""
-        ch, c = {}, 0
-        for k, (_, n) in DATA_PASS.items():
-            ch[k] = data[..., c:c + n]
-            c += n
-        shape = np.rint(ch["shape"][..., 0]).astype(np.int64)  # registry id of the hit shape, 0 = none
-        part_of = np.full(max(self._shape_ids.values(), default=0) + 1, -1, np.int64)
-        for i, part in enumerate(self.parts):
-            part_of[self._shape_ids[part.key]] = i
-        hit = part_of[np.clip(shape, 0, len(part_of) - 1)]
-        out = {}
-        if "Z" in wanted:
-            out["Z"] = ch["depth"]
-        if "P" in wanted:
-            out["P"] = np.where(hit[..., None] >= 0, ch["position"], 0.0).astype(np.float32)
-        uv_usd = np.zeros(hit.shape + (2,), np.float32)
-        for i, part in enumerate(self.parts):
-            sel = hit == i
-            if sel.any() and part.tile is not None:
-                m = ch["uv"][sel]
-                uv_usd[sel] = np.column_stack([m[:, 0] + part.tile[0], 1.0 - m[:, 1] + part.tile[1]])
-        if "uv" in wanted:
-            out["uv"] = uv_usd
-        if "objectId" in wanted:
-            ids = np.array([self.object_id_of[p.key] for p in self.parts], np.float32)
-            out["objectId"] = np.where(hit >= 0, ids[np.maximum(hit, 0)], 0.0)[..., None].astype(np.float32)
-        if "materialId" in wanted:
-            ids = np.array([self.material_id_of[p.key] for p in self.parts], np.float32)
-            out["materialId"] = np.where(hit >= 0, ids[np.maximum(hit, 0)], 0.0)[..., None].astype(np.float32)
-        for mask in ("blush", "wrinkle"):
-            if mask not in wanted:
-                continue
-            m = np.zeros(hit.shape, np.float32)
-            for i, part in enumerate(self.parts):
-                maps = self.maps.get(part.key)
-                sel = hit == i
-                if part.skin is None or not sel.any():
-                    continue
-                tex = np.array(maps[f"{mask}_mask"]) if maps else None
-                if tex is None:
-                    continue
-                rc = part.skin.layout.texel_of_uv(uv_usd[sel])
-                m[sel] = tex[rc[:, 0], rc[:, 1]]
-            out[mask] = m[..., None]
-        return out
 
 
 def integrator_dict(shot: Shot) -> dict:
@@ -364,7 +106,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     if not shot.lights:
         scene_dict["light_default"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.2] * 3}}
 
-    parts: list[_Part] = []
+    parts: list[Part] = []
     n_points = []
     # final: skin tone -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
     media: dict = {}
@@ -438,17 +180,17 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             mp.update()
             scene_dict[key] = mm
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
-            parts.append(_Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
+            parts.append(Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
                                name=name, tile=tile if st is not None else None, material=material_path,
                                mesh_path=mesh.path))
     volumes = []
     for tone, (_, groups) in media.items():
         if groups:  # (none with skin_medium="homogeneous")
             index, uv, res, gain, rest = zip(*groups)
-            volumes.append(_Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))
+            volumes.append(Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))
     scene = mi.load_dict(scene_dict)
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes)
 
 
-__all__ = ["MITSUBA_FROM_USD_CAMERA", "SKIN_MEDIA", "SceneHandle", "build_scene", "split_vertices", "integrator_dict",
-           "AOV_NAMES"]
+
+__all__ = ["MITSUBA_FROM_USD_CAMERA", "SKIN_MEDIA", "build_scene", "split_vertices", "integrator_dict"]

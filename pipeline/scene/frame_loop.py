@@ -48,7 +48,8 @@ from pipeline.output import image_io
 from pipeline.farm.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.farm.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
 from pipeline.scene.denoise import denoise
-from pipeline.scene.build import AOV_NAMES, build_scene
+from pipeline.scene.build import build_scene
+from pipeline.scene.handle import AOV_NAMES
 from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
 from pipeline.shot.reader import read_shot
 from pipeline.shot.settings import format_product
@@ -82,7 +83,7 @@ class RenderOptions:
     quality: ``preview`` or ``final`` (:data:`pipeline.shot.data.QUALITY_LEVELS`), over the
         shot's ``facerender:quality``; denoise: over the shot's ``facerender:denoise``.
     aovs: the AOV layers to write beside the beauty (names of
-        :data:`pipeline.scene.build.AOV_NAMES`; ``()``: the beauty only), over the shot's.
+        :data:`pipeline.scene.handle.AOV_NAMES`; ``()``: the beauty only), over the shot's.
     """
 
     frames: str | Sequence[int] | None = None
