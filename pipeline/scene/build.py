@@ -91,21 +91,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
         raise ValueError(f"skin_medium {skin_medium!r}: choose one of {', '.join(SKIN_MEDIA)}")
 
     mi.set_variant(backend.MITSUBA_VARIANT)
-    scene_dict: dict = {
-        "type": "scene",
-        "integrator": integrator_dict(shot),
-        "sensor": {
-            **sensor_dict(shot),
-            # Box filter: no splatting across pixels, so frames are repeatable.
-            "film": {"type": "hdrfilm", "width": shot.width, "height": shot.height,
-                     "pixel_format": "rgba", "rfilter": {"type": "box"}},
-            "sampler": {"type": "independent"},
-        },
-    }
-    scene_dict.update(emitter_dicts(shot))
-    if not shot.lights:
-        scene_dict["light_default"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.2] * 3}}
-
+    scene_dict = _scene_dict(shot)
     parts: list[Part] = []
     n_points = []
     # final: skin tone -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
@@ -114,20 +100,13 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
         register_skin_volume()
     meters_per_unit = getattr(rig.character, "meters_per_unit", 0.01)
     for mesh_index, mesh in enumerate(rig.meshes):
-        n = len(mesh.rest_points)
-        n_points.append(n)
+        n_points.append(len(mesh.rest_points))
         world = mesh.world_from_mesh
         rest_world = mesh.rest_points.astype(np.float64) @ world[:3, :3].T + world[:3, 3]
-        groups = dict(mesh.subsets)
-        covered = np.zeros(len(mesh.face_vertex_counts), dtype=bool)
-        for faces in groups.values():
-            covered[faces] = True
-        if not covered.all():
-            groups["_unassigned"] = np.nonzero(~covered)[0]
         # Per-point normals go to Mitsuba as vertex normals; faceVarying normals
         # would need split vertices, so such meshes shade with face normals for now.
         has_normals = mesh.rest_normals is not None and mesh.normals_interpolation in ("vertex", "varying")
-        for name, faces in groups.items():
+        for name, faces in material_groups(mesh).items():
             point_ids, local, st = split_vertices(mesh, faces)
             if len(local) == 0:
                 continue
@@ -145,52 +124,126 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                 maps = skin.frame(None, None)
                 bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
                 if shot.quality == "final":
-                    # one medium per skin tone, shared by the groups: a walk may cross between them
-                    tone = tuple(material.diffuse_color)
-                    if tone not in media:
-                        medium = skin_volume_dict(tone, meters_per_unit) if skin_medium == "maps" else \
-                            skin_medium_homogeneous(tone, meters_per_unit)
-                        media[tone] = (mi.load_dict(medium), [])
-                    props["interior"] = media[tone][0]
+                    medium, groups = _skin_tone_medium(media, tuple(material.diffuse_color), skin_medium,
+                                                       meters_per_unit)
+                    props["interior"] = medium
                     if skin_medium == "maps":
-                        media[tone][1].append((len(parts), mitsuba_texcoords(st, skin.tile), skin.resolution,
-                                               gain, maps["albedo"]))
+                        groups.append((len(parts), mitsuba_texcoords(st, skin.tile), skin.resolution, gain,
+                                       maps["albedo"]))
             else:
-                if material is not None and material.textures and st is None:
-                    warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
-                                  "primvars:st; its textures are not used")
-                bsdf = bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
+                bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st)
             props["bsdf"] = mi.load_dict(bsdf)
             key = _safe_key(f"{mesh.path}_{name}")
-            mm = mi.Mesh(key, len(point_ids), len(local), props, has_vertex_normals=has_normals,
-                         has_vertex_texcoords=st is not None)
-            for primvar, values in attributes.items():
-                values = values[point_ids].reshape(len(point_ids), -1)
-                mm.add_attribute(vertex_attribute(primvar), values.shape[1], values.ravel().tolist())
-            mp = mi.traverse(mm)
-            mp[KEY_FACES] = mi.UInt32(local.astype(np.uint32).ravel())
-            mp[KEY_POSITIONS] = mi.Float(rest_world[point_ids].astype(np.float32).ravel())
+            tile = None
             if st is not None:
                 tile = skin.tile if skin is not None else tuple(int(t) for t in np.floor(st.min(axis=0) + 1e-7))
-                mp[KEY_TEXCOORDS] = mi.Float(mitsuba_texcoords(st, tile).ravel())
-            if has_normals:
-                nrm = mesh.rest_normals[point_ids] @ np.linalg.inv(world[:3, :3])
-                nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-                mp[KEY_NORMALS] = mi.Float(nrm.astype(np.float32).ravel())
-            mp.update()
-            scene_dict[key] = mm
+            vertex_attributes = {k: v[point_ids].reshape(len(point_ids), -1) for k, v in attributes.items()}
+            scene_dict[key] = _mitsuba_mesh(key, props, local, rest_world[point_ids],
+                                            mitsuba_texcoords(st, tile) if st is not None else None,
+                                            _world_normals(mesh, point_ids) if has_normals else None,
+                                            vertex_attributes)
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
             parts.append(Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
-                               name=name, tile=tile if st is not None else None, material=material_path,
-                               mesh_path=mesh.path))
-    volumes = []
-    for tone, (_, groups) in media.items():
-        if groups:  # (none with skin_medium="homogeneous")
-            index, uv, res, gain, rest = zip(*groups)
-            volumes.append(Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))
+                              name=name, tile=tile, material=material_path, mesh_path=mesh.path))
+    volumes = _skin_volumes(media)
     scene = mi.load_dict(scene_dict)
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes)
 
 
+def _scene_dict(shot: Shot) -> dict:
+    """The scene's dict without its meshes: integrator, sensor (film, sampler) and emitters."""
+    scene_dict: dict = {
+        "type": "scene",
+        "integrator": integrator_dict(shot),
+        "sensor": {
+            **sensor_dict(shot),
+            # Box filter: no splatting across pixels, so frames are repeatable.
+            "film": {"type": "hdrfilm", "width": shot.width, "height": shot.height,
+                     "pixel_format": "rgba", "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent"},
+        },
+    }
+    scene_dict.update(emitter_dicts(shot))
+    if not shot.lights:
+        scene_dict["light_default"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.2] * 3}}
+    return scene_dict
 
-__all__ = ["MITSUBA_FROM_USD_CAMERA", "SKIN_MEDIA", "build_scene", "split_vertices", "integrator_dict"]
+
+def material_groups(mesh) -> dict[str, np.ndarray]:
+    """The mesh's material subsets by name (face indices each), plus ``_unassigned``:
+    the faces no subset holds, when there are any."""
+    groups = dict(mesh.subsets)
+    covered = np.zeros(len(mesh.face_vertex_counts), dtype=bool)
+    for faces in groups.values():
+        covered[faces] = True
+    if not covered.all():
+        groups["_unassigned"] = np.nonzero(~covered)[0]
+    return groups
+
+
+def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st) -> dict:
+    """The BSDF dict of a group that is not skin: its material's inputs, with the
+    material's texture files where the mesh has UVs (``st``)."""
+    if material is not None and material.textures and st is None:
+        warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
+                      "primvars:st; its textures are not used")
+    return bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
+
+
+def _skin_tone_medium(media: dict, tone: tuple, skin_medium: str, meters_per_unit: float) -> tuple:
+    """(interior medium, its groups) of skin tone ``tone`` at ``final``: one medium per
+    tone, loaded on first use and shared by the tone's groups (a random walk may cross
+    between them); the caller appends the groups its albedo grid covers."""
+    import mitsuba as mi
+
+    if tone not in media:
+        medium = skin_volume_dict(tone, meters_per_unit) if skin_medium == "maps" else \
+            skin_medium_homogeneous(tone, meters_per_unit)
+        media[tone] = (mi.load_dict(medium), [])
+    return media[tone]
+
+
+def _skin_volumes(media: dict) -> list[Volume]:
+    """The albedo grid of each skin tone's volume over its groups (none with skin_medium="homogeneous")."""
+    volumes = []
+    for tone, (_, groups) in media.items():
+        if groups:
+            index, uv, res, gain, rest = zip(*groups)
+            volumes.append(Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))
+    return volumes
+
+
+def _world_normals(mesh, point_ids: np.ndarray) -> np.ndarray:
+    """(V, 3) float64 unit rest normals of the vertices ``point_ids``, world space
+    (normals go through the inverse of the mesh's linear part, from the right)."""
+    nrm = mesh.rest_normals[point_ids] @ np.linalg.inv(mesh.world_from_mesh[:3, :3])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    return nrm
+
+
+def _mitsuba_mesh(key: str, props, triangles: np.ndarray, points: np.ndarray, texcoords: np.ndarray | None,
+                  normals: np.ndarray | None, attributes: dict):
+    """One Mitsuba mesh with its rest pose written.
+
+    triangles: (T, 3) int64 into the V vertices; points: (V, 3) float64 world space;
+    texcoords: (V, 2) Mitsuba texcoords (tile-relative) or None; normals: (V, 3)
+    world space or None; attributes: {primvar: (V, C)} the BSDF reads per vertex."""
+    import mitsuba as mi
+
+    mm = mi.Mesh(key, len(points), len(triangles), props, has_vertex_normals=normals is not None,
+                 has_vertex_texcoords=texcoords is not None)
+    for primvar, values in attributes.items():
+        mm.add_attribute(vertex_attribute(primvar), values.shape[1], values.ravel().tolist())
+    mp = mi.traverse(mm)
+    mp[KEY_FACES] = mi.UInt32(triangles.astype(np.uint32).ravel())
+    mp[KEY_POSITIONS] = mi.Float(points.astype(np.float32).ravel())
+    if texcoords is not None:
+        mp[KEY_TEXCOORDS] = mi.Float(texcoords.ravel())
+    if normals is not None:
+        mp[KEY_NORMALS] = mi.Float(normals.astype(np.float32).ravel())
+    mp.update()
+    return mm
+
+
+__all__ = ["MITSUBA_FROM_USD_CAMERA", "SKIN_MEDIA", "build_scene", "split_vertices", "material_groups",
+           "integrator_dict"]
