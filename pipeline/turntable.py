@@ -332,24 +332,14 @@ def author_turntable(source: str | Path, out_dir: str | Path, options: Turntable
                      ) -> tuple[Path, bool]:
     """Author ``<out_dir>/<name>.usda`` for ``source`` (shot or asset); returns
     (path, changed): changed is False when the file already held this text."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender
+    from pxr import Usd, UsdGeom
 
-    from rig.controls import key_dofs
     from rig.usd_import import open_stage
 
     source, out_dir = Path(source), Path(out_dir)
-    if not source.is_file():
-        raise FileNotFoundError(f"{source}: no such shot or asset file")
-    if options.mode not in MODES:
-        raise ValueError(f"--mode {options.mode!r}: choose one of {', '.join(MODES)}")
+    _check_options(source, options)
     n = int(options.frames)
-    if n < 1:
-        raise ValueError(f"--frames must be at least 1, got {n}")
     width, height = options.resolution
-    if width < 1 or height < 1:
-        raise ValueError(f"--resolution {width}x{height}: sizes must be at least 1")
-    if options.spp is not None and options.spp < 1:
-        raise ValueError(f"--spp must be at least 1, got {options.spp}")
 
     src, file = open_stage(source)
     if UsdGeom.GetStageUpAxis(src) != UsdGeom.Tokens.y:
@@ -358,7 +348,6 @@ def author_turntable(source: str | Path, out_dir: str | Path, options: Turntable
     src_root = _skel_root(src, file)
     name = turntable_name(source, options.mode)
     out_dir.mkdir(parents=True, exist_ok=True)
-    final = out_dir / f"{name}.usda"
 
     # Authored at a temporary name in the output folder, so that relative asset
     # paths resolve while the stage is composed (the head bound needs it).
@@ -374,84 +363,143 @@ def author_turntable(source: str | Path, out_dir: str | Path, options: Turntable
         stage.SetEndTimeCode(n)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
         UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(src))
-        if is_shot:
-            start = src.GetStartTimeCode() if src.HasAuthoredTimeCodeRange() else 1.0
-            stage.SetFramesPerSecond(src.GetFramesPerSecond() or DEFAULT_FPS)
-            stage.SetTimeCodesPerSecond(src.GetTimeCodesPerSecond())
-            layer.subLayerPaths.append(_relative(source, out_dir))
-            # turntable frame 1 shows the shot's first frame (its lights are read there too)
-            layer.subLayerOffsets[0] = Sdf.LayerOffset(1.0 - start)
-            skel_root = src_root
-            if src.GetDefaultPrim():
-                stage.SetDefaultPrim(stage.GetPrimAtPath(src.GetDefaultPrim().GetPath()))
-        else:
-            stage.SetFramesPerSecond(DEFAULT_FPS)
-            stage.SetTimeCodesPerSecond(DEFAULT_FPS)
-            top = UsdGeom.Xform.Define(stage, "/Turntable")
-            stage.SetDefaultPrim(top.GetPrim())
-            skel_root = "/Turntable/Character"
-            stage.DefinePrim(skel_root).GetReferences().AddReference(_relative(source, out_dir), src_root)
+        skel_root = _bring_in(stage, src, source, out_dir, is_shot, src_root)
 
         centre, size = head_bound(stage, skel_root)
         aspect = width / height
         radius = camera_distance(size, fov_x(), aspect)
         eyes = orbit_positions(centre, radius, n)
-        controls, spec = _controls(stage, skel_root, file)
-        # errors name the Controls prim as the input file spells it
-        where = dict(file=file, prim=src_root + controls.prim[len(skel_root):] if controls else src_root)
-        _check_holds(options.expressions, controls, spec, where)
-        keys = {name_: [(1, value), (n, value)] for name_, value in options.expressions}
-        if options.mode == "head":
-            turn = head_turn_keys(controls, spec, n, file)
-            clash = sorted(set(turn) & set(keys))
-            if clash:
-                raise ValueError(f"--expression {clash[0]}: the head turn keys it in --mode head")
-            keys.update(turn)
-        if keys:
-            key_dofs(stage, controls.prim, keys)
+        _key_controls(stage, skel_root, src_root, file, options)
 
         camera = None
         if options.mode == "orbit" or not is_shot:
-            UsdGeom.Xform.Define(stage, "/Turntable")
-            camera = UsdGeom.Camera.Define(stage, "/Turntable/Camera")
-            camera.CreateFocalLengthAttr(FOCAL_LENGTH)
-            camera.CreateHorizontalApertureAttr(HORIZONTAL_APERTURE)
-            camera.CreateVerticalApertureAttr(HORIZONTAL_APERTURE / aspect)
-            reach = float(np.linalg.norm(size))
-            camera.CreateClippingRangeAttr((max(radius - reach, radius * 0.05), radius + reach * 4))
-            op = UsdGeom.Xformable(camera).AddTransformOp()
-            if options.mode == "orbit":
-                for f, eye in enumerate(eyes, start=1):
-                    op.Set(_look_at(eye, centre), f)
-            else:
-                op.Set(_look_at(eyes[0], centre))
+            camera = _author_camera(stage, centre, size, radius, eyes, aspect, options.mode)
         if not is_shot:
             author_lights(stage, "/Turntable/Lights", centre, 1.0 / UsdGeom.GetStageMetersPerUnit(stage))
-
-        settings_path = _settings_path(src)
-        if settings_path is None:
-            settings = UsdRender.Settings.Define(stage, "/Render/Turntable")
-        else:  # keep the shot's samples, depth and seed; override what the turntable changes
-            settings = UsdRender.Settings(stage.OverridePrim(settings_path))
-        settings.CreateResolutionAttr().Set(Gf.Vec2i(int(width), int(height)))
-        if camera is not None:
-            settings.CreateCameraRel().SetTargets([camera.GetPath()])
-        if options.spp is not None:
-            settings.GetPrim().CreateAttribute("facerender:samplesPerPixel", Sdf.ValueTypeNames.Int).Set(
-                int(options.spp))
-        if "facerender:quality" in SETTING_DEFAULTS:  # a renderer that knows the setting gets a preview
-            settings.GetPrim().CreateAttribute("facerender:quality", Sdf.ValueTypeNames.Token).Set("preview")
-        stage.SetMetadata("renderSettingsPrimPath", str(settings.GetPath()))
+        _author_settings(stage, src, camera, options)
         layer.documentation = (f"facerender turntable ({options.mode}) of {source.name}, {n} frames; "
                                "authored by pipeline/turntable.py")
         text = layer.ExportToString()
     finally:
         tmp.unlink(missing_ok=True)
+    return _write_if_changed(out_dir / f"{name}.usda", text, name)
+
+
+def _check_options(source: Path, options: TurntableOptions) -> None:
+    """Refuse a missing source and options out of range, before anything is authored."""
+    if not source.is_file():
+        raise FileNotFoundError(f"{source}: no such shot or asset file")
+    if options.mode not in MODES:
+        raise ValueError(f"--mode {options.mode!r}: choose one of {', '.join(MODES)}")
+    n = int(options.frames)
+    if n < 1:
+        raise ValueError(f"--frames must be at least 1, got {n}")
+    width, height = options.resolution
+    if width < 1 or height < 1:
+        raise ValueError(f"--resolution {width}x{height}: sizes must be at least 1")
+    if options.spp is not None and options.spp < 1:
+        raise ValueError(f"--spp must be at least 1, got {options.spp}")
+
+
+def _bring_in(stage, src, source: Path, out_dir: Path, is_shot: bool, src_root: str) -> str:
+    """Bring ``source`` into the turntable ``stage``: a shot as a sublayer (its frame 1
+    on the turntable's frame 1, its lights and settings with it), an asset as a
+    reference under ``/Turntable/Character``. Returns the character's SkelRoot path."""
+    from pxr import Sdf, UsdGeom
+
+    layer = stage.GetRootLayer()
+    if is_shot:
+        start = src.GetStartTimeCode() if src.HasAuthoredTimeCodeRange() else 1.0
+        stage.SetFramesPerSecond(src.GetFramesPerSecond() or DEFAULT_FPS)
+        stage.SetTimeCodesPerSecond(src.GetTimeCodesPerSecond())
+        layer.subLayerPaths.append(_relative(source, out_dir))
+        # turntable frame 1 shows the shot's first frame (its lights are read there too)
+        layer.subLayerOffsets[0] = Sdf.LayerOffset(1.0 - start)
+        if src.GetDefaultPrim():
+            stage.SetDefaultPrim(stage.GetPrimAtPath(src.GetDefaultPrim().GetPath()))
+        return src_root
+    stage.SetFramesPerSecond(DEFAULT_FPS)
+    stage.SetTimeCodesPerSecond(DEFAULT_FPS)
+    top = UsdGeom.Xform.Define(stage, "/Turntable")
+    stage.SetDefaultPrim(top.GetPrim())
+    skel_root = "/Turntable/Character"
+    stage.DefinePrim(skel_root).GetReferences().AddReference(_relative(source, out_dir), src_root)
+    return skel_root
+
+
+def _key_controls(stage, skel_root: str, src_root: str, file, options: TurntableOptions) -> None:
+    """Key the held expressions (``--expression``) on the first and last frame and,
+    in ``head`` mode, the head turn, on the character's controls."""
+    from rig.controls import key_dofs
+
+    n = int(options.frames)
+    controls, spec = _controls(stage, skel_root, file)
+    # errors name the Controls prim as the input file spells it
+    where = dict(file=file, prim=src_root + controls.prim[len(skel_root):] if controls else src_root)
+    _check_holds(options.expressions, controls, spec, where)
+    keys = {name_: [(1, value), (n, value)] for name_, value in options.expressions}
+    if options.mode == "head":
+        turn = head_turn_keys(controls, spec, n, file)
+        clash = sorted(set(turn) & set(keys))
+        if clash:
+            raise ValueError(f"--expression {clash[0]}: the head turn keys it in --mode head")
+        keys.update(turn)
+    if keys:
+        key_dofs(stage, controls.prim, keys)
+
+
+def _author_camera(stage, centre, size, radius: float, eyes, aspect: float, mode: str):
+    """``/Turntable/Camera`` framing the head (bound ``centre``, ``size``) from ``radius``
+    away: orbiting through ``eyes`` (one per frame) in ``orbit`` mode, at the first eye otherwise."""
+    from pxr import UsdGeom
+
+    UsdGeom.Xform.Define(stage, "/Turntable")
+    camera = UsdGeom.Camera.Define(stage, "/Turntable/Camera")
+    camera.CreateFocalLengthAttr(FOCAL_LENGTH)
+    camera.CreateHorizontalApertureAttr(HORIZONTAL_APERTURE)
+    camera.CreateVerticalApertureAttr(HORIZONTAL_APERTURE / aspect)
+    reach = float(np.linalg.norm(size))
+    camera.CreateClippingRangeAttr((max(radius - reach, radius * 0.05), radius + reach * 4))
+    op = UsdGeom.Xformable(camera).AddTransformOp()
+    if mode == "orbit":
+        for f, eye in enumerate(eyes, start=1):
+            op.Set(_look_at(eye, centre), f)
+    else:
+        op.Set(_look_at(eyes[0], centre))
+    return camera
+
+
+def _author_settings(stage, src, camera, options: TurntableOptions) -> None:
+    """The render settings: the shot's own prim overridden where there is one (its
+    samples, depth and seed kept), else a new one; resolution, camera, spp, preview."""
+    from pxr import Gf, Sdf, UsdRender
+
+    width, height = options.resolution
+    settings_path = _settings_path(src)
+    if settings_path is None:
+        settings = UsdRender.Settings.Define(stage, "/Render/Turntable")
+    else:  # keep the shot's samples, depth and seed; override what the turntable changes
+        settings = UsdRender.Settings(stage.OverridePrim(settings_path))
+    settings.CreateResolutionAttr().Set(Gf.Vec2i(int(width), int(height)))
+    if camera is not None:
+        settings.CreateCameraRel().SetTargets([camera.GetPath()])
+    if options.spp is not None:
+        settings.GetPrim().CreateAttribute("facerender:samplesPerPixel", Sdf.ValueTypeNames.Int).Set(
+            int(options.spp))
+    if "facerender:quality" in SETTING_DEFAULTS:  # a renderer that knows the setting gets a preview
+        settings.GetPrim().CreateAttribute("facerender:quality", Sdf.ValueTypeNames.Token).Set("preview")
+    stage.SetMetadata("renderSettingsPrimPath", str(settings.GetPath()))
+
+
+def _write_if_changed(final: Path, text: str, name: str) -> tuple[Path, bool]:
+    """Write the turntable layer ``final`` unless it already holds ``text``; a changed
+    layer removes the frames rendered from the old one. Returns (path, changed)."""
+    from pxr import Sdf
 
     old = final.read_text(encoding="utf-8") if final.exists() else None
     if old == text:
         return final, False
-    for p in out_dir.iterdir():  # frames of another turntable under this name would be stale
+    for p in final.parent.iterdir():  # frames of another turntable under this name would be stale
         if re.fullmatch(rf"{re.escape(name)}\.\d+\.(exr|png)", p.name):
             p.unlink()
     atomic.write_text(final, text)
