@@ -72,15 +72,7 @@ def _euler_quat(deg) -> Gf.Quatf:
 
 
 def author(out_path: Path = HERE / "default.usda") -> Path:
-    asset_stage = Usd.Stage.Open(str(HERE / ASSET))
-    skel = UsdSkel.Skeleton(asset_stage.GetPrimAtPath("/ICTFace/Skeleton"))
-    joints = list(skel.GetJointsAttr().Get())
-    rest = skel.GetRestTransformsAttr().Get()
-    shapes = set(UsdSkel.BindingAPI(asset_stage.GetPrimAtPath("/ICTFace/Head")).GetBlendShapesAttr().Get())
-    missing = sorted(set(SHAPE_KEYS) - shapes)
-    if missing:
-        raise SystemExit(f"{HERE / ASSET}: the character has no blend shapes {missing}")
-
+    joints, rest = _character_skeleton()
     stage = Usd.Stage.CreateNew(str(out_path))
     stage.SetStartTimeCode(FIRST)
     stage.SetEndTimeCode(LAST)
@@ -91,6 +83,33 @@ def author(out_path: Path = HERE / "default.usda") -> Path:
     shot = UsdGeom.Xform.Define(stage, "/Shot")
     stage.SetDefaultPrim(shot.GetPrim())
 
+    _author_performance(stage, joints, rest)
+    cam = _author_camera(stage)
+    _author_lights(stage)
+    _author_settings(stage, cam)
+    stage.GetRootLayer().documentation = (
+        "facerender default shot: ICT FaceKit character (MIT, USC ICT), smile, blink, surprise, "
+        "with head and eye motion. Authored by scenes/make_default_shot.py")
+    stage.Save()
+    return out_path
+
+
+def _character_skeleton():
+    """(joint names, rest transforms) of the character; its blend shapes must include SHAPE_KEYS."""
+    asset_stage = Usd.Stage.Open(str(HERE / ASSET))
+    skel = UsdSkel.Skeleton(asset_stage.GetPrimAtPath("/ICTFace/Skeleton"))
+    joints = list(skel.GetJointsAttr().Get())
+    rest = skel.GetRestTransformsAttr().Get()
+    shapes = set(UsdSkel.BindingAPI(asset_stage.GetPrimAtPath("/ICTFace/Head")).GetBlendShapesAttr().Get())
+    missing = sorted(set(SHAPE_KEYS) - shapes)
+    if missing:
+        raise SystemExit(f"{HERE / ASSET}: the character has no blend shapes {missing}")
+    return joints, rest
+
+
+def _author_performance(stage, joints, rest) -> None:
+    """The character referenced under /Shot/Character and its SkelAnimation: JOINT_KEYS
+    (rotations over the rest pose) and SHAPE_KEYS, sampled on every frame."""
     char = stage.DefinePrim("/Shot/Character")
     char.GetReferences().AddReference(ASSET, "/ICTFace")
     anim = UsdSkel.Animation.Define(stage, "/Shot/Character/Performance")
@@ -112,7 +131,9 @@ def author(out_path: Path = HERE / "default.usda") -> Path:
         rot_attr.Set(Vt.QuatfArray(quats), frame)
         w_attr.Set(Vt.FloatArray([float(_interp(SHAPE_KEYS[s], frame)) for s in sorted(SHAPE_KEYS)]), frame)
 
-    # Camera: an 85 mm portrait lens at eye height, 75 cm from the face.
+
+def _author_camera(stage):
+    """An 85 mm portrait lens at eye height, 75 cm from the face."""
     cam = UsdGeom.Camera.Define(stage, "/Shot/Camera")
     cam.CreateFocalLengthAttr(85.0)
     cam.CreateHorizontalApertureAttr(36.0)
@@ -121,26 +142,30 @@ def author(out_path: Path = HERE / "default.usda") -> Path:
     cam_xf = UsdGeom.Xformable(cam)
     cam_xf.AddTranslateOp().Set(Gf.Vec3d(0.0, 1.5, 80.0))
     cam_xf.AddRotateXOp().Set(-1.0)
+    return cam
 
-    # Lights: warm key high camera-left, cool fill camera-right, rim behind, dim dome.
-    def aim(light, pos, target=(0.0, 0.0, 5.0)):
-        m = Gf.Matrix4d().SetLookAt(Gf.Vec3d(*pos), Gf.Vec3d(*target), Gf.Vec3d(0, 1, 0)).GetInverse()
-        UsdGeom.Xformable(light).AddTransformOp().Set(m)
 
+def _aim(light, pos, target=(0.0, 0.0, 5.0)):
+    m = Gf.Matrix4d().SetLookAt(Gf.Vec3d(*pos), Gf.Vec3d(*target), Gf.Vec3d(0, 1, 0)).GetInverse()
+    UsdGeom.Xformable(light).AddTransformOp().Set(m)
+
+
+def _author_lights(stage) -> None:
+    """Warm key high camera-left, cool fill camera-right, rim behind, dim dome."""
     key = UsdLux.RectLight.Define(stage, "/Shot/Lights/Key")
     key.CreateWidthAttr(30.0)
     key.CreateHeightAttr(30.0)
     key.CreateIntensityAttr(6.0)
     key.CreateEnableColorTemperatureAttr(True)
     key.CreateColorTemperatureAttr(5200.0)
-    aim(key, (-55.0, 45.0, 70.0))
+    _aim(key, (-55.0, 45.0, 70.0))
     fill = UsdLux.RectLight.Define(stage, "/Shot/Lights/Fill")
     fill.CreateWidthAttr(40.0)
     fill.CreateHeightAttr(40.0)
     fill.CreateIntensityAttr(1.2)
     fill.CreateEnableColorTemperatureAttr(True)
     fill.CreateColorTemperatureAttr(7000.0)
-    aim(fill, (70.0, 10.0, 60.0))
+    _aim(fill, (70.0, 10.0, 60.0))
     rim = UsdLux.SphereLight.Define(stage, "/Shot/Lights/Rim")
     rim.CreateRadiusAttr(6.0)
     rim.CreateIntensityAttr(25.0)
@@ -149,6 +174,9 @@ def author(out_path: Path = HERE / "default.usda") -> Path:
     dome.CreateIntensityAttr(0.15)
     dome.CreateColorAttr(Gf.Vec3f(0.8, 0.85, 1.0))
 
+
+def _author_settings(stage, cam) -> None:
+    """Render settings: 512², 64 spp, preview quality, denoised."""
     settings = UsdRender.Settings.Define(stage, "/Render/Settings")
     settings.CreateResolutionAttr(Gf.Vec2i(512, 512))
     settings.CreateCameraRel().SetTargets([cam.GetPath()])
@@ -161,12 +189,6 @@ def author(out_path: Path = HERE / "default.usda") -> Path:
     prim.CreateAttribute("facerender:quality", Sdf.ValueTypeNames.Token).Set("preview")
     prim.CreateAttribute("facerender:denoise", Sdf.ValueTypeNames.Bool).Set(True)
     stage.SetMetadata("renderSettingsPrimPath", str(settings.GetPath()))
-    stage.GetRootLayer().documentation = (
-        "facerender default shot: ICT FaceKit character (MIT, USC ICT), smile, blink, surprise, "
-        "with head and eye motion. Authored by scenes/make_default_shot.py")
-    stage.Save()
-    return out_path
-
 
 if __name__ == "__main__":
     print(author())
