@@ -29,6 +29,8 @@ def _error(path, prim, what) -> MaterialError:
     return MaterialError(f"{path}: {prim}: {what}")
 
 
+# specularColor is read only so that a connection to it is warned about: no BSDF here
+# takes a specular tint, so Material has no field for it.
 _PREVIEW_INPUTS = ("diffuseColor", "roughness", "metallic", "opacity", "ior", "specularColor")
 
 
@@ -135,8 +137,6 @@ def read_materials(path: Path, stage: Usd.Stage) -> dict[str, Material]:
                                      ("opacity", "opacity"), ("ior", "ior")):
             if usd_name in values:
                 kwargs[field_name] = float(values[usd_name])
-        if "specularColor" in values:
-            kwargs["specular_color"] = tuple(float(c) for c in values["specularColor"])
         kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
         kwargs["opacity_primvar"] = primvars.get("opacity")
         kwargs["skin_maps"] = _skin_maps_spec(path, prim)

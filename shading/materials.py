@@ -65,7 +65,6 @@ class Material:
     metallic: float = 0.0
     opacity: float = 1.0
     ior: float = 1.5
-    specular_color: tuple[float, float, float] | None = None
     # Inputs driven by a UsdPrimvarReader: the vertex primvar's name (the
     # constant value above is then its fallback).
     diffuse_primvar: str | None = None

@@ -315,10 +315,6 @@ class UVLayout:
     w2 = property(lambda self: self._dev("w2"))
 
     @property
-    def num_texels(self) -> int:
-        return self.resolution * self.resolution
-
-    @property
     def filled_np(self) -> np.ndarray:
         """(R, R) bool: covered or padded (texels whose mask follows the vertices)."""
         return self.covered_np | self.padded_np
@@ -330,12 +326,6 @@ class UVLayout:
         col = np.clip(np.floor(uv[..., 0] * R), 0, R - 1).astype(np.int64)
         row = np.clip(np.floor((1.0 - uv[..., 1]) * R), 0, R - 1).astype(np.int64)
         return np.stack([row, col], axis=-1)
-
-    def texel_centres_uv(self) -> np.ndarray:
-        """(R, R, 2) float64 USD st of every texel centre (row 0 at the top)."""
-        R = self.resolution
-        rows, cols = np.indices((R, R)).astype(np.float64)
-        return np.stack([self.tile[0] + (cols + 0.5) / R, self.tile[1] + 1.0 - (rows + 0.5) / R], axis=-1)
 
     def interpolate_np(self, values: np.ndarray) -> np.ndarray:
         """Per-vertex values (N, ...) interpolated at texel centres, no clamping: (R, R, ...)

@@ -12,7 +12,7 @@ it returns.
 Spaces: the rig hands over world-space points/normals; Mitsuba meshes are
 stored in world space (identity ``to_world``). Mitsuba's camera looks down +Z
 with +X to the left; USD's looks down -Z with +X to the right, i.e. the two
-differ by a half turn about Y (:data:`MITSUBA_FROM_USD_CAMERA`).
+differ by a half turn about Y (:data:`pipeline.scene.sensor.MITSUBA_FROM_USD_CAMERA`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ import warnings
 import numpy as np
 
 from rig import backend
-from pipeline.scene.sensor import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported: it used to live here)
 from pipeline.scene.emitters import emitter_dicts
 from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
 from pipeline.scene.sensor import sensor_dict
@@ -245,5 +244,4 @@ def _mitsuba_mesh(key: str, props, triangles: np.ndarray, points: np.ndarray, te
     return mm
 
 
-__all__ = ["MITSUBA_FROM_USD_CAMERA", "SKIN_MEDIA", "build_scene", "split_vertices", "material_groups",
-           "integrator_dict"]
+__all__ = ["SKIN_MEDIA", "build_scene", "split_vertices", "material_groups", "integrator_dict"]
