@@ -1,2 +1,2 @@
-"""Running a job's frames: frame specs, job files, job ids and the fault hook, Dask workers and their driver.
-May import rig, shading and every other pipeline package; frames and jobs import nothing from pipeline."""
+"""Running jobs: frame specs, job files and plans, job ids and the fault hook, the Dask workers and driver.
+May import rig, shading, pipeline.shot, .scene and .output; frames and jobs import nothing from pipeline."""

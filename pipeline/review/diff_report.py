@@ -27,8 +27,9 @@ import OpenImageIO as oiio
 
 from pipeline.output.atomic import write_text
 from pipeline.output import image_io
-from pipeline.review.diff import (BEAUTY, EXIT_CODES, DiffResult, FrameResult, UnreadableImage, _fmt,
-                           _pooled, _subset, channel_sets, read_image, to_json)
+from pipeline.review.diff import (BEAUTY, EXIT_CODES, DiffResult, FrameResult, _fmt, _pooled, _subset,
+                                  channel_sets, read_image, to_json)
+from pipeline.review.errors import UnreadableImage
 from shading.colour import linear_to_display
 
 IBA = oiio.ImageBufAlgo

@@ -1,2 +1,2 @@
-"""The Mitsuba scene of a shot and the frame loop over it: sensor, emitters, scene build, per-frame update, render passes, denoise.
-May import rig, shading, pipeline.shot, pipeline.output and the leaf modules pipeline.farm.frames / pipeline.farm.jobs."""
+"""The Mitsuba scene of a shot and the frame loop over it: sensor, emitters, build, per-frame handle, denoise.
+May import rig, shading, pipeline.shot, pipeline.output, and pipeline.farm's leaves frames and jobs."""

@@ -51,14 +51,11 @@ from __future__ import annotations
 
 import math
 import re
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pipeline.shot.data import Light, Shot, ShotError
 from rig import backend
-
-if TYPE_CHECKING:
-    from pipeline.shot.data import Light, Shot
 
 # Half turn about X: a Mitsuba +Z emitter onto UsdLux's -Z.
 FLIP_Z = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -207,8 +204,6 @@ def procedural_sky(rgb, height: int = SKY_HEIGHT) -> np.ndarray:
 
 def _dome_pixels(shot: Shot, light: Light) -> np.ndarray:
     """(H, W, 3) float32 linear radiance of a dome: its texture × rgb, or the sky."""
-    from pipeline.shot.data import ShotError
-
     mi = _mitsuba()
     texture = light.params.get("texture")
     if not texture:

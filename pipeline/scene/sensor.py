@@ -25,15 +25,11 @@ Mitsuba 3.9.1 parameter keys (from ``mi.traverse`` of a loaded scene):
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from pipeline.shot.camera import horizontal_fov
+from pipeline.shot.data import Camera, Shot
 from rig import backend
-
-if TYPE_CHECKING:
-    from pipeline.shot.data import Camera, Shot
 
 # Half turn about Y: Mitsuba camera local frame -> USD's (see module docstring).
 MITSUBA_FROM_USD_CAMERA = np.diag([-1.0, 1.0, -1.0, 1.0])
