@@ -8,8 +8,8 @@
     facerender bake IN.usd -o OUT.usd [--frames A-B]
     facerender import-ict DIR [-o OUT_DIR]
     facerender info SHOT_OR_ASSET
-    facerender diff REFERENCE TEST [...]      (pipeline/diff.py)
-    facerender bless RENDERS REFERENCES [...] (pipeline/bless.py)
+    facerender diff REFERENCE TEST [...]      (pipeline/review/diff_cli.py)
+    facerender bless RENDERS REFERENCES [...] (pipeline/review/bless.py)
     facerender bench rig [--json] [--frames 1,240]
     facerender bench farm [--json] [--frames 16 --width 256 --height 256 --spp 16]
     facerender bench maps [--json] [--resolutions 1024,2048]
@@ -49,15 +49,15 @@ class Terminated(KeyboardInterrupt):
 
 def _raise_terminated(signum, frame):
     raise Terminated(f"signal {signum} (SIGTERM)")
-# Defaults shown in --help (kept equal to pipeline.farm / pipeline.render's; not imported
+# Defaults shown in --help (kept equal to pipeline.farm.cluster / pipeline.scene.frame_loop's; not imported
 # here so that `facerender --help` does not load Dask or Mitsuba).
 DEFAULT_CHUNK = 4
 DEFAULT_RETRIES = 2
 
 
 def _cmd_render(args) -> int:
-    from pipeline.frames import format_frames
-    from pipeline.render import FramesFailed, RenderOptions, render_shot
+    from pipeline.farm.frames import format_frames
+    from pipeline.scene.frame_loop import FramesFailed, RenderOptions, render_shot
 
     opts = RenderOptions(
         frames=args.frames, width=args.width, height=args.height, spp=args.spp,
@@ -66,7 +66,8 @@ def _cmd_render(args) -> int:
         texture_resolution=args.texture_resolution, write_masks=args.write_masks, aovs=args.aovs,
     )
     workers = _workers(args.workers)
-    from pipeline.farm import FarmOptions, plan_jobs, run_farm
+    from pipeline.farm.cluster import FarmOptions, run_farm
+    from pipeline.farm.plan import plan_jobs
 
     jobs = plan_jobs(args.shots, args.output, opts)
     results, failed = [], []
@@ -109,7 +110,7 @@ def _workers(text: str | None) -> int | None:
     if text is None:
         return None
     if text == "auto":
-        from pipeline.farm import default_workers
+        from pipeline.farm.cluster import default_workers
 
         return default_workers()
     try:
@@ -125,7 +126,7 @@ def _cmd_status(args) -> int:
     import json
     from dataclasses import asdict
 
-    from pipeline.manifest import format_summary, summarise
+    from pipeline.output.manifest import format_summary, summarise
 
     summaries = summarise(args.outdir)
     if args.json:
@@ -137,7 +138,7 @@ def _cmd_status(args) -> int:
 
 
 def _cmd_bake(args) -> int:
-    from pipeline.frames import parse_frame_range
+    from pipeline.farm.frames import parse_frame_range
     from rig.bake import bake_usd
 
     frames = parse_frame_range(args.frames) if args.frames else None
@@ -162,7 +163,7 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_turntable(args) -> int:
-    from pipeline.render import FramesFailed
+    from pipeline.scene.frame_loop import FramesFailed
     from pipeline.turntable import TurntableOptions, parse_expression, parse_resolution, turntable
 
     opts = TurntableOptions(
@@ -193,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="render USD shots to EXR sequences (in this process or on a Dask cluster)")
     r.add_argument("shots", nargs="+", type=Path, metavar="SHOT",
-                   help="USD shot files and/or TOML job files (see pipeline/farm.py read_job_file)")
+                   help="USD shot files and/or TOML job files (see pipeline/farm/plan.py read_job_file)")
     r.add_argument("-o", "--output", type=Path,
                    help="output folder (default renders/<shot>; with several shots, DIR/<shot>)")
     r.add_argument("--frames", help="frames to render, e.g. '1-100', '1-100x2', '1,5,10-20', '-10--5' "
@@ -277,10 +278,10 @@ def build_parser() -> argparse.ArgumentParser:
 # Subcommands with their own argument parsers and exit codes (diff: 0 pass,
 # 1 warn, 2 fail, 3 mismatch, 4 unreadable): forwarded before argparse, never
 # wrapped by the exit-2 error handler below.
-FORWARDED = {"diff": ("pipeline.diff", "main_diff"), "bless": ("pipeline.bless", "main_bless")}
-BENCHES = {"rig": ("pipeline.bench_rig", "main"), "farm": ("pipeline.bench_farm", "main"),
-           "maps": ("pipeline.bench_maps", "main"), "render": ("pipeline.bench_render", "main"),
-           "volume": ("pipeline.bench_volume", "main")}
+FORWARDED = {"diff": ("pipeline.review.diff_cli", "main_diff"), "bless": ("pipeline.review.bless", "main_bless")}
+BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "farm": ("pipeline.bench.bench_farm", "main"),
+           "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
+           "volume": ("pipeline.bench.bench_volume", "main")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -297,9 +298,9 @@ def main(argv: list[str] | None = None) -> int:
         module, func = BENCHES[rest[1]]
         return getattr(importlib.import_module(module), func)(rest[2:])
     args = build_parser().parse_args(argv)
-    from pipeline.shot import ShotError
+    from pipeline.shot.data import ShotError
     from rig.errors import RigError
-    from pipeline.manifest import ManifestError
+    from pipeline.output.manifest import ManifestError
 
     # (only the main thread may set a handler; the previous one is back afterwards, for callers
     # that run main() in their own process, such as the tests)

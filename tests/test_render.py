@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import image_io
-from pipeline.render import RenderOptions, frame_path, parse_frame_range, render_shot
-from pipeline.shot import ShotError, read_shot
+from pipeline.output import image_io
+from pipeline.scene.frame_loop import RenderOptions, frame_path, parse_frame_range, render_shot
+from pipeline.shot.data import ShotError
+from pipeline.shot.reader import read_shot
 from rig.errors import RigError
 from shot_builders import tiny_shot
 

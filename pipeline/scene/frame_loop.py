@@ -3,7 +3,7 @@ vertex positions and normals, the skin maps (blush and wrinkle blended in)
 and the camera and lights through ``mi.traverse`` parameters, ``update()``
 once, render with ``seed = shot seed + frame`` (AOV layers beside the beauty,
 denoised when the shot asks) and write the layered EXR atomically
-(:func:`pipeline.image_io.write_exr_layers`, its header contract there).
+(:func:`pipeline.output.image_io.write_exr_layers`, its header contract there).
 
 Two layers:
 
@@ -12,11 +12,11 @@ Two layers:
   a list of frames and reports one :class:`FrameResult` per frame *attempt*
   (an exception in one frame is caught, logged and reported; the other frames
   go on). Both the in-process path below and the farm's Dask tasks
-  (:mod:`pipeline.farm`) render through it, so a frame is the same picture
+  (:mod:`pipeline.farm.cluster`) render through it, so a frame is the same picture
   whichever process renders it.
 - :func:`render_shot` is the in-process job: no cluster, frames in order in
   this process, each failed frame retried ``options.retries`` times, the
-  folder's manifest (:mod:`pipeline.manifest`) and per-frame logs
+  folder's manifest (:mod:`pipeline.output.manifest`) and per-frame logs
   (``<out>/logs/<shot>.####.log``) kept up to date. This is the default of
   ``facerender render`` (and of ``make render``).
 
@@ -44,12 +44,16 @@ import numpy as np
 
 from rig import backend
 from rig.controls import load_rig
-from pipeline import image_io
-from pipeline.frames import format_frames, normalise_frames, parse_frame_range
-from pipeline.denoise import denoise
-from pipeline.scene import AOV_NAMES, build_scene
-from pipeline.shot import QUALITY_LEVELS, Shot, ShotError, format_product, read_shot
-from pipeline.version_info import git_commit
+from pipeline.output import image_io
+from pipeline.farm.frames import format_frames, normalise_frames, parse_frame_range
+from pipeline.farm.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
+from pipeline.scene.denoise import denoise
+from pipeline.scene.build import build_scene
+from pipeline.scene.handle import AOV_NAMES
+from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
+from pipeline.shot.reader import read_shot
+from pipeline.shot.settings import format_product
+from pipeline.output.version_info import git_commit
 from shading.colour import linear_to_display, working_chromaticities
 
 # Frames evaluated by the rig in one batch: large enough to amortise the
@@ -67,7 +71,7 @@ MASK_DIR = "masks"
 class RenderOptions:
     """Overrides of the shot's own settings (None = keep the shot's) and job knobs.
 
-    frames: a farm-style spec (``"1-100x2,120"``, see :mod:`pipeline.frames`) or
+    frames: a farm-style spec (``"1-100x2,120"``, see :mod:`pipeline.farm.frames`) or
         an explicit sequence of frames (``(1, 5, 9)``: those frames, *not* a
         range); None renders the shot's own range. Every frame must lie in it.
     retries: failed attempts of a frame before it is marked failed.
@@ -76,10 +80,10 @@ class RenderOptions:
         materials' own ``facerender:skinMaps:resolution``).
     write_masks: also write each skin group's UV-space blush and wrinkle masks per
         frame (:func:`mask_path`), for inspection.
-    quality: ``preview`` or ``final`` (:data:`pipeline.shot.QUALITY_LEVELS`), over the
+    quality: ``preview`` or ``final`` (:data:`pipeline.shot.data.QUALITY_LEVELS`), over the
         shot's ``facerender:quality``; denoise: over the shot's ``facerender:denoise``.
     aovs: the AOV layers to write beside the beauty (names of
-        :data:`pipeline.scene.AOV_NAMES`; ``()``: the beauty only), over the shot's.
+        :data:`pipeline.scene.handle.AOV_NAMES`; ``()``: the beauty only), over the shot's.
     """
 
     frames: str | Sequence[int] | None = None
@@ -137,7 +141,7 @@ class FramesFailed(RuntimeError):
 
 def frame_path(out_dir: Path, shot_name: str, frame: int, ext: str = "exr", pattern: str | None = None) -> Path:
     """``out_dir/<shot>.####.<ext>``, or with a render product's ``pattern`` its file name
-    for ``frame`` (:func:`pipeline.shot.format_product`; only the name: the folder is
+    for ``frame`` (:func:`pipeline.shot.settings.format_product`; only the name: the folder is
     ``out_dir``), the extension swapped for ``ext``."""
     if pattern:
         name = Path(format_product(pattern, frame)).name
@@ -249,7 +253,7 @@ def settings_text(settings: dict) -> str:
 
 # A fault hook: called mid-frame (after the render, before the EXR is written)
 # with (shot name, frame, attempt, EXR path); it may raise or end the process.
-# See pipeline.farm.fault_hook_from_env.
+# See pipeline.farm.jobs.fault_hook_from_env.
 FaultHook = Callable[[str, int, int, Path], None]
 
 
@@ -445,10 +449,9 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
 
     A frame that raises is retried ``options.retries`` times; frames that fail
     every attempt raise :class:`FramesFailed` once all others are done.
-    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm).
+    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm.jobs).
     """
-    from pipeline.farm import fault_hook_from_env, new_job_id, remove_stale_temporaries
-    from pipeline.manifest import Manifest
+    from pipeline.output.manifest import Manifest
 
     renderer = ShotRenderer(shot_path, options)
     shot = renderer.shot

@@ -2,10 +2,10 @@
 anything is compiled again after the first frame.
 
 The workload: a shot (default ``scenes/default.usda``), a few of its frames
-(default 2-5), rendered through the same calls :meth:`pipeline.render.
+(default 2-5), rendered through the same calls :meth:`pipeline.scene.frame_loop.
 ShotRenderer._frame` makes — ``_ensure_scene``, the rig's ``evaluate`` for the
 batch, ``SceneHandle.set_frame``, ``SceneHandle.render_layers``, the layered EXR
-and the PNG preview (:mod:`pipeline.image_io`) — into a scratch folder that is
+and the PNG preview (:mod:`pipeline.output.image_io`) — into a scratch folder that is
 removed afterwards. Per frame, in ms:
 
 - ``rig``: the rig's ``evaluate`` of the whole batch (outputs forced:
@@ -60,7 +60,7 @@ import numpy as np
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 from rig.backend import dr
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_SHOT = REPO / "scenes" / "default.usda"
 DEFAULT_FRAMES = "2-5"
 DEFAULT_QUALITIES = ("preview", "final")
@@ -192,9 +192,10 @@ def _force(geometry) -> None:
 def _frame(renderer, out_dir: Path, geometry, i: int, frame: int, clock: _Clock, kernels: list,
            keep_ir: bool) -> dict:
     """Frame ``frame`` (index ``i`` of the batch) as ``ShotRenderer._frame`` renders it; seconds per step."""
-    from pipeline import image_io, render as render_mod
-    from pipeline.denoise import denoise
-    from pipeline.scene import AOV_NAMES
+    from pipeline.scene import frame_loop as render_mod
+    from pipeline.output import image_io
+    from pipeline.scene.denoise import denoise
+    from pipeline.scene.handle import AOV_NAMES
     from shading.colour import linear_to_display
 
     shot, handle = renderer.shot, renderer._handle
@@ -231,7 +232,7 @@ def _frame(renderer, out_dir: Path, geometry, i: int, frame: int, clock: _Clock,
 def measure(shot_path, frames, quality: str, *, width=None, height=None, spp=None,
             texture_resolution=None) -> dict:
     """Render ``frames`` of ``shot_path`` at ``quality``; ms per step (see the module docstring)."""
-    from pipeline.render import RenderOptions, ShotRenderer, select_frames
+    from pipeline.scene.frame_loop import RenderOptions, ShotRenderer, select_frames
 
     opts = RenderOptions(frames=frames, width=width, height=height, spp=spp, quality=quality,
                          texture_resolution=texture_resolution, progress=False)
@@ -312,7 +313,7 @@ def run(shot=DEFAULT_SHOT, frames: str | None = DEFAULT_FRAMES, qualities=DEFAUL
     over the frames after the warm-up; ``first_frame``; ``kernels_compiled_after_first`` …),
     ``"overhead"`` (share, goal, met; at preview), ``"settings"``, ``"machine"``.
     ``spp`` applies to ``preview`` (None: the shot's), ``final_spp`` to ``final``."""
-    from pipeline.shot import QUALITY_LEVELS
+    from pipeline.shot.data import QUALITY_LEVELS
 
     qualities = tuple(qualities)
     bad = [q for q in qualities if q not in QUALITY_LEVELS]
@@ -408,7 +409,7 @@ def main(argv=None) -> int:
     parser.add_argument("--texture-resolution", type=int, metavar="TEXELS",
                         help="texels per side of the skin maps (default: the material's)")
     args = parser.parse_args(argv)
-    from pipeline.shot import ShotError
+    from pipeline.shot.data import ShotError
 
     try:
         run(args.shot, args.frames, [q.strip() for q in args.qualities.split(",") if q.strip()],

@@ -1,47 +1,33 @@
-"""The Mitsuba scene of a shot and the one handle on its per-frame state.
+"""The one handle on a built scene's per-frame state (:class:`SceneHandle`).
 
-Built once per process from a resolved :class:`~pipeline.shot.Shot` and a
-:class:`~rig.rig.Rig`: one Mitsuba mesh per (USD mesh, material subset), with
-its faces triangulated and its vertices split once where faceVarying UVs have
-seams; a skin group also gets its texture set (:mod:`shading.skin_shader`).
-Per frame, :meth:`SceneHandle.set_frame` gathers the subset's vertices out of
-the rig's world-space output, blends the skin maps from the rig's blush and
+Per frame, :meth:`SceneHandle.set_frame` gathers each mesh part's vertices out
+of the rig's world-space output, blends the skin maps from the rig's blush and
 wrinkle values (at ``final`` also the skin volume's albedo grid from those maps,
 :mod:`shading.skin_volume`), writes them (and the camera's and lights' per-frame values
-from :mod:`pipeline.camera` / :mod:`pipeline.lights`) through ``mi.traverse``
+from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`) through ``mi.traverse``
 parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
 renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
 live only in this module, the sensor's and emitters' in those two (they change
-between releases).
+between releases). The scene itself is built by :func:`pipeline.scene.build.build_scene`.
 
 Spaces: the rig hands over world-space points/normals; Mitsuba meshes are
-stored in world space (identity ``to_world``). Mitsuba's camera looks down +Z
-with +X to the left; USD's looks down -Z with +X to the right, i.e. the two
-differ by a half turn about Y (:data:`MITSUBA_FROM_USD_CAMERA`).
+stored in world space (identity ``to_world``).
 """
 
 from __future__ import annotations
 
-import re
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from rig import backend
 from rig.backend import dr
-from pipeline.camera import MITSUBA_FROM_USD_CAMERA  # noqa: F401  (re-exported: it used to live here)
-from pipeline.camera import camera_updates, sensor_dict
-from pipeline.lights import emitter_dicts, light_updates
-from pipeline.shot import Shot
-from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf,
-                               vertex_attribute)
-from shading.materials import skin_medium as skin_medium_homogeneous
+from pipeline.scene.emitters import light_updates
+from pipeline.scene.sensor import camera_updates
+from pipeline.shot.data import Shot
 from shading.skin_shader import SkinTextureSet, frame_values
-from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
-from shading.texture_files import load_inputs
-from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
+from shading.skin_volume import SkinVolumeGrid
 
 # Mitsuba 3.9 parameter names (see module docstring).
 KEY_POSITIONS = "vertex_positions"
@@ -63,7 +49,7 @@ AOV_NAMES = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "
 
 
 @dataclass
-class _Part:
+class Part:
     """One Mitsuba mesh: a material group of one rig mesh."""
 
     key: str
@@ -80,7 +66,7 @@ class _Part:
 
 
 @dataclass
-class _Volume:
+class Volume:
     """The final skin volume of one skin tone and the skin groups (parts) inside it."""
 
     grid: SkinVolumeGrid
@@ -89,33 +75,8 @@ class _Volume:
     keys: tuple = ()  # its albedo_grid, bbox_min, inv_size parameter keys
 
 
-def split_vertices(mesh, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Mitsuba vertices of a subset: one per distinct (point, UV) pair, so faceVarying UVs
-    keep their seams. Returns (point_ids (V,) int64, triangles (T, 3) int64 into the V
-    vertices, st (V, 2) float64 USD UVs or None when the mesh has none).
-
-    Fan triangulation (corners 0, j, j+1) of each face, winding as authored."""
-    corners = fan_triangles(mesh, np.asarray(faces, np.int64))  # (T, 3) face-vertex indices
-    if len(corners) == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 3), np.int64), None
-    fvi = np.asarray(mesh.face_vertex_indices, np.int64)
-    point = fvi[corners.ravel()]
-    if mesh.st is None:
-        ids, local = np.unique(point, return_inverse=True)
-        return ids, local.reshape(-1, 3), None
-    uv = face_corner_uvs(mesh)[corners.ravel()]
-    # identity of a vertex: its point and its UV (exact float compare: the same st entry)
-    key = np.column_stack([point.astype(np.float64), uv])
-    uniq, local = np.unique(key, axis=0, return_inverse=True)
-    return uniq[:, 0].astype(np.int64), local.reshape(-1, 3), uniq[:, 1:]
-
-
-def _safe_key(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_]", "_", text).strip("_")
-
-
 def _param_value(value):
-    """A plain per-frame value from pipeline.camera / pipeline.lights as the
+    """A plain per-frame value from pipeline.scene.sensor / pipeline.scene.emitters as the
     Mitsuba type its parameter holds: (4, 4) -> Transform4f, (3,) -> Point3f,
     a number -> float."""
     import mitsuba as mi
@@ -131,8 +92,8 @@ def _param_value(value):
 class SceneHandle:
     """The Mitsuba scene plus everything needed to move it to another frame."""
 
-    def __init__(self, scene, params, parts: list[_Part], shot: Shot, n_points: list[int],
-                 volumes: list[_Volume] = ()):
+    def __init__(self, scene, params, parts: list[Part], shot: Shot, n_points: list[int],
+                 volumes: list[Volume] = ()):
         import mitsuba as mi
 
         self.scene = scene
@@ -229,7 +190,7 @@ class SceneHandle:
         """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).
 
         Returns (RGBA (H, W, 4), {name: (H, W, C) float32}); units and spaces as
-        ``pipeline.image_io.LAYERS`` says. Three passes, each only when needed:
+        ``pipeline.output.image_io.LAYERS`` says. Three passes, each only when needed:
         the beauty with the scene's own integrator; ``albedo`` and ``N`` from an
         AOV-only pass at min(spp, :data:`GUIDE_SPP`) samples per pixel
         (anti-aliased like the beauty, and noise-free enough to guide a
@@ -321,134 +282,5 @@ class SceneHandle:
         return out
 
 
-def integrator_dict(shot: Shot) -> dict:
-    """``preview``: a unidirectional path tracer at the shot's depth; ``final``: the volume
-    path tracer the skin's random walk needs, unbounded (FINAL_MAX_DEPTH; the shot's
-    ``facerender:maxDepth`` applies to preview).
-    hide_emitters: alpha is coverage (with a visible dome every pixel would count as
-    covered); the dome still lights the face."""
-    if shot.quality == "final":
-        return {"type": FINAL_INTEGRATOR, "max_depth": FINAL_MAX_DEPTH, "hide_emitters": True}
-    return {"type": "path", "max_depth": shot.max_depth, "hide_emitters": True}
 
-
-SKIN_MEDIA = ("maps", "homogeneous")
-
-
-def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_medium: str = "maps") -> SceneHandle:
-    """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose.
-
-    texture_resolution: texels per side of the skin texture sets (None: each
-    material's own ``facerender:skinMaps:resolution``).
-    skin_medium: the final skin's volume: ``maps`` (coloured by the skin maps,
-    :mod:`shading.skin_volume`) or ``homogeneous`` (Mitsuba's, one colour per skin
-    tone: what ``facerender bench volume`` compares against)."""
-    import mitsuba as mi
-
-    if skin_medium not in SKIN_MEDIA:
-        raise ValueError(f"skin_medium {skin_medium!r}: choose one of {', '.join(SKIN_MEDIA)}")
-
-    mi.set_variant(backend.MITSUBA_VARIANT)
-    scene_dict: dict = {
-        "type": "scene",
-        "integrator": integrator_dict(shot),
-        "sensor": {
-            **sensor_dict(shot),
-            # Box filter: no splatting across pixels, so frames are repeatable.
-            "film": {"type": "hdrfilm", "width": shot.width, "height": shot.height,
-                     "pixel_format": "rgba", "rfilter": {"type": "box"}},
-            "sampler": {"type": "independent"},
-        },
-    }
-    scene_dict.update(emitter_dicts(shot))
-    if not shot.lights:
-        scene_dict["light_default"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.2] * 3}}
-
-    parts: list[_Part] = []
-    n_points = []
-    # final: skin tone -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
-    media: dict = {}
-    if shot.quality == "final":
-        register_skin_volume()
-    meters_per_unit = getattr(rig.character, "meters_per_unit", 0.01)
-    for mesh_index, mesh in enumerate(rig.meshes):
-        n = len(mesh.rest_points)
-        n_points.append(n)
-        world = mesh.world_from_mesh
-        rest_world = mesh.rest_points.astype(np.float64) @ world[:3, :3].T + world[:3, 3]
-        groups = dict(mesh.subsets)
-        covered = np.zeros(len(mesh.face_vertex_counts), dtype=bool)
-        for faces in groups.values():
-            covered[faces] = True
-        if not covered.all():
-            groups["_unassigned"] = np.nonzero(~covered)[0]
-        # Per-point normals go to Mitsuba as vertex normals; faceVarying normals
-        # would need split vertices, so such meshes shade with face normals for now.
-        has_normals = mesh.rest_normals is not None and mesh.normals_interpolation in ("vertex", "varying")
-        for name, faces in groups.items():
-            point_ids, local, st = split_vertices(mesh, faces)
-            if len(local) == 0:
-                continue
-            if mesh.orientation == "leftHanded":  # clockwise front faces: flip to Mitsuba's CCW
-                local = local[:, ::-1]
-            material_path = mesh.subset_materials.get(name) if name in mesh.subset_materials else mesh.material
-            material = shot.materials.get(material_path)
-            wanted = {material.diffuse_primvar, material.opacity_primvar} if material else set()
-            attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
-            skin = None
-            props = mi.Properties()
-            if material is not None and material.skin_maps is not None and st is not None:
-                gain = final_albedo_gain(material.diffuse_color) if shot.quality == "final" else None
-                skin = SkinTextureSet(mesh, faces, material, texture_resolution, albedo_gain=gain)
-                maps = skin.frame(None, None)
-                bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
-                if shot.quality == "final":
-                    # one medium per skin tone, shared by the groups: a walk may cross between them
-                    tone = tuple(material.diffuse_color)
-                    if tone not in media:
-                        medium = skin_volume_dict(tone, meters_per_unit) if skin_medium == "maps" else \
-                            skin_medium_homogeneous(tone, meters_per_unit)
-                        media[tone] = (mi.load_dict(medium), [])
-                    props["interior"] = media[tone][0]
-                    if skin_medium == "maps":
-                        media[tone][1].append((len(parts), mitsuba_texcoords(st, skin.tile), skin.resolution,
-                                               gain, maps["albedo"]))
-            else:
-                if material is not None and material.textures and st is None:
-                    warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
-                                  "primvars:st; its textures are not used")
-                bsdf = bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
-            props["bsdf"] = mi.load_dict(bsdf)
-            key = _safe_key(f"{mesh.path}_{name}")
-            mm = mi.Mesh(key, len(point_ids), len(local), props, has_vertex_normals=has_normals,
-                         has_vertex_texcoords=st is not None)
-            for primvar, values in attributes.items():
-                values = values[point_ids].reshape(len(point_ids), -1)
-                mm.add_attribute(vertex_attribute(primvar), values.shape[1], values.ravel().tolist())
-            mp = mi.traverse(mm)
-            mp[KEY_FACES] = mi.UInt32(local.astype(np.uint32).ravel())
-            mp[KEY_POSITIONS] = mi.Float(rest_world[point_ids].astype(np.float32).ravel())
-            if st is not None:
-                tile = skin.tile if skin is not None else tuple(int(t) for t in np.floor(st.min(axis=0) + 1e-7))
-                mp[KEY_TEXCOORDS] = mi.Float(mitsuba_texcoords(st, tile).ravel())
-            if has_normals:
-                nrm = mesh.rest_normals[point_ids] @ np.linalg.inv(world[:3, :3])
-                nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-                mp[KEY_NORMALS] = mi.Float(nrm.astype(np.float32).ravel())
-            mp.update()
-            scene_dict[key] = mm
-            gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
-            parts.append(_Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
-                               name=name, tile=tile if st is not None else None, material=material_path,
-                               mesh_path=mesh.path))
-    volumes = []
-    for tone, (_, groups) in media.items():
-        if groups:  # (none with skin_medium="homogeneous")
-            index, uv, res, gain, rest = zip(*groups)
-            volumes.append(_Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))
-    scene = mi.load_dict(scene_dict)
-    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes)
-
-
-__all__ = ["MITSUBA_FROM_USD_CAMERA", "SKIN_MEDIA", "SceneHandle", "build_scene", "split_vertices", "integrator_dict",
-           "AOV_NAMES"]
+__all__ = ["SceneHandle", "Part", "Volume", "AOV_NAMES", "GUIDE_AOVS", "GUIDE_SPP", "DATA_PASS"]

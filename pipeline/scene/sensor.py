@@ -25,14 +25,11 @@ Mitsuba 3.9.1 parameter keys (from ``mi.traverse`` of a loaded scene):
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
+from pipeline.shot.camera import horizontal_fov
+from pipeline.shot.data import Camera, Shot
 from rig import backend
-
-if TYPE_CHECKING:  # shot.py imports this module: no runtime import back
-    from pipeline.shot import Camera, Shot
 
 # Half turn about Y: Mitsuba camera local frame -> USD's (see module docstring).
 MITSUBA_FROM_USD_CAMERA = np.diag([-1.0, 1.0, -1.0, 1.0])
@@ -52,18 +49,12 @@ KEY_APERTURE_RADIUS = "sensor.aperture_radius"
 
 def _mitsuba():
     """mitsuba, with the project's variant if none is set yet (so these dicts
-    can be built and checked outside :func:`pipeline.scene.build_scene`)."""
+    can be built and checked outside :func:`pipeline.scene.build.build_scene`)."""
     import mitsuba as mi
 
     if mi.variant() is None:
         mi.set_variant(backend.MITSUBA_VARIANT)
     return mi
-
-
-def horizontal_fov(focal_length, horizontal_aperture):
-    """Horizontal field of view in degrees. Both inputs in the same unit (USD:
-    tenths of a scene unit), scalars or (F,) arrays."""
-    return np.degrees(2.0 * np.arctan(0.5 * np.asarray(horizontal_aperture) / np.asarray(focal_length)))
 
 
 def has_depth_of_field(camera: Camera) -> bool:

@@ -3,7 +3,7 @@
 :func:`emitter_dicts` builds every emitter once (at the shot's first frame);
 :func:`light_updates` gives the ``mi.traverse`` values that move the animated
 ones to another frame. What the shot asks for that has no Mitsuba counterpart
-is warned about when the shot is read (:mod:`pipeline.shot`), not here.
+is warned about when the shot is read (:mod:`pipeline.shot.lights`), not here.
 
 Mapping (UsdLux -> Mitsuba 3.9.1 plugin):
 
@@ -51,14 +51,11 @@ from __future__ import annotations
 
 import math
 import re
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pipeline.shot.data import Light, Shot, ShotError
 from rig import backend
-
-if TYPE_CHECKING:
-    from pipeline.shot import Light, Shot
 
 # Half turn about X: a Mitsuba +Z emitter onto UsdLux's -Z.
 FLIP_Z = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -90,7 +87,7 @@ _FORMS = {"DistantLight": "directional", "RectLight": "rectangle", "DiskLight": 
 
 def _mitsuba():
     """mitsuba, with the project's variant if none is set yet (so these dicts
-    can be built and checked outside :func:`pipeline.scene.build_scene`)."""
+    can be built and checked outside :func:`pipeline.scene.build.build_scene`)."""
     import mitsuba as mi
 
     if mi.variant() is None:
@@ -207,8 +204,6 @@ def procedural_sky(rgb, height: int = SKY_HEIGHT) -> np.ndarray:
 
 def _dome_pixels(shot: Shot, light: Light) -> np.ndarray:
     """(H, W, 3) float32 linear radiance of a dome: its texture × rgb, or the sky."""
-    from pipeline.shot import ShotError
-
     mi = _mitsuba()
     texture = light.params.get("texture")
     if not texture:

@@ -1,0 +1,247 @@
+"""The Mitsuba scene of a shot, built once per process (:func:`build_scene`).
+
+From a resolved :class:`~pipeline.shot.data.Shot` and a :class:`~rig.rig.Rig`:
+one Mitsuba mesh per (USD mesh, material subset), with its faces triangulated
+and its vertices split once where faceVarying UVs have seams; a skin group
+also gets its texture set (:mod:`shading.skin_shader`) and, at ``final``, its
+skin tone's volume (:mod:`shading.skin_volume`). The camera and lights come
+from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`. What
+changes per frame is written through the :class:`~pipeline.scene.handle.SceneHandle`
+it returns.
+
+Spaces: the rig hands over world-space points/normals; Mitsuba meshes are
+stored in world space (identity ``to_world``). Mitsuba's camera looks down +Z
+with +X to the left; USD's looks down -Z with +X to the right, i.e. the two
+differ by a half turn about Y (:data:`pipeline.scene.sensor.MITSUBA_FROM_USD_CAMERA`).
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import numpy as np
+
+from rig import backend
+from pipeline.scene.emitters import emitter_dicts
+from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
+from pipeline.scene.sensor import sensor_dict
+from pipeline.shot.data import Shot
+from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf,
+                               vertex_attribute)
+from shading.materials import skin_medium as skin_medium_homogeneous
+from shading.skin_shader import SkinTextureSet
+from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
+from shading.texture_files import load_inputs
+from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
+
+
+def split_vertices(mesh, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Mitsuba vertices of a subset: one per distinct (point, UV) pair, so faceVarying UVs
+    keep their seams. Returns (point_ids (V,) int64, triangles (T, 3) int64 into the V
+    vertices, st (V, 2) float64 USD UVs or None when the mesh has none).
+
+    Fan triangulation (corners 0, j, j+1) of each face, winding as authored."""
+    corners = fan_triangles(mesh, np.asarray(faces, np.int64))  # (T, 3) face-vertex indices
+    if len(corners) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3), np.int64), None
+    fvi = np.asarray(mesh.face_vertex_indices, np.int64)
+    point = fvi[corners.ravel()]
+    if mesh.st is None:
+        ids, local = np.unique(point, return_inverse=True)
+        return ids, local.reshape(-1, 3), None
+    uv = face_corner_uvs(mesh)[corners.ravel()]
+    # identity of a vertex: its point and its UV (exact float compare: the same st entry)
+    key = np.column_stack([point.astype(np.float64), uv])
+    uniq, local = np.unique(key, axis=0, return_inverse=True)
+    return uniq[:, 0].astype(np.int64), local.reshape(-1, 3), uniq[:, 1:]
+
+
+def _safe_key(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_]", "_", text).strip("_")
+
+
+
+def integrator_dict(shot: Shot) -> dict:
+    """``preview``: a unidirectional path tracer at the shot's depth; ``final``: the volume
+    path tracer the skin's random walk needs, unbounded (FINAL_MAX_DEPTH; the shot's
+    ``facerender:maxDepth`` applies to preview).
+    hide_emitters: alpha is coverage (with a visible dome every pixel would count as
+    covered); the dome still lights the face."""
+    if shot.quality == "final":
+        return {"type": FINAL_INTEGRATOR, "max_depth": FINAL_MAX_DEPTH, "hide_emitters": True}
+    return {"type": "path", "max_depth": shot.max_depth, "hide_emitters": True}
+
+
+SKIN_MEDIA = ("maps", "homogeneous")
+
+
+def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_medium: str = "maps") -> SceneHandle:
+    """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose.
+
+    texture_resolution: texels per side of the skin texture sets (None: each
+    material's own ``facerender:skinMaps:resolution``).
+    skin_medium: the final skin's volume: ``maps`` (coloured by the skin maps,
+    :mod:`shading.skin_volume`) or ``homogeneous`` (Mitsuba's, one colour per skin
+    tone: what ``facerender bench volume`` compares against)."""
+    import mitsuba as mi
+
+    if skin_medium not in SKIN_MEDIA:
+        raise ValueError(f"skin_medium {skin_medium!r}: choose one of {', '.join(SKIN_MEDIA)}")
+
+    mi.set_variant(backend.MITSUBA_VARIANT)
+    scene_dict = _scene_dict(shot)
+    parts: list[Part] = []
+    n_points = []
+    # final: skin tone -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
+    media: dict = {}
+    if shot.quality == "final":
+        register_skin_volume()
+    meters_per_unit = getattr(rig.character, "meters_per_unit", 0.01)
+    for mesh_index, mesh in enumerate(rig.meshes):
+        n_points.append(len(mesh.rest_points))
+        world = mesh.world_from_mesh
+        rest_world = mesh.rest_points.astype(np.float64) @ world[:3, :3].T + world[:3, 3]
+        # Per-point normals go to Mitsuba as vertex normals; faceVarying normals
+        # would need split vertices, so such meshes shade with face normals for now.
+        has_normals = mesh.rest_normals is not None and mesh.normals_interpolation in ("vertex", "varying")
+        for name, faces in material_groups(mesh).items():
+            point_ids, local, st = split_vertices(mesh, faces)
+            if len(local) == 0:
+                continue
+            if mesh.orientation == "leftHanded":  # clockwise front faces: flip to Mitsuba's CCW
+                local = local[:, ::-1]
+            material_path = mesh.subset_materials.get(name) if name in mesh.subset_materials else mesh.material
+            material = shot.materials.get(material_path)
+            wanted = {material.diffuse_primvar, material.opacity_primvar} if material else set()
+            attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
+            skin = None
+            props = mi.Properties()
+            if material is not None and material.skin_maps is not None and st is not None:
+                gain = final_albedo_gain(material.diffuse_color) if shot.quality == "final" else None
+                skin = SkinTextureSet(mesh, faces, material, texture_resolution, albedo_gain=gain)
+                maps = skin.frame(None, None)
+                bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
+                if shot.quality == "final":
+                    medium, groups = _skin_tone_medium(media, tuple(material.diffuse_color), skin_medium,
+                                                       meters_per_unit)
+                    props["interior"] = medium
+                    if skin_medium == "maps":
+                        groups.append((len(parts), mitsuba_texcoords(st, skin.tile), skin.resolution, gain,
+                                       maps["albedo"]))
+            else:
+                bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st)
+            props["bsdf"] = mi.load_dict(bsdf)
+            key = _safe_key(f"{mesh.path}_{name}")
+            tile = None
+            if st is not None:
+                tile = skin.tile if skin is not None else tuple(int(t) for t in np.floor(st.min(axis=0) + 1e-7))
+            vertex_attributes = {k: v[point_ids].reshape(len(point_ids), -1) for k, v in attributes.items()}
+            scene_dict[key] = _mitsuba_mesh(key, props, local, rest_world[point_ids],
+                                            mitsuba_texcoords(st, tile) if st is not None else None,
+                                            _world_normals(mesh, point_ids) if has_normals else None,
+                                            vertex_attributes)
+            gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
+            parts.append(Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
+                              name=name, tile=tile, material=material_path, mesh_path=mesh.path))
+    volumes = _skin_volumes(media)
+    scene = mi.load_dict(scene_dict)
+    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes)
+
+
+def _scene_dict(shot: Shot) -> dict:
+    """The scene's dict without its meshes: integrator, sensor (film, sampler) and emitters."""
+    scene_dict: dict = {
+        "type": "scene",
+        "integrator": integrator_dict(shot),
+        "sensor": {
+            **sensor_dict(shot),
+            # Box filter: no splatting across pixels, so frames are repeatable.
+            "film": {"type": "hdrfilm", "width": shot.width, "height": shot.height,
+                     "pixel_format": "rgba", "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent"},
+        },
+    }
+    scene_dict.update(emitter_dicts(shot))
+    if not shot.lights:
+        scene_dict["light_default"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.2] * 3}}
+    return scene_dict
+
+
+def material_groups(mesh) -> dict[str, np.ndarray]:
+    """The mesh's material subsets by name (face indices each), plus ``_unassigned``:
+    the faces no subset holds, when there are any."""
+    groups = dict(mesh.subsets)
+    covered = np.zeros(len(mesh.face_vertex_counts), dtype=bool)
+    for faces in groups.values():
+        covered[faces] = True
+    if not covered.all():
+        groups["_unassigned"] = np.nonzero(~covered)[0]
+    return groups
+
+
+def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st) -> dict:
+    """The BSDF dict of a group that is not skin: its material's inputs, with the
+    material's texture files where the mesh has UVs (``st``)."""
+    if material is not None and material.textures and st is None:
+        warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
+                      "primvars:st; its textures are not used")
+    return bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
+
+
+def _skin_tone_medium(media: dict, tone: tuple, skin_medium: str, meters_per_unit: float) -> tuple:
+    """(interior medium, its groups) of skin tone ``tone`` at ``final``: one medium per
+    tone, loaded on first use and shared by the tone's groups (a random walk may cross
+    between them); the caller appends the groups its albedo grid covers."""
+    import mitsuba as mi
+
+    if tone not in media:
+        medium = skin_volume_dict(tone, meters_per_unit) if skin_medium == "maps" else \
+            skin_medium_homogeneous(tone, meters_per_unit)
+        media[tone] = (mi.load_dict(medium), [])
+    return media[tone]
+
+
+def _skin_volumes(media: dict) -> list[Volume]:
+    """The albedo grid of each skin tone's volume over its groups (none with skin_medium="homogeneous")."""
+    volumes = []
+    for tone, (_, groups) in media.items():
+        if groups:
+            index, uv, res, gain, rest = zip(*groups)
+            volumes.append(Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))
+    return volumes
+
+
+def _world_normals(mesh, point_ids: np.ndarray) -> np.ndarray:
+    """(V, 3) float64 unit rest normals of the vertices ``point_ids``, world space
+    (normals go through the inverse of the mesh's linear part, from the right)."""
+    nrm = mesh.rest_normals[point_ids] @ np.linalg.inv(mesh.world_from_mesh[:3, :3])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    return nrm
+
+
+def _mitsuba_mesh(key: str, props, triangles: np.ndarray, points: np.ndarray, texcoords: np.ndarray | None,
+                  normals: np.ndarray | None, attributes: dict):
+    """One Mitsuba mesh with its rest pose written.
+
+    triangles: (T, 3) int64 into the V vertices; points: (V, 3) float64 world space;
+    texcoords: (V, 2) Mitsuba texcoords (tile-relative) or None; normals: (V, 3)
+    world space or None; attributes: {primvar: (V, C)} the BSDF reads per vertex."""
+    import mitsuba as mi
+
+    mm = mi.Mesh(key, len(points), len(triangles), props, has_vertex_normals=normals is not None,
+                 has_vertex_texcoords=texcoords is not None)
+    for primvar, values in attributes.items():
+        mm.add_attribute(vertex_attribute(primvar), values.shape[1], values.ravel().tolist())
+    mp = mi.traverse(mm)
+    mp[KEY_FACES] = mi.UInt32(triangles.astype(np.uint32).ravel())
+    mp[KEY_POSITIONS] = mi.Float(points.astype(np.float32).ravel())
+    if texcoords is not None:
+        mp[KEY_TEXCOORDS] = mi.Float(texcoords.ravel())
+    if normals is not None:
+        mp[KEY_NORMALS] = mi.Float(normals.astype(np.float32).ravel())
+    mp.update()
+    return mm
+
+
+__all__ = ["SKIN_MEDIA", "build_scene", "split_vertices", "material_groups", "integrator_dict"]

@@ -1,0 +1,89 @@
+"""Read a USD shot once into plain Python data (:mod:`pipeline.shot.data`):
+frame range, render settings and product (:mod:`pipeline.shot.settings`),
+camera (:mod:`pipeline.shot.camera`), lights (:mod:`pipeline.shot.lights`)
+and the materials its characters are bound to (:mod:`shading.material_reading`).
+
+Nothing here is called per frame; after :func:`read_shot` the frame loop never
+touches ``pxr``. Everything the shot asks for that facerender cannot do yet is
+reported with a warning naming the prim, never dropped silently. How the
+camera and the lights become Mitsuba objects is :mod:`pipeline.scene.sensor`'s and
+:mod:`pipeline.scene.emitters`' business; this package only reads and validates.
+
+Spaces and units: transforms are 4×4 float64 **column-vector** matrices
+(``world_from_camera``, ``world_from_light``), one per frame of the shot,
+converted from USD's row-vector form by :func:`rig.transforms.from_usd_matrix`;
+lengths are in the stage's units, except the camera's lens lengths, which keep
+USD's tenths of a scene unit (see :mod:`pipeline.scene.sensor`).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+from pxr import Usd, UsdGeom, UsdSkel
+
+from pipeline.shot.camera import read_camera
+from pipeline.shot.data import DEFAULT_AOVS, Shot, ShotError, shot_error
+from pipeline.shot.lights import read_lights
+from pipeline.shot.settings import read_render_product, read_render_settings
+from rig.usd_import import open_stage
+from shading.material_reading import MaterialError, read_materials
+
+
+def read_shot(path: str | Path) -> Shot:
+    """Resolve a shot file. Raises :class:`ShotError` for anything unrenderable."""
+    path = Path(path)
+    stage, _ = open_stage(path)
+    start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    if not stage.HasAuthoredTimeCodeRange():
+        start = end = 1.0
+    if not (math.isfinite(start) and math.isfinite(end)) or end < start:
+        raise shot_error(path, "/", f"time code range {start}..{end} makes no sense")
+    if start != int(start) or end != int(end):
+        raise shot_error(path, "/", f"start/end time codes must be whole frames, got {start}..{end}")
+    fps = stage.GetFramesPerSecond() or 24.0
+    frames = np.arange(int(start), int(end) + 1, dtype=np.float64)
+
+    settings = read_render_settings(path, stage)
+    product = read_render_product(path, stage, settings["product"], len(frames))
+    width, height = product.get("resolution", settings["resolution"])
+    camera = read_camera(path, stage, product.get("camera", settings["camera"]), frames)
+    lights = tuple(read_lights(path, stage, frames))
+    if not lights:
+        warnings.warn(f"{path}: the shot has no UsdLux lights; rendering with a dim grey environment")
+    if not any(p.IsA(UsdSkel.Root) for p in stage.Traverse()):
+        raise shot_error(path, "/", "no UsdSkel SkelRoot (character) in the shot")
+    _warn_unrendered_geometry(path, stage)
+    try:
+        materials = read_materials(path, stage)
+    except MaterialError as exc:  # shading does not know pipeline's error: the same message, as a ShotError
+        raise ShotError(str(exc)) from None
+
+    return Shot(
+        path=path, name=path.stem, stage=stage,
+        frame_start=int(start), frame_end=int(end), fps=float(fps),
+        width=width, height=height,
+        spp=settings["facerender:samplesPerPixel"],
+        max_depth=settings["facerender:maxDepth"],
+        seed=settings["facerender:seed"],
+        camera=camera, lights=lights, materials=materials,
+        product_pattern=product.get("pattern"), aovs=product.get("aovs", DEFAULT_AOVS),
+        quality=settings["facerender:quality"], denoise=settings["facerender:denoise"],
+    )
+
+
+def _warn_unrendered_geometry(path: Path, stage: Usd.Stage) -> None:
+    """Only characters (geometry under a SkelRoot) are rendered so far: say so
+    for any other gprim instead of leaving it out silently."""
+    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
+    for prim in it:
+        if prim.IsA(UsdSkel.Root):
+            it.PruneChildren()
+        elif prim.IsA(UsdGeom.Gprim):
+            warnings.warn(f"{path}: {prim.GetPath()}: {prim.GetTypeName()} outside a SkelRoot is not rendered yet")
+
+
+__all__ = ["read_shot"]
