@@ -1,5 +1,5 @@
-"""facerender.pipeline, in the order a shot's data passes through it: shot (USD -> plain data), scene (Mitsuba
-scene and frame loop), output (EXR/PNG, manifest), farm (jobs, Dask), review (diff, bless); turntable, bench, cli."""
+"""facerender.pipeline, in the order a shot's data passes through it: shot (USD -> plain data), scene (the Mitsuba
+scene), output (EXR/PNG, manifest), render (a job's frame loop), farm (Dask), review; turntable, bench, cli."""
 
 import rig.backend  # noqa: F401  (libLLVM must be chosen before drjit loads)
 

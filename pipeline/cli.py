@@ -49,15 +49,15 @@ class Terminated(KeyboardInterrupt):
 
 def _raise_terminated(signum, frame):
     raise Terminated(f"signal {signum} (SIGTERM)")
-# Defaults shown in --help (kept equal to pipeline.farm.cluster / pipeline.scene.frame_loop's; not imported
+# Defaults shown in --help (kept equal to pipeline.farm.cluster / pipeline.render.frame_loop's; not imported
 # here so that `facerender --help` does not load Dask or Mitsuba).
 DEFAULT_CHUNK = 4
 DEFAULT_RETRIES = 2
 
 
 def _cmd_render(args) -> int:
-    from pipeline.farm.frames import format_frames
-    from pipeline.scene.frame_loop import FramesFailed, RenderOptions, render_shot
+    from pipeline.shot.frames import format_frames
+    from pipeline.render.frame_loop import FramesFailed, RenderOptions, render_shot
 
     opts = RenderOptions(
         frames=args.frames, width=args.width, height=args.height, spp=args.spp,
@@ -138,7 +138,7 @@ def _cmd_status(args) -> int:
 
 
 def _cmd_bake(args) -> int:
-    from pipeline.farm.frames import parse_frame_range
+    from pipeline.shot.frames import parse_frame_range
     from rig.bake import bake_usd
 
     frames = parse_frame_range(args.frames) if args.frames else None
@@ -163,7 +163,7 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_turntable(args) -> int:
-    from pipeline.scene.frame_loop import FramesFailed
+    from pipeline.render.frame_loop import FramesFailed
     from pipeline.turntable import TurntableOptions, parse_expression, parse_resolution, turntable
 
     opts = TurntableOptions(

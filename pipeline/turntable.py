@@ -3,7 +3,7 @@
 :func:`turntable` authors a small USD shot beside the frames
 (``<out>/<name>.usda``) that sublayers the input shot, or references the input
 asset, and adds what a turntable needs; the normal renderer
-(:func:`pipeline.scene.frame_loop.render_shot`) renders it, then a contact sheet and an
+(:func:`pipeline.render.frame_loop.render_shot`) renders it, then a contact sheet and an
 MP4 are made from the frames. Nothing here renders pixels itself.
 
 What the authored layer says:
@@ -619,12 +619,12 @@ def write_mp4(exr_paths, out_path: str | Path, fps: float) -> Path:
 def turntable(source: str | Path, output_dir: str | Path | None = None,
               options: TurntableOptions = TurntableOptions()) -> TurntableResult:
     """Author the turntable shot for ``source`` (a shot or an asset), render it
-    with :func:`pipeline.scene.frame_loop.render_shot` into ``output_dir`` (default
+    with :func:`pipeline.render.frame_loop.render_shot` into ``output_dir`` (default
     ``renders/<name>``), then write ``<name>.contact.png`` and ``<name>.mp4``
     (skipped, with a note, when no encoder is installed)."""
     from pxr import Sdf
 
-    from pipeline.scene.frame_loop import RenderOptions, render_shot
+    from pipeline.render.frame_loop import RenderOptions, render_shot
 
     source = Path(source)
     out_dir = Path(output_dir) if output_dir is not None else Path("renders") / turntable_name(source, options.mode)

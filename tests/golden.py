@@ -55,7 +55,7 @@ _STAGE_METADATA = ("startTimeCode", "endTimeCode", "framesPerSecond", "timeCodes
 
 
 def render_options(frame: int):
-    from pipeline.scene.frame_loop import RenderOptions
+    from pipeline.render.frame_loop import RenderOptions
 
     # The renderer's own beauty: no AOV layers (their one-sample data passes are not
     # noise-gated the same way) and no denoiser (the shot asks for one).
@@ -65,7 +65,7 @@ def render_options(frame: int):
 
 def render_frames(out_dir: Path, shot: Path = DEFAULT_SHOT, frames=tuple(CASES.values())) -> list[Path]:
     """Render ``frames`` of ``shot`` at the golden settings into ``out_dir``; returns the EXR paths."""
-    from pipeline.scene.frame_loop import render_shot
+    from pipeline.render.frame_loop import render_shot
 
     paths = []
     for frame in frames:

@@ -63,7 +63,7 @@ def test_failed_frames_exit_1_listing_them_and_status(tmp_path, capsys, monkeypa
     """In-process path: frame 2 raises every attempt (the FACERENDER_FAULT hook);
     the other frames render, the command exits 1 naming frame 2 and its log,
     and `facerender status` summarises the manifest."""
-    from pipeline.farm.jobs import FAULT_ENV
+    from pipeline.render.jobs import FAULT_ENV
 
     shot = tiny_shot(tmp_path / "tiny.usda")
     out = tmp_path / "out"

@@ -3,7 +3,7 @@ machine): the same pictures as an in-process render, retries, a worker killed
 mid-frame, resume after an interrupted job, the manifest.
 
 Faults are injected with the documented FACERENDER_FAULT hook
-(pipeline/farm/jobs.py), which the worker processes inherit from this process's
+(pipeline/render/jobs.py), which the worker processes inherit from this process's
 environment when the LocalCluster starts them; nothing of Dask or Mitsuba is
 mocked. Frames are tiny (32×24, 4 spp) so that cluster start-up dominates.
 """
@@ -23,10 +23,10 @@ import pytest
 
 from pipeline.output import image_io
 from pipeline.farm.cluster import FarmOptions, run_farm
-from pipeline.farm.jobs import FAULT_ENV, FAULT_STATE_ENV
+from pipeline.render.jobs import FAULT_ENV, FAULT_STATE_ENV
 from pipeline.farm.plan import ShotJob
 from pipeline.output.manifest import MANIFEST_NAME, summarise
-from pipeline.scene.frame_loop import FramesFailed, RenderOptions, frame_path, log_path, render_shot
+from pipeline.render.frame_loop import FramesFailed, RenderOptions, frame_path, log_path, render_shot
 from shot_builders import tiny_shot
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,14 +1,14 @@
-"""Frame specs as render farms write them (pipeline/farm/frames.py), the job file,
+"""Frame specs as render farms write them (pipeline/shot/frames.py), the job file,
 and the fault-injection hook's own parser. Pure Python: no rendering."""
 
 from __future__ import annotations
 
 import pytest
 
-from pipeline.farm.frames import chunk, format_frames, normalise_frames, parse_frame_range, parse_frames
-from pipeline.farm.jobs import parse_faults
+from pipeline.shot.frames import chunk, format_frames, normalise_frames, parse_frame_range, parse_frames
+from pipeline.render.jobs import parse_faults
 from pipeline.farm.plan import plan_jobs, read_job_file
-from pipeline.scene.frame_loop import RenderOptions
+from pipeline.render.frame_loop import RenderOptions
 
 
 @pytest.mark.parametrize("spec,expected", [

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from pipeline.output import image_io
-from pipeline.scene.frame_loop import RenderOptions, render_shot
+from pipeline.render.frame_loop import RenderOptions, render_shot
 from shading.materials import (SKIN_BOUNDARY_RESPONSE, SKIN_CLEARCOAT, SUBSURFACE_WEIGHT, Material, bsdf_for,
                                calibrated_albedo, final_albedo_gain, skin_bsdf, skin_medium)
 

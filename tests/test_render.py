@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from pipeline.output import image_io
-from pipeline.scene.frame_loop import RenderOptions, frame_path, parse_frame_range, render_shot
+from pipeline.render.frame_loop import RenderOptions, frame_path, parse_frame_range, render_shot
 from pipeline.shot.data import ShotError
 from pipeline.shot.reader import read_shot
 from rig.errors import RigError

@@ -5,7 +5,7 @@ process is killed mid-sequence.
 
 Renders are tiny (≤ 48×48, ≤ 64 spp, skin textures 64²); the file runs in 10-15
 s on two cores. Nothing is mocked: faults come from the documented
-FACERENDER_FAULT hook (pipeline/farm/jobs.py), threads from fresh processes.
+FACERENDER_FAULT hook (pipeline/render/jobs.py), threads from fresh processes.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from pipeline.output import image_io
-from pipeline.farm.jobs import FAULT_ENV, FAULT_EXIT_STATUS, FAULT_STATE_ENV
-from pipeline.scene.frame_loop import RenderOptions, frame_path, mask_path, render_shot
+from pipeline.render.jobs import FAULT_ENV, FAULT_EXIT_STATUS, FAULT_STATE_ENV
+from pipeline.render.frame_loop import RenderOptions, frame_path, mask_path, render_shot
 from shot_builders import tiny_shot
 
 REPO = Path(__file__).resolve().parents[1]
@@ -161,7 +161,7 @@ def test_denoise_brings_a_noisy_frame_closer_to_many_samples(tmp_path):
 _THREADS_SCRIPT = textwrap.dedent("""
     import json, sys
     import rig.backend
-    from pipeline.scene.frame_loop import RenderOptions, render_shot
+    from pipeline.render.frame_loop import RenderOptions, render_shot
     from rig.backend import dr
     shot, out, threads = sys.argv[1], sys.argv[2], int(sys.argv[3])
     paths = {}
@@ -200,7 +200,7 @@ def test_frames_are_bit_identical_whatever_the_thread_count(tmp_path):
 _KILLED_SCRIPT = textwrap.dedent("""
     import sys
     import rig.backend
-    from pipeline.scene.frame_loop import RenderOptions, render_shot
+    from pipeline.render.frame_loop import RenderOptions, render_shot
     render_shot(sys.argv[1], sys.argv[2], RenderOptions(progress=False, preview=False))
     print("not killed")
 """)

@@ -20,7 +20,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender
 from pipeline.output import image_io
 from pipeline.scene.sensor import MITSUBA_FROM_USD_CAMERA, camera_updates, sensor_dict
 from pipeline.scene.emitters import emitted_rgb, emitter_dicts, light_key, light_updates, procedural_sky, world_area
-from pipeline.scene.frame_loop import RenderOptions, render_shot
+from pipeline.render.frame_loop import RenderOptions, render_shot
 from pipeline.shot.data import DEFAULT_AOVS, ShotError
 from pipeline.shot.reader import read_shot
 from pipeline.shot.settings import format_product

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.scene.frame_loop import RenderOptions, ShotRenderer
+from pipeline.render.frame_loop import RenderOptions, ShotRenderer
 from pipeline.scene.build import split_vertices
 from rig.usd_import import load_character
 from shading.materials import Material, skin_bsdf

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pxr import Sdf, UsdGeom, UsdShade, Vt
 
-from pipeline.scene.frame_loop import RenderOptions, ShotRenderer
+from pipeline.render.frame_loop import RenderOptions, ShotRenderer
 from pipeline.shot.data import ShotError
 from pipeline.shot.reader import read_shot
 from shot_builders import tiny_shot

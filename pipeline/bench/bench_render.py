@@ -2,7 +2,7 @@
 anything is compiled again after the first frame.
 
 The workload: a shot (default ``scenes/default.usda``), a few of its frames
-(default 2-5), rendered through the same calls :meth:`pipeline.scene.frame_loop.
+(default 2-5), rendered through the same calls :meth:`pipeline.render.frame_loop.
 ShotRenderer._frame` makes — ``_ensure_scene``, the rig's ``evaluate`` for the
 batch, ``SceneHandle.set_frame``, ``SceneHandle.render_layers``, the layered EXR
 and the PNG preview (:mod:`pipeline.output.image_io`) — into a scratch folder that is
@@ -192,7 +192,7 @@ def _force(geometry) -> None:
 def _frame(renderer, out_dir: Path, geometry, i: int, frame: int, clock: _Clock, kernels: list,
            keep_ir: bool) -> dict:
     """Frame ``frame`` (index ``i`` of the batch) as ``ShotRenderer._frame`` renders it; seconds per step."""
-    from pipeline.scene import frame_loop as render_mod
+    from pipeline.render import frame_loop as render_mod
     from pipeline.output import image_io
     from pipeline.scene.denoise import denoise
     from pipeline.scene.handle import AOV_NAMES
@@ -232,7 +232,7 @@ def _frame(renderer, out_dir: Path, geometry, i: int, frame: int, clock: _Clock,
 def measure(shot_path, frames, quality: str, *, width=None, height=None, spp=None,
             texture_resolution=None) -> dict:
     """Render ``frames`` of ``shot_path`` at ``quality``; ms per step (see the module docstring)."""
-    from pipeline.scene.frame_loop import RenderOptions, ShotRenderer, select_frames
+    from pipeline.render.frame_loop import RenderOptions, ShotRenderer, select_frames
 
     opts = RenderOptions(frames=frames, width=width, height=height, spp=spp, quality=quality,
                          texture_resolution=texture_resolution, progress=False)

@@ -39,7 +39,7 @@ def run(shot=DEFAULT_SHOT, frame: int = 16, width: int = 256, height: int = 256,
     import mitsuba as mi
 
     from pipeline.bench.bench_render import machine
-    from pipeline.scene.frame_loop import RenderOptions, ShotRenderer
+    from pipeline.render.frame_loop import RenderOptions, ShotRenderer
     from pipeline.scene.build import build_scene
 
     if repeats < 1 or spp < 1 or width < 1 or height < 1:

@@ -1,2 +1,2 @@
-"""Running jobs: frame specs, job files and plans, job ids and the fault hook, the Dask workers and driver.
-May import rig, shading, pipeline.shot, .scene and .output; frames and jobs import nothing from pipeline."""
+"""Spreading jobs over Dask workers: job files and plans, the worker side and the driver (one progress bar, retries).
+May import rig, shading, pipeline.shot, .scene, .output and .render."""

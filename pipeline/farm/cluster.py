@@ -11,7 +11,7 @@ from this module; importing it imports ``pipeline``, whose ``__init__``
 imports ``rig.backend`` first, so every worker picks its libLLVM before drjit loads.
 
 Worker side (:func:`render_task`): each worker process keeps the
-:class:`~pipeline.scene.frame_loop.ShotRenderer` of the last :data:`WARM_SHOTS` shots it
+:class:`~pipeline.render.frame_loop.ShotRenderer` of the last :data:`WARM_SHOTS` shots it
 rendered (resolved shot, rig, Mitsuba scene) in a module-level cache, so a
 shot's scene is built once per worker, not once per task. Dr.Jit's thread
 pool in each worker is sized so that workers × threads matches the host's
@@ -23,7 +23,7 @@ Faults:
 - a frame that raises is caught in the task and reported as a failed
   attempt (its traceback in ``<out>/logs/<shot>.####.log``); the driver
   resubmits it on its own, up to ``retries`` times, then marks it failed; the
-  job goes on and ends with :class:`~pipeline.scene.frame_loop.FramesFailed`.
+  job goes on and ends with :class:`~pipeline.render.frame_loop.FramesFailed`.
 - a worker that dies mid-task: Dask reschedules the task elsewhere
   (``distributed.scheduler.allowed-failures`` deaths at most, default 3); the
   rerun skips the frames already written (by this job, under ``--force``), so
@@ -33,7 +33,7 @@ Faults:
   gives up on a task (KilledWorker), its unfinished frames count as failed
   attempts and go through the retries above.
 
-Faults can be injected for tests through ``FACERENDER_FAULT`` (:mod:`pipeline.farm.jobs`);
+Faults can be injected for tests through ``FACERENDER_FAULT`` (:mod:`pipeline.render.jobs`);
 workers inherit it from the process that starts a LocalCluster. Which shots
 and folders a job has is :mod:`pipeline.farm.plan`'s.
 """
@@ -52,10 +52,10 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from urllib.parse import urlparse
 
-from pipeline.farm.frames import chunk
-from pipeline.farm.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
+from pipeline.shot.frames import chunk
+from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
 from pipeline.farm.plan import ShotJob
-from pipeline.scene.frame_loop import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer,
+from pipeline.render.frame_loop import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer,
                                        apply_options, configure_threads, frame_path, job_settings, record_result,
                                        select_frames, skip_if_done)
 from pipeline.shot.reader import read_shot

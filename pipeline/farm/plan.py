@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from pipeline.scene.frame_loop import RenderOptions
+from pipeline.render.frame_loop import RenderOptions
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.output.atomic import write_text
-from pipeline.farm.frames import format_frames
+from pipeline.shot.frames import format_frames
 
 MANIFEST_NAME = "facerender.manifest.json"
 FORMAT = "facerender-manifest/1"

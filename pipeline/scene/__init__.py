@@ -1,2 +1,2 @@
-"""The Mitsuba scene of a shot and the frame loop over it: sensor, emitters, build, per-frame handle, denoise.
-May import rig, shading, pipeline.shot, pipeline.output, and pipeline.farm's leaves frames and jobs."""
+"""The Mitsuba scene of a shot: sensor, emitters, build, the per-frame handle (updates, render passes), denoise.
+May import rig, shading and pipeline.shot; nothing later in the pipeline."""

@@ -45,8 +45,8 @@ import numpy as np
 from rig import backend
 from rig.controls import load_rig
 from pipeline.output import image_io
-from pipeline.farm.frames import format_frames, normalise_frames, parse_frame_range
-from pipeline.farm.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
+from pipeline.shot.frames import format_frames, normalise_frames, parse_frame_range
+from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
 from pipeline.scene.denoise import denoise
 from pipeline.scene.build import build_scene
 from pipeline.scene.handle import AOV_NAMES
@@ -71,7 +71,7 @@ MASK_DIR = "masks"
 class RenderOptions:
     """Overrides of the shot's own settings (None = keep the shot's) and job knobs.
 
-    frames: a farm-style spec (``"1-100x2,120"``, see :mod:`pipeline.farm.frames`) or
+    frames: a farm-style spec (``"1-100x2,120"``, see :mod:`pipeline.shot.frames`) or
         an explicit sequence of frames (``(1, 5, 9)``: those frames, *not* a
         range); None renders the shot's own range. Every frame must lie in it.
     retries: failed attempts of a frame before it is marked failed.
@@ -253,7 +253,7 @@ def settings_text(settings: dict) -> str:
 
 # A fault hook: called mid-frame (after the render, before the EXR is written)
 # with (shot name, frame, attempt, EXR path); it may raise or end the process.
-# See pipeline.farm.jobs.fault_hook_from_env.
+# See pipeline.render.jobs.fault_hook_from_env.
 FaultHook = Callable[[str, int, int, Path], None]
 
 
@@ -449,7 +449,7 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
 
     A frame that raises is retried ``options.retries`` times; frames that fail
     every attempt raise :class:`FramesFailed` once all others are done.
-    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.farm.jobs).
+    ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.render.jobs).
     """
     from pipeline.output.manifest import Manifest
 

@@ -1,7 +1,7 @@
 """What every job does wherever its frames render (in this process or on Dask
 workers): its id, the fault hook, and the removal of a killed process's
 temporary files. Imports nothing from pipeline, so that both the in-process
-job (:mod:`pipeline.scene.frame_loop`) and the farm (:mod:`pipeline.farm.cluster`) use it.
+job (:mod:`pipeline.render.frame_loop`) and the farm (:mod:`pipeline.farm.cluster`) use it.
 
 Test hook (documented, real; no mocks): ``FACERENDER_FAULT`` in the rendering
 process's environment injects faults mid-frame, after the render and before
