@@ -1,0 +1,289 @@
+"""Hostile inputs, generated: every one is a clear error or a correct render, never a crash.
+
+Seeded mutations of the small test shot (``shot_builders.tiny_shot``), each run through
+the command line in this process (``pipeline.cli.main``):
+
+- every rig, camera and settings attribute set to NaN, inf, empty, huge, negative or of
+  the wrong type;
+- DOF expressions drawn from a small grammar, up to the parser's limits and past them;
+- the shot file truncated at random offsets;
+- manifests with fields of the wrong type.
+
+For every input: the exit status is one the README documents (0, 1 or 2), no traceback
+is printed, nothing partial has a final name, a render that claims success wrote finite
+pixels, and an input error names the file and the prim or key.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import re
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+from pxr import Sdf, Usd, Vt
+
+from pipeline.cli import main
+from shot_builders import tiny_shot
+
+SEED = 18
+DOCUMENTED_EXITS = {0, 1, 2}
+
+# (prim, attribute, time-sampled): what a mutation may touch
+RIG_ATTRIBUTES = [
+    ("/Char/Quad", "points", False),
+    ("/Char/Quad", "normals", False),
+    ("/Char/Quad", "faceVertexCounts", False),
+    ("/Char/Quad", "faceVertexIndices", False),
+    ("/Char/Quad", "primvars:skel:jointIndices", False),
+    ("/Char/Quad", "primvars:skel:jointWeights", False),
+    ("/Char/Quad", "primvars:skel:geomBindTransform", False),
+    ("/Char/Skel", "joints", False),
+    ("/Char/Skel", "bindTransforms", False),
+    ("/Char/Skel", "restTransforms", False),
+    ("/Char/Anim", "joints", False),
+    ("/Char/Anim", "translations", True),
+    ("/Char/Anim", "rotations", False),
+    ("/Char/Anim", "scales", False),
+]
+CAMERA_ATTRIBUTES = [
+    ("/Cam", "focalLength", False),
+    ("/Cam", "horizontalAperture", False),
+    ("/Cam", "clippingRange", False),
+    ("/Cam", "xformOp:translate", False),
+]
+SETTINGS_ATTRIBUTES = [
+    ("/Render/Settings", "resolution", False),
+    ("/Render/Settings", "facerender:samplesPerPixel", False),
+]
+MUTATIONS = ("nan", "inf", "empty", "huge", "negative", "wrong_type")
+
+
+def _mutated(value, kind: str, rng: random.Random):
+    """``value`` (a Vt array, a Gf value or a number) mutated, in its own type."""
+    cls = type(value)
+    if isinstance(value, Vt.TokenArray):
+        if kind == "empty":
+            return Vt.TokenArray([])
+        return Vt.TokenArray([rng.choice(["", "a/../b", "j", "j/j", "ĵ"]) for _ in range(len(value) + 1)])
+    whole = isinstance(value, (int, Vt.IntArray)) or (hasattr(value, "__getitem__") and isinstance(value[0], int))
+    array = np.array(value, dtype=np.float64)
+    flat = array.reshape(-1).copy()
+    if kind == "empty":
+        if hasattr(cls, "FromNumpy"):
+            return cls()
+        flat[:] = 0  # a fixed-size value has no empty form: all zeros
+    else:
+        i = rng.randrange(flat.size)
+        flat[i] = {"nan": math.nan, "inf": rng.choice([math.inf, -math.inf]),
+                   "huge": rng.choice([1e30, 2.0**31, 1e300]),
+                   "negative": -abs(flat[i]) - rng.choice([1.0, 1e6])}[kind]
+    if whole:  # integers cannot hold NaN or inf: their nearest hostile values instead
+        flat = np.clip(np.nan_to_num(flat, nan=-1, posinf=2**31 - 1, neginf=-2**31), -2**31, 2**31 - 1)
+    if hasattr(cls, "FromNumpy"):
+        return cls.FromNumpy(flat.reshape(array.shape).astype(np.asarray(value).dtype))
+    if isinstance(value, (int, float)):
+        return cls(flat[0])
+    return cls(*(int(v) if whole else float(v) for v in flat))
+
+
+def _apply(shot: Path, prim_path: str, name: str, kind: str, rng: random.Random) -> None:
+    stage = Usd.Stage.Open(str(shot))
+    attr = stage.GetPrimAtPath(prim_path).GetAttribute(name)
+    assert attr, (prim_path, name)
+    if kind == "wrong_type":  # written in the layer as a user's text editor would, past the schema
+        layer = stage.GetRootLayer()
+        prim_spec = layer.GetPrimAtPath(prim_path)
+        prim_spec.RemoveProperty(prim_spec.attributes[name])
+        type_name, value = rng.choice([(Sdf.ValueTypeNames.String, "3"), (Sdf.ValueTypeNames.Bool, True),
+                                       (Sdf.ValueTypeNames.Float4, (1.0, 2.0, 3.0, 4.0))])
+        Sdf.AttributeSpec(prim_spec, name, type_name).default = value
+        layer.Save()
+        return
+    time = rng.choice(attr.GetTimeSamples() or [Usd.TimeCode.Default()])
+    attr.Set(_mutated(attr.Get(time), kind, rng), time)
+    stage.GetRootLayer().Save()
+
+
+def _cases():
+    rng = random.Random(SEED)
+    cases = []
+    for prim, name, _ in RIG_ATTRIBUTES + CAMERA_ATTRIBUTES + SETTINGS_ATTRIBUTES:
+        for kind in MUTATIONS:
+            cases.append(pytest.param(prim, name, kind, rng.randrange(2**31), id=f"{prim}.{name}-{kind}"))
+    return cases
+
+
+def _outputs_are_whole(out: Path) -> None:
+    """No temporary file under a final name; every EXR decodes to finite pixels."""
+    if not out.exists():
+        return
+    for path in out.rglob("*"):
+        if path.is_file() and path.suffix == ".exr":
+            image = oiio.ImageBuf(str(path))
+            pixels = image.get_pixels(oiio.FLOAT)
+            assert not image.has_error and pixels is not None, f"{path}: {image.geterror()}"
+            assert np.isfinite(pixels).all(), f"{path}: a successful render wrote non-finite pixels"
+
+
+def _run(argv: list[str], capsys) -> tuple[int, str]:
+    code = main(argv)
+    err = capsys.readouterr().err
+    return code, err
+
+
+def _check(code: int, err: str, names: tuple[str, ...], out: Path) -> None:
+    assert code in DOCUMENTED_EXITS, f"exit {code}: {err}"
+    assert "Traceback" not in err, err
+    _outputs_are_whole(out)
+    if code == 2:
+        missing = [n for n in names if n not in err]
+        assert not missing, f"the message does not name {missing}: {err}"
+
+
+@pytest.mark.parametrize("prim, name, kind, seed", _cases())
+def test_mutated_attribute(tmp_path, capsys, prim, name, kind, seed):
+    shot = tiny_shot(tmp_path / "shot.usda")
+    _apply(shot, prim, name, kind, random.Random(seed))
+    out = tmp_path / "out"
+    code, err = _run(["-q", "render", str(shot), "-o", str(out), "--frames", "1-2", "--retries", "0"], capsys)
+    # an input error names the file and the prim or the key
+    _check(code, err, ("shot.usda", prim if prim != "/Render/Settings" else name.split(":")[-1]), out)
+    if code == 1:
+        pytest.fail(f"an input error was treated as a failed frame (exit 1): {err}")
+
+
+def _truncations():
+    rng = random.Random(SEED + 1)
+    return [pytest.param(fmt, rng.random(), id=f"{fmt}-{i}") for fmt in ("usda", "usdc") for i in range(12)]
+
+
+@pytest.mark.parametrize("fmt, fraction", _truncations())
+def test_truncated_shot_file(tmp_path, capsys, fmt, fraction):
+    shot = tiny_shot(tmp_path / f"source.{fmt}")
+    data = shot.read_bytes()
+    cut = tmp_path / f"cut.{fmt}"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    out = tmp_path / "out"
+    code, err = _run(["-q", "render", str(cut), "-o", str(out), "--frames", "1", "--retries", "0"], capsys)
+    _check(code, err, ("cut." + fmt,), out)
+
+
+def _manifest_mutations():
+    rng = random.Random(SEED + 2)
+    values = [None, 0, -1, 1.5, "x", [], {}, [None], {"1": None}, True, "1-2", [[1]], 1e308]
+    cases = []
+    for path in (("frames",), ("shots",), ("jobs",), ("version",)):
+        for _ in range(3):
+            cases.append(pytest.param(path, rng.choice(values), id=f"{'.'.join(path)}-{len(cases)}"))
+    return cases
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """One finished render of the tiny shot: its folder and manifest."""
+    root = tmp_path_factory.mktemp("rendered")
+    shot = tiny_shot(root / "tiny.usda")
+    out = root / "out"
+    assert main(["-q", "render", str(shot), "-o", str(out), "--frames", "1-2", "--spp", "2"]) == 0
+    return shot, out
+
+
+def _set(data, path, value):
+    """``data`` with the field at ``path`` set (at every level where the key is met)."""
+    if isinstance(data, dict):
+        return {k: (value if k == path[-1] else _set(v, path, value)) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_set(v, path, value) for v in data]
+    return data
+
+
+@pytest.mark.parametrize("path, value", _manifest_mutations())
+def test_manifest_with_fields_of_the_wrong_type(tmp_path, capsys, rendered, path, value):
+    import shutil
+
+    shot, done = rendered
+    out = tmp_path / "out"
+    shutil.copytree(done, out)
+    manifest = out / "facerender.manifest.json"
+    manifest.write_text(json.dumps(_set(json.loads(manifest.read_text()), path, value)))
+    for argv in (["status", str(out)], ["-q", "render", str(shot), "-o", str(out), "--frames", "1-2",
+                                        "--spp", "2"]):
+        code, err = _run(argv, capsys)
+        _check(code, err, ("facerender.manifest.json",), out)
+
+
+# ------------------------------------------------------------------------ expressions
+
+FUNCTION_ARITY = {"sin": 1, "cos": 1, "tan": 1, "asin": 1, "acos": 1, "atan": 1, "atan2": 2, "exp": 1,
+                  "log": 1, "sqrt": 1, "abs": 1, "min": 3, "max": 2, "clamp": 3, "lerp": 3,
+                  "smoothstep": 3, "pow": 2}
+HOSTILE_TEXT = ["π", "ａ", "٣", "__import__", "x.y", "'s'", ";", "**", "[", "DOF[99]", "1e999", "\x00",
+                "lambda", "()", ",", "?", "x ? 1", "sqrt(-1)", "0/0", "log(0)", "exp(1000)"]
+
+
+def _expression(rng: random.Random, depth: int) -> str:
+    """A random well-formed expression of the grammar in ``rig.expressions``, over DOF x."""
+    if depth <= 0 or rng.random() < 0.2:
+        return rng.choice(["x", "DOF[0]", "pi", "e", f"{rng.uniform(-3, 3):.3g}", "2", ".5", "1e-3"])
+    form = rng.randrange(6)
+    if form == 0:
+        return f"({_expression(rng, depth - 1)})"
+    if form == 1:
+        return f"{_expression(rng, depth - 1)} {rng.choice('+-*/^')} {_expression(rng, depth - 1)}"
+    if form == 2:
+        return f"-{_expression(rng, depth - 1)}"
+    if form == 3:
+        name = rng.choice(sorted(FUNCTION_ARITY))
+        return f"{name}({', '.join(_expression(rng, depth - 1) for _ in range(FUNCTION_ARITY[name]))})"
+    if form == 4:
+        op = rng.choice(["<", "<=", ">", ">=", "==", "!="])
+        return (f"{_expression(rng, depth - 1)} {op} {_expression(rng, depth - 1)} ? "
+                f"{_expression(rng, depth - 1)} : {_expression(rng, depth - 1)}")
+    return f"{_expression(rng, depth - 1)} * x"
+
+
+def _expression_cases():
+    rng = random.Random(SEED + 3)
+    texts = [_expression(rng, rng.randrange(1, 7)) for _ in range(30)]
+    texts += [f"{'(' * n}x{')' * n}" for n in (10, 150, 5000)]  # nesting past any sane limit
+    texts += ["+".join(["x"] * n) for n in (100, 1000, 20000)]  # long sums
+    texts += ["-" * n + "x" for n in (50, 10000)]
+    texts += ["sin(" * n + "x" + ")" * n for n in (40, 400)]
+    for _ in range(20):  # a well-formed expression with hostile text spliced in
+        base = _expression(rng, 3)
+        at = rng.randrange(len(base) + 1)
+        texts.append(base[:at] + rng.choice(HOSTILE_TEXT) + base[at:])
+    texts += ["", " ", "x" * 100000]
+    return [pytest.param(t, id=f"expr{i}") for i, t in enumerate(texts)]
+
+
+def _shot_with_expression(path: Path, text: str) -> Path:
+    from rig.controls import RigSpec, key_dofs, write_controls
+    from rig.dof import Dof, DofTable
+
+    shot = tiny_shot(path)
+    stage = Usd.Stage.Open(str(shot))
+    table = DofTable((Dof("x", minimum=-2, maximum=2),
+                      Dof("lift", "translate", minimum=-10, maximum=10, clamp=False, target="j",
+                          axis=(0, 1, 0))))
+    write_controls(stage, "/Char", table, [RigSpec("main", table.names, {"lift": "x"})])
+    key_dofs(stage, "/Char/Controls", {"x": [(1, -0.5), (2, 1.5)]})
+    # the hostile text goes in as a file would carry it: write_controls checks what it writes
+    stage.GetPrimAtPath("/Char/Controls").GetAttribute("facerender:rig:main:expr:lift").Set(text)
+    stage.GetRootLayer().Save()
+    return shot
+
+
+@pytest.mark.parametrize("text", _expression_cases())
+def test_expression(tmp_path, capsys, text):
+    shot = _shot_with_expression(tmp_path / "shot.usda", text)
+    out = tmp_path / "out"
+    code, err = _run(["-q", "render", str(shot), "-o", str(out), "--frames", "1-2", "--retries", "0",
+                      "--spp", "1"], capsys)
+    _check(code, err, ("shot.usda", "lift"), out)
+    assert code != 1, f"an input error was treated as a failed frame (exit 1): {err}"
