@@ -38,17 +38,15 @@ with the asset and anything derived from it.
 
 def _mesh_and_shapes(mesh: ObjMesh, shapes: list[SparseShape], stats: dict, orientation: str) -> str:
     counts = np.array([len(s.indices) for s in shapes])
-    # rig.ict_import / rig/ict_attributes.py: the pre-package names, kept so the output stays what the
-    # committed asset has (renaming them changes ATTRIBUTION.md; re-import and commit the asset then)
     return f"""## How it was derived
 
-Generated, not edited by hand: `rig.ict_import.import_ict` (facerender) read
+Generated, not edited by hand: `rig.ict.import_ict` (facerender) read
 `{NEUTRAL_OBJ}`, the {len(shapes)} expression OBJs and `{MTL_NAME}`, and wrote one UsdSkel
 character. Regenerate with
 
     facerender import-ict /path/to/ICT-FaceKit/FaceXModel -o scenes/assets/ict_face
 
-or `python -c "from rig.ict_import import import_ict; import_ict('/path/to/FaceXModel')"`.
+or `python -c "from rig.ict import import_ict; import_ict('/path/to/FaceXModel')"`.
 
 - Stage: Y up, `metersPerUnit = 0.01` (cm), defaultPrim `/ICTFace` (SkelRoot).
 - `/ICTFace/Head`: the whole head, {len(mesh.points)} vertices, {len(mesh.face_counts)} polygons
@@ -106,7 +104,7 @@ def _shading_attributes(rig: DerivedRig) -> str:
     wrinkle_rounds, (wrinkle_lo, wrinkle_hi) = WRINKLE_SMOOTHING, WRINKLE_COMPRESSION
     iod = float(np.linalg.norm(rig.joints[J_EYE_L] - rig.joints[J_EYE_R]))
     return f"""- Shading attributes (`facerender:attributes = [blush, wrinkle]` on the Head; derived by
-  `rig/ict_attributes.py`, deterministic): every BlendShape carries
+  `rig/ict/blush_wrinkle.py`, deterministic): every BlendShape carries
   `facerender:offsets:wrinkle` — the expression's edge compression max(0, 1 − |e'|/|e|),
   the largest per point, {wrinkle_rounds} rounds of neighbour averaging, smoothstep from
   {wrinkle_lo:g} to {wrinkle_hi:g} compression onto 0..1, skin groups only — and the shapes listed below

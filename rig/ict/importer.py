@@ -224,7 +224,7 @@ def _layer_data(src: Path, shapes: list[SparseShape], dropped_sum: np.ndarray, e
     return {
         "facerender:source": UPSTREAM,
         "facerender:sourceCommit": _upstream_commit(src),
-        "facerender:converter": "rig.ict_import.import_ict",  # the name the committed asset records
+        "facerender:converter": "rig.ict.import_ict",
         "facerender:epsilonCm": float(epsilon),
         "facerender:normalEpsilon": float(NORMAL_EPSILON),
         "facerender:maxDroppedOffsetCm": float(max(s.max_dropped_cm for s in shapes)),
