@@ -247,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # Listed for --help only; main() forwards them to their own parsers.
     sub.add_parser("diff", add_help=False,
-                   help="compare images, folders or sequences (exit 0 pass, 1 warn, 2 fail, 3 mismatch, 4 unreadable)")
+                   help="compare images, folders or sequences (exit 0 pass, 1 warn, 2 fail, 3 mismatch, 4 unreadable, 5 usage)")
     sub.add_parser("bless", add_help=False, help="copy renders into a reference folder with a manifest")
 
     n = sub.add_parser("info", help="print a shot's or asset's rig: joints, shapes, DOFs with ranges, "
@@ -276,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Subcommands with their own argument parsers and exit codes (diff: 0 pass,
-# 1 warn, 2 fail, 3 mismatch, 4 unreadable): forwarded before argparse, never
+# 1 warn, 2 fail, 3 mismatch, 4 unreadable, 5 usage): forwarded before argparse, never
 # wrapped by the exit-2 error handler below.
 FORWARDED = {"diff": ("pipeline.review.diff_cli", "main_diff"), "bless": ("pipeline.review.bless", "main_bless")}
 BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "farm": ("pipeline.bench.bench_farm", "main"),

@@ -20,7 +20,7 @@ from pipeline.review import diff
 from pipeline.review.bless import bless, main_bless
 from pipeline.review.diff import (FAIL, MISMATCH, PASS, UNREADABLE, WARN, DiffError, compare, find_frames,
                                   load_config)
-from pipeline.review.diff_cli import main_diff
+from pipeline.review.diff_cli import BAD_INPUT, main_diff
 from pipeline.review.diff_report import write_report
 from pipeline.review.references import MANIFEST_NAME, read_manifest
 
@@ -244,8 +244,12 @@ def test_threshold_config_beside_the_references(tmp_path, capsys):
     (tmp_path / "ref" / "thresholds.toml").write_text("fial = 0.02\n")
     with pytest.raises(DiffError, match=r"thresholds\.toml: unknown key 'fial'"):
         compare(tmp_path / "ref", tmp_path / "new")
-    assert main_diff([str(tmp_path / "ref"), str(tmp_path / "new")]) == FAIL
+    # a comparison that could not run is not "the images differ" (2): 5, as a usage error
+    assert main_diff([str(tmp_path / "ref"), str(tmp_path / "new")]) == BAD_INPUT
     assert "unknown key 'fial'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main_diff([str(tmp_path / "ref"), str(tmp_path / "new"), "--fial", "0.1"])
+    assert exit_info.value.code == BAD_INPUT and "--fial" in capsys.readouterr().err
     (tmp_path / "ref" / "thresholds.toml").write_text("fail = -1\n")
     with pytest.raises(DiffError, match=r"thresholds\.toml: threshold fail = -1"):
         load_config(tmp_path / "ref" / "thresholds.toml")

@@ -52,8 +52,9 @@ over the thresholds, or a frame missing on one side), 3 size, data window or
 channel mismatch, 4 unreadable or truncated file (or a reference whose
 checksum no longer matches its bless manifest). The run's code is the worst
 frame's. Bad input that is not an image — an unknown flag (argparse), an
-unknown key in thresholds.toml, a folder holding several sequences — exits 2
-with one line naming the file and the value. Sizes, windows and channel names are checked here before any pixel
+unknown key in thresholds.toml, a folder holding several sequences — exits 5
+(``diff_cli.BAD_INPUT``) with one line naming the file and the value: not 2,
+so that a CI script never reads a broken command as "the images differ". Sizes, windows and channel names are checked here before any pixel
 is compared: OIIO would otherwise compare over the union of the two windows.
 """
 

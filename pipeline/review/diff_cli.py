@@ -3,7 +3,10 @@
 
     facerender diff REFERENCE TEST [--fail X --failpercent P ...] [--json [FILE]] [--html DIR]
 
-What is compared, the thresholds and the exit codes are described in :mod:`pipeline.review.diff`.
+What is compared, the thresholds and the exit codes are described in :mod:`pipeline.review.diff`;
+a command that cannot run the comparison at all (an unknown flag, a bad ``thresholds.toml``, a
+folder of several sequences) exits :data:`BAD_INPUT` (5), never 2, which a CI script reads as
+"the images differ".
 """
 
 from __future__ import annotations
@@ -14,17 +17,30 @@ import sys
 from pathlib import Path
 
 from pipeline.output.atomic import write_text
-from pipeline.review.diff import (FAIL, FLIP_MODES, THRESHOLD_NAMES, UNREADABLE, compare, format_table,
+from pipeline.review.diff import (FLIP_MODES, THRESHOLD_NAMES, UNREADABLE, compare, format_table,
                                   to_json)
 from pipeline.review.diff_report import write_report
 from pipeline.review.errors import DiffError, UnreadableImage
 
 
+#: The comparison did not run: a usage error or bad input that is not an image.
+BAD_INPUT = 5
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error exits :data:`BAD_INPUT` instead of argparse's 2."""
+
+    def error(self, message: str):
+        self.print_usage(sys.stderr)
+        self.exit(BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
 def build_parser(prog: str = "facerender diff") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog=prog, description="Compare rendered images with references (A = reference, B = test).",
         epilog="exit codes: 0 pass, 1 warnings only, 2 failure or missing frame, "
-               "3 size/window/channel mismatch, 4 unreadable or truncated file")
+               "3 size/window/channel mismatch, 4 unreadable or truncated file, "
+               "5 the comparison did not run (usage error, bad thresholds.toml)")
     p.add_argument("a", metavar="REFERENCE", help="image, folder or pattern (shot.####.exr)")
     p.add_argument("b", metavar="TEST", help="image, folder or pattern")
     g = p.add_argument_group("thresholds (defaults, then REFERENCE's thresholds.toml, then these)")
@@ -69,7 +85,7 @@ def main_diff(argv: list[str] | None = None) -> int:
         return UNREADABLE
     except DiffError as exc:
         print(f"facerender diff: error: {exc}", file=sys.stderr)
-        return FAIL
+        return BAD_INPUT
     if args.json == "-":
         print(json.dumps(to_json(result), indent=2))
     else:
@@ -84,7 +100,7 @@ def main_diff(argv: list[str] | None = None) -> int:
     return result.code
 
 
-__all__ = ["build_parser", "main_diff"]
+__all__ = ["BAD_INPUT", "build_parser", "main_diff"]
 
 if __name__ == "__main__":
     sys.exit(main_diff())
