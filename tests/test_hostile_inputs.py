@@ -5,7 +5,7 @@ the command line in this process (``pipeline.cli.main``):
 
 - every rig, camera and settings attribute set to NaN, inf, empty, huge, negative or of
   the wrong type;
-- DOF expressions drawn from a small grammar, up to the parser's limits and past them;
+- DOF expressions from the grammar fuzzer, up to the parser's limits and past them;
 - the shot file truncated at random offsets;
 - manifests with fields of the wrong type.
 
@@ -28,7 +28,9 @@ import pytest
 from pxr import Sdf, Usd, Vt
 
 from pipeline.cli import main
+from rig.expressions import MAX_DEPTH
 from shot_builders import tiny_shot
+from test_expression_fuzz import mutate, nested_to, valid
 
 SEED = 18
 DOCUMENTED_EXITS = {0, 1, 2}
@@ -219,46 +221,17 @@ def test_manifest_with_fields_of_the_wrong_type(tmp_path, capsys, rendered, path
 
 # ------------------------------------------------------------------------ expressions
 
-FUNCTION_ARITY = {"sin": 1, "cos": 1, "tan": 1, "asin": 1, "acos": 1, "atan": 1, "atan2": 2, "exp": 1,
-                  "log": 1, "sqrt": 1, "abs": 1, "min": 3, "max": 2, "clamp": 3, "lerp": 3,
-                  "smoothstep": 3, "pow": 2}
-HOSTILE_TEXT = ["π", "ａ", "٣", "__import__", "x.y", "'s'", ";", "**", "[", "DOF[99]", "1e999", "\x00",
-                "lambda", "()", ",", "?", "x ? 1", "sqrt(-1)", "0/0", "log(0)", "exp(1000)"]
-
-
-def _expression(rng: random.Random, depth: int) -> str:
-    """A random well-formed expression of the grammar in ``rig.expressions``, over DOF x."""
-    if depth <= 0 or rng.random() < 0.2:
-        return rng.choice(["x", "DOF[0]", "pi", "e", f"{rng.uniform(-3, 3):.3g}", "2", ".5", "1e-3"])
-    form = rng.randrange(6)
-    if form == 0:
-        return f"({_expression(rng, depth - 1)})"
-    if form == 1:
-        return f"{_expression(rng, depth - 1)} {rng.choice('+-*/^')} {_expression(rng, depth - 1)}"
-    if form == 2:
-        return f"-{_expression(rng, depth - 1)}"
-    if form == 3:
-        name = rng.choice(sorted(FUNCTION_ARITY))
-        return f"{name}({', '.join(_expression(rng, depth - 1) for _ in range(FUNCTION_ARITY[name]))})"
-    if form == 4:
-        op = rng.choice(["<", "<=", ">", ">=", "==", "!="])
-        return (f"{_expression(rng, depth - 1)} {op} {_expression(rng, depth - 1)} ? "
-                f"{_expression(rng, depth - 1)} : {_expression(rng, depth - 1)}")
-    return f"{_expression(rng, depth - 1)} * x"
-
-
 def _expression_cases():
-    rng = random.Random(SEED + 3)
-    texts = [_expression(rng, rng.randrange(1, 7)) for _ in range(30)]
-    texts += [f"{'(' * n}x{')' * n}" for n in (10, 150, 5000)]  # nesting past any sane limit
-    texts += ["+".join(["x"] * n) for n in (100, 1000, 20000)]  # long sums
-    texts += ["-" * n + "x" for n in (50, 10000)]
-    texts += ["sin(" * n + "x" + ")" * n for n in (40, 400)]
-    for _ in range(20):  # a well-formed expression with hostile text spliced in
-        base = _expression(rng, 3)
-        at = rng.randrange(len(base) + 1)
-        texts.append(base[:at] + rng.choice(HOSTILE_TEXT) + base[at:])
-    texts += ["", " ", "x" * 100000]
+    """Through the whole command line: the grammar fuzzer's expressions (tests/test_expression_fuzz),
+    valid ones up to the nesting limit, the same past it, and mutated ones; the audit's shapes."""
+    rng = np.random.default_rng(SEED + 3)
+    texts = [valid(rng, int(rng.integers(1, 8))) for _ in range(20)]
+    texts += [nested_to(rng, levels) for levels in (MAX_DEPTH, MAX_DEPTH + 1, 4 * MAX_DEPTH)]
+    texts += [mutate(rng, valid(rng, 3)) for _ in range(20)]
+    texts += [f"{'(' * n}a{')' * n}" for n in (150, 5000)]  # the audit's shapes
+    texts += ["+".join(["a"] * n) for n in (1000, 20000)]
+    texts += ["-" * 10000 + "a", "sin(" * 400 + "a" + ")" * 400, "π * a", "ａ", "0/0", "sqrt(a - 2)",
+              "", "a" * 100000]
     return [pytest.param(t, id=f"expr{i}") for i, t in enumerate(texts)]
 
 
@@ -268,11 +241,11 @@ def _shot_with_expression(path: Path, text: str) -> Path:
 
     shot = tiny_shot(path)
     stage = Usd.Stage.Open(str(shot))
-    table = DofTable((Dof("x", minimum=-2, maximum=2),
+    table = DofTable((*(Dof(name, minimum=-3, maximum=3) for name in "abc"),
                       Dof("lift", "translate", minimum=-10, maximum=10, clamp=False, target="j",
                           axis=(0, 1, 0))))
-    write_controls(stage, "/Char", table, [RigSpec("main", table.names, {"lift": "x"})])
-    key_dofs(stage, "/Char/Controls", {"x": [(1, -0.5), (2, 1.5)]})
+    write_controls(stage, "/Char", table, [RigSpec("main", table.names, {"lift": "a"})])
+    key_dofs(stage, "/Char/Controls", {"a": [(1, -0.5), (2, 1.5)], "b": [(1, 2.0)], "c": [(2, -1.0)]})
     # the hostile text goes in as a file would carry it: write_controls checks what it writes
     stage.GetPrimAtPath("/Char/Controls").GetAttribute("facerender:rig:main:expr:lift").Set(text)
     stage.GetRootLayer().Save()
