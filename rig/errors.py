@@ -30,5 +30,17 @@ class RigError(ValueError):
         parts.append(problem)
         super().__init__(": ".join(parts))
 
+    def __reduce__(self):
+        # A farm worker's error crosses to the driver by pickle; keep file, prim and
+        # problem (and a subclass's own fields) rather than re-running __init__ on the text.
+        return _rebuild, (type(self), self.args, dict(self.__dict__))
+
+
+def _rebuild(cls, args, state):
+    err = cls.__new__(cls)
+    Exception.__init__(err, *args)
+    err.__dict__.update(state)
+    return err
+
 
 __all__ = ["RigError"]

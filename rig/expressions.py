@@ -582,7 +582,9 @@ def _pow_dr(x, y):
     odd = integral & (dr.round(y * 0.5) != y * 0.5)
     neg = x < 0
     out = dr.select(neg, dr.select(integral, dr.select(odd, -p, p), dr.nan), p)
-    return dr.select(y == 0, 1.0, out)
+    # drjit's power of a NaN base can come out finite (pow(NaN, 0.9995) = 6e-36): C's rules.
+    out = dr.select(dr.isnan(x) | dr.isnan(y), dr.nan, out)
+    return dr.select((y == 0) | (x == 1), 1.0, out)
 
 
 def _smoothstep_dr(e0, e1, x):
@@ -923,7 +925,9 @@ class ExpressionGraph:
                 text = text[:_SHOWN] + "…"
             raise RigError(f"DOF {target!r} is {what} at {at}: expression {target} = {text} "
                            "(a NaN or inf value would break the geometry)", file=self.file, prim=self.prim)
-        raise RigError("an expression is NaN or inf at some frame", file=self.file, prim=self.prim)
+        # (evaluated alone, every value came out finite: name the candidates rather than none)
+        names = ", ".join(repr(t) for t, _ in computed)
+        raise RigError(f"an expression is NaN or inf at some frame (DOFs {names})", file=self.file, prim=self.prim)
 
     def run_numpy(self, env: dict, clamp: dict | None = None) -> dict:
         env = {k: np.asarray(v, np.float64) for k, v in env.items()}

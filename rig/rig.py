@@ -387,6 +387,11 @@ class Rig:
                 [anim.translations, anim.rotations, anim.scales, anim.blend_shape_weights])
         self._rest_t, self._rest_q, self._rest_s = _decompose_rest(
             skel.parent_from_joint_rest, character.source, skel.path, skel.joints)
+        for m in character.meshes:
+            if m.topology.num_points == 0:
+                # drjit aborts the process on zero-width arrays; usd_import skips such meshes.
+                raise RigError("mesh has no points; an empty mesh cannot be evaluated",
+                               file=character.source, prim=m.path)
         self._lane_cache: dict = {}
         self._frozen: dict = {}
         self._chains = ChainTable.from_parents(skel.parents)
@@ -714,4 +719,25 @@ class Rig:
         return "\n".join(lines)
 
 
-__all__ = ["Rig", "Pose", "MeshFrames", "SPACES"]
+def check_frames(rig, times) -> None:
+    """Check that ``rig`` (a :class:`Rig` or a :class:`rig.controls.ControlledRig`) poses
+    every one of ``times`` ((F,) stage time codes) with finite values, before any of them
+    is evaluated: the DOFs and expressions (ControlledRig's sample_pose refuses NaN/inf,
+    naming the DOF and the frame) and the pose itself (a zero quaternion slerps to NaN).
+    Cheap: no skinning, (F, J) numbers. Raises RigError naming the prim and the frame."""
+    t = np.atleast_1d(np.asarray(times, np.float64))
+    if t.size == 0:
+        return
+    host = rig.sample_pose(t).numpy()
+    character = rig.character
+    anim = character.animation
+    for name, values in host.items():
+        bad = ~np.isfinite(values.reshape(values.shape[0], -1))
+        if bad.any():
+            f, k = (int(i) for i in np.argwhere(bad)[0])
+            prim = anim.path if anim is not None else character.skeleton.path
+            raise RigError(f"the pose's {name} is {values.reshape(values.shape[0], -1)[f, k]} at frame {t[f]:g} "
+                           "(a NaN or inf pose would break the geometry)", file=character.source, prim=prim)
+
+
+__all__ = ["Rig", "Pose", "MeshFrames", "SPACES", "check_frames"]

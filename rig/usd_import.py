@@ -16,6 +16,21 @@ Decisions (where UsdSkel only warns, we refuse):
   a sparse/dense size mismatch: errors (UsdSkel skips the mesh with a warning).
 * A mesh with ``primvars:skel:jointIndices`` that UsdSkel does not accept as a
   skinning target (e.g. elementSize or interpolation mismatch): an error.
+* A reference, payload or sublayer that does not load (missing or unreadable
+  file, a prim path the asset lacks, a cycle): an error naming the asset path
+  as authored, where it resolved to, the layer that authors it and why
+  (:func:`open_stage`; USD only warns and composes the rest, so a missing
+  character would read as "no SkelRoot").
+* An attribute authored with another value type than its schema's (``string
+  points = "3"``): an error naming the attribute, the type found and the type
+  expected (USD returns the wrong-typed value as it is).
+* Degenerate meshes: a mesh without faces (no faceVertexCounts and no
+  faceVertexIndices) is skipped with a warning naming it; a character left
+  without meshes is an error. A face of fewer than 3 vertices, a negative
+  count, counts that do not sum to len(faceVertexIndices) or an index outside
+  the points: errors.
+* SkelAnimation joints the skeleton lacks: a warning naming them (UsdSkel maps
+  by name and ignores them); a joint listed twice in the animation: an error.
 * Missing ``restTransforms``: derived from ``bindTransforms``
   (``parent_from_joint = inverse(skel_from_parent_bind) · skel_from_joint_bind``);
   UsdSkel would have no rest pose for joints the animation does not drive.
@@ -32,7 +47,9 @@ Decisions (where UsdSkel only warns, we refuse):
 
 from __future__ import annotations
 
+import contextlib
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -70,7 +87,55 @@ def open_stage(source):
         raise RigError(f"cannot open as a USD stage: {msg}", file=str(path)) from None
     if stage is None:
         raise RigError("cannot open as a USD stage", file=str(path))
+    _check_composition(stage, str(path))
     return stage, str(path)
+
+
+# Composition errors that mean part of the scene description did not load; the
+# rest still composes, so without this a missing character reads as "no SkelRoot".
+_FATAL_COMPOSITION = ("InvalidAssetPath", "InvalidSublayerPath", "UnresolvedPrimPath", "ArcCycle",
+                      "SublayerCycle")
+
+
+def _check_composition(stage, file: str) -> None:
+    """RigError for a reference, payload or sublayer that did not load: the asset
+    path as authored, what it resolved to, the layer that authors it and why."""
+    from pxr import Ar, Sdf, Tf
+
+    errors = [e for e in stage.GetCompositionErrors()
+              if str(e.errorType).rsplit("_", 1)[-1] in _FATAL_COMPOSITION]
+    if not errors:
+        return
+    # Pcp's errors name the anchored path only; the layers give the authored one
+    # (only arcs Pcp reported are named: an unselected variant's stays quiet).
+    deps = []
+    for layer in stage.GetUsedLayers():
+        for authored in layer.GetCompositionAssetDependencies():
+            anchored = Sdf.ComputeAssetPathRelativeToLayer(layer, authored)
+            deps.append((authored, anchored, layer.realPath or layer.identifier))
+    lines = []
+    for e in errors:
+        text = " ".join(str(e).split())
+        kind = "sublayer" if "sublayer" in text.lower() else \
+            next((k for k in ("reference", "payload") if f"for {k}" in text), "asset")
+        dep = next(((a, anc, lay) for a, anc, lay in deps if f"@{anc}@" in text), None)
+        where = f" in <{e.rootSite.path}>" if str(e.rootSite.path) not in ("", "/") else ""
+        if dep is None:
+            lines.append(f"{text}{where}")
+            continue
+        authored, anchored, layer = dep
+        resolved = str(Ar.GetResolver().Resolve(anchored))
+        if not resolved:
+            reason = "the file does not exist"
+        else:
+            try:
+                reason = "it opens now" if Sdf.Layer.FindOrOpen(resolved) else "it cannot be opened"
+            except Tf.ErrorException as exc:
+                reason = "it cannot be read: " + " ".join(str(exc).split())[:300]
+        lines.append(f"{kind} @{authored}@{where}, authored in {layer}, resolves to "
+                     f"{resolved or 'nothing'} (looked for {anchored}): {reason}")
+    more = f" (and {len(lines) - 3} more)" if len(lines) > 3 else ""
+    raise RigError("the stage does not compose: " + "; ".join(lines[:3]) + more, file=file)
 
 
 def _find_skel_root(stage, file, skel_root):
@@ -112,6 +177,40 @@ def _get(attr, time=None):
     if not attr or not attr.HasValue():
         return None
     return attr.Get(_earliest() if time is None else time)
+
+
+# Primvars the rig reads that no schema may define (BindingAPI not applied, plain primvars).
+_PRIMVAR_TYPES = {"primvars:normals": "normal3f[]", "primvars:st": "texCoord2f[]",
+                  "primvars:skel:jointIndices": "int[]", "primvars:skel:jointWeights": "float[]",
+                  "primvars:skel:geomBindTransform": "matrix4d"}
+
+
+def _check_attribute_types(prim, file) -> None:
+    """RigError for an attribute authored with another value type than the one its
+    schema (or :data:`_PRIMVAR_TYPES`) gives it: USD hands back the wrong-typed
+    value as it is (``string points = "3"``). Roles are not compared
+    (``float3[]`` for ``point3f[]`` is the same value type)."""
+    from pxr import Sdf
+
+    definition = prim.GetPrimDefinition()
+    for attr in prim.GetAuthoredAttributes():
+        name = attr.GetName()
+        schema = definition.GetAttributeDefinition(name)
+        if schema:
+            expected = schema.GetTypeName()
+        elif name in _PRIMVAR_TYPES:
+            expected = Sdf.ValueTypeNames.Find(_PRIMVAR_TYPES[name])
+        else:
+            continue
+        spec = next((s for s in attr.GetPropertyStack() if s.typeName), None)
+        if spec is None or spec.typeName.type == expected.type:
+            continue
+        value = repr(attr.Get())
+        value = value if len(value) <= 60 else value[:57] + "..."
+        layer = spec.layer.realPath or spec.layer.identifier
+        at = "" if layer == file else f" (authored in {layer})"
+        raise RigError(f"attribute {name!r} has type {spec.typeName} (value {value}){at}; expected {expected}",
+                       file=file, prim=str(prim.GetPath()))
 
 
 def _finite(arr, what, file, prim):
@@ -250,8 +349,12 @@ def _read_topology(prim, file) -> MeshTopology:
     N = points.shape[0]
     counts = np.asarray(_get(mesh.GetFaceVertexCountsAttr()) or [], dtype=np.int32)
     indices = np.asarray(_get(mesh.GetFaceVertexIndicesAttr()) or [], dtype=np.int32)
-    if counts.sum() != indices.size:
-        raise RigError(f"faceVertexCounts sums to {int(counts.sum())} but faceVertexIndices has "
+    if counts.size and counts.min() < 3:  # also a negative count: no triangulation of it is right
+        k = int(np.flatnonzero(counts < 3)[0])
+        raise RigError(f"faceVertexCounts has {int(counts[k])} at face {k}; a face needs at least 3 vertices",
+                       file=file, prim=path)
+    if counts.sum(dtype=np.int64) != indices.size:
+        raise RigError(f"faceVertexCounts sums to {int(counts.sum(dtype=np.int64))} but faceVertexIndices has "
                        f"{indices.size} entries", file=file, prim=path)
     if indices.size and (indices.min() < 0 or indices.max() >= N):
         bad = int(indices[(indices < 0) | (indices >= N)][0])
@@ -507,6 +610,44 @@ def _read_blend_shapes(sq, topo, stage, file, declared=()) -> tuple[BlendShape, 
     return tuple(shapes)
 
 
+def _has_no_faces(prim) -> bool:
+    """An empty mesh (a placeholder, a stripped LOD): nothing to skin, render or bake.
+    Points without faces count as empty too; faces without points are an error
+    (:func:`_read_topology`: their indices are out of range)."""
+    from pxr import UsdGeom
+
+    mesh = UsdGeom.Mesh(prim)
+    return not _get(mesh.GetFaceVertexCountsAttr()) and not _get(mesh.GetFaceVertexIndicesAttr())
+
+
+def _check_animation_joints(animation: Animation, skeleton: Skeleton, file) -> None:
+    """A joint listed twice is ambiguous (error); joints the skeleton lacks are
+    ignored, as UsdSkel's name mapping does, but said (warning)."""
+    seen: dict[str, int] = {}
+    for i, j in enumerate(animation.joints):
+        if j in seen:
+            raise RigError(f"joints lists {j!r} twice (indices {seen[j]} and {i})", file=file, prim=animation.path)
+        seen[j] = i
+    known = set(skeleton.joints)
+    unknown = [j for j in animation.joints if j not in known]
+    if unknown:
+        shown = ", ".join(repr(j) for j in unknown[:8]) + (f" (and {len(unknown) - 8} more)" if len(unknown) > 8 else "")
+        warnings.warn(f"{file}: <{animation.path}>: {len(unknown)} of the animation's {len(animation.joints)} "
+                      f"joints are not in skeleton <{skeleton.path}> and are ignored: {shown}", stacklevel=3)
+
+
+@contextlib.contextmanager
+def _reading(file, prim):
+    """Any other failure while reading ``prim`` (a value of a shape no check above
+    foresaw) is still a RigError naming the file and the prim, never a traceback."""
+    try:
+        yield
+    except RigError:
+        raise
+    except (TypeError, ValueError, IndexError) as exc:
+        raise RigError(f"cannot read this prim: {type(exc).__name__}: {exc}", file=file, prim=prim) from exc
+
+
 # ----------------------------------------------------------------------------
 # entry point
 # ----------------------------------------------------------------------------
@@ -524,8 +665,12 @@ def load_character(source, skel_root: str | None = None) -> Character:
     stage, file = open_stage(source)
     root = _find_skel_root(stage, file, skel_root)
     root_path = str(root.GetPrim().GetPath())
-    cache = UsdSkel.Cache()
     pred = Usd.TraverseInstanceProxies()
+    # Before UsdSkel reads anything: a wrong-typed attribute would surface as a
+    # TypeError deep in a reader (or a UsdSkel warning), not as what it is.
+    for prim in Usd.PrimRange(root.GetPrim(), pred):
+        _check_attribute_types(prim, file)
+    cache = UsdSkel.Cache()
     cache.Populate(root, pred)
     bindings = [b for b in cache.ComputeSkelBindings(root, pred) if b.GetSkeleton()]
     skels = sorted({str(b.GetSkeleton().GetPrim().GetPath()) for b in bindings})
@@ -544,27 +689,42 @@ def load_character(source, skel_root: str | None = None) -> Character:
     if not skel_query:
         raise RigError("UsdSkel cannot resolve this skeleton (see the USD warnings above)",
                        file=file, prim=skels[0])
-    skeleton = _read_skeleton(skel_query, file)
+    _check_attribute_types(skel_prim.GetPrim(), file)  # (it may live outside the SkelRoot)
+    with _reading(file, skels[0]):
+        skeleton = _read_skeleton(skel_query, file)
 
     anim_query = skel_query.GetAnimQuery()
-    animation = _read_animation(anim_query.GetPrim() if anim_query else None, stage, file)
+    anim_prim = anim_query.GetPrim() if anim_query else None
+    if anim_prim:
+        _check_attribute_types(anim_prim, file)
+    with _reading(file, str(anim_prim.GetPath()) if anim_prim else skels[0]):
+        animation = _read_animation(anim_prim, stage, file)
+    if animation is not None:
+        _check_animation_joints(animation, skeleton, file)
 
-    meshes, seen = [], set()
+    meshes, seen, empty = [], set(), []
     for b in bindings:
         for sq in b.GetSkinningTargets():
             prim = sq.GetPrim()
             if not prim.IsA(UsdGeom.Mesh):
                 continue  # other skinnable prims (points, curves) are not rendered here
             seen.add(str(prim.GetPath()))
-            topo = _read_topology(prim, file)
-            idx, w, rigid, skinned = _read_influences(sq, topo, skeleton, file)
-            attributes = _read_mesh_attributes(prim, topo, file)
-            shapes = _read_blend_shapes(sq, topo, stage, file, {a.name for a in attributes})
-            gbt = _finite(from_usd_matrix(sq.GetGeomBindTransform(_earliest())),
-                          "skel:geomBindTransform", file, topo.path)
+            if _has_no_faces(prim):
+                empty.append(str(prim.GetPath()))
+                continue
+            with _reading(file, str(prim.GetPath())):
+                topo = _read_topology(prim, file)
+                idx, w, rigid, skinned = _read_influences(sq, topo, skeleton, file)
+                attributes = _read_mesh_attributes(prim, topo, file)
+                shapes = _read_blend_shapes(sq, topo, stage, file, {a.name for a in attributes})
+                gbt = _finite(from_usd_matrix(sq.GetGeomBindTransform(_earliest())),
+                              "skel:geomBindTransform", file, topo.path)
             meshes.append(SkinnedMesh(topology=topo, skel_from_mesh_bind=gbt, joint_indices=idx,
                                       joint_weights=w, rigid=rigid, blend_shapes=shapes, skinned=skinned,
                                       attributes=attributes))
+    for path in sorted(empty):
+        warnings.warn(f"{file}: <{path}>: mesh has no faces (faceVertexCounts and faceVertexIndices are "
+                      "empty); skipped", stacklevel=2)
     # Meshes that carry influences but that UsdSkel refused as skinning targets.
     for prim in Usd.PrimRange(root.GetPrim(), pred):
         if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()) not in seen:
@@ -579,7 +739,8 @@ def load_character(source, skel_root: str | None = None) -> Character:
                                "they must match, with constant or vertex interpolation, and a skel:skeleton "
                                "must be bound)", file=file, prim=str(prim.GetPath()))
     if not meshes:
-        raise RigError("SkelRoot has no skinned Mesh prims", file=file, prim=root_path)
+        why = f" (skipped for having no faces: {', '.join(sorted(empty))})" if empty else ""
+        raise RigError(f"SkelRoot has no skinned Mesh prims{why}", file=file, prim=root_path)
     meshes.sort(key=lambda m: m.path)
     return Character(source=file, skel_root=root_path, skeleton=skeleton, meshes=tuple(meshes),
                      animation=animation, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),

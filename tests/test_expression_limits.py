@@ -219,11 +219,7 @@ def test_render_of_a_dof_that_goes_nan_names_it_and_exits_2(tmp_path):
     assert "Traceback" not in err, err
     for w in ("DOF 'lift' is NaN at frame 1", "lift = sqrt(t - 2)", "/Char/Controls", "shot.usda"):
         assert w in err, err
-    if proc.returncode == 1 and "failed after" in err:
-        # pipeline/render.py catches every exception of a rig batch as a failed frame attempt
-        # (retried, then exit 1): input errors are not yet told apart there.
-        pytest.xfail("the render path reports a RigError as a failed frame (exit 1), not bad input (exit 2)")
-    assert proc.returncode == 2, err
+    assert proc.returncode == 2 and "failed after" not in err, err
 
 
 def test_bake_and_info_refuse_hostile_expressions_with_exit_2(tmp_path):

@@ -18,8 +18,13 @@ pool in each worker is sized so that workers × threads matches the host's
 cores (``--threads`` overrides). Tasks in one process run one at a time (a
 lock): a worker started with ``--nthreads 2`` still renders one frame at a time.
 
-Faults:
+Faults (input errors are not faults):
 
+- an input error (:data:`~pipeline.render.frame_loop.INPUT_ERRORS`: a broken rig, an
+  unrenderable shot) in a worker is raised by its task (the worker checks the rig at
+  the task's frames before the first renders); the driver then cancels the other
+  tasks, records the job as failed with the reason and raises it (the CLI's exit 2):
+  every attempt of every frame would meet it again. Frames finished before stay.
 - a frame that raises is caught in the task and reported as a failed
   attempt (its traceback in ``<out>/logs/<shot>.####.log``); the driver
   resubmits it on its own, up to ``retries`` times, then marks it failed; the
@@ -55,9 +60,9 @@ from urllib.parse import urlparse
 from pipeline.shot.frames import chunk
 from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
 from pipeline.farm.plan import ShotJob
-from pipeline.render.frame_loop import (FrameResult, FramesFailed, JobProgress, RenderOptions, ShotRenderer,
-                                       apply_options, configure_threads, frame_path, job_settings, record_result,
-                                       select_frames, skip_if_done)
+from pipeline.render.frame_loop import (INPUT_ERRORS, FrameResult, FramesFailed, JobProgress, RenderOptions,
+                                       ShotRenderer, apply_options, configure_threads, frame_path, job_settings,
+                                       record_result, select_frames, skip_if_done)
 from pipeline.shot.reader import read_shot
 
 # Frames per task by default: small enough to balance the tail of a shot over
@@ -349,14 +354,19 @@ class _Driver:
                     if fut.status == "finished":
                         for msg in fut.result():
                             self._apply(*_from_msg(msg))
-                    else:
-                        self._task_failed(si, frames, attempts, fut.exception())
+                        continue
+                    exc = fut.exception()
+                    if isinstance(exc, INPUT_ERRORS):
+                        self._drain_events()  # the frames finished before it are recorded done
+                        raise exc  # the job ends (below): no retry would get past the input
+                    self._task_failed(si, frames, attempts, exc)
                     fut.release()
             self._drain_events()
         except BaseException as exc:
             for fut in list(self.futures):
                 fut.cancel()
-            self._finish(interrupted=f"{type(exc).__name__}: {exc}")
+            why = f"{type(exc).__name__}: {exc}"
+            self._finish(**({"error": why} if isinstance(exc, INPUT_ERRORS) else {"interrupted": why}))
             raise
         finally:
             self.bar.close()
@@ -366,9 +376,12 @@ class _Driver:
                 pass
         return self._finish()
 
-    def _finish(self, interrupted: str | None = None) -> list[FrameResult]:
+    def _finish(self, interrupted: str | None = None, error: str | None = None) -> list[FrameResult]:
+        """End the job in every manifest; ``error``: an input error ended it (frames it did
+        not reach stay pending), ``interrupted``: a signal or a fault of the driver did."""
         results = [st.final for st in self.states.values() if st.final is not None]
-        if not interrupted:  # (interrupted: workers may still be writing; the next job cleans up)
+        stopped = interrupted or error
+        if not stopped:  # (stopped early: workers may still be writing; the next job cleans up)
             for job in self.jobs:
                 remove_stale_temporaries(job.out_dir)
         for man in self.manifests.values():
@@ -376,11 +389,13 @@ class _Driver:
             fields = {"failed": ",".join(failed)}
             if interrupted:
                 fields["interrupted"] = interrupted
+            if error:
+                fields["error"] = error
             man.end_job(self.job_id, **fields)
             try:
                 man.save()
             except OSError:
-                if not interrupted:
+                if not stopped:
                     raise
         return sorted(results, key=lambda r: (r.shot, r.frame))
 

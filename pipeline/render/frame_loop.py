@@ -20,6 +20,13 @@ Two layers:
   (``<out>/logs/<shot>.####.log``) kept up to date. This is the default of
   ``facerender render`` (and of ``make render``).
 
+Input errors (:data:`INPUT_ERRORS`: a broken rig, an unrenderable shot) are not
+faults: every attempt would meet them again. The character is loaded and checked
+at every frame of the job before the first one renders
+(:meth:`ShotRenderer.prepare`), and one met later still ends the job at once,
+unretried (the CLI's exit 2), with the job recorded in the manifest as failed
+with its reason; the frames finished before stay.
+
 Frames whose EXR already decodes completely and was rendered with the same
 settings (``facerender:settings`` in its header) are skipped (a rerun
 resumes); ``force`` re-renders them. A write that fails (a full disk, a read-only folder)
@@ -44,6 +51,8 @@ import numpy as np
 
 from rig import backend
 from rig.controls import load_rig
+from rig.errors import RigError
+from rig.rig import check_frames
 from pipeline.output import image_io
 from pipeline.shot.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
@@ -65,6 +74,9 @@ DEFAULT_RETRIES = 2
 
 LOG_DIR = "logs"
 MASK_DIR = "masks"
+
+# Bad input, not a fault: found again on every attempt, so never retried (ExpressionError is a RigError).
+INPUT_ERRORS = (RigError, ShotError)
 
 
 @dataclass(frozen=True)
@@ -274,6 +286,7 @@ class ShotRenderer:
             raise ValueError(f"texture resolution must be 16..8192 texels, got {options.texture_resolution}")
         self.settings = job_settings(self.shot, options)
         self._rig = None  # rig.rig.Rig or rig.controls.ControlledRig
+        self._checked: set[int] = set()  # frames prepare() has checked
         self._handle = None
         self.frames_rendered = 0
         self.build_seconds = 0.0
@@ -282,10 +295,22 @@ class ShotRenderer:
         state = repr(self._handle) if self._handle is not None else "scene not built yet"
         return f"ShotRenderer({self.shot_path}, {state}, {self.frames_rendered} frame(s) rendered)"
 
-    def _ensure_scene(self) -> None:
-        if self._handle is None:
-            t0 = time.perf_counter()
+    def prepare(self, frames: Iterable[int]) -> None:
+        """Load the rig (once) and check it at ``frames`` (shot frames) before any of
+        them renders: the character as :func:`rig.usd_import.load_character` checks it,
+        then the DOFs, expressions and pose at each frame (:func:`rig.rig.check_frames`).
+        Raises an input error (:data:`INPUT_ERRORS`); frames already checked are not again."""
+        if self._rig is None:
             self._rig = load_rig(self.shot.stage)
+        todo = sorted({int(f) for f in frames} - self._checked)
+        for start in range(0, len(todo), 1024):  # (F, J) numbers per chunk: bounded memory on long shots
+            check_frames(self._rig, np.asarray(todo[start:start + 1024], dtype=np.float64))
+        self._checked.update(todo)
+
+    def _ensure_scene(self, frames: Iterable[int] = ()) -> None:
+        t0 = time.perf_counter()
+        self.prepare(frames)
+        if self._handle is None:
             self._handle = build_scene(self.shot, self._rig, self.options.texture_resolution)
             self.build_seconds = time.perf_counter() - t0
 
@@ -299,8 +324,10 @@ class ShotRenderer:
         skip: called per frame before rendering; a result means "already done, skip".
         fault: the test hook (see :data:`FaultHook`).
         on_frame: called with each result as soon as it is known.
-        A write that fails with OSError is raised (the output folder is unusable);
-        any other exception fails only that frame's attempt.
+        A write that fails with OSError is raised (the output folder is unusable), and so is
+        an input error (:data:`INPUT_ERRORS`: every frame would meet it; the rig is checked at
+        all of ``frames`` before the first renders); any other exception fails only that
+        frame's attempt.
         """
         out_dir = Path(out_dir)
         attempts = attempts or {}
@@ -323,8 +350,10 @@ class ShotRenderer:
             batch = todo[start:start + RIG_BATCH]
             t0 = time.perf_counter()
             try:
-                self._ensure_scene()
+                self._ensure_scene(todo)  # all of this call's frames checked before the first renders
                 geometry = self._rig.evaluate(np.asarray(batch, dtype=np.float64), space="world")
+            except INPUT_ERRORS:
+                raise  # the input, not a fault: not a failed attempt (see above)
             except Exception as exc:  # the whole batch fails this attempt
                 text = traceback.format_exc()
                 for f in batch:
@@ -379,6 +408,10 @@ class ShotRenderer:
                     image_io.write_png(self.frame_path(out_dir, frame, "png"), linear_to_display(rgba[..., :3]))
                 checksum = file_checksum(path)
             except OSError:
+                raise
+            except INPUT_ERRORS:
+                self._log(out_dir, frame, attempt, worker, job_id, "failed (input error: the job ends, unretried)",
+                          traceback.format_exc(), caught)
                 raise
             except Exception as exc:
                 return self._failed(out_dir, frame, attempt, worker, job_id, exc, traceback.format_exc(),
@@ -448,7 +481,9 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
     ``renders/<shot>``. Returns the final result of every frame, in frame order.
 
     A frame that raises is retried ``options.retries`` times; frames that fail
-    every attempt raise :class:`FramesFailed` once all others are done.
+    every attempt raise :class:`FramesFailed` once all others are done. An input
+    error (:data:`INPUT_ERRORS`) is raised as it is, unretried: before the job
+    starts when :meth:`ShotRenderer.prepare` finds it, else ending the job.
     ``fault`` defaults to the ``FACERENDER_FAULT`` test hook (pipeline.render.jobs).
     """
     from pipeline.output.manifest import Manifest
@@ -475,6 +510,12 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
             todo.append(f)
     if not todo:
         return [final[f] for f in sorted(final)]
+    try:
+        renderer.prepare(todo)  # input errors before the job starts: nothing rendered, nothing recorded
+    except INPUT_ERRORS:
+        raise
+    except Exception:
+        pass  # a fault (not the input): the frame loop meets it again and retries it
 
     manifest = Manifest.load(out_dir)
     manifest.shot(shot.name, shot.path, renderer.settings)
@@ -512,6 +553,16 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
             renderer.render(pending, out_dir, attempts={f: attempt for f in pending}, preview=options.preview,
                             job_id=job_id, fault=fault, on_frame=on_frame)
             pending = again
+    except INPUT_ERRORS as exc:
+        # Found mid-job (the scene build, a frame): the job ends, unretried; the frames
+        # it did not reach stay pending, the finished ones done.
+        manifest.end_job(job_id, rendered=sum(1 for r in final.values() if r.ok and not r.skipped),
+                         failed="", error=f"{type(exc).__name__}: {exc}")
+        try:
+            manifest.save()
+        except OSError:
+            pass  # the input error is the news; the frames already written are complete
+        raise
     except BaseException as exc:
         manifest.end_job(job_id, interrupted=f"{type(exc).__name__}: {exc}")
         try:
@@ -629,4 +680,4 @@ def _progress(total: int, name: str, enabled: bool) -> JobProgress:
 
 __all__ = ["RenderOptions", "FrameResult", "FramesFailed", "ShotRenderer", "render_shot", "parse_frame_range",
            "frame_path", "log_path", "select_frames", "shot_settings", "job_settings", "configure_threads", "skip_if_done",
-           "record_result", "JobProgress", "DEFAULT_RETRIES"]
+           "record_result", "JobProgress", "DEFAULT_RETRIES", "INPUT_ERRORS"]
