@@ -282,6 +282,11 @@ def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, i
             with Sdf.ChangeBlock():
                 for w in writers:
                     points, normals = results[w.rig][w.mesh].numpy()
+                    if not np.isfinite(points).all():  # finite inputs can still overflow float32
+                        f = int(np.flatnonzero(~np.isfinite(points.reshape(len(chunk), -1)).all(axis=1))[0])
+                        raise RigError(f"the evaluated points are not finite at time {chunk[f]:g} (a value "
+                                       "overflows float32 in skinning: check the scales, transforms and "
+                                       "offsets)", file=in_path, prim=w.path)
                     if normals is not None and w.normals is None:
                         w.normals = _attr_spec(layer, w.path, "normals",
                                                Sdf.ValueTypeNames.Normal3fArray,

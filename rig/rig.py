@@ -740,4 +740,18 @@ def check_frames(rig, times) -> None:
                            "(a NaN or inf pose would break the geometry)", file=character.source, prim=prim)
 
 
-__all__ = ["Rig", "Pose", "MeshFrames", "SPACES", "check_frames"]
+def check_geometry(meshes, times, file=None) -> None:
+    """RigError for a mesh of ``meshes`` (:meth:`Rig.evaluate`'s MeshFrames for ``times``)
+    whose points are NaN or inf at some frame: finite inputs can still overflow float32
+    (a huge scale of a huge point). One reduction per mesh; the host copy only on failure."""
+    t = np.atleast_1d(np.asarray(times, np.float64))
+    for m in meshes:
+        if dr.all(dr.isfinite(m.points.array)):
+            continue
+        p = np.array(m.points, dtype=np.float32).reshape(len(t), -1)
+        f = int(np.flatnonzero(~np.isfinite(p).all(axis=1))[0])
+        raise RigError(f"the evaluated points are not finite at frame {t[f]:g} (a value overflows float32 in "
+                       "skinning: check the scales, transforms and offsets)", file=file, prim=m.path)
+
+
+__all__ = ["Rig", "Pose", "MeshFrames", "SPACES", "check_frames", "check_geometry"]

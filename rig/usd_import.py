@@ -213,12 +213,21 @@ def _check_attribute_types(prim, file) -> None:
                        file=file, prim=str(prim.GetPath()))
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _finite(arr, what, file, prim):
     a = np.asarray(arr)
     if a.size and not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a.reshape(a.shape[0], -1)))[0][0] if a.ndim else 0
         raise RigError(f"{what} has a non-finite value at element {int(bad)} "
                        f"({a.reshape(a.shape[0], -1)[bad].tolist() if a.ndim else a!r})",
+                       file=file, prim=prim)
+    if a.size and a.dtype == np.float64 and np.abs(a).max() > _FLOAT32_MAX:
+        # (matrices are read as double but evaluated in float32: 1e300 would become inf there)
+        bad = np.argwhere(np.abs(a.reshape(a.shape[0], -1)) > _FLOAT32_MAX)[0][0] if a.ndim else 0
+        raise RigError(f"{what} has a value beyond float32's range (±3.4e38, the rig computes in float32) "
+                       f"at element {int(bad)} ({a.reshape(a.shape[0], -1)[bad].tolist() if a.ndim else a!r})",
                        file=file, prim=prim)
     return a
 

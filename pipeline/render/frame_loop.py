@@ -52,7 +52,7 @@ import numpy as np
 from rig import backend
 from rig.controls import load_rig
 from rig.errors import RigError
-from rig.rig import check_frames
+from rig.rig import check_frames, check_geometry
 from pipeline.output import image_io
 from pipeline.shot.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
@@ -352,6 +352,7 @@ class ShotRenderer:
             try:
                 self._ensure_scene(todo)  # all of this call's frames checked before the first renders
                 geometry = self._rig.evaluate(np.asarray(batch, dtype=np.float64), space="world")
+                check_geometry(geometry, batch, self._rig.character.source)
             except INPUT_ERRORS:
                 raise  # the input, not a fault: not a failed attempt (see above)
             except Exception as exc:  # the whole batch fails this attempt
