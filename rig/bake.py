@@ -24,7 +24,11 @@ pose at the default time); samples are written at the stage's playback time
 codes in the range (start + k · timeCodesPerSecond / framesPerSecond), not
 also at off-frame animation samples.
 
-Order of work: open → resolve the rig once → evaluate chunks of frames
+An output that the input composes (the input itself under any name, a layer of
+its layer stack, a reference, payload or value clip, also one named but
+missing) is refused before anything is written.
+
+Order of work: open → refuse an output the input composes → resolve the rig once → evaluate chunks of frames
 (bounded memory) → write samples into the flattened layer → export to a
 temporary file in the target folder → rename over the target. A failure at
 any point leaves no output file (and no temporary one).
@@ -201,6 +205,7 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     _check_output(in_path, out_path, chunk_frames)
 
     stage, _ = open_stage(in_path)
+    _check_not_composed(stage, in_path, out_path)
     roots = _skel_roots(stage, in_path)
     # load_rig: characters with DOF controls bake their keyed controls too.
     rigs = [load_rig(stage, skel_root=root) for root in roots]
@@ -229,17 +234,81 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
 
 
 def _check_output(in_path: Path, out_path: Path, chunk_frames: int) -> None:
-    """Refuse an output that is not a USD file name, has no folder or is the input, and a
-    chunk size below 1."""
+    """Refuse an output that is not a USD file name or has no folder, and a chunk size below 1
+    (the input and what it composes: :func:`_check_not_composed`, once the stage is open)."""
     if out_path.suffix.lower() not in _SUFFIXES:
         raise RigError(f"output must end in .usda, .usdc or .usd, got {out_path.name!r}",
                        file=out_path)
     if not out_path.parent.is_dir():
         raise RigError("output folder does not exist", file=out_path.parent)
-    if in_path.exists() and out_path.exists() and in_path.resolve() == out_path.resolve():
-        raise RigError("output would overwrite the input; choose another path", file=out_path)
     if chunk_frames < 1:
         raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+
+
+def _same_file(a: str, b: str) -> bool:
+    """Whether two paths name one file: equal real paths (symlinks, ``..``, spellings), or
+    the same inode where both exist (hard links, a case-insensitive file system)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _composed_assets(layer) -> list[tuple[str, str]]:
+    """(asset path as authored, the file it names) for each sublayer, reference and
+    payload ``layer`` names, in every variant, resolved or not: a missing file the
+    input names would compose once the bake writes it."""
+    from pxr import Ar, Sdf
+
+    out = []
+    for asset in layer.GetCompositionAssetDependencies():
+        path, _ = Sdf.Layer.SplitIdentifier(asset)  # (file format arguments after the path)
+        candidates = {layer.ComputeAbsolutePath(path)}
+        resolved = Ar.GetResolver().Resolve(path)  # a search path may find it elsewhere
+        if resolved:
+            candidates.add(str(resolved))
+        out += [(asset, c) for c in candidates if c]
+    return out
+
+
+def _check_not_composed(stage, in_path: Path, out_path: Path) -> None:
+    """Refuse an output that the input stage uses: its root layer, any layer of its layer
+    stack, references, payloads or value clips (``GetUsedLayers``), and every asset those
+    layers name, followed into unloaded payloads and missing files alike. Writing it would
+    change the input under the bake, or destroy it."""
+    from pxr import Sdf, Tf
+
+    target = str(out_path)
+    root = stage.GetRootLayer()
+    if root.realPath and _same_file(root.realPath, target):
+        raise RigError("output would overwrite the input itself; choose another path", file=out_path)
+    used = [layer for layer in stage.GetUsedLayers() if not layer.anonymous]
+    # Each layer's named assets first, so that the message names the layer that uses the output.
+    seen: set[str] = set()
+    todo = list(used)
+    while todo:
+        layer = todo.pop(0)
+        if layer.identifier in seen:
+            continue
+        seen.add(layer.identifier)
+        for asset, path in _composed_assets(layer):
+            if _same_file(path, target):
+                raise RigError(f"output would overwrite {path}, which {layer.realPath or layer.identifier} "
+                               f"composes as {asset!r} (a sublayer, reference or payload); choose another path",
+                               file=out_path)
+            if os.path.isfile(path):
+                try:  # (a payload left unloaded is not among the used layers)
+                    dep = Sdf.Layer.FindOrOpen(path)
+                except Tf.ErrorException:  # not a layer USD reads: it names nothing further
+                    dep = None
+                if dep is not None and dep.identifier not in seen:
+                    todo.append(dep)
+    for layer in used:  # what no layer names as an asset: value clips
+        if layer.realPath and _same_file(layer.realPath, target):
+            raise RigError(f"output would overwrite a layer the input uses ({layer.realPath}, a value clip); "
+                           "choose another path", file=out_path)
 
 
 def _flattened_layer(stage, times: np.ndarray, fps: float, tcps: float):
