@@ -45,6 +45,7 @@ import numpy as np
 from rig import backend
 from rig.controls import load_rig
 from pipeline.output import image_io
+from pipeline.output.atomic import append_text
 from pipeline.shot.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
 from pipeline.scene.denoise import denoise
@@ -242,8 +243,69 @@ def exr_header(path: Path) -> dict | None:
         _, spec = image_io.read_image(path)
     except OSError:
         return None
+    return _header(spec)
+
+
+def _header(spec) -> dict:
     keys = ("facerender:job", "facerender:worker", "facerender:renderSeconds", "facerender:settings")
     return {k: spec.getattribute(k) for k in keys}
+
+
+def _header_seconds(value) -> float:
+    """``facerender:renderSeconds`` as a number; 0 when the header holds something else
+    (it only informs the manifest: a frame is not rendered again for it)."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value) and value >= 0:
+        return float(value)
+    return 0.0
+
+
+def restore_preview(exr: Path, png: Path, pixels: np.ndarray | None = None, spec=None) -> bool:
+    """Write ``png`` from the beauty of the complete EXR ``exr`` when it is missing or does
+    not decode (a frame skipped as done keeps its preview; nothing is rendered again).
+    ``pixels``/``spec``: the EXR as :func:`pipeline.output.image_io.read_image` gave it, if
+    already read. Returns whether it wrote one; a preview that cannot be written is a warning."""
+    if not png.is_symlink() and image_io.image_is_complete(png):
+        return False
+    try:
+        if pixels is None:
+            pixels, spec = image_io.read_image(exr)
+        index = {n: i for i, n in enumerate(spec.channelnames)}
+        if not all(c in index for c in "RGB"):
+            return False
+        image_io.write_png(png, linear_to_display(pixels[..., [index["R"], index["G"], index["B"]]]))
+    except OSError as exc:
+        warnings.warn(f"{png}: cannot write the preview again from {exr.name}: {exc}")
+        return False
+    return True
+
+
+def record_frames_on_disk(manifest, shot: Shot, out_dir: Path, settings: dict) -> int:
+    """A ``done`` record, from its EXR header, for every frame of ``shot``'s range whose EXR
+    decodes completely: what a manifest moved aside as corrupt (``manifest.recovered_from``)
+    knew, rebuilt from the files that are the truth. ``settings``: the job's (the shot's
+    record). Returns the number of frames recorded."""
+    manifest.shot(shot.name, shot.path, settings)
+    n = 0
+    for f in shot.frames:
+        path = frame_path(out_dir, shot.name, f, pattern=shot.product_pattern)
+        header = exr_header(path) if path.is_file() else None
+        if header is None:
+            continue
+        fields = dict(status="done", file=path.name, checksum=file_checksum(path),
+                      worker=str(header.get("facerender:worker") or ""),
+                      seconds=_header_seconds(header.get("facerender:renderSeconds")),
+                      job=str(header.get("facerender:job") or ""))
+        try:
+            settings = json.loads(header.get("facerender:settings") or "")
+        except (TypeError, ValueError):
+            settings = None
+        if isinstance(settings, dict):
+            fields["settings"] = settings
+        if log_path(out_dir, shot.name, f).is_file():
+            fields["log"] = str(log_path(out_dir, shot.name, f).relative_to(out_dir))
+        manifest.set_frame(shot.name, f, **fields)
+        n += 1
+    return n
 
 
 def settings_text(settings: dict) -> str:
@@ -412,30 +474,36 @@ class ShotRenderer:
             lines += [f"warning: {w.category.__name__}: {w.message}" for w in caught]
             lines += [body.rstrip(), ""]
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with open(path, "a", encoding="utf-8") as fh:
-                fh.write("\n".join(lines) + "\n")  # one write per entry
+            # Atomically, as the frames are written: a symlink planted at the log's name is replaced, not followed.
+            append_text(path, "\n".join(lines) + "\n")
         except OSError as exc:
             warnings.warn(f"{path}: cannot write the frame log: {exc}")
         return str(path.relative_to(out_dir))
 
 
 def skip_if_done(out_dir: Path, shot_name: str, *, force: bool, job_id: str, settings: dict | None = None,
-                 pattern: str | None = None) -> Callable[[int], FrameResult | None]:
+                 pattern: str | None = None, preview: bool = False) -> Callable[[int], FrameResult | None]:
     """The skip rule of a job: a frame is done when its EXR decodes completely and was
     rendered with ``settings`` (when given; a frame of another resolution, spp, quality …
     is rendered again); with ``force``, only when this job itself wrote it (a task
-    rescheduled after a worker died must not render its finished frames again)."""
+    rescheduled after a worker died must not render its finished frames again).
+    preview: a done frame whose PNG preview is gone gets it back from the EXR."""
     wanted = settings_text(settings) if settings is not None else None
 
     def skip(frame: int) -> FrameResult | None:
         path = frame_path(out_dir, shot_name, frame, pattern=pattern)
-        header = exr_header(path)
-        if header is None or (force and header.get("facerender:job") != job_id):
+        try:
+            pixels, spec = image_io.read_image(path)
+        except OSError:
+            return None
+        header = _header(spec)
+        if force and header.get("facerender:job") != job_id:
             return None
         if wanted is not None and header.get("facerender:settings") != wanted:
             return None
-        return FrameResult(frame, path, True, float(header.get("facerender:renderSeconds") or 0.0), "done", 0,
+        if preview:
+            restore_preview(path, frame_path(out_dir, shot_name, frame, "png", pattern), pixels, spec)
+        return FrameResult(frame, path, True, _header_seconds(header.get("facerender:renderSeconds")), "done", 0,
                            str(header.get("facerender:worker") or ""), file_checksum(path), "", "", shot_name)
 
     return skip
@@ -464,7 +532,7 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
     fault = fault if fault is not None else fault_hook_from_env()
 
     skip = skip_if_done(out_dir, shot.name, force=options.force, job_id=job_id, settings=renderer.settings,
-                        pattern=shot.product_pattern)
+                        pattern=shot.product_pattern, preview=options.preview)
     final: dict[int, FrameResult] = {}
     todo = []
     for f in frames:
@@ -473,10 +541,15 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
             final[f] = done
         else:
             todo.append(f)
+    # Read (and checked) even when nothing is left to render: a corrupt one is moved aside and
+    # rebuilt from the EXRs now, not left for `status` to trip over.
+    manifest = Manifest.load(out_dir)
+    if manifest.recovered_from is not None:
+        record_frames_on_disk(manifest, shot, out_dir, renderer.settings)
     if not todo:
+        manifest.save()  # (writes only a rebuilt manifest)
         return [final[f] for f in sorted(final)]
 
-    manifest = Manifest.load(out_dir)
     manifest.shot(shot.name, shot.path, renderer.settings)
     for r in final.values():  # frames rendered before manifests (or by hand) get a record
         if (manifest.frame(shot.name, r.frame) or {}).get("status") != "done":
@@ -629,4 +702,4 @@ def _progress(total: int, name: str, enabled: bool) -> JobProgress:
 
 __all__ = ["RenderOptions", "FrameResult", "FramesFailed", "ShotRenderer", "render_shot", "parse_frame_range",
            "frame_path", "log_path", "select_frames", "shot_settings", "job_settings", "configure_threads", "skip_if_done",
-           "record_result", "JobProgress", "DEFAULT_RETRIES"]
+           "record_result", "record_frames_on_disk", "restore_preview", "JobProgress", "DEFAULT_RETRIES"]
