@@ -279,6 +279,7 @@ def test_a_corrupt_manifest_is_moved_aside_and_rebuilt(folder, capsys, frames):
     code, printed, err = _status(capsys, out)
     assert code == 0, err
     assert f"{len(want)} done, 0 failed, 0 pending" in printed
+    assert f"moved aside as corrupt: {aside[0].name}" in printed
 
 
 @pytest.mark.parametrize("change, named", [
@@ -296,7 +297,8 @@ def test_status_names_the_key_and_the_value(folder, capsys, change, named):
     _corrupt(out, change)
     code, _, err = _status(capsys, out)
     assert code == EXIT_BAD_INPUT and MANIFEST in err and named in err, err
-    assert "expected \"facerender-manifest/1\"" not in err or "format is" in err  # never "X, expected X"
+    if not named.startswith("format"):  # the format is right: never "format is X, expected X"
+        assert "format is" not in err, err
 
 
 def test_a_manifest_that_is_not_json(folder, capsys):

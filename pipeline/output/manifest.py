@@ -376,6 +376,9 @@ def format_summary(out_dir: str | Path, summaries: list[ShotSummary]) -> str:
             lines.append(f"    pending: {format_frames(s.pending)}")
         if s.missing:
             lines.append(f"    recorded done but missing on disk: {format_frames(s.missing)}")
+    aside = sorted(p.name for p in man.out_dir.glob(f"{MANIFEST_NAME}.corrupt-*"))
+    if aside:  # what a render found corrupt and rebuilt: the history before it is there
+        lines.append(f"  earlier manifest(s) moved aside as corrupt: {', '.join(aside)}")
     return "\n".join(lines)
 
 
