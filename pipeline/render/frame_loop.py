@@ -22,7 +22,8 @@ Two layers:
 
 Frames whose EXR already decodes completely and was rendered with the same
 settings (``facerender:settings`` in its header) are skipped (a rerun
-resumes); ``force`` re-renders them. A write that fails (a full disk, a read-only folder)
+resumes; a lost PNG preview is written again from the EXR); ``force`` re-renders them.
+Frame logs are written like the images, atomically (never through a symlink). A write that fails (a full disk, a read-only folder)
 stops the in-process job with an OSError: every other frame would fail alike.
 """
 
@@ -296,11 +297,11 @@ def record_frames_on_disk(manifest, shot: Shot, out_dir: Path, settings: dict) -
                       seconds=_header_seconds(header.get("facerender:renderSeconds")),
                       job=str(header.get("facerender:job") or ""))
         try:
-            settings = json.loads(header.get("facerender:settings") or "")
+            rendered_with = json.loads(header.get("facerender:settings") or "")
         except (TypeError, ValueError):
-            settings = None
-        if isinstance(settings, dict):
-            fields["settings"] = settings
+            rendered_with = None
+        if isinstance(rendered_with, dict):
+            fields["settings"] = rendered_with
         if log_path(out_dir, shot.name, f).is_file():
             fields["log"] = str(log_path(out_dir, shot.name, f).relative_to(out_dir))
         manifest.set_frame(shot.name, f, **fields)
