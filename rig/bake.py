@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import RigError
-from rig.usd_import import open_stage
+from rig.usd_import import check_composition, open_stage
 
 __all__ = ["bake_usd", "bake_times", "CHUNK_FRAMES"]
 
@@ -204,8 +204,10 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     out_path = Path(out_path)
     _check_output(in_path, out_path, chunk_frames)
 
-    stage, _ = open_stage(in_path)
+    # what the output would overwrite is checked first: a layer the input names but lacks is both
+    stage, _ = open_stage(in_path, check_composition=False)
     _check_not_composed(stage, in_path, out_path)
+    check_composition(stage, str(in_path))
     roots = _skel_roots(stage, in_path)
     # load_rig: characters with DOF controls bake their keyed controls too.
     rigs = [load_rig(stage, skel_root=root) for root in roots]

@@ -68,9 +68,11 @@ _EPS_INBETWEEN = 1e-6  # UsdSkelBlendShapeQuery skips in-betweens this close to 
 # stage
 # ----------------------------------------------------------------------------
 
-def open_stage(source):
+def open_stage(source, *, check_composition: bool = True):
     """(stage, file name) from a path or an open ``Usd.Stage``; a missing or
-    unreadable file is a :class:`RigError` naming it."""
+    unreadable file is a :class:`RigError` naming it, and so (unless
+    ``check_composition`` is false: call :func:`check_composition` later) is a
+    reference, payload or sublayer that did not load."""
     from pxr import Tf, Usd
 
     if isinstance(source, Usd.Stage):
@@ -87,8 +89,14 @@ def open_stage(source):
         raise RigError(f"cannot open as a USD stage: {msg}", file=str(path)) from None
     if stage is None:
         raise RigError("cannot open as a USD stage", file=str(path))
-    _check_composition(stage, str(path))
+    if check_composition:
+        _check_composition(stage, str(path))
     return stage, str(path)
+
+
+def check_composition(stage, file: str) -> None:
+    """The check :func:`open_stage` makes, for a caller that had something to check first."""
+    _check_composition(stage, file)
 
 
 # Composition errors that mean part of the scene description did not load; the
@@ -125,11 +133,15 @@ def _check_composition(stage, file: str) -> None:
             continue
         authored, anchored, layer = dep
         resolved = str(Ar.GetResolver().Resolve(anchored))
-        if not resolved:
+        if str(e.errorType).endswith("UnresolvedPrimPath"):
+            target = text.split(f"@{anchored}@", 1)[-1].split(" ", 1)[0]  # Pcp writes @asset@<prim>
+            reason = ("it has no defaultPrim to reference (name one, or reference a prim path)"
+                      if target == "<defaultPrim>" else f"it has no prim {target}")
+        elif not resolved:
             reason = "the file does not exist"
         else:
             try:
-                reason = "it opens now" if Sdf.Layer.FindOrOpen(resolved) else "it cannot be opened"
+                reason = text if Sdf.Layer.FindOrOpen(resolved) else "it cannot be opened"
             except Tf.ErrorException as exc:
                 reason = "it cannot be read: " + " ".join(str(exc).split())[:300]
         lines.append(f"{kind} @{authored}@{where}, authored in {layer}, resolves to "

@@ -18,6 +18,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -168,9 +170,15 @@ def Xform "Clipped" (
     with pytest.raises(RigError, match="hat.usda"):
         _check_not_composed(stage, shot, hat)
 
-    # and another name bakes
+    # and another name bakes, once every layer the input names exists (a missing one is an error);
+    # in a fresh process, as a user's next command: this one's USD caches remember the lookup
+    _layer(tmp_path / "not_yet.usda", "")
     code, err = _bake(capsys, shot, tmp_path / "baked.usdc")
-    assert code == 0, err
+    assert code == EXIT_BAD_INPUT and "not_yet.usda" in err and "has no defaultPrim" in err, err
+    _layer(tmp_path / "not_yet.usda", '(defaultPrim = "Hat")\ndef Xform "Hat" {}\n')
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-q", "bake", str(shot), "-o",
+                           str(tmp_path / "baked.usdc")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
     assert Sdf.Layer.FindOrOpen(str(tmp_path / "baked.usdc")) is not None
 
 
