@@ -335,3 +335,18 @@ def test_a_header_that_is_not_a_number_does_not_stop_a_rerun(folder, capsys):
     assert _corrupt_free == 0
     assert "1 frame(s) rendered, 2 already complete" in capsys.readouterr().out
     assert json.loads((out / MANIFEST).read_text())["shots"]["tiny"]["frames"]["1"]["seconds"] == 0.0
+
+
+@pytest.mark.slow
+def test_on_the_farm_too_a_corrupt_manifest_is_rebuilt_and_a_lost_preview_restored(folder, capsys):
+    """The Dask driver reads the folder as the in-process job does: frames on disk outside
+    this job's list (2) are back in the rebuilt manifest, and frame 1's lost preview returns."""
+    shot, out = folder
+    _corrupt(out, lambda d: d["shots"]["tiny"].update(frames=None))
+    (out / "tiny.0001.png").unlink()
+    with pytest.warns(UserWarning, match="moved it aside"):
+        assert _render(shot, out, "--frames", "1", "--workers", "1") == 0
+    assert "0 frame(s) rendered, 1 already complete" in capsys.readouterr().out
+    records = json.loads((out / MANIFEST).read_text())["shots"]["tiny"]["frames"]
+    assert set(records) == {"1", "2"} and all(r["status"] == "done" for r in records.values())
+    assert (out / "tiny.0001.png").is_file() and _pixels(out / "tiny.0001.png").size > 0

@@ -62,7 +62,8 @@ from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_t
 from pipeline.farm.plan import ShotJob
 from pipeline.render.frame_loop import (INPUT_ERRORS, FrameResult, FramesFailed, JobProgress, RenderOptions,
                                        ShotRenderer, apply_options, configure_threads, frame_path, job_settings,
-                                       record_result, select_frames, skip_if_done)
+                                       record_frames_on_disk, record_result, select_frames,
+                                       skip_if_done)
 from pipeline.shot.reader import read_shot
 
 # Frames per task by default: small enough to balance the tail of a shot over
@@ -246,9 +247,12 @@ class _Driver:
             self.settings.append(job_settings(shot, job.options))
             job.out_dir.mkdir(parents=True, exist_ok=True)
             man = self.manifests.setdefault(job.out_dir.resolve(), Manifest.load(job.out_dir))
+            if man.recovered_from is not None:  # a corrupt manifest was moved aside: rebuild from the EXRs
+                record_frames_on_disk(man, shot, job.out_dir, self.settings[si])
             man.shot(shot.name, shot.path, self.settings[si])
             skip = skip_if_done(job.out_dir, shot.name, force=job.options.force, job_id=self.job_id,
-                                settings=self.settings[si], pattern=shot.product_pattern)
+                                settings=self.settings[si], pattern=shot.product_pattern,
+                                preview=job.options.preview)
             todo = []
             for f in frames:
                 st = self.states[(si, f)] = _FrameState(si, f)
