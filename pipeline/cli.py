@@ -7,6 +7,8 @@
     facerender status OUTDIR [--json]
     facerender bake IN.usd -o OUT.usd [--frames A-B]
     facerender import-ict DIR [-o OUT_DIR]
+    facerender import-capture FILE.csv --character ASSET -o SHOT.usda [--fps 24] [--smooth SECONDS]
+                              [--start FRAME] [--timecode-rate RATE]
     facerender info SHOT_OR_ASSET
     facerender diff REFERENCE TEST [...]      (pipeline/review/diff_cli.py)
     facerender bless RENDERS REFERENCES [...] (pipeline/review/bless.py)
@@ -155,6 +157,22 @@ def _cmd_import_ict(args) -> int:
     return 0
 
 
+def _cmd_import_capture(args) -> int:
+    import warnings
+
+    from pipeline.capture_shot import CaptureOptions, import_capture
+
+    opts = CaptureOptions(fps=args.fps, start=args.start, smooth=args.smooth, timecode_rate=args.timecode_rate)
+    with warnings.catch_warnings(record=True) as caught:  # one line each, not Python's two
+        warnings.simplefilter("always")
+        result = import_capture(args.input, args.character, args.output, opts)
+    for w in caught:
+        print(f"facerender import-capture: warning: {w.message}", file=sys.stderr)
+    print(f"facerender: wrote {result.shot} (frames {result.first}-{result.last} at {result.fps:g} fps, "
+          f"rig {result.rig!r}, {len(result.keys.keys)} DOFs keyed)")
+    return 0
+
+
 def _cmd_info(args) -> int:
     from rig.describe import describe
 
@@ -244,6 +262,19 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("source", type=Path)
     i.add_argument("-o", "--output", type=Path, default=Path("scenes/assets/ict_face"))
     i.set_defaults(func=_cmd_import_ict)
+
+    c = sub.add_parser("import-capture", help="a Live Link Face style CSV (ARKit coefficients, head and eye "
+                                              "angles) as a shot keying a character's controls")
+    c.add_argument("input", type=Path, metavar="FILE.csv")
+    c.add_argument("--character", type=Path, required=True, metavar="ASSET", help="the character asset to key")
+    c.add_argument("-o", "--output", type=Path, required=True, metavar="SHOT.usda")
+    c.add_argument("--fps", type=float, default=24.0, help="the shot's frames per second (default 24)")
+    c.add_argument("--smooth", type=float, metavar="SECONDS",
+                   help="Gaussian smoothing before resampling, sigma in seconds (default none)")
+    c.add_argument("--start", type=int, default=1, metavar="FRAME", help="the shot's first frame (default 1)")
+    c.add_argument("--timecode-rate", type=float, metavar="RATE",
+                   help="the CSV timecode's frames per second, e.g. 30, 29.97, 60 (default: read from the file)")
+    c.set_defaults(func=_cmd_import_capture)
 
     # Listed for --help only; main() forwards them to their own parsers.
     sub.add_parser("diff", add_help=False,
