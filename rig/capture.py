@@ -186,10 +186,13 @@ DEGREES_PER_UNIT = 180.0 / math.pi
 NOMINAL_RATES = (24, 25, 30, 48, 50, 60)
 #: Drop-frame: nominal rate -> frames skipped per minute (not every tenth); real rate nominal·1000/1001.
 DROP_FRAMES = {30: 2, 60: 4}
+#: Frames one shot may hold (69 minutes at 24 fps): a timecode jump of hours, or an fps typo,
+#: would otherwise write gigabytes of keys.
+MAX_FRAMES = 100_000
 #: Gaussian support, in σ: beyond it a weight is below 3.4e-4 of the centre's.
 SMOOTH_SUPPORT = 4.0
 
-_TIMECODE = re.compile(r"(\d{1,2}):(\d{2}):(\d{2})([:;])(\d{2,3})(?:\.(\d+))?")
+_TIMECODE = re.compile(r"(\d{1,2}):(\d{2}):(\d{2})([:;])(\d{2})(?:\.(\d+))?")
 # Plain decimal numbers only: Python's float() also takes 'nan', 'inf' and '1_0'.
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
@@ -316,29 +319,53 @@ def read_capture(path, timecode_rate_hint: float | None = None) -> Capture:
 
     tc_col = lower[TIMECODE.lower()]
     rows = np.array([r for r, _ in records], np.int64)
-    values = {i: np.empty(len(records), np.float64) for i in numeric}
     stamps = []
-    for k, (row, rec) in enumerate(records):
+    for row, rec in records:
         if len(rec) != len(names):
             col = names[len(rec)] if len(rec) < len(names) else f"#{len(names) + 1} (past the header's last)"
             raise CaptureError(f"the row has {len(rec)} fields, the header {len(names)}", file=file, row=row,
                                column=col)
-        for i in numeric:
-            text = rec[i].strip()
-            if not _NUMBER.fullmatch(text) or not math.isfinite(v := float(text)):
-                what = "is empty" if not text else f"holds {text[:40]!r}, not a finite number"
-                raise CaptureError(what, file=file, row=row, column=names[i])
-            values[i][k] = v
         try:
             stamps.append(parse_timecode(rec[tc_col]))
         except ValueError as err:
             raise CaptureError(str(err), file=file, row=row, column=names[tc_col]) from None
+    values, bad = {}, []
+    by_column = list(zip(*(rec for _, rec in records)))  # one transpose, in C
+    for i in numeric:
+        values[i], k = _numbers(by_column[i])
+        if k is not None:
+            bad.append((k, i))
+    if bad:  # the first bad cell in reading order
+        k, i = min(bad)
+        text = records[k][1][i].strip()
+        what = "is empty" if not text else f"holds {text[:40]!r}, not a finite number"
+        raise CaptureError(what, file=file, row=records[k][0], column=names[i])
     times, rate, drop = _seconds(stamps, rows, names[tc_col], file, timecode_rate_hint)
     columns = {numeric[i]: values[i] for i in numeric if numeric[i] in CAPTURE_MAP}
     unknown = tuple(n for n in names if n.lower() not in known
                     and n.lower() not in (TIMECODE.lower(), BLEND_SHAPE_COUNT.lower()))
     missing = tuple(k for k in CAPTURE_MAP if k not in columns)
     return Capture(file, times, rate, drop, columns, unknown, missing, rows)
+
+
+def _numbers(cells) -> tuple[np.ndarray, int | None]:
+    """(values (N,) float64, index of the first cell that is not a finite decimal number or None)."""
+    joined = "".join(cells)
+    # fast path: numpy parses as float() does, which also takes '1_0' and non-ASCII digits
+    if joined.isascii() and "_" not in joined:
+        try:
+            v = np.asarray(cells, dtype=np.float64)
+            if np.all(np.isfinite(v)):
+                return v, None
+        except ValueError:
+            pass
+    v = np.zeros(len(cells))
+    for k, text in enumerate(cells):
+        text = text.strip()
+        if not _NUMBER.fullmatch(text) or not math.isfinite(x := float(text)):
+            return v, k
+        v[k] = x
+    return v, None
 
 
 def _read_records(path: Path) -> tuple[list[str], int, list[tuple[int, list[str]]]]:
@@ -382,10 +409,15 @@ def _seconds(stamps: list[Timecode], rows: np.ndarray, column: str, file: str,
              rate_hint: float | None) -> tuple[np.ndarray, float, bool]:
     """(times (N,) seconds after the first row, real rate, drop-frame) of the timecodes."""
     drop = stamps[0].drop
-    for tc, row in zip(stamps, rows):
+    for k, (tc, row) in enumerate(zip(stamps, rows)):
         if tc.drop != drop:
             raise CaptureError("drop-frame (';') and non-drop (':') timecodes are mixed", file=file,
                                row=int(row), column=column)
+        # the labels order as the frames do at any rate, so this needs no rate yet
+        if k and _order(tc) <= _order(stamps[k - 1]):
+            raise CaptureError(f"timecode {_label(tc)} is not after the previous row's "
+                               f"{_label(stamps[k - 1])} (row {int(rows[k - 1])}); timecodes must increase",
+                               file=file, row=int(row), column=column)
     if rate_hint is not None:
         nominal, fractional = _nominal_of(float(rate_hint))
         if drop and not fractional:
@@ -401,11 +433,11 @@ def _seconds(stamps: list[Timecode], rows: np.ndarray, column: str, file: str,
             frames[k] = timecode_frames(tc, nominal)
         except ValueError as err:
             raise CaptureError(str(err), file=file, row=int(row), column=column) from None
-        if k and frames[k] <= frames[k - 1]:
-            raise CaptureError(f"timecode {_label(tc)} is not after the previous row's "
-                               f"{_label(stamps[k - 1])} (row {int(rows[k - 1])}); timecodes must increase",
-                               file=file, row=int(row), column=column)
     return (frames - frames[0]) / rate, rate, drop
+
+
+def _order(tc: Timecode) -> tuple:
+    return tc.hours, tc.minutes, tc.seconds, tc.frames, tc.fraction
 
 
 def _label(tc: Timecode) -> str:
@@ -557,8 +589,11 @@ def capture_keys(capture: Capture, controls, fps: float = 24.0, start: int = 1,
         else:
             v = v * DEGREES_PER_UNIT
         cols.append(v)
+    if capture.duration * fps >= MAX_FRAMES:
+        raise ValueError(f"{file}: the take lasts {capture.duration:.1f} s, {capture.duration * fps:.0f} frames at "
+                         f"{fps:g} fps; at most {MAX_FRAMES} frames a shot (split the take)")
     times = frame_times(capture.duration, float(fps))
-    frames = times * fps + start
+    frames = start + np.arange(times.size, dtype=np.float64)  # whole frames: k/fps·fps is not always k
     keys, clamped_dofs = {}, {}
     if cols:
         data = np.stack(cols, axis=1)
