@@ -69,7 +69,7 @@ def import_capture(csv_path: str | Path, character: str | Path, out: str | Path,
     ShotError/RigError for the character, ValueError for options."""
     from pxr import Usd, UsdGeom
 
-    from rig.capture import capture_keys, read_capture
+    from rig.capture import capture_keys, free_dofs, read_capture
     from rig.controls import read_controls
     from rig.usd_import import open_stage
 
@@ -93,6 +93,10 @@ def import_capture(csv_path: str | Path, character: str | Path, out: str | Path,
     if controls is None:
         raise ShotError(f"{file}: <{src_root}>: the character has no controls (facerender:dofs) to key")
     keys = capture_keys(capture, controls, options.fps, int(options.start), options.smooth)
+    clash = [n for n in controls.animation if n not in free_dofs(controls.rigs[keys.rig])]
+    if clash:  # the shot would not load: the capture's rig ignores or computes them
+        raise ShotError(f"{file}: <{controls.prim}>: the character already keys {', '.join(clash[:4])}, which "
+                        f"rig {keys.rig!r} (the capture's) does not take as inputs; import onto the bare asset")
     first, last = int(keys.frames[0]), int(round(keys.frames[-1]))
 
     out.parent.mkdir(parents=True, exist_ok=True)

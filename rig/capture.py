@@ -19,8 +19,9 @@ The order of operations (:func:`read_capture`, then :func:`capture_keys`):
    to frame 8); ``;`` before the frames marks SMPTE drop-frame (29.97 or 59.94:
    frame numbers 00 and 01 (00–03 at 59.94) are skipped at each minute except
    every tenth, so the timecode keeps to the wall clock). The timecode's rate
-   is ``timecode_rate`` when given, else read from the file: the smallest
-   standard rate above the largest frame number seen at a change of second.
+   is the one given (``--timecode-rate``), else read from the file: the
+   smallest standard rate above the largest frame number seen at a change of
+   second (30, with a warning, when the take never crosses one).
 3. **clamp**: coefficients outside [0, 1] are clamped (a warning counts them per column).
 4. **angles**: radians → degrees (the convention below).
 5. **smooth** (optional): a Gaussian of σ ``smooth`` seconds over the sample
@@ -42,9 +43,13 @@ them would be refused. Columns whose DOFs the character lacks, or the chosen rig
 computes, are reported and skipped; so are unknown columns, and missing ones
 (their DOFs keep their defaults). None of that aborts the import.
 
-Conventions (the ARKit face frame is the ICT stage's: +X the character's own
-left, +Y up, +Z out of the face; "Left" in an ARKit name is the character's own
-left, as ICT's ``_L``; both checked on the asset's geometry in the tests):
+Conventions. ARKit's face frame has +X at the face's own left, +Y up and +Z
+out of the face, which are the ICT stage's axes; "Left" in an ARKit name is
+the face's own left, and so is ICT's ``_L`` (+X, checked on the asset's
+geometry in ``tests/test_capture.py``), so sides map one to one. The sources
+this was written from do not state the signs of Live Link Face's angles;
+facerender takes them as right-handed turns about those axes, which are also
+the ICT joint DOFs' axes (gain +1, checked on the evaluated rig in the tests):
 
 ==================  ====================================================  =============
 column              positive value (right-handed, about the axis)          DOFs
@@ -57,13 +62,13 @@ column              positive value (right-handed, about the axis)          DOFs
 ``*EyePitch``       about +X: the eye looks down                           the eye's pitch
 ==================  ====================================================  =============
 
-The angle columns are read as **radians** (Live Link Face's unit) and keyed in
-degrees, the ``rotate`` DOFs' unit. The head/neck split is the one
+The angle columns are taken as **radians** (as Live Link Face is said to write
+them; unconfirmed, like the signs) and keyed in degrees, the ``rotate`` DOFs' unit. The head/neck split is the one
 :data:`rig.facs.JOINT_UNITS` uses for a FACS head turn, so a captured turn and an
 AU51 turn bend the neck alike. Eye roll has no DOF (an eyeball's roll about its
-own gaze barely shows); those columns are reported as unmapped. Should an app
-write another sign or unit, :data:`CAPTURE_MAP`'s gains and
-:data:`DEGREES_PER_UNIT` are the one place to change.
+own gaze barely shows); those columns are reported as unmapped. Should a take
+turn the wrong way (an app writing the other sign or another unit),
+:data:`CAPTURE_MAP`'s gains and :data:`DEGREES_PER_UNIT` are the one place to change.
 
 Pure numpy after the CSV is read; no pxr here (:mod:`pipeline.capture_shot`
 writes the shot).

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline.capture_shot import CaptureOptions, import_capture
 from pipeline.cli import EXIT_BAD_INPUT, main
+from pipeline.shot.data import ShotError
 from rig.capture import (CAPTURE_MAP, HEAD_SHARE, NECK_SHARE, CaptureError, capture_keys, gaussian_smooth,
                          parse_timecode, read_capture, timecode_frames)
 
@@ -459,3 +461,14 @@ def test_cli_import_then_render_a_tiny_frame(take, ict_asset, tmp_path, capsys):
     assert (spec.width, spec.height) == (64, 64)
     alpha = pixels[..., list(spec.channelnames).index("A")]
     assert 0.05 < alpha.mean() < 0.9  # the head is in frame, and does not fill it
+
+
+def test_a_character_already_keyed_through_another_rig_is_refused(take, tmp_path):
+    emotions = Path(__file__).resolve().parents[1] / "scenes" / "emotions.usda"
+    if not emotions.exists():
+        pytest.skip("scenes/emotions.usda not authored")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(ShotError, match="already keys .*rig 'shapes'"):
+            import_capture(take, emotions, tmp_path / "shot.usda")
+    assert not list(tmp_path.iterdir())
