@@ -33,6 +33,7 @@ import importlib
 import signal
 import sys
 import threading
+import warnings
 from pathlib import Path
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
@@ -158,16 +159,10 @@ def _cmd_import_ict(args) -> int:
 
 
 def _cmd_import_capture(args) -> int:
-    import warnings
-
     from pipeline.capture_shot import CaptureOptions, import_capture
 
     opts = CaptureOptions(fps=args.fps, start=args.start, smooth=args.smooth, timecode_rate=args.timecode_rate)
-    with warnings.catch_warnings(record=True) as caught:  # one line each, not Python's two
-        warnings.simplefilter("always")
-        result = import_capture(args.input, args.character, args.output, opts)
-    for w in caught:
-        print(f"facerender import-capture: warning: {w.message}", file=sys.stderr)
+    result = import_capture(args.input, args.character, args.output, opts)
     print(f"facerender: wrote {result.shot} (frames {result.first}-{result.last} at {result.fps:g} fps, "
           f"rig {result.rig!r}, {len(result.keys.keys)} DOFs keyed)")
     return 0
@@ -337,6 +332,9 @@ def main(argv: list[str] | None = None) -> int:
     # that run main() in their own process, such as the tests)
     in_main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
+    # a warning is one line that names the command, like an error (not Python's file:line and source)
+    previous_format = warnings.formatwarning
+    warnings.formatwarning = lambda message, *_, **__: f"facerender {args.command}: warning: {message}\n"
     try:
         return args.func(args)
     except (ShotError, RigError, ManifestError, ValueError, FileNotFoundError) as exc:
@@ -353,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"facerender {args.command}: interrupted; finished frames are kept", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
+        warnings.formatwarning = previous_format
         if in_main_thread:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
