@@ -103,7 +103,7 @@ def test_pinhole_without_fstop_and_focus_warning(tmp_path):
 
 
 def test_negative_fstop_is_an_error(tmp_path):
-    with pytest.raises(ShotError, match=r"bad\.usda: /Cam: fStop -1\.0 must be 0"):
+    with pytest.raises(ShotError, match=r"bad\.usda: /Cam: fStop = -1 at frame 1 must be 0"):
         read_shot(_dof_shot(tmp_path / "bad.usda", f_stop=-1.0))
 
 

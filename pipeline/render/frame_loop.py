@@ -45,6 +45,7 @@ import numpy as np
 from rig import backend
 from rig.controls import load_rig
 from pipeline.output import image_io
+from pipeline.shot.limits import check_frame
 from pipeline.shot.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
 from pipeline.scene.denoise import denoise
@@ -173,13 +174,14 @@ def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
         if unknown:
             raise ValueError(f"--aovs: unknown AOV(s) {', '.join(unknown)}; known: {', '.join(AOV_NAMES)}")
         changes["aovs"] = tuple(a for a in AOV_NAMES if a in opts.aovs)
+    origin = dict(shot.origin)
     for name in ("width", "height", "spp"):
         value = getattr(opts, name)
         if value is not None:
-            if value < 1:
-                raise ValueError(f"--{name} must be at least 1, got {value}")
-            changes[name] = value
-    return replace(shot, **changes) if changes else shot
+            changes[name], origin[name] = value, f"--{name}"
+    shot = replace(shot, **changes, origin=origin)
+    check_frame(shot, origin, preview=opts.preview)  # sizes and memory, before any frame (ShotError)
+    return shot
 
 
 def select_frames(shot: Shot, frames: str | Sequence[int] | None) -> tuple[int, ...]:

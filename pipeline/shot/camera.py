@@ -6,6 +6,7 @@ sensor (and every convention on the way) is :mod:`pipeline.scene.sensor`'s.
 
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 from pipeline.shot.data import Camera, shot_error
 from pipeline.shot.settings import named_or_first
-from rig.transforms import from_usd_matrix
+from pipeline.shot.values import finite_number, typed_value, world_transforms
 
 def horizontal_fov(focal_length, horizontal_aperture):
     """Horizontal field of view in degrees. Both inputs in the same unit (USD:
@@ -27,39 +28,54 @@ def read_camera(path: Path, stage: Usd.Stage, wanted: Sdf.Path | None, frames: n
         raise shot_error(path, "/", "no UsdGeom.Camera in the shot")
     where = prim.GetPath()
     cam = UsdGeom.Camera(prim)
-    if cam.GetProjectionAttr().Get() not in (None, UsdGeom.Tokens.perspective):
+    if typed_value(path, prim, cam.GetProjectionAttr()) not in (None, UsdGeom.Tokens.perspective):
         raise shot_error(path, where, f"projection '{cam.GetProjectionAttr().Get()}' is not supported")
     for attr in (cam.GetHorizontalApertureOffsetAttr(), cam.GetVerticalApertureOffsetAttr()):
-        if attr.Get():
+        if typed_value(path, prim, attr):
             warnings.warn(f"{path}: {where}: {attr.GetName()} = {attr.Get()} (lens shift) is not rendered; "
                           "the image stays centred")
     times = [Usd.TimeCode(float(t)) for t in frames]
-    xf_cache = UsdGeom.XformCache()
-    world_from_camera = []
-    for t in times:
-        xf_cache.SetTime(t)
-        world_from_camera.append(from_usd_matrix(xf_cache.GetLocalToWorldTransform(prim)))
+    world_from_camera = world_transforms(path, prim, times)
 
     def per_frame(attr, fallback: float) -> np.ndarray:
-        values = [attr.Get(t) for t in times]
-        return np.array([fallback if v is None else v for v in values], dtype=np.float64)
+        return np.array([finite_number(path, prim, attr, t, fallback) for t in times], dtype=np.float64)
 
     # Lens lengths stay in USD's tenths of a scene unit; pipeline/scene/sensor.py converts.
     focal = per_frame(cam.GetFocalLengthAttr(), 50.0)
     h_ap = per_frame(cam.GetHorizontalApertureAttr(), 20.955)
     f_stop = per_frame(cam.GetFStopAttr(), 0.0)
     focus = per_frame(cam.GetFocusDistanceAttr(), 0.0)
-    if not (np.all(focal > 0) and np.all(h_ap > 0)):
-        raise shot_error(path, where, f"focalLength {focal.min()} and horizontalAperture {h_ap.min()} must be positive")
-    if not (np.all(np.isfinite(f_stop)) and np.all(f_stop >= 0)):
-        raise shot_error(path, where, f"fStop {f_stop.min()} must be 0 (no depth of field) or positive")
-    if not (np.all(np.isfinite(focus)) and np.all(focus >= 0)):
-        raise shot_error(path, where, f"focusDistance {focus.min()} must be 0 (unset) or positive")
+    for name, values, ok, rule in (
+            ("focalLength", focal, focal > 0, "must be positive"),
+            ("horizontalAperture", h_ap, h_ap > 0, "must be positive"),
+            ("fStop", f_stop, f_stop >= 0, "must be 0 (no depth of field) or positive"),
+            ("focusDistance", focus, focus >= 0, "must be 0 (unset) or positive")):
+        if not np.all(ok):
+            i = int(np.argmin(ok))
+            raise shot_error(path, where, f"{name} = {values[i]:g} at frame {frames[i]:g} {rule}")
+    # Mitsuba's perspective sensors take 0 < fov < 180 degrees, in float32.
+    fov = np.float32(horizontal_fov(focal, h_ap))
+    bad = ~((fov > 0) & (fov < 180))
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise shot_error(path, where, f"focalLength {focal[i]:g} and horizontalAperture {h_ap[i]:g} at frame "
+                                      f"{frames[i]:g} give a field of view of {float(fov[i]):g}°; it must be "
+                                      "between 0° and 180°")
     if np.any((f_stop > 0) & (focus <= 0)):
         warnings.warn(f"{path}: {where}: fStop is set but focusDistance is 0 on some frames; "
                       "those frames render without depth of field")
-    gf = cam.GetCamera(times[0])
-    near, far = gf.clippingRange.min, gf.clippingRange.max
+    clip_attr = cam.GetClippingRangeAttr()
+    clips = []
+    for f, t in zip(frames, times):
+        clip = typed_value(path, prim, clip_attr, t)
+        near, far = (0.1, 1e6) if clip is None else (float(clip[0]), float(clip[1]))  # UsdGeom's fallback
+        if not (math.isfinite(near) and math.isfinite(far) and 0 < near < far):
+            raise shot_error(path, where, f"clippingRange = ({near:g}, {far:g}) at frame {f:g} must be "
+                                          "(near, far) with 0 < near < far, both finite")
+        clips.append((near, far))
+    if len(set(clips)) > 1:
+        warnings.warn(f"{path}: {where}: an animated clippingRange is not supported; the first frame's is used")
+    near, far = clips[0]
     fov_x = float(horizontal_fov(focal[0], h_ap[0]))
     return Camera(str(where), np.stack(world_from_camera), fov_x, float(near), float(far),
                   focal, h_ap, f_stop, focus)

@@ -100,6 +100,8 @@ class Shot:
     aovs: AOV names to write beside the beauty, in the product's order
         (:data:`DEFAULT_AOVS` without a product).
     quality: one of :data:`QUALITY_LEVELS`; denoise: run the denoiser.
+    origin: where width, height and spp were set ("file: prim: attribute", or
+        the option that overrode it), for messages about them.
     """
 
     path: Path
@@ -120,6 +122,7 @@ class Shot:
     aovs: tuple[str, ...] = DEFAULT_AOVS
     quality: str = "preview"
     denoise: bool = False
+    origin: dict[str, str] = field(default_factory=dict)
 
     @property
     def frames(self) -> list[int]:

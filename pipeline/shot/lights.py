@@ -7,7 +7,6 @@ the prim; how the lights become Mitsuba emitters is :mod:`pipeline.scene.emitter
 
 from __future__ import annotations
 
-import math
 import warnings
 from pathlib import Path
 
@@ -15,7 +14,7 @@ import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
 from pipeline.shot.data import Light, shot_error
-from rig.transforms import from_usd_matrix
+from pipeline.shot.values import finite_number, typed_value, world_transforms
 from shading.colour import cct_to_linear_srgb
 
 # UsdLux types read here; anything else with the LightAPI is warned and skipped.
@@ -27,21 +26,26 @@ LIGHT_KINDS = ("DistantLight", "SphereLight", "RectLight", "DiskLight", "Cylinde
 DOME_FORMATS = ("automatic", "latlong")
 
 
-def _light_rgb(light: UsdLux.LightAPI, t: Usd.TimeCode) -> tuple[float, float, float]:
-    colour = np.array(light.GetColorAttr().Get(t) or (1, 1, 1), dtype=np.float64)
-    intensity = float(light.GetIntensityAttr().Get(t) or 0.0)
-    exposure = float(light.GetExposureAttr().Get(t) or 0.0)
-    if light.GetEnableColorTemperatureAttr().Get(t):
-        colour = colour * cct_to_linear_srgb(float(light.GetColorTemperatureAttr().Get(t)))
+def _light_rgb(path: Path, prim: Usd.Prim, light: UsdLux.LightAPI, t: Usd.TimeCode) -> tuple[float, float, float]:
+    colour = typed_value(path, prim, light.GetColorAttr(), t)
+    colour = np.array((1, 1, 1) if colour is None else colour, dtype=np.float64)
+    if not np.all(np.isfinite(colour)):
+        raise shot_error(path, prim.GetPath(), f"inputs:color = {tuple(colour)} is not finite")
+    intensity = finite_number(path, prim, light.GetIntensityAttr(), t, 0.0)
+    exposure = finite_number(path, prim, light.GetExposureAttr(), t, 0.0)
+    if typed_value(path, prim, light.GetEnableColorTemperatureAttr(), t):
+        colour = colour * cct_to_linear_srgb(finite_number(path, prim, light.GetColorTemperatureAttr(), t, 6500.0))
     rgb = colour * intensity * 2.0 ** exposure
+    if not np.all(np.isfinite(rgb)):  # a huge exposure overflows
+        raise shot_error(path, prim.GetPath(), f"inputs:intensity {intensity:g} × 2^inputs:exposure "
+                                               f"({exposure:g}) is not a finite colour")
     return tuple(float(c) for c in rgb)
 
 
 def _size(path: Path, prim: Usd.Prim, attr: Usd.Attribute, t: Usd.TimeCode) -> float:
-    value = attr.Get(t)
-    value = 0.0 if value is None else float(value)
-    if not (math.isfinite(value) and value >= 0):
-        raise shot_error(path, prim.GetPath(), f"{attr.GetName()} = {value} must be a size >= 0")
+    value = finite_number(path, prim, attr, t, 0.0)
+    if value < 0:
+        raise shot_error(path, prim.GetPath(), f"{attr.GetName()} = {value:g} must be a size >= 0")
     return value
 
 
@@ -94,10 +98,11 @@ def _light_params(path: Path, prim: Usd.Prim, kind: str, t: Usd.TimeCode, stage:
                           "(radiance × area); it emits nothing")
         if prim.HasAPI(UsdLux.ShapingAPI):
             shaping = UsdLux.ShapingAPI(prim)
-            cone = float(shaping.GetShapingConeAngleAttr().Get(t))
+            cone = finite_number(path, prim, shaping.GetShapingConeAngleAttr(), t, 90.0)
             if 0 < cone < 90:
                 params["cone_angle"] = cone
-                params["cone_softness"] = min(max(float(shaping.GetShapingConeSoftnessAttr().Get(t) or 0.0), 0.0), 1.0)
+                softness = finite_number(path, prim, shaping.GetShapingConeSoftnessAttr(), t, 0.0)
+                params["cone_softness"] = min(max(softness, 0.0), 1.0)
     elif kind == "RectLight":
         rect = UsdLux.RectLight(prim)
         params["width"] = _size(path, prim, rect.GetWidthAttr(), t)
@@ -136,7 +141,6 @@ def _light_params(path: Path, prim: Usd.Prim, kind: str, t: Usd.TimeCode, stage:
 
 def read_lights(path: Path, stage: Usd.Stage, frames: np.ndarray):
     times = [Usd.TimeCode(float(f)) for f in frames]
-    caches = [UsdGeom.XformCache(t) for t in times]
     dome = None
     for prim in stage.Traverse():
         if not prim.HasAPI(UsdLux.LightAPI):
@@ -153,8 +157,8 @@ def read_lights(path: Path, stage: Usd.Stage, frames: np.ndarray):
         light = UsdLux.LightAPI(prim)
         _warn_light_controls(path, prim, light, kind)
         params = _light_params(path, prim, kind, times[0], stage)
-        world = np.stack([from_usd_matrix(c.GetLocalToWorldTransform(prim)) for c in caches])
-        yield Light(str(prim.GetPath()), kind, world, _light_rgb(light, times[0]), params)
+        world = world_transforms(path, prim, times)
+        yield Light(str(prim.GetPath()), kind, world, _light_rgb(path, prim, light, times[0]), params)
 
 
 

@@ -28,6 +28,7 @@ from pxr import Usd, UsdGeom, UsdSkel
 from pipeline.shot.camera import read_camera
 from pipeline.shot.data import DEFAULT_AOVS, Shot, ShotError, shot_error
 from pipeline.shot.lights import read_lights
+from pipeline.shot.limits import MAX_SEED
 from pipeline.shot.settings import read_render_product, read_render_settings
 from rig.usd_import import open_stage
 from shading.material_reading import MaterialError, read_materials
@@ -50,6 +51,12 @@ def read_shot(path: str | Path) -> Shot:
     settings = read_render_settings(path, stage)
     product = read_render_product(path, stage, settings["product"], len(frames))
     width, height = product.get("resolution", settings["resolution"])
+    origin = dict(settings["origin"])
+    if "origin" in product:
+        origin["width"] = origin["height"] = product["origin"]
+    seed = settings["facerender:seed"]
+    if seed + int(end) > MAX_SEED:  # each frame renders with seed + frame, a 32-bit unsigned seed in Mitsuba
+        raise shot_error(path, "/", f"facerender:seed {seed} + the last frame {int(end)} is more than {MAX_SEED}")
     camera = read_camera(path, stage, product.get("camera", settings["camera"]), frames)
     lights = tuple(read_lights(path, stage, frames))
     if not lights:
@@ -68,7 +75,7 @@ def read_shot(path: str | Path) -> Shot:
         width=width, height=height,
         spp=settings["facerender:samplesPerPixel"],
         max_depth=settings["facerender:maxDepth"],
-        seed=settings["facerender:seed"],
+        seed=seed, origin=origin,
         camera=camera, lights=lights, materials=materials,
         product_pattern=product.get("pattern"), aovs=product.get("aovs", DEFAULT_AOVS),
         quality=settings["facerender:quality"], denoise=settings["facerender:denoise"],

@@ -18,6 +18,8 @@ from pathlib import Path
 from pxr import Sdf, Usd, UsdRender
 
 from pipeline.shot.data import QUALITY_LEVELS, shot_error
+from pipeline.shot.limits import INT32_MAX
+from pipeline.shot.values import typed_value
 
 # Render-setting attributes that USD does not name, on the UsdRender.Settings prim.
 # Any other ``facerender:*`` attribute there is a typo and an error.
@@ -96,24 +98,33 @@ def named_or_first(path: Path, stage: Usd.Stage, wanted, schema, what: str):
 
 
 def _resolution(path: Path, prim: Usd.Prim, base: UsdRender.SettingsBase):
-    res = base.GetResolutionAttr().Get()
+    """The authored resolution as (width, height) ints, or None; each 1..2**31-1."""
+    attr = base.GetResolutionAttr()
+    res = typed_value(path, prim, attr)
     if res is None:
         return None
-    if res[0] <= 0 or res[1] <= 0:
-        raise shot_error(path, prim.GetPath(), f"resolution {tuple(res)} must be positive")
+    if not all(1 <= int(v) <= INT32_MAX for v in res):
+        raise shot_error(path, prim.GetPath(), f"resolution = {tuple(res)} must be two whole numbers in "
+                                               f"1..{INT32_MAX}")
     return int(res[0]), int(res[1])
 
 
 def read_render_settings(path: Path, stage: Usd.Stage) -> dict:
     """Resolution, camera, the first render product and facerender's own
     settings from UsdRender.Settings."""
-    out = dict(SETTING_DEFAULTS, resolution=DEFAULT_RESOLUTION, camera=None, product=None)
+    # origin: where each of width/height/spp was set, for messages (pipeline.shot.limits)
+    default = f"{path}: facerender's default"
+    out = dict(SETTING_DEFAULTS, resolution=DEFAULT_RESOLUTION, camera=None, product=None,
+               origin={"width": default, "height": default, "spp": default})
     prim = named_or_first(path, stage, stage.GetMetadata("renderSettingsPrimPath"), UsdRender.Settings,
                            "renderSettingsPrimPath")
     if prim is None:
         return out
     rs = UsdRender.Settings(prim)
-    out["resolution"] = _resolution(path, prim, rs) or DEFAULT_RESOLUTION
+    res = _resolution(path, prim, rs)
+    if res is not None:
+        out["resolution"] = res
+        out["origin"]["width"] = out["origin"]["height"] = f"{path}: {prim.GetPath()}: resolution"
     targets = rs.GetCameraRel().GetForwardedTargets()
     if targets:
         out["camera"] = targets[0]
@@ -130,6 +141,8 @@ def read_render_settings(path: Path, stage: Usd.Stage) -> dict:
             known = ", ".join(sorted(SETTING_DEFAULTS))
             raise shot_error(path, prim.GetPath(), f"unknown setting '{name}' (known: {known})")
         out[name] = _check_setting(path, prim, name, attr.Get())
+        if name == "facerender:samplesPerPixel":
+            out["origin"]["spp"] = f"{path}: {prim.GetPath()}: {name}"
     return out
 
 
@@ -153,7 +166,24 @@ def _check_setting(path: Path, prim: Usd.Prim, name: str, value):
     low = 1 if rule == "count" else 0
     if value < low:
         raise shot_error(path, where, f"{name} = {value!r} must be at least {low}")
+    if value > INT32_MAX:  # Mitsuba takes these as 32-bit integers
+        raise shot_error(path, where, f"{name} = {value!r} must be at most {INT32_MAX}")
     return int(value)
+
+
+def _check_product_name(path: Path, target, name: str, n_frames: int) -> None:
+    """A productName facerender can write: frames are multi-layer EXRs in the output
+    folder (only the name's last component is used, so it cannot point elsewhere)."""
+    if n_frames > 1 and not FRAME_TOKEN.search(name):
+        raise shot_error(path, target, f"productName '{name}' has no frame token (####, $F or $F4) but the shot "
+                                       f"has {n_frames} frames: every frame would overwrite the last")
+    file_name = Path(format_product(name, 1)).name
+    if "\0" in name or Path(file_name).suffix.lower() != ".exr" or Path(file_name).stem in ("", "."):
+        raise shot_error(path, target, f"productName {name!r} must name an .exr file (e.g. 'shot.####.exr'): "
+                                       "frames are written as multi-layer OpenEXR")
+    if Path(name).name != name:
+        warnings.warn(f"{path}: {target}: productName '{name}' has folders; frames are written as "
+                      f"'{Path(name).name}' in the output folder (-o)")
 
 
 def _channels(data_type: str) -> int:
@@ -175,18 +205,18 @@ def read_render_product(path: Path, stage: Usd.Stage, target: Sdf.Path | None, n
     res = _resolution(path, prim, product) if product.GetResolutionAttr().HasAuthoredValue() else None
     if res is not None:
         out["resolution"] = res
+        out["origin"] = f"{path}: {target}: resolution"
     cams = product.GetCameraRel().GetForwardedTargets()
     if cams:
         out["camera"] = cams[0]
     kind = product.GetProductTypeAttr().Get() or "raster"
     if kind != "raster":
         warnings.warn(f"{path}: {target}: productType '{kind}' is not supported; rendered as raster")
-    name = str(product.GetProductNameAttr().Get() or "")
+    name = str(typed_value(path, prim, product.GetProductNameAttr()) or "")
     if not name:
         warnings.warn(f"{path}: {target}: the product has no productName; frames get facerender's own names")
-    elif n_frames > 1 and not FRAME_TOKEN.search(name):
-        raise shot_error(path, target, f"productName '{name}' has no frame token (####, $F or $F4) but the shot "
-                                  f"has {n_frames} frames: every frame would overwrite the last")
+    else:
+        _check_product_name(path, target, name, n_frames)
     out["pattern"] = name or None
 
     aovs: list[str] = []
