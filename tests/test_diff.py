@@ -390,3 +390,30 @@ def test_speed_1080p_rgba_half_pair(tmp_path):
     assert fr.sets[0].cells == 120 * 68
     print(f"1920x1080 RGBA half pair, no FLIP: {best:.3f} s")
     assert best < 1.0
+
+
+# ----------------------------------------------------------------- non-finite pixels
+
+
+@pytest.mark.parametrize("case", ["all NaN in B", "a few NaN in B", "inf in A"])
+def test_nan_or_inf_in_either_image_fails_and_is_reported(tmp_path, capsys, case):
+    """An image of NaNs compares as 'no difference' (NaN > threshold is false): it must fail."""
+    ref, test = face(), face()
+    side, channel, count = {"all NaN in B": ("B (test)", "R", 64 * 64), "a few NaN in B": ("B (test)", "G", 3),
+                            "inf in A": ("A (reference)", "B", 2)}[case]
+    if case == "all NaN in B":
+        test[...] = np.nan
+    elif case == "a few NaN in B":
+        test[[1, 5, 9], [2, 2, 2], 1] = np.nan
+    else:
+        ref[[0, 63], [0, 63], 2] = np.inf
+    a, b = write(tmp_path / "a.exr", ref, fmt="float"), write(tmp_path / "b.exr", test, fmt="float")
+    report = tmp_path / "report.json"
+    assert main_diff([str(a), str(b), "--json", str(report), "--html", str(tmp_path / "html")]) == FAIL
+    out = capsys.readouterr().out
+    assert f"non-finite (NaN/inf) pixels: {side} {channel} {count}" in out, out
+    data = json.loads(report.read_text())  # valid JSON: no bare NaN
+    sets = data["frames"][0]["sets"]
+    assert data["code"] == FAIL and sets[0]["nonfinite"][side[0].lower()][channel] == count, sets[0]
+    assert "non-finite" in data["frames"][0]["message"]
+    assert f"{side} {channel} {count}" in (tmp_path / "html" / "index.html").read_text()

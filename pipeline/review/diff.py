@@ -288,6 +288,9 @@ class SetResult:
     flip_mean: float | None = None
     flip_max: float | None = None
     thresholds: Thresholds = DEFAULT_THRESHOLDS
+    # NaN/inf values by image ("A", "B") and channel, nonzero counts only: any fails
+    # the set (every other metric is then meaningless: a NaN compares as no difference)
+    nonfinite: dict = field(default_factory=dict)
 
     @property
     def warn_fraction(self) -> float:
@@ -436,7 +439,7 @@ def compare_set(a: oiio.ImageBuf, b: oiio.ImageBuf, name: str, t: Thresholds,
         cells=cells, cells_over_warn=int(gate.nwarn), cells_over_fail=int(gate.nfail),
         cell_max_error=float(gate.maxerror), pixels=spec.width * spec.height,
         pixels_over_warn=int(raw.nwarn), pixels_over_fail=int(raw.nfail),
-        thresholds=t)
+        thresholds=t, nonfinite=nonfinite_counts(a, b, nthreads))
     result.code = verdict(result, t)
     wanted = mode == "all" or (mode == "auto" and (
         result.pixels <= FLIP_AUTO_PIXELS or result.code != PASS
@@ -451,6 +454,27 @@ def compare_set(a: oiio.ImageBuf, b: oiio.ImageBuf, name: str, t: Thresholds,
     return result
 
 
+def nonfinite_counts(a: oiio.ImageBuf, b: oiio.ImageBuf, nthreads: int = 0) -> dict:
+    """{"A" | "B": {channel: pixels holding NaN or inf}}, images and channels without any left out."""
+    out = {}
+    for side, buf in (("A", a), ("B", b)):
+        stats = IBA.computePixelStats(buf, nthreads=nthreads)
+        counts = {name: int(n) + int(i) for name, n, i in zip(buf.spec().channelnames, stats.nancount, stats.infcount)
+                  if n or i}
+        if counts:
+            out[side] = counts
+    return out
+
+
+def nonfinite_text(s: SetResult) -> str:
+    """'non-finite (NaN/inf) pixels: B (test) R 12, G 12' or ''."""
+    if not s.nonfinite:
+        return ""
+    sides = {"A": "A (reference)", "B": "B (test)"}
+    return "non-finite (NaN/inf) pixels: " + "; ".join(
+        f"{sides[side]} " + ", ".join(f"{ch} {n}" for ch, n in counts.items()) for side, counts in s.nonfinite.items())
+
+
 def flip_mode(flip: bool | str) -> str:
     mode = {True: "auto", False: "none"}.get(flip, flip) if isinstance(flip, bool) else flip
     if mode not in FLIP_MODES:
@@ -459,7 +483,9 @@ def flip_mode(flip: bool | str) -> str:
 
 
 def verdict(r: SetResult, t: Thresholds) -> int:
-    """idiff's rules on gate cells (see the module docstring)."""
+    """idiff's rules on gate cells (see the module docstring); any NaN or inf fails."""
+    if r.nonfinite:
+        return FAIL
     flip = r.flip_mean if r.flip_mean is not None else 0.0
     if r.cells_over_fail > t.allowfailures and (
             r.cells_over_fail > t.failpercent / 100.0 * r.cells or r.cell_max_error > t.hardfail):
@@ -497,6 +523,9 @@ def compare_frame(frame, a_path: Path | None, b_path: Path | None, config: Thres
         sa, sb = _subset(a, names, nthreads), _subset(b, names, nthreads)
         out.sets.append(compare_set(sa, sb, name, config.for_set(name), flip, nthreads))
     out.code = max(s.code for s in out.sets)
+    bad = [f"{s.name}: {nonfinite_text(s)}" for s in out.sets if s.nonfinite]
+    if bad:
+        out.message = "; ".join(bad)
     out.seconds = time.perf_counter() - t0
     return out
 
@@ -620,6 +649,8 @@ def format_table(result: DiffResult, limit: int | None = None) -> str:
                 f"{fr.label():>6} {s.name:<10} {EXIT_CODES[s.code]:<10} {_fmt(s.mean)} {_fmt(s.rms)} "
                 f"{_fmt(s.psnr, '7.2f') if s.psnr is not None else 'inf':>7} {mx:<28} {100 * s.warn_fraction:6.1f}% {100 * s.fail_fraction:6.1f}% "
                 f"{_fmt(s.cell_max_error)} {_fmt(s.flip_mean, '.4f'):>7}")
+            if s.nonfinite:
+                lines.append(f"{'':>6} {'':<10} {'FAIL':<10} {nonfinite_text(s)}")
         for note in fr.notes:
             lines.append(f"{'':>6} {'':<10} {'settings':<10} {note}")
     if limit is not None and len(result.frames) > limit:
@@ -647,7 +678,7 @@ def _frames_text(frames: list) -> str:
 
 def _json_number(v):
     if isinstance(v, float) and not math.isfinite(v):
-        return None  # JSON has no infinity: null means "unbounded" / "identical"
+        return None  # JSON has no infinity or NaN: null means "unbounded" / "identical" / "not a number"
     return v
 
 
@@ -664,14 +695,16 @@ def to_json(result: DiffResult) -> dict:
             "seconds": round(fr.seconds, 4),
             "sets": [{
                 "name": s.name, "channels": list(s.channels), "status": EXIT_CODES[s.code], "code": s.code,
-                "mean": s.mean, "rms": s.rms, "psnr": s.psnr, "max_error": s.max_error,
+                "mean": _json_number(s.mean), "rms": _json_number(s.rms), "psnr": _json_number(s.psnr),
+                "max_error": _json_number(s.max_error),
                 "max_pixel": {"x": s.max_pixel[0], "y": s.max_pixel[1], "channel": s.max_pixel[2]},
                 "cells": s.cells, "cells_over_warn": s.cells_over_warn, "cells_over_fail": s.cells_over_fail,
                 "warn_fraction": s.warn_fraction, "fail_fraction": s.fail_fraction,
-                "cell_max_error": s.cell_max_error,
+                "cell_max_error": _json_number(s.cell_max_error),
                 "pixels": s.pixels,
                 "pixels_over_warn": s.pixels_over_warn, "pixels_over_fail": s.pixels_over_fail,
-                "flip_mean": s.flip_mean, "flip_max": s.flip_max,
+                "flip_mean": _json_number(s.flip_mean), "flip_max": _json_number(s.flip_max),
+                "nonfinite": {side.lower(): counts for side, counts in s.nonfinite.items()},
                 "thresholds": thresholds(s.thresholds),
             } for s in fr.sets],
         })
@@ -686,6 +719,6 @@ def to_json(result: DiffResult) -> dict:
 
 
 __all__ = ["Thresholds", "ThresholdConfig", "DEFAULT_THRESHOLDS", "load_config", "find_frames", "compare",
-           "compare_frame", "read_image", "channel_sets", "format_table", "to_json",
+           "compare_frame", "read_image", "nonfinite_counts", "nonfinite_text", "channel_sets", "format_table", "to_json",
            "DiffResult", "FrameResult", "SetResult", "DiffError", "UnreadableImage", "FLIP_MODES", "THRESHOLD_NAMES",
            "PASS", "WARN", "FAIL", "MISMATCH", "UNREADABLE", "EXIT_CODES"]

@@ -28,7 +28,7 @@ import OpenImageIO as oiio
 from pipeline.output.atomic import write_text
 from pipeline.output import image_io
 from pipeline.review.diff import (BEAUTY, EXIT_CODES, DiffResult, FrameResult, _fmt, _pooled, _subset,
-                                  channel_sets, read_image, to_json)
+                                  channel_sets, nonfinite_text, read_image, to_json)
 from pipeline.review.errors import UnreadableImage
 from shading.colour import linear_to_display
 
@@ -66,7 +66,9 @@ def _frame_images(fr: FrameResult, out: Path, exposure: float) -> dict:
     if names is None:
         return {}
     sa, sb = _subset(a, names), _subset(b, names)
-    pa, pb = _pixels(sa), _pixels(sb)
+    # NaN/inf show black in A and B (linear_to_display cannot encode them) and at the
+    # peak in the difference, so the broken pixels stand out; the set is FAIL anyway.
+    pa, pb = (np.nan_to_num(_pixels(s), nan=0.0, posinf=0.0, neginf=0.0) for s in (sa, sb))
     stem = fr.label()
     files = {}
     files["a"] = image_io.write_png(out / f"{stem}_a.png", linear_to_display(pa, exposure))
@@ -76,7 +78,9 @@ def _frame_images(fr: FrameResult, out: Path, exposure: float) -> dict:
     set_names = next(v for v in channel_sets(a.spec().channelnames).values() if names[0] in v)
     da, db = _pixels(_subset(a, set_names)), _pixels(_subset(b, set_names))
     diff = np.abs(da - db).max(axis=-1)
-    peak = float(diff.max())
+    finite = np.isfinite(diff)
+    peak = float(diff[finite].max()) if finite.any() else 0.0
+    diff = np.where(finite, diff, peak if peak > 0 else 1.0)
     files["diff"] = image_io.write_png(out / f"{stem}_diff.png",
                                        _colour_map(diff / peak if peak > 0 else diff, "inferno"))
     files["diff_peak"] = peak
@@ -87,6 +91,7 @@ def _frame_images(fr: FrameResult, out: Path, exposure: float) -> dict:
         ga = _pixels(_pooled(_subset(a, set_names), t.pool)) if t.pool > 1 else da
         gb = _pixels(_pooled(_subset(b, set_names), t.pool)) if t.pool > 1 else db
         cells = np.abs(ga - gb).max(axis=-1) / (t.fail if t.fail > 0 else 1.0)
+        cells = np.where(np.isfinite(cells), cells, 1.0)  # a non-finite cell fails
         # Back to image size: each cell a flat block, so the gate's grid shows.
         big = np.repeat(np.repeat(cells, t.pool, axis=0), t.pool, axis=1)[:diff.shape[0], :diff.shape[1]]
         files["gate"] = image_io.write_png(out / f"{stem}_gate.png", _colour_map(big, "turbo"))
@@ -140,6 +145,9 @@ def write_report(result: DiffResult, out_dir: str | Path, exposure: float = 0.0,
                 f"<td>{_fmt(s.psnr, '.2f')}</td><td>{_fmt(s.max_error)} @ ({s.max_pixel[0]}, {s.max_pixel[1]}, "
                 f"{e(s.max_pixel[2])})</td><td>{100 * s.warn_fraction:.1f}%</td><td>{100 * s.fail_fraction:.1f}%</td>"
                 f"<td>{_fmt(s.flip_mean, '.4f')}</td></tr>")
+            if s.nonfinite:
+                rows.append(f"<tr><td></td><td></td><td class='l st-{s.code}'>{EXIT_CODES[s.code]}</td>"
+                            f"<td class=l colspan=7>{e(nonfinite_text(s))}</td></tr>")
 
         body = [f"<section class=frame id='f{fr.label()}'><h2>frame {fr.label()} — "
                 f"<span class='st-{fr.code}'>{fr.status}</span></h2>",
