@@ -55,6 +55,23 @@ DEFAULT_CHUNK = 4
 DEFAULT_RETRIES = 2
 
 
+INT32_MAX = 2**31 - 1  # Mitsuba and Dr.Jit take sizes and counts as 32-bit integers
+
+
+def whole(low: int, high: int = INT32_MAX):
+    """An argparse type: a whole number in low..high (argparse names the option in its error)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{value} must be in {low}..{high}")
+        return value
+    parse.__name__ = "whole number"
+    return parse
+
+
 def _cmd_render(args) -> int:
     from pipeline.shot.frames import format_frames
     from pipeline.render.frame_loop import FramesFailed, RenderOptions, render_shot
@@ -199,16 +216,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (default renders/<shot>; with several shots, DIR/<shot>)")
     r.add_argument("--frames", help="frames to render, e.g. '1-100', '1-100x2', '1,5,10-20', '-10--5' "
                                     "(default: the shot's range)")
-    r.add_argument("--width", type=int)
-    r.add_argument("--height", type=int)
-    r.add_argument("--spp", type=int, help="samples per pixel")
+    r.add_argument("--width", type=whole(1))
+    r.add_argument("--height", type=whole(1))
+    r.add_argument("--spp", type=whole(1), help="samples per pixel")
     r.add_argument("--quality", choices=("preview", "final"),
                    help="preview: surface skin, fast; final: volumetric subsurface scattering, refractive "
                         "eyes (default: the shot's facerender:quality, else preview)")
     r.add_argument("--denoise", action=argparse.BooleanOptionalAction, default=None,
                    help="denoise the beauty with Intel OIDN (albedo and normal guides) "
                         "(default: the shot's facerender:denoise)")
-    r.add_argument("--texture-resolution", type=int, metavar="TEXELS",
+    r.add_argument("--texture-resolution", type=whole(1), metavar="TEXELS",
                    help="texels per side of the skin texture maps (default: the material's, 1024 for ICT)")
     r.add_argument("--aovs", type=lambda t: tuple(a for a in t.split(",") if a), metavar="LIST",
                    help="AOV layers beside the beauty, e.g. 'albedo,N,Z' ('' for the beauty only; "
@@ -222,10 +239,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "0 or absent: in this process")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="submit to an existing Dask cluster, e.g. tcp://farm-head:8786")
-    r.add_argument("--threads", type=int,
+    r.add_argument("--threads", type=whole(1),
                    help="render threads per worker (default: cores / workers on the host)")
-    r.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help=f"frames per task (default {DEFAULT_CHUNK})")
-    r.add_argument("--retries", type=int, default=DEFAULT_RETRIES,
+    r.add_argument("--chunk", type=whole(1), default=DEFAULT_CHUNK, help=f"frames per task (default {DEFAULT_CHUNK})")
+    r.add_argument("--retries", type=whole(0), default=DEFAULT_RETRIES,
                    help=f"retries of a frame that raises before it is marked failed (default {DEFAULT_RETRIES})")
     r.set_defaults(func=_cmd_render)
 
@@ -260,9 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("-o", "--output", type=Path, help="output folder (default renders/<input>_turntable, or _headturn)")
     t.add_argument("--expression", action="append", metavar="NAME[=VALUE]",
                    help="hold a control (joy, AU12, ...) at VALUE (default 1) on every frame; repeatable")
-    t.add_argument("--frames", type=int, default=48, help="frames in the turn (default 48)")
+    t.add_argument("--frames", type=whole(1), default=48, help="frames in the turn (default 48)")
     t.add_argument("--resolution", default="512", metavar="N|WxH", help="image size (default 512, square)")
-    t.add_argument("--spp", type=int, help="samples per pixel (default: the shot's)")
+    t.add_argument("--spp", type=whole(1), help="samples per pixel (default: the shot's)")
     t.add_argument("--mode", choices=("orbit", "head"), default="orbit",
                    help="orbit: the camera circles the head; head: the camera stays, the head turns (default orbit)")
     t.add_argument("--force", action="store_true", help="re-render frames that are already complete")

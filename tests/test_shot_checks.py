@@ -191,3 +191,24 @@ def test_frames_too_big_for_memory_are_refused_before_rendering(tmp_path):
                         (("--spp", "99999999999"), "--spp")):
         r = _render_limited(shot, tmp_path / "out", *args)
         assert r.returncode == 2 and named in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["render", "s.usda", "--spp", "99999999999"], "--spp"),
+    (["render", "s.usda", "--width", "0"], "--width"),
+    (["render", "s.usda", "--height", "1e3"], "--height"),
+    (["render", "s.usda", "--retries", "-1"], "--retries"),
+    (["render", "s.usda", "--chunk", "0"], "--chunk"),
+    (["turntable", "s.usda", "--frames", "0"], "--frames"),
+])
+def test_command_line_sizes_and_counts_are_checked_by_name(capsys, argv, named):
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2 and f"argument {named}:" in capsys.readouterr().err
+
+
+def test_an_infinite_pool_threshold_names_the_key():
+    from pipeline.review.diff import DiffError, Thresholds
+
+    with pytest.raises(DiffError, match="threshold pool = inf must be a whole number"):
+        Thresholds(pool=math.inf)

@@ -123,9 +123,10 @@ class Thresholds:
             v = getattr(self, f.name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or math.isnan(v) or v < 0:
                 raise DiffError(f"threshold {f.name} = {v!r} must be a number >= 0")
-        if self.pool < 1 or int(self.pool) != self.pool:
+        # (int() of an infinite threshold would raise OverflowError, naming nothing)
+        if not math.isfinite(self.pool) or self.pool < 1 or int(self.pool) != self.pool:
             raise DiffError(f"threshold pool = {self.pool!r} must be a whole number >= 1")
-        if int(self.allowfailures) != self.allowfailures:
+        if not math.isfinite(self.allowfailures) or int(self.allowfailures) != self.allowfailures:
             raise DiffError(f"threshold allowfailures = {self.allowfailures!r} must be a whole number")
 
     def replace(self, **changes) -> "Thresholds":
