@@ -449,11 +449,11 @@ def test_cli_import_then_render_a_tiny_frame(take, ict_asset, tmp_path, capsys):
     from pipeline.output.image_io import read_image
 
     shot = tmp_path / "take.usda"
-    assert main(["-q", "import-capture", str(take), "--character", str(ict_asset), "-o", str(shot),
-                 "--fps", "24", "--smooth", "0.02"]) == 0
+    with pytest.warns(UserWarning, match="TongueOut"):
+        assert main(["-q", "import-capture", str(take), "--character", str(ict_asset), "-o", str(shot),
+                     "--fps", "24", "--smooth", "0.02"]) == 0
     out, err = capsys.readouterr()
     assert f"wrote {shot} (frames 1-72 at 24 fps, rig 'shapes'" in out
-    assert "warning:" in err and "TongueOut" in err
     renders = tmp_path / "renders"
     assert main(["-q", "render", str(shot), "-o", str(renders), "--frames", "1", "--width", "64", "--height", "64",
                  "--spp", "2"]) == 0

@@ -119,3 +119,19 @@ def test_frames_finished_before_a_crash_are_recorded_as_they_finish(tmp_path):
     assert status[1] == "done" and status[2] == "done" and status[3] != "done", status
     # Under final names only the finished frames (the dead frame's temporary file goes at the next job).
     assert sorted(p.name for p in out.glob("tiny.*.exr")) == ["tiny.0001.exr", "tiny.0002.exr"]
+
+
+def test_a_warning_is_one_line_naming_the_command(tmp_path):
+    """Not Python's 'file:line: UserWarning' plus the source line of the warnings.warn call."""
+    from pxr import Usd, UsdGeom
+
+    shot = tiny_shot(tmp_path / "tiny.usda")
+    stage = Usd.Stage.Open(str(shot))
+    UsdGeom.Cube.Define(stage, "/Prop")  # geometry outside a SkelRoot: rendered without, said so
+    stage.Save()
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-q", "render", str(shot), "-o",
+                           str(tmp_path / "out"), "--frames", "1", "--spp", "1"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if "Prop" in line]
+    assert lines and all(line.startswith("facerender render: warning: ") for line in lines), proc.stderr
+    assert "warnings.warn" not in proc.stderr and "UserWarning" not in proc.stderr, proc.stderr
