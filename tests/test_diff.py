@@ -421,3 +421,19 @@ def test_nan_or_inf_in_either_image_fails_and_is_reported(tmp_path, capsys, case
     assert data["code"] == FAIL and sets[0]["nonfinite"][side[0].lower()][channel] == count, sets[0]
     assert "non-finite" in data["frames"][0]["message"]
     assert f"{side} {channel} {count}" in (tmp_path / "html" / "index.html").read_text()
+
+
+@pytest.mark.parametrize("text, named", [
+    ("[]", "holds list []"),
+    ('{"format": "other/1", "frames": {}}', 'format is "other/1"'),
+    ('{"format": "%s", "frames": null}', "frames is null, expected an object"),
+])
+def test_a_bad_bless_manifest_says_what_it_found(tmp_path, text, named):
+    from pipeline.review.references import MANIFEST_FORMAT, read_manifest
+
+    path = tmp_path / "manifest.json"
+    path.write_text(text.replace("%s", MANIFEST_FORMAT))
+    with pytest.raises(DiffError) as info:
+        read_manifest(path)
+    assert str(path) in str(info.value) and named in str(info.value)
+    assert f"format is \"{MANIFEST_FORMAT}\"" not in str(info.value)  # never "format is X" for the right X

@@ -55,8 +55,15 @@ def read_manifest(path: str | Path) -> dict:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise DiffError(f"{path}: cannot read bless manifest: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") != MANIFEST_FORMAT or not isinstance(data.get("frames"), dict):
-        raise DiffError(f"{path}: not a {MANIFEST_FORMAT} manifest (format = {data.get('format') if isinstance(data, dict) else data!r})")
+    # each failure says what it found: a right format with a wrong 'frames' is not "format = X, expected X"
+    if not isinstance(data, dict):
+        raise DiffError(f"{path}: not a {MANIFEST_FORMAT} manifest: the file holds {type(data).__name__} "
+                        f"{json.dumps(data)[:80]}, not an object")
+    if data.get("format") != MANIFEST_FORMAT:
+        raise DiffError(f"{path}: not a {MANIFEST_FORMAT} manifest: format is {json.dumps(data.get('format'))[:80]}")
+    if not isinstance(data.get("frames"), dict):
+        raise DiffError(f"{path}: frames is {json.dumps(data.get('frames'))[:80]}, expected an object "
+                        "{file name: frame record}")
     return data
 
 
