@@ -2,8 +2,10 @@
 
     facerender render SHOT... [-o DIR] [--frames SPEC] [--quality preview|final] [--denoise] [--aovs LIST]
                       [--width W --height H --spp N] [--texture-resolution R] [--write-masks] [--force]
+                      [--view VIEW]
                       [--workers N|auto | --scheduler ADDRESS] [--threads T] [--chunk K] [--retries R]
     facerender turntable SHOT_OR_ASSET [-o DIR] [--expression NAME[=V]]... [--frames N] [--mode orbit|head]
+                         [--view VIEW]
     facerender status OUTDIR [--json]
     facerender bake IN.usd -o OUT.usd [--frames A-B]
     facerender import-ict DIR [-o OUT_DIR]
@@ -75,6 +77,22 @@ def whole(low: int, high: int = INT32_MAX):
     return parse
 
 
+# --view of render and turntable (facerender diff has its own, pipeline/review/diff_cli.py).
+VIEW_HELP = ("'sRGB' (clip, sRGB transfer function) or a view of OpenColorIO's built-in ACES config, "
+             "e.g. 'ACES 2.0 - SDR 100 nits (Rec.709)' (a wrong name lists them)")
+
+
+def view_arg(text: str) -> str:
+    """An argparse type: a display view (:func:`shading.colour.check_view`), imported only
+    when the flag is given (colour-science takes a second to import; --help should not)."""
+    from shading.colour import check_view
+
+    try:
+        return check_view(text, "view")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _cmd_render(args) -> int:
     from pipeline.shot.frames import format_frames
     from pipeline.render.frame_loop import FramesFailed, RenderOptions, render_shot
@@ -84,6 +102,7 @@ def _cmd_render(args) -> int:
         force=args.force, preview=not args.no_preview, progress=not args.quiet,
         retries=args.retries, threads=args.threads, quality=args.quality, denoise=args.denoise,
         texture_resolution=args.texture_resolution, write_masks=args.write_masks, aovs=args.aovs,
+        view=args.view,
     )
     workers = _workers(args.workers)
     from pipeline.farm.cluster import FarmOptions, run_farm
@@ -199,7 +218,7 @@ def _cmd_turntable(args) -> int:
     opts = TurntableOptions(
         frames=args.frames, resolution=parse_resolution(args.resolution), spp=args.spp, mode=args.mode,
         expressions=tuple(parse_expression(e) for e in args.expression or ()), force=args.force,
-        progress=not args.quiet)
+        progress=not args.quiet, view=args.view)
     try:
         result = turntable(args.input, args.output, opts)
     except FramesFailed as exc:
@@ -247,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write each skin group's UV-space blush/wrinkle masks to OUT/masks/")
     r.add_argument("--force", action="store_true", help="re-render frames that are already complete")
     r.add_argument("--no-preview", action="store_true", help="skip the PNG preview per frame")
+    r.add_argument("--view", type=view_arg, metavar="VIEW",
+                   help=f"display view of the PNG previews (default: the shot's facerender:view, else sRGB): "
+                        f"{VIEW_HELP}; the EXRs stay scene-linear")
     r.add_argument("--workers", metavar="N|auto",
                    help="render on a Dask LocalCluster of N worker processes ('auto': one per 8 cores); "
                         "0 or absent: in this process")
@@ -309,6 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--mode", choices=("orbit", "head"), default="orbit",
                    help="orbit: the camera circles the head; head: the camera stays, the head turns (default orbit)")
     t.add_argument("--force", action="store_true", help="re-render frames that are already complete")
+    t.add_argument("--view", type=view_arg, metavar="VIEW",
+                   help=f"display view of the previews, contact sheet and MP4 (default: the shot's "
+                        f"facerender:view, else sRGB): {VIEW_HELP}")
     t.set_defaults(func=_cmd_turntable)
 
     sub.add_parser("bench", add_help=False,

@@ -50,6 +50,7 @@ import numpy as np
 from pipeline.output import atomic, image_io
 from pipeline.shot.data import ShotError
 from pipeline.shot.settings import SETTING_DEFAULTS
+from shading.colour import DEFAULT_VIEW
 
 MODES = ("orbit", "head")
 #: Fraction of the frame height the head's rest extent fills (orbit camera).
@@ -81,7 +82,9 @@ class TurntableOptions:
     value) pairs held on every frame. force: re-render finished frames.
     progress: the renderer's progress bar. movie: write the MP4 (when an
     encoder is installed). columns, tile: contact-sheet layout (tiles per
-    row, longest tile side in pixels).
+    row, longest tile side in pixels). view: the display view of the previews,
+    the contact sheet and the MP4 (:func:`shading.colour.display_views`; None:
+    the shot's ``facerender:view``).
     """
 
     frames: int = DEFAULT_FRAMES
@@ -94,6 +97,7 @@ class TurntableOptions:
     movie: bool = True
     columns: int = CONTACT_COLUMNS
     tile: int = CONTACT_TILE
+    view: str | None = None
 
 
 @dataclass(frozen=True)
@@ -542,11 +546,14 @@ def downscale(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def contact_sheet(exr_paths, out_path: str | Path, columns: int = CONTACT_COLUMNS,
-                  tile: int = CONTACT_TILE) -> Path:
+                  tile: int = CONTACT_TILE, view: str = DEFAULT_VIEW) -> Path:
     """A grid of the frames, ``columns`` per row in frame order, each shrunk to
-    :func:`tile_size` in linear light and then sRGB-encoded; unused cells black.
+    :func:`tile_size` in linear light and then display-encoded through ``view``
+    (:func:`shading.colour.linear_to_display`); unused cells black.
     Written atomically as an 8-bit PNG."""
-    from shading.colour import linear_to_display
+    from shading.colour import check_view, linear_to_display
+
+    check_view(view)
 
     paths = list(exr_paths)
     if not paths:
@@ -558,7 +565,8 @@ def contact_sheet(exr_paths, out_path: str | Path, columns: int = CONTACT_COLUMN
     sheet = np.zeros((rows * th, cols * tw, 3), np.uint8)
     for i, p in enumerate(paths):
         r, c = divmod(i, cols)
-        sheet[r * th:(r + 1) * th, c * tw:(c + 1) * tw] = linear_to_display(downscale(read_rgb(p), (tw, th)))
+        sheet[r * th:(r + 1) * th, c * tw:(c + 1) * tw] = linear_to_display(downscale(read_rgb(p), (tw, th)),
+                                                                            view=view)
     return image_io.write_png(out_path, sheet)
 
 
@@ -578,7 +586,8 @@ def encoder():
     try:
         import imageio_ffmpeg
     except ImportError:
-        return None, "imageio-ffmpeg is not installed (pip install -r requirements.txt)"
+        return None, ("imageio-ffmpeg is not installed: pip install 'facerender[turntable]' "
+                      "(or pip install -r requirements.txt)")
     try:
         imageio_ffmpeg.get_ffmpeg_exe()
     except RuntimeError as exc:
@@ -586,12 +595,14 @@ def encoder():
     return imageio_ffmpeg, ""
 
 
-def write_mp4(exr_paths, out_path: str | Path, fps: float) -> Path:
+def write_mp4(exr_paths, out_path: str | Path, fps: float, view: str = DEFAULT_VIEW) -> Path:
     """Encode frames as H.264 / yuv420p MP4 at ``fps``, atomically. The frames
-    are display-encoded from the EXRs as the PNG previews are (not read from
-    the PNGs: a frame resumed after a crash may have its EXR but no PNG).
+    are display-encoded from the EXRs through ``view``, as the PNG previews are (not
+    read from the PNGs: a frame resumed after a crash may have its EXR but no PNG).
     Odd sizes get a black row/column (4:2:0 chroma needs even dimensions)."""
-    from shading.colour import linear_to_display
+    from shading.colour import check_view, linear_to_display
+
+    check_view(view)
 
     ffmpeg, why = encoder()
     if ffmpeg is None:
@@ -606,7 +617,7 @@ def write_mp4(exr_paths, out_path: str | Path, fps: float) -> Path:
                                      output_params=["-crf", str(MP4_CRF), "-movflags", "+faststart"])
         writer.send(None)
         for p in frames:
-            rgb8 = np.pad(linear_to_display(read_rgb(p)), ((0, size[1] - h), (0, size[0] - w), (0, 0)))
+            rgb8 = np.pad(linear_to_display(read_rgb(p), view=view), ((0, size[1] - h), (0, size[0] - w), (0, 0)))
             writer.send(np.ascontiguousarray(rgb8))
         writer.close()
     return out_path
@@ -615,6 +626,17 @@ def write_mp4(exr_paths, out_path: str | Path, fps: float) -> Path:
 # ----------------------------------------------------------------------------
 # the job
 # ----------------------------------------------------------------------------
+
+def shot_view(shot_path: Path) -> str:
+    """The display view the turntable shot's render settings ask for (``facerender:view``,
+    kept from a source shot's settings), else the default."""
+    from pxr import Usd
+
+    from pipeline.shot.settings import read_render_settings
+
+    stage = Usd.Stage.Open(str(shot_path), Usd.Stage.LoadNone)
+    return read_render_settings(Path(shot_path), stage)["facerender:view"]
+
 
 def turntable(source: str | Path, output_dir: str | Path | None = None,
               options: TurntableOptions = TurntableOptions()) -> TurntableResult:
@@ -631,15 +653,17 @@ def turntable(source: str | Path, output_dir: str | Path | None = None,
     shot_path, _ = author_turntable(source, out_dir, options)
     # An unchanged layer resumes: the renderer skips the frames that are complete.
     results = render_shot(shot_path, out_dir, RenderOptions(force=options.force, preview=True,
-                                                             progress=options.progress))
+                                                             progress=options.progress, view=options.view))
     name = shot_path.stem
     exrs = tuple(r.path for r in results)
-    sheet = contact_sheet(exrs, out_dir / f"{name}.contact.png", options.columns, options.tile)
+    view = options.view if options.view is not None else shot_view(shot_path)
+    sheet = contact_sheet(exrs, out_dir / f"{name}.contact.png", options.columns, options.tile, view)
     movie, note = None, ""
     if options.movie:
         ffmpeg, note = encoder()
         if ffmpeg is not None:
-            movie = write_mp4(exrs, out_dir / f"{name}.mp4", Sdf.Layer.FindOrOpen(str(shot_path)).framesPerSecond)
+            movie = write_mp4(exrs, out_dir / f"{name}.mp4", Sdf.Layer.FindOrOpen(str(shot_path)).framesPerSecond,
+                              view)
     else:
         note = "not asked for"
     return TurntableResult(shot_path, exrs, sum(1 for r in results if not r.skipped),
@@ -649,4 +673,4 @@ def turntable(source: str | Path, output_dir: str | Path | None = None,
 __all__ = ["TurntableOptions", "TurntableResult", "turntable", "author_turntable", "author_lights",
            "head_turn_keys", "head_bound", "camera_distance", "orbit_positions", "contact_sheet",
            "downscale", "tile_size", "read_rgb", "write_mp4", "encoder", "parse_expression", "parse_resolution",
-           "turntable_name", "MODES", "FRAMING"]
+           "turntable_name", "shot_view", "MODES", "FRAMING"]

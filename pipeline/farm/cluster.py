@@ -252,7 +252,7 @@ class _Driver:
             man.shot(shot.name, shot.path, self.settings[si])
             skip = skip_if_done(job.out_dir, shot.name, force=job.options.force, job_id=self.job_id,
                                 settings=self.settings[si], pattern=shot.product_pattern,
-                                preview=job.options.preview)
+                                preview=job.options.preview, view=shot.view)
             todo = []
             for f in frames:
                 st = self.states[(si, f)] = _FrameState(si, f)

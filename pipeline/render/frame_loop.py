@@ -66,7 +66,7 @@ from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
 from pipeline.shot.reader import read_shot
 from pipeline.shot.settings import format_product
 from pipeline.output.version_info import git_commit
-from shading.colour import linear_to_display, working_chromaticities
+from shading.colour import DEFAULT_VIEW, check_view, linear_to_display, working_chromaticities
 
 # Frames evaluated by the rig in one batch: large enough to amortise the
 # kernel launch, small enough that (F, N, 3) stays a few MB.
@@ -97,6 +97,8 @@ class RenderOptions:
         frame (:func:`mask_path`), for inspection.
     quality: ``preview`` or ``final`` (:data:`pipeline.shot.data.QUALITY_LEVELS`), over the
         shot's ``facerender:quality``; denoise: over the shot's ``facerender:denoise``.
+    view: the display view of the PNG previews (:func:`shading.colour.display_views`), over
+        the shot's ``facerender:view``. Only the previews change: the EXRs stay linear.
     aovs: the AOV layers to write beside the beauty (names of
         :data:`pipeline.scene.handle.AOV_NAMES`; ``()``: the beauty only), over the shot's.
     """
@@ -115,6 +117,7 @@ class RenderOptions:
     quality: str | None = None
     denoise: bool | None = None
     aovs: Sequence[str] | None = None
+    view: str | None = None
 
 
 @dataclass(frozen=True)
@@ -174,7 +177,7 @@ def log_path(out_dir: Path, shot_name: str, frame: int) -> Path:
 
 
 def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
-    """The shot with ``opts``' width/height/spp/quality/denoise overrides (the frame range is
+    """The shot with ``opts``' width/height/spp/quality/denoise/aovs/view overrides (the frame range is
     checked by :func:`select_frames`, not changed: camera samples stay per shot frame)."""
     changes = {}
     if opts.quality is not None:
@@ -183,6 +186,8 @@ def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
         changes["quality"] = opts.quality
     if opts.denoise is not None:
         changes["denoise"] = bool(opts.denoise)
+    if opts.view is not None:
+        changes["view"] = check_view(opts.view, "--view")
     if opts.aovs is not None:
         unknown = [a for a in opts.aovs if a not in AOV_NAMES]
         if unknown:
@@ -274,11 +279,13 @@ def _header_seconds(value) -> float:
     return 0.0
 
 
-def restore_preview(exr: Path, png: Path, pixels: np.ndarray | None = None, spec=None) -> bool:
+def restore_preview(exr: Path, png: Path, pixels: np.ndarray | None = None, spec=None,
+                    view: str = DEFAULT_VIEW) -> bool:
     """Write ``png`` from the beauty of the complete EXR ``exr`` when it is missing or does
     not decode (a frame skipped as done keeps its preview; nothing is rendered again).
     ``pixels``/``spec``: the EXR as :func:`pipeline.output.image_io.read_image` gave it, if
-    already read. Returns whether it wrote one; a preview that cannot be written is a warning."""
+    already read; ``view``: the display view. Returns whether it wrote one; a preview that
+    cannot be written is a warning."""
     if not png.is_symlink() and image_io.image_is_complete(png):
         return False
     try:
@@ -287,7 +294,7 @@ def restore_preview(exr: Path, png: Path, pixels: np.ndarray | None = None, spec
         index = {n: i for i, n in enumerate(spec.channelnames)}
         if not all(c in index for c in "RGB"):
             return False
-        image_io.write_png(png, linear_to_display(pixels[..., [index["R"], index["G"], index["B"]]]))
+        image_io.write_png(png, linear_to_display(pixels[..., [index["R"], index["G"], index["B"]]], view=view))
     except OSError as exc:
         warnings.warn(f"{png}: cannot write the preview again from {exr.name}: {exc}")
         return False
@@ -471,7 +478,8 @@ class ShotRenderer:
                                                       "wrinkle": np.array(maps["wrinkle_mask"])}, meta)
                 image_io.write_exr_layers(path, rgba, layers, meta)
                 if preview:
-                    image_io.write_png(self.frame_path(out_dir, frame, "png"), linear_to_display(rgba[..., :3]))
+                    image_io.write_png(self.frame_path(out_dir, frame, "png"),
+                                       linear_to_display(rgba[..., :3], view=shot.view))
                 checksum = file_checksum(path)
             except OSError:
                 raise
@@ -519,12 +527,14 @@ class ShotRenderer:
 
 
 def skip_if_done(out_dir: Path, shot_name: str, *, force: bool, job_id: str, settings: dict | None = None,
-                 pattern: str | None = None, preview: bool = False) -> Callable[[int], FrameResult | None]:
+                 pattern: str | None = None, preview: bool = False,
+                 view: str = DEFAULT_VIEW) -> Callable[[int], FrameResult | None]:
     """The skip rule of a job: a frame is done when its EXR decodes completely and was
     rendered with ``settings`` (when given; a frame of another resolution, spp, quality …
     is rendered again); with ``force``, only when this job itself wrote it (a task
     rescheduled after a worker died must not render its finished frames again).
-    preview: a done frame whose PNG preview is gone gets it back from the EXR."""
+    preview: a done frame whose PNG preview is gone gets it back from the EXR, through ``view``.
+    The view is not a setting of the frame: a preview of another view is not written again."""
     wanted = settings_text(settings) if settings is not None else None
 
     def skip(frame: int) -> FrameResult | None:
@@ -539,7 +549,7 @@ def skip_if_done(out_dir: Path, shot_name: str, *, force: bool, job_id: str, set
         if wanted is not None and header.get("facerender:settings") != wanted:
             return None
         if preview:
-            restore_preview(path, frame_path(out_dir, shot_name, frame, "png", pattern), pixels, spec)
+            restore_preview(path, frame_path(out_dir, shot_name, frame, "png", pattern), pixels, spec, view)
         return FrameResult(frame, path, True, _header_seconds(header.get("facerender:renderSeconds")), "done", 0,
                            str(header.get("facerender:worker") or ""), file_checksum(path), "", "", shot_name)
 
@@ -571,7 +581,7 @@ def render_shot(shot_path: str | Path, output_dir: str | Path | None = None,
     fault = fault if fault is not None else fault_hook_from_env()
 
     skip = skip_if_done(out_dir, shot.name, force=options.force, job_id=job_id, settings=renderer.settings,
-                        pattern=shot.product_pattern, preview=options.preview)
+                        pattern=shot.product_pattern, preview=options.preview, view=shot.view)
     final: dict[int, FrameResult] = {}
     todo = []
     for f in frames:

@@ -2,6 +2,7 @@
 (the table, ``--json``) and :func:`pipeline.review.diff_report.write_report` (``--html``).
 
     facerender diff REFERENCE TEST [--fail X --failpercent P ...] [--json [FILE]] [--html DIR]
+                    [--exposure STOPS] [--view VIEW]
 
 What is compared, the thresholds and the exit codes are described in :mod:`pipeline.review.diff`;
 a command that cannot run the comparison at all (an unknown flag, a bad ``thresholds.toml``, a
@@ -21,10 +22,23 @@ from pipeline.review.diff import (FLIP_MODES, THRESHOLD_NAMES, UNREADABLE, compa
                                   to_json)
 from pipeline.review.diff_report import write_report
 from pipeline.review.errors import DiffError, UnreadableImage
+from shading.colour import DEFAULT_VIEW, check_view
 
 
 #: The comparison did not run: a usage error or bad input that is not an image.
 BAD_INPUT = 5
+
+
+VIEW_HELP = (f"'{DEFAULT_VIEW}' (the default: clip, sRGB transfer function) or a view of OpenColorIO's "
+             "built-in ACES config, e.g. 'ACES 2.0 - SDR 100 nits (Rec.709)' (a wrong name lists them)")
+
+
+def view_arg(text: str) -> str:
+    """An argparse type: a display view (:func:`shading.colour.check_view`)."""
+    try:
+        return check_view(text, "view")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,6 +79,8 @@ def build_parser(prog: str = "facerender diff") -> argparse.ArgumentParser:
     p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write JSON (to stdout when no FILE)")
     p.add_argument("--html", type=Path, metavar="DIR", help="write a static HTML report into DIR")
     p.add_argument("--exposure", type=float, default=0.0, help="display exposure (stops) for the HTML images")
+    p.add_argument("--view", type=view_arg, default=DEFAULT_VIEW, metavar="VIEW",
+                   help=f"display view of the HTML images: {VIEW_HELP}")
     p.add_argument("--html-frames", type=int, default=100, metavar="N",
                    help="images for the worst N frames in the HTML report (default 100)")
     p.add_argument("-j", "--jobs", type=int, help="frames compared in parallel (default: CPU count)")
@@ -94,7 +110,8 @@ def main_diff(argv: list[str] | None = None) -> int:
         if not args.quiet:
             print(format_table(result, args.limit))
     if args.html:
-        index = write_report(result, args.html, exposure=args.exposure, image_frames=args.html_frames)
+        index = write_report(result, args.html, exposure=args.exposure, image_frames=args.html_frames,
+                             view=args.view)
         if not args.quiet:
             print(f"facerender diff: report {index}", file=sys.stderr)
     return result.code

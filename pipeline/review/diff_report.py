@@ -3,8 +3,8 @@
 ``DIR/index.html`` plus, per compared frame, PNGs under ``DIR/frames/``:
 
 - ``<frame>_a.png``, ``<frame>_b.png`` — reference and test, linear working
-  space → display through the project's sRGB transfer function
-  (:func:`shading.colour.linear_to_display`, colour-science; ``exposure`` in stops);
+  space → display through ``view`` (:func:`shading.colour.linear_to_display`: the
+  sRGB transfer function by colour-science, or an OpenColorIO view; ``exposure`` in stops);
 - ``<frame>_diff.png`` — the largest channel difference per pixel, false colour
   (OIIO ``color_map`` "inferno"), black = 0, white = the frame's largest difference;
 - ``<frame>_gate.png`` — what the gate saw: the ``pool`` × ``pool`` cell
@@ -30,7 +30,7 @@ from pipeline.output import image_io
 from pipeline.review.diff import (BEAUTY, EXIT_CODES, DiffResult, FrameResult, _fmt, _pooled, _subset,
                                   channel_sets, nonfinite_text, read_image, to_json)
 from pipeline.review.errors import UnreadableImage
-from shading.colour import linear_to_display
+from shading.colour import DEFAULT_VIEW, OCIO_CONFIG, OCIO_DISPLAY, check_view, linear_to_display
 
 IBA = oiio.ImageBufAlgo
 DISPLAY_MIN = 256  # tiny test renders are shown enlarged (pixelated) to at least this width
@@ -59,7 +59,7 @@ def _colour_map(values: np.ndarray, name: str) -> np.ndarray:
     return np.round(_pixels(mapped)[..., :3] * 255.0).astype(np.uint8)
 
 
-def _frame_images(fr: FrameResult, out: Path, exposure: float) -> dict:
+def _frame_images(fr: FrameResult, out: Path, exposure: float, view: str) -> dict:
     a = read_image(fr.a)
     b = read_image(fr.b)
     names = _rgb_set(a)
@@ -71,8 +71,8 @@ def _frame_images(fr: FrameResult, out: Path, exposure: float) -> dict:
     pa, pb = (np.nan_to_num(_pixels(s), nan=0.0, posinf=0.0, neginf=0.0) for s in (sa, sb))
     stem = fr.label()
     files = {}
-    files["a"] = image_io.write_png(out / f"{stem}_a.png", linear_to_display(pa, exposure))
-    files["b"] = image_io.write_png(out / f"{stem}_b.png", linear_to_display(pb, exposure))
+    files["a"] = image_io.write_png(out / f"{stem}_a.png", linear_to_display(pa, exposure, view))
+    files["b"] = image_io.write_png(out / f"{stem}_b.png", linear_to_display(pb, exposure, view))
 
     # Difference over every channel of the beauty-like set (alpha included).
     set_names = next(v for v in channel_sets(a.spec().channelnames).values() if names[0] in v)
@@ -121,11 +121,19 @@ img { image-rendering: pixelated; display: block; min-width: %(min)dpx; backgrou
 """ % {"min": DISPLAY_MIN}
 
 
+def _view_text(view: str) -> str:
+    if view == DEFAULT_VIEW:
+        return "sRGB transfer function (no tone curve)"
+    return f"OpenColorIO view '{view}' ({OCIO_DISPLAY}, {OCIO_CONFIG})"
+
+
 def write_report(result: DiffResult, out_dir: str | Path, exposure: float = 0.0,
-                 image_frames: int | None = 100) -> Path:
+                 image_frames: int | None = 100, view: str = DEFAULT_VIEW) -> Path:
     """Write ``out_dir/index.html`` (+ images) for ``result``; returns the index path.
     Images are made for the worst ``image_frames`` frames (None = all); the
-    table lists every frame."""
+    table lists every frame. ``view``: the display view of A and B
+    (:func:`shading.colour.display_views`)."""
+    check_view(view, "--view")
     out_dir = Path(out_dir)
     frames_dir = out_dir / "frames"
     frames_dir.mkdir(parents=True, exist_ok=True)
@@ -159,7 +167,7 @@ def write_report(result: DiffResult, out_dir: str | Path, exposure: float = 0.0,
         files = {}
         if fr.sets and (image_frames is None or rank < image_frames):
             try:
-                files = _frame_images(fr, frames_dir, exposure)
+                files = _frame_images(fr, frames_dir, exposure, view)
             except UnreadableImage as exc:
                 body.append(f"<p class=st-4>{e(str(exc))}</p>")
         if files:
@@ -195,7 +203,7 @@ def write_report(result: DiffResult, out_dir: str | Path, exposure: float = 0.0,
 <p>{len(result.frames)} frame(s): {e(counts)}. Missing in A: {e(", ".join(map(str, result.missing_in_a)) or "none")};
 missing in B: {e(", ".join(map(str, result.missing_in_b)) or "none")}.</p>
 <p>Thresholds: {e(thresholds)}{" (from " + e(str(result.config.path)) + ")" if result.config.path else ""}.
-Display: sRGB transfer function, exposure {exposure:+g} stops.</p>
+Display: {e(_view_text(view))}, exposure {exposure:+g} stops.</p>
 <table class=summary><tr><th class=l>frame</th><th class=l>set</th><th class=l>result</th><th>mean</th><th>rms</th>
 <th>PSNR</th><th>max error @ (x, y, ch)</th><th>&gt;warn</th><th>&gt;fail</th><th>FLIP</th></tr>
 {"".join(rows)}

@@ -100,6 +100,7 @@ class Shot:
     aovs: AOV names to write beside the beauty, in the product's order
         (:data:`DEFAULT_AOVS` without a product).
     quality: one of :data:`QUALITY_LEVELS`; denoise: run the denoiser.
+    view: the display view of the PNG previews (:func:`shading.colour.display_views`).
     origin: where width, height and spp were set ("file: prim: attribute", or
         the option that overrode it), for messages about them.
     """
@@ -122,6 +123,7 @@ class Shot:
     aovs: tuple[str, ...] = DEFAULT_AOVS
     quality: str = "preview"
     denoise: bool = False
+    view: str = "sRGB"
     origin: dict[str, str] = field(default_factory=dict)
 
     @property

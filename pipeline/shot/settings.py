@@ -20,6 +20,7 @@ from pxr import Sdf, Usd, UsdRender
 from pipeline.shot.data import QUALITY_LEVELS, shot_error
 from pipeline.shot.limits import INT32_MAX
 from pipeline.shot.values import typed_value
+from shading.colour import DEFAULT_VIEW, check_view
 
 # Render-setting attributes that USD does not name, on the UsdRender.Settings prim.
 # Any other ``facerender:*`` attribute there is a typo and an error.
@@ -29,16 +30,20 @@ SETTING_DEFAULTS = {
     "facerender:seed": 0,
     "facerender:quality": "preview",
     "facerender:denoise": False,
+    # The display view of the PNG previews (shading.colour.display_views); the EXRs stay linear.
+    "facerender:view": DEFAULT_VIEW,
 }
 
 # How each setting is checked: "count" a whole number >= 1, "whole" a whole
-# number >= 0, "bool" true/false, a tuple: one of these tokens (or strings).
+# number >= 0, "bool" true/false, "view" a display view (shading.colour.check_view),
+# a tuple: one of these tokens (or strings).
 SETTING_TYPES = {
     "facerender:samplesPerPixel": "count",
     "facerender:maxDepth": "count",
     "facerender:seed": "whole",
     "facerender:quality": QUALITY_LEVELS,
     "facerender:denoise": "bool",
+    "facerender:view": "view",
 }
 
 DEFAULT_RESOLUTION = (512, 512)
@@ -154,6 +159,13 @@ def _check_setting(path: Path, prim: Usd.Prim, name: str, value):
         if not isinstance(value, str) or value not in rule:
             raise shot_error(path, where, f"{name} = {value!r} is not one of: {', '.join(rule)}")
         return value
+    if rule == "view":
+        if not isinstance(value, str):
+            raise shot_error(path, where, f"{name} = {value!r} is not a string")
+        try:
+            return check_view(value, name)
+        except ValueError as exc:
+            raise shot_error(path, where, str(exc)) from None
     if rule == "bool":
         if not isinstance(value, bool):
             raise shot_error(path, where, f"{name} = {value!r} is not a bool (true or false)")
