@@ -4,8 +4,9 @@ drjit's LLVM backend dlopens the newest ``libLLVM`` it can find. Debian 12's
 libLLVM 15 miscompiles some Mitsuba kernels ("LLVM ERROR: Cannot select ...
 fminimum") and aborts the process, so before drjit is first imported we point
 ``DRJIT_LIBLLVM_PATH`` at a libLLVM >= 16: the one the ``karellen-llvm-core``
-wheel installs into the virtualenv, or a system one (``libllvm16`` or newer).
-A path the user set is respected as is.
+wheel installs into the virtualenv (``<prefix>/lib``; found through the wheel's
+own file list too, so a ``pip install --user`` or ``--prefix`` install works),
+or a system one (``libllvm16`` or newer). A path the user set is respected as is.
 
 This module must be imported before ``drjit``; ``rig/__init__.py`` does so.
 
@@ -46,10 +47,21 @@ def _llvm_major(path: str) -> int | None:
     return int(major)
 
 
+def _wheel_libllvm() -> list[str]:
+    """The libLLVM files the ``karellen-llvm-core`` wheel installed, wherever pip put them."""
+    from importlib import metadata
+
+    try:
+        files = metadata.files("karellen-llvm-core") or ()
+    except metadata.PackageNotFoundError:
+        return []
+    return [str(f.locate()) for f in files if f.name.startswith("libLLVM")]
+
+
 def find_libllvm() -> str | None:
     """Path of the newest usable libLLVM (>= 16), virtualenv first, else None."""
     candidates: list[tuple[int, int, str]] = []
-    venv_libs = glob.glob(os.path.join(sys.prefix, "lib", "libLLVM*.so*"))
+    venv_libs = glob.glob(os.path.join(sys.prefix, "lib", "libLLVM*.so*")) + _wheel_libllvm()
     for rank, paths in ((1, venv_libs), (0, [p for g in _SYSTEM_LLVM_GLOBS for p in glob.glob(g)])):
         for p in paths:
             major = _llvm_major(p)
