@@ -131,12 +131,14 @@ def test_render_view_changes_the_preview_not_the_exr(tmp_path):
     exr_s, _ = image_io.read_image(tmp_path / "srgb" / "t.0001.exr")
     exr_a, _ = image_io.read_image(tmp_path / "aces" / "t.0001.exr")
     np.testing.assert_array_equal(exr_s, exr_a)  # scene-linear either way
-    png_a, _ = image_io.read_image(tmp_path / "aces" / "t.0001.png")
-    expected = linear_to_display(exr_a[..., :3], view=ACES_VIEW)
-    np.testing.assert_array_equal(np.round(png_a * 255.0), expected)
     assert exr_a[..., :3].max() > 0.0
-    png_s, _ = image_io.read_image(tmp_path / "srgb" / "t.0001.png")
-    np.testing.assert_array_equal(np.round(png_s * 255.0), linear_to_display(exr_s[..., :3]))
+    # The preview is made from the float beauty, the EXR holds it as half: a code apart at most.
+    for folder, view in (("aces", ACES_VIEW), ("srgb", SRGB_VIEW)):
+        png, _ = image_io.read_image(tmp_path / folder / "t.0001.png")
+        shown = np.round(png * 255.0)
+        assert np.abs(shown - linear_to_display(exr_a[..., :3], view=view)).max() <= 1, view
+        other = SRGB_VIEW if view == ACES_VIEW else ACES_VIEW
+        assert np.abs(shown - linear_to_display(exr_a[..., :3], view=other)).max() > 1, view
     with pytest.raises(ValueError, match=r"--view 'nope' is not a display view"):
         render_shot(shot, tmp_path / "bad", RenderOptions(**opts, view="nope"))
 
