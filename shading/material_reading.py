@@ -1,12 +1,16 @@
 """Read a shot's UsdShade materials into :class:`shading.materials.Material`.
 
 Every ``UsdShade.Material`` whose surface is a ``UsdPreviewSurface`` gives its
-inputs (diffuse colour, roughness, metallic, opacity, ior, normal), a
+inputs (diffuse colour, roughness, metallic, opacity and opacityThreshold, ior,
+normal, emissive colour, clearcoat and its roughness, and the specular workflow's
+specular colour), a
 ``UsdPrimvarReader_*`` feeding one of them gives the primvar it reads, a
 ``UsdUVTexture`` the texture file (:class:`shading.materials.TextureFile`),
 and ``facerender:skinMaps*`` the procedural skin maps
 (:class:`shading.materials.SkinMapsSpec`). Anything else is warned about,
-naming the prim; nothing is dropped silently. Read once per shot (by
+naming the prim and the input; nothing is dropped silently. Two inputs are
+read only to be warned about: ``occlusion`` (for real-time renderers; a path
+tracer computes occlusion itself) and ``displacement`` (Mitsuba 3 has none). Read once per shot (by
 the shot reader), never per frame.
 """
 
@@ -17,7 +21,7 @@ from pathlib import Path
 
 from pxr import Usd, UsdShade
 
-from shading.materials import TEXTURE_INPUTS, Material, SkinMapsSpec, TextureFile
+from shading.materials import CLEARCOAT_ROUGHEST, TEXTURE_INPUTS, Material, SkinMapsSpec, TextureFile
 
 
 class MaterialError(ValueError):
@@ -29,9 +33,25 @@ def _error(path, prim, what) -> MaterialError:
     return MaterialError(f"{path}: {prim}: {what}")
 
 
-# specularColor is read only so that a connection to it is warned about: no BSDF here
-# takes a specular tint, so Material has no field for it.
-_PREVIEW_INPUTS = ("diffuseColor", "roughness", "metallic", "opacity", "ior", "specularColor")
+# The UsdPreviewSurface inputs read, with the spec's fallback of each (UsdPreviewSurface
+# specification, "Preview Surface").
+_PREVIEW_INPUTS = {
+    "diffuseColor": (0.18, 0.18, 0.18), "emissiveColor": (0.0, 0.0, 0.0), "useSpecularWorkflow": 0,
+    "specularColor": (0.0, 0.0, 0.0), "metallic": 0.0, "roughness": 0.5, "clearcoat": 0.0,
+    "clearcoatRoughness": 0.01, "opacity": 1.0, "opacityThreshold": 0.0, "ior": 1.5, "normal": None,
+    "displacement": 0.0, "occlusion": 1.0,
+}
+_COLOUR_INPUTS = ("diffuseColor", "emissiveColor", "specularColor")
+# Inputs that a UsdPrimvarReader may drive (Material has a primvar field for them).
+_PRIMVAR_INPUTS = ("diffuseColor", "opacity")
+# Read only to say why they are not used, when authored with an effect (connected, or a
+# value other than the fallback).
+_NOT_RENDERED = {
+    "occlusion": "is not used: it is ambient occlusion for real-time renderers, and a path tracer "
+                 "computes occlusion itself",
+    "displacement": "is not rendered: Mitsuba 3 has no displacement; the surface renders undisplaced "
+                    "(bake it into the points, or use a normal map)",
+}
 
 
 _WRAP = {"repeat": "repeat", "useMetadata": "repeat", "mirror": "mirror", "clamp": "clamp", "black": "clamp"}
@@ -95,6 +115,75 @@ def _skin_maps_spec(path: Path, prim) -> SkinMapsSpec | None:
     return SkinMapsSpec(**values)
 
 
+def _preview_surface(path: Path, prim, surface) -> Material:
+    """The Material of one UsdPreviewSurface ``surface`` of Material prim ``prim``."""
+    where = surface.GetPath()
+    values, primvars, textures, connected = {}, {}, {}, set()
+    for name in _PREVIEW_INPUTS:
+        inp = surface.GetInput(name)
+        if not inp:
+            continue
+        value = inp.Get()
+        if inp.HasConnectedSource():
+            connected.add(name)
+            source, output, _ = inp.GetConnectedSource()
+            reader = UsdShade.Shader(source.GetPrim())
+            shader_id = str(reader.GetIdAttr().Get() or "")
+            if shader_id.startswith("UsdPrimvarReader_"):
+                varname = str(reader.GetInput("varname").Get())
+                value = reader.GetInput("fallback").Get() if reader.GetInput("fallback") else value
+                if name in _PRIMVAR_INPUTS:
+                    primvars[name] = varname
+                else:
+                    warnings.warn(f"{path}: {where}: inputs:{name} reads primvar '{varname}', which is not "
+                                  f"read per vertex for inputs:{name}; the reader's fallback is used")
+            elif shader_id == "UsdUVTexture" and name in TEXTURE_INPUTS:
+                textures[name] = _texture_file(path, surface, name, reader, str(output))
+                fallback = reader.GetInput("fallback")
+                if value is None and fallback and fallback.Get() is not None and name != "normal":
+                    fb = fallback.Get()
+                    value = tuple(fb)[:3] if name in _COLOUR_INPUTS else tuple(fb)[0]
+            elif name not in _NOT_RENDERED:
+                warnings.warn(f"{path}: {where}: inputs:{name} is connected to {source.GetPath()} "
+                              f"({shader_id or 'no id'}), which is not read for inputs:{name}; "
+                              "its own value is used")
+        if value is not None:
+            values[name] = value
+    for name, why in _NOT_RENDERED.items():
+        if name in connected or (name in values and float(values[name]) != _PREVIEW_INPUTS[name]):
+            warnings.warn(f"{path}: {where}: inputs:{name} {why}")
+
+    def colour(name):
+        return tuple(float(c) for c in values.get(name, _PREVIEW_INPUTS[name]))
+
+    def number(name):
+        return float(values.get(name, _PREVIEW_INPUTS[name]))
+
+    kwargs = {"diffuse_color": colour("diffuseColor"), "emissive_color": colour("emissiveColor"),
+              "specular_color": colour("specularColor")}
+    for usd_name, field_name in (("roughness", "roughness"), ("metallic", "metallic"), ("opacity", "opacity"),
+                                 ("ior", "ior"), ("clearcoat", "clearcoat"),
+                                 ("clearcoatRoughness", "clearcoat_roughness"),
+                                 ("opacityThreshold", "opacity_threshold")):
+        kwargs[field_name] = number(usd_name)
+    kwargs["use_specular_workflow"] = bool(int(values.get("useSpecularWorkflow", 0)))
+    if kwargs["use_specular_workflow"]:
+        spec = kwargs["specular_color"]
+        if max(spec) - min(spec) > 1e-3 or "specularColor" in textures:
+            warnings.warn(f"{path}: {where}: inputs:specularColor {spec} (useSpecularWorkflow = 1): Mitsuba's "
+                          "principled BSDF is metallic-workflow; the specular colour's luminance sets the "
+                          "reflectance at normal incidence (as an ior), its hue"
+                          + (" and its texture are" if "specularColor" in textures else " is") + " dropped")
+    if kwargs["clearcoat"] > 0 and kwargs["clearcoat_roughness"] > CLEARCOAT_ROUGHEST:
+        warnings.warn(f"{path}: {where}: inputs:clearcoatRoughness {kwargs['clearcoat_roughness']:g} is rougher "
+                      f"than Mitsuba's clearcoat can be (roughness {CLEARCOAT_ROUGHEST:.3g}); rendered at that")
+    kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
+    kwargs["opacity_primvar"] = primvars.get("opacity")
+    kwargs["skin_maps"] = _skin_maps_spec(path, prim)
+    kwargs["textures"] = textures
+    return Material(str(prim.GetPath()), **kwargs)
+
+
 def read_materials(path: Path, stage: Usd.Stage) -> dict[str, Material]:
     """UsdPreviewSurface inputs of every material in the shot, by material path."""
     out = {}
@@ -106,42 +195,7 @@ def read_materials(path: Path, stage: Usd.Stage) -> dict[str, Material]:
             warnings.warn(f"{path}: {prim.GetPath()}: surface is not a UsdPreviewSurface; grey used")
             out[str(prim.GetPath())] = Material(str(prim.GetPath()))
             continue
-        values, primvars, textures = {}, {}, {}
-        for name in _PREVIEW_INPUTS + ("normal",):
-            inp = surface.GetInput(name)
-            if not inp:
-                continue
-            value = inp.Get()
-            if inp.HasConnectedSource():
-                source, output, _ = inp.GetConnectedSource()
-                reader = UsdShade.Shader(source.GetPrim())
-                shader_id = str(reader.GetIdAttr().Get() or "")
-                if shader_id.startswith("UsdPrimvarReader_"):
-                    primvars[name] = str(reader.GetInput("varname").Get())
-                    value = reader.GetInput("fallback").Get() if reader.GetInput("fallback") else value
-                elif shader_id == "UsdUVTexture" and name in TEXTURE_INPUTS:
-                    textures[name] = _texture_file(path, surface, name, reader, str(output))
-                    fallback = reader.GetInput("fallback")
-                    if value is None and fallback and fallback.Get() is not None and name != "normal":
-                        fb = fallback.Get()
-                        value = tuple(fb)[:3] if name == "diffuseColor" else tuple(fb)[0]
-                else:
-                    warnings.warn(f"{path}: {surface.GetPath()}: inputs:{name} is connected to "
-                                  f"{source.GetPath()}, which is not read yet; its own value is used")
-            if value is not None:
-                values[name] = value
-        kwargs = {}
-        if "diffuseColor" in values:
-            kwargs["diffuse_color"] = tuple(float(c) for c in values["diffuseColor"])
-        for usd_name, field_name in (("roughness", "roughness"), ("metallic", "metallic"),
-                                     ("opacity", "opacity"), ("ior", "ior")):
-            if usd_name in values:
-                kwargs[field_name] = float(values[usd_name])
-        kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
-        kwargs["opacity_primvar"] = primvars.get("opacity")
-        kwargs["skin_maps"] = _skin_maps_spec(path, prim)
-        kwargs["textures"] = textures
-        out[str(prim.GetPath())] = Material(str(prim.GetPath()), **kwargs)
+        out[str(prim.GetPath())] = _preview_surface(path, prim, surface)
     return out
 
 

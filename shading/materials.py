@@ -52,7 +52,32 @@ class TextureFile:
 
 #: UsdPreviewSurface inputs a texture may feed, and whether they are colours
 #: (decoded from sRGB under ``auto``) or data.
-TEXTURE_INPUTS = {"diffuseColor": True, "roughness": False, "metallic": False, "opacity": False, "normal": False}
+TEXTURE_INPUTS = {"diffuseColor": True, "emissiveColor": True, "roughness": False, "metallic": False,
+                  "clearcoat": False, "clearcoatRoughness": False, "opacity": False, "normal": False}
+
+# Mitsuba's principled clearcoat lobe has roughness α = lerp(0.1, 0.001, clearcoat_gloss)
+# (Burley's GTR1 coat); UsdPreviewSurface's α is clearcoatRoughness² (the spec's GGX
+# convention). A coat rougher than √0.1 cannot be rendered: it is clamped there.
+CLEARCOAT_ROUGHEST = 0.1 ** 0.5
+
+
+def clearcoat_gloss(roughness):
+    """Mitsuba's ``clearcoat_gloss`` for UsdPreviewSurface's ``clearcoatRoughness`` (the same
+    α, see :data:`CLEARCOAT_ROUGHEST`): ``(0.1 − r²) / 0.099`` clamped to [0, 1].
+    roughness: a number, or a TensorXf (H, W, 1) of a texture."""
+    from rig.backend import dr
+
+    gloss = (0.1 - roughness * roughness) / 0.099
+    return min(max(float(gloss), 0.0), 1.0) if isinstance(gloss, (int, float)) else dr.clip(gloss, 0.0, 1.0)
+
+
+def specular_eta(specular_color) -> float:
+    """The dielectric ior whose Fresnel reflectance at normal incidence is the luminance of
+    ``specular_color`` (UsdPreviewSurface's specular workflow: specularColor is F0):
+    F0 = ((η − 1)/(η + 1))², η = (1 + √F0)/(1 − √F0), at least 1.01 (principled needs η > 1)."""
+    r, g, b = (min(max(float(c), 0.0), 0.99) for c in specular_color)
+    root = (0.2126 * r + 0.7152 * g + 0.0722 * b) ** 0.5  # Rec.709 luminance (linear)
+    return max((1.0 + root) / (1.0 - root), 1.01)
 
 
 @dataclass(frozen=True)
@@ -65,6 +90,14 @@ class Material:
     metallic: float = 0.0
     opacity: float = 1.0
     ior: float = 1.5
+    emissive_color: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    clearcoat: float = 0.0
+    clearcoat_roughness: float = 0.01
+    # > 0: opacity is a cut-out mask, fully transparent below it and fully opaque from it.
+    opacity_threshold: float = 0.0
+    # UsdPreviewSurface's specular workflow (specularColor is F0; metallic is ignored).
+    use_specular_workflow: bool = False
+    specular_color: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # Inputs driven by a UsdPrimvarReader: the vertex primvar's name (the
     # constant value above is then its fallback).
     diffuse_primvar: str | None = None
@@ -218,7 +251,14 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
     (:func:`shading.texture_files.load_inputs`); a textured input becomes a
     ``bitmap``, a normal texture wraps the BSDF in a ``normalmap``.
 
-    Opacity < 1 (or an opacity primvar): ``preview`` renders a see-through
+    Specular workflow (``use_specular_workflow``): metallic 0 and the ior whose F0 is the
+    specular colour's luminance (:func:`specular_eta`; its hue is lost). Clearcoat: Mitsuba's
+    coat lobe at the same roughness α (:func:`clearcoat_gloss`). Emission is not a BSDF:
+    :func:`emitter_for`.
+
+    ``opacity_threshold`` > 0: a cut-out, rendered through a ``mask`` of 0s and 1s
+    (:func:`opacity_cutout`) at either quality.
+    Otherwise opacity < 1 (or an opacity primvar): ``preview`` renders a see-through
     ``mask`` layer. ``final`` follows UsdPreviewSurface's meaning of a
     translucent surface with an ``ior``: where it is not opaque it is a
     refractive ``dielectric`` (the ICT cornea, ior 1.376, and tear film); a
@@ -238,26 +278,44 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
         base = bitmap("diffuseColor")
     elif material.diffuse_primvar in vertex_primvars:
         base = {"type": "mesh_attribute", "name": vertex_attribute(material.diffuse_primvar)}
+    cutout = material.opacity_threshold > 0.0
     opacity = None
     if "opacity" in textures:
         opacity = bitmap("opacity")
-    elif material.opacity_primvar in vertex_primvars:
+        if cutout:  # binary, texel by texel (a filtered lookup would blur the cut's edge)
+            opacity.update(data=opacity_cutout(textures["opacity"], material.opacity_threshold),
+                           filter_type="nearest")
+    elif material.opacity_primvar in vertex_primvars:  # (cut-out: thresholded per vertex by the scene build)
         opacity = {"type": "mesh_attribute", "name": vertex_attribute(material.opacity_primvar)}
+    elif cutout:
+        opacity = None if material.opacity >= material.opacity_threshold else 0.0
     elif material.opacity < OPAQUE_ABOVE:
         opacity = float(material.opacity)
+    specular = material.use_specular_workflow
     bsdf = {
         "type": "principled",
         "base_color": base,
         "roughness": bitmap("roughness") if "roughness" in textures
         else float(min(max(material.roughness, 0.0), 1.0)),
-        "metallic": bitmap("metallic") if "metallic" in textures else float(min(max(material.metallic, 0.0), 1.0)),
-        "eta": float(max(material.ior, 1.01)),  # principled needs eta > 1
+        # the specular workflow has no metallic; its specularColor sets the dielectric's F0
+        "metallic": 0.0 if specular else bitmap("metallic") if "metallic" in textures
+        else float(min(max(material.metallic, 0.0), 1.0)),
+        "eta": specular_eta(material.specular_color) if specular
+        else float(max(material.ior, 1.01)),  # principled needs eta > 1
     }
+    if "clearcoat" in textures or material.clearcoat > 0.0:
+        bsdf["clearcoat"] = bitmap("clearcoat") if "clearcoat" in textures \
+            else float(min(max(material.clearcoat, 0.0), 1.0))
+        if "clearcoatRoughness" in textures:
+            bsdf["clearcoat_gloss"] = dict(bitmap("clearcoatRoughness"),
+                                           data=clearcoat_gloss(textures["clearcoatRoughness"]))
+        else:
+            bsdf["clearcoat_gloss"] = clearcoat_gloss(material.clearcoat_roughness)
     if "normal" in textures:
         bsdf = {"type": "normalmap", "normalmap": bitmap("normal"), "bsdf": bsdf}
     if opacity is None:
         return bsdf
-    if quality == "final" and material.ior > 1.01:
+    if quality == "final" and material.ior > 1.01 and not cutout:
         # weight 0 selects bsdf_0: the clear part refracts, the opaque part is the surface
         return {"type": "blendbsdf", "weight": opacity,
                 "bsdf_0": {"type": "dielectric", "int_ior": float(material.ior), "ext_ior": 1.0},
@@ -265,6 +323,34 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
     if isinstance(opacity, float):
         opacity = {"type": "rgb", "value": [opacity] * 3}
     return {"type": "mask", "opacity": opacity, "material": {"type": "twosided", "material": bsdf}}
+
+
+def opacity_cutout(opacity, threshold: float):
+    """UsdPreviewSurface's cut-out (``opacityThreshold`` > 0): 1 where ``opacity`` >= the
+    threshold, else 0. opacity: (N,) / (N, 1) vertex values (NumPy) or a TensorXf (H, W, 1)
+    texture; returns the same kind."""
+    if isinstance(opacity, np.ndarray):
+        return (opacity >= threshold).astype(np.float32)
+    from rig.backend import TensorXf
+
+    return TensorXf((np.array(opacity) >= threshold).astype(np.float32))
+
+
+def emitter_for(material: Material | None, textures=None) -> dict | None:
+    """The ``area`` emitter of a material's ``emissiveColor`` (radiance, linear Rec.709; a
+    texture's pixels as a ``bitmap``), or None when it does not emit. textures: as for
+    :func:`bsdf_for`. Emission leaves the front of the surface only (Mitsuba's area lights)."""
+    if material is None:
+        return None
+    textures = textures or {}
+    if "emissiveColor" in textures:
+        wrap = material.textures["emissiveColor"].wrap
+        radiance = {"type": "bitmap", "data": textures["emissiveColor"], "raw": True, "wrap_mode": wrap}
+    elif max(material.emissive_color) > 0.0:
+        radiance = {"type": "rgb", "value": [max(float(c), 0.0) for c in material.emissive_color]}
+    else:
+        return None
+    return {"type": "area", "radiance": radiance}
 
 
 def skin_final_surface(surface: dict) -> dict:

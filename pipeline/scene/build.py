@@ -27,8 +27,8 @@ from pipeline.scene.emitters import emitter_dicts
 from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
 from pipeline.scene.sensor import sensor_dict
 from pipeline.shot.data import Shot
-from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, final_albedo_gain, skin_bsdf,
-                               vertex_attribute)
+from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, emitter_for, final_albedo_gain,
+                               opacity_cutout, skin_bsdf, vertex_attribute)
 from shading.materials import skin_medium as skin_medium_homogeneous
 from shading.skin_shader import SkinTextureSet
 from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
@@ -67,7 +67,8 @@ def integrator_dict(shot: Shot) -> dict:
     path tracer the skin's random walk needs, unbounded (FINAL_MAX_DEPTH; the shot's
     ``facerender:maxDepth`` applies to preview).
     hide_emitters: alpha is coverage (with a visible dome every pixel would count as
-    covered); the dome still lights the face."""
+    covered); the dome still lights the face. A shot with emissive materials turns it off
+    (:func:`_show_emissive_surfaces`): hidden emitters are passed through by camera rays."""
     if shot.quality == "final":
         return {"type": FINAL_INTEGRATOR, "max_depth": FINAL_MAX_DEPTH, "hide_emitters": True}
     return {"type": "path", "max_depth": shot.max_depth, "hide_emitters": True}
@@ -98,6 +99,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     if shot.quality == "final":
         register_skin_volume()
     meters_per_unit = getattr(rig.character, "meters_per_unit", 0.01)
+    emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     for mesh_index, mesh in enumerate(rig.meshes):
         n_points.append(len(mesh.rest_points))
         world = mesh.world_from_mesh
@@ -115,6 +117,9 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             material = shot.materials.get(material_path)
             wanted = {material.diffuse_primvar, material.opacity_primvar} if material else set()
             attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
+            if material is not None and material.opacity_threshold > 0 and material.opacity_primvar in attributes:
+                attributes[material.opacity_primvar] = opacity_cutout(attributes[material.opacity_primvar],
+                                                                      material.opacity_threshold)
             skin = None
             props = mi.Properties()
             if material is not None and material.skin_maps is not None and st is not None:
@@ -132,6 +137,10 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             else:
                 bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st)
             props["bsdf"] = mi.load_dict(bsdf)
+            emitter = emitter_for(material, load_inputs(material) if st is not None else None)
+            if emitter is not None:
+                props["emitter"] = mi.load_dict(emitter)
+                emissive.setdefault(material.path, mesh.path)
             key = _safe_key(f"{mesh.path}_{name}")
             tile = None
             if st is not None:
@@ -144,6 +153,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
             parts.append(Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
                               name=name, tile=tile, material=material_path, mesh_path=mesh.path))
+    if emissive:
+        _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
     scene = mi.load_dict(scene_dict)
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes)
@@ -166,6 +177,27 @@ def _scene_dict(shot: Shot) -> dict:
     if not shot.lights:
         scene_dict["light_default"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.2] * 3}}
     return scene_dict
+
+
+# Lights without a visible shape or background: unaffected by hide_emitters.
+_UNSEEN_LIGHTS = ("DistantLight",)
+
+
+def _show_emissive_surfaces(shot: Shot, scene_dict: dict, emissive: dict[str, str]) -> None:
+    """Let camera rays see emitters, so that surfaces with an ``emissiveColor`` render
+    (Mitsuba's ``hide_emitters`` makes a camera ray pass through every emitting shape).
+    That makes the shot's own lights visible too: warned about, naming them, when there
+    are any with a shape or a background (a dome, or the default environment, then also
+    fills the alpha)."""
+    scene_dict["integrator"]["hide_emitters"] = False
+    seen = [light.path for light in shot.lights if light.kind not in _UNSEEN_LIGHTS]
+    if not shot.lights:
+        seen = ["the default environment"]
+    if seen:
+        first = next(iter(emissive))
+        warnings.warn(f"{emissive[first]}: {first} emits (inputs:emissiveColor): for it to be seen, the "
+                      f"lights are visible to the camera too ({', '.join(seen)}); a dome or environment "
+                      "also makes the alpha 1 everywhere")
 
 
 def material_groups(mesh) -> dict[str, np.ndarray]:
