@@ -1,7 +1,8 @@
 """``facerender`` command line: thin subcommands over importable, tested functions.
 
     facerender render SHOT... [-o DIR] [--frames SPEC] [--quality preview|final] [--denoise] [--aovs LIST]
-                      [--width W --height H --spp N] [--texture-resolution R] [--write-masks] [--force]
+                      [--width W --height H --spp N] [--texture-resolution R] [--subdivision-level N]
+                      [--write-masks] [--force]
                       [--workers N|auto | --scheduler ADDRESS] [--threads T] [--chunk K] [--retries R]
     facerender turntable SHOT_OR_ASSET [-o DIR] [--expression NAME[=V]]... [--frames N] [--mode orbit|head]
     facerender status OUTDIR [--json]
@@ -37,6 +38,7 @@ import warnings
 from pathlib import Path
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
+from rig.subdivision import MAX_LEVEL
 
 EXIT_BAD_INPUT = 2
 EXIT_FRAMES_FAILED = 1
@@ -84,6 +86,7 @@ def _cmd_render(args) -> int:
         force=args.force, preview=not args.no_preview, progress=not args.quiet,
         retries=args.retries, threads=args.threads, quality=args.quality, denoise=args.denoise,
         texture_resolution=args.texture_resolution, write_masks=args.write_masks, aovs=args.aovs,
+        subdivision_level=args.subdivision_level,
     )
     workers = _workers(args.workers)
     from pipeline.farm.cluster import FarmOptions, run_farm
@@ -243,6 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--aovs", type=lambda t: tuple(a for a in t.split(",") if a), metavar="LIST",
                    help="AOV layers beside the beauty, e.g. 'albedo,N,Z' ('' for the beauty only; "
                         "default: the shot's render product, else all)")
+    r.add_argument("--subdivision-level", type=whole(0, MAX_LEVEL), metavar="N",
+                   help="refine each mesh N times by its subdivisionScheme (catmullClark, loop, bilinear; "
+                        "none stays the cage) (default: the shot's facerender:subdivisionLevel, else 0)")
     r.add_argument("--write-masks", action="store_true",
                    help="also write each skin group's UV-space blush/wrinkle masks to OUT/masks/")
     r.add_argument("--force", action="store_true", help="re-render frames that are already complete")

@@ -43,6 +43,10 @@ class MeshTopology:
     with vertex/varying interpolation other than normals, UVs and ``skel:*``
     (e.g. ``displayColor``, ``displayOpacity``), flattened if indexed; static
     (read at the default time), not deformed by the rig.
+    subdivision_scheme: ``subdivisionScheme`` (``catmullClark``, USD's fallback, ``loop``,
+    ``bilinear`` or ``none``); refined at render time to the shot's level
+    (:mod:`rig.subdivision`). subdivision_tags: the authored crease/corner attributes
+    that refinement does not apply (their names), for a warning.
     """
 
     path: str
@@ -60,6 +64,8 @@ class MeshTopology:
     world_from_mesh: np.ndarray
     orientation: str = "rightHanded"
     vertex_primvars: dict[str, np.ndarray] = field(default_factory=dict)
+    subdivision_scheme: str = "catmullClark"
+    subdivision_tags: tuple[str, ...] = ()
 
     @property
     def num_points(self) -> int:

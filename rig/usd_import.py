@@ -441,11 +441,15 @@ def _read_topology(prim, file) -> MeshTopology:
 
     world = from_usd_matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
     orient = str(mesh.GetOrientationAttr().Get() or "rightHanded")
+    scheme = str(mesh.GetSubdivisionSchemeAttr().Get() or "catmullClark")  # USD's fallback when unauthored
+    tags = tuple(a.GetName() for a in (mesh.GetCreaseIndicesAttr(), mesh.GetCornerIndicesAttr())
+                 if a.HasAuthoredValue() and len(a.Get() or ()))
     return MeshTopology(path=path, face_vertex_counts=counts, face_vertex_indices=indices,
                         rest_points=points, rest_normals=normals, normals_interpolation=n_interp,
                         st=st, st_indices=st_idx, st_interpolation=st_interp, subsets=subsets,
                         subset_materials=subset_mats, material=_material_path(prim),
-                        world_from_mesh=world, orientation=orient, vertex_primvars=vertex_primvars)
+                        world_from_mesh=world, orientation=orient, vertex_primvars=vertex_primvars,
+                        subdivision_scheme=scheme, subdivision_tags=tags)
 
 
 def _read_influences(sq, topo, skeleton, file):

@@ -54,6 +54,7 @@ from rig import backend
 from rig.controls import load_rig
 from rig.errors import RigError
 from rig.rig import check_frames, check_geometry
+from rig.subdivision import MAX_LEVEL
 from pipeline.output import image_io
 from pipeline.output.atomic import append_text
 from pipeline.shot.limits import check_frame
@@ -99,6 +100,8 @@ class RenderOptions:
         shot's ``facerender:quality``; denoise: over the shot's ``facerender:denoise``.
     aovs: the AOV layers to write beside the beauty (names of
         :data:`pipeline.scene.handle.AOV_NAMES`; ``()``: the beauty only), over the shot's.
+    subdivision_level: over the shot's ``facerender:subdivisionLevel`` (0..
+        :data:`rig.subdivision.MAX_LEVEL`; 0 renders the control cages).
     """
 
     frames: str | Sequence[int] | None = None
@@ -115,6 +118,7 @@ class RenderOptions:
     quality: str | None = None
     denoise: bool | None = None
     aovs: Sequence[str] | None = None
+    subdivision_level: int | None = None
 
 
 @dataclass(frozen=True)
@@ -183,6 +187,10 @@ def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
         changes["quality"] = opts.quality
     if opts.denoise is not None:
         changes["denoise"] = bool(opts.denoise)
+    if opts.subdivision_level is not None:
+        if not 0 <= opts.subdivision_level <= MAX_LEVEL:
+            raise ValueError(f"--subdivision-level {opts.subdivision_level}: choose 0..{MAX_LEVEL}")
+        changes["subdivision_level"] = int(opts.subdivision_level)
     if opts.aovs is not None:
         unknown = [a for a in opts.aovs if a not in AOV_NAMES]
         if unknown:
@@ -214,9 +222,12 @@ def shot_settings(shot: Shot) -> dict:
     """The settings a frame is rendered with (recorded in the manifest)."""
     from pipeline import __version__
 
-    return {"width": shot.width, "height": shot.height, "spp": shot.spp, "max_depth": shot.max_depth,
-            "seed": shot.seed, "quality": shot.quality, "denoise": shot.denoise, "aovs": list(shot.aovs),
-            "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
+    out = {"width": shot.width, "height": shot.height, "spp": shot.spp, "max_depth": shot.max_depth,
+           "seed": shot.seed, "quality": shot.quality, "denoise": shot.denoise, "aovs": list(shot.aovs),
+           "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
+    if shot.subdivision_level:  # only when set: frames rendered before it existed stay done
+        out["subdivision_level"] = shot.subdivision_level
+    return out
 
 
 def job_settings(shot: Shot, options: RenderOptions) -> dict:

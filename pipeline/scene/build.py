@@ -27,6 +27,7 @@ from pipeline.scene.emitters import emitter_dicts
 from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
 from pipeline.scene.sensor import sensor_dict
 from pipeline.shot.data import Shot
+from rig.subdivision import SCHEMES, Refinement, SubdivisionError, refine
 from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, emitter_for, final_albedo_gain,
                                opacity_cutout, skin_bsdf, vertex_attribute)
 from shading.materials import skin_medium as skin_medium_homogeneous
@@ -100,8 +101,15 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
         register_skin_volume()
     meters_per_unit = getattr(rig.character, "meters_per_unit", 0.01)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
-    for mesh_index, mesh in enumerate(rig.meshes):
-        n_points.append(len(mesh.rest_points))
+    refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
+    for mesh_index, cage in enumerate(rig.meshes):
+        n_points.append(len(cage.rest_points))
+        mesh = cage
+        refined = refine_for_render(cage, shot.subdivision_level)
+        if refined is not None:
+            refinements[mesh_index] = Refinement(refined)
+            mesh = refined.topology
+        cage_groups = material_groups(cage)  # the skin maps are baked over the cage's UV layout
         world = mesh.world_from_mesh
         rest_world = mesh.rest_points.astype(np.float64) @ world[:3, :3].T + world[:3, 3]
         # Per-point normals go to Mitsuba as vertex normals; faceVarying normals
@@ -124,7 +132,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             props = mi.Properties()
             if material is not None and material.skin_maps is not None and st is not None:
                 gain = final_albedo_gain(material.diffuse_color) if shot.quality == "final" else None
-                skin = SkinTextureSet(mesh, faces, material, texture_resolution, albedo_gain=gain)
+                skin = SkinTextureSet(cage, cage_groups[name], material, texture_resolution, albedo_gain=gain)
                 maps = skin.frame(None, None)
                 bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
                 if shot.quality == "final":
@@ -157,7 +165,29 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
     scene = mi.load_dict(scene_dict)
-    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes)
+    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements)
+
+
+def refine_for_render(mesh, level: int):
+    """The :class:`rig.subdivision.Refined` mesh to render for ``mesh`` at ``level``, or None
+    to render its cage (level 0, scheme ``none``, or a mesh its scheme cannot refine:
+    warned about, naming it). Authored creases and corners are warned about: they are
+    not applied (the surface is smooth across them)."""
+    if level == 0 or mesh.subdivision_scheme == "none":
+        return None
+    if mesh.subdivision_scheme not in SCHEMES:
+        warnings.warn(f"{mesh.path}: subdivisionScheme {mesh.subdivision_scheme!r} is not one of "
+                      f"{', '.join(SCHEMES)}; rendered as its cage")
+        return None
+    try:
+        refined = refine(mesh, level)
+    except SubdivisionError as exc:
+        warnings.warn(f"{exc}; rendered as its cage")
+        return None
+    if mesh.subdivision_tags:
+        warnings.warn(f"{mesh.path}: {' and '.join(mesh.subdivision_tags)} are not applied by the "
+                      f"{mesh.subdivision_scheme} subdivision: smooth there")
+    return refined
 
 
 def _scene_dict(shot: Shot) -> dict:

@@ -93,7 +93,7 @@ class SceneHandle:
     """The Mitsuba scene plus everything needed to move it to another frame."""
 
     def __init__(self, scene, params, parts: list[Part], shot: Shot, n_points: list[int],
-                 volumes: list[Volume] = ()):
+                 volumes: list[Volume] = (), refinements: dict | None = None):
         import mitsuba as mi
 
         self.scene = scene
@@ -106,6 +106,9 @@ class SceneHandle:
                                 for suffix in KEY_VOLUME_SUFFIXES)
         self.shot = shot
         self._n_points = n_points
+        # mesh index -> rig.subdivision.Refinement of a mesh rendered subdivided (its parts'
+        # point_ids index the refined points)
+        self.refinements = dict(refinements or {})
         for part in parts:
             if part.skin is not None:
                 keys = [k for k in params.keys() if k.startswith(part.key + ".")]
@@ -147,17 +150,21 @@ class SceneHandle:
         maps_seconds = 0.0
         t_start = time.perf_counter()
         positions = []
+        refined = self._refined_frame(geometry, batch_index)
         for part in self.parts:
             frames = geometry[part.mesh_index]
             n = self._n_points[part.mesh_index]
             # The offset must be opaque: a Python literal would be baked into the
             # gather kernel and force a recompilation every frame.
             offset = dr.opaque(backend.UInt32, batch_index * n * 3)
+            points, normals = frames.points.array, None if frames.normals is None else frames.normals.array
+            if part.mesh_index in refined:
+                points, normals, offset = refined[part.mesh_index]
             idx = part.gather3 + offset
-            positions.append(dr.gather(mi.Float, frames.points.array, idx))
+            positions.append(dr.gather(mi.Float, points, idx))
             self.params[f"{part.key}.{KEY_POSITIONS}"] = positions[-1]
-            if part.has_normals and frames.normals is not None:
-                self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, frames.normals.array, idx)
+            if part.has_normals and normals is not None:
+                self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, normals, idx)
             if part.skin is not None and frames.attributes:
                 t_maps = time.perf_counter()
                 maps = part.skin.frame(frame_values(frames.attributes, "blush", batch_index, n),
@@ -185,6 +192,20 @@ class SceneHandle:
         dr.sync_thread()  # the update's kernels belong to this frame's update time
         total = time.perf_counter() - t_start
         self.timings = {"maps": maps_seconds, "update": total - maps_seconds}
+
+    def _refined_frame(self, geometry, batch_index: int) -> dict:
+        """Mesh index -> (points, vertex normals or None, offset 0) of frame ``batch_index``
+        of each subdivided mesh, refined from the rig's cage (rig.subdivision.Refinement)."""
+        out = {}
+        for i, refinement in self.refinements.items():
+            frames = geometry[i]
+            offset = dr.opaque(backend.UInt32, batch_index * self._n_points[i] * 3)
+            normals = None
+            if frames.normals is not None and refinement.refined.topology.normals_interpolation in ("vertex",
+                                                                                                  "varying"):
+                normals = refinement.frame(frames.normals.array, offset)
+            out[i] = (refinement.frame(frames.points.array, offset), normals, dr.opaque(backend.UInt32, 0))
+        return out
 
     def render_layers(self, seed: int, aovs=AOV_NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).

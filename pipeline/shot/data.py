@@ -100,6 +100,8 @@ class Shot:
     aovs: AOV names to write beside the beauty, in the product's order
         (:data:`DEFAULT_AOVS` without a product).
     quality: one of :data:`QUALITY_LEVELS`; denoise: run the denoiser.
+    subdivision_level: times each mesh is refined by its ``subdivisionScheme`` at render
+        time (``facerender:subdivisionLevel``; 0: the control cage, as authored).
     origin: where width, height and spp were set ("file: prim: attribute", or
         the option that overrode it), for messages about them.
     """
@@ -122,6 +124,7 @@ class Shot:
     aovs: tuple[str, ...] = DEFAULT_AOVS
     quality: str = "preview"
     denoise: bool = False
+    subdivision_level: int = 0
     origin: dict[str, str] = field(default_factory=dict)
 
     @property

@@ -79,6 +79,7 @@ def read_shot(path: str | Path) -> Shot:
         camera=camera, lights=lights, materials=materials,
         product_pattern=product.get("pattern"), aovs=product.get("aovs", DEFAULT_AOVS),
         quality=settings["facerender:quality"], denoise=settings["facerender:denoise"],
+        subdivision_level=settings["facerender:subdivisionLevel"],
     )
 
 

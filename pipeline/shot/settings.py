@@ -20,6 +20,7 @@ from pxr import Sdf, Usd, UsdRender
 from pipeline.shot.data import QUALITY_LEVELS, shot_error
 from pipeline.shot.limits import INT32_MAX
 from pipeline.shot.values import typed_value
+from rig.subdivision import MAX_LEVEL
 
 # Render-setting attributes that USD does not name, on the UsdRender.Settings prim.
 # Any other ``facerender:*`` attribute there is a typo and an error.
@@ -29,6 +30,7 @@ SETTING_DEFAULTS = {
     "facerender:seed": 0,
     "facerender:quality": "preview",
     "facerender:denoise": False,
+    "facerender:subdivisionLevel": 0,
 }
 
 # How each setting is checked: "count" a whole number >= 1, "whole" a whole
@@ -39,6 +41,7 @@ SETTING_TYPES = {
     "facerender:seed": "whole",
     "facerender:quality": QUALITY_LEVELS,
     "facerender:denoise": "bool",
+    "facerender:subdivisionLevel": "whole",
 }
 
 DEFAULT_RESOLUTION = (512, 512)
@@ -141,6 +144,9 @@ def read_render_settings(path: Path, stage: Usd.Stage) -> dict:
             known = ", ".join(sorted(SETTING_DEFAULTS))
             raise shot_error(path, prim.GetPath(), f"unknown setting '{name}' (known: {known})")
         out[name] = _check_setting(path, prim, name, attr.Get())
+        if name == "facerender:subdivisionLevel" and out[name] > MAX_LEVEL:
+            raise shot_error(path, prim.GetPath(), f"{name} = {out[name]} must be at most {MAX_LEVEL} (each level "
+                                                   "has about 4 times the faces of the last)")
         if name == "facerender:samplesPerPixel":
             out["origin"]["spp"] = f"{path}: {prim.GetPath()}: {name}"
     return out
