@@ -54,6 +54,7 @@ from rig import backend
 from rig.controls import load_rig
 from rig.errors import RigError
 from rig.rig import check_frames, check_geometry
+from rig.subdivision import MAX_LEVEL
 from pipeline.output import image_io
 from pipeline.output.atomic import append_text
 from pipeline.shot.limits import check_frame
@@ -101,6 +102,8 @@ class RenderOptions:
         the shot's ``facerender:view``. Only the previews change: the EXRs stay linear.
     aovs: the AOV layers to write beside the beauty (names of
         :data:`pipeline.scene.handle.AOV_NAMES`; ``()``: the beauty only), over the shot's.
+    subdivision_level: over the shot's ``facerender:subdivisionLevel`` (0..
+        :data:`rig.subdivision.MAX_LEVEL`; 0 renders the control cages).
     """
 
     frames: str | Sequence[int] | None = None
@@ -118,6 +121,7 @@ class RenderOptions:
     denoise: bool | None = None
     aovs: Sequence[str] | None = None
     view: str | None = None
+    subdivision_level: int | None = None
 
 
 @dataclass(frozen=True)
@@ -188,6 +192,10 @@ def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
         changes["denoise"] = bool(opts.denoise)
     if opts.view is not None:
         changes["view"] = check_view(opts.view, "--view")
+    if opts.subdivision_level is not None:
+        if not 0 <= opts.subdivision_level <= MAX_LEVEL:
+            raise ValueError(f"--subdivision-level {opts.subdivision_level}: choose 0..{MAX_LEVEL}")
+        changes["subdivision_level"] = int(opts.subdivision_level)
     if opts.aovs is not None:
         unknown = [a for a in opts.aovs if a not in AOV_NAMES]
         if unknown:
@@ -219,9 +227,12 @@ def shot_settings(shot: Shot) -> dict:
     """The settings a frame is rendered with (recorded in the manifest)."""
     from pipeline import __version__
 
-    return {"width": shot.width, "height": shot.height, "spp": shot.spp, "max_depth": shot.max_depth,
-            "seed": shot.seed, "quality": shot.quality, "denoise": shot.denoise, "aovs": list(shot.aovs),
-            "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
+    out = {"width": shot.width, "height": shot.height, "spp": shot.spp, "max_depth": shot.max_depth,
+           "seed": shot.seed, "quality": shot.quality, "denoise": shot.denoise, "aovs": list(shot.aovs),
+           "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
+    if shot.subdivision_level:  # only when set: frames rendered before it existed stay done
+        out["subdivision_level"] = shot.subdivision_level
+    return out
 
 
 def job_settings(shot: Shot, options: RenderOptions) -> dict:

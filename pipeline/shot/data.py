@@ -101,6 +101,8 @@ class Shot:
         (:data:`DEFAULT_AOVS` without a product).
     quality: one of :data:`QUALITY_LEVELS`; denoise: run the denoiser.
     view: the display view of the PNG previews (:func:`shading.colour.display_views`).
+    subdivision_level: times each mesh is refined by its ``subdivisionScheme`` at render
+        time (``facerender:subdivisionLevel``; 0: the control cage, as authored).
     origin: where width, height and spp were set ("file: prim: attribute", or
         the option that overrode it), for messages about them.
     """
@@ -124,6 +126,7 @@ class Shot:
     quality: str = "preview"
     denoise: bool = False
     view: str = "sRGB"
+    subdivision_level: int = 0
     origin: dict[str, str] = field(default_factory=dict)
 
     @property

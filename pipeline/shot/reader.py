@@ -80,6 +80,7 @@ def read_shot(path: str | Path) -> Shot:
         product_pattern=product.get("pattern"), aovs=product.get("aovs", DEFAULT_AOVS),
         quality=settings["facerender:quality"], denoise=settings["facerender:denoise"],
         view=settings["facerender:view"],
+        subdivision_level=settings["facerender:subdivisionLevel"],
     )
 
 
