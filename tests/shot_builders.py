@@ -4,13 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdSkel, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, UsdSkel, Vt
 
 
 def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setting: str | None = None,
-               frames: tuple[int, int] = (1, 3)) -> Path:
+               frames: tuple[int, int] = (1, 3), second_quad: bool = False) -> Path:
     """A one-joint character: a 2×2 quad at x = quad_x, rigidly bound to a joint
-    that rises by `rise` per frame; a camera on +Z looking down -Z; one light."""
+    that rises by `rise` per frame; a camera on +Z looking down -Z; one light.
+
+    second_quad: also /Char/Front, a 2×2 quad at x = quad_x - 1.5, one unit nearer
+    the camera (z = 1), hiding the first one's left quarter; each quad then binds
+    its own material (/Looks/Back, /Looks/Front)."""
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetStartTimeCode(frames[0])
     stage.SetEndTimeCode(frames[1])
@@ -29,18 +33,22 @@ def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setti
     for f in range(frames[0], frames[1] + 1):
         tr.Set(Vt.Vec3fArray([Gf.Vec3f(0, rise * (f - frames[0]), 0)]), f)
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
-    mesh = UsdGeom.Mesh.Define(stage, "/Char/Quad")
-    x = quad_x
-    mesh.CreatePointsAttr(Vt.Vec3fArray([(x - 1, -1, 0), (x + 1, -1, 0), (x + 1, 1, 0), (x - 1, 1, 0)]))
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([4]))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray([0, 1, 2, 3]))
-    mesh.CreateNormalsAttr(Vt.Vec3fArray([(0, 0, 1)] * 4))
-    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-    binding.CreateJointIndicesPrimvar(constant=True, elementSize=1).Set(Vt.IntArray([0]))
-    binding.CreateJointWeightsPrimvar(constant=True, elementSize=1).Set(Vt.FloatArray([1.0]))
-    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+    quads = [("/Char/Quad", quad_x, 0.0)] + ([("/Char/Front", quad_x - 1.5, 1.0)] if second_quad else [])
+    for prim_path, x, z in quads:
+        mesh = UsdGeom.Mesh.Define(stage, prim_path)
+        mesh.CreatePointsAttr(Vt.Vec3fArray([(x - 1, -1, z), (x + 1, -1, z), (x + 1, 1, z), (x - 1, 1, z)]))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray([4]))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray([0, 1, 2, 3]))
+        mesh.CreateNormalsAttr(Vt.Vec3fArray([(0, 0, 1)] * 4))
+        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        binding.CreateJointIndicesPrimvar(constant=True, elementSize=1).Set(Vt.IntArray([0]))
+        binding.CreateJointWeightsPrimvar(constant=True, elementSize=1).Set(Vt.FloatArray([1.0]))
+        binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+        if second_quad:
+            material = UsdShade.Material.Define(stage, "/Looks/" + ("Front" if z else "Back"))
+            UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
     cam = UsdGeom.Camera.Define(stage, "/Cam")
     cam.CreateFocalLengthAttr(50.0)
     cam.CreateHorizontalApertureAttr(36.0)

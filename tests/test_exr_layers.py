@@ -3,6 +3,7 @@ and the git commit recorded in its header (pipeline.output.version_info)."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -17,6 +18,7 @@ import pytest
 from pipeline.output import image_io
 from pipeline.output.image_io import ImageWriteError, image_is_complete, read_exr_layers, write_exr_layers
 from pipeline.output.version_info import git_commit
+from pipeline.scene import cryptomatte
 
 REPO = Path(__file__).resolve().parents[1]
 H, W = 24, 32  # small, and more than one ZIP block (16 scanlines) so truncation cuts a block
@@ -31,7 +33,10 @@ EXPECTED_FORMATS = {
     "N.X": "half", "N.Y": "half", "N.Z": "half",
     "Z": "float", "P.X": "float", "P.Y": "float", "P.Z": "float", "uv.U": "float", "uv.V": "float",
     "objectId": "float", "materialId": "float", "blush": "half", "wrinkle": "half",
+    "distance": "float", **{f"noisy.{c}": "half" for c in "RGBA"},
+    **{f"{t}{i:02d}.{c}": "float" for t in ("CryptoObject", "CryptoMaterial") for i in range(3) for c in "RGBA"},
 }
+CRYPTO_NAMES = {"CryptoObject": list(OBJECT_NAMES.values()), "CryptoMaterial": list(MATERIAL_NAMES.values())}
 
 
 def _half(a):
@@ -53,7 +58,12 @@ def _frame(seed=0):
         "materialId": rng.integers(0, 3, (H, W)).astype(np.float32),
         "blush": _half(rng.random((H, W))),
         "wrinkle": _half(rng.random((H, W, 1))),
+        "distance": (rng.random((H, W)) * 500).astype(np.float32),
+        "noisy": _half(rng.random((H, W, 4))),
     }
+    for typename, names in CRYPTO_NAMES.items():
+        pool = np.array([0] + [cryptomatte.id_bits(n) for n in names], np.uint32)
+        layers.update(cryptomatte.rank_layers(typename, pool[rng.integers(0, len(pool), (H, W, 8))]))
     return beauty, layers
 
 
@@ -72,6 +82,7 @@ def _metadata(**extra):
         "facerender:gitCommit": "0123456789abcdef0123456789abcdef01234567+dirty",
         "facerender:objectIds": OBJECT_NAMES,
         "facerender:materialIds": MATERIAL_NAMES,
+        **{k: v for t, names in CRYPTO_NAMES.items() for k, v in cryptomatte.header(t, names).items()},
     }
     md.update(extra)
     return md
@@ -146,6 +157,12 @@ def test_header_as_openexr_itself_reads_it(written):
     assert header["compression"] == OpenEXR.ZIP_COMPRESSION
     assert header["type"] == OpenEXR.scanlineimage
     assert header["facerender:frame"] == 12 and header["facerender:gitCommit"].endswith("+dirty")
+    # Cryptomatte's attributes under the spec's own names (no prefix added by OIIO)
+    key = cryptomatte.layer_key("CryptoObject")
+    assert header[f"cryptomatte/{key}/name"] == "CryptoObject"
+    assert header[f"cryptomatte/{key}/hash"] == "MurmurHash3_32"
+    assert header[f"cryptomatte/{key}/conversion"] == "uint32_to_float32"
+    assert set(json.loads(header[f"cryptomatte/{key}/manifest"])) == set(OBJECT_NAMES.values())
 
 
 def test_unknown_values_are_omitted_and_float_rates_become_rationals(tmp_path):
@@ -234,6 +251,26 @@ def test_id_layers_hold_named_whole_numbers(tmp_path):
     del md["facerender:objectIds"]
     with pytest.raises(ValueError, match="layer 'objectId' needs metadata 'facerender:objectIds'"):
         write_exr_layers(tmp_path / "a.exr", beauty, layers, md)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cryptomatte_layers_need_the_specs_header_and_named_ids(tmp_path):
+    beauty, layers = _frame()
+    key = cryptomatte.layer_key("CryptoObject")
+    with pytest.raises(ValueError, match="CryptoObject needs all of its layers.*got only CryptoObject00"):
+        write_exr_layers(tmp_path / "a.exr", beauty, {"CryptoObject00": layers["CryptoObject00"]}, _metadata())
+    md = _metadata()
+    del md[f"cryptomatte/{key}/hash"]
+    with pytest.raises(ValueError, match=f"header 'cryptomatte/{key}/hash' = 'MurmurHash3_32'"):
+        write_exr_layers(tmp_path / "a.exr", beauty, layers, md)
+    with pytest.raises(ValueError, match="needs header .*manifest.*JSON object"):
+        write_exr_layers(tmp_path / "a.exr", beauty, layers, _metadata(**{f"cryptomatte/{key}/manifest": "[1"}))
+    short = cryptomatte.header("CryptoObject", ["/Face/Head"])[f"cryptomatte/{key}/manifest"]
+    with pytest.raises(ValueError, match="CryptoObject has ids not in its manifest"):
+        write_exr_layers(tmp_path / "a.exr", beauty, layers, _metadata(**{f"cryptomatte/{key}/manifest": short}))
+    over = dict(layers, CryptoObject01=layers["CryptoObject01"] + np.float32([0, 1, 0, 0]))
+    with pytest.raises(ValueError, match="coverage must be >= 0 and sum to at most 1"):
+        write_exr_layers(tmp_path / "a.exr", beauty, over, _metadata())
     assert list(tmp_path.iterdir()) == []
 
 

@@ -132,7 +132,8 @@ def test_denoise_brings_a_noisy_frame_closer_to_many_samples(tmp_path):
     out = tmp_path / "out"
     (den,) = render_shot(DEFAULT_SHOT, out, RenderOptions(spp=4, denoise=True, aovs=(), **size))
     denoised, layers, spec = image_io.read_exr_layers(den.path)
-    assert layers == {}, "the guides the denoiser needs are not written when the product omits them"
+    # The guides the denoiser needs are not written when the product omits them; the raw render is.
+    assert set(layers) == {"noisy"}
     assert json.loads(spec.getattribute("facerender:settings"))["denoise"] is True
     # Same folder without denoise: the settings differ, so the frame renders again (not skipped).
     (noisy_r,) = render_shot(DEFAULT_SHOT, out, RenderOptions(spp=4, denoise=False, aovs=(), **size))
@@ -148,6 +149,8 @@ def test_denoise_brings_a_noisy_frame_closer_to_many_samples(tmp_path):
     face = reference[..., 3] > 0.99
     assert face.sum() > 400
     np.testing.assert_array_equal(denoised[..., 3], noisy[..., 3])  # alpha is not denoised
+    # The noisy layer is the frame as rendered without --denoise (same seed): bit for bit.
+    np.testing.assert_array_equal(layers["noisy"], noisy)
     before, after = _rmse(noisy[..., :3], reference[..., :3], face), _rmse(denoised[..., :3], reference[..., :3], face)
     print(f"face RMSE vs 64 spp: 4 spp {before:.5f}, denoised {after:.5f}, gain {before / after:.2f}x")
     assert before > MIN_DENOISE_GAIN * after

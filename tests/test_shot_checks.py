@@ -146,6 +146,8 @@ def test_memory_model():
     assert bytes_per_pixel(everything, denoise=True) > 1000
     resident, address = frame_memory(32, 24, everything)
     assert resident == BASE_RESIDENT + 561 * 32 * 24 and address > resident
+    # the Cryptomatte id pass: its own cost, not a data layer's
+    assert bytes_per_pixel(everything + ("CryptoObject", "CryptoMaterial")) == 561 + 400 + 2 * 100
 
 
 @pytest.mark.parametrize("width, height, spp, match", [

@@ -194,8 +194,6 @@ def _frame(renderer, out_dir: Path, geometry, i: int, frame: int, clock: _Clock,
     """Frame ``frame`` (index ``i`` of the batch) as ``ShotRenderer._frame`` renders it; seconds per step."""
     from pipeline.render import frame_loop as render_mod
     from pipeline.output import image_io
-    from pipeline.scene.denoise import denoise
-    from pipeline.scene.handle import AOV_NAMES
     from shading.colour import linear_to_display
 
     shot, handle = renderer.shot, renderer._handle
@@ -203,22 +201,16 @@ def _frame(renderer, out_dir: Path, geometry, i: int, frame: int, clock: _Clock,
     handle.set_frame(geometry, i, frame - shot.frame_start)
     row = {"frame": frame, "maps": handle.timings["maps"], "update": handle.timings["update"]}
     kernels += _kernels("set_frame", frame, keep_ir)
-    wanted = set(shot.aovs) | ({"albedo", "N"} if shot.denoise else set())
     clock.seconds = 0.0
-    rgba, layers = handle.render_layers(shot.seed + frame, tuple(a for a in AOV_NAMES if a in wanted))
+    rgba, layers = handle.render_layers(shot.seed + frame, render_mod.frame_aovs(shot))
     row["render"] = clock.seconds
     kernels += _kernels("render", frame, keep_ir)
     t2 = time.perf_counter()
-    if shot.denoise:
-        rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"])
-        rgba = np.concatenate([rgb, rgba[..., 3:]], axis=-1)
+    rgba, layers, header = render_mod.finish_layers(shot, handle, rgba, layers)  # denoising, when asked
     row["denoise"] = time.perf_counter() - t2
-    layers = {k: v for k, v in layers.items() if k in shot.aovs}
     path = renderer.frame_path(out_dir, frame)
     meta = render_mod._metadata(shot, frame, time.perf_counter() - t0, "bench-render", "bench-render")
-    meta.update({"facerender:settings": render_mod.settings_text(renderer.settings),
-                 "facerender:objectIds": handle.object_names if "objectId" in layers else None,
-                 "facerender:materialIds": handle.material_names if "materialId" in layers else None})
+    meta.update({"facerender:settings": render_mod.settings_text(renderer.settings), **header})
     t3 = time.perf_counter()
     image_io.write_exr_layers(path, rgba, layers, meta)
     image_io.write_png(renderer.frame_path(out_dir, frame, "png"), linear_to_display(rgba[..., :3]))

@@ -16,8 +16,35 @@ One single-part, scanline, ZIP-compressed (lossless) EXR per frame: the beauty
   for texture coordinates (``uv.U``);
 * a layer of one channel is a single channel named after the layer, with no
   suffix: ``Z`` (OpenEXR's standard depth name, which Nuke maps to
-  ``depth.Z``), ``objectId``, ``materialId``, ``blush``, ``wrinkle``. Not
-  ``blush.Y``: OpenEXR and OIIO read ``Y`` as luminance, which a mask is not.
+  ``depth.Z``), ``distance``, ``objectId``, ``materialId``, ``blush``,
+  ``wrinkle``. Not ``blush.Y``: OpenEXR and OIIO read ``Y`` as luminance,
+  which a mask is not.
+
+Depth: ``Z`` is camera-space depth, what a compositor's ZDefocus or depth
+merge expects of it: the distance from the camera's position along its view
+axis, positive in front (so a plane facing the camera has one ``Z``), not the
+distance along the pixel's ray, which is ``distance`` (from the camera's
+position, the lens centre with depth of field; larger than ``Z`` off the
+image centre by 1 / cos of the ray's angle to the axis; not Mitsuba's
+``depth`` AOV, which starts at the near-clip plane). Both come from ``P``
+and are 0 where no surface was hit; alpha says which.
+
+Denoised frames (``facerender:denoise``): ``R G B A`` is the denoised render
+and ``noisy.R/G/B/A`` the render as the path tracer gave it, the pair a
+compositor needs to judge or redo the denoise (Blender's Cycles keeps the same
+pair: the denoised Combined pass beside its "Noisy Image").
+
+Cryptomatte (Psyop's specification, v1.2; :mod:`pipeline.scene.cryptomatte`):
+a type (``CryptoObject``: objects by USD mesh prim path, as ``objectId``;
+``CryptoMaterial``: by bound material path, as ``materialId``) is three float
+RGBA layers ``<type>00``, ``<type>01``, ``<type>02``, each two ranks of (id,
+coverage) in R G B A (ranks 0 and 1 in ``00``), largest coverage first; the
+header holds ``cryptomatte/<key>/name`` (the type), ``/hash``
+(``MurmurHash3_32``), ``/conversion`` (``uint32_to_float32``) and
+``/manifest`` (JSON {name: id as 8 hex digits of its float bits}), ``<key>``
+the first 7 hex digits of the type name's MurmurHash3. Every id in the layers
+is in the manifest. Channel suffixes are upper case, as Arnold and Nuke write
+them (the spec writes ``.r``; readers match either).
 
 Texture coordinates are ``uv``, not RenderMan's ``st``: ``uv`` is what the
 compositing side calls them (Nuke's STMap and ScanlineRender, Mitsuba's and
@@ -54,6 +81,9 @@ Header contract (``metadata``; :data:`HEADER_TYPES`):
                                     with an ``objectId`` layer. Pass a dict
                                     {int: str}; 0 means "no object"
 ``facerender:materialIds`` string   the same for ``materialId``
+``cryptomatte/<key>/*``  string     ``name``, ``hash``, ``conversion``,
+                                    ``manifest``: required with a type's
+                                    layers (see Cryptomatte above)
 ======================== ========== ========================================
 
 The namespaced keys are optional ("when known"); a value of None omits the
@@ -62,6 +92,7 @@ attribute. Other keys may be str, int or float.
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from fractions import Fraction
@@ -71,6 +102,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from pipeline.output.atomic import replacing
+from pipeline.scene import cryptomatte
 
 
 class ImageWriteError(OSError):
@@ -182,14 +214,21 @@ class Layer:
 LAYERS: dict[str, Layer] = {
     "albedo": Layer(("R", "G", "B"), "half", "first-hit diffuse reflectance, linear working space, [0, 1]"),
     "N": Layer(("X", "Y", "Z"), "half", "first-hit shading normal, world space, unit length"),
-    "Z": Layer((), "float", "distance from the camera along the primary ray (not camera-plane z), cm; "
-                            "0 where no surface was hit (Mitsuba's depth AOV)"),
+    "Z": Layer((), "float", "camera-space depth of the first hit: distance from the camera's position along "
+                            "its view axis, positive in front, cm; 0 where no surface was hit"),
+    "distance": Layer((), "float", "distance from the camera's position to the first hit (along the ray "
+                                   "of a pinhole camera), cm; 0 where no surface was hit"),
     "P": Layer(("X", "Y", "Z"), "float", "first-hit position, world space, cm"),
     "uv": Layer(("U", "V"), "float", "first-hit texture coordinates (USD st), v up"),
     "objectId": Layer((), "float", "whole-number object id, 0 = none; names in facerender:objectIds"),
     "materialId": Layer((), "float", "whole-number material id, 0 = none; names in facerender:materialIds"),
     "blush": Layer((), "half", "blush mask weight, [0, 1]"),
     "wrinkle": Layer((), "half", "wrinkle mask weight, [0, 1]"),
+    "noisy": Layer(("R", "G", "B", "A"), "half", "the beauty before denoising (denoised frames only), "
+                                                 "linear working space, alpha = coverage"),
+    **{name: Layer(("R", "G", "B", "A"), "float", f"Cryptomatte {typename}: (id, coverage) of ranks "
+                                                  f"{2 * i} and {2 * i + 1}; names in the header's manifest")
+       for typename in cryptomatte.TYPES for i, name in enumerate(cryptomatte.layer_names(typename))},
 }
 
 BEAUTY_CHANNELS = ("R", "G", "B", "A")
@@ -208,6 +247,8 @@ HEADER_TYPES = {
     "facerender:objectIds": "id names", "facerender:materialIds": "id names",
 }
 REQUIRED_HEADER = ("chromaticities", "framesPerSecond", "capDate")
+# Cryptomatte header attributes (all strings): cryptomatte/<7 hex digits>/<field>.
+CRYPTOMATTE_HEADER = re.compile(r"cryptomatte/[0-9a-f]{7}/(name|hash|conversion|manifest)")
 _CAP_DATE = re.compile(r"\d{4}:\d\d:\d\d \d\d:\d\d:\d\d")
 
 
@@ -286,7 +327,7 @@ def _set_header(path, spec: oiio.ImageSpec, metadata: dict) -> dict[str, dict[in
     for key, value in metadata.items():
         if value is None:  # "not known": omit
             continue
-        kind = HEADER_TYPES.get(key)
+        kind = HEADER_TYPES.get(key, "string" if CRYPTOMATTE_HEADER.fullmatch(key) else None)
         if kind == "float[8]":
             value = tuple(float(v) for v in value)
             if len(value) != 8:
@@ -373,7 +414,44 @@ def write_exr_layers(path: str | Path, beauty_rgba: np.ndarray, layers: dict[str
         if unnamed:
             raise ValueError(f"{path}: layer {layer!r} has ids without a name in {key!r}: {unnamed[:10]}")
 
+    for typename in cryptomatte.TYPES:
+        _check_cryptomatte(path, typename, checked, metadata)
+
     return _write_atomic(path, spec, np.concatenate([beauty, *checked.values()], axis=2))
+
+
+def _check_cryptomatte(path, typename: str, layers: dict[str, np.ndarray], metadata: dict) -> None:
+    """A Cryptomatte type's layers are all there or none, its header says what the
+    spec asks, every id is in the manifest and a pixel's coverages lie in [0, 1]."""
+    names = cryptomatte.layer_names(typename)
+    present = [n for n in names if n in layers]
+    if not present:
+        return
+    if len(present) != len(names):
+        raise ValueError(f"{path}: Cryptomatte {typename} needs all of its layers {', '.join(names)}; "
+                         f"got only {', '.join(present)}")
+    prefix = f"cryptomatte/{cryptomatte.layer_key(typename)}/"
+    want = {"name": typename, "hash": cryptomatte.HASH, "conversion": cryptomatte.CONVERSION}
+    for field_name, value in want.items():
+        if metadata.get(prefix + field_name) != value:
+            raise ValueError(f"{path}: Cryptomatte {typename} needs header {prefix + field_name!r} = {value!r}, "
+                             f"got {metadata.get(prefix + field_name)!r}")
+    try:
+        manifest = json.loads(metadata.get(prefix + "manifest") or "")
+        known = {int(v, 16) for v in manifest.values()} if isinstance(manifest, dict) else None
+    except (TypeError, ValueError):
+        known = None
+    if known is None:
+        raise ValueError(f"{path}: Cryptomatte {typename} needs header {prefix + 'manifest'!r}: a JSON object "
+                         "{name: 8 hex digits}")
+    stacked = np.concatenate([layers[n] for n in names], axis=2)
+    bits = np.ascontiguousarray(stacked[..., 0::2]).view(np.uint32)
+    unnamed = sorted(f"{int(b):08x}" for b in np.unique(bits) if b != 0 and int(b) not in known)
+    if unnamed:
+        raise ValueError(f"{path}: Cryptomatte {typename} has ids not in its manifest: {unnamed[:10]}")
+    coverage = stacked[..., 1::2]
+    if coverage.min() < 0 or coverage.sum(axis=2).max() > 1 + 1e-5:
+        raise ValueError(f"{path}: Cryptomatte {typename} coverage must be >= 0 and sum to at most 1 per pixel")
 
 
 def write_masks_exr(path: str | Path, masks: dict[str, np.ndarray], metadata: dict) -> Path:

@@ -2,7 +2,7 @@
 vertex positions and normals, the skin maps (blush and wrinkle blended in)
 and the camera and lights through ``mi.traverse`` parameters, ``update()``
 once, render with ``seed = shot seed + frame`` (AOV layers beside the beauty,
-denoised when the shot asks) and write the layered EXR atomically
+denoised when the shot asks, the raw render kept beside it: :func:`finish_layers`) and write the layered EXR atomically
 (:func:`pipeline.output.image_io.write_exr_layers`, its header contract there).
 
 Two layers:
@@ -59,9 +59,10 @@ from pipeline.output.atomic import append_text
 from pipeline.shot.limits import check_frame
 from pipeline.shot.frames import format_frames, normalise_frames, parse_frame_range
 from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_temporaries
+from pipeline.scene import cryptomatte
 from pipeline.scene.denoise import denoise
 from pipeline.scene.build import build_scene
-from pipeline.scene.handle import AOV_NAMES
+from pipeline.scene.handle import AOV_NAMES, aov_layers
 from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
 from pipeline.shot.reader import read_shot
 from pipeline.shot.settings import format_product
@@ -328,6 +329,36 @@ def settings_text(settings: dict) -> str:
     return json.dumps(settings, sort_keys=True, separators=(",", ":"))
 
 
+def frame_aovs(shot: Shot) -> tuple[str, ...]:
+    """The AOVs to render for a frame of ``shot`` (in :data:`AOV_NAMES` order): the shot's,
+    and the albedo and normal guides when it is denoised, even where the product omits them."""
+    wanted = set(shot.aovs) | ({"albedo", "N"} if shot.denoise else set())
+    return tuple(a for a in AOV_NAMES if a in wanted)
+
+
+def finish_layers(shot: Shot, handle, rgba: np.ndarray, layers: dict) -> tuple[np.ndarray, dict, dict]:
+    """A frame's layers as the EXR gets them, from what ``handle.render_layers`` gave.
+
+    Denoised (``shot.denoise``): the main ``R G B A`` is OIDN's result (alpha is
+    not denoised) and the render as it came out of the path tracer is kept as
+    the ``noisy`` layer. Then only the layers of ``shot.aovs`` stay (a guide
+    rendered for the denoiser alone goes). Returns (rgba (H, W, 4), {layer:
+    pixels}, header attributes naming the ids: ``facerender:objectIds`` /
+    ``materialIds`` and each Cryptomatte type's ``cryptomatte/<key>/…``)."""
+    keep = {name for aov in shot.aovs for name in aov_layers(aov)}
+    out = {k: v for k, v in layers.items() if k in keep}
+    if shot.denoise:
+        rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"])
+        out["noisy"] = rgba
+        rgba = np.concatenate([rgb, rgba[..., 3:]], axis=-1)
+    header = {"facerender:objectIds": handle.object_names if "objectId" in out else None,
+              "facerender:materialIds": handle.material_names if "materialId" in out else None}
+    for typename in cryptomatte.TYPES:
+        if typename in shot.aovs:
+            header.update(handle.crypto_header(typename))
+    return rgba, out, header
+
+
 # A fault hook: called mid-frame (after the render, before the EXR is written)
 # with (shot name, frame, attempt, EXR path); it may raise or end the process.
 # See pipeline.render.jobs.fault_hook_from_env.
@@ -447,20 +478,13 @@ class ShotRenderer:
             try:
                 handle = self._handle
                 handle.set_frame(geometry, i, frame - shot.frame_start)
-                # Denoising needs the albedo and normal guides even when the product omits them.
-                wanted = set(shot.aovs) | ({"albedo", "N"} if shot.denoise else set())
-                rgba, layers = handle.render_layers(shot.seed + frame, tuple(a for a in AOV_NAMES if a in wanted))
-                if shot.denoise:
-                    rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"])
-                    rgba = np.concatenate([rgb, rgba[..., 3:]], axis=-1)
-                layers = {k: v for k, v in layers.items() if k in shot.aovs}
+                rgba, layers = handle.render_layers(shot.seed + frame, frame_aovs(shot))
+                rgba, layers, header = finish_layers(shot, handle, rgba, layers)
                 if fault is not None:
                     fault(shot.name, frame, attempt, path)
                 seconds = time.perf_counter() - t0
                 meta = _metadata(shot, frame, seconds, job_id, worker)
-                meta.update({"facerender:settings": settings_text(self.settings),
-                             "facerender:objectIds": handle.object_names if "objectId" in layers else None,
-                             "facerender:materialIds": handle.material_names if "materialId" in layers else None})
+                meta.update({"facerender:settings": settings_text(self.settings), **header})
                 # OSError from a write is not caught: the output folder is unusable (see render()).
                 if self.options.write_masks:  # before the EXR: a frame whose EXR exists has its masks
                     for part in handle.parts:
@@ -758,4 +782,4 @@ def _progress(total: int, name: str, enabled: bool) -> JobProgress:
 __all__ = ["RenderOptions", "FrameResult", "FramesFailed", "ShotRenderer", "render_shot", "parse_frame_range",
            "frame_path", "log_path", "select_frames", "shot_settings", "job_settings", "configure_threads", "skip_if_done",
            "record_result", "record_frames_on_disk", "restore_preview", "JobProgress", "DEFAULT_RETRIES",
-           "INPUT_ERRORS"]
+           "INPUT_ERRORS", "frame_aovs", "finish_layers"]

@@ -23,6 +23,7 @@ import numpy as np
 
 from rig import backend
 from rig.backend import dr
+from pipeline.scene import cryptomatte
 from pipeline.scene.emitters import light_updates
 from pipeline.scene.sensor import camera_updates
 from pipeline.shot.data import Shot
@@ -44,8 +45,20 @@ KEY_VOLUME_SUFFIXES = ("interior_medium.albedo_grid", "interior_medium.bbox_min"
 # GUIDE_SPP samples; the data pass is one sample per pixel (SceneHandle.render_layers).
 GUIDE_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
 GUIDE_SPP = 16
-DATA_PASS = {"depth": ("depth", 1), "position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
-AOV_NAMES = ("albedo", "N", "Z", "P", "uv", "objectId", "materialId", "blush", "wrinkle")
+# (No "depth": Mitsuba's is measured from the near-clip plane along the ray; Z and
+# distance are computed from the position, from the camera itself.)
+DATA_PASS = {"position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
+# Cryptomatte: the first hit of min(spp, CRYPTO_SPP) camera rays per pixel, ranked
+# per pixel (pipeline.scene.cryptomatte); each type is written as several RGBA layers.
+CRYPTO_SPP = 16
+AOV_NAMES = ("albedo", "N", "Z", "distance", "P", "uv", "objectId", "materialId", "blush", "wrinkle",
+             *cryptomatte.TYPES)
+
+
+def aov_layers(aov: str) -> tuple[str, ...]:
+    """The file layers (``pipeline.output.image_io.LAYERS``) one AOV is written as: itself,
+    or a Cryptomatte type's rank layers (``CryptoObject`` -> ``CryptoObject00``, ``01``, ``02``)."""
+    return cryptomatte.layer_names(aov) if aov in cryptomatte.TYPES else (aov,)
 
 
 @dataclass
@@ -122,6 +135,13 @@ class SceneHandle:
         mesh_paths = {p.mesh_index: p.mesh_path for p in parts}
         self.object_names = {i + 1: mesh_paths[m] for i, m in enumerate(meshes)}
         self.material_names = {i + 1: n for i, n in enumerate(materials)}
+        # Cryptomatte names of each part, by type: the same names as the id layers'.
+        self.crypto_names = {
+            "CryptoObject": [self.object_names[self.object_id_of[p.key]] for p in parts],
+            "CryptoMaterial": [self.material_names[self.material_id_of[p.key]] for p in parts],
+        }
+        self._crypto_sampler = None
+        self._camera_index = 0  # the frame index (into the shot's camera data) the scene holds
         # The skin maps of the current frame, by part key (for AOVs and mask output).
         self.maps: dict[str, dict] = {}
         # Seconds of the last set_frame: blending the skin maps, and everything else it did.
@@ -182,6 +202,7 @@ class SceneHandle:
                 self.params[key] = _param_value(value)
                 self._written[key] = value
         self.params.update()
+        self._camera_index = camera_index
         dr.sync_thread()  # the update's kernels belong to this frame's update time
         total = time.perf_counter() - t_start
         self.timings = {"maps": maps_seconds, "update": total - maps_seconds}
@@ -189,16 +210,19 @@ class SceneHandle:
     def render_layers(self, seed: int, aovs=AOV_NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Render the current frame with AOV layers (names of :data:`AOV_NAMES`).
 
-        Returns (RGBA (H, W, 4), {name: (H, W, C) float32}); units and spaces as
-        ``pipeline.output.image_io.LAYERS`` says. Three passes, each only when needed:
-        the beauty with the scene's own integrator; ``albedo`` and ``N`` from an
-        AOV-only pass at min(spp, :data:`GUIDE_SPP`) samples per pixel
-        (anti-aliased like the beauty, and noise-free enough to guide a
-        denoiser; riding on the beauty's samples through Mitsuba's ``aov``
-        integrator doubled the render time); ``Z``, ``P``, ``uv``, the ids and
-        the screen-space ``blush`` / ``wrinkle`` masks from one sample per pixel
-        (data must not average across an edge: an id or a depth halfway between
-        two surfaces is neither)."""
+        Returns (RGBA (H, W, 4), {layer: (H, W, C) float32}), layers named as
+        ``pipeline.output.image_io.LAYERS`` (:func:`aov_layers`), units and
+        spaces as it says. Four passes, each only when needed: the beauty with
+        the scene's own integrator; ``albedo`` and ``N`` from an AOV-only pass
+        at min(spp, :data:`GUIDE_SPP`) samples per pixel (anti-aliased like the
+        beauty, and noise-free enough to guide a denoiser; riding on the
+        beauty's samples through Mitsuba's ``aov`` integrator doubled the
+        render time); ``Z``, ``distance``, ``P``, ``uv``, the ids and the
+        screen-space ``blush`` / ``wrinkle`` masks from one sample per pixel
+        (data must not average across an edge: an id or a depth halfway
+        between two surfaces is neither); the Cryptomatte types from the first
+        hits of min(spp, :data:`CRYPTO_SPP`) camera rays per pixel
+        (:meth:`_crypto_samples`), ranked by coverage."""
         import mitsuba as mi
 
         unknown = [a for a in aovs if a not in AOV_NAMES]
@@ -216,11 +240,58 @@ class SceneHandle:
                 if a in guides:
                     layers[a] = img[..., c:c + n]
                 c += n
-        if any(a not in GUIDE_AOVS for a in aovs):
+        data_aovs = [a for a in aovs if a not in GUIDE_AOVS and a not in cryptomatte.TYPES]
+        if data_aovs:
             data = np.array(mi.render(self.scene, integrator=self._integrator(("data",)), spp=1, seed=seed),
                             dtype=np.float32)
-            layers.update(self._data_layers(data, [a for a in aovs if a not in GUIDE_AOVS]))
+            layers.update(self._data_layers(data, data_aovs))
+        types = [a for a in cryptomatte.TYPES if a in aovs]
+        if types:
+            parts = self._crypto_samples(seed, min(self.shot.spp, CRYPTO_SPP))
+            for typename in types:
+                bits = np.array([0] + [cryptomatte.id_bits(n) for n in self.crypto_names[typename]], np.uint32)
+                layers.update(cryptomatte.rank_layers(typename, bits[parts + 1]))
         return rgba, layers
+
+    def crypto_header(self, typename: str) -> dict[str, str]:
+        """The EXR header attributes of a Cryptomatte type (:func:`pipeline.scene.cryptomatte.header`),
+        its manifest naming every object or material of the scene."""
+        return cryptomatte.header(typename, self.crypto_names[typename])
+
+    def _part_table(self) -> np.ndarray:
+        """Part index (into :attr:`parts`) by shape registry id, -1 for other ids."""
+        part_of = np.full(max(self._shape_ids.values(), default=0) + 1, -1, np.int64)
+        for i, part in enumerate(self.parts):
+            part_of[self._shape_ids[part.key]] = i
+        return part_of
+
+    def _crypto_samples(self, seed: int, spp: int) -> np.ndarray:
+        """(H, W, spp) int32: the part each of a pixel's ``spp`` camera rays hits first, -1 for none.
+
+        One wavefront of H × W × spp rays, sampled as the beauty's are (box
+        filter: uniform over the pixel; a lens sample for depth of field; the
+        shutter's open time), intersected with the scene; only the hit shape's
+        registry id comes back, 4 bytes a sample."""
+        import mitsuba as mi
+
+        sensor = self.scene.sensors()[0]
+        w, h = (int(v) for v in sensor.film().crop_size())
+        n = w * h * spp
+        if self._crypto_sampler is None:
+            self._crypto_sampler = mi.load_dict({"type": "independent"})
+        sampler = self._crypto_sampler
+        sampler.seed(dr.opaque(mi.UInt32, seed), n)  # opaque: no recompilation per frame
+        idx = dr.arange(mi.UInt32, n)
+        pixel = idx // spp
+        pos = mi.Vector2f(mi.Float(pixel % w), mi.Float(pixel // w)) + sampler.next_2d()
+        film_sample = pos / mi.ScalarVector2f(w, h)
+        aperture_sample = sampler.next_2d()
+        ray, _ = sensor.sample_ray(sensor.shutter_open(), 0.5, film_sample, aperture_sample)
+        si = self.scene.ray_intersect(ray)
+        shape = np.array(dr.select(si.is_valid(), dr.reinterpret_array(mi.UInt32, si.shape), 0), np.int64)
+        part_of = self._part_table().astype(np.int32)
+        hit = np.where(shape < len(part_of), part_of[np.clip(shape, 0, len(part_of) - 1)], -1)
+        return hit.astype(np.int32).reshape(h, w, spp)
 
     def _integrator(self, which: tuple):
         """An AOV-only ``aov`` integrator (cached): ``("guides",)`` for albedo and normals,
@@ -234,20 +305,33 @@ class SceneHandle:
             self._integrators[which] = hit
         return hit
 
+    def _depths(self, position: np.ndarray, hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Z, distance), each (H, W, 1) float32, of world points ``position`` (H, W, 3):
+        camera-space depth (the distance from the camera's position along its view
+        axis, USD's -Z, positive in front) and the straight distance from the camera's
+        position (the pinhole; the lens centre with depth of field); 0 where ``hit``
+        (H, W) is False."""
+        world_from_camera = self.shot.camera.world_from_camera[self._camera_index]
+        eye = world_from_camera[:3, 3]
+        forward = -world_from_camera[:3, 2] / np.linalg.norm(world_from_camera[:3, 2])
+        offset = position.astype(np.float64) - eye
+        z = np.where(hit, offset @ forward, 0.0)
+        distance = np.where(hit, np.linalg.norm(offset, axis=-1), 0.0)
+        return z[..., None].astype(np.float32), distance[..., None].astype(np.float32)
+
     def _data_layers(self, data: np.ndarray, wanted) -> dict[str, np.ndarray]:
-        """Z, P, uv, ids and screen-space masks from the data pass (channels: DATA_PASS order)."""
+        """Z, distance, P, uv, ids and screen-space masks from the data pass (channels: DATA_PASS order)."""
         ch, c = {}, 0
         for k, (_, n) in DATA_PASS.items():
             ch[k] = data[..., c:c + n]
             c += n
         shape = np.rint(ch["shape"][..., 0]).astype(np.int64)  # registry id of the hit shape, 0 = none
-        part_of = np.full(max(self._shape_ids.values(), default=0) + 1, -1, np.int64)
-        for i, part in enumerate(self.parts):
-            part_of[self._shape_ids[part.key]] = i
+        part_of = self._part_table()
         hit = part_of[np.clip(shape, 0, len(part_of) - 1)]
         out = {}
-        if "Z" in wanted:
-            out["Z"] = ch["depth"]
+        if "Z" in wanted or "distance" in wanted:
+            z, distance = self._depths(ch["position"], hit >= 0)
+            out.update({k: v for k, v in (("Z", z), ("distance", distance)) if k in wanted})
         if "P" in wanted:
             out["P"] = np.where(hit[..., None] >= 0, ch["position"], 0.0).astype(np.float32)
         uv_usd = np.zeros(hit.shape + (2,), np.float32)
@@ -283,4 +367,5 @@ class SceneHandle:
 
 
 
-__all__ = ["SceneHandle", "Part", "Volume", "AOV_NAMES", "GUIDE_AOVS", "GUIDE_SPP", "DATA_PASS"]
+__all__ = ["SceneHandle", "Part", "Volume", "AOV_NAMES", "GUIDE_AOVS", "GUIDE_SPP", "DATA_PASS", "CRYPTO_SPP",
+           "aov_layers"]

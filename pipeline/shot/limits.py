@@ -40,8 +40,14 @@ MAX_PIXELS = 2**32 // MAX_BLOCK_CHANNELS
 BASE_RESIDENT = 340 * 2**20
 BASE_ADDRESS = 1900 * 2**20
 ADDRESS_PER_RESIDENT = 1.1
-BYTES_PER_PIXEL = {"beauty": 100, "preview": 90, "guides": 150, "data": 95, "data_layer": 21, "denoise": 650}
+BYTES_PER_PIXEL = {"beauty": 100, "preview": 90, "guides": 150, "data": 95, "data_layer": 21, "denoise": 650,
+                   "cryptomatte": 400, "cryptomatte_type": 100}
 GUIDE_LAYERS = ("albedo", "N")
+# Cryptomatte types (pipeline.scene.cryptomatte.TYPES; not imported: the scene comes after the shot).
+# Their id pass is estimated, not calibrated as the figures above: 16 samples' hit ids
+# (4 B in Dr.Jit, 8 + 4 B in NumPy) and the ranking's chunked work, then 6 float RGBA
+# ranks (96 B) per type, held until the EXR is written.
+CRYPTOMATTE_LAYERS = ("CryptoObject", "CryptoMaterial")
 
 
 def bytes_per_pixel(aovs, *, preview: bool = True, denoise: bool = False) -> int:
@@ -50,7 +56,10 @@ def bytes_per_pixel(aovs, *, preview: bool = True, denoise: bool = False) -> int
     total = cost["beauty"] + (cost["preview"] if preview else 0)
     if denoise or any(a in GUIDE_LAYERS for a in aovs):
         total += cost["guides"]
-    data = [a for a in aovs if a not in GUIDE_LAYERS]
+    crypto = [a for a in aovs if a in CRYPTOMATTE_LAYERS]
+    if crypto:
+        total += cost["cryptomatte"] + cost["cryptomatte_type"] * len(crypto)
+    data = [a for a in aovs if a not in GUIDE_LAYERS and a not in CRYPTOMATTE_LAYERS]
     if data:
         total += cost["data"] + cost["data_layer"] * (len(data) - 1)
     if denoise:

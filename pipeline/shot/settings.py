@@ -54,16 +54,19 @@ AOV_SOURCES = {
     "albedo": "albedo",
     "N": "N",
     "Z": "Z", "depth": "Z",
+    "distance": "distance",
     "P": "P",
     "st": "uv", "uv": "uv",
     "primId": "objectId", "objectId": "objectId",
     "materialId": "materialId",
     "blush": "blush",
     "wrinkle": "wrinkle",
+    # Cryptomatte types (written as their <name>00.. rank layers; see pipeline.output.image_io).
+    "CryptoObject": "CryptoObject", "CryptoMaterial": "CryptoMaterial",
 }
 
 # Channels each AOV has, to check a render var's dataType (warning only).
-_AOV_CHANNELS = {BEAUTY: (3, 4), "albedo": (3,), "N": (3,), "P": (3,), "Z": (1,), "uv": (2,),
+_AOV_CHANNELS = {BEAUTY: (3, 4), "albedo": (3,), "N": (3,), "P": (3,), "Z": (1,), "distance": (1,), "uv": (2,),
                  "objectId": (1,), "materialId": (1,)}
 
 # Frame tokens in a productName: a run of '#' (padded to the run's length),
