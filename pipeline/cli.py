@@ -242,7 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="texels per side of the skin texture maps (default: the material's, 1024 for ICT)")
     r.add_argument("--aovs", type=lambda t: tuple(a for a in t.split(",") if a), metavar="LIST",
                    help="AOV layers beside the beauty, e.g. 'albedo,N,Z' ('' for the beauty only; "
-                        "default: the shot's render product, else all)")
+                        "default: the shot's render product, else all but 'distance' and the Cryptomatte "
+                        "'CryptoObject,CryptoMaterial')")
     r.add_argument("--write-masks", action="store_true",
                    help="also write each skin group's UV-space blush/wrinkle masks to OUT/masks/")
     r.add_argument("--force", action="store_true", help="re-render frames that are already complete")

@@ -271,7 +271,10 @@ class SceneHandle:
         One wavefront of H × W × spp rays, sampled as the beauty's are (box
         filter: uniform over the pixel; a lens sample for depth of field; the
         shutter's open time), intersected with the scene; only the hit shape's
-        registry id comes back, 4 bytes a sample."""
+        registry id comes back, 4 bytes a sample. The sampler, its seed and the
+        order of its draws are the beauty's (Mitsuba 3.9's ``render_sample``), so
+        at spp <= :data:`CRYPTO_SPP` these are the beauty's own sample positions
+        and a pixel's coverages sum to its alpha exactly (tests/test_cryptomatte.py)."""
         import mitsuba as mi
 
         sensor = self.scene.sensors()[0]
