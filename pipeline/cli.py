@@ -263,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="texels per side of the skin texture maps (default: the material's, 1024 for ICT)")
     r.add_argument("--aovs", type=lambda t: tuple(a for a in t.split(",") if a), metavar="LIST",
                    help="AOV layers beside the beauty, e.g. 'albedo,N,Z' ('' for the beauty only; "
-                        "default: the shot's render product, else all)")
+                        "default: the shot's render product, else all but 'distance' and the Cryptomatte "
+                        "'CryptoObject,CryptoMaterial')")
     r.add_argument("--subdivision-level", type=whole(0, MAX_LEVEL), metavar="N",
                    help="refine each mesh N times by its subdivisionScheme (catmullClark, loop, bilinear; "
                         "none stays the cage) (default: the shot's facerender:subdivisionLevel, else 0)")
