@@ -168,6 +168,12 @@ class SkinnedMesh:
     is morphed but not skinned and stays in its own space, as UsdSkel does
     (joint_indices / joint_weights are then (N, 1) zeros, unused).
     attributes: the shading attributes it declares (:class:`MeshAttribute`).
+    skinning_method: the :data:`rig.skinning.SKINNING` key of the mesh's
+    ``primvars:skel:skinningMethod``: "lbs" (``classicLinear``, the fallback)
+    or "dqs" (``dualQuaternion``).
+    skinning_joints: (K,) int32 skeleton indices of the mesh's joint order
+    (``skel:joints``, else every skeleton joint): the joints UsdSkel's DQS
+    looks at when it decides per frame whether any joint scales.
     """
 
     topology: MeshTopology
@@ -178,6 +184,8 @@ class SkinnedMesh:
     blend_shapes: tuple[BlendShape, ...]
     skinned: bool = True
     attributes: tuple[MeshAttribute, ...] = ()
+    skinning_method: str = "lbs"
+    skinning_joints: np.ndarray | None = None
 
     @property
     def path(self) -> str:

@@ -28,8 +28,13 @@ Order of operations (per frame; all frames of a batch in the same kernels)
    skinning, as in UsdSkel. The shading attributes a mesh declares (blush,
    wrinkle) blend with the same sub-shape weights and are clamped to [0, 1]
    (:mod:`rig.attributes`, a kernel of their own).
-4. LBS (:mod:`rig.skinning`): ``p_skel = Σ w_i M_{j_i} p'`` (weights as
-   authored) and ``n_skel = Σ w_i invT(M_{j_i}) n'``: skeleton space.
+4. Skinning (:mod:`rig.skinning`), by the mesh's ``primvars:skel:skinningMethod``:
+   LBS ``p_skel = Σ w_i M_{j_i} p'`` (weights as authored) and
+   ``n_skel = Σ w_i invT(M_{j_i}) n'``; or DQS (``dualQuaternion``): the
+   scale/shear part of each transform blended linearly, then the blended,
+   normalised unit dual quaternion of the rigid part (its tables are
+   computed in numpy per frame and joint, :func:`rig.skinning.dqs_tables_np`):
+   skeleton space.
 5. Output space: ``space="mesh"`` — the space ``UsdSkel.BakeSkinning``
    writes: ``mesh_from_skel = inverse(world_from_mesh) · world_from_skel``;
    ``space="world"`` — ``world_from_skel``. Normals go through the
@@ -96,8 +101,8 @@ from .errors import RigError
 from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, drop_inactive,
                     frame_blocking, JaggedLayout, restrict_layout, sub_shape_weights,
                     sub_shape_weights_blocked_np)
-from .skeleton import ChainTable, bind_table, skinning_rows, skinning_rows_np
-from .skinning import influences_of, nonzero_first_np, skinning_method
+from .skeleton import ChainTable, bind_table, skinning_rows, skinning_rows_np, skinning_transforms_np
+from .skinning import dqs_tables_np, influences_of, nonzero_first_np, pivot_joints_np, skinning_method
 from .transforms import matrix_dr, matrix_to_quat
 
 SPACES = ("mesh", "world")
@@ -254,8 +259,10 @@ def _affine_dr(m: np.ndarray):
 class _MeshPlan:
     """Everything frame-independent that the kernels of one mesh need (drjit arrays)."""
 
-    def __init__(self, mesh: SkinnedMesh, skeleton, channel_index: dict[str, int]):
+    def __init__(self, mesh: SkinnedMesh, skeleton, channel_index: dict[str, int], method: str = "lbs"):
         topo = mesh.topology
+        self.method = method
+        self.skin = skinning_method(method)
         self.mesh = mesh
         self.path = topo.path
         self.N = topo.num_points
@@ -297,6 +304,15 @@ class _MeshPlan:
             self.jcount = UInt32(count)
             self.bind_np = bind_table(skeleton.skel_from_joint_bind, mesh.skel_from_mesh_bind)
             self.bind = Float(self.bind_np.astype(np.float32).reshape(-1))
+            if method == "dqs":
+                # DQS takes the geomBindTransform to bind space first; the joints'
+                # transforms (decomposed per frame) are bind -> posed skeleton space.
+                self.joint_bind_np = bind_table(skeleton.skel_from_joint_bind, np.eye(4))
+                self.pivot = UInt32(pivot_joints_np(mesh.joint_indices, mesh.joint_weights))
+                g4, _unused = _affine_dr(mesh.skel_from_mesh_bind)
+                g3n = np.linalg.inv(mesh.skel_from_mesh_bind[:3, :3]).T
+                self.gbind = (g4, jit.Matrix3f(*[dr.opaque(Float, float(v), 1) for v in g3n.reshape(-1)]))
+                self.skin_joints = mesh.skinning_joints
 
         # Output spaces.
         world_from_skel = skeleton.world_from_skel
@@ -313,7 +329,8 @@ class _MeshPlan:
         """The drjit arrays the deformation kernel reads (None where absent)."""
         return {"rest": self.rest, "rest_n": self.rest_n, "fv_map": self.fv_map,
                 "jidx": getattr(self, "jidx", None), "jw": getattr(self, "jw", None),
-                "jcount": getattr(self, "jcount", None), "space": self.space[space]}
+                "jcount": getattr(self, "jcount", None), "space": self.space[space],
+                "pivot": getattr(self, "pivot", None), "gbind": getattr(self, "gbind", None)}
 
     def table_for(self, active: np.ndarray):
         """The CSR table (device) restricted to the sub-shapes in ``active`` ((K,)
@@ -364,10 +381,12 @@ class Rig:
     attribute_names: the shading attributes any mesh declares (blush, wrinkle, ...).
     """
 
-    def __init__(self, character: Character, skinning: str = "lbs"):
+    def __init__(self, character: Character, skinning: str | None = None):
         self.character = character
+        # None: each mesh as its primvars:skel:skinningMethod says; a SKINNING name: every mesh so.
         self.skinning = skinning
-        self._skin = skinning_method(skinning)
+        if skinning is not None:
+            skinning_method(skinning)
         skel = character.skeleton
         self.skeleton = skel
         self.joint_names = tuple(skel.joints)
@@ -396,14 +415,17 @@ class Rig:
         self._frozen: dict = {}
         self._chains = ChainTable.from_parents(skel.parents)
         self._chains_dev = self._chains.to_device()
-        self._plans = tuple(_MeshPlan(m, skel, self._channel_index) for m in character.meshes)
+        self._plans = tuple(_MeshPlan(m, skel, self._channel_index, skinning or m.skinning_method)
+                            for m in character.meshes)
 
     @classmethod
-    def from_usd(cls, source, skel_root: str | None = None, skinning: str = "lbs") -> "Rig":
-        """Resolve ``source`` (path or Usd.Stage) with :func:`rig.usd_import.load_character`."""
+    def from_usd(cls, source, skel_root: str | None = None, skinning: str | None = None) -> "Rig":
+        """Resolve ``source`` (path or Usd.Stage) with :func:`rig.usd_import.load_character`.
+        skinning: None (each mesh's authored method) or a :data:`rig.skinning.SKINNING` name for all."""
         from .usd_import import load_character
 
-        skinning_method(skinning)  # fail before reading the stage
+        if skinning is not None:
+            skinning_method(skinning)  # fail before reading the stage
         return cls(load_character(source, skel_root), skinning=skinning)
 
     # ------------------------------------------------------------------ pose
@@ -515,7 +537,12 @@ class Rig:
             lanes[plan.num_normals] = self._lanes(plan.num_normals, Fb)
         rows = subw = table = None
         if host is not None:
-            if plan.skinned:
+            if plan.skinned and plan.method == "dqs":
+                m = skinning_transforms_np(host["translations"], host["rotations"], host["scales"],
+                                           self.skeleton.parents, plan.joint_bind_np)
+                dq, flags = dqs_tables_np(m, plan.skin_joints)
+                rows = [_to_device(x) for x in dq] + [_to_device(x) for x in flags]
+            elif plan.skinned:
                 # Normal matrices are formed in the kernel from the rows (cofactors).
                 r = skinning_rows_np(host["translations"], host["rotations"], host["scales"],
                                      self.skeleton.parents, plan.bind_np)
@@ -528,6 +555,11 @@ class Rig:
                 table = plan.table_for(drop_inactive(w_np, plan.K))
                 subw = _to_device(w_np) if table is not None else None
         else:
+            if plan.skinned and plan.method == "dqs":
+                # The per-joint polar decompositions are numpy work (dqs_tables_np).
+                raise RigError("dual-quaternion skinning of a Pose with derivatives is not supported yet "
+                               "(detach the Pose, or skin with skinning='lbs')",
+                               file=self.character.source, prim=plan.path)
             if plan.skinned:
                 rows = skinning_rows(pose.translations.array, pose.rotations.array, pose.scales.array,
                                      F, self._chains, self._chains_dev, plan.bind)
@@ -543,7 +575,7 @@ class Rig:
         inputs = {"rows": rows, "subw": subw, "table": table, "lanes": lanes,
                   "F": dr.opaque(UInt32, F), "Fb": dr.opaque(UInt32, Fb), "mesh": mesh}
         if host is None or not FREEZE:
-            p_flat, n_flat = self._deform(plan, self._skin, inputs, F, B, Fb, space)
+            p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space)
         else:
             # No garbage collection while a frozen function records or replays:
             # the collector may free another Rig's frozen function then, which
@@ -572,7 +604,7 @@ class Rig:
         if fn is None:
             # Closes over plan and the skinning kernel, not over self: no
             # reference cycle through the frozen function (freed with the Rig).
-            deform, skin = Rig._deform, self._skin
+            deform, skin = Rig._deform, plan.skin
             fn = dr.freeze(lambda inputs, F, B, Fb, space: deform(plan, skin, inputs, F, B, Fb, space),
                            limit=16, warn_after=32)
             self._frozen[id(plan)] = fn
@@ -594,7 +626,10 @@ class Rig:
 
         def finish(point, f, p, n, infl):
             """One frame of one point: skin, output space, normalise."""
-            if plan.skinned:
+            if plan.skinned and plan.method == "dqs":
+                p, n = skin(point, f, F_op, plan.E, infl[0], infl[1], rows, p, n, count=infl[2],
+                            pivot=infl[3], bind=mesh["gbind"])
+            elif plan.skinned:
                 p, n = skin(point, f, F_op, plan.E, infl[0], infl[1], rows, p, n, count=infl[2])
             if not ident:
                 p = _apply_affine(m4, p) if p is not None else None
@@ -621,9 +656,11 @@ class Rig:
                 P0 = P if with_p else [jit.Array3f(0.0)] * B
                 P, Q = accumulate_blocked(position_of(elem), fb, Fb_op, B, table, subw, P0, Q)
             infl = None
-            if plan.skinned:  # (joints, weights, how many of them are non-zero)
+            if plan.skinned:  # (joints, weights, how many of them are non-zero[, DQS pivot joint])
                 used = None if mesh["jcount"] is None else dr.gather(UInt32, mesh["jcount"], point)
                 infl = (*influences_of(point, plan.E, mesh["jidx"], mesh["jw"]), used)
+                if plan.method == "dqs":
+                    infl += (dr.gather(UInt32, mesh["pivot"], point),)
             out_p = dr.empty(Float, F * count * 3) if with_p else None
             out_n = dr.empty(Float, F * count * 3) if with_n else None
             if B == 1:
@@ -705,7 +742,7 @@ class Rig:
         for plan in self._plans:
             m = plan.mesh
             ib = sum(len(b.inbetweens) for b in m.blend_shapes)
-            infl = (f"{plan.E} influences/point{' (rigid)' if m.rigid else ''}" if plan.skinned
+            infl = (f"{plan.E} influences/point{' (rigid)' if m.rigid else ''}, {plan.method}" if plan.skinned
                     else "not skinned")
             nrm = plan.normals_interp or "no normals"
             lines.append(f"    {plan.path}: {plan.N} points, {m.topology.num_faces} faces, {infl}, "

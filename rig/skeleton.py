@@ -106,13 +106,20 @@ def skinning_rows_np(translations, rotations, scales, parents, joint_from_mesh_b
     the Pose carries no derivatives. translations (F, J, 3), rotations (F, J, 4),
     scales (F, J, 3); joint_from_mesh_bind (J, 4, 4).
     Returns (12, J·F) float32: ``out[4·r + c, j·F + f]``."""
-    from .transforms import compose_trs
-
-    world = forward_kinematics_np(parents, compose_trs(translations, rotations, scales))
-    m = world @ np.asarray(joint_from_mesh_bind, np.float64)  # (F, J, 4, 4)
+    m = skinning_transforms_np(translations, rotations, scales, parents, joint_from_mesh_bind)
     F, J = m.shape[:2]
     return np.ascontiguousarray(m[..., :3, :].reshape(F, J, 12).transpose(2, 1, 0).reshape(12, J * F)
                                 .astype(np.float32))
+
+
+def skinning_transforms_np(translations, rotations, scales, parents, joint_from_bind: np.ndarray) -> np.ndarray:
+    """``skel_from_joint(t) · joint_from_bind[j]`` per (frame, joint): (F, J, 4, 4) float64,
+    column-vector. Inputs as :func:`skinning_rows_np`; joint_from_bind (J, 4, 4) is
+    :func:`bind_table` (with or without a geomBindTransform folded in)."""
+    from .transforms import compose_trs
+
+    world = forward_kinematics_np(parents, compose_trs(translations, rotations, scales))
+    return world @ np.asarray(joint_from_bind, np.float64)
 
 
 def bind_table(skel_from_joint_bind: np.ndarray, skel_from_mesh_bind: np.ndarray) -> np.ndarray:
@@ -166,5 +173,5 @@ def matrices_from_rows(rows, num_frames: int, num_joints: int) -> np.ndarray:
     return out
 
 
-__all__ = ["ChainTable", "skinning_rows", "skinning_rows_np", "bind_table", "joint_local_transforms",
+__all__ = ["ChainTable", "skinning_rows", "skinning_rows_np", "skinning_transforms_np", "bind_table", "joint_local_transforms",
            "forward_kinematics_lists", "forward_kinematics_np", "matrices_from_rows", "matrix_dr"]

@@ -29,6 +29,11 @@ Decisions (where UsdSkel only warns, we refuse):
   without meshes is an error. A face of fewer than 3 vertices, a negative
   count, counts that do not sum to len(faceVertexIndices) or an index outside
   the points: errors.
+* ``primvars:skel:skinningMethod`` (per mesh): ``classicLinear`` → "lbs",
+  ``dualQuaternion`` → "dqs" (:mod:`rig.skinning`). Any other value is a
+  warning naming the prim and the mesh is skinned with LBS (UsdSkel's own
+  skinning refuses the mesh then). A ``skel:skinningMethod`` without the
+  ``primvars:`` prefix, which UsdSkel 26.11 does not read, is a warning too.
 * SkelAnimation joints the skeleton lacks: a warning naming them (UsdSkel maps
   by name and ignores them); a joint listed twice in the animation: an error.
 * Missing ``restTransforms``: derived from ``bindTransforms``
@@ -449,11 +454,12 @@ def _read_topology(prim, file) -> MeshTopology:
 
 
 def _read_influences(sq, topo, skeleton, file):
-    """(joint_indices (N, E) int32 in skeleton order, weights (N, E) float32, rigid, skinned)."""
+    """(joint_indices (N, E) int32 in skeleton order, weights (N, E) float32, rigid, skinned,
+    the mesh's joint order as (K,) int32 skeleton indices)."""
     path = topo.path
     N = topo.num_points
     if not sq.HasJointInfluences():
-        return np.zeros((N, 1), np.int32), np.zeros((N, 1), np.float32), False, False
+        return np.zeros((N, 1), np.int32), np.zeros((N, 1), np.float32), False, False, None
     E = int(sq.GetNumInfluencesPerComponent())
     idx_pv, w_pv = sq.GetJointIndicesPrimvar(), sq.GetJointWeightsPrimvar()
     idx = np.asarray(idx_pv.ComputeFlattened(_earliest()) or [], dtype=np.int64)
@@ -492,7 +498,31 @@ def _read_influences(sq, topo, skeleton, file):
     if rigid:
         idx = np.repeat(idx, N, axis=0)
         w = np.repeat(w, N, axis=0)
-    return np.ascontiguousarray(idx), np.ascontiguousarray(w), rigid, True
+    return np.ascontiguousarray(idx), np.ascontiguousarray(w), rigid, True, remap.astype(np.int32)
+
+
+# primvars:skel:skinningMethod token -> rig.skinning.SKINNING key
+SKINNING_METHODS = {"classicLinear": "lbs", "dualQuaternion": "dqs"}
+
+
+def _read_skinning_method(sq, file) -> str:
+    """The SKINNING key of the mesh's skinning method (see the module docstring)."""
+    prim = sq.GetPrim()
+    path = str(prim.GetPath())
+    old = prim.GetAttribute("skel:skinningMethod")
+    if old and old.HasAuthoredValue():
+        attr = sq.GetSkinningMethodAttr()
+        if not (attr and attr.HasAuthoredValue()):
+            warnings.warn(f"{file}: <{path}>: skel:skinningMethod = {str(old.Get())!r} is not read by UsdSkel "
+                          "(the attribute is primvars:skel:skinningMethod); skinned with classicLinear (LBS)",
+                          stacklevel=3)
+    method = str(sq.GetSkinningMethod())
+    if method not in SKINNING_METHODS:
+        warnings.warn(f"{file}: <{path}>: primvars:skel:skinningMethod = {method!r} is not a skinning method "
+                      f"facerender knows ({', '.join(SKINNING_METHODS)}); skinned with classicLinear (LBS)",
+                      stacklevel=3)
+        return "lbs"
+    return SKINNING_METHODS[method]
 
 
 def _read_offsets(attr, n, what, file, prim):
@@ -735,14 +765,16 @@ def load_character(source, skel_root: str | None = None) -> Character:
                 continue
             with _reading(file, str(prim.GetPath())):
                 topo = _read_topology(prim, file)
-                idx, w, rigid, skinned = _read_influences(sq, topo, skeleton, file)
+                idx, w, rigid, skinned, skin_joints = _read_influences(sq, topo, skeleton, file)
+                method = _read_skinning_method(sq, file) if skinned else "lbs"
                 attributes = _read_mesh_attributes(prim, topo, file)
                 shapes = _read_blend_shapes(sq, topo, stage, file, {a.name for a in attributes})
                 gbt = _finite(from_usd_matrix(sq.GetGeomBindTransform(_earliest())),
                               "skel:geomBindTransform", file, topo.path)
             meshes.append(SkinnedMesh(topology=topo, skel_from_mesh_bind=gbt, joint_indices=idx,
                                       joint_weights=w, rigid=rigid, blend_shapes=shapes, skinned=skinned,
-                                      attributes=attributes))
+                                      attributes=attributes, skinning_method=method,
+                                      skinning_joints=skin_joints))
     for path in sorted(empty):
         warnings.warn(f"{file}: <{path}>: mesh has no faces (faceVertexCounts and faceVertexIndices are "
                       "empty); skipped", stacklevel=2)

@@ -360,7 +360,8 @@ def usdskel_reference(stage: Usd.Stage, times, skel_root: str | None = None) -> 
                         ji = Vt.IntArray.FromNumpy(np.asarray(ji)[sel].astype(np.int32))
                         jw = Vt.FloatArray.FromNumpy(np.asarray(jw)[sel].astype(np.float32))
                     g3 = _gf_normal_matrix(sq.GetGeomBindTransform(t))
-                    assert UsdSkel.SkinNormalsLBS(g3, n3, ji, jw, sq.GetNumInfluencesPerComponent(), nrm)
+                    assert UsdSkel.SkinNormals(sq.GetSkinningMethod(), g3, n3, ji, jw,
+                                               sq.GetNumInfluencesPerComponent(), nrm)
                 m = world_skel * UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(t).GetInverse()
                 m_rows = np.array(m)  # row-vector: p' = p · M
                 p = np.asarray(pts, np.float64) @ m_rows[:3, :3] + m_rows[3, :3]

@@ -227,7 +227,7 @@ def test_lbs_identity_and_weights_sum_to_one():
 
 def test_skinning_table_names_known_methods():
     assert skinning.skinning_method("lbs") is skinning.lbs
-    with pytest.raises(RigError, match="known: lbs"):
+    with pytest.raises(RigError, match="known: dqs, lbs"):
         skinning.skinning_method("LBS ")
 
 

@@ -110,7 +110,7 @@ def test_no_skel_root(tmp_path):
 
 
 def test_unknown_skinning_space_and_bad_pose():
-    with pytest.raises(RigError, match="unknown skinning method 'dqs_typo'; known: lbs"):
+    with pytest.raises(RigError, match="unknown skinning method 'dqs_typo'; known: dqs, lbs"):
         Rig.from_usd(simple_rig_stage(), skinning="dqs_typo")
     rig = Rig.from_usd(simple_rig_stage())
     with pytest.raises(RigError, match="unknown space 'skel'"):
