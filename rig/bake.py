@@ -20,9 +20,10 @@ recomputed per baked frame (BakeSkinning's ``updateExtentHints``).
 
 Differences from BakeSkinning, on purpose: the default (non-time-sampled)
 values stay the rest pose as authored (BakeSkinning overwrites them with the
-pose at the default time); samples are written at the stage's playback time
-codes in the range (start + k · timeCodesPerSecond / framesPerSecond), not
-also at off-frame animation samples.
+pose at the default time); samples are written at the time codes of the
+whole frames in the range (frame f at time code f · timeCodesPerSecond /
+framesPerSecond, the rule ``facerender render`` samples frames by, see
+:class:`pipeline.shot.data.Shot`), not also at off-frame animation samples.
 
 An output that the input composes (the input itself under any name, a layer of
 its layer stack, a reference, payload or value clip, also one named but
@@ -57,9 +58,13 @@ _EPS = 1e-9
 
 
 def bake_times(start: float, end: float, step: float = 1.0) -> np.ndarray:
-    """(F,) float64 time codes start, start + step, … ≤ end (inclusive range)."""
-    count = int(math.floor((end - start) / step + _EPS)) + 1
-    return start + step * np.arange(count, dtype=np.float64)
+    """(F,) float64 time codes of the whole frames in [start, end]: k · step for whole k,
+    step = timeCodesPerSecond / framesPerSecond (the time codes one frame spans). A start
+    on a frame (the common case) gives start, start + step, … ≤ end; one between two
+    frames begins at the next frame, where a render of the shot samples too."""
+    first = math.ceil(start / step - _EPS)
+    last = math.floor(end / step + _EPS)
+    return step * np.arange(first, last + 1, dtype=np.float64)
 
 
 def _skel_roots(stage, in_path: Path) -> list[str]:
@@ -190,8 +195,8 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     (else the stage's authored range). Rejected with :class:`RigError` (naming
     the file and the values): non-numbers, NaN/inf, end < start, a range
     outside the union of the animation's and the stage's authored range.
-    Samples: at start, start + step, … ≤ end, step = timeCodesPerSecond /
-    framesPerSecond. Written per mesh: ``points`` (point3f[], mesh space, stage
+    Samples: at the whole frames' time codes in the range (:func:`bake_times`; step =
+    timeCodesPerSecond / framesPerSecond); a range holding no whole frame is refused. Written per mesh: ``points`` (point3f[], mesh space, stage
     units), ``normals`` (normal3f[], mesh space, where the rig skins normals),
     ``extent``. The output's start/end time codes are the baked range, its
     fps and timeCodesPerSecond those of the input.
@@ -216,6 +221,9 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     fps = stage.GetFramesPerSecond()
     step = tcps / fps if tcps > 0 and fps > 0 else 1.0
     times = bake_times(start, end, step)
+    if times.size == 0:
+        raise RigError(f"time codes {start:g}..{end:g} hold no whole frame (a frame every {step:g} time codes "
+                       f"at {tcps:g} timeCodesPerSecond and {fps:g} framesPerSecond)", file=in_path)
     layer = _flattened_layer(stage, times, fps, tcps)
 
     fd, tmp_name = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.stem}.",

@@ -8,13 +8,27 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdSkel, Vt
 
 
 def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setting: str | None = None,
-               frames: tuple[int, int] = (1, 3)) -> Path:
+               frames: tuple[int, int] = (1, 3), time_codes_per_second: float | None = None,
+               moving: bool = False, time_range: bool = True) -> Path:
     """A one-joint character: a 2×2 quad at x = quad_x, rigidly bound to a joint
-    that rises by `rise` per frame; a camera on +Z looking down -Z; one light."""
+    that rises by `rise` per frame; a camera on +Z looking down -Z; one light.
+
+    frames are shot frames at 24 fps; time_codes_per_second (default: unauthored,
+    i.e. 24) puts frame f at time code f · tcps / 24, and the animation is keyed on
+    every time code of the range (values a function of the time in seconds, so that
+    shots at different tcps show the same motion). moving: the camera dollies and the
+    light turns over the shot too. time_range False: no startTimeCode/endTimeCode."""
+    fps = 24.0
+    tcps = fps if time_codes_per_second is None else float(time_codes_per_second)
+    per = tcps / fps
     stage = Usd.Stage.CreateNew(str(path))
-    stage.SetStartTimeCode(frames[0])
-    stage.SetEndTimeCode(frames[1])
-    stage.SetFramesPerSecond(24)
+    if time_range:
+        stage.SetStartTimeCode(frames[0] * per)
+        stage.SetEndTimeCode(frames[1] * per)
+    stage.SetFramesPerSecond(fps)
+    if time_codes_per_second is not None:
+        stage.SetTimeCodesPerSecond(tcps)
+    codes = range(int(round(frames[0] * per)), int(round(frames[1] * per)) + 1)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdSkel.Root.Define(stage, "/Char")
     skel = UsdSkel.Skeleton.Define(stage, "/Char/Skel")
@@ -26,8 +40,8 @@ def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setti
     anim.CreateRotationsAttr(Vt.QuatfArray([Gf.Quatf(1, 0, 0, 0)]))
     anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))
     tr = anim.CreateTranslationsAttr()
-    for f in range(frames[0], frames[1] + 1):
-        tr.Set(Vt.Vec3fArray([Gf.Vec3f(0, rise * (f - frames[0]), 0)]), f)
+    for t in codes:  # rise per frame: at time code t it is frame t / per
+        tr.Set(Vt.Vec3fArray([Gf.Vec3f(0, rise * (t / per - frames[0]), 0)]), t)
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     mesh = UsdGeom.Mesh.Define(stage, "/Char/Quad")
     x = quad_x
@@ -45,8 +59,14 @@ def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setti
     cam.CreateFocalLengthAttr(50.0)
     cam.CreateHorizontalApertureAttr(36.0)
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, 100.0))
-    UsdGeom.Xformable(cam).AddTranslateOp().Set(Gf.Vec3d(0, 0, 12))
+    cam_op = UsdGeom.Xformable(cam).AddTranslateOp()
+    cam_op.Set(Gf.Vec3d(0, 0, 12))
     light = UsdLux.DistantLight.Define(stage, "/Sun")
+    if moving:
+        turn = UsdGeom.Xformable(light).AddRotateXOp()
+        for t in codes:
+            cam_op.Set(Gf.Vec3d(0.3 * (t / per - frames[0]), 0, 12 + 0.5 * (t / per - frames[0])), t)
+            turn.Set(-20.0 * (t / per - frames[0]), t)
     light.CreateIntensityAttr(2.0)
     light.CreateEnableColorTemperatureAttr(True)
     light.CreateColorTemperatureAttr(6500.0)

@@ -369,7 +369,7 @@ class ShotRenderer:
             self._rig = load_rig(self.shot.stage)
         todo = sorted({int(f) for f in frames} - self._checked)
         for start in range(0, len(todo), 1024):  # (F, J) numbers per chunk: bounded memory on long shots
-            check_frames(self._rig, np.asarray(todo[start:start + 1024], dtype=np.float64))
+            check_frames(self._rig, self.shot.time_codes(todo[start:start + 1024]))
         self._checked.update(todo)
 
     def _ensure_scene(self, frames: Iterable[int] = ()) -> None:
@@ -416,7 +416,8 @@ class ShotRenderer:
             t0 = time.perf_counter()
             try:
                 self._ensure_scene(todo)  # all of this call's frames checked before the first renders
-                geometry = self._rig.evaluate(np.asarray(batch, dtype=np.float64), space="world")
+                # Frames are sampled at their time codes (frame · tcps / fps; see Shot).
+                geometry = self._rig.evaluate(self.shot.time_codes(batch), space="world")
                 check_geometry(geometry, batch, self._rig.character.source)
             except INPUT_ERRORS:
                 raise  # the input, not a fault: not a failed attempt (see above)

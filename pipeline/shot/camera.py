@@ -22,7 +22,10 @@ def horizontal_fov(focal_length, horizontal_aperture):
     tenths of a scene unit), scalars or (F,) arrays."""
     return np.degrees(2.0 * np.arctan(0.5 * np.asarray(horizontal_aperture) / np.asarray(focal_length)))
 
-def read_camera(path: Path, stage: Usd.Stage, wanted: Sdf.Path | None, frames: np.ndarray) -> Camera:
+def read_camera(path: Path, stage: Usd.Stage, wanted: Sdf.Path | None, frames: np.ndarray,
+                times: np.ndarray | None = None) -> Camera:
+    """The camera at each of ``frames`` (shot frames, for messages), sampled at ``times``
+    (their stage time codes, :meth:`pipeline.shot.data.Shot.time_codes`; default: the frames)."""
     prim = named_or_first(path, stage, wanted, UsdGeom.Camera, "the render settings' camera")
     if prim is None:
         raise shot_error(path, "/", "no UsdGeom.Camera in the shot")
@@ -34,7 +37,7 @@ def read_camera(path: Path, stage: Usd.Stage, wanted: Sdf.Path | None, frames: n
         if typed_value(path, prim, attr):
             warnings.warn(f"{path}: {where}: {attr.GetName()} = {attr.Get()} (lens shift) is not rendered; "
                           "the image stays centred")
-    times = [Usd.TimeCode(float(t)) for t in frames]
+    times = [Usd.TimeCode(float(t)) for t in (frames if times is None else times)]
     world_from_camera = world_transforms(path, prim, times)
 
     def per_frame(attr, fallback: float) -> np.ndarray:

@@ -102,6 +102,15 @@ class Shot:
     quality: one of :data:`QUALITY_LEVELS`; denoise: run the denoiser.
     origin: where width, height and spp were set ("file: prim: attribute", or
         the option that overrode it), for messages about them.
+
+    Frames and time (USD's rule: a time code is seconds × timeCodesPerSecond):
+    frame ``f`` of the shot is the instant ``f / fps`` seconds, time code
+    ``f · time_codes_per_second / fps`` (:meth:`time_code`); with
+    timeCodesPerSecond = framesPerSecond (the common case) frame f is time code f.
+    frame_start / frame_end are the stage's startTimeCode / endTimeCode in frames
+    (the reader refuses a range whose ends fall between frames). The render loop's
+    frame numbers, the EXR names, the seeds (seed + frame) and the rig, camera and
+    light samples (at :meth:`time_code`) all follow this rule.
     """
 
     path: Path
@@ -123,10 +132,24 @@ class Shot:
     quality: str = "preview"
     denoise: bool = False
     origin: dict[str, str] = field(default_factory=dict)
+    time_codes_per_second: float = 24.0
 
     @property
     def frames(self) -> list[int]:
         return list(range(self.frame_start, self.frame_end + 1))
+
+    @property
+    def time_codes_per_frame(self) -> float:
+        """timeCodesPerSecond / framesPerSecond: the time codes one frame spans."""
+        return self.time_codes_per_second / self.fps
+
+    def time_code(self, frame: float) -> float:
+        """The stage time code of shot frame ``frame``."""
+        return float(frame) * self.time_codes_per_second / self.fps  # (not · (tcps / fps): f · 24 / 30 rounds once)
+
+    def time_codes(self, frames) -> np.ndarray:
+        """(F,) float64 stage time codes of ``frames`` (shot frames)."""
+        return np.asarray(frames, dtype=np.float64) * self.time_codes_per_second / self.fps
 
 
 

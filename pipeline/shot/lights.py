@@ -139,8 +139,9 @@ def _light_params(path: Path, prim: Usd.Prim, kind: str, t: Usd.TimeCode, stage:
     return params
 
 
-def read_lights(path: Path, stage: Usd.Stage, frames: np.ndarray):
-    times = [Usd.TimeCode(float(f)) for f in frames]
+def read_lights(path: Path, stage: Usd.Stage, frames: np.ndarray, times: np.ndarray | None = None):
+    """The lights at each of ``frames``, sampled at ``times`` (their time codes; default the frames)."""
+    times = [Usd.TimeCode(float(f)) for f in (frames if times is None else times)]
     dome = None
     for prim in stage.Traverse():
         if not prim.HasAPI(UsdLux.LightAPI):

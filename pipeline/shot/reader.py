@@ -38,15 +38,10 @@ def read_shot(path: str | Path) -> Shot:
     """Resolve a shot file. Raises :class:`ShotError` for anything unrenderable."""
     path = Path(path)
     stage, _ = open_stage(path)
-    start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
-    if not stage.HasAuthoredTimeCodeRange():
-        start = end = 1.0
-    if not (math.isfinite(start) and math.isfinite(end)) or end < start:
-        raise shot_error(path, "/", f"time code range {start}..{end} makes no sense")
-    if start != int(start) or end != int(end):
-        raise shot_error(path, "/", f"start/end time codes must be whole frames, got {start}..{end}")
-    fps = stage.GetFramesPerSecond() or 24.0
-    frames = np.arange(int(start), int(end) + 1, dtype=np.float64)
+    fps, tcps = _rates(path, stage)
+    first, last = _frame_range(path, stage, fps, tcps)
+    frames = np.arange(first, last + 1, dtype=np.float64)
+    times = frames * tcps / fps  # each frame's time code (Shot.time_codes)
 
     settings = read_render_settings(path, stage)
     product = read_render_product(path, stage, settings["product"], len(frames))
@@ -55,10 +50,10 @@ def read_shot(path: str | Path) -> Shot:
     if "origin" in product:
         origin["width"] = origin["height"] = product["origin"]
     seed = settings["facerender:seed"]
-    if seed + int(end) > MAX_SEED:  # each frame renders with seed + frame, a 32-bit unsigned seed in Mitsuba
-        raise shot_error(path, "/", f"facerender:seed {seed} + the last frame {int(end)} is more than {MAX_SEED}")
-    camera = read_camera(path, stage, product.get("camera", settings["camera"]), frames)
-    lights = tuple(read_lights(path, stage, frames))
+    if seed + last > MAX_SEED:  # each frame renders with seed + frame, a 32-bit unsigned seed in Mitsuba
+        raise shot_error(path, "/", f"facerender:seed {seed} + the last frame {last} is more than {MAX_SEED}")
+    camera = read_camera(path, stage, product.get("camera", settings["camera"]), frames, times)
+    lights = tuple(read_lights(path, stage, frames, times))
     if not lights:
         warnings.warn(f"{path}: the shot has no UsdLux lights; rendering with a dim grey environment")
     if not any(p.IsA(UsdSkel.Root) for p in stage.Traverse()):
@@ -71,7 +66,7 @@ def read_shot(path: str | Path) -> Shot:
 
     return Shot(
         path=path, name=path.stem, stage=stage,
-        frame_start=int(start), frame_end=int(end), fps=float(fps),
+        frame_start=first, frame_end=last, fps=fps, time_codes_per_second=tcps,
         width=width, height=height,
         spp=settings["facerender:samplesPerPixel"],
         max_depth=settings["facerender:maxDepth"],
@@ -80,6 +75,39 @@ def read_shot(path: str | Path) -> Shot:
         product_pattern=product.get("pattern"), aovs=product.get("aovs", DEFAULT_AOVS),
         quality=settings["facerender:quality"], denoise=settings["facerender:denoise"],
     )
+
+
+def _rates(path: Path, stage: Usd.Stage) -> tuple[float, float]:
+    """(framesPerSecond, timeCodesPerSecond) as the stage resolves them (an unauthored
+    timeCodesPerSecond falls back to framesPerSecond, then 24); both must be positive."""
+    fps, tcps = float(stage.GetFramesPerSecond()), float(stage.GetTimeCodesPerSecond())
+    for name, value in (("framesPerSecond", fps), ("timeCodesPerSecond", tcps)):
+        if not (math.isfinite(value) and value > 0):
+            raise shot_error(path, "/", f"{name} = {value:g} must be a positive number")
+    return fps, tcps
+
+
+def _frame_range(path: Path, stage: Usd.Stage, fps: float, tcps: float) -> tuple[int, int]:
+    """(first, last) frame of the shot: startTimeCode / endTimeCode in frames (time code ·
+    fps / tcps), each a whole frame (a range end between two frames is an error: which of
+    them was meant is a guess). No authored range: frame 1 alone, with a warning."""
+    if not stage.HasAuthoredTimeCodeRange():
+        warnings.warn(f"{path}: the stage has no startTimeCode/endTimeCode; rendering frame 1 only "
+                      f"(time code {tcps / fps:g}); author the shot's range to render more")
+        return 1, 1
+    start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    if not (math.isfinite(start) and math.isfinite(end)) or end < start:
+        raise shot_error(path, "/", f"time code range {start}..{end} makes no sense")
+    ends = []
+    for name, code in (("startTimeCode", start), ("endTimeCode", end)):
+        frame = code * fps / tcps
+        if abs(frame - round(frame)) > 1e-6 * max(1.0, abs(frame)):
+            per = "" if tcps == fps else (f" (at timeCodesPerSecond {tcps:g} and framesPerSecond {fps:g} a frame "
+                                          f"is every {tcps / fps:g} time codes, frame f at time code f·{tcps / fps:g})")
+            raise shot_error(path, "/", f"{name} {code:g} is not on a whole frame{per}; "
+                             f"start/end time codes must be whole frames, got {start:g}..{end:g}")
+        ends.append(int(round(frame)))
+    return ends[0], ends[1]
 
 
 def _warn_unrendered_geometry(path: Path, stage: Usd.Stage) -> None:
