@@ -410,11 +410,14 @@ def _bring_in(stage, src, source: Path, out_dir: Path, is_shot: bool, src_root: 
     layer = stage.GetRootLayer()
     if is_shot:
         start = src.GetStartTimeCode() if src.HasAuthoredTimeCodeRange() else 1.0
-        stage.SetFramesPerSecond(src.GetFramesPerSecond() or DEFAULT_FPS)
-        stage.SetTimeCodesPerSecond(src.GetTimeCodesPerSecond())
+        fps = src.GetFramesPerSecond() or DEFAULT_FPS
+        # One time code per frame here (its range and keys are frames 1..N); USD scales a
+        # sublayer of another timeCodesPerSecond by fps / tcps itself.
+        stage.SetFramesPerSecond(fps)
+        stage.SetTimeCodesPerSecond(fps)
         layer.subLayerPaths.append(_relative(source, out_dir))
         # turntable frame 1 shows the shot's first frame (its lights are read there too)
-        layer.subLayerOffsets[0] = Sdf.LayerOffset(1.0 - start)
+        layer.subLayerOffsets[0] = Sdf.LayerOffset(1.0 - start * fps / src.GetTimeCodesPerSecond())
         if src.GetDefaultPrim():
             stage.SetDefaultPrim(stage.GetPrimAtPath(src.GetDefaultPrim().GetPath()))
         return src_root

@@ -95,3 +95,18 @@ def test_no_authored_range_warns_naming_the_file_and_renders_frame_1(tmp_path):
                                          r"rendering frame 1 only \(time code 1\)"):
         shot = read_shot(path)
     assert shot.frames == [1]
+
+
+def test_turntable_of_a_48_tcps_shot_starts_on_its_first_frame(tmp_path):
+    """The turntable keys one time code per frame; the shot beneath it, sublayered at
+    another timeCodesPerSecond, is scaled by USD, and its first frame is turntable frame 1."""
+    from pipeline import turntable as tt
+
+    src = tiny_shot(tmp_path / "at48.usda", time_codes_per_second=48, frames=(5, 7))
+    path, _ = tt.author_turntable(src, tmp_path / "tt", tt.TurntableOptions(frames=3, resolution=(16, 16)))
+    turn = read_shot(path)
+    assert (turn.frame_start, turn.frame_end, turn.time_codes_per_second) == (1, 3, 24.0)
+    shot = read_shot(src)
+    ours = load_rig(turn.stage).evaluate(turn.time_codes([1]), space="world")[0].numpy()[0]
+    first = load_rig(shot.stage).evaluate(shot.time_codes([5]), space="world")[0].numpy()[0]
+    np.testing.assert_allclose(ours[0], first[0], atol=1e-6)
