@@ -20,7 +20,9 @@ Spaces (the UsdSkel glossary):
   p_mesh = p_skel · skelLocalToWorld · inverse(meshLocalToWorld).
 
 Order of operations per frame (as UsdSkel bakes): blend shapes (mesh space)
-then linear blend skinning (bind space → skel space) then skel → mesh space.
+then skinning (bind space → skel space: linear blend, or dual-quaternion for a
+mesh whose ``primvars:skel:skinningMethod`` is ``dualQuaternion``,
+:func:`skin_points_dqs`) then skel → mesh space.
 
     p'   = p_rest + Σ_s Σ_sub c_sub(w_s) · offset_sub          (blend shapes)
     n*   = normalize(n_rest + Σ ... normal_offset_sub)
@@ -44,7 +46,8 @@ __all__ = [
     "UsdReader", "read_reference_rig",
     "forward_kinematics", "skinning_transforms", "sub_shape_coefficients",
 "dense_sub_shapes", "sub_shape_weights", "joint_weight_matrix",
-    "apply_blend_shapes", "skin_points_lbs", "skin_normals_lbs", "evaluate",
+    "apply_blend_shapes", "skin_points_lbs", "skin_normals_lbs", "skin_points_dqs", "skin_normals_dqs",
+    "evaluate",
 ]
 
 # UsdSkel skips in-betweens whose weight is this close to 0 or 1.
@@ -95,6 +98,9 @@ class ReferenceMesh:
         (column J = the identity joint); built by :func:`joint_weight_matrix`.
     geom_bind: (4, 4) float64, row-vector, bind_from_mesh.
     has_skinning: False for a mesh with blend shapes but no joint influences.
+    skinning_method: ``classicLinear`` or ``dualQuaternion``.
+    mesh_joints: (K,) int64 skeleton indices of the mesh's joint order (all joints
+        without ``skel:joints``): the joints whose scale DQS checks per frame.
     sub_deltas: (B, N, 3) float64, every non-null sub-shape's position offsets
         scattered densely over all points (duplicate point indices summed), the
         shapes' sub-shapes concatenated in order; ``sub_normal_deltas`` the same
@@ -113,6 +119,8 @@ class ReferenceMesh:
     weight_matrix: np.ndarray
     sub_deltas: np.ndarray
     sub_normal_deltas: np.ndarray | None
+    skinning_method: str = "classicLinear"
+    mesh_joints: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -260,10 +268,10 @@ class UsdReader:
         # Joint influences.
         has_skinning = bool(sq.HasJointInfluences())
         if has_skinning:
-            method = sq.GetSkinningMethod()
-            if method != UsdSkel.Tokens.classicLinear:
-                raise RigError(f"skel:skinningMethod = {method!r}; "
-                               "the NumPy reference implements classicLinear only", **where)
+            method = str(sq.GetSkinningMethod())
+            if method not in (UsdSkel.Tokens.classicLinear, UsdSkel.Tokens.dualQuaternion):
+                raise RigError(f"primvars:skel:skinningMethod = {method!r}; "
+                               "the NumPy reference implements classicLinear and dualQuaternion", **where)
             # A rigid (constant) binding is skinned as every point having the
             # prim's influences: the same world-space result as BakeSkinning's
             # baked xformOp:transform, expressed as mesh-space points.
@@ -285,11 +293,16 @@ class UsdReader:
                     raise RigError(f"joint index out of range [0, {len(remap)}) "
                                    f"(min {ji.min()}, max {ji.max()})", **where)
                 ji = remap[ji]
+                mesh_joints = remap
             elif ji.size and (ji.min() < 0 or ji.max() >= len(joint_order)):
                 raise RigError(f"joint index out of range [0, {len(joint_order)}) "
                                f"(min {ji.min()}, max {ji.max()})", **where)
+            if not local_order:
+                mesh_joints = np.arange(len(joint_order))
             geom_bind = np.asarray(sq.GetGeomBindTransform(), dtype=np.float64).reshape(4, 4)
         else:
+            method = str(UsdSkel.Tokens.classicLinear)
+            mesh_joints = np.zeros(0, np.int64)
             ji = np.zeros((n, 0), np.int64)
             jw = np.zeros((n, 0), np.float32)
             geom_bind = np.eye(4)
@@ -312,6 +325,7 @@ class UsdReader:
             path=str(prim.GetPath()), rest_points=rest_points, rest_normals=rest_normals,
             shapes=tuple(shapes), shape_weight_index=weight_index,
             joint_indices=ji, joint_weights=jw, geom_bind=geom_bind, has_skinning=has_skinning,
+            skinning_method=method, mesh_joints=mesh_joints,
             weight_matrix=joint_weight_matrix(ji, jw, len(joint_order)),
             sub_deltas=dense_sub_shapes(shapes, n),
             sub_normal_deltas=dense_sub_shapes(shapes, n, normals=True)
@@ -561,6 +575,128 @@ def skin_normals_lbs(normals, geom_bind, skinning, weight_matrix) -> np.ndarray:
     return out / _norm(out)
 
 
+# ---- dual-quaternion skinning (UsdSkelSkinPointsDQS / UsdSkelSkinNormalsDQS), row-vector.
+# Written apart from rig.skinning on purpose (an independent oracle), from the UsdSkel
+# documentation and utils.cpp's description: per joint A = Sc · R (scale/shear, then the
+# rotation of the polar decomposition; a mirror keeps R proper), blended as
+# p'' = rot(normalize(Σ ±w q_j)) (Σ w (p·G)·Sc_j) + translation of the blended dual
+# quaternion; ± puts each q on the pivot's (largest weight) hemisphere; the scale sum is
+# used only if some joint of the mesh scales (|Sc − I| > 1e-6) that frame, else p·G.
+
+def _qmul(a, b):
+    """Hamilton product of (..., 4) quaternions (w, x, y, z)."""
+    return np.stack([a[..., 0] * b[..., 0] - np.sum(a[..., 1:] * b[..., 1:], -1),
+                     *np.moveaxis(a[..., :1] * b[..., 1:] + b[..., :1] * a[..., 1:]
+                                  + np.cross(a[..., 1:], b[..., 1:]), -1, 0)], axis=-1)
+
+
+def _quat_of_row_rotation(r):
+    """Unit quaternion (w, x, y, z) of a row-vector rotation r (p' = p · r), via the
+    4×4 symmetric matrix whose top eigenvector it is (Bar-Itzhack): slow, sign-free."""
+    c = np.swapaxes(r, -1, -2)  # the column-vector rotation
+    xx, yy, zz = c[..., 0, 0], c[..., 1, 1], c[..., 2, 2]
+    k = np.stack([
+        np.stack([xx + yy + zz, c[..., 2, 1] - c[..., 1, 2], c[..., 0, 2] - c[..., 2, 0], c[..., 1, 0] - c[..., 0, 1]], -1),
+        np.stack([c[..., 2, 1] - c[..., 1, 2], xx - yy - zz, c[..., 0, 1] + c[..., 1, 0], c[..., 0, 2] + c[..., 2, 0]], -1),
+        np.stack([c[..., 0, 2] - c[..., 2, 0], c[..., 0, 1] + c[..., 1, 0], yy - xx - zz, c[..., 1, 2] + c[..., 2, 1]], -1),
+        np.stack([c[..., 1, 0] - c[..., 0, 1], c[..., 0, 2] + c[..., 2, 0], c[..., 1, 2] + c[..., 2, 1], zz - xx - yy], -1),
+    ], -2) / 3.0
+    _vals, vecs = np.linalg.eigh(k)
+    return vecs[..., :, -1]
+
+
+def _rotate_rows(q, v):
+    """Row vectors v (..., 3) rotated by unit quaternions q (..., 4): q v q*."""
+    qv = np.concatenate([np.zeros(v.shape[:-1] + (1,)), v], -1)
+    conj = q * np.array([1.0, -1.0, -1.0, -1.0])
+    return _qmul(_qmul(q, qv), conj)[..., 1:]
+
+
+def _gf_orthonormal_rows(m):
+    """GfMatrix3d::GetOrthonormalized (rows): GfOrthogonalizeBasis' iteration, each row
+    minus its projections on the other two, halfway, renormalised, until it moves < 1e-6."""
+    t = m / np.linalg.norm(m, axis=-1, keepdims=True)
+    going = np.ones(m.shape[:-2], bool)
+    for _ in range(20):
+        nxt = np.empty_like(t)
+        for i, (a, b) in enumerate(((1, 2), (0, 2), (0, 1))):
+            v = t[..., i, :]
+            v = v - np.sum(t[..., a, :] * v, -1, keepdims=True) * t[..., a, :]
+            v = v - np.sum(t[..., b, :] * v, -1, keepdims=True) * t[..., b, :]
+            nxt[..., i, :] = v
+        c = 0.5 * (t + nxt)
+        c /= np.linalg.norm(c, axis=-1, keepdims=True)
+        going &= np.sum((t - c) ** 2, axis=(-1, -2)) >= 1e-12
+        t = np.where(going[..., None, None], c, t)
+    return t
+
+
+def _with_identity_joint(mats):
+    """(F, J + 1, ...) with joint J (a joint the skeleton lacks) the identity."""
+    f = mats.shape[0]
+    eye = np.broadcast_to(np.eye(mats.shape[-1]), (f, 1) + mats.shape[-2:])
+    return np.concatenate([mats, eye], axis=1)
+
+
+def _identity_quat_joint(q, real=1.0):
+    """(F, J + 1, 4): joint J (a joint the skeleton lacks) gets (real, 0, 0, 0)."""
+    extra = np.zeros((q.shape[0], 1, 4))
+    extra[..., 0] = real
+    return np.concatenate([q, extra], axis=1)
+
+
+def _dqs_blend(vecs, quats, scales, ji, jw, mesh_joints):
+    """The shared DQS blend: vecs (F, N, 3) in bind space; quats (F, J+1, 4); scales
+    (F, J+1, 3, 3) row-vector; returns (rotated scaled vecs (F, N, 3), blended
+    quaternions (F, N, 4) unnormalised, and the sign-weighted weights (F, N, E))."""
+    w = np.asarray(jw, np.float64)
+    pivot = np.take_along_axis(ji, np.argmax(jw, axis=1)[:, None], axis=1)[:, 0]
+    q = quats[:, ji]                                   # (F, N, E, 4)
+    sign = np.where(np.sum(q * quats[:, pivot][:, :, None], -1) < 0.0, -1.0, 1.0)
+    sw = sign * w[None]
+    blended = np.sum(sw[..., None] * q, axis=2)
+    scaled_frames = np.abs(scales[:, mesh_joints] - np.eye(3)).max(axis=(1, 2, 3), initial=0.0) > 1e-6
+    scaled = np.einsum("fni,fneij,ne->fnj", vecs, scales[:, ji], w)
+    scaled = np.where(scaled_frames[:, None, None], scaled, vecs)
+    unit = blended / np.linalg.norm(blended, axis=-1, keepdims=True)
+    return _rotate_rows(unit, scaled), blended, sw
+
+
+def skin_points_dqs(points, geom_bind, skinning, joint_indices, joint_weights, mesh_joints) -> np.ndarray:
+    """DQS: points (F, N, 3) mesh space → (F, N, 3) float64 skel space.
+
+    geom_bind (4, 4), skinning (F, J, 4, 4) row-vector; joint_indices (N, E) into
+    the skeleton's order (J = a joint it lacks), joint_weights (N, E) as authored;
+    mesh_joints (K,) the joints whose scale is checked."""
+    a = skinning[..., :3, :3]
+    u, _s, vt = np.linalg.svd(a)
+    rot = u @ vt
+    rot *= np.sign(np.linalg.det(rot))[..., None, None]
+    scales = a @ np.swapaxes(rot, -1, -2)            # A = Sc · R  →  Sc = A · Rᵀ
+    q = _quat_of_row_rotation(rot)
+    t = skinning[..., 3, :3]
+    dual = 0.5 * _qmul(np.concatenate([np.zeros(t.shape[:-1] + (1,)), t], -1), q)
+    q, dual, scales = _identity_quat_joint(q), _identity_quat_joint(dual, real=0.0), _with_identity_joint(scales)
+    bound = points @ geom_bind[:3, :3] + geom_bind[3, :3]
+    moved, real, sw = _dqs_blend(bound, q, scales, joint_indices, joint_weights, mesh_joints)
+    d = np.sum(sw[..., None] * dual[:, joint_indices], axis=2)
+    trans = 2.0 * _qmul(d, real * np.array([1.0, -1.0, -1.0, -1.0]))[..., 1:]
+    return moved + trans / np.sum(real * real, -1, keepdims=True)
+
+
+def skin_normals_dqs(normals, geom_bind, skinning, joint_indices, joint_weights, mesh_joints) -> np.ndarray:
+    """DQS for normals: (F, N, 3) mesh space → (F, N, 3) float64 skel space, unit length.
+    The rotation of each normal matrix N_j = A_j⁻ᵀ is GfMatrix3d's orthonormalisation
+    of it (as UsdSkel), the rest Sn_j = N_j · Rn_j⁻¹."""
+    nm = _inv_transpose3(skinning)
+    rot = _gf_orthonormal_rows(nm)
+    scales = _with_identity_joint(nm @ np.linalg.inv(rot))
+    q = _identity_quat_joint(_quat_of_row_rotation(rot))
+    bound = normals @ _inv_transpose3(geom_bind)
+    moved, _real, _sw = _dqs_blend(bound, q, scales, joint_indices, joint_weights, mesh_joints)
+    return moved / _norm(moved)
+
+
 def evaluate(rig: ReferenceRig, pose: ReferencePose, *, chunk_frames: int = _LBS_CHUNK_FRAMES
              ) -> list[tuple[np.ndarray, np.ndarray | None]]:
     """Deform every mesh at every frame of ``pose``.
@@ -607,10 +743,19 @@ def _evaluate_chunk(rig: ReferenceRig, pose: ReferencePose):
                                              normals=True)
         if mesh.has_skinning:
             to_mesh = pose.skel_to_mesh[:, m]  # (F, 4, 4)
-            points = skin_points_lbs(points, mesh.geom_bind, skin, mesh.weight_matrix)
+            dqs = mesh.skinning_method == "dualQuaternion"
+            if dqs:
+                points = skin_points_dqs(points, mesh.geom_bind, skin, mesh.joint_indices, mesh.joint_weights,
+                                         mesh.mesh_joints)
+            else:
+                points = skin_points_lbs(points, mesh.geom_bind, skin, mesh.weight_matrix)
             points = points @ to_mesh[:, :3, :3] + to_mesh[:, None, 3, :3]
             if normals is not None:
-                normals = skin_normals_lbs(normals, mesh.geom_bind, skin, mesh.weight_matrix)
+                if dqs:
+                    normals = skin_normals_dqs(normals, mesh.geom_bind, skin, mesh.joint_indices,
+                                               mesh.joint_weights, mesh.mesh_joints)
+                else:
+                    normals = skin_normals_lbs(normals, mesh.geom_bind, skin, mesh.weight_matrix)
                 normals = normals @ _inv_transpose3(to_mesh)
         out.append((points, normals))
     return out

@@ -247,3 +247,46 @@ def ict_animated_stage(asset: Path, num_frames: int = 3):
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets(
         [Sdf.Path("/ICTFace/TestAnim")])
     return stage
+
+
+def _dual_quaternion(stage, *, scales: bool):
+    """primvars:skel:skinningMethod = dualQuaternion on every mesh; scales: animate
+    non-uniform joint scales too (UsdSkel's scaled DQS branch)."""
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            UsdSkel.BindingAPI(prim).CreateSkinningMethodAttr().Set(UsdSkel.Tokens.dualQuaternion)
+        if scales and prim.IsA(UsdSkel.Animation):
+            attr = UsdSkel.Animation(prim).GetScalesAttr()
+            for f in range(1, 5):
+                attr.Set(Vt.Vec3hArray([Gf.Vec3h(1, 1 + 0.2 * f, 1), Gf.Vec3h(1.1, 1, 0.8),
+                                        Gf.Vec3h(1, 1, 1 + 0.1 * f)]), f)
+    return stage
+
+
+@pytest.mark.parametrize("scales", [False, True], ids=["rigid", "scaled"])
+def test_dual_quaternion_matches_bake_skinning(scales):
+    stage = _dual_quaternion(build_skinned_stage(num_frames=4), scales=scales)
+    times = [1.0, 2.0, 3.0, 4.0]
+    rig, pose = nr.read_reference_rig(stage, times)
+    assert rig.meshes[0].skinning_method == "dualQuaternion"
+    (ours,) = nr.evaluate(rig, pose)
+    _assert_matches(ours, baked_by_usdskel(stage, times, "/Char/Geo/Mesh"), "dual quaternion")
+    (lbs,) = nr.evaluate(nr.read_reference_rig(build_skinned_stage(num_frames=4), times)[0], pose)
+    assert np.abs(lbs[0] - ours[0]).max() > 1e-3  # not LBS under another name
+
+
+def test_dual_quaternion_matches_usdskel_on_ict_face(ict_asset):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from synthetic_rigs import usdskel_reference, with_random_animation
+
+    stage = _dual_quaternion(with_random_animation(ict_asset, times=(0.0, 1.0), seed=11, max_angle=120.0),
+                             scales=False)
+    times = [0.0, 0.3, 1.0]
+    rig, pose = nr.read_reference_rig(stage, times)
+    (ours,) = nr.evaluate(rig, pose)
+    rp, rn = usdskel_reference(stage, times)[rig.meshes[0].path]
+    diag = float(np.linalg.norm(rp.reshape(-1, 3).max(0) - rp.reshape(-1, 3).min(0)))
+    assert np.abs(ours[0] - rp).max() <= 1e-5 * diag
+    assert np.abs(ours[1] - rn).max() <= 1e-5
