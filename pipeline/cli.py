@@ -162,7 +162,7 @@ def _cmd_bake(args) -> int:
     from rig.bake import bake_usd
 
     frames = parse_frame_range(args.frames) if args.frames else None
-    out = bake_usd(args.input, args.output, frames, progress=not args.quiet)
+    out = bake_usd(args.input, args.output, frames, progress=not args.quiet, shot_frames=True)
     print(f"facerender: baked {args.input} -> {out}")
     return 0
 

@@ -186,7 +186,7 @@ def _update_extents_hints(layer, mesh_paths, times) -> None:
 
 
 def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
-             progress: bool = True, chunk_frames: int = CHUNK_FRAMES) -> Path:
+             progress: bool = True, chunk_frames: int = CHUNK_FRAMES, shot_frames: bool = False) -> Path:
     """Bake every skinned mesh of ``in_path`` into time samples; write ``out_path``.
 
     in_path: a USD file with one or more SkelRoots. out_path: ``.usda``,
@@ -200,6 +200,9 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     units), ``normals`` (normal3f[], mesh space, where the rig skins normals),
     ``extent``. The output's start/end time codes are the baked range, its
     fps and timeCodesPerSecond those of the input.
+    shot_frames: ``frames`` are shot frames, not time codes (frame f is time code
+    f · timeCodesPerSecond / framesPerSecond, as ``facerender render`` numbers them;
+    ``facerender bake --frames`` passes these).
     progress: a tqdm bar on stderr. chunk_frames: frames per ``Rig.evaluate``.
     Returns the output path. Nothing is left at ``out_path`` if anything fails.
     """
@@ -216,10 +219,15 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     roots = _skel_roots(stage, in_path)
     # load_rig: characters with DOF controls bake their keyed controls too.
     rigs = [load_rig(stage, skel_root=root) for root in roots]
-    start, end = _frame_range(stage, rigs, in_path, frames, roots)
     tcps = stage.GetTimeCodesPerSecond()
     fps = stage.GetFramesPerSecond()
     step = tcps / fps if tcps > 0 and fps > 0 else 1.0
+    if shot_frames and frames is not None:
+        try:
+            frames = tuple(float(f) * tcps / fps for f in frames)
+        except (TypeError, ValueError):
+            pass  # _frame_range says what is wrong with them
+    start, end = _frame_range(stage, rigs, in_path, frames, roots)
     times = bake_times(start, end, step)
     if times.size == 0:
         raise RigError(f"time codes {start:g}..{end:g} hold no whole frame (a frame every {step:g} time codes "

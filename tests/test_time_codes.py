@@ -110,3 +110,10 @@ def test_turntable_of_a_48_tcps_shot_starts_on_its_first_frame(tmp_path):
     ours = load_rig(turn.stage).evaluate(turn.time_codes([1]), space="world")[0].numpy()[0]
     first = load_rig(shot.stage).evaluate(shot.time_codes([5]), space="world")[0].numpy()[0]
     np.testing.assert_allclose(ours[0], first[0], atol=1e-6)
+
+
+def test_bake_frames_option_counts_shot_frames(pair, tmp_path):
+    """``facerender bake --frames 2-3`` means the shot's frames 2-3 (time codes 4-6 at 48 tcps)."""
+    out = bake_usd(pair[1], tmp_path / "part.usda", (2, 3), progress=False, shot_frames=True)
+    stage = Usd.Stage.Open(str(out))
+    assert UsdGeom.Mesh(stage.GetPrimAtPath("/Char/Quad")).GetPointsAttr().GetTimeSamples() == [4.0, 6.0]
