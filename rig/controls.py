@@ -60,6 +60,7 @@ from .character import Track
 from .dof import AXIS_KINDS, Dof, DofTable, suggest
 from .errors import RigError
 from .expressions import ExpressionGraph
+from .transforms import quat_multiply
 
 NS = "facerender"
 CONTROLS_PRIM = "Controls"
@@ -331,16 +332,6 @@ def key_dofs(stage, controls_prim: str, keys: dict) -> None:
 # ----------------------------------------------------------------------------
 # numpy helpers (pose composition, (F, ...) arrays)
 # ----------------------------------------------------------------------------
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a ⊗ b of (..., 4) quaternions (real, i, j, k): R(a ⊗ b) = R(a) · R(b)."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
 
 def axis_angle_quat(axis, degrees: np.ndarray) -> np.ndarray:
     """(F, 4) quaternions turning by ``degrees`` (F,) about the unit ``axis`` (3,)."""
@@ -628,4 +619,4 @@ def load_rig(source, skel_root: str | None = None, rig: RigSpec | str | None = N
 
 
 __all__ = ["RigSpec", "Controls", "ControlledRig", "load_rig", "read_controls", "write_controls", "key_dofs",
-           "find_controls_prim", "quat_multiply", "axis_angle_quat", "NS", "CONTROLS_PRIM"]
+           "find_controls_prim", "axis_angle_quat", "NS", "CONTROLS_PRIM"]

@@ -57,7 +57,7 @@ import numpy as np
 
 from .backend import Float, UInt32, dr, jit
 from .errors import RigError
-from .transforms import matrix_to_quat
+from .transforms import matrix_to_quat, quat_multiply
 
 
 def _inverse_transpose_times(r0, r1, r2, n):
@@ -177,16 +177,6 @@ _SINGULAR = 1e-10      # |det| below which GfMatrix4d::Factor fails (the joint t
 _ORTHO_EPS = 1e-6      # GfOrthogonalizeBasis' default tolerance, 20 iterations at most
 
 
-def _quat_mul_np(a, b):
-    """Hamilton product of (..., 4) quaternions (real first)."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
 def _orthonormalize_usd(rows: np.ndarray) -> np.ndarray:
     """GfMatrix3d::GetOrthonormalized of (..., 3, 3) matrices given as their rows
     (USD row-vector layout): GfOrthogonalizeBasis' symmetric iteration, in which each
@@ -236,7 +226,7 @@ def dqs_tables_np(skel_from_bind: np.ndarray, joints=None):
     r *= np.sign(np.linalg.det(r))[..., None, None]  # a mirror: proper rotation, negative scale (Factor)
     scale = np.swapaxes(r, -1, -2) @ a_safe
     q = matrix_to_quat(r)
-    dual = 0.5 * _quat_mul_np(np.concatenate([np.zeros((F, J, 1)), t], -1), q)
+    dual = 0.5 * quat_multiply(np.concatenate([np.zeros((F, J, 1)), t], -1), q)
     q = np.where(ok[..., None], q, 0.0)
     dual = np.where(ok[..., None], dual, 0.0)
     scale = np.where(ok[..., None, None], scale, np.eye(3))
@@ -427,7 +417,7 @@ def dqs_np(points, normals, joint_indices, joint_weights, skel_from_bind, geom_b
     real = (sw * t[..., 0:4]).sum(1)
     dual = (sw * t[..., 4:8]).sum(1)
     len2 = (real ** 2).sum(1, keepdims=True)
-    trans = 2.0 * _quat_mul_np(dual, real * [1, -1, -1, -1])[:, 1:] / len2
+    trans = 2.0 * quat_multiply(dual, real * [1, -1, -1, -1])[:, 1:] / len2
     out_p = rot(real / np.sqrt(len2), scaled) + trans
     out_n = None
     if normals is not None:

@@ -89,6 +89,16 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     return r
 
 
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of (..., 4) quaternions (real, i, j, k): R(a ⊗ b) = R(a) · R(b)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     """Unit quaternions (..., 4) (real, i, j, k), real part >= 0, from rotation
     matrices (..., 3, 3) column-vector. Inverse of :func:`quat_to_matrix` for

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdSkel, Vt
 
-from rig.controls import (ControlledRig, RigSpec, key_dofs, load_rig, quat_multiply, read_controls,
+from rig.controls import (ControlledRig, RigSpec, key_dofs, load_rig, read_controls,
                           write_controls)
 from rig.dof import Dof, DofTable
 from rig.errors import RigError
 from rig.rig import Rig
+from rig.transforms import quat_multiply
 from synthetic_rigs import full_rig_stage, save, simple_rig_stage, usdskel_reference
 
 JAW = "Hips/Spine/Head/Jaw"
