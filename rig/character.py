@@ -12,12 +12,15 @@ Spaces (the UsdSkel glossary; :mod:`rig.rig` gives the order of operations):
   skinned result live here. ``skel_from_mesh_bind`` = ``skel:geomBindTransform``.
 * *joint space*: a joint's local frame; ``parent_from_joint`` are the
   joint-local transforms (animation / rest), ``skel_from_joint`` their chain.
-* *world*: ``world_from_skel`` / ``world_from_mesh`` at the default time.
+* *world*: ``world_from_skel`` / ``world_from_mesh`` at the default time;
+  where a transform animates (:attr:`Character.animated_transforms`), per
+  time through :class:`WorldTransforms`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -237,12 +240,31 @@ class Animation:
 
 
 @dataclass(frozen=True)
+class WorldTransforms:
+    """Local-to-world transforms sampled at some time codes (the animated-transform case).
+
+    times: (T,) float64 stage time codes. world_from_skel: (T, 4, 4) float64.
+    world_from_mesh: mesh prim path -> (T, 4, 4) float64. Checked finite and
+    invertible when sampled (:func:`rig.usd_import.sample_world_transforms`).
+    """
+
+    times: np.ndarray
+    world_from_skel: np.ndarray
+    world_from_mesh: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
 class Character:
     """One SkelRoot: a skeleton, its skinned meshes and its animation.
 
     source: the file it came from (or "<in-memory stage>").
     skel_root: the SkelRoot prim path. animation: None when not animated.
     meters_per_unit / time_codes_per_second: from the stage.
+    animated_transforms: the prims (the Skeleton, the meshes or an ancestor of
+    theirs) whose transform might be time-varying; () for a static character,
+    whose ``world_from_*`` fields are then all there is.
+    sample_transforms: for an animated character, ``times -> WorldTransforms``
+    (the one hook back into the stage; it keeps the stage open); None otherwise.
     """
 
     source: str
@@ -253,9 +275,12 @@ class Character:
     meters_per_unit: float = 0.01
     time_codes_per_second: float = 24.0
     extra: dict = field(default_factory=dict)
+    animated_transforms: tuple[str, ...] = ()
+    sample_transforms: Callable[[np.ndarray], WorldTransforms] | None = field(default=None, repr=False,
+                                                                              compare=False)
 
 
 __all__ = [
     "MeshTopology", "Skeleton", "InbetweenShape", "BlendShape", "MeshAttribute", "SkinnedMesh", "Track",
-    "Animation", "Character",
+    "Animation", "WorldTransforms", "Character",
 ]

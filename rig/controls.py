@@ -477,12 +477,17 @@ class ControlledRig:
         vals = self._output_values(phi, times)
         pose = self._apply(vals, self.rig.sample_pose(times))
         dofs = self._attribute_values(vals) if attributes else None
-        return self.rig.evaluate_pose(pose, space, attribute_dofs=dofs, attributes=attributes)
+        return self.rig.evaluate_pose(pose, space, attribute_dofs=dofs, attributes=attributes, times=times)
 
     def evaluate_pose(self, pose, space: str = "mesh", attribute_dofs: dict | None = None,
-                      attributes: bool = True):
+                      attributes: bool = True, times=None):
         """:meth:`rig.rig.Rig.evaluate_pose` (the pose already carries the DOFs)."""
-        return self.rig.evaluate_pose(pose, space, attribute_dofs=attribute_dofs, attributes=attributes)
+        return self.rig.evaluate_pose(pose, space, attribute_dofs=attribute_dofs, attributes=attributes,
+                                      times=times)
+
+    def prepare_transforms(self, times) -> None:
+        """:meth:`rig.rig.Rig.prepare_transforms`."""
+        self.rig.prepare_transforms(times)
 
     # ------------------------------------------------------------- push model
     def _phi(self, phi) -> np.ndarray:

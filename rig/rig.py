@@ -13,7 +13,9 @@ Glossary of spaces (after UsdSkel's; every kernel docstring uses these names)
   the chain ``skel_from_parent · parent_from_joint`` (parents first);
   ``skel_from_joint_bind`` are the ``bindTransforms``.
 * **world** — ``world_from_skel`` / ``world_from_mesh``: the prims'
-  local-to-world transforms at the default time.
+  local-to-world transforms at the default time; per time code ``t``
+  (``world_from_skel(t)``, ``world_from_mesh(t)``) where the character's
+  transforms animate (``Character.animated_transforms``).
 
 Order of operations (per frame; all frames of a batch in the same kernels)
 
@@ -38,7 +40,13 @@ Order of operations (per frame; all frames of a batch in the same kernels)
 5. Output space: ``space="mesh"`` — the space ``UsdSkel.BakeSkinning``
    writes: ``mesh_from_skel = inverse(world_from_mesh) · world_from_skel``;
    ``space="world"`` — ``world_from_skel``. Normals go through the
-   inverse-transpose of the 3×3 part and are renormalised.
+   inverse-transpose of the 3×3 part and are renormalised. Animated
+   transforms: the same with ``world_from_skel(t)`` / ``world_from_mesh(t)``,
+   sampled once per batch of times through the Character's hook
+   (:meth:`Rig.prepare_transforms`; cached, so the frame loop that prepared
+   them never reaches pxr) and read per frame in the kernel (F × 21 floats:
+   the affine rows and the normals' inverse-transpose). A static character
+   keeps the constant matrices: the same kernel as before.
 
 A mesh bound to the skeleton with blend shapes but no joint influences is
 not skinned (UsdSkel leaves it in mesh space): steps 2 and 4 are skipped and
@@ -322,6 +330,8 @@ class _MeshPlan:
         else:
             mats = {"mesh": np.eye(4), "world": world_from_mesh}
         self.identity = {k: bool(np.allclose(v, np.eye(4), rtol=0, atol=1e-12)) for k, v in mats.items()}
+        # The spaces that follow animated transforms ("mesh" of an unskinned mesh never moves).
+        self.per_frame = {"mesh": self.skinned, "world": True}
         self.space = {k: _affine_dr(v) for k, v in mats.items()}
         self.space_np = mats
 
@@ -348,6 +358,26 @@ class _MeshPlan:
                 self._active_tables.pop(next(iter(self._active_tables)))
             self._active_tables[key] = hit
         return hit
+
+
+def _space_rows(world_from_skel: np.ndarray, world_from_mesh: np.ndarray, skinned: bool, space: str):
+    """(F, 21) float32 per-frame output-space transforms: the 3×4 affine rows, then
+    the 3×3 inverse-transpose for normals (what :func:`_affine_dr` gives for one)."""
+    if not skinned:
+        m = world_from_mesh
+    elif space == "world":
+        m = world_from_skel
+    else:
+        m = np.linalg.inv(world_from_mesh) @ world_from_skel  # mesh_from_skel(t)
+    it = np.transpose(np.linalg.inv(m[:, :3, :3]), (0, 2, 1))
+    return np.concatenate([m[:, :3, :].reshape(-1, 12), it.reshape(-1, 9)], axis=1).astype(np.float32)
+
+
+def _gather_space(xf, f):
+    """Frame ``f``'s (m4 rows, m3) from :func:`_space_rows` on the device."""
+    base = f * 21
+    v = [dr.gather(Float, xf, base + k) for k in range(21)]
+    return [v[0:4], v[4:8], v[8:12]], [v[12:15], v[15:18], v[18:21]]
 
 
 def _apply_affine(m, p):
@@ -413,6 +443,9 @@ class Rig:
                                file=character.source, prim=m.path)
         self._lane_cache: dict = {}
         self._frozen: dict = {}
+        # Animated transforms: time code -> (world_from_skel, {mesh: world_from_mesh}), sampled once.
+        self.animated_transforms = tuple(getattr(character, "animated_transforms", ()))
+        self._xforms: dict[float, tuple] = {}
         self._chains = ChainTable.from_parents(skel.parents)
         self._chains_dev = self._chains.to_device()
         self._plans = tuple(_MeshPlan(m, skel, self._channel_index, skinning or m.skinning_method)
@@ -427,6 +460,40 @@ class Rig:
         if skinning is not None:
             skinning_method(skinning)  # fail before reading the stage
         return cls(load_character(source, skel_root), skinning=skinning)
+
+    # ------------------------------------------------------------ transforms
+    def prepare_transforms(self, times) -> None:
+        """Sample the animated transforms at ``times`` ((F,) time codes) not sampled yet,
+        in one call of the Character's hook (pxr, one XformCache per time); a no-op for a
+        static character. Raises RigError naming the prim and the time of a NaN/inf or
+        singular transform. The render path calls it for all of a job's times up front."""
+        if not self.animated_transforms:
+            return
+        t = np.atleast_1d(np.asarray(times, np.float64))
+        todo = sorted({float(x) for x in t} - set(self._xforms))
+        if not todo:
+            return
+        hook = self.character.sample_transforms
+        if hook is None:
+            raise RigError("the character's transforms animate but it carries no sampler "
+                           "(build it with rig.usd_import.load_character)", file=self.character.source,
+                           prim=self.animated_transforms[0])
+        wt = hook(np.array(todo))
+        for i, time in enumerate(todo):
+            self._xforms[time] = (wt.world_from_skel[i], {p: m[i] for p, m in wt.world_from_mesh.items()})
+
+    def world_transforms(self, times) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(world_from_skel (F, 4, 4), {mesh path: world_from_mesh (F, 4, 4)}) at ``times``:
+        the default-time transforms repeated for a static character."""
+        t = np.atleast_1d(np.asarray(times, np.float64))
+        if not self.animated_transforms:
+            F = t.size
+            return (np.repeat(self.skeleton.world_from_skel[None], F, axis=0),
+                    {m.path: np.repeat(m.world_from_mesh[None], F, axis=0) for m in self.meshes})
+        self.prepare_transforms(t)
+        hits = [self._xforms[float(x)] for x in t]
+        return (np.stack([h[0] for h in hits]),
+                {m.path: np.stack([h[1][m.path] for h in hits]) for m in self.meshes})
 
     # ------------------------------------------------------------------ pose
     @property
@@ -476,11 +543,11 @@ class Rig:
 
     # -------------------------------------------------------------- evaluate
     def evaluate(self, times, space: str = "mesh", attributes: bool = True) -> list[MeshFrames]:
-        """``evaluate_pose(sample_pose(times), space, attributes=attributes)``."""
-        return self.evaluate_pose(self.sample_pose(times), space, attributes=attributes)
+        """``evaluate_pose(sample_pose(times), space, attributes=attributes, times=times)``."""
+        return self.evaluate_pose(self.sample_pose(times), space, attributes=attributes, times=times)
 
     def evaluate_pose(self, pose: Pose, space: str = "mesh", attribute_dofs: dict | None = None,
-                      attributes: bool = True) -> list[MeshFrames]:
+                      attributes: bool = True, times=None) -> list[MeshFrames]:
         """Deform every mesh for the F frames of ``pose``.
 
         pose: :class:`Pose` (J = len(joint_names), S = len(blend_shape_names)).
@@ -488,6 +555,8 @@ class Rig:
         attribute_dofs: attribute name -> (F,) values of the ``attribute`` DOFs
             (:mod:`rig.attributes`); None: no DOF drives them.
         attributes: False skips the shading attributes (points and normals only).
+        times: (F,) the pose's time codes; needed (and only read) when the
+            character's transforms animate, to take each frame to its space.
         Returns one :class:`MeshFrames` per mesh, in :attr:`meshes` order.
         """
         unknown = sorted(set(attribute_dofs or ()) - set(self.attribute_names))
@@ -507,6 +576,18 @@ class Rig:
         if pose.blend_shape_weights.shape[1] != S:
             raise RigError(f"Pose has {pose.blend_shape_weights.shape[1]} blend-shape weights; the rig has "
                            f"{S} channels", file=self.character.source)
+        xforms = None
+        if self.animated_transforms:
+            if times is None:
+                raise RigError("the character's transforms animate "
+                               f"({', '.join(self.animated_transforms)}): evaluate_pose needs times= "
+                               "(the pose's time codes)", file=self.character.source,
+                               prim=self.animated_transforms[0])
+            t = np.atleast_1d(np.asarray(times, np.float64))
+            if t.shape != (F,):
+                raise RigError(f"evaluate_pose: {t.size} times for a Pose of {F} frames",
+                               file=self.character.source)
+            xforms = self.world_transforms(t)
         B, Fb = frame_blocking(F)
         # A Pose that carries no derivatives takes the numpy route for the small
         # per-(frame, joint) and per-(frame, shape) work (no tracing, float64
@@ -522,10 +603,14 @@ class Rig:
                                       dict(file=self.character.source)) if attributes else None
         out = []
         for plan in self._plans:
-            out.append(self._evaluate_mesh(plan, pose, host, F, S, B, Fb, space, dof_values))
+            xf = None
+            if xforms is not None and plan.per_frame[space]:
+                xf = _to_device(_space_rows(xforms[0], xforms[1][plan.path], plan.skinned, space))
+            out.append(self._evaluate_mesh(plan, pose, host, F, S, B, Fb, space, dof_values, xf))
         return out
 
-    def _evaluate_mesh(self, plan: _MeshPlan, pose: Pose, host, F, S, B, Fb, space, dof_values) -> MeshFrames:
+    def _evaluate_mesh(self, plan: _MeshPlan, pose: Pose, host, F, S, B, Fb, space, dof_values,
+                       xf=None) -> MeshFrames:
         """Skinning transforms (F·J), sub-shape weights (K·F), then one fused
         morph + skin + output kernel (one lane per point and B frames)."""
         want_n = plan.rest_n is not None
@@ -574,6 +659,8 @@ class Rig:
             mesh["jcount"] = None
         inputs = {"rows": rows, "subw": subw, "table": table, "lanes": lanes,
                   "F": dr.opaque(UInt32, F), "Fb": dr.opaque(UInt32, Fb), "mesh": mesh}
+        if xf is not None:  # (absent for a static character: its inputs, and kernel, as before)
+            inputs["xf"] = xf
         if host is None or not FREEZE:
             p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space)
         else:
@@ -584,7 +671,7 @@ class Rig:
             gc_on = gc.isenabled()
             gc.disable()
             try:
-                p_flat, n_flat = self._frozen_deform(plan)(inputs, F, B, Fb, space)
+                p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space)
             finally:
                 if gc_on:
                     gc.enable()
@@ -597,17 +684,19 @@ class Rig:
             attrs = blend_attributes(plan.attrs_dev, plan.attrs.names, N, subw, B * Fb, F, dof_values)
         return MeshFrames(path=plan.path, points=points, normals=normals, space=space, attributes=attrs)
 
-    def _frozen_deform(self, plan: _MeshPlan):
+    def _frozen_deform(self, plan: _MeshPlan, per_frame: bool = False):
         """:meth:`_deform` of ``plan`` as a drjit frozen function: the kernel is
-        traced once per (F, B, space, table layout) and replayed after."""
-        fn = self._frozen.get(id(plan))
+        traced once per (F, B, space, table layout) and replayed after; one
+        function per plan and kind of output space (constant or per frame)."""
+        key = (id(plan), per_frame)
+        fn = self._frozen.get(key)
         if fn is None:
             # Closes over plan and the skinning kernel, not over self: no
             # reference cycle through the frozen function (freed with the Rig).
             deform, skin = Rig._deform, plan.skin
             fn = dr.freeze(lambda inputs, F, B, Fb, space: deform(plan, skin, inputs, F, B, Fb, space),
                            limit=16, warn_after=32)
-            self._frozen[id(plan)] = fn
+            self._frozen[key] = fn
         return fn
 
     @staticmethod
@@ -615,7 +704,8 @@ class Rig:
         """The fused morph + skin + output kernel of one mesh: flat (F·N·3)
         points and normals (or None). inputs: rows (12 Float) or None, subw
         Float or None, table (CSR dict) or None, lanes ({count: (element, fb)}),
-        F and Fb opaque UInt32, mesh (:meth:`_MeshPlan.arrays`). Every drjit
+        F and Fb opaque UInt32, mesh (:meth:`_MeshPlan.arrays`), optionally xf (F·21
+        Float, :func:`_space_rows`: the per-frame output space). Every drjit
         array it reads comes through ``inputs`` (what a frozen function needs)."""
         rows, subw, table = inputs["rows"], inputs["subw"], inputs["table"]
         F_op, Fb_op = inputs["F"], inputs["Fb"]
@@ -623,6 +713,7 @@ class Rig:
         want_n = plan.rest_n is not None
         m4, m3 = mesh["space"]
         ident = plan.identity[space]
+        xf = inputs.get("xf")  # per-frame output space (animated transforms), else None
 
         def finish(point, f, p, n, infl):
             """One frame of one point: skin, output space, normalise."""
@@ -631,7 +722,11 @@ class Rig:
                             pivot=infl[3], bind=mesh["gbind"])
             elif plan.skinned:
                 p, n = skin(point, f, F_op, plan.E, infl[0], infl[1], rows, p, n, count=infl[2])
-            if not ident:
+            if xf is not None:
+                f4, f3 = _gather_space(xf, f)
+                p = _apply_affine(f4, p) if p is not None else None
+                n = _apply_linear(f3, n) if n is not None else None
+            elif not ident:
                 p = _apply_affine(m4, p) if p is not None else None
                 n = _apply_linear(m3, n) if n is not None else None
             if n is not None:
@@ -729,6 +824,8 @@ class Rig:
                 lines.append(f"    … {self.num_joints - 12} more")
                 break
             lines.append(f"    [{j:3d}] {name}  (parent {int(p)})")
+        if self.animated_transforms:
+            lines.append(f"  animated transforms: {', '.join(self.animated_transforms)}")
         anim = c.animation
         if anim is None:
             lines.append("  animation: none (rest pose)")
@@ -761,7 +858,10 @@ def check_frames(rig, times) -> None:
     every one of ``times`` ((F,) stage time codes) with finite values, before any of them
     is evaluated: the DOFs and expressions (ControlledRig's sample_pose refuses NaN/inf,
     naming the DOF and the frame) and the pose itself (a zero quaternion slerps to NaN).
-    Cheap: no skinning, (F, J) numbers. Raises RigError naming the prim and the frame."""
+    Cheap: no skinning, (F, J) numbers. Where the character's transforms animate, they are
+    sampled here for all of ``times`` (:meth:`Rig.prepare_transforms`: a NaN/inf or singular
+    one is a RigError naming the prim and the time), so evaluating these times later does
+    not reach pxr. Raises RigError naming the prim and the frame."""
     t = np.atleast_1d(np.asarray(times, np.float64))
     if t.size == 0:
         return
@@ -775,6 +875,9 @@ def check_frames(rig, times) -> None:
             prim = anim.path if anim is not None else character.skeleton.path
             raise RigError(f"the pose's {name} is {values.reshape(values.shape[0], -1)[f, k]} at frame {t[f]:g} "
                            "(a NaN or inf pose would break the geometry)", file=character.source, prim=prim)
+    prepare = getattr(rig, "prepare_transforms", None)
+    if prepare is not None:
+        prepare(t)
 
 
 def check_geometry(meshes, times, file=None) -> None:

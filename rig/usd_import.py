@@ -41,7 +41,14 @@ Decisions (where UsdSkel only warns, we refuse):
   UsdSkel would have no rest pose for joints the animation does not drive.
 * Rest data (points, normals, weights, offsets) are read at
   ``Usd.TimeCode.EarliestTime()`` (default value, or the first sample);
-  ``world_from_mesh`` / ``world_from_skel`` at the default time.
+  ``world_from_mesh`` / ``world_from_skel`` at the default time. Where the
+  transform of the Skeleton, a mesh or an ancestor of theirs might be
+  time-varying (``TransformMightBeTimeVarying``), the Character names those
+  prims (``animated_transforms``) and carries :func:`sample_world_transforms`
+  bound to the stage: the rig samples them per time code (one
+  ``UsdGeom.XformCache`` per time, shared by the prims), once per batch of
+  times, never per frame. A non-finite or singular transform at a sampled
+  time is an error naming the prim whose own transform is bad and the time.
 * Shading attributes (blush, wrinkle; :class:`rig.character.MeshAttribute`):
   a mesh declares them in ``facerender:attributes``; a blend shape's
   ``facerender:offsets:<name>`` (and an in-between's
@@ -55,12 +62,14 @@ from __future__ import annotations
 import contextlib
 import re
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from .character import (
     Animation, BlendShape, Character, InbetweenShape, MeshAttribute, MeshTopology, Skeleton, SkinnedMesh, Track,
+    WorldTransforms,
 )
 from .errors import RigError
 from .topology import parents_from_paths, validate_joint_paths
@@ -704,6 +713,83 @@ def _reading(file, prim):
 
 
 # ----------------------------------------------------------------------------
+# animated transforms
+# ----------------------------------------------------------------------------
+
+def _animated_transforms(prims) -> tuple[str, ...]:
+    """The prims among ``prims`` and their ancestors whose own transform might be
+    time-varying (sorted paths); () when every local-to-world is static."""
+    from pxr import UsdGeom
+
+    found, seen = set(), set()
+    for prim in prims:
+        while prim and not prim.IsPseudoRoot() and prim.GetPath() not in seen:
+            seen.add(prim.GetPath())
+            xf = UsdGeom.Xformable(prim)
+            if xf and xf.TransformMightBeTimeVarying():
+                found.add(str(prim.GetPath()))
+            prim = prim.GetParent()
+    return tuple(sorted(found))
+
+
+def _bad_matrix(m: np.ndarray) -> str | None:
+    """Why the column-vector affine ``m`` cannot be a rig transform, or None."""
+    if not np.all(np.isfinite(m)):
+        return "is not finite (NaN or inf)"
+    if np.abs(m).max() > _FLOAT32_MAX:
+        return "has a value beyond float32's range"
+    lin = m[:3, :3]
+    scale = max(float(np.abs(lin).max()), 1e-300)
+    # Relative to the matrix's size: a tiny uniform scale is fine, a collapsed axis is not.
+    if abs(float(np.linalg.det(lin))) <= 1e-12 * scale ** 3:
+        return "is singular (its 3×3 part has no inverse: normals and mesh space would break)"
+    return None
+
+
+def sample_world_transforms(stage, character: Character, times, file: str | None = None) -> WorldTransforms:
+    """``world_from_skel`` and every mesh's ``world_from_mesh`` at ``times`` ((T,) time
+    codes): one ``UsdGeom.XformCache`` per time code, reused across the prims. A
+    non-finite or singular result is a RigError naming the prim whose own transform
+    causes it (the topmost such ancestor) and the time."""
+    return _world_transforms(stage, character.skeleton.path, [m.path for m in character.meshes],
+                             character.animated_transforms, file or character.source, times)
+
+
+def _world_transforms(stage, skel_path, mesh_paths, animated, file, times) -> WorldTransforms:
+    from pxr import UsdGeom
+
+    t = np.atleast_1d(np.asarray(times, np.float64))
+    paths = [skel_path] + list(mesh_paths)
+    prims = [stage.GetPrimAtPath(p) for p in paths]
+    out = np.empty((len(paths), t.size, 4, 4))
+    for i, time in enumerate(t):
+        cache = UsdGeom.XformCache(float(time))
+        for k, prim in enumerate(prims):
+            out[k, i] = from_usd_matrix(cache.GetLocalToWorldTransform(prim))
+            why = _bad_matrix(out[k, i])
+            if why is not None:
+                culprit = _bad_ancestor(cache, prim) or paths[k]
+                raise RigError(f"the local-to-world transform of <{paths[k]}> {why} at time code {time:g} "
+                               f"(animated transforms: {', '.join(animated) or 'none'})",
+                               file=file, prim=culprit)
+    return WorldTransforms(times=t, world_from_skel=out[0],
+                           world_from_mesh={p: out[k + 1] for k, p in enumerate(paths[1:])})
+
+
+def _bad_ancestor(cache, prim) -> str | None:
+    """The topmost prim from the root down to ``prim`` whose own (local) transform is bad."""
+    chain = []
+    while prim and not prim.IsPseudoRoot():
+        chain.append(prim)
+        prim = prim.GetParent()
+    for p in reversed(chain):
+        local, _resets = cache.GetLocalTransformation(p)
+        if _bad_matrix(from_usd_matrix(local)) is not None:
+            return str(p.GetPath())
+    return None
+
+
+# ----------------------------------------------------------------------------
 # entry point
 # ----------------------------------------------------------------------------
 
@@ -799,9 +885,17 @@ def load_character(source, skel_root: str | None = None) -> Character:
         why = f" (skipped for having no faces: {', '.join(sorted(empty))})" if empty else ""
         raise RigError(f"SkelRoot has no skinned Mesh prims{why}", file=file, prim=root_path)
     meshes.sort(key=lambda m: m.path)
-    return Character(source=file, skel_root=root_path, skeleton=skeleton, meshes=tuple(meshes),
-                     animation=animation, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
-                     time_codes_per_second=float(stage.GetTimeCodesPerSecond()))
+    animated = _animated_transforms([skel_prim.GetPrim()] + [stage.GetPrimAtPath(m.path) for m in meshes])
+    character = Character(source=file, skel_root=root_path, skeleton=skeleton, meshes=tuple(meshes),
+                          animation=animation, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
+                          time_codes_per_second=float(stage.GetTimeCodesPerSecond()),
+                          animated_transforms=animated)
+    if animated:
+        # A static character has no hook (and keeps no reference to the stage).
+        paths = (skeleton.path, tuple(m.path for m in meshes))
+        character = replace(character, sample_transforms=lambda times: _world_transforms(
+            stage, *paths, animated, file, times))
+    return character
 
 
-__all__ = ["load_character", "open_stage"]
+__all__ = ["load_character", "open_stage", "sample_world_transforms"]

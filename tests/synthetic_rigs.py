@@ -290,7 +290,7 @@ def _gf_normal_matrix(m4: Gf.Matrix4d) -> Gf.Matrix3d:
     return m4.ExtractRotationMatrix().GetInverse().GetTranspose()
 
 
-def usdskel_reference(stage: Usd.Stage, times, skel_root: str | None = None) -> dict:
+def usdskel_reference(stage: Usd.Stage, times, skel_root: str | None = None, space: str = "mesh") -> dict:
     """The oracle: what pxr.UsdSkel computes, frame by frame (slow, C++ per frame).
 
     For every skinned Mesh of the SkelRoot: blend shapes with
@@ -300,7 +300,9 @@ def usdskel_reference(stage: Usd.Stage, times, skel_root: str | None = None) -> 
     ``UsdSkel.SkinNormalsLBS`` with inverse-transposed 3×3 skinning transforms
     (UsdSkel's rule), faceVarying normals through their point's influences.
     Results are in the space ``UsdSkel.BakeSkinning`` writes (mesh-local:
-    skeleton-to-world, then inverse mesh-to-world).
+    skeleton-to-world, then inverse mesh-to-world), or (space="world") the
+    world. The local-to-world transforms are per time code (one
+    ``UsdGeom.XformCache(t)`` per time), so animated transforms count.
 
     Returns {mesh path: (points (F, N, 3) float64, normals (F, M, 3) or None)}.
     """
@@ -315,12 +317,13 @@ def usdskel_reference(stage: Usd.Stage, times, skel_root: str | None = None) -> 
     out: dict = {}
     for t in np.atleast_1d(np.asarray(times, np.float64)):
         t = float(t)
+        xform_cache = UsdGeom.XformCache(t)
         for b in cache.ComputeSkelBindings(root, pred):
             sk = cache.GetSkelQuery(b.GetSkeleton())
             xf = sk.ComputeSkinningTransforms(t)
             aq = sk.GetAnimQuery()
             w_anim = aq.ComputeBlendShapeWeights(t) if aq else None
-            world_skel = UsdGeom.Xformable(sk.GetPrim()).ComputeLocalToWorldTransform(t)
+            world_skel = xform_cache.GetLocalToWorldTransform(sk.GetPrim())
             for sq in b.GetSkinningTargets():
                 prim = sq.GetPrim()
                 mesh = UsdGeom.Mesh(prim)
@@ -362,7 +365,9 @@ def usdskel_reference(stage: Usd.Stage, times, skel_root: str | None = None) -> 
                     g3 = _gf_normal_matrix(sq.GetGeomBindTransform(t))
                     assert UsdSkel.SkinNormals(sq.GetSkinningMethod(), g3, n3, ji, jw,
                                                sq.GetNumInfluencesPerComponent(), nrm)
-                m = world_skel * UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(t).GetInverse()
+                m = world_skel
+                if space == "mesh":
+                    m = world_skel * xform_cache.GetLocalToWorldTransform(prim).GetInverse()
                 m_rows = np.array(m)  # row-vector: p' = p · M
                 p = np.asarray(pts, np.float64) @ m_rows[:3, :3] + m_rows[3, :3]
                 n = None
@@ -372,6 +377,42 @@ def usdskel_reference(stage: Usd.Stage, times, skel_root: str | None = None) -> 
                 out.setdefault(str(prim.GetPath()), []).append((p, n))
     return {k: (np.stack([a for a, _ in v]), None if v[0][1] is None else np.stack([b for _, b in v]))
             for k, v in out.items()}
+
+
+ANIMATED_XFORM_TIMES = [0.0, 5.0, 10.0, 15.0]
+
+
+def animated_xform_stage(held: bool = False) -> Usd.Stage:
+    """:func:`full_rig_stage`'s character as /World/Char under an Xform /World that
+    translates and rotates over time; the Skeleton prim gets an animated transform of
+    its own (after its static one) and so does the Face mesh (a turn about Y)."""
+    base = full_rig_stage(held=held)
+    stage = Usd.Stage.CreateInMemory("animated_xform.usda")
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.SetStartTimeCode(ANIM_TIMES[0])
+    stage.SetEndTimeCode(ANIM_TIMES[-1])
+    if held:
+        stage.SetInterpolationType(Usd.InterpolationTypeHeld)
+    stage.GetRootLayer().subLayerPaths.append(base.GetRootLayer().identifier)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    move, turn = world.AddTranslateOp(), world.AddRotateXYZOp()
+    for k, t in enumerate(ANIMATED_XFORM_TIMES):
+        move.Set(Gf.Vec3d(1.5 * k, 0.4 * k * k, -0.7 * k), t)
+        turn.Set(Gf.Vec3f(10.0 * k, -25.0 * k, 5.0 * k), t)
+    char = stage.DefinePrim("/World/Char")
+    char.GetReferences().AddInternalReference("/Char")
+    skel = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Char/Skel"))
+    lift = skel.AddTranslateOp(opSuffix="anim")
+    face = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Char/Geo/Face"))
+    spin = face.AddRotateYOp(opSuffix="anim")
+    for k, t in enumerate(ANIMATED_XFORM_TIMES):
+        lift.Set(Gf.Vec3d(0.0, 0.3 * k, 0.2 * (k % 2)), t)
+        spin.Set(15.0 * k, t)
+    # Flattened (one self-contained layer), without the original /Char: /World/Char is the character.
+    flat = stage.Flatten()
+    del flat.pseudoRoot.nameChildren["Char"]
+    return Usd.Stage.Open(flat)
 
 
 def with_random_animation(source, times=(0.0, 1.0), seed: int = 0, skel_root: str | None = None,
