@@ -412,7 +412,9 @@ class ShotRenderer:
     def prepare(self, frames: Iterable[int]) -> None:
         """Load the rig (once) and check it at ``frames`` (shot frames) before any of
         them renders: the character as :func:`rig.usd_import.load_character` checks it,
-        then the DOFs, expressions and pose at each frame (:func:`rig.rig.check_frames`).
+        then the DOFs, expressions and pose at each frame (:func:`rig.rig.check_frames`; where
+        the character's transforms animate, it also samples them at all of these frames, so
+        the batches that render them never reach pxr).
         Raises an input error (:data:`INPUT_ERRORS`); frames already checked are not again."""
         if self._rig is None:
             self._rig = load_rig(self.shot.stage)
