@@ -86,3 +86,32 @@ def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setti
         settings.GetPrim().CreateAttribute(extra_setting, Sdf.ValueTypeNames.Int).Set(1)
     stage.Save()
     return path
+
+
+def product_shot(path: Path, name: str, sources: tuple[str, ...]) -> Path:
+    """tiny_shot with a UsdRender.Product ``name`` whose render vars are ``sources``."""
+    tiny_shot(path)
+    stage = Usd.Stage.Open(str(path))
+    product = UsdRender.Product.Define(stage, "/Render/Beauty")
+    product.CreateProductNameAttr(name)
+    targets = []
+    for source in sources:
+        var = UsdRender.Var.Define(stage, f"/Render/Vars/{source}")
+        var.CreateSourceNameAttr(source)
+        targets.append(var.GetPath())
+    product.CreateOrderedVarsRel().SetTargets(targets)
+    UsdRender.Settings(stage.GetPrimAtPath("/Render/Settings")).CreateProductsRel().SetTargets([product.GetPath()])
+    stage.Save()
+    return path
+
+
+def write_png(path: Path, rgba8) -> Path:
+    """An 8-bit image file (a texture for a shot's material), written with OpenImageIO."""
+    import numpy as np
+    import OpenImageIO as oiio
+
+    img = np.ascontiguousarray(rgba8, np.uint8)
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], "uint8"))
+    assert out.write_image(img) and out.close()
+    return path

@@ -155,16 +155,22 @@ def _material(stage, path):
     return UsdShade.Material.Define(stage, path)
 
 
-def full_rig_stage(held: bool = False) -> Usd.Stage:
-    """The feature-rich rig described in the module docstring."""
-    rng = np.random.default_rng(7)
-    stage = Usd.Stage.CreateInMemory("full_rig.usda")
+def _rig_stage(name: str, held: bool) -> Usd.Stage:
+    """An in-memory stage with the synthetic rigs' units, axis and animated range."""
+    stage = Usd.Stage.CreateInMemory(name)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 0.01)
     stage.SetStartTimeCode(ANIM_TIMES[0])
     stage.SetEndTimeCode(ANIM_TIMES[-1])
     if held:
         stage.SetInterpolationType(Usd.InterpolationTypeHeld)
+    return stage
+
+
+def full_rig_stage(held: bool = False) -> Usd.Stage:
+    """The feature-rich rig described in the module docstring."""
+    rng = np.random.default_rng(7)
+    stage = _rig_stage("full_rig.usda", held)
     root = UsdSkel.Root.Define(stage, "/Char")
     skel = _skeleton(stage, "/Char/Skel")
     anim = _animation(stage, "/Char/Skel/Anim")
@@ -387,13 +393,7 @@ def animated_xform_stage(held: bool = False) -> Usd.Stage:
     translates and rotates over time; the Skeleton prim gets an animated transform of
     its own (after its static one) and so does the Face mesh (a turn about Y)."""
     base = full_rig_stage(held=held)
-    stage = Usd.Stage.CreateInMemory("animated_xform.usda")
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
-    stage.SetStartTimeCode(ANIM_TIMES[0])
-    stage.SetEndTimeCode(ANIM_TIMES[-1])
-    if held:
-        stage.SetInterpolationType(Usd.InterpolationTypeHeld)
+    stage = _rig_stage("animated_xform.usda", held)
     stage.GetRootLayer().subLayerPaths.append(base.GetRootLayer().identifier)
     world = UsdGeom.Xform.Define(stage, "/World")
     move, turn = world.AddTranslateOp(), world.AddRotateXYZOp()

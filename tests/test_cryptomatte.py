@@ -16,7 +16,7 @@ from pipeline.output import image_io
 from pipeline.render.frame_loop import RenderOptions, render_shot
 from pipeline.scene import cryptomatte
 from pipeline.scene.handle import CRYPTO_SPP
-from shot_builders import tiny_shot
+from shot_builders import product_shot, tiny_shot
 
 # MurmurHash3_x86_32 vectors: the Cryptomatte specification's worked examples (v1.2:
 # name, unsigned hash, float id), and the widely used SMHasher-derived checks
@@ -235,20 +235,8 @@ def test_rendered_depth_is_planar_and_distance_is_along_the_ray(two_quads):
 
 
 def test_render_vars_ask_for_cryptomatte_and_distance(tmp_path):
-    from pxr import Usd, UsdRender
-
     from pipeline.shot.reader import read_shot
 
-    path = tiny_shot(tmp_path / "vars.usda")
-    stage = Usd.Stage.Open(str(path))
-    product = UsdRender.Product.Define(stage, "/Render/Beauty")
-    product.CreateProductNameAttr("vars.####.exr")
-    targets = []
-    for source in ("color", "CryptoMaterial", "distance", "CryptoObject"):
-        var = UsdRender.Var.Define(stage, f"/Render/Vars/{source}")
-        var.CreateSourceNameAttr(source)
-        targets.append(var.GetPath())
-    product.CreateOrderedVarsRel().SetTargets(targets)
-    UsdRender.Settings(stage.GetPrimAtPath("/Render/Settings")).CreateProductsRel().SetTargets([product.GetPath()])
-    stage.Save()
+    path = product_shot(tmp_path / "vars.usda", "vars.####.exr",
+                        ("color", "CryptoMaterial", "distance", "CryptoObject"))
     assert read_shot(path).aovs == ("CryptoMaterial", "distance", "CryptoObject")

@@ -14,7 +14,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 from pipeline.render.frame_loop import RenderOptions, ShotRenderer
 from pipeline.shot.reader import read_shot
 from shading.materials import CLEARCOAT_ROUGHEST, Material, bsdf_for, clearcoat_gloss, specular_eta
-from shot_builders import tiny_shot
+from shot_builders import tiny_shot, write_png
 
 SURFACE = "/Char/Looks/M/Surface"
 
@@ -61,16 +61,6 @@ def _render(shot, spp=16, size=48):
     return renderer._handle.render_layers(seed=1, aovs=())[0]
 
 
-def _png(path, pixels):
-    import OpenImageIO as oiio
-
-    img = np.ascontiguousarray(pixels, np.uint8)
-    out = oiio.ImageOutput.create(str(path))
-    assert out.open(str(path), oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], "uint8"))
-    assert out.write_image(img) and out.close()
-    return path
-
-
 def _quad_pixels(tmp_path, rgba=None):
     """(rows, cols) slices well inside the quad (2 pixels in from its edges), from an opaque render."""
     if rgba is None:
@@ -92,7 +82,7 @@ def test_emissive_quad_is_bright_with_the_light_off(tmp_path):
 def test_textured_emission_follows_the_texture(tmp_path):
     img = np.zeros((8, 8, 3), np.uint8)
     img[:, 4:] = 255  # right half emits white (sRGB 255 = linear 1)
-    tex = _png(tmp_path / "half.png", img)
+    tex = write_png(tmp_path / "half.png", img)
     rgba = _render(_shot(tmp_path, light=0.0, texture=("emissiveColor", tex.name, "rgb")))
     rows, cols = _quad_pixels(tmp_path)
     mid = (cols.start + cols.stop) // 2
@@ -141,7 +131,7 @@ def test_opacity_threshold_cuts_out_a_constant_opacity(tmp_path):
 def test_opacity_threshold_on_a_texture_is_a_binary_mask(tmp_path):
     img = np.full((8, 8, 4), 255, np.uint8)
     img[..., 3] = np.linspace(0, 255, 8).astype(np.uint8)[None, :]  # alpha ramps up to the right
-    tex = _png(tmp_path / "ramp.png", img)
+    tex = write_png(tmp_path / "ramp.png", img)
     rgba = _render(_shot(tmp_path, texture=("opacity", tex.name, "a"), opacityThreshold=0.5))
     rows, cols = _quad_pixels(tmp_path)
     alpha = rgba[rows, cols, 3]
@@ -184,7 +174,7 @@ def test_inputs_not_rendered_as_written_are_warned_about_naming_prim_and_input(t
 
 
 def test_a_texture_on_displacement_or_occlusion_is_warned_about(tmp_path):
-    tex = _png(tmp_path / "grey.png", np.full((4, 4, 3), 128, np.uint8))
+    tex = write_png(tmp_path / "grey.png", np.full((4, 4, 3), 128, np.uint8))
     for target in ("displacement", "occlusion"):
         messages = _warnings(_shot(tmp_path, name=f"{target}.usda", texture=(target, tex.name, "r")))
         assert [m for m in messages if f"{SURFACE}: inputs:{target} is not" in m], messages

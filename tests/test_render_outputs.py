@@ -23,7 +23,7 @@ import pytest
 from pipeline.output import image_io
 from pipeline.render.jobs import FAULT_ENV, FAULT_EXIT_STATUS, FAULT_STATE_ENV
 from pipeline.render.frame_loop import RenderOptions, frame_path, mask_path, render_shot
-from shot_builders import tiny_shot
+from shot_builders import product_shot, tiny_shot
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_SHOT = REPO / "scenes" / "default.usda"
@@ -68,27 +68,9 @@ def test_write_masks_writes_each_skin_groups_uv_masks(tmp_path):
 
 # --- render products -------------------------------------------------------------------------------
 
-def _product_shot(path: Path, name: str, sources: tuple[str, ...]) -> Path:
-    """tiny_shot with a UsdRender.Product ``name`` whose render vars are ``sources``."""
-    from pxr import Usd, UsdRender
-
-    tiny_shot(path)
-    stage = Usd.Stage.Open(str(path))
-    product = UsdRender.Product.Define(stage, "/Render/Beauty")
-    product.CreateProductNameAttr(name)
-    targets = []
-    for source in sources:
-        var = UsdRender.Var.Define(stage, f"/Render/Vars/{source}")
-        var.CreateSourceNameAttr(source)
-        targets.append(var.GetPath())
-    product.CreateOrderedVarsRel().SetTargets(targets)
-    UsdRender.Settings(stage.GetPrimAtPath("/Render/Settings")).CreateProductsRel().SetTargets([product.GetPath()])
-    stage.Save()
-    return path
-
 
 def test_render_product_names_the_files_and_chooses_the_layers(tmp_path):
-    shot = _product_shot(tmp_path / "prod.usda", "beauty.####.exr", ("color", "albedo", "Z"))
+    shot = product_shot(tmp_path / "prod.usda", "beauty.####.exr", ("color", "albedo", "Z"))
     out = tmp_path / "out"
     results = render_shot(shot, out, RenderOptions(progress=False))
     assert [r.frame for r in results] == [1, 2, 3] and all(r.ok and not r.skipped for r in results)

@@ -11,17 +11,7 @@ from pxr import Sdf, UsdGeom, UsdShade, Vt
 from pipeline.render.frame_loop import RenderOptions, ShotRenderer
 from pipeline.shot.data import ShotError
 from pipeline.shot.reader import read_shot
-from shot_builders import tiny_shot
-
-
-def _png(path, rgba8):
-    import OpenImageIO as oiio
-
-    img = np.ascontiguousarray(rgba8, np.uint8)
-    out = oiio.ImageOutput.create(str(path))
-    assert out.open(str(path), oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], "uint8"))
-    assert out.write_image(img) and out.close()
-    return path
+from shot_builders import tiny_shot, write_png
 
 
 def _textured_shot(tmp_path, texture, *, space="auto", output="rgb", target="diffuseColor", file_name=None):
@@ -69,7 +59,7 @@ def halves(tmp_path):
     img[:, :4] = (255, 0, 0)
     img[:, 4:] = (128, 128, 128)
     img[:2] = (0, 0, 255)
-    return _png(tmp_path / "halves.png", img)
+    return write_png(tmp_path / "halves.png", img)
 
 
 def test_texture_colours_decode_and_orient_like_usd(tmp_path, halves):
@@ -99,10 +89,10 @@ def test_raw_colour_space_is_not_decoded(tmp_path, halves):
 def test_opacity_from_a_texture_channel(tmp_path):
     img = np.full((8, 8, 4), 255, np.uint8)
     img[:, :4, 3] = 0  # left half transparent
-    tex = _png(tmp_path / "alpha.png", img)
+    tex = write_png(tmp_path / "alpha.png", img)
     rgba, _ = _render(_textured_shot(tmp_path, tex, output="a", target="opacity"))
     (tmp_path / "solid").mkdir()
-    opaque = _png(tmp_path / "solid" / "solid.png", np.full((8, 8, 4), 255, np.uint8))
+    opaque = write_png(tmp_path / "solid" / "solid.png", np.full((8, 8, 4), 255, np.uint8))
     solid = _render(_textured_shot(tmp_path / "solid", opaque, output="a", target="opacity"))[0][..., 3] > 0.5
     cols = np.nonzero(solid.any(axis=0))[0]
     left, right = cols.min(), cols.max()
