@@ -5,11 +5,17 @@ called ``Controls``; it is the child that has ``facerender:dofs``)::
 
     uniform token[] facerender:dofs = [...]          the character's DOFs (definition order)
     uniform token   facerender:dof:<n>:kind          rotate | translate | blendShape | attribute | control
-    uniform double  facerender:dof:<n>:default       (0 when absent)
+                                                     | light | material | skinLayer (rig/dof.py)
+    uniform double  facerender:dof:<n>:default       (0 when absent; a render DOF's neutral value)
     uniform double  facerender:dof:<n>:min / :max    (0 / 1 when absent)
     uniform bool    facerender:dof:<n>:clamp         (true when absent)
-    uniform string  facerender:dof:<n>:target        joint path, blend-shape channel or attribute name
+    uniform string  facerender:dof:<n>:target        joint path, blend-shape channel or attribute name;
+                                                     light / material prim path; skin layer (blush, wrinkle)
     uniform double3 facerender:dof:<n>:axis          rotate / translate
+    uniform token   facerender:dof:<n>:parameter     light: intensity | exposure | color;
+                                                     material: tint | roughness | blend
+    uniform color3f facerender:dof:<n>:colorAt0 / :colorAt1   color / tint at value 0 and 1 (white)
+    uniform string  facerender:dof:<n>:blendWith     blend: the second material's path
     uniform string  facerender:dof:<n>:doc           one line for `facerender info`
     float           facerender:dof:<n>               the DOF's animation: time samples (or one value)
 
@@ -42,7 +48,10 @@ Push model, per batch of F frames (:meth:`ControlledRig.pose_from_dofs`):
    animation's channel weight; ``rotate`` DOFs compose after the animation's
    joint-local rotation (``q = q_anim ⊗ q_dof1 ⊗ q_dof2 …``, DOF order);
    ``translate`` DOFs add ``value · axis`` to its joint-local translation.
-   ``attribute`` DOFs are returned by :meth:`ControlledRig.attributes_from_dofs`.
+   ``attribute`` DOFs are returned by :meth:`ControlledRig.attributes_from_dofs`;
+   the render DOFs (``light``, ``material``, ``skinLayer``) by
+   :meth:`ControlledRig.render_values`, and :meth:`ControlledRig.evaluate` hands
+   them over with the meshes (:class:`RigFrames`) for the renderer to write.
 5. :meth:`rig.rig.Rig.evaluate_pose` does skeleton, blend shapes and skinning.
 
 This module touches pxr only when reading or writing controls (once), never
@@ -57,14 +66,26 @@ import numpy as np
 
 from .animation import sample_track, time_range as tracks_time_range
 from .character import Track
-from .dof import AXIS_KINDS, Dof, DofTable, suggest
+from .dof import AXIS_KINDS, RENDER_KINDS, Dof, DofTable, neutral_value, suggest
 from .errors import RigError
 from .expressions import ExpressionGraph
 from .transforms import quat_multiply
 
 NS = "facerender"
 CONTROLS_PRIM = "Controls"
-_DOF_FIELDS = ("kind", "default", "min", "max", "clamp", "target", "axis", "doc")
+_DOF_FIELDS = ("kind", "default", "min", "max", "clamp", "target", "axis", "doc", "parameter", "colorAt0",
+               "colorAt1", "blendWith")
+# Dof's field of each USD name that differs from it.
+_FIELD_NAMES = {"min": "minimum", "max": "maximum", "blendWith": "blend_with"}
+
+
+class RigFrames(list):
+    """A batch's per-mesh :class:`rig.rig.MeshFrames` (the list :meth:`ControlledRig.evaluate`
+    returns), carrying ``render_values``: render DOF name -> (F,) float32 values of that batch
+    (``light``, ``material`` and ``skinLayer`` DOFs; empty when the rig has none), for
+    :meth:`pipeline.scene.handle.SceneHandle.set_frame` to write."""
+
+    render_values: dict = {}
 
 
 @dataclass(frozen=True)
@@ -190,10 +211,15 @@ def _read_dof_table(attrs: _ControlsAttributes, names: list[str]) -> DofTable:
             v = attrs.value(f"{base}:{key}")
             if v is None:
                 continue
-            if key == "axis":
+            if key in ("axis", "colorAt0", "colorAt1"):
                 v = tuple(float(x) for x in v)
-            kw[{"min": "minimum", "max": "maximum"}.get(key, key)] = v
+            if key in ("parameter", "kind"):
+                v = str(v)
+            kw[_FIELD_NAMES.get(key, key)] = v
         kw["kind"] = str(kw.get("kind", "control"))
+        if "colorAt0" in kw or "colorAt1" in kw:
+            kw["colors"] = (kw.pop("colorAt0", (1.0, 1.0, 1.0)), kw.pop("colorAt1", (1.0, 1.0, 1.0)))
+        kw.setdefault("default", neutral_value(kw["kind"], kw.get("parameter")))
         try:
             dofs.append(Dof(n, **kw))
         except RigError as err:
@@ -300,6 +326,13 @@ def write_controls(stage, skel_root: str, table: DofTable, rigs, *, active: str 
             put(f"{base}:axis", T.Double3, Gf.Vec3d(*d.axis))
         if d.doc:
             put(f"{base}:doc", T.String, d.doc)
+        if d.parameter is not None:
+            put(f"{base}:parameter", T.Token, d.parameter)
+        if d.colors is not None:
+            put(f"{base}:colorAt0", T.Color3f, Gf.Vec3f(*d.colors[0]))
+            put(f"{base}:colorAt1", T.Color3f, Gf.Vec3f(*d.colors[1]))
+        if d.blend_with is not None:
+            put(f"{base}:blendWith", T.String, d.blend_with)
     put(f"{NS}:rigs", T.TokenArray, Vt.TokenArray([r.name for r in rigs]))
     if active is not None:
         put(f"{NS}:activeRig", T.Token, active)
@@ -405,6 +438,7 @@ class ControlledRig:
         self._rot_out = [(k, joint[d.target], d.axis) for k, d in enumerate(self._outputs) if d.kind == "rotate"]
         self._tr_out = [(k, joint[d.target], d.axis) for k, d in enumerate(self._outputs) if d.kind == "translate"]
         self._attr_out = [(k, d.target) for k, d in enumerate(self._outputs) if d.kind == "attribute"]
+        self._render_out = [(k, d.name) for k, d in enumerate(self._outputs) if d.kind in RENDER_KINDS]
 
     def _check_targets(self, where):
         rig = self.rig
@@ -412,7 +446,7 @@ class ControlledRig:
             if d.kind in AXIS_KINDS and d.target not in rig.joint_names:
                 raise RigError(f"DOF {d.name!r} targets joint {d.target!r}, which the skeleton lacks"
                                f"{suggest(d.target, rig.joint_names)}", **where)
-            if d.kind == "attribute" and d.target not in rig.attribute_names:
+            if d.kind in ("attribute", "skinLayer") and d.target not in rig.attribute_names:
                 raise RigError(f"DOF {d.name!r} targets shading attribute {d.target!r}, which no mesh declares "
                                f"(facerender:attributes){suggest(d.target, rig.attribute_names)}", **where)
             if d.kind == "blendShape" and d.target not in rig.blend_shape_names:
@@ -470,14 +504,18 @@ class ControlledRig:
         """The SkelAnimation's pose at ``times`` with the DOFs (keys → expressions) applied on top."""
         return self._apply(self._output_values(self.sample_dofs(times), times), self.rig.sample_pose(times))
 
-    def evaluate(self, times, space: str = "mesh", attributes: bool = True):
+    def evaluate(self, times, space: str = "mesh", attributes: bool = True) -> RigFrames:
         """The DOFs at ``times`` applied on the SkelAnimation's pose, evaluated: one
-        MeshFrames per mesh, with the shading attributes the ``attribute`` DOFs drive."""
+        MeshFrames per mesh, with the shading attributes the ``attribute`` DOFs drive, and
+        the render DOFs' values (:class:`RigFrames` ``render_values``)."""
         phi = self.sample_dofs(times)
         vals = self._output_values(phi, times)
         pose = self._apply(vals, self.rig.sample_pose(times))
         dofs = self._attribute_values(vals) if attributes else None
-        return self.rig.evaluate_pose(pose, space, attribute_dofs=dofs, attributes=attributes, times=times)
+        frames = RigFrames(self.rig.evaluate_pose(pose, space, attribute_dofs=dofs, attributes=attributes,
+                                                  times=times))
+        frames.render_values = self._render_values(vals)
+        return frames
 
     def evaluate_pose(self, pose, space: str = "mesh", attribute_dofs: dict | None = None,
                       attributes: bool = True, times=None):
@@ -587,6 +625,18 @@ class ControlledRig:
             out[target] = out.get(target, 0.0) + vals[:, k]
         return out
 
+    @property
+    def render_dofs(self) -> tuple[Dof, ...]:
+        """The rig's ``light``, ``material`` and ``skinLayer`` DOFs, in DOF order."""
+        return tuple(d for d in self.dofs if d.kind in RENDER_KINDS)
+
+    def render_values(self, phi) -> dict:
+        """Render DOFs for Φ: DOF name -> (F,) float32 (keyed or computed, clamped like any DOF)."""
+        return self._render_values(self._output_values(phi))
+
+    def _render_values(self, vals: np.ndarray) -> dict:
+        return {name: np.ascontiguousarray(vals[:, k]) for k, name in self._render_out}
+
     def sample_attributes(self, times) -> dict:
         """``attributes_from_dofs(sample_dofs(times))``."""
         return self.attributes_from_dofs(self.sample_dofs(times))
@@ -623,5 +673,5 @@ def load_rig(source, skel_root: str | None = None, rig: RigSpec | str | None = N
     return ControlledRig(base, controls, rig)
 
 
-__all__ = ["RigSpec", "Controls", "ControlledRig", "load_rig", "read_controls", "write_controls", "key_dofs",
+__all__ = ["RigSpec", "Controls", "ControlledRig", "RigFrames", "load_rig", "read_controls", "write_controls", "key_dofs",
            "find_controls_prim", "axis_angle_quat", "NS", "CONTROLS_PRIM"]

@@ -17,7 +17,39 @@ kind            effect on the pose                                     value uni
                 gets ``value``; stored for the shading stage
 ``control``     nothing by itself: an abstract control that             any
                 expressions read (an AU, an emotion, an axis)
+``light``       UsdLux light ``target`` (prim path in the shot): its    see below
+                emission, by ``parameter``
+``material``    UsdShade material ``target`` (prim path in the shot):   see below
+                a parameter of its BSDF, by ``parameter``
+``skinLayer``   skin layer ``target`` (``blush`` or ``wrinkle``: a      gain
+                shading attribute a mesh declares): its mask × value
 ==============  =====================================================  ==============
+
+The last three (:data:`RENDER_KINDS`) drive the renderer, not the pose: their
+per-frame values travel with the rig's output (:class:`rig.controls.RigFrames`)
+and :meth:`pipeline.scene.handle.SceneHandle.set_frame` writes them through
+``mi.traverse`` parameters. ``parameter`` says what the value does:
+
+==========  ===========  ==============================================  =======
+kind        parameter    effect of ``value``                             neutral
+==========  ===========  ==============================================  =======
+light       intensity    emission × value (a gain on ``inputs:intensity``)  1
+light       exposure     emission × 2^value (stops on ``inputs:exposure``)  0
+light       color        emission × lerp(colorAt0, colorAt1, value)      0
+material    tint         base colour × lerp(colorAt0, colorAt1, value)   0
+material    roughness    roughness × value, clamped to [0, 1]            1
+material    blend        lerp(material, ``blendWith``, value): Mitsuba's  0
+                         ``blendbsdf`` between the two BSDFs
+skinLayer   (none)       the layer's per-point mask × value, clamped to  1
+                         [0, 1] (after the blend shapes and attribute
+                         DOFs; the maps, the volume and the AOV follow)
+==========  ===========  ==============================================  =======
+
+``colorAt0`` / ``colorAt1`` (linear RGB multipliers, default white) are the
+``color`` and ``tint`` colours at value 0 and 1. Several DOFs on one light or
+material multiply. An unauthored ``default`` is the parameter's neutral value
+(the look as authored), not 0. Hair has no parameters yet: facerender has no
+hair, so no DOF can drive it.
 
 A full joint rotation is three ``rotate`` DOFs on one joint (axes x, y, z):
 rotations on one joint compose in the rig's DOF order,
@@ -46,9 +78,17 @@ import numpy as np
 from .errors import RigError
 from .reserved_names import CONSTANTS, FUNCTIONS, KEYWORDS
 
-KINDS = ("rotate", "translate", "blendShape", "attribute", "control")
-#: Kinds that need a ``target`` (joint path, blend-shape channel, attribute name).
-TARGETED_KINDS = ("rotate", "translate", "blendShape", "attribute")
+KINDS = ("rotate", "translate", "blendShape", "attribute", "control", "light", "material", "skinLayer")
+#: Kinds that need a ``target`` (joint path, blend-shape channel, attribute name, prim path, layer).
+TARGETED_KINDS = ("rotate", "translate", "blendShape", "attribute", "light", "material", "skinLayer")
+#: Kinds whose value drives the renderer (lights, materials, skin layers), not the pose.
+RENDER_KINDS = ("light", "material", "skinLayer")
+#: kind -> parameter -> its neutral value (the default when none is authored).
+PARAMETERS = {"light": {"intensity": 1.0, "exposure": 0.0, "color": 0.0},
+              "material": {"tint": 0.0, "roughness": 1.0, "blend": 0.0},
+              "skinLayer": {"gain": 1.0}}
+#: The skin layers a ``skinLayer`` DOF may scale (shading attributes the skin maps read).
+SKIN_LAYERS = ("blush", "wrinkle")
 #: Kinds that need an ``axis``.
 AXIS_KINDS = ("rotate", "translate")
 
@@ -79,8 +119,13 @@ class Dof:
     ±inf when ``clamp`` is False). clamp: clamp pushed and computed values to
     the range. target: joint path (``rotate``/``translate``), blend-shape
     channel (``blendShape``), attribute name (``attribute``); None for
-    ``control``. axis: unit (3,) tuple for ``rotate``/``translate`` (normalised
-    on construction), None otherwise. doc: one line for ``facerender info``.
+    ``control``; a light or material prim path (``light``/``material``), a layer
+    of :data:`SKIN_LAYERS` (``skinLayer``). axis: unit (3,) tuple for
+    ``rotate``/``translate`` (normalised on construction), None otherwise. doc:
+    one line for ``facerender info``. parameter: what a render DOF drives (a key
+    of ``PARAMETERS[kind]``; ``skinLayer``: ``gain``, also when None). colors:
+    ((3,), (3,)) linear RGB at value 0 and 1 (``color``/``tint``; default white).
+    blend_with: the second material's path (``blend``).
     """
 
     name: str
@@ -92,6 +137,9 @@ class Dof:
     target: str | None = None
     axis: tuple[float, float, float] | None = None
     doc: str = ""
+    parameter: str | None = None
+    colors: tuple | None = None
+    blend_with: str | None = None
 
     def __post_init__(self):
         where = f"DOF {self.name!r}"
@@ -133,6 +181,40 @@ class Dof:
             object.__setattr__(self, "axis", tuple(float(v) for v in a / n))
         elif self.axis is not None:
             raise RigError(f"{where}: kind {self.kind!r} takes no axis, got {self.axis!r}")
+        self._check_render_fields(where)
+
+    def _check_render_fields(self, where: str) -> None:
+        """parameter / colors / blend_with: only on the render kinds, and consistent."""
+        if self.kind not in RENDER_KINDS:
+            extra = [k for k in ("parameter", "colors", "blend_with") if getattr(self, k) is not None]
+            if extra:
+                raise RigError(f"{where}: kind {self.kind!r} takes no {extra[0]} (only light, material, "
+                               f"skinLayer DOFs do)")
+            return
+        params = PARAMETERS[self.kind]
+        if self.kind == "skinLayer":
+            if self.target not in SKIN_LAYERS:
+                raise RigError(f"{where}: skin layer {self.target!r} is not one of {', '.join(SKIN_LAYERS)}"
+                               f"{suggest(str(self.target), SKIN_LAYERS)}")
+            object.__setattr__(self, "parameter", self.parameter or "gain")
+        if self.parameter not in params:
+            raise RigError(f"{where}: a {self.kind} DOF needs a parameter, one of {', '.join(params)}; "
+                           f"got {self.parameter!r}{suggest(str(self.parameter), params)}")
+        if self.colors is not None:
+            if self.parameter not in ("color", "tint"):
+                raise RigError(f"{where}: colorAt0/colorAt1 are for the color and tint parameters, "
+                               f"not {self.parameter!r}")
+            c = np.asarray(self.colors, np.float64)
+            if c.shape != (2, 3) or not np.all(np.isfinite(c)) or np.any(c < 0):
+                raise RigError(f"{where}: colorAt0/colorAt1 must be two finite RGB colours >= 0, "
+                               f"got {self.colors!r}")
+            object.__setattr__(self, "colors", tuple(tuple(float(v) for v in row) for row in c))
+        elif self.parameter in ("color", "tint"):
+            object.__setattr__(self, "colors", ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0)))
+        if (self.parameter == "blend") != bool(self.blend_with):
+            raise RigError(f"{where}: " + ("a blend needs blendWith, the second material's path"
+                                           if self.parameter == "blend" else
+                                           f"blendWith is for the blend parameter, not {self.parameter!r}"))
 
     @property
     def unit(self) -> str:
@@ -214,4 +296,10 @@ class DofTable:
         return np.array([d.default for d in self.dofs], np.float32)
 
 
-__all__ = ["Dof", "DofTable", "KINDS", "TARGETED_KINDS", "AXIS_KINDS", "suggest", "reserved_names"]
+def neutral_value(kind: str, parameter: str | None) -> float:
+    """The value of a render DOF that leaves the look as authored (``PARAMETERS``); 0 for other kinds."""
+    return PARAMETERS.get(kind, {}).get(parameter or ("gain" if kind == "skinLayer" else ""), 0.0)
+
+
+__all__ = ["Dof", "DofTable", "KINDS", "TARGETED_KINDS", "AXIS_KINDS", "RENDER_KINDS", "PARAMETERS",
+           "SKIN_LAYERS", "neutral_value", "suggest", "reserved_names"]

@@ -63,6 +63,7 @@ from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_t
 from pipeline.scene import cryptomatte
 from pipeline.scene.denoise import denoise
 from pipeline.scene.build import build_scene
+from pipeline.scene.dof_targets import check_targets
 from pipeline.scene.handle import AOV_NAMES, aov_layers
 from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
 from pipeline.shot.reader import read_shot
@@ -417,7 +418,9 @@ class ShotRenderer:
         the batches that render them never reach pxr).
         Raises an input error (:data:`INPUT_ERRORS`); frames already checked are not again."""
         if self._rig is None:
-            self._rig = load_rig(self.shot.stage)
+            rig = load_rig(self.shot.stage)
+            check_targets(self.shot, rig)  # the lights and materials its render DOFs name
+            self._rig = rig
         todo = sorted({int(f) for f in frames} - self._checked)
         for start in range(0, len(todo), 1024):  # (F, J) numbers per chunk: bounded memory on long shots
             check_frames(self._rig, self.shot.time_codes(todo[start:start + 1024]))

@@ -23,6 +23,7 @@ import warnings
 import numpy as np
 
 from rig import backend
+from pipeline.scene.dof_targets import blend_partners, check_targets
 from pipeline.scene.emitters import emitter_dicts
 from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
 from pipeline.scene.sensor import sensor_dict
@@ -92,6 +93,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
         raise ValueError(f"skin_medium {skin_medium!r}: choose one of {', '.join(SKIN_MEDIA)}")
 
     mi.set_variant(backend.MITSUBA_VARIANT)
+    check_targets(shot, rig)  # the lights and materials render DOFs name (ShotError)
+    blends = blend_partners(shot, rig)  # material -> the one a blend DOF mixes it with
     scene_dict = _scene_dict(shot)
     parts: list[Part] = []
     n_points = []
@@ -123,7 +126,9 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                 local = local[:, ::-1]
             material_path = mesh.subset_materials.get(name) if name in mesh.subset_materials else mesh.material
             material = shot.materials.get(material_path)
-            wanted = {material.diffuse_primvar, material.opacity_primvar} if material else set()
+            partner = shot.materials[blends[material_path]] if material_path in blends else None
+            wanted = {m.diffuse_primvar for m in (material, partner) if m} | \
+                {m.opacity_primvar for m in (material, partner) if m}
             attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
             if material is not None and material.opacity_threshold > 0 and material.opacity_primvar in attributes:
                 attributes[material.opacity_primvar] = opacity_cutout(attributes[material.opacity_primvar],
@@ -144,6 +149,9 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                                        maps["albedo"]))
             else:
                 bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st)
+            if partner is not None:  # weight 0: the material as authored; a blend DOF moves it
+                bsdf = {"type": "blendbsdf", "weight": 0.0, "bsdf_0": bsdf,
+                        "bsdf_1": _plain_bsdf(shot, mesh, name, partner, attributes, st)}
             props["bsdf"] = mi.load_dict(bsdf)
             emitter = emitter_for(material, load_inputs(material) if st is not None else None)
             if emitter is not None:
@@ -160,12 +168,16 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                                             vertex_attributes)
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
             parts.append(Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
-                              name=name, tile=tile, material=material_path, mesh_path=mesh.path))
+                              name=name, tile=tile, material=material_path, mesh_path=mesh.path,
+                              blended=partner is not None))
     if emissive:
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
     scene = mi.load_dict(scene_dict)
-    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements)
+    dofs = tuple(getattr(rig, "render_dofs", ()))
+    controls = (rig.controls.file or str(shot.path), rig.controls.prim) if dofs else ("", "")
+    return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements,
+                       render_dofs=dofs, controls=controls)
 
 
 def refine_for_render(mesh, level: int):

@@ -3,7 +3,8 @@
 Per frame, :meth:`SceneHandle.set_frame` gathers each mesh part's vertices out
 of the rig's world-space output, blends the skin maps from the rig's blush and
 wrinkle values (at ``final`` also the skin volume's albedo grid from those maps,
-:mod:`shading.skin_volume`), writes them (and the camera's and lights' per-frame values
+:mod:`shading.skin_volume`), applies the render DOFs that travel with the rig's output
+(lights, materials, skin layers: :mod:`pipeline.scene.dof_targets`), writes them (and the camera's and lights' per-frame values
 from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`) through ``mi.traverse``
 parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
 renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
@@ -24,6 +25,7 @@ import numpy as np
 from rig import backend
 from rig.backend import dr
 from pipeline.scene import cryptomatte
+from pipeline.scene.dof_targets import BLENDED, DofTargets, scaled_channels
 from pipeline.scene.emitters import light_updates
 from pipeline.scene.sensor import camera_updates
 from pipeline.shot.data import Shot
@@ -76,6 +78,7 @@ class Part:
     map_keys: dict = field(default_factory=dict)  # skin map name -> its bitmap's parameter key
     material: str | None = None  # bound material path
     mesh_path: str = ""
+    blended: bool = False  # its BSDF is a blend DOF's blendbsdf (the second material under bsdf.bsdf_1)
 
 
 @dataclass
@@ -102,11 +105,36 @@ def _param_value(value):
     return float(value)
 
 
+def _gained(values, gain):
+    """Per-point layer values (N,) Float times a skin-layer DOF's gain (opaque: one kernel for
+    every frame; the mask bake clamps to [0, 1]); unchanged without a gain."""
+    if values is None or gain is None:
+        return values
+    return values * dr.opaque(backend.Float, float(gain))
+
+
+def _scaled_maps(maps: dict, gains: dict) -> dict:
+    """A skin group's maps with a material DOF's ``tint`` (3,) on the albedo and ``roughness``
+    factor on the roughness (clamped to [0, 1]); the maps as they are without them."""
+    if "tint" in gains:
+        maps["albedo"] = scaled_channels(maps["albedo"], gains["tint"])
+    if "roughness" in gains:
+        r = maps["roughness"]
+        maps["roughness"] = backend.TensorXf(dr.clip(r.array * dr.opaque(backend.Float, float(gains["roughness"])),
+                                                     0.0, 1.0), r.shape)
+    if gains:
+        dr.eval(maps["albedo"], maps["roughness"])
+    return maps
+
+
 class SceneHandle:
     """The Mitsuba scene plus everything needed to move it to another frame."""
 
     def __init__(self, scene, params, parts: list[Part], shot: Shot, n_points: list[int],
-                 volumes: list[Volume] = (), refinements: dict | None = None):
+                 volumes: list[Volume] = (), refinements: dict | None = None, render_dofs=(),
+                 controls: tuple[str, str] = ("", "")):
+        """render_dofs: the rig's light / material / skinLayer DOFs; controls: (file, prim)
+        of its Controls prim, for the errors that name them (:class:`DofTargets`)."""
         import mitsuba as mi
 
         self.scene = scene
@@ -123,8 +151,9 @@ class SceneHandle:
         # point_ids index the refined points)
         self.refinements = dict(refinements or {})
         for part in parts:
-            if part.skin is not None:
-                keys = [k for k in params.keys() if k.startswith(part.key + ".")]
+            if part.skin is not None:  # (not the second material of a blend)
+                keys = [k for k in params.keys() if k.startswith(part.key + ".")
+                        and not (part.blended and k.startswith(f"{part.key}.{BLENDED}"))]
                 part.map_keys = {name: next(k for k in keys if k.endswith(suffix))
                                  for name, suffix in KEY_MAP_SUFFIXES.items()}
         self._integrators: dict = {}
@@ -151,6 +180,7 @@ class SceneHandle:
         self.timings = {"maps": 0.0, "update": 0.0}
         # Camera/light values the scene holds now (it is built at frame 0).
         self._written = {**camera_updates(shot, 0), **light_updates(shot, 0)}
+        self.targets = DofTargets(shot, params, parts, render_dofs, controls)
 
     def __repr__(self) -> str:
         verts = sum(len(p.point_ids) for p in self.parts)
@@ -164,11 +194,16 @@ class SceneHandle:
             points (F, N, 3) float32 (and normals) as drjit tensors.
         camera_index: frame index into the shot's per-frame camera and light
             data (0 = the shot's first frame).
+        The render DOFs' values travel with ``geometry`` (:class:`rig.controls.RigFrames`
+        ``render_values``; a plain list has none, and the scene keeps its last values).
         """
         import mitsuba as mi
 
         maps_seconds = 0.0
         t_start = time.perf_counter()
+        values = getattr(geometry, "render_values", None)
+        writes, skin_gains, layer_gains = self.targets.frame(values, batch_index) if self.targets and values \
+            else ({}, {}, {})
         positions = []
         refined = self._refined_frame(geometry, batch_index)
         for part in self.parts:
@@ -185,10 +220,11 @@ class SceneHandle:
             self.params[f"{part.key}.{KEY_POSITIONS}"] = positions[-1]
             if part.has_normals and normals is not None:
                 self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, normals, idx)
-            if part.skin is not None and frames.attributes:
+            if part.skin is not None and (frames.attributes or part.key in skin_gains):
                 t_maps = time.perf_counter()
-                maps = part.skin.frame(frame_values(frames.attributes, "blush", batch_index, n),
-                                       frame_values(frames.attributes, "wrinkle", batch_index, n))
+                layers = [_gained(frame_values(frames.attributes, layer, batch_index, n), layer_gains.get(layer))
+                          for layer in ("blush", "wrinkle")]
+                maps = _scaled_maps(part.skin.frame(*layers), skin_gains.get(part.key, {}))
                 for name, key in part.map_keys.items():
                     self.params[key] = maps[name]
                 self.maps[part.key] = maps
@@ -203,6 +239,8 @@ class SceneHandle:
                 self.params[key] = value
             dr.sync_thread()
             maps_seconds += time.perf_counter() - t_maps
+        for key, value in writes.items():
+            self.params[key] = value
         updates = {**camera_updates(self.shot, camera_index), **light_updates(self.shot, camera_index)}
         for key, value in updates.items():
             if not np.array_equal(self._written.get(key), value):  # write only what changed

@@ -1,0 +1,258 @@
+"""DOFs that drive the renderer (rig/dof.py kinds light, material, skinLayer), tested by rendering.
+
+The shots are tiny_shot's two quads (/Char/Quad behind /Char/Front) with their
+materials given UsdPreviewSurfaces, the DistantLight /Sun and a SphereLight
+/Key, and a Controls prim whose DOFs drive them, keyed per test. Frames are
+rendered through the scene handle with one seed for every frame, so the
+noise is the same sample for sample and ratios that are exact in the light
+transport (a light's contribution is linear in its emission) hold to float
+precision; one test goes through the whole frame loop to the EXR files.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd, UsdLux, UsdShade
+
+from pipeline.bench import bench_render
+from pipeline.output.image_io import read_image
+from pipeline.render.frame_loop import RenderOptions, ShotRenderer, render_shot
+from pipeline.shot.data import ShotError
+from rig.controls import RigSpec, key_dofs, write_controls
+from rig.dof import Dof, DofTable
+from rig.errors import RigError
+from shot_builders import tiny_shot
+
+SEED = 7
+SIZE = dict(width=32, height=24)
+FRONT = (0.7, 0.3, 0.2)  # /Looks/Front's diffuseColor
+TINT = (0.25, 1.0, 0.5)  # tint DOF's colour at value 1
+KEY_COLOUR = (1.0, 0.5, 0.25)
+GREEN = (0.1, 0.7, 0.15)  # /Looks/Green's diffuseColor (roughness 0.3), bound to nothing  # the key light's colour DOF at value 1
+
+# Every test's rig: these DOFs (keyGain is computed from dim by the rig's expression).
+DOFS = (
+    Dof("dim", "control", default=0.0, minimum=0.0, maximum=2.0),
+    Dof("keyGain", "light", default=1.0, minimum=0.0, maximum=1.0, target="/Key", parameter="intensity"),
+    Dof("keyStops", "light", default=0.0, minimum=-4.0, maximum=4.0, target="/Key", parameter="exposure"),
+    Dof("keyColour", "light", target="/Key", parameter="color", colors=((1, 1, 1), KEY_COLOUR)),
+    Dof("sunGain", "light", default=1.0, target="/Sun", parameter="intensity"),
+    Dof("frontTint", "material", target="/Looks/Front", parameter="tint", colors=((1, 1, 1), TINT)),
+    Dof("frontRough", "material", default=1.0, target="/Looks/Front", parameter="roughness"),
+    Dof("backToGreen", "material", target="/Looks/Back", parameter="blend", blend_with="/Looks/Green"),
+)
+EXPRESSIONS = {"keyGain": "1 - 0.5 * dim"}
+
+
+def _surface(stage, path, colour, roughness):
+    material = UsdShade.Material.Define(stage, path)
+    shader = UsdShade.Shader.Define(stage, f"{path}/Surface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*colour))
+    shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
+    material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+
+
+def dof_shot(path, keys: dict, *, front=FRONT, front_roughness=0.4, back=(0.6, 0.6, 0.6), back_roughness=0.6,
+             dofs=DOFS,
+             expressions=EXPRESSIONS, spp=8):
+    """tiny_shot's two quads, still, with surfaces, a key light and the DOFs; ``keys``: DOF
+    name -> [(frame, value), ...] authored on ``over "Controls"`` in a layer of its own."""
+    tiny_shot(path, rise=0.0, second_quad=True, frames=(1, 3))
+    stage = Usd.Stage.Open(str(path))
+    _surface(stage, "/Looks/Front", front, front_roughness)
+    _surface(stage, "/Looks/Back", back, back_roughness)
+    _surface(stage, "/Looks/Green", GREEN, 0.3)
+    key = UsdLux.SphereLight.Define(stage, "/Key")
+    key.CreateRadiusAttr(0.5)
+    key.CreateIntensityAttr(60.0)
+    key.AddTranslateOp().Set(Gf.Vec3d(-2.0, 1.5, 5.0))
+    stage.GetPrimAtPath("/Cam").GetAttribute("xformOp:translate").Set(Gf.Vec3d(1.2, 0.0, 6.0))  # closer
+    stage.GetPrimAtPath("/Render/Settings").GetAttribute("facerender:samplesPerPixel").Set(spp)
+    table = DofTable(dofs)
+    write_controls(stage, "/Char", table, [RigSpec("main", table.names, expressions)])
+    stage.Save()
+    # The animation, as a shot keys a character: an over on its Controls prim.
+    anim = Usd.Stage.Open(str(path))
+    key_dofs(anim, "/Char/Controls", keys)
+    anim.Save()
+    return path
+
+
+def render_frames(path, frames, aovs=("materialId",)):
+    """(rgba (H, W, 4), layers) per frame of ``frames``, all with seed SEED."""
+    renderer = ShotRenderer(path, RenderOptions(**SIZE, progress=False))
+    renderer._ensure_scene(frames)
+    handle = renderer._handle
+    geometry = renderer._rig.evaluate(renderer.shot.time_codes(frames), space="world")
+    out = []
+    for i, frame in enumerate(frames):
+        handle.set_frame(geometry, i, frame - renderer.shot.frame_start)
+        out.append(handle.render_layers(SEED, aovs))
+    return out, handle
+
+
+def pixels_of(layers, handle, material: str) -> np.ndarray:
+    """(H, W) bool: the pixels whose first hit is ``material``."""
+    ids = {name: i for i, name in handle.material_names.items()}
+    return np.rint(layers["materialId"][..., 0]) == ids[material]
+
+
+# ------------------------------------------------------------------- lights
+
+def test_intensity_dof_dims_the_key_light_by_the_expression(tmp_path):
+    """dim 0, 1, 2 → keyGain = 1 − 0.5·dim = 1, 0.5, 0: the key's share of every pixel
+    (frame minus the key-off frame, the sun's share being the same) halves."""
+    shot = dof_shot(tmp_path / "dim.usda", {"dim": [(1, 0.0), (2, 1.0), (3, 2.0)]})
+    (full, _), (half, _), (off, _) = render_frames(shot, [1, 2, 3])[0]
+    key_full, key_half = full[..., :3] - off[..., :3], half[..., :3] - off[..., :3]
+    assert key_full.mean() > 0.05 * full[..., :3].mean()  # the key lights the frame
+    assert full[..., :3].mean() > half[..., :3].mean() > off[..., :3].mean()
+    np.testing.assert_allclose(key_half, 0.5 * key_full, atol=1e-5 * full.max())
+
+
+def test_exposure_dof_follows_powers_of_two(tmp_path):
+    """keyStops 0, 1, 2: the key's share doubles per stop, (I2 − I1) = 2 (I1 − I0)."""
+    shot = dof_shot(tmp_path / "stops.usda", {"keyStops": [(1, 0.0), (2, 1.0), (3, 2.0)]})
+    (i0, _), (i1, _), (i2, _) = render_frames(shot, [1, 2, 3])[0]
+    step1, step2 = i1[..., :3] - i0[..., :3], i2[..., :3] - i1[..., :3]
+    assert step1.mean() > 0.1 * i0[..., :3].mean()
+    np.testing.assert_allclose(step2, 2.0 * step1, atol=1e-5 * i2.max())
+
+
+def test_colour_dof_tints_the_light(tmp_path):
+    """The sun off (its gain 0), keyColour 0 → 1: each channel scales by KEY_COLOUR."""
+    shot = dof_shot(tmp_path / "colour.usda", {"sunGain": [(1, 0.0)], "keyColour": [(1, 0.0), (2, 1.0)]})
+    (white, _), (tinted, _) = render_frames(shot, [1, 2])[0]
+    lit = white[..., :3].sum(axis=-1) > 1e-3
+    assert lit.mean() > 0.3
+    for c in range(3):
+        np.testing.assert_allclose(tinted[lit, c], KEY_COLOUR[c] * white[lit, c], rtol=1e-4, atol=1e-6)
+
+
+def test_dimmed_light_through_the_frame_loop(tmp_path):
+    """render_shot to EXR files: one quad under the sun alone (direct light only, so every
+    sample of a pixel inside the quad is the same), sunGain keyed 1 → 0.5: frame 2 is half frame 1."""
+    tiny_shot(tmp_path / "sun.usda", rise=0.0, frames=(1, 2))
+    stage = Usd.Stage.Open(str(tmp_path / "sun.usda"))
+    table = DofTable((Dof("sunGain", "light", default=1.0, target="/Sun", parameter="intensity"),))
+    write_controls(stage, "/Char", table, [RigSpec("main", table.names)])
+    key_dofs(stage, "/Char/Controls", {"sunGain": [(1, 1.0), (2, 0.5)]})
+    stage.Save()
+    results = render_shot(tmp_path / "sun.usda", tmp_path / "out", RenderOptions(progress=False, preview=False))
+    (a, _), (b, _) = (read_image(r.path) for r in results)
+    lit = (a[..., 3] == 1) & (b[..., 3] == 1)  # wholly on the quad in both (edge pixels' coverage is noise)
+    assert lit.mean() > 0.03
+    np.testing.assert_allclose(b[lit, :3], 0.5 * a[lit, :3], rtol=2e-3)  # half floats: 11 bits
+
+
+# ---------------------------------------------------------------- materials
+
+def test_tint_dof_renders_as_the_tinted_colour_authored(tmp_path):
+    """frontTint at 1 renders what /Looks/Front authored with diffuseColor FRONT × TINT renders
+    (the same seed: the same paths); at 0 the material as authored; the back quad keeps its colour."""
+    driven, handle = render_frames(dof_shot(tmp_path / "tint.usda", {"frontTint": [(1, 0.0), (2, 1.0)]}), [1, 2])
+    authored, _ = render_frames(dof_shot(tmp_path / "tinted.usda", {}, front=np.multiply(FRONT, TINT)), [1])
+    (plain, layers), (tinted, _) = driven
+    front = pixels_of(layers, handle, "/Looks/Front")
+    assert front.mean() > 0.1
+    np.testing.assert_allclose(tinted, authored[0][0], rtol=1e-4, atol=1e-6)
+    redness = lambda img: img[front, 0].sum() / img[front, 1].sum()  # noqa: E731
+    assert redness(tinted) < 0.5 * redness(plain)  # green-tinted: far less red than green
+
+
+def test_roughness_dof_changes_the_highlight_as_authored(tmp_path):
+    """frontRough 0.25 on roughness 0.4 renders as roughness 0.1 authored, and differs from 0.4."""
+    driven, handle = render_frames(dof_shot(tmp_path / "rough.usda", {"frontRough": [(1, 1.0), (2, 0.25)]}),
+                                   [1, 2])
+    authored, _ = render_frames(dof_shot(tmp_path / "glossy.usda", {}, front_roughness=0.1), [1])
+    (rough, layers), (glossy, _) = driven
+    front = pixels_of(layers, handle, "/Looks/Front")
+    np.testing.assert_allclose(glossy, authored[0][0], rtol=1e-4, atol=1e-6)
+    change = np.abs(glossy[front, :3] - rough[front, :3]).max()
+    assert change > 0.05 * rough[front, :3].max()
+
+
+def test_blend_dof_goes_from_one_material_to_the_other(tmp_path):
+    """backToGreen 0 → 1: /Char/Quad renders as /Looks/Back, then as /Looks/Green authored on
+    /Looks/Back (the blend's sample choice uses the same random number, rescaled: within 2 %)."""
+    driven, handle = render_frames(dof_shot(tmp_path / "blend.usda", {"backToGreen": [(1, 0.0), (2, 1.0)]},
+                                            spp=32), [1, 2])
+    grey, _ = render_frames(dof_shot(tmp_path / "grey.usda", {}, spp=32), [1])
+    green, _ = render_frames(dof_shot(tmp_path / "green.usda", {}, back=GREEN, back_roughness=0.3, spp=32), [1])
+    (at0, layers), (at1, _) = driven
+    back = pixels_of(layers, handle, "/Looks/Back")
+    assert back.mean() > 0.1
+    mean = lambda img: img[back, :3].mean(axis=0)  # noqa: E731
+    np.testing.assert_allclose(mean(at0), mean(grey[0][0]), rtol=0.02)
+    np.testing.assert_allclose(mean(at1), mean(green[0][0]), rtol=0.02)
+    assert mean(at1)[1] > 2 * mean(at1)[0]
+
+
+# ------------------------------------------------------------------ kernels
+
+def test_no_kernel_compiled_after_the_first_frame_with_lights_and_materials_animated(tmp_path):
+    """bench render's counter over frames 1-3 while a light and two materials animate."""
+    shot = dof_shot(tmp_path / "kernels.usda", {"dim": [(1, 0.0), (3, 2.0)], "keyColour": [(1, 0.0), (3, 1.0)],
+                                                    "frontTint": [(1, 0.0), (3, 1.0)],
+                                                    "frontRough": [(1, 1.0), (3, 0.3)],
+                                                    "backToGreen": [(1, 0.0), (3, 1.0)]})
+    r = bench_render.measure(shot, "1-3", "preview", spp=2, **SIZE)
+    assert r["kernels_launched_after_first"] > 0
+    assert r["kernels_compiled_after_first"] == 0, r["new_kernels"]
+    assert r["kernels_new_after_first"] == 0, r["new_kernels"]
+
+
+# ------------------------------------------------------------------- errors
+
+@pytest.mark.parametrize("dof, message", [
+    (Dof("x", "light", default=1.0, target="/Kye", parameter="intensity"), "targets light '/Kye'.*did you mean '/Key'"),
+    (Dof("x", "material", target="/Looks/Frnt", parameter="tint"), "material '/Looks/Frnt'.*did you mean"),
+    (Dof("x", "material", target="/Looks/Back", parameter="blend", blend_with="/Looks/Blue"),
+     "material '/Looks/Blue'"),
+    (Dof("x", "material", target="/Looks/Green", parameter="tint"), "bound to no mesh"),
+])
+def test_bad_targets_are_errors_naming_the_dof_and_the_path(dof, message, tmp_path):
+    shot = dof_shot(tmp_path / "bad.usda", {}, dofs=(dof,), expressions={})
+    with pytest.raises(ShotError, match=f"Controls.*DOF 'x'.*{message}"):
+        ShotRenderer(shot, RenderOptions(**SIZE, progress=False))._ensure_scene([1])
+
+
+def test_dome_colour_has_no_parameter(tmp_path):
+    shot = dof_shot(tmp_path / "dome.usda", {}, dofs=(Dof("x", "light", target="/Dome", parameter="color"),),
+                    expressions={})
+    stage = Usd.Stage.Open(str(shot))
+    UsdLux.DomeLight.Define(stage, "/Dome")
+    stage.Save()
+    with pytest.raises(ShotError, match="DOF 'x'.*'/Dome'.*dome"):
+        ShotRenderer(shot, RenderOptions(**SIZE, progress=False))._ensure_scene([1])
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(kind="light", target="/Key"), "needs a parameter"),
+    (dict(kind="light", target="/Key", parameter="intesity"), "did you mean 'intensity'"),
+    (dict(kind="material", target="/M", parameter="blend"), "needs blendWith"),
+    (dict(kind="material", target="/M", parameter="roughness", colors=((1, 1, 1), (0, 1, 0))), "colorAt0"),
+    (dict(kind="skinLayer", target="freckles"), "not one of blush, wrinkle"),
+    (dict(kind="control", parameter="intensity"), "takes no parameter"),
+])
+def test_bad_render_dof_fields_are_rig_errors(kw, message):
+    with pytest.raises(RigError, match=message):
+        Dof("x", **kw)
+
+
+def test_render_dofs_read_back_from_usd_with_neutral_defaults(tmp_path):
+    """write_controls → read: the fields survive; an unauthored default is the neutral value."""
+    shot = dof_shot(tmp_path / "read.usda", {})
+    stage = Usd.Stage.Open(str(shot))
+    for name in ("keyGain", "frontRough"):
+        stage.GetPrimAtPath("/Char/Controls").RemoveProperty(f"facerender:dof:{name}:default")
+    stage.Save()
+    rig = ShotRenderer(shot, RenderOptions(**SIZE, progress=False))
+    rig.prepare([1])
+    dofs = {d.name: d for d in rig._rig.render_dofs}
+    assert set(dofs) == {d.name for d in DOFS if d.kind != "control"}
+    assert dofs["keyGain"].default == 1.0 and dofs["frontRough"].default == 1.0
+    assert dofs["keyColour"].colors == ((1, 1, 1), KEY_COLOUR)
+    assert dofs["backToGreen"].blend_with == "/Looks/Green"
