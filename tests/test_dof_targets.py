@@ -11,6 +11,9 @@ precision; one test goes through the whole frame loop to the EXR files.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+from pathlib import Path
+
 import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdLux, UsdShade
@@ -256,3 +259,119 @@ def test_render_dofs_read_back_from_usd_with_neutral_defaults(tmp_path):
     assert dofs["keyGain"].default == 1.0 and dofs["frontRough"].default == 1.0
     assert dofs["keyColour"].colors == ((1, 1, 1), KEY_COLOUR)
     assert dofs["backToGreen"].blend_with == "/Looks/Green"
+
+
+# --------------------------------------------------------------- skin layers
+
+EMOTIONS = Path(__file__).resolve().parents[1] / "scenes" / "emotions.usda"
+FACE = "/Shot/Character/Looks/M_Face"
+GREENER = (0.5, 1.0, 0.6)
+SKIN_SIZE = dict(width=64, height=64, spp=2, texture_resolution=128)
+
+
+def skin_shot(path, keys: dict) -> Path:
+    """scenes/emotions.usda (the ICT face keyed through its controls) as a sublayer, with two
+    DOFs added to its rig in the stronger layer: blushGain (skinLayer blush) and skinTint
+    (material tint of the face's skin, white → GREENER)."""
+    source = Usd.Stage.Open(str(EMOTIONS))
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.GetRootLayer().subLayerPaths.append(str(EMOTIONS))
+    for key in ("startTimeCode", "endTimeCode", "framesPerSecond", "timeCodesPerSecond", "metersPerUnit",
+                "upAxis", "renderSettingsPrimPath"):
+        stage.SetMetadata(key, source.GetMetadata(key))
+    controls = stage.GetPrimAtPath("/Shot/Character/Controls")
+    T = Sdf.ValueTypeNames
+
+    def put(name, type_name, value):
+        controls.CreateAttribute(name, type_name, custom=True, variability=Sdf.VariabilityUniform).Set(value)
+
+    rig = controls.GetAttribute("facerender:rigs").Get()[0]
+    for listing in ("facerender:dofs", f"facerender:rig:{rig}:dofs"):
+        put(listing, T.TokenArray, list(controls.GetAttribute(listing).Get()) + ["blushGain", "skinTint"])
+    put("facerender:dof:blushGain:kind", T.Token, "skinLayer")
+    put("facerender:dof:blushGain:target", T.String, "blush")
+    put("facerender:dof:blushGain:max", T.Double, 4.0)
+    put("facerender:dof:skinTint:kind", T.Token, "material")
+    put("facerender:dof:skinTint:target", T.String, FACE)
+    put("facerender:dof:skinTint:parameter", T.Token, "tint")
+    put("facerender:dof:skinTint:colorAt1", T.Color3f, Gf.Vec3f(*GREENER))
+    key_dofs(stage, "/Shot/Character/Controls", keys)
+    stage.Save()
+    return path
+
+
+def skin_frames(path, frames):
+    """Per frame: (the face's UV maps as numpy, the albedo / blush / materialId layers), and
+    per frame the kernels its set_frame and render launched that were new to the process."""
+    renderer = ShotRenderer(path, RenderOptions(**SKIN_SIZE, progress=False))
+    renderer._ensure_scene(frames)
+    handle = renderer._handle
+    face = next(p.key for p in handle.parts if p.material == FACE)
+    geometry = renderer._rig.evaluate(renderer.shot.time_codes(frames), space="world")
+    out, compiled = [], []
+    for i, frame in enumerate(frames):
+        with _kernel_history() as history:
+            handle.set_frame(geometry, i, frame - renderer.shot.frame_start)
+            _, layers = handle.render_layers(SEED, ("albedo", "blush", "materialId"))
+        # new to this process: compiled, or loaded from the disk cache (a kernel recompiled
+        # every frame would be a disk hit on a second run), as bench render counts them
+        compiled.append([k for k in history if not k.get("cache_hit", True) or k.get("cache_disk", False)])
+        out.append(({k: np.array(v) for k, v in handle.maps[face].items()}, layers))
+    return out, compiled
+
+
+@contextmanager
+def _kernel_history():
+    from rig.backend import dr
+
+    was = dr.flag(dr.JitFlag.KernelHistory)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    dr.kernel_history_clear()
+    history: list = []
+    try:
+        yield history
+        history += [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, was)
+
+
+@pytest.fixture(scope="module")
+def skin_renders(ict_asset, tmp_path_factory):
+    """Frames 15 and 16 (joy, head still) of the plain emotions shot and of one whose frame 15
+    doubles the blush layer and whose frame 16 tints the face green (after a warm-up frame 14
+    with other values: 15 and 16 must reuse its kernels)."""
+    folder = tmp_path_factory.mktemp("skin")
+    keys = {"blushGain": [(14, 0.5), (15, 2.0), (16, 1.0)], "skinTint": [(14, 0.5), (15, 0.0), (16, 1.0)]}
+    (_, *driven), compiled = skin_frames(skin_shot(folder / "dofs.usda", keys), [14, 15, 16])
+    plain, _ = skin_frames(EMOTIONS, [15, 16])
+    return driven, plain, compiled[1:]
+
+
+def test_blush_layer_dof_raises_the_cheeks_blush_and_redness(skin_renders):
+    """blushGain 2: the blush mask doubles (where the per-point values stay under the clamp) and
+    the cheeks' rendered albedo reddens; nothing changes where there is no blush."""
+    driven, plain, _ = skin_renders
+    (maps, layers), (plain_maps, plain_layers) = driven[0], plain[0]
+    m, m0 = maps["blush_mask"], plain_maps["blush_mask"]
+    moderate = (m0 > 0.02) & (m0 < 0.3)
+    assert moderate.sum() > 100
+    assert abs(np.median(m[moderate] / m0[moderate]) - 2.0) < 1e-3 and m.max() <= 1.0
+    np.testing.assert_array_equal(maps["albedo"][m0 == 0], plain_maps["albedo"][m0 == 0])
+    cheeks = (plain_layers["blush"][..., 0] > 0.15) & (layers["materialId"][..., 0] == 1)
+    assert cheeks.sum() > 20
+    redness = lambda lay: lay["albedo"][cheeks, 0].mean() / lay["albedo"][cheeks, 1].mean()  # noqa: E731
+    assert redness(layers) > 1.02 * redness(plain_layers)
+    assert layers["blush"][cheeks].mean() > 1.5 * plain_layers["blush"][cheeks].mean()
+
+
+def test_skin_tint_dof_turns_the_face_green_and_compiles_nothing(skin_renders):
+    """skinTint 1 at frame 16: the face's albedo map is the plain one × GREENER, texel for texel;
+    frames 15 and 16 (new gain and tint values) compile no kernel after frame 14."""
+    driven, plain, compiled = skin_renders
+    (maps, layers), (plain_maps, plain_layers) = driven[1], plain[1]
+    np.testing.assert_allclose(maps["albedo"], plain_maps["albedo"] * np.float32(GREENER), rtol=1e-6, atol=1e-7)
+    face = layers["materialId"][..., 0] == 1
+    assert face.sum() > 200
+    ratio = layers["albedo"][face].mean(axis=0) / plain_layers["albedo"][face].mean(axis=0)
+    np.testing.assert_allclose(ratio, GREENER, rtol=0.02)
+    assert compiled == [[], []], [[k.get("hash") for k in c] for c in compiled]

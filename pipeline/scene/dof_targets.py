@@ -92,7 +92,8 @@ def blend_partners(shot: Shot, rig) -> dict[str, str]:
 def scaled_channels(tensor: TensorXf, factors) -> TensorXf:
     """``tensor`` (H, W, C) times per-channel ``factors`` (C,) (opaque: one kernel for every frame)."""
     channels = int(tensor.shape[-1])
-    f = dr.opaque(Float, np.asarray(factors, np.float32).reshape(channels))
+    f = Float([float(v) for v in np.asarray(factors, np.float64).reshape(channels)])
+    dr.make_opaque(f)
     lane = dr.arange(UInt32, dr.width(tensor.array)) % channels
     return TensorXf(tensor.array * dr.gather(Float, f, lane), tensor.shape)
 
