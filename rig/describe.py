@@ -6,7 +6,9 @@ blend-shape channels and meshes (``Rig.__repr__``); then, when it has
 controls, the active rig's DOFs in Φ order with kind, target, range, default
 and whether they are keyed or computed; its expressions in evaluation order;
 and for each high-level control (a free DOF that feeds an expression) every
-DOF it drives transitively, grouped into shapes, joints and attributes.
+DOF it drives transitively, grouped into shapes, joints, attributes and render
+targets; and the render targets (the lights, materials and skin layers the
+``light`` / ``material`` / ``skinLayer`` DOFs drive, :mod:`rig.dof`).
 """
 
 from __future__ import annotations
@@ -62,17 +64,35 @@ def describe_rig(rig) -> str:
         if not driven:
             continue
         any_control = True
-        groups = {"shapes": [], "joints": [], "attributes": [], "via": []}
+        groups = {"shapes": [], "joints": [], "attributes": [], "renderer": [], "via": []}
         for t in driven:
             k = kinds[t]
             key = {"blendShape": "shapes", "rotate": "joints", "translate": "joints",
-                   "attribute": "attributes"}.get(k, "via")
+                   "attribute": "attributes", "light": "renderer", "material": "renderer",
+                   "skinLayer": "renderer"}.get(k, "via")
             groups[key].append(t)
         parts = [f"{g}: {', '.join(v)}" for g, v in groups.items() if v]
         lines.append(f"    {n} -> " + "; ".join(parts))
     if not any_control:
         lines.append("    (none: every DOF is keyed directly)")
+    lines += _render_target_lines(rig)
     return "\n".join(lines)
+
+
+def _render_target_lines(rig) -> list[str]:
+    """The lights, materials and skin layers the rig's render DOFs drive, and how."""
+    dofs = rig.render_dofs
+    if not dofs:
+        return []
+    lines = [f"  render targets ({len(dofs)} DOFs; written into the scene per frame):"]
+    for d in dofs:
+        how = d.parameter
+        if d.colors is not None:
+            how += " (" + " -> ".join("(" + ", ".join(f"{c:g}" for c in rgb) + ")" for rgb in d.colors) + ")"
+        if d.blend_with:
+            how += f" with {d.blend_with}"
+        lines.append(f"    {d.kind} {d.target}: {how} <- {d.name}")
+    return lines
 
 
 def describe(source) -> str:

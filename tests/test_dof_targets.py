@@ -193,6 +193,32 @@ def test_blend_dof_goes_from_one_material_to_the_other(tmp_path):
     assert mean(at1)[1] > 2 * mean(at1)[0]
 
 
+def test_tint_and_roughness_dofs_scale_a_textured_material(tmp_path):
+    """A material whose diffuseColor and roughness read texture files (test_texture_files'
+    quad): the tint scales the texture's pixels, so the first-hit albedo is the plain one
+    × TINT; the roughness DOF scales the roughness texture (the beauty changes)."""
+    from shot_builders import write_png
+    from test_texture_files import _textured_shot
+
+    texture = write_png(tmp_path / "albedo.png", np.dstack([np.full((4, 4), v, np.uint8) for v in (200, 120, 60)]))
+    shot = _textured_shot(tmp_path, texture, space="raw")
+    stage = Usd.Stage.Open(str(shot))
+    UsdShade.Shader(stage.GetPrimAtPath("/Char/Looks/Tex/Surface")).CreateInput(
+        "roughness", Sdf.ValueTypeNames.Float).ConnectToSource(
+        UsdShade.Shader(stage.GetPrimAtPath("/Char/Looks/Tex/Texture")).ConnectableAPI(), "r")
+    UsdShade.Shader(stage.GetPrimAtPath("/Char/Looks/Tex/Texture")).CreateOutput("r", Sdf.ValueTypeNames.Float)
+    table = DofTable((Dof("tint", "material", target="/Char/Looks/Tex", parameter="tint", colors=((1, 1, 1), TINT)),
+                      Dof("rough", "material", target="/Char/Looks/Tex", parameter="roughness")))
+    write_controls(stage, "/Char", table, [RigSpec("main", table.names)])
+    key_dofs(stage, "/Char/Controls", {"tint": [(1, 0.0), (2, 1.0), (3, 1.0)], "rough": [(1, 1.0), (2, 1.0), (3, 0.2)]})
+    stage.Save()
+    (plain, a), (tinted, b), (glossy, _) = render_frames(shot, [1, 2, 3], aovs=("albedo", "materialId"))[0]
+    quad = (a["materialId"][..., 0] == 1) & (plain[..., 3] == 1)
+    assert quad.sum() > 30
+    np.testing.assert_allclose(b["albedo"][quad], a["albedo"][quad] * np.float32(TINT), rtol=1e-5, atol=1e-6)
+    assert np.abs(glossy[quad, :3] - tinted[quad, :3]).max() > 0.01 * tinted[quad, :3].max()
+
+
 # ------------------------------------------------------------------ kernels
 
 def test_no_kernel_compiled_after_the_first_frame_with_lights_and_materials_animated(tmp_path):
@@ -333,6 +359,16 @@ def _kernel_history():
         history += [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, was)
+
+
+def test_info_lists_the_render_targets(tmp_path):
+    from rig.describe import describe
+
+    text = describe(dof_shot(tmp_path / "info.usda", {"dim": [(1, 0.0)]}))
+    assert "render targets (7 DOFs" in text
+    assert "light /Key: intensity <- keyGain" in text and "dim -> renderer: keyGain" in text
+    assert "light /Key: color ((1, 1, 1) -> (1, 0.5, 0.25)) <- keyColour" in text
+    assert "material /Looks/Back: blend with /Looks/Green <- backToGreen" in text
 
 
 @pytest.fixture(scope="module")
