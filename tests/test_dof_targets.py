@@ -248,6 +248,12 @@ def test_bad_targets_are_errors_naming_the_dof_and_the_path(dof, message, tmp_pa
         ShotRenderer(shot, RenderOptions(**SIZE, progress=False))._ensure_scene([1])
 
 
+def test_a_skin_layer_no_mesh_declares_is_a_rig_error(tmp_path):
+    shot = dof_shot(tmp_path / "layer.usda", {}, dofs=(Dof("x", "skinLayer", target="blush"),), expressions={})
+    with pytest.raises(RigError, match="Controls.*DOF 'x' targets shading attribute 'blush', which no mesh"):
+        ShotRenderer(shot, RenderOptions(**SIZE, progress=False)).prepare([1])
+
+
 def test_dome_colour_has_no_parameter(tmp_path):
     shot = dof_shot(tmp_path / "dome.usda", {}, dofs=(Dof("x", "light", target="/Dome", parameter="color"),),
                     expressions={})
