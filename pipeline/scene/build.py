@@ -23,7 +23,7 @@ import warnings
 import numpy as np
 
 from rig import backend
-from pipeline.scene.dof_targets import blend_partners, check_targets
+from pipeline.scene.dof_targets import blend_bsdf, blend_partners, check_targets
 from pipeline.scene.emitters import emitter_dicts
 from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
 from pipeline.scene.sensor import sensor_dict
@@ -127,12 +127,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             material_path = mesh.subset_materials.get(name) if name in mesh.subset_materials else mesh.material
             material = shot.materials.get(material_path)
             partner = shot.materials[blends[material_path]] if material_path in blends else None
-            wanted = {m.diffuse_primvar for m in (material, partner) if m} | \
-                {m.opacity_primvar for m in (material, partner) if m}
-            attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
-            if material is not None and material.opacity_threshold > 0 and material.opacity_primvar in attributes:
-                attributes[material.opacity_primvar] = opacity_cutout(attributes[material.opacity_primvar],
-                                                                      material.opacity_threshold)
+            attributes = _vertex_attributes(mesh, material, partner)
             skin = None
             props = mi.Properties()
             if material is not None and material.skin_maps is not None and st is not None:
@@ -149,9 +144,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                                        maps["albedo"]))
             else:
                 bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st)
-            if partner is not None:  # weight 0: the material as authored; a blend DOF moves it
-                bsdf = {"type": "blendbsdf", "weight": 0.0, "bsdf_0": bsdf,
-                        "bsdf_1": _plain_bsdf(shot, mesh, name, partner, attributes, st)}
+            if partner is not None:
+                bsdf = blend_bsdf(bsdf, _plain_bsdf(shot, mesh, name, partner, attributes, st))
             props["bsdf"] = mi.load_dict(bsdf)
             emitter = emitter_for(material, load_inputs(material) if st is not None else None)
             if emitter is not None:
@@ -252,6 +246,17 @@ def material_groups(mesh) -> dict[str, np.ndarray]:
     if not covered.all():
         groups["_unassigned"] = np.nonzero(~covered)[0]
     return groups
+
+
+def _vertex_attributes(mesh, material, partner=None) -> dict:
+    """{primvar: (N, C)} the mesh's vertex primvars that ``material`` (or the ``partner`` a
+    blend DOF mixes it with) reads, a cut-out opacity thresholded per vertex."""
+    wanted = {p for m in (material, partner) if m is not None for p in (m.diffuse_primvar, m.opacity_primvar)}
+    attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
+    if material is not None and material.opacity_threshold > 0 and material.opacity_primvar in attributes:
+        attributes[material.opacity_primvar] = opacity_cutout(attributes[material.opacity_primvar],
+                                                              material.opacity_threshold)
+    return attributes
 
 
 def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st) -> dict:

@@ -89,6 +89,12 @@ def blend_partners(shot: Shot, rig) -> dict[str, str]:
     return out
 
 
+def blend_bsdf(first: dict, second: dict) -> dict:
+    """The BSDF of a material a ``blend`` DOF drives: Mitsuba's ``blendbsdf`` of its own BSDF
+    and the second material's, weight 0 (the material as authored) until the DOF moves it."""
+    return {"type": "blendbsdf", "weight": 0.0, "bsdf_0": first, "bsdf_1": second}
+
+
 def scaled_channels(tensor: TensorXf, factors) -> TensorXf:
     """``tensor`` (H, W, C) times per-channel ``factors`` (C,) (opaque: one kernel for every frame)."""
     channels = int(tensor.shape[-1])
@@ -252,4 +258,4 @@ def _product(dofs, values: dict, i: int):
     return out
 
 
-__all__ = ["DofTargets", "check_targets", "blend_partners", "scaled_channels", "KEY_EMISSION"]
+__all__ = ["DofTargets", "check_targets", "blend_partners", "blend_bsdf", "scaled_channels", "KEY_EMISSION"]
