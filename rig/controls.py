@@ -83,9 +83,12 @@ class RigFrames(list):
     """A batch's per-mesh :class:`rig.rig.MeshFrames` (the list :meth:`ControlledRig.evaluate`
     returns), carrying ``render_values``: render DOF name -> (F,) float32 values of that batch
     (``light``, ``material`` and ``skinLayer`` DOFs; empty when the rig has none), for
-    :meth:`pipeline.scene.handle.SceneHandle.set_frame` to write."""
+    :meth:`pipeline.scene.handle.SceneHandle.set_frame` to write. A list, so that every caller
+    of ``evaluate`` that wants the meshes alone keeps working."""
 
-    render_values: dict = {}
+    def __init__(self, meshes=(), render_values: dict | None = None):
+        super().__init__(meshes)
+        self.render_values = dict(render_values or {})
 
 
 @dataclass(frozen=True)
@@ -512,10 +515,8 @@ class ControlledRig:
         vals = self._output_values(phi, times)
         pose = self._apply(vals, self.rig.sample_pose(times))
         dofs = self._attribute_values(vals) if attributes else None
-        frames = RigFrames(self.rig.evaluate_pose(pose, space, attribute_dofs=dofs, attributes=attributes,
-                                                  times=times))
-        frames.render_values = self._render_values(vals)
-        return frames
+        meshes = self.rig.evaluate_pose(pose, space, attribute_dofs=dofs, attributes=attributes, times=times)
+        return RigFrames(meshes, self._render_values(vals))
 
     def evaluate_pose(self, pose, space: str = "mesh", attribute_dofs: dict | None = None,
                       attributes: bool = True, times=None):

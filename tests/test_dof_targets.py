@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdLux, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
 from pipeline.bench import bench_render
 from pipeline.output.image_io import read_image
@@ -245,6 +245,23 @@ def test_no_kernel_compiled_after_the_first_frame_with_lights_and_materials_anim
 def test_bad_targets_are_errors_naming_the_dof_and_the_path(dof, message, tmp_path):
     shot = dof_shot(tmp_path / "bad.usda", {}, dofs=(dof,), expressions={})
     with pytest.raises(ShotError, match=f"Controls.*DOF 'x'.*{message}"):
+        ShotRenderer(shot, RenderOptions(**SIZE, progress=False))._ensure_scene([1])
+
+
+def test_a_tint_on_a_colour_read_from_a_primvar_has_no_parameter(tmp_path):
+    """/Looks/Front's diffuseColor from a UsdPrimvarReader: Mitsuba's mesh_attribute has no
+    traversable colour, so the tint DOF is an error naming it, not a silent no-op."""
+    shot = dof_shot(tmp_path / "primvar.usda", {}, dofs=(DOFS[5],), expressions={})
+    stage = Usd.Stage.Open(str(shot))
+    UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/Char/Front")).CreatePrimvar(
+        "displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex).Set([(1, 0, 0)] * 4)
+    reader = UsdShade.Shader.Define(stage, "/Looks/Front/Colour")
+    reader.CreateIdAttr("UsdPrimvarReader_float3")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("displayColor")
+    UsdShade.Shader(stage.GetPrimAtPath("/Looks/Front/Surface")).GetInput("diffuseColor").ConnectToSource(
+        reader.ConnectableAPI(), "result")
+    stage.Save()
+    with pytest.raises(ShotError, match="DOF 'frontTint'.*'/Looks/Front'.*base colour.*no mi.traverse parameter"):
         ShotRenderer(shot, RenderOptions(**SIZE, progress=False))._ensure_scene([1])
 
 
