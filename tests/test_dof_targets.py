@@ -134,6 +134,20 @@ def test_colour_dof_tints_the_light(tmp_path):
         np.testing.assert_allclose(tinted[lit, c], KEY_COLOUR[c] * white[lit, c], rtol=1e-4, atol=1e-6)
 
 
+def test_dome_exposure_dof_scales_the_environment(tmp_path):
+    """A DomeLight (the procedural sky) alone — sun and key at gain 0 — with domeStops 0 → −1:
+    envmap's scale halves, and so does every pixel (its sampling does not depend on the scale)."""
+    dofs = (DOFS[1], DOFS[4], Dof("domeStops", "light", minimum=-2.0, target="/Dome", parameter="exposure"))
+    shot = dof_shot(tmp_path / "dome.usda", {"keyGain": [(1, 0.0)], "sunGain": [(1, 0.0)],
+                                             "domeStops": [(1, 0.0), (2, -1.0)]}, dofs=dofs, expressions={})
+    stage = Usd.Stage.Open(str(shot))
+    UsdLux.DomeLight.Define(stage, "/Dome").CreateIntensityAttr(0.5)
+    stage.Save()
+    (full, _), (half, _) = render_frames(shot, [1, 2])[0]
+    assert full[..., :3].mean() > 0.02
+    np.testing.assert_allclose(half[..., :3], 0.5 * full[..., :3], rtol=1e-5, atol=1e-7)
+
+
 def test_dimmed_light_through_the_frame_loop(tmp_path):
     """render_shot to EXR files: one quad under the sun alone (direct light only, so every
     sample of a pixel inside the quad is the same), sunGain keyed 1 → 0.5: frame 2 is half frame 1."""
