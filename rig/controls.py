@@ -19,18 +19,32 @@ called ``Controls``; it is the child that has ``facerender:dofs``)::
     uniform string  facerender:rig:<r>:expr:<n>      "<expression>" computing DOF <n> (a rig DOF)
     uniform string  facerender:rig:<r>:doc           optional
 
-A shot keys a character by overriding ``facerender:dof:<n>`` on the Controls
-prim of the referenced character (``over "Controls"``). Any other
-``facerender:*`` attribute there is an error naming it, and so are keys on a
-DOF the active rig computes by an expression (the keys would be ignored) or
-does not list.
+    uniform token[] facerender:groups = [...]        named DOF groups (rig/groups.py has their schema)
+    float           facerender:group:<g>             a group's animation: time samples (or one value)
+
+A shot keys a character by overriding ``facerender:dof:<n>`` (and
+``facerender:group:<g>``) on the Controls prim of the referenced character
+(``over "Controls"``). Any other ``facerender:*`` attribute there is an error
+naming it — a key on a DOF or group the character does not define too (say a
+performance shared by two characters keys a control one of them lacks: declare
+it there as a ``control`` DOF, which moves nothing, to let it pass) — and so are
+keys on a DOF the active rig computes by an expression (the keys would be
+ignored) or does not list, and keys on a group with a member the active rig
+computes or does not list.
+
+A rig may list a subset of the character's DOFs. The DOFs it does not list are
+not in Φ: they hold their defaults (a pose-acting one with a non-zero default is
+applied at it on every frame, so a character looks the same whichever rig
+drives it), and keying one is an error naming the rigs that do drive it. The
+joints and channels no DOF of the rig moves keep the SkelAnimation's values.
 
 Push model, per batch of F frames (:meth:`ControlledRig.pose_from_dofs`):
 
 1. Φ (F, D): column i is the rig's DOF i (:meth:`ControlledRig.sample_dofs`
    samples the keys as ``attr.Get(t)`` does — linear, or held — and fills
-   un-keyed DOFs with their defaults). Columns of expression-driven DOFs are
-   ignored.
+   un-keyed DOFs with their defaults), plus each keyed group's
+   ``gain · curve(value)`` added to its members' columns (:mod:`rig.groups`).
+   Columns of expression-driven DOFs are ignored.
 2. Each free DOF gets its column (clamped when its DOF clamps).
 3. The expressions run in dependency order, vectorised over the F frames in
    drjit; each result is clamped when its DOF clamps. A DOF that is NaN or
@@ -60,6 +74,7 @@ from .character import Track
 from .dof import AXIS_KINDS, Dof, DofTable, suggest
 from .errors import RigError
 from .expressions import ExpressionGraph
+from .groups import check_on_rig, read_groups, write_groups
 from .transforms import quat_multiply
 
 NS = "facerender"
@@ -107,7 +122,9 @@ class Controls:
     file, prim: where it came from. table: every DOF the character defines.
     rigs: rig name -> :class:`RigSpec`, authored order. active: the rig to use.
     animation: DOF name -> :class:`rig.character.Track` (values (T,) float32)
-    for keyed DOFs. held: the stage's interpolation is held.
+    for keyed DOFs. held: the stage's interpolation is held. groups: group name ->
+    :class:`rig.groups.DofGroup`, authored order. group_animation: group name -> Track
+    for keyed groups.
     """
 
     file: str
@@ -117,6 +134,8 @@ class Controls:
     active: str
     animation: dict
     held: bool = False
+    groups: dict = field(default_factory=dict)
+    group_animation: dict = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------
@@ -150,10 +169,28 @@ def read_controls(stage, skel_root: str, file: str | None = None) -> Controls | 
         raise RigError(f"{NS}:activeRig = {active!r} is not one of {NS}:rigs{suggest(active, rigs)} "
                        f"({', '.join(rigs)})", **attrs.where)
     animation = _read_dof_animation(attrs, names)
+    groups = read_groups(attrs, table, rigs)
+    group_animation = _read_animation(attrs, [f"{NS}:group:{g}" for g in groups], list(groups))
+    _refuse_keys_on_undefined(attrs, table, groups)
     attrs.refuse_unknown()
     held = stage.GetInterpolationType() == Usd.InterpolationTypeHeld
     return Controls(file=file or "", prim=attrs.prim_path, table=table, rigs=rigs, active=active,
-                    animation=animation, held=held)
+                    animation=animation, held=held, groups=groups, group_animation=group_animation)
+
+
+def _refuse_keys_on_undefined(attrs: "_ControlsAttributes", table: DofTable, groups: dict) -> None:
+    """A key on ``facerender:dof:<n>`` / ``facerender:group:<g>`` that the character does not
+    define is an error saying so (rather than "unknown attribute"): typically a shot, or a
+    performance shared by several characters, keys a control this character lacks."""
+    for name in sorted(set(attrs.by_name) - attrs.used):
+        parts = name.split(":")
+        if len(parts) != 3 or parts[1] not in ("dof", "group"):
+            continue
+        what, known, listing = (("DOF", table.names, "dofs") if parts[1] == "dof"
+                                else ("group", list(groups), "groups"))
+        raise RigError(f"{name} keys {what} {parts[2]!r}, which this character does not define "
+                       f"({NS}:{listing}){suggest(parts[2], known)}; to share keys between characters, "
+                       f"each must define it (a 'control' DOF moves nothing)", **attrs.where)
 
 
 class _ControlsAttributes:
@@ -249,37 +286,54 @@ def _read_rig_expressions(attrs: _ControlsAttributes, rig: str, listed: list[str
 def _read_dof_animation(attrs: _ControlsAttributes, names: list[str]) -> dict:
     """DOF name -> :class:`rig.character.Track` for the DOFs ``names`` that are keyed (time
     samples) or hold one authored value."""
+    return _read_animation(attrs, [f"{NS}:dof:{n}" for n in names], names)
+
+
+def _read_animation(attrs: _ControlsAttributes, attr_names: list[str], keys: list[str]) -> dict:
+    """key -> Track of the float attributes ``attr_names`` (one per entry of ``keys``) that
+    are keyed or hold one authored value; a non-finite or non-number key is an error."""
     animation = {}
-    for n in names:
-        a = attrs.by_name.get(f"{NS}:dof:{n}")
-        attrs.used.add(f"{NS}:dof:{n}")
+    for n, attr_name in zip(keys, attr_names):
+        a = attrs.by_name.get(attr_name)
+        attrs.used.add(attr_name)
         if a is None:
             continue
         times = a.GetTimeSamples()
-        if times:
-            vals = np.array([a.Get(t) for t in times], np.float64)
-            tr = Track(np.asarray(times, np.float64), vals.astype(np.float32))
-        elif a.HasAuthoredValue():
-            tr = Track(np.zeros(0), np.array([a.Get()], np.float32))
-        else:
-            continue
+        try:
+            if times:
+                vals = np.array([a.Get(t) for t in times], np.float64)
+                tr = Track(np.asarray(times, np.float64), vals.astype(np.float32))
+            elif a.HasAuthoredValue():
+                tr = Track(np.zeros(0), np.array([a.Get()], np.float32))
+            else:
+                continue
+        except (TypeError, ValueError):
+            raise RigError(f"{attr_name} must hold float keys, got a {a.GetTypeName()}", **attrs.where) from None
+        if tr.values.ndim != 1:
+            raise RigError(f"{attr_name} must hold float keys, got a {a.GetTypeName()}", **attrs.where)
         if not np.all(np.isfinite(tr.values)):
-            raise RigError(f"{NS}:dof:{n} has a non-finite key", **attrs.where)
+            raise RigError(f"{attr_name} has a non-finite key", **attrs.where)
         animation[n] = tr
     return animation
 
 
 def write_controls(stage, skel_root: str, table: DofTable, rigs, *, active: str | None = None,
-                   prim_name: str = CONTROLS_PRIM):
-    """Author ``table`` and ``rigs`` (RigSpecs, first = default) on ``<skel_root>/<prim_name>``
-    (a Scope) in the stage's edit target. Returns the prim. Deterministic."""
+                   prim_name: str = CONTROLS_PRIM, groups=()):
+    """Author ``table``, ``rigs`` (RigSpecs, first = default) and ``groups``
+    (:class:`rig.groups.DofGroup`, optional) on ``<skel_root>/<prim_name>`` (a Scope) in the
+    stage's edit target. Returns the prim. Deterministic."""
     from pxr import Gf, Sdf, UsdGeom, Vt
+
+    from .groups import check_members
 
     rigs = list(rigs)
     for spec in rigs:
         for n in spec.dofs:
             table.index(n)
         ExpressionGraph(table.subset(spec.dofs), spec.expressions)  # refuse bad rigs before writing
+    groups = list(groups)
+    for g in groups:
+        check_members(g.name, g.members, table, {r.name: r for r in rigs}, [h.name for h in groups])
     prim = UsdGeom.Scope.Define(stage, f"{skel_root}/{prim_name}").GetPrim()
     T = Sdf.ValueTypeNames
 
@@ -310,6 +364,8 @@ def write_controls(stage, skel_root: str, table: DofTable, rigs, *, active: str 
             put(f"{base}:doc", T.String, spec.doc)
         for target, text in spec.expressions.items():
             put(f"{base}:expr:{target}", T.String, text)
+    if groups:
+        write_groups(put, groups, T)
     return prim
 
 
@@ -325,6 +381,22 @@ def key_dofs(stage, controls_prim: str, keys: dict) -> None:
             raise RigError(f"cannot key unknown DOF {name!r}{suggest(name, [str(d) for d in defined])}",
                            prim=controls_prim)
         attr = prim.CreateAttribute(f"{NS}:dof:{name}", Sdf.ValueTypeNames.Float, custom=True)
+        for t, v in samples:
+            attr.Set(float(v), float(t))
+
+
+def key_groups(stage, controls_prim: str, keys: dict) -> None:
+    """Author group animation: ``keys`` maps group name -> [(time code, value), ...] as time
+    samples on ``facerender:group:<name>`` (a float attribute) of ``controls_prim``."""
+    from pxr import Sdf
+
+    prim = stage.OverridePrim(controls_prim)
+    defined = prim.GetAttribute(f"{NS}:groups").Get() if prim.HasAttribute(f"{NS}:groups") else None
+    for name, samples in keys.items():
+        if defined is not None and name not in defined:
+            raise RigError(f"cannot key unknown group {name!r}{suggest(name, [str(g) for g in defined])}",
+                           prim=controls_prim)
+        attr = prim.CreateAttribute(f"{NS}:group:{name}", Sdf.ValueTypeNames.Float, custom=True)
         for t, v in samples:
             attr.Set(float(v), float(t))
 
@@ -376,7 +448,7 @@ class ControlledRig:
                            f"{suggest(missing[0], controls.table.names)}", **where)
         self.dofs: DofTable = controls.table.subset(spec.dofs)
         self.expressions = ExpressionGraph(self.dofs, spec.expressions, **where)
-        self._check_targets(where)
+        self._check_targets(self.dofs, where)
 
         driven = set(self.expressions.targets)
         for n in controls.animation:
@@ -389,6 +461,10 @@ class ControlledRig:
                 raise RigError(f"{NS}:dof:{n} is keyed, but rig {spec.name!r} does not drive {n!r}"
                                + (f" (rigs that do: {', '.join(users)})" if users else ""), **where)
         self._keyed = {n: controls.animation[n] for n in self.dofs.names if n in controls.animation}
+        for g in controls.group_animation:
+            check_on_rig(controls.groups[g], spec, where)
+        self._keyed_groups = [(controls.groups[g], tr, [self.dofs.index(m) for m in controls.groups[g].members])
+                              for g, tr in controls.group_animation.items()]
 
         names = self.dofs.names
         col = {n: i for i, n in enumerate(names)}
@@ -397,18 +473,23 @@ class ControlledRig:
             needed.update(e.inputs)
         self._outputs = [d for d in self.dofs if d.kind != "control"]
         needed.update(d.name for d in self._outputs)
+        # DOFs the rig does not list hold their defaults; only a non-zero one changes the pose
+        self._held_defaults = [d for d in controls.table if d.name not in col and d.kind != "control"
+                               and d.default != 0.0]
+        self._check_targets(self._held_defaults, where)
         self._free = [(n, col[n]) for n in names if n in needed and n not in driven]
         self._clamp = {d.name: (d.minimum, d.maximum) for d in self.dofs if d.clamp}
         chan = {c: i for i, c in enumerate(rig.blend_shape_names)}
         joint = {j: i for i, j in enumerate(rig.joint_names)}
-        self._shape_out = [(k, chan[d.target]) for k, d in enumerate(self._outputs) if d.kind == "blendShape"]
-        self._rot_out = [(k, joint[d.target], d.axis) for k, d in enumerate(self._outputs) if d.kind == "rotate"]
-        self._tr_out = [(k, joint[d.target], d.axis) for k, d in enumerate(self._outputs) if d.kind == "translate"]
-        self._attr_out = [(k, d.target) for k, d in enumerate(self._outputs) if d.kind == "attribute"]
+        acting = self._outputs + self._held_defaults  # the columns of _output_values
+        self._shape_out = [(k, chan[d.target]) for k, d in enumerate(acting) if d.kind == "blendShape"]
+        self._rot_out = [(k, joint[d.target], d.axis) for k, d in enumerate(acting) if d.kind == "rotate"]
+        self._tr_out = [(k, joint[d.target], d.axis) for k, d in enumerate(acting) if d.kind == "translate"]
+        self._attr_out = [(k, d.target) for k, d in enumerate(acting) if d.kind == "attribute"]
 
-    def _check_targets(self, where):
+    def _check_targets(self, dofs, where):
         rig = self.rig
-        for d in self.dofs:
+        for d in dofs:
             if d.kind in AXIS_KINDS and d.target not in rig.joint_names:
                 raise RigError(f"DOF {d.name!r} targets joint {d.target!r}, which the skeleton lacks"
                                f"{suggest(d.target, rig.joint_names)}", **where)
@@ -447,7 +528,8 @@ class ControlledRig:
     @property
     def time_range(self):
         """(first, last) time code over the SkelAnimation and the DOF keys, or None."""
-        spans = [s for s in (self.rig.time_range, tracks_time_range(self._keyed.values())) if s is not None]
+        keys = list(self._keyed.values()) + [tr for _, tr, _ in self._keyed_groups]
+        spans = [s for s in (self.rig.time_range, tracks_time_range(keys)) if s is not None]
         if not spans:
             return None
         return min(a for a, _ in spans), max(b for _, b in spans)
@@ -457,14 +539,31 @@ class ControlledRig:
 
     def sample_dofs(self, times) -> np.ndarray:
         """Φ: (F, D) float32 at ``times`` ((F,) time codes), the rig's DOF order: keyed DOFs
-        sampled as USD interpolates (linear or held, clamped outside the keys), others their default."""
+        sampled as USD interpolates (linear or held, clamped outside the keys), others their
+        default; plus every keyed group's ``gain · curve(value)`` added to its members' columns
+        (:mod:`rig.groups`; the push clamps the sums, see :meth:`evaluate_dofs`)."""
         t = np.atleast_1d(np.asarray(times, np.float64))
         if t.ndim != 1 or not np.all(np.isfinite(t)):
             raise RigError(f"sample_dofs: times must be a finite (F,) array, got {times!r}", file=self.controls.file)
         phi = np.repeat(self.dofs.defaults()[None], t.size, axis=0)
         for n, tr in self._keyed.items():
             phi[:, self.dofs.index(n)] = sample_track(tr, t, "linear", self.controls.held)
+        if self._keyed_groups:
+            phi = phi.astype(np.float64)  # sum in float64, round once
+            for group, value, cols in self._group_values(t):
+                phi[:, cols] += group.contributions(value)
+            phi = phi.astype(np.float32)
         return phi
+
+    def _group_values(self, t: np.ndarray):
+        """(group, (F,) float64 keyed value, Φ columns of its members) per keyed group at ``t``."""
+        return [(g, sample_track(tr, t, "linear", self.controls.held).astype(np.float64), cols)
+                for g, tr, cols in self._keyed_groups]
+
+    def sample_groups(self, times) -> dict:
+        """Keyed group name -> (F,) float64: its value at ``times``, clamped to its range."""
+        t = np.atleast_1d(np.asarray(times, np.float64))
+        return {g.name: np.clip(v, g.minimum, g.maximum) for g, v, _ in self._group_values(t)}
 
     def sample_pose(self, times):
         """The SkelAnimation's pose at ``times`` with the DOFs (keys → expressions) applied on top."""
@@ -539,14 +638,17 @@ class ControlledRig:
 
         a = self._phi(phi)
         F, K = a.shape[0], len(self._outputs)
+        held = np.broadcast_to(np.array([d.default for d in self._held_defaults], np.float32),
+                               (F, len(self._held_defaults)))
         if K == 0:
-            return np.zeros((F, 0), np.float32)
+            return np.array(held)
         env = self.evaluate_dofs(a, times)
         out = dr.zeros(Float, F * K)
         lane = dr.arange(UInt32, F) * K
         for k, d in enumerate(self._outputs):
             dr.scatter(out, env[d.name], lane + k)
-        return np.array(out, dtype=np.float32).reshape(F, K)
+        vals = np.array(out, dtype=np.float32).reshape(F, K)
+        return np.concatenate([vals, held], axis=1) if self._held_defaults else vals
 
     def pose_from_dofs(self, phi, base=None):
         """A :class:`rig.rig.Pose` for Φ (F, D): the DOFs applied on ``base`` (a Pose of F
@@ -596,7 +698,8 @@ class ControlledRig:
         c = self.controls
         free = [n for n in self.dofs.names if n not in self.expressions.by_target]
         lines = [f"ControlledRig(rig {self.spec.name!r} of {c.prim}: {len(self.dofs)} DOFs, {len(free)} free, "
-                 f"{len(self.expressions)} expressions, {len(self._keyed)} keyed)"]
+                 f"{len(self.expressions)} expressions, {len(self._keyed)} keyed"
+                 + (f", {len(c.groups)} groups ({len(self._keyed_groups)} keyed)" if c.groups else "") + ")"]
         lines += ["  " + line for line in repr(self.rig).splitlines()]
         return "\n".join(lines)
 
@@ -624,4 +727,5 @@ def load_rig(source, skel_root: str | None = None, rig: RigSpec | str | None = N
 
 
 __all__ = ["RigSpec", "Controls", "ControlledRig", "load_rig", "read_controls", "write_controls", "key_dofs",
+           "key_groups",
            "find_controls_prim", "axis_angle_quat", "NS", "CONTROLS_PRIM"]

@@ -5,8 +5,10 @@
 blend-shape channels and meshes (``Rig.__repr__``); then, when it has
 controls, the active rig's DOFs in Φ order with kind, target, range, default
 and whether they are keyed or computed; its expressions in evaluation order;
-and for each high-level control (a free DOF that feeds an expression) every
-DOF it drives transitively, grouped into shapes, joints and attributes.
+for each high-level control (a free DOF that feeds an expression) every
+DOF it drives transitively, grouped into shapes, joints and attributes; and
+the character's named DOF groups (:mod:`rig.groups`) with their range, the
+rigs that can key them, and each member's gain and curve.
 """
 
 from __future__ import annotations
@@ -72,7 +74,27 @@ def describe_rig(rig) -> str:
         lines.append(f"    {n} -> " + "; ".join(parts))
     if not any_control:
         lines.append("    (none: every DOF is keyed directly)")
+    lines += describe_groups(rig)
     return "\n".join(lines)
+
+
+def describe_groups(rig) -> list[str]:
+    """Lines listing the character's DOF groups of a ``ControlledRig`` (none: no lines)."""
+    c = rig.controls
+    if not c.groups:
+        return []
+    lines = [f"  groups ({len(c.groups)}; a keyed group adds gain · curve(value) to each member's own value, "
+             "then the member clamps):"]
+    for g in c.groups.values():
+        usable = [r for r, s in c.rigs.items() if all(m in s.dofs and m not in s.expressions for m in g.members)]
+        state = "keyed" if g.name in c.group_animation else "not keyed"
+        note = "" if rig.spec.name in usable else f"; not with the active rig {rig.spec.name!r}"
+        lines.append(f"    {g.name}  {g.describe_range()}  {state}  rigs: {', '.join(usable)}{note}"
+                     + (f"  ({g.doc})" if g.doc else ""))
+        width = max(len(m) for m in g.members)
+        for m, gain, curve in zip(g.members, g.gains, g.curves):
+            lines.append(f"      {m:<{width}}  gain {gain:g}  {curve.describe()}")
+    return lines
 
 
 def describe(source) -> str:
@@ -91,4 +113,4 @@ def describe(source) -> str:
     return "\n\n".join(blocks)
 
 
-__all__ = ["describe", "describe_rig"]
+__all__ = ["describe", "describe_rig", "describe_groups"]

@@ -520,3 +520,49 @@ def attribute_reference(stage: Usd.Stage, times, dof_values: dict | None = None)
                 res[str(name)] = (acc, np.clip(acc, 0.0, 1.0))
             out[str(prim.GetPath())] = res
     return out
+
+
+def pose_oracle_stage(stage: Usd.Stage, skel_root: str, times, weights: dict, rotations: dict) -> Usd.Stage:
+    """A stage over ``stage`` whose Skeleton under ``skel_root`` plays a new SkelAnimation:
+    at each time the joint-local transforms UsdSkel computes (animation or rest), with
+    ``rotations[joint]`` ((F,) degrees about a unit axis: a list of (axis, degrees (F,)))
+    composed after each joint's rotation (Gf, in the joint's frame), and ``weights[channel]``
+    ((F,)) added to the animation's weight of that channel (a channel it lacks starts at 0).
+    What the DOF push model promises, computed by pxr, for :func:`usdskel_reference`."""
+    oracle = Usd.Stage.CreateInMemory("pose_oracle.usda")
+    oracle.GetRootLayer().subLayerPaths.append(stage.GetRootLayer().identifier)
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root(stage.GetPrimAtPath(skel_root))
+    cache.Populate(root, Usd.PrimDefaultPredicate)
+    binding = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)[0]
+    skel = binding.GetSkeleton()
+    sq = cache.GetSkelQuery(skel)
+    joints = [str(j) for j in skel.GetJointsAttr().Get()]
+    aq = sq.GetAnimQuery()
+    anim_channels = [str(c) for c in aq.GetBlendShapeOrder()] if aq else []
+    channels = anim_channels + [c for c in weights if c not in anim_channels]
+    anim = UsdSkel.Animation.Define(oracle, f"{skel_root}/OracleAnim")
+    anim.CreateJointsAttr(joints)
+    anim.CreateBlendShapesAttr(channels)
+    for k, t in enumerate(np.atleast_1d(np.asarray(times, np.float64))):
+        t = float(t)
+        tr, ro, sc = [], [], []
+        for name, m in zip(joints, sq.ComputeJointLocalTransforms(t)):
+            tt, rr, ss = UsdSkel.DecomposeTransform(m)
+            q = Gf.Quatd(rr)
+            for axis, deg in rotations.get(name, []):
+                q = q * Gf.Rotation(Gf.Vec3d(*map(float, axis)), float(deg[k])).GetQuat()
+            tr.append(Gf.Vec3f(tt))
+            ro.append(Gf.Quatf(q))
+            sc.append(Gf.Vec3h(ss))
+        w = list(aq.ComputeBlendShapeWeights(t)) if anim_channels else []
+        w += [0.0] * (len(channels) - len(w))
+        for c, v in weights.items():
+            w[channels.index(c)] += float(v[k])
+        anim.CreateTranslationsAttr().Set(Vt.Vec3fArray(tr), t)
+        anim.CreateRotationsAttr().Set(Vt.QuatfArray(ro), t)
+        anim.CreateScalesAttr().Set(Vt.Vec3hArray(sc), t)
+        anim.CreateBlendShapeWeightsAttr().Set(Vt.FloatArray(w), t)
+    UsdSkel.BindingAPI.Apply(oracle.GetPrimAtPath(str(skel.GetPrim().GetPath()))).CreateAnimationSourceRel().SetTargets(
+        [anim.GetPath()])
+    return oracle
