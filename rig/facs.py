@@ -26,7 +26,10 @@ correctives of the gaze DOFs; the jaw opens only through ICT's jaw shapes
 and nothing doubles up; "left" is the character's own left (+X).
 
 The ``shapes`` rig exposes every blend shape and the joint DOFs as plain
-inputs (no expressions) for animators who key shapes directly.
+inputs (no expressions) for animators who key shapes directly; the named
+groups (:data:`FACS_GROUPS`, :mod:`rig.groups`) key several of them at once —
+a smile, a blink, a head turn spread over the head and neck — so they work
+with that rig (the ``facs`` rig computes those DOFs by expressions).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import numpy as np
 
 from .controls import RigSpec, write_controls
 from .dof import Dof, DofTable
+from .groups import make_group
 
 SIDES = ("_L", "_R")
 
@@ -129,6 +133,25 @@ GAZE_CORRECTIVES: dict[str, str] = {
     "eyeLookIn_R": "eyeYaw_R / 30", "eyeLookOut_R": "-eyeYaw_R / 30",
     "eyeLookUp_L": "-eyePitch_L / 25", "eyeLookDown_L": "eyePitch_L / 30",
     "eyeLookUp_R": "-eyePitch_R / 25", "eyeLookDown_R": "eyePitch_R / 30",
+}
+
+#: Named DOF groups of the ``shapes`` rig: name -> (range, [(member, gain, curve)], doc).
+#: The smile is the lecture's: the lip corners (AU12) with the cheeks (cheekSquint, at
+#: AU6's half gain) joining late — a knot curve, so a faint smile leaves the cheeks still.
+#: Head groups are in degrees, shared 60/40 between the head and neck joints, as AU51–56
+#: and performance capture share them.
+FACS_GROUPS: dict[str, tuple[tuple[float, float], tuple[tuple[str, float, object], ...], str]] = {
+    "smile": ((0.0, 1.0), (("mouthSmile_L", 1.0, "linear"), ("mouthSmile_R", 1.0, "linear"),
+                           ("cheekSquint_L", 0.5, ((0.0, 0.0), (0.4, 0.1), (1.0, 1.0))),
+                           ("cheekSquint_R", 0.5, ((0.0, 0.0), (0.4, 0.1), (1.0, 1.0)))),
+              "lip corners, then the cheeks"),
+    "blink": ((0.0, 1.0), (("eyeBlink_L", 1.0, "linear"), ("eyeBlink_R", 1.0, "linear")), "both lids"),
+    "headTurn": ((-60.0, 60.0), (("headYaw", 0.6, "linear"), ("neckYaw", 0.4, "linear")),
+                 "degrees to the character's left, head 60 % / neck 40 %"),
+    "headNod": ((-50.0, 50.0), (("headPitch", 0.6, "linear"), ("neckPitch", 0.4, "linear")),
+                "degrees, chin down, head 60 % / neck 40 %"),
+    "headTilt": ((-40.0, 40.0), (("headRoll", 0.6, "linear"), ("neckRoll", 0.4, "linear")),
+                 "degrees, top toward -X, head 60 % / neck 40 %"),
 }
 
 EMOTIONS = ("joy", "sadness", "anger", "fear", "disgust", "surprise")
@@ -290,12 +313,19 @@ def facs_rigs(shape_names) -> tuple[RigSpec, RigSpec]:
     return facs, raw
 
 
+def facs_groups() -> list:
+    """:data:`FACS_GROUPS` as :class:`rig.groups.DofGroup` list, in that order."""
+    return [make_group(name, [m for m, _, _ in members], [g for _, g, _ in members],
+                       {m: c for m, _, c in members}, lo, hi, doc)
+            for name, ((lo, hi), members, doc) in FACS_GROUPS.items()]
+
+
 def _ordered(exprs: dict, table: DofTable) -> dict:
     return dict(sorted(exprs.items(), key=lambda kv: table.index(kv[0])))
 
 
 def author_facs(stage, skel_root: str = "/ICTFace", shape_names=None):
-    """Write the FACS DOFs, the ``facs`` and ``shapes`` rigs and their expressions onto
+    """Write the FACS DOFs, the ``facs`` and ``shapes`` rigs, their expressions and the groups onto
     ``<skel_root>/Controls`` of ``stage``. ``shape_names``: the character's blend-shape
     channels (default: read from the meshes under ``skel_root``). Returns the prim."""
     if shape_names is None:
@@ -307,7 +337,7 @@ def author_facs(stage, skel_root: str = "/ICTFace", shape_names=None):
                 if c not in shape_names:
                     shape_names.append(str(c))
     shape_names = tuple(shape_names)
-    return write_controls(stage, skel_root, facs_dofs(shape_names), facs_rigs(shape_names))
+    return write_controls(stage, skel_root, facs_dofs(shape_names), facs_rigs(shape_names), groups=facs_groups())
 
 
 def emotion_au_values(emotion: str, intensity: float = 1.0) -> dict[str, float]:
@@ -318,4 +348,4 @@ def emotion_au_values(emotion: str, intensity: float = 1.0) -> dict[str, float]:
 __all__ = ["ActionUnit", "ACTION_UNITS", "JOINT_UNITS", "JOINT_DOFS", "GAZE_CORRECTIVES", "EMOTIONS",
            "EMOTION_AUS", "EMOTION_ANGLES", "NEUTRAL_ANGLE", "ATTRIBUTES", "facs_dofs", "facs_expressions",
            "facs_rigs", "author_facs", "emotion_au_values", "emotion_expressions", "net_names",
-           "au_shape_gains"]
+           "au_shape_gains", "FACS_GROUPS", "facs_groups"]

@@ -167,5 +167,8 @@ def _decisions(shapes: list[SparseShape]) -> str:
   shapes above, the eye/head/neck joints (gaze only through the eye joints; the `eyeLook*`
   lid shapes follow the eye DOFs as correctives) and blush/wrinkle attributes; no DOF turns
   the jaw joint (the jaw shapes open the mouth). Rig `shapes` keys every shape and joint
-  DOF directly. All DOFs rest at 0, which adds nothing to a SkelAnimation.
+  DOF directly. All DOFs rest at 0, which adds nothing to a SkelAnimation. Named groups
+  (`rig.facs.FACS_GROUPS`, keyed with the `shapes` rig): `smile` (mouthSmile_L/R, and
+  cheekSquint_L/R at half gain coming in late), `blink` (both eyeBlink), `headTurn`,
+  `headNod`, `headTilt` (degrees, spread 60/40 over the head and neck joints).
 """
