@@ -303,3 +303,14 @@ def test_ict_groups_refused_with_the_facs_rig(ict_shot):
     with pytest.raises(RigError, match="facerender:group:blink is keyed, but rig 'facs' computes its member "
                                        "'eyeBlink_L' by the expression 'net_AU43_L"):
         load_rig(stage)
+
+
+def test_bench_rig_measures_the_groups(ict_asset):
+    """`facerender bench rig`'s groups line: both sides evaluate the same Φ (no timing claim)."""
+    from pipeline.bench.bench_rig_groups import format_groups, measure_groups
+
+    g = measure_groups(ict_asset, 8, 8, 1)
+    assert g["groups"] == 5 and g["members"] == 12 and g["frames"] == 8
+    assert g["phi_max_diff"] <= 1e-6 and g["grouped"] > 0 and g["direct"] > 0
+    assert g["ratio"] == g["grouped"] / g["direct"] and g["repeats"] >= 9
+    assert "groups (F=8, 5 groups over 12 members" in format_groups(g)

@@ -32,6 +32,10 @@ against ``Rig.evaluate_pose`` fed the very poses that produces. The ratio
 controlled / direct − 1 is the expressions' overhead (goal ≤ 10 %); best of
 at least 9 interleaved runs, as the difference is smaller than the noise of
 single runs on a shared 2-core machine.
+
+The DOF groups (:mod:`pipeline.bench.bench_rig_groups`): at the largest F the five ICT
+groups keyed through the ``shapes`` rig, against their 12 members keyed directly to the
+same values.
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ import numpy as np
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 from pipeline.bench.bench_args import positive_int_list
+from pipeline.bench.bench_rig_groups import format_groups, measure_groups
 
 REPO = Path(__file__).resolve().parents[2]
 ICT_ASSET = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
@@ -418,7 +423,9 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     call, whole call), ``"agreement"`` (``"<F>"`` → max abs diffs of
     project/numpy vs usdskel), ``"resolve_ms"`` (per peer, one-off set-up),
     ``"repeats"``, ``"machine"``, ``"expressions"`` (:func:`measure_expressions` at the
-    largest F: controlled vs direct ms per frame and their ``"overhead"`` ratio).
+    largest F: controlled vs direct ms per frame and their ``"overhead"`` ratio),
+    ``"groups"`` (:func:`pipeline.bench.bench_rig_groups.measure_groups` at the largest F:
+    keyed groups vs their members keyed directly).
     Each of the ``repeats`` samples times
     max(1, 16 // F) consecutive calls on different frames; the agreement check
     runs on one extra call per peer. ``as_json`` prints exactly one JSON object;
@@ -470,6 +477,7 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
         result[str(f_count)] = {p: statistics.median(v) for p, v in samples.items()}
 
     result["expressions"] = measure_expressions(asset, num_frames, max(frame_counts), repeats)
+    result["groups"] = measure_groups(asset, num_frames, max(frame_counts), repeats)
     result["cold_ms"] = cold
     result["agreement"] = agreement
     result["resolve_ms"] = resolve_ms
@@ -509,6 +517,8 @@ def format_table(result: dict, frame_counts) -> str:
                      f"ms/frame vs direct {ex['direct']:.3f} ms/frame: overhead {100 * ex['overhead']:+.1f} % "
                      f"(goal <= {100 * ex['goal']:.0f} %); the controls alone {ex['controls_ms']:.1f} ms per call "
                      f"= {100 * ex['controls_share']:.1f} % of the direct call")
+    if result.get("groups"):
+        lines.append(format_groups(result["groups"]))
     rm = result["resolve_ms"]
     lines.append(f"one-off resolve ms: project {rm['project']:.0f}, usdskel {rm['usdskel']:.0f}, "
                  f"numpy {rm['numpy']:.0f}")
