@@ -307,9 +307,10 @@ def test_ict_groups_refused_with_the_facs_rig(ict_shot):
 
 def test_bench_rig_measures_the_groups(ict_asset):
     """`facerender bench rig`'s groups line: both sides evaluate the same Φ (no timing claim)."""
+    from pipeline.bench.bench_rig import build_bench_stage
     from pipeline.bench.bench_rig_groups import format_groups, measure_groups
 
-    g = measure_groups(ict_asset, 8, 8, 1)
+    g = measure_groups(lambda: build_bench_stage(ict_asset, 8), 8, 8, 1)
     assert g["groups"] == 5 and g["members"] == 12 and g["frames"] == 8
     assert g["phi_max_diff"] <= 1e-6 and g["grouped"] > 0 and g["direct"] > 0
     assert g["ratio"] == g["grouped"] / g["direct"] and g["repeats"] >= 9

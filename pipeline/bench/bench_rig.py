@@ -477,7 +477,8 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
         result[str(f_count)] = {p: statistics.median(v) for p, v in samples.items()}
 
     result["expressions"] = measure_expressions(asset, num_frames, max(frame_counts), repeats)
-    result["groups"] = measure_groups(asset, num_frames, max(frame_counts), repeats)
+    result["groups"] = measure_groups(lambda: build_bench_stage(asset, num_frames), num_frames,
+                                      max(frame_counts), repeats, ICT_ROOT)
     result["cold_ms"] = cold
     result["agreement"] = agreement
     result["resolve_ms"] = resolve_ms

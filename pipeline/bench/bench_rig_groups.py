@@ -42,25 +42,27 @@ def key_bench_groups(stage, controls_prim: str, num_frames: int) -> None:
     key_groups(stage, controls_prim, keys)
 
 
-def measure_groups(asset, num_frames: int, f_count: int, repeats: int) -> dict:
-    """Grouped vs direct at F = ``f_count``. Returns ``{"frames", "groups", "members",
-    "grouped", "direct" (ms per frame, best), "ratio" (grouped / direct), "phi_grouped_ms",
-    "phi_direct_ms" (best sample_dofs call), "phi_max_diff", "repeats"}``."""
+def measure_groups(build_stage, num_frames: int, f_count: int, repeats: int,
+                   skel_root: str = "/ICTFace") -> dict:
+    """Grouped vs direct at F = ``f_count``; ``build_stage()`` makes a fresh bench stage of
+    ``num_frames`` frames (``bench_rig.build_bench_stage``) with the ICT character at
+    ``skel_root``. Returns ``{"frames", "groups", "members", "grouped", "direct" (ms per
+    frame, best), "ratio" (grouped / direct), "phi_grouped_ms", "phi_direct_ms" (best
+    sample_dofs call), "phi_max_diff", "repeats"}``."""
     from rig.backend import dr
     from rig.controls import key_dofs, load_rig
 
-    from .bench_rig import CONTROLS_PRIM, ICT_ROOT, build_bench_stage
-
-    grouped_stage = build_bench_stage(asset, num_frames)
-    key_bench_groups(grouped_stage, CONTROLS_PRIM, num_frames)
-    grouped = load_rig(grouped_stage, skel_root=ICT_ROOT)
+    controls_prim = f"{skel_root}/Controls"
+    grouped_stage = build_stage()
+    key_bench_groups(grouped_stage, controls_prim, num_frames)
+    grouped = load_rig(grouped_stage, skel_root=skel_root)
     times = np.arange(1, num_frames + 1, dtype=np.float64)
     phi_all = grouped.sample_dofs(times)
     members = sorted({m for g in grouped.controls.groups.values() for m in g.members}, key=grouped.dofs.index)
-    direct_stage = build_bench_stage(asset, num_frames)
-    use_shapes_rig(direct_stage, CONTROLS_PRIM)
-    key_dofs(direct_stage, CONTROLS_PRIM, {m: list(zip(times, phi_all[:, grouped.dofs.index(m)])) for m in members})
-    direct = load_rig(direct_stage, skel_root=ICT_ROOT)
+    direct_stage = build_stage()
+    use_shapes_rig(direct_stage, controls_prim)
+    key_dofs(direct_stage, controls_prim, {m: list(zip(times, phi_all[:, grouped.dofs.index(m)])) for m in members})
+    direct = load_rig(direct_stage, skel_root=skel_root)
 
     def finish(frames):
         dr.eval(*[a for m in frames for a in (m.points, m.normals) if a is not None])
