@@ -15,6 +15,7 @@
     facerender diff REFERENCE TEST [...]      (pipeline/review/diff_cli.py)
     facerender bless RENDERS REFERENCES [...] (pipeline/review/bless.py)
     facerender bench rig [--json] [--frames 1,240]
+    facerender bench bake [--json] [--frames 240] [--repeats 5]
     facerender bench farm [--json] [--frames 16 --width 256 --height 256 --spp 16]
     facerender bench maps [--json] [--resolutions 1024,2048]
     facerender bench render [--json] [--frames 2-5] [--qualities preview,final]
@@ -353,7 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
 # 1 warn, 2 fail, 3 mismatch, 4 unreadable, 5 usage): forwarded before argparse, never
 # wrapped by the exit-2 error handler below.
 FORWARDED = {"diff": ("pipeline.review.diff_cli", "main_diff"), "bless": ("pipeline.review.bless", "main_bless")}
-BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "farm": ("pipeline.bench.bench_farm", "main"),
+BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "bake": ("pipeline.bench.bench_bake", "main"),
+           "farm": ("pipeline.bench.bench_farm", "main"),
            "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
            "volume": ("pipeline.bench.bench_volume", "main")}
 

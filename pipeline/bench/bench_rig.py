@@ -65,14 +65,14 @@ INNER_FRAMES = 16  # a timed sample covers at least this many frames (F = 1: 16 
 # --------------------------------------------------------------------------
 
 def build_bench_stage(asset: str | Path = ICT_ASSET, num_frames: int = DEFAULT_FRAMES,
-                      skel_root: str = ICT_ROOT):
+                      skel_root: str = ICT_ROOT, num_shapes: int | None = NUM_BENCH_SHAPES):
     """An in-memory stage referencing ``asset`` with a ``num_frames`` SkelAnimation.
 
     Time codes 1 … num_frames at 24 fps. Joints: rest transforms with
     rotations layered on (neck/head turn and nod, jaw open/close, eyes
     looking around, in degrees of a few tens); weights of the first
-    ``NUM_BENCH_SHAPES`` blend shapes of the first skinned mesh, each a
-    phase-shifted sine in [0, 1]. Returns the ``Usd.Stage``.
+    ``num_shapes`` blend shapes of the first skinned mesh (None: all of
+    them), each a phase-shifted sine in [0, 1]. Returns the ``Usd.Stage``.
     """
     from pxr import Gf, Sdf, Usd, UsdSkel, Vt
 
@@ -99,7 +99,7 @@ def build_bench_stage(asset: str | Path = ICT_ASSET, num_frames: int = DEFAULT_F
     rest = list(skel.GetRestTransformsAttr().Get() or [Gf.Matrix4d(1)] * len(joints))
     mesh = next(p for p in Usd.PrimRange(prim) if p.HasAPI(UsdSkel.BindingAPI)
                 and UsdSkel.BindingAPI(p).GetBlendShapesAttr().HasAuthoredValue())
-    shapes = list(UsdSkel.BindingAPI(mesh).GetBlendShapesAttr().Get())[:NUM_BENCH_SHAPES]
+    shapes = list(UsdSkel.BindingAPI(mesh).GetBlendShapesAttr().Get())[:num_shapes]
 
     anim = UsdSkel.Animation.Define(stage, ANIM_PATH)
     anim.CreateJointsAttr(Vt.TokenArray(joints))
