@@ -48,7 +48,7 @@ import numpy as np
 from rig.errors import RigError
 from rig.usd_import import check_composition, open_stage
 
-__all__ = ["bake_usd", "bake_times", "CHUNK_FRAMES"]
+__all__ = ["bake_usd", "bake_times", "vec3f_array", "CHUNK_FRAMES"]
 
 # Frames evaluated per Rig.evaluate call: bounds memory (ICT face: 64 frames ×
 # 26,719 points × (points + normals) × 3 floats ≈ 41 MB of output per chunk).
@@ -139,19 +139,49 @@ class _MeshWriter:
     extent: object
     normals: object = None  # created on the first chunk that has normals
 
-    def write(self, layer, times, points, normals) -> None:
-        """Samples for ``times`` ((C,)): points/normals (C, N, 3) float32, mesh space."""
-        from pxr import Vt
-
-        points = np.ascontiguousarray(points, dtype=np.float32)
-        extents = np.ascontiguousarray(np.stack([points.min(axis=1), points.max(axis=1)], axis=1))
+    def write(self, layer, times, points, normals, extents) -> None:
+        """Samples for ``times`` ((C,)): points/normals (C, N, 3) float32 C-contiguous, mesh
+        space (views of the rig's output are fine: each sample is copied into a VtArray);
+        extents (C, 2, 3) (:func:`_extents`)."""
         for k, t in enumerate(times):
             t = float(t)
-            layer.SetTimeSample(self.points.path, t, Vt.Vec3fArray.FromNumpy(points[k]))
-            layer.SetTimeSample(self.extent.path, t, Vt.Vec3fArray.FromNumpy(extents[k]))
+            layer.SetTimeSample(self.points.path, t, vec3f_array(points[k]))
+            layer.SetTimeSample(self.extent.path, t, vec3f_array(extents[k]))
             if normals is not None:
-                n = np.ascontiguousarray(normals[k], dtype=np.float32)
-                layer.SetTimeSample(self.normals.path, t, Vt.Vec3fArray.FromNumpy(n))
+                layer.SetTimeSample(self.normals.path, t, vec3f_array(normals[k]))
+
+
+def vec3f_array(a: np.ndarray):
+    """A ``Vt.Vec3fArray`` holding a copy of ``a`` ((M, 3) float32, C-contiguous).
+
+    One memcpy into a fresh array: ``Vt.Vec3fArray.FromNumpy`` converts element by
+    element, which took 0.8 ms of the 1.1 ms per array of 26,719 points here (480 arrays
+    in a 240-frame bake of the ICT head). The array's buffer is exported read-only
+    because a VtArray may share its storage copy-on-write; a fresh one shares it with
+    nobody, so writing it before anyone else sees it is safe. Anything unexpected
+    (another layout, a copy instead of a view) takes FromNumpy."""
+    import ctypes
+
+    from pxr import Vt
+
+    out = Vt.Vec3fArray(len(a))
+    view = np.asarray(out)
+    if (a.dtype != np.float32 or not a.flags.c_contiguous or view.dtype != np.float32
+            or view.shape != a.shape or not view.flags.c_contiguous or view.flags.owndata):
+        return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(a, np.float32))
+    if a.size:
+        ctypes.memmove(view.ctypes.data, a.ctypes.data, a.nbytes)
+    return out
+
+
+def _extents(points: np.ndarray) -> np.ndarray:
+    """(C, 2, 3) float32 [min, max] corners of (C, N, 3) points; NaN where a frame has a
+    NaN (numpy's min/max propagate it) and ±inf where one has an inf. Reduced per
+    component along the stride-3 rows: numpy's ``min(axis=1)`` over the (N, 3) tail runs
+    an inner loop of 3, 15× slower on the ICT head."""
+    lo = [points[:, :, c].min(axis=1) for c in range(3)]
+    hi = [points[:, :, c].max(axis=1) for c in range(3)]
+    return np.ascontiguousarray(np.stack([np.stack(lo, axis=1), np.stack(hi, axis=1)], axis=1), np.float32)
 
 
 def _update_extents_hints(layer, mesh_paths, times) -> None:
@@ -354,32 +384,70 @@ def _mesh_writers(layer, rigs, in_path: Path) -> list[_MeshWriter]:
     return writers
 
 
+def _chunks(times: np.ndarray, chunk_frames: int) -> list[np.ndarray]:
+    """``times`` in runs of one length (at most ``chunk_frames``; the last may be shorter),
+    as few as fit: 240 frames at 64 are 4 × 60, so every ``Rig.evaluate`` call has the same
+    F and one frozen kernel recording serves the whole bake (64 + 64 + 64 + 48 took two)."""
+    count = -(-len(times) // chunk_frames)
+    size = -(-len(times) // count)
+    return [times[a:a + size] for a in range(0, len(times), size)]
+
+
+def _host_views(frames) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """(points, normals) (F, N, 3) float32 numpy views of the rig's output (no copy;
+    the view keeps the drjit array alive). Waits for the kernels that compute them."""
+    return [(np.asarray(m.points), None if m.normals is None else np.asarray(m.normals)) for m in frames]
+
+
 def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, in_path: Path,
                    chunk_frames: int, progress: bool) -> None:
     """Evaluate the rigs ``chunk_frames`` frames at a time (mesh space) and write every mesh's
-    samples; a mesh's normals spec is made on the first chunk that has normals."""
-    from pxr import Sdf
-    from tqdm import tqdm
+    samples; a mesh's normals spec is made on the first chunk that has normals.
 
-    with tqdm(total=len(times) * len(rigs), desc=f"bake {in_path.name}", unit="frame",
-              disable=not progress) as bar:
-        for a in range(0, len(times), chunk_frames):
-            chunk = times[a:a + chunk_frames]
-            results = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
-            with Sdf.ChangeBlock():
-                for w in writers:
-                    points, normals = results[w.rig][w.mesh].numpy()
-                    if not np.isfinite(points).all():  # finite inputs can still overflow float32
-                        f = int(np.flatnonzero(~np.isfinite(points.reshape(len(chunk), -1)).all(axis=1))[0])
-                        raise RigError(f"the evaluated points are not finite at time {chunk[f]:g} (a value "
-                                       "overflows float32 in skinning: check the scales, transforms and "
-                                       "offsets)", file=in_path, prim=w.path)
-                    if normals is not None and w.normals is None:
-                        w.normals = _attr_spec(layer, w.path, "normals",
-                                               Sdf.ValueTypeNames.Normal3fArray,
-                                               dict(file=in_path, prim=w.path))
-                    w.write(layer, chunk, points, normals)
-            bar.update(len(chunk) * len(rigs))
+    Pipelined: the kernels of chunk k+1 are launched (drjit's LLVM backend runs them on
+    its thread pool) before chunk k is written into the layer, so the Sdf writing, which is
+    single-threaded Python, overlaps the evaluation; two chunks of output are alive at once."""
+    bar = None
+    if progress:
+        from tqdm import tqdm  # (not imported for a quiet bake: start-up counts in a whole-process bake)
+
+        bar = tqdm(total=len(times) * len(rigs), desc=f"bake {in_path.name}", unit="frame")
+    ready = None  # (times, per rig: [(points, normals) views]) of the chunk evaluated last
+    try:
+        for chunk in _chunks(times, chunk_frames):
+            launched = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
+            if ready is not None:
+                _write_chunk(layer, writers, *ready, in_path, bar)
+            ready = (chunk, [_host_views(frames) for frames in launched])
+            del launched
+        if ready is not None:
+            _write_chunk(layer, writers, *ready, in_path, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, views, in_path: Path, bar) -> None:
+    """Every mesh's samples of one chunk; a frame with a non-finite point is a RigError
+    (checked on the chunk's extents, which are NaN/inf exactly where a point is)."""
+    from pxr import Sdf
+
+    with Sdf.ChangeBlock():
+        for w in writers:
+            points, normals = views[w.rig][w.mesh]
+            extents = _extents(points)
+            bad = ~np.isfinite(extents.reshape(len(chunk), -1)).all(axis=1)
+            if bad.any():  # finite inputs can still overflow float32
+                f = int(np.flatnonzero(bad)[0])
+                raise RigError(f"the evaluated points are not finite at time {chunk[f]:g} (a value "
+                               "overflows float32 in skinning: check the scales, transforms and "
+                               "offsets)", file=in_path, prim=w.path)
+            if normals is not None and w.normals is None:
+                w.normals = _attr_spec(layer, w.path, "normals", Sdf.ValueTypeNames.Normal3fArray,
+                                       dict(file=in_path, prim=w.path))
+            w.write(layer, chunk, points, normals, extents)
+    if bar is not None:
+        bar.update(len(chunk) * len(views))
 
 
 def _disable_skinning(layer, roots: list[str]) -> None:

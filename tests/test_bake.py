@@ -199,3 +199,31 @@ def test_authored_extents_hint_is_rebaked(tmp_path):
     expect = UsdGeom.ModelAPI(baked.GetPrimAtPath("/Char")).ComputeExtentsHint(cache)
     np.testing.assert_allclose(np.asarray(hint.Get(3.0)), np.asarray(expect), atol=1e-6)
     assert np.abs(np.asarray(hint.Get(3.0))).max() > 0.1
+
+
+def test_vec3f_array_copies_exactly_and_owns_its_storage():
+    from pxr import Vt
+
+    rng = np.random.default_rng(7)
+    a = rng.standard_normal((1001, 3)).astype(np.float32)
+    a[5] = [np.nan, np.inf, -0.0]
+    first, second = bake.vec3f_array(a), bake.vec3f_array(a)
+    assert np.asarray(first).tobytes() == a.tobytes() == np.asarray(Vt.Vec3fArray.FromNumpy(a)).tobytes()
+    a[:] = 1.0  # the arrays hold copies: neither the source nor each other
+    assert np.asarray(first).tobytes() == np.asarray(second).tobytes() != a.tobytes()
+    assert len(bake.vec3f_array(np.zeros((0, 3), np.float32))) == 0
+    strided = rng.standard_normal((10, 6)).astype(np.float64)[:, ::2]  # not float32, not contiguous
+    np.testing.assert_array_equal(np.asarray(bake.vec3f_array(strided)), strided.astype(np.float32))
+
+
+def test_extents_and_chunks():
+    rng = np.random.default_rng(3)
+    p = rng.standard_normal((4, 50, 3)).astype(np.float32)
+    p[2, 7, 1] = np.nan
+    p[3, 9, 0] = -np.inf
+    e = bake._extents(p)
+    np.testing.assert_array_equal(e[:2], np.stack([p[:2].min(axis=1), p[:2].max(axis=1)], axis=1))
+    assert np.isnan(e[2]).any() and e[3, 0, 0] == -np.inf
+    assert [len(c) for c in bake._chunks(np.arange(240.0), 64)] == [60, 60, 60, 60]
+    chunks = bake._chunks(np.arange(10.0), 3)
+    assert [len(c) for c in chunks] == [3, 3, 3, 1] and np.concatenate(chunks).tolist() == list(range(10))
