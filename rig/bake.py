@@ -269,11 +269,12 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     os.close(fd)
     tmp = Path(tmp_name)
     try:
+        layer, streaming = _open_output(layer, tmp)
         writers = _mesh_writers(layer, rigs, in_path)
-        _write_samples(layer, rigs, writers, times, in_path, chunk_frames, progress)
+        _write_samples(layer, rigs, writers, times, in_path, chunk_frames, progress, save=streaming)
         _disable_skinning(layer, roots)
         _update_extents_hints(layer, [w.path for w in writers], times)
-        _export(layer, tmp)
+        _export(layer, tmp, streaming)
         os.replace(tmp, out_path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -400,9 +401,10 @@ def _host_views(frames) -> list[tuple[np.ndarray, np.ndarray | None]]:
 
 
 def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, in_path: Path,
-                   chunk_frames: int, progress: bool) -> None:
+                   chunk_frames: int, progress: bool, save: bool = False) -> None:
     """Evaluate the rigs ``chunk_frames`` frames at a time (mesh space) and write every mesh's
-    samples; a mesh's normals spec is made on the first chunk that has normals.
+    samples; a mesh's normals spec is made on the first chunk that has normals. ``save``:
+    save the layer after each chunk (:func:`_open_output`: its samples go to the file).
 
     Pipelined: the kernels of chunk k+1 are launched (drjit's LLVM backend runs them on
     its thread pool) before chunk k is written into the layer, so the Sdf writing, which is
@@ -417,19 +419,21 @@ def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, i
         for chunk in _chunks(times, chunk_frames):
             launched = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
             if ready is not None:
-                _write_chunk(layer, writers, *ready, in_path, bar)
+                _write_chunk(layer, writers, *ready, in_path, bar, save)
             ready = (chunk, [_host_views(frames) for frames in launched])
             del launched
         if ready is not None:
-            _write_chunk(layer, writers, *ready, in_path, bar)
+            _write_chunk(layer, writers, *ready, in_path, bar, save)
     finally:
         if bar is not None:
             bar.close()
 
 
-def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, views, in_path: Path, bar) -> None:
-    """Every mesh's samples of one chunk; a frame with a non-finite point is a RigError
-    (checked on the chunk's extents, which are NaN/inf exactly where a point is)."""
+def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, views, in_path: Path, bar,
+                 save: bool) -> None:
+    """Every mesh's samples of one chunk (then the layer saved, if ``save``); a frame with a
+    non-finite point is a RigError (checked on the chunk's extents, which are NaN/inf
+    exactly where a point is)."""
     from pxr import Sdf
 
     with Sdf.ChangeBlock():
@@ -446,6 +450,8 @@ def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, views, in
                 w.normals = _attr_spec(layer, w.path, "normals", Sdf.ValueTypeNames.Normal3fArray,
                                        dict(file=in_path, prim=w.path))
             w.write(layer, chunk, points, normals, extents)
+    if save and not layer.Save():
+        raise RigError("USD could not write the baked samples", file=layer.realPath)
     if bar is not None:
         bar.update(len(chunk) * len(views))
 
@@ -460,9 +466,34 @@ def _disable_skinning(layer, roots: list[str]) -> None:
         spec.specifier = Sdf.SpecifierDef
 
 
-def _export(layer, tmp: Path) -> None:
-    """Export ``layer`` to ``tmp`` with a normal file's mode (mkstemp makes it 0600)."""
+def _open_output(layer, tmp: Path):
+    """(the layer to write the samples into, whether it streams them to ``tmp``).
+
+    A crate output (``.usdc``; ``.usd`` when USD writes it as crate, its default) is the
+    flattened layer exported to ``tmp`` and opened from there: crate saves a layer to the
+    file it was read from incrementally, appending the values set since the last save and
+    letting go of them. Saving after each chunk then keeps one chunk of samples in memory
+    instead of the whole bake (ICT head, 240 frames: 154 MB; pxr's BakeSkinning holds them
+    all). A text output (``.usda``) is written whole at the end, from memory."""
+    from pxr import Sdf
+
+    if tmp.suffix.lower() == ".usda":
+        return layer, False
     if not layer.Export(str(tmp)):
+        raise RigError("USD could not write the baked layer", file=tmp)
+    with open(tmp, "rb") as f:
+        if f.read(8) != b"PXR-USDC":  # (.usd written as text: USD_DEFAULT_FILE_FORMAT=usda)
+            return layer, False
+    out = Sdf.Layer.FindOrOpen(str(tmp))
+    if out is None:
+        raise RigError("USD could not reopen the baked layer it wrote", file=tmp)
+    return out, True
+
+
+def _export(layer, tmp: Path, streamed: bool = False) -> None:
+    """Write ``layer`` to ``tmp`` (``streamed``: save what is left of the layer opened from
+    ``tmp``) with a normal file's mode (mkstemp makes it 0600)."""
+    if not (layer.Save() if streamed else layer.Export(str(tmp))):
         raise RigError("USD could not write the baked layer", file=tmp)
     umask = os.umask(0)
     os.umask(umask)

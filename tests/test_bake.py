@@ -227,3 +227,26 @@ def test_extents_and_chunks():
     assert [len(c) for c in bake._chunks(np.arange(240.0), 64)] == [60, 60, 60, 60]
     chunks = bake._chunks(np.arange(10.0), 3)
     assert [len(c) for c in chunks] == [3, 3, 3, 1] and np.concatenate(chunks).tolist() == list(range(10))
+
+
+def test_streamed_crate_output_equals_the_text_one(full_rig_file, tmp_path):
+    """A crate output is saved chunk by chunk (its samples leave memory after each save);
+    the file must hold exactly what the text output, written whole from memory, holds."""
+    outs = {s: bake.bake_usd(full_rig_file, tmp_path / f"baked.{s}", chunk_frames=2, progress=False)
+            for s in ("usdc", "usd", "usda")}
+    assert outs["usd"].read_bytes()[:8] == b"PXR-USDC" == outs["usdc"].read_bytes()[:8]
+    stages = {s: Usd.Stage.Open(str(p)) for s, p in outs.items()}
+    text = stages["usda"]
+    checked = 0
+    for prim in text.Traverse():
+        for attr in prim.GetAttributes():
+            times = attr.GetTimeSamples()
+            for s in ("usdc", "usd"):
+                other = stages[s].GetPrimAtPath(prim.GetPath()).GetAttribute(attr.GetName())
+                assert other.GetTimeSamples() == times, (s, attr.GetPath())
+                for t in times or [Usd.TimeCode.Default()]:
+                    assert other.Get(t) == attr.Get(t), (s, attr.GetPath(), t)
+            checked += len(times)
+        assert stages["usdc"].GetPrimAtPath(prim.GetPath()).GetTypeName() == prim.GetTypeName()
+    assert checked > 0
+    assert oct(outs["usdc"].stat().st_mode & 0o777) == oct(outs["usda"].stat().st_mode & 0o777)
