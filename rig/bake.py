@@ -29,10 +29,22 @@ An output that the input composes (the input itself under any name, a layer of
 its layer stack, a reference, payload or value clip, also one named but
 missing) is refused before anything is written.
 
-Order of work: open → refuse an output the input composes → resolve the rig once → evaluate chunks of frames
-(bounded memory) → write samples into the flattened layer → export to a
-temporary file in the target folder → rename over the target. A failure at
-any point leaves no output file (and no temporary one).
+Order of work: open → refuse an output the input composes → resolve the rig once →
+flatten → (crate output) export that to a temporary file in the target folder and
+reopen it → evaluate chunks of frames, the next chunk's kernels running while the
+last one's samples are written → (crate) save after each chunk: crate appends the new
+samples to the file and memory lets go of them; (text) export once at the end → rename
+over the target. A failure at any point leaves no output file (and no temporary one).
+
+Where a whole-process bake of the ICT head (240 frames, all joints and shapes) spends
+its time and memory, and what changed (``facerender bench bake``, README): start-up
+imports (numpy, pxr, drjit and its libLLVM: ~0.6 s, ~190 MB before the stage opens,
+72 MB of it drjit's), resolving the rig (~0.6 s, +70 MB), the kernels (~2 ms a frame
+with all 57 shapes), and turning the output into VtArrays, which was the largest
+host cost: ``Vt.Vec3fArray.FromNumpy`` converts element by element (0.8 ms per
+array, 480 arrays), now one memcpy (:func:`vec3f_array`); numpy's ``min(axis=1)``
+for the extents (0.6 s, now 0.04 s, :func:`_extents`); a float32 copy of every chunk
+(now views). Memory: the samples (154 MB) no longer all wait in memory for the export.
 """
 
 from __future__ import annotations
@@ -50,9 +62,12 @@ from rig.usd_import import check_composition, open_stage
 
 __all__ = ["bake_usd", "bake_times", "vec3f_array", "CHUNK_FRAMES"]
 
-# Frames evaluated per Rig.evaluate call: bounds memory (ICT face: 64 frames ×
-# 26,719 points × (points + normals) × 3 floats ≈ 41 MB of output per chunk).
-CHUNK_FRAMES = 64
+# Frames evaluated per Rig.evaluate call: bounds memory (ICT face: 32 frames ×
+# 26,719 points × (points + normals) × 3 floats ≈ 20 MB of output per chunk; two chunks
+# of output and one of VtArrays are alive at once, see _write_samples). Whole-process
+# bake of 240 frames here: 64 → 376 MB peak, 32 → 317 MB, 16 → 293 MB but ~25 % slower
+# (each Rig.evaluate call costs ~20 ms of pose sampling, DOFs and launch).
+CHUNK_FRAMES = 32
 _SUFFIXES = (".usd", ".usda", ".usdc")
 _EPS = 1e-9
 
