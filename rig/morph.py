@@ -91,9 +91,10 @@ def build_layout(blend_shapes, num_points: int) -> MorphLayout:
         k = len(sub_channel)
         sub_channel.append(b)
         idx = np.arange(N, dtype=np.int64) if pidx is None else pidx.astype(np.int64)
-        nz = np.any(off != 0, axis=1)
+        # per component: numpy's any(axis=1) over rows of 3 runs an inner loop of 3 (slow)
+        nz = (off[:, 0] != 0) | (off[:, 1] != 0) | (off[:, 2] != 0)
         if noff is not None:
-            nz |= np.any(noff != 0, axis=1)
+            nz |= (noff[:, 0] != 0) | (noff[:, 1] != 0) | (noff[:, 2] != 0)
         rows_p.append(idx[nz])
         rows_s.append(np.full(int(nz.sum()), k, np.int64))
         rows_d.append(off[nz])

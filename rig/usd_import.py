@@ -315,6 +315,19 @@ def _read_skeleton(skel_query, file) -> Skeleton:
 # animation
 # ----------------------------------------------------------------------------
 
+def _quats(v) -> np.ndarray:
+    """(M, 4) float32 (real, i, j, k) of a Vt quaternion array. A GfQuat keeps its imaginary
+    part first, so the array's buffer reads (i, j, k, real); reordering that beats a Python
+    loop over the quaternions (40 ms for the bench's 240 frames × 6 joints)."""
+    try:
+        a = np.asarray(v)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.ndim != 2 or a.shape[1] != 4 or a.dtype.kind != "f":
+        return np.array([[q.GetReal(), *q.GetImaginary()] for q in v], dtype=np.float32).reshape(-1, 4)
+    return np.ascontiguousarray(a[:, [3, 0, 1, 2]], dtype=np.float32)
+
+
 def _read_track(attr, dtype, width, file, prim, what) -> Track | None:
     if not attr or not attr.HasValue():
         return None
@@ -326,7 +339,7 @@ def _read_track(attr, dtype, width, file, prim, what) -> Track | None:
     rows = []
     for t, v in zip(times if times.size else [None], vals):
         if dtype == "quat":
-            a = np.array([[q.GetReal(), *q.GetImaginary()] for q in v], dtype=np.float32).reshape(-1, 4)
+            a = _quats(v)
         else:
             a = np.asarray(v, dtype=np.float32).reshape((-1, width) if width else (-1,))
         at = "" if t is None else f" at time {t:g}"
