@@ -76,6 +76,12 @@ def sample_track(track: Track, times, kind: str = "linear", held: bool = False) 
     if track.times.size == 0:
         return np.broadcast_to(vals[0], (t.size,) + vals.shape[1:]).astype(np.float32)
     lo, hi, alpha = _bracket(track.times, t, held)
+    if not alpha.any():
+        # Every time on a sample (whole frames of a keyed animation) or held: the samples
+        # themselves, as the blend below would give them; skips its float64 slerp/lerp
+        # (at F = 1 most of a call's pose sampling). A time on the last sample brackets the last
+        # span at alpha 1 and still blends.
+        return vals[lo].astype(np.float32)
     a = vals[lo].astype(np.float64)
     b = vals[hi].astype(np.float64)
     al = alpha.reshape((-1,) + (1,) * (vals.ndim - 1))

@@ -121,6 +121,28 @@ def test_sample_pose_matches_usd_attribute_interpolation(full_stage, full_rig):
     assert full_rig.time_range == (ANIM_TIMES[0], ANIM_TIMES[-1])
 
 
+def test_sample_pose_on_the_samples_is_the_samples(full_stage, full_rig):
+    """Times that all fall on samples take sample_track's shortcut (no blend); they must give
+    what the blend gives them in a batch that does blend (one off-sample time added) and
+    exactly what USD stores (attr.Get at a sample time is the sample)."""
+    from rig.animation import _bracket
+
+    anim = UsdSkel.Animation(full_stage.GetPrimAtPath("/Char/Skel/Anim"))
+    # every sample but the last (there the bracket is the last span at alpha 1), and before the first
+    on = np.array(ANIM_TIMES[:-1] + [ANIM_TIMES[0] - 1.0])
+    assert not _bracket(np.array(ANIM_TIMES), on, False)[2].any()  # the shortcut's premise
+    alone = full_rig.sample_pose(on).numpy()
+    mixed = full_rig.sample_pose(np.append(on, 2.5)).numpy()
+    for name, values in alone.items():
+        assert values.tobytes() == mixed[name][:-1].tobytes(), name
+    order = [full_rig.joint_names.index(j) for j in anim.GetJointsAttr().Get()]
+    for f, t in enumerate(ANIM_TIMES[:-1]):
+        ro = np.array([[q.GetReal(), *q.GetImaginary()] for q in anim.GetRotationsAttr().Get(t)], np.float32)
+        np.testing.assert_array_equal(alone["rotations"][f, order], ro)
+        np.testing.assert_array_equal(alone["translations"][f, order],
+                                      np.asarray(anim.GetTranslationsAttr().Get(t), np.float32))
+
+
 def test_ict_asset_matches_usdskel(ict_asset):
     """The ICT head (26,719 points, 57 shapes) with a random animation over it."""
     stage = with_random_animation(ict_asset, times=(0.0, 1.0), seed=3)
