@@ -242,13 +242,17 @@ def author_lights(stage, root: str, centre, metres: float) -> None:
 
 
 def _skel_root(stage, file) -> str:
-    from pxr import Usd, UsdSkel
+    """The one character's SkelRoot; a source with several is an error (which one would
+    the camera frame?), naming them."""
+    from rig.usd_import import find_skel_roots
 
-    it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
-    for prim in it:
-        if prim.IsA(UsdSkel.Root):
-            return str(prim.GetPath())
-    raise ShotError(f"{file}: no UsdSkel SkelRoot (character) to turn around")
+    roots = find_skel_roots(stage)
+    if not roots:
+        raise ShotError(f"{file}: no UsdSkel SkelRoot (character) to turn around")
+    if len(roots) > 1:
+        raise ShotError(f"{file}: {len(roots)} characters ({', '.join(roots)}); a turntable turns one: "
+                        "give it an asset or a shot holding one character")
+    return roots[0]
 
 
 def _is_shot(stage) -> bool:

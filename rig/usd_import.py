@@ -164,6 +164,29 @@ def _check_composition(stage, file: str) -> None:
     raise RigError("the stage does not compose: " + "; ".join(lines[:3]) + more, file=file)
 
 
+def find_skel_roots(stage) -> tuple[str, ...]:
+    """The paths of every SkelRoot of ``stage`` (instance proxies included), in stage order;
+    a SkelRoot inside another is part of it, not a character of its own."""
+    from pxr import Usd, UsdSkel
+
+    roots = []
+    it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
+    for prim in it:
+        if prim.IsA(UsdSkel.Root):
+            roots.append(str(prim.GetPath()))
+            it.PruneChildren()
+    return tuple(roots)
+
+
+def read_mesh_topology(prim, file: str) -> MeshTopology:
+    """One ``UsdGeom.Mesh`` read and checked as a character's meshes are (types, NaN
+    points, face counts and indices, normals, UVs, subsets and their materials), for
+    meshes outside a SkelRoot. Raises RigError naming the file, the prim and the value."""
+    _check_attribute_types(prim, file)
+    with _reading(file, str(prim.GetPath())):
+        return _read_topology(prim, file)
+
+
 def _find_skel_root(stage, file, skel_root):
     from pxr import Usd, UsdSkel
 
@@ -898,4 +921,4 @@ def load_character(source, skel_root: str | None = None) -> Character:
     return character
 
 
-__all__ = ["load_character", "open_stage", "sample_world_transforms"]
+__all__ = ["load_character", "open_stage", "sample_world_transforms", "find_skel_roots", "read_mesh_topology"]

@@ -185,9 +185,10 @@ def _preview_surface(path: Path, prim, surface) -> Material:
 
 
 def read_materials(path: Path, stage: Usd.Stage) -> dict[str, Material]:
-    """UsdPreviewSurface inputs of every material in the shot, by material path."""
+    """UsdPreviewSurface inputs of every material in the shot, by material path (those inside
+    instances too, by their instance-proxy paths: what an instance's meshes are bound to)."""
     out = {}
-    for prim in stage.Traverse():
+    for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()):
         if not prim.IsA(UsdShade.Material):
             continue
         surface = UsdShade.Material(prim).ComputeSurfaceSource()[0]

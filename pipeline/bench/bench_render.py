@@ -180,7 +180,8 @@ def _ir_difference(kernel: dict, candidates: list[dict], lines: int = 6) -> str:
 def _force(geometry) -> None:
     arrays = []
     for m in geometry:
-        arrays += [m.points, m.normals, *m.attributes.values()]
+        if m is not None:  # (a static prop)
+            arrays += [m.points, m.normals, *m.attributes.values()]
     dr.eval(*[a for a in arrays if a is not None])
     dr.sync_thread()
 
@@ -236,7 +237,6 @@ def measure(shot_path, frames, quality: str, *, width=None, height=None, spp=Non
     renderer._ensure_scene()
     dr.sync_thread()
     build = time.perf_counter() - t0
-    times = np.asarray(todo, dtype=np.float64)
     first_kernels, later = [], []
     was = dr.flag(dr.JitFlag.KernelHistory)
     dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -244,7 +244,7 @@ def measure(shot_path, frames, quality: str, *, width=None, height=None, spp=Non
     try:
         with tempfile.TemporaryDirectory(prefix="facerender-bench-render-") as tmp, _timed_mi_render() as clock:
             t0 = time.perf_counter()
-            geometry = renderer._rig.evaluate(times, space="world")
+            geometry = renderer.evaluate(todo, check=False)
             _force(geometry)
             rig_first_call = time.perf_counter() - t0
             first_kernels += _kernels("rig", todo[0], True)
@@ -252,7 +252,7 @@ def measure(shot_path, frames, quality: str, *, width=None, height=None, spp=Non
             first["rig"] = rig_first_call  # the whole first call: the first frame waits for it
             # The steady rig: the same batch again (what the next batch of a longer shot costs).
             t0 = time.perf_counter()
-            geometry = renderer._rig.evaluate(times, space="world")
+            geometry = renderer.evaluate(todo, check=False)
             _force(geometry)
             rig_steady = (time.perf_counter() - t0) / len(todo)
             later += _kernels("rig", todo[1], False)

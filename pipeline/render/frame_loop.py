@@ -63,6 +63,7 @@ from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_t
 from pipeline.scene import cryptomatte
 from pipeline.scene.denoise import denoise
 from pipeline.scene.build import build_scene
+from pipeline.scene.prop_frames import prop_frames
 from pipeline.scene.handle import AOV_NAMES, aov_layers
 from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
 from pipeline.shot.reader import read_shot
@@ -399,7 +400,7 @@ class ShotRenderer:
         if options.texture_resolution is not None and not 16 <= options.texture_resolution <= 8192:
             raise ValueError(f"texture resolution must be 16..8192 texels, got {options.texture_resolution}")
         self.settings = job_settings(self.shot, options)
-        self._rig = None  # rig.rig.Rig or rig.controls.ControlledRig
+        self._rigs: list = []  # rig.rig.Rig or rig.controls.ControlledRig, one per shot.characters
         self._checked: set[int] = set()  # frames prepare() has checked
         self._handle = None
         self.frames_rendered = 0
@@ -409,25 +410,50 @@ class ShotRenderer:
         state = repr(self._handle) if self._handle is not None else "scene not built yet"
         return f"ShotRenderer({self.shot_path}, {state}, {self.frames_rendered} frame(s) rendered)"
 
+    @property
+    def _rig(self):
+        """The first character's rig (None before :meth:`prepare`): what single-character
+        tools (the benches) use."""
+        return self._rigs[0] if self._rigs else None
+
     def prepare(self, frames: Iterable[int]) -> None:
-        """Load the rig (once) and check it at ``frames`` (shot frames) before any of
-        them renders: the character as :func:`rig.usd_import.load_character` checks it,
+        """Load the rigs (once, one per character of the shot) and check each at ``frames``
+        (shot frames) before any of them renders: the character as
+        :func:`rig.usd_import.load_character` checks it,
         then the DOFs, expressions and pose at each frame (:func:`rig.rig.check_frames`; where
         the character's transforms animate, it also samples them at all of these frames, so
         the batches that render them never reach pxr).
         Raises an input error (:data:`INPUT_ERRORS`); frames already checked are not again."""
-        if self._rig is None:
-            self._rig = load_rig(self.shot.stage)
+        if not self._rigs:
+            self._rigs = [load_rig(self.shot.stage, skel_root=root) for root in self.shot.characters]
         todo = sorted({int(f) for f in frames} - self._checked)
         for start in range(0, len(todo), 1024):  # (F, J) numbers per chunk: bounded memory on long shots
-            check_frames(self._rig, self.shot.time_codes(todo[start:start + 1024]))
+            for rig in self._rigs:
+                check_frames(rig, self.shot.time_codes(todo[start:start + 1024]))
         self._checked.update(todo)
+
+    def evaluate(self, frames: Sequence[int], check: bool = True) -> list:
+        """The scene's per-mesh geometry at shot ``frames`` (one batch), world space: each
+        rig's MeshFrames in :attr:`Shot.characters` order, then the props'
+        (:func:`pipeline.scene.prop_frames.prop_frames`; None for a static one), the order
+        :func:`pipeline.scene.build.build_scene` numbers the meshes in. check: a NaN or
+        inf point is a RigError naming the character's file and mesh."""
+        times = self.shot.time_codes(frames)
+        geometry = []
+        for rig in self._rigs:
+            meshes = rig.evaluate(times, space="world")
+            if check:
+                check_geometry(meshes, frames, rig.character.source)
+            geometry += meshes
+        if self.shot.props:
+            geometry += prop_frames(self.shot.props, [f - self.shot.frame_start for f in frames])
+        return geometry
 
     def _ensure_scene(self, frames: Iterable[int] = ()) -> None:
         t0 = time.perf_counter()
         self.prepare(frames)
         if self._handle is None:
-            self._handle = build_scene(self.shot, self._rig, self.options.texture_resolution)
+            self._handle = build_scene(self.shot, self._rigs, self.options.texture_resolution)
             self.build_seconds = time.perf_counter() - t0
 
     def render(self, frames: Iterable[int], out_dir: str | Path, *, attempts: dict[int, int] | None = None,
@@ -468,8 +494,7 @@ class ShotRenderer:
             try:
                 self._ensure_scene(todo)  # all of this call's frames checked before the first renders
                 # Frames are sampled at their time codes (frame · tcps / fps; see Shot).
-                geometry = self._rig.evaluate(self.shot.time_codes(batch), space="world")
-                check_geometry(geometry, batch, self._rig.character.source)
+                geometry = self.evaluate(batch)
             except INPUT_ERRORS:
                 raise  # the input, not a fault: not a failed attempt (see above)
             except Exception as exc:  # the whole batch fails this attempt
@@ -511,7 +536,9 @@ class ShotRenderer:
                     for part in handle.parts:
                         maps = handle.maps.get(part.key)
                         if maps is not None:
-                            image_io.write_masks_exr(mask_path(out_dir, shot.name, part.name, frame),
+                            # (two characters have groups of the same name: theirs by mesh path then)
+                            group = part.name if len(self._rigs) == 1 else part.key
+                            image_io.write_masks_exr(mask_path(out_dir, shot.name, group, frame),
                                                      {"blush": np.array(maps["blush_mask"]),
                                                       "wrinkle": np.array(maps["wrinkle_mask"])}, meta)
                 image_io.write_exr_layers(path, rgba, layers, meta)

@@ -1,7 +1,8 @@
 """The Mitsuba scene of a shot, built once per process (:func:`build_scene`).
 
-From a resolved :class:`~pipeline.shot.data.Shot` and a :class:`~rig.rig.Rig`:
-one Mitsuba mesh per (USD mesh, material subset), with its faces triangulated
+From a resolved :class:`~pipeline.shot.data.Shot` and its rigs (one per character):
+one Mitsuba mesh per (USD mesh, material subset) of the characters and of the shot's
+props (:mod:`pipeline.shot.props`; point instances flattened, one mesh each), with its faces triangulated
 and its vertices split once where faceVarying UVs have seams; a skin group
 also gets its texture set (:mod:`shading.skin_shader`) and, at ``final``, its
 skin tone's volume (:mod:`shading.skin_volume`). The camera and lights come
@@ -79,8 +80,13 @@ SKIN_MEDIA = ("maps", "homogeneous")
 
 
 def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_medium: str = "maps") -> SceneHandle:
-    """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose.
+    """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose and the shot's
+    props (:attr:`Shot.props`) at its first frame.
 
+    rig: a :class:`~rig.rig.Rig` (or ControlledRig), or a sequence of them, one per
+    character (:attr:`Shot.characters`). Mesh indices (:attr:`Part.mesh_index`, the
+    per-frame geometry list :meth:`SceneHandle.set_frame` reads) run over the rigs' meshes
+    in order, then the props'.
     texture_resolution: texels per side of the skin texture sets (None: each
     material's own ``facerender:skinMaps:resolution``).
     skin_medium: the final skin's volume: ``maps`` (coloured by the skin maps,
@@ -92,17 +98,21 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
         raise ValueError(f"skin_medium {skin_medium!r}: choose one of {', '.join(SKIN_MEDIA)}")
 
     mi.set_variant(backend.MITSUBA_VARIANT)
+    rigs = list(rig) if isinstance(rig, (list, tuple)) else [rig]
     scene_dict = _scene_dict(shot)
     parts: list[Part] = []
     n_points = []
-    # final: skin tone -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
+    # final: (character, skin tone) -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
     media: dict = {}
     if shot.quality == "final":
         register_skin_volume()
-    meters_per_unit = getattr(rig.character, "meters_per_unit", 0.01)
+    meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
-    for mesh_index, cage in enumerate(rig.meshes):
+    # (mesh topology, its character's index or None for a prop, double-sided)
+    sources = [(cage, owner, False) for owner, r in enumerate(rigs) for cage in r.meshes]
+    sources += [(prop.topology, None, prop.double_sided) for prop in shot.props]
+    for mesh_index, (cage, owner, double_sided) in enumerate(sources):
         n_points.append(len(cage.rest_points))
         mesh = cage
         refined = refine_for_render(cage, shot.subdivision_level)
@@ -136,14 +146,16 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                 maps = skin.frame(None, None)
                 bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
                 if shot.quality == "final":
-                    medium, groups = _skin_tone_medium(media, tuple(material.diffuse_color), skin_medium,
-                                                       meters_per_unit)
+                    medium, groups = _skin_tone_medium(media, (owner, tuple(material.diffuse_color)),
+                                                       skin_medium, meters_per_unit)
                     props["interior"] = medium
                     if skin_medium == "maps":
                         groups.append((len(parts), mitsuba_texcoords(st, skin.tile), skin.resolution, gain,
                                        maps["albedo"]))
             else:
                 bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st)
+                if double_sided and bsdf["type"] not in ("twosided", "mask"):  # (a mask's layer is two-sided)
+                    bsdf = {"type": "twosided", "material": bsdf}
             props["bsdf"] = mi.load_dict(bsdf)
             emitter = emitter_for(material, load_inputs(material) if st is not None else None)
             if emitter is not None:
@@ -251,23 +263,25 @@ def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st) -> 
     return bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
 
 
-def _skin_tone_medium(media: dict, tone: tuple, skin_medium: str, meters_per_unit: float) -> tuple:
-    """(interior medium, its groups) of skin tone ``tone`` at ``final``: one medium per
-    tone, loaded on first use and shared by the tone's groups (a random walk may cross
-    between them); the caller appends the groups its albedo grid covers."""
+def _skin_tone_medium(media: dict, key: tuple, skin_medium: str, meters_per_unit: float) -> tuple:
+    """(interior medium, its groups) of ``key`` = (character index, skin tone) at ``final``:
+    one medium per tone of a character, loaded on first use and shared by its groups (a
+    random walk may cross between them; two characters get a grid each, not one spanning
+    both); the caller appends the groups its albedo grid covers."""
     import mitsuba as mi
 
-    if tone not in media:
+    tone = key[1]
+    if key not in media:
         medium = skin_volume_dict(tone, meters_per_unit) if skin_medium == "maps" else \
             skin_medium_homogeneous(tone, meters_per_unit)
-        media[tone] = (mi.load_dict(medium), [])
-    return media[tone]
+        media[key] = (mi.load_dict(medium), [])
+    return media[key]
 
 
 def _skin_volumes(media: dict) -> list[Volume]:
     """The albedo grid of each skin tone's volume over its groups (none with skin_medium="homogeneous")."""
     volumes = []
-    for tone, (_, groups) in media.items():
+    for (_, tone), (_, groups) in media.items():
         if groups:
             index, uv, res, gain, rest = zip(*groups)
             volumes.append(Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))

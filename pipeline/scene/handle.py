@@ -160,8 +160,10 @@ class SceneHandle:
     def set_frame(self, geometry, batch_index: int, camera_index: int) -> None:
         """Write frame ``batch_index`` of the rig output into the scene.
 
-        geometry: the rig's per-mesh outputs for a batch of frames, world space,
-            points (F, N, 3) float32 (and normals) as drjit tensors.
+        geometry: per mesh (:attr:`Part.mesh_index`) its outputs for a batch of frames,
+            world space, points (F, N, 3) float32 (and normals) as drjit tensors: the
+            rigs' MeshFrames, then the props' (:func:`pipeline.scene.prop_frames.prop_frames`);
+            None for a static prop, which is not written.
         camera_index: frame index into the shot's per-frame camera and light
             data (0 = the shot's first frame).
         """
@@ -173,6 +175,9 @@ class SceneHandle:
         refined = self._refined_frame(geometry, batch_index)
         for part in self.parts:
             frames = geometry[part.mesh_index]
+            if frames is None:  # static: as built
+                positions.append(None)
+                continue
             n = self._n_points[part.mesh_index]
             # The offset must be opaque: a Python literal would be baked into the
             # gather kernel and force a recompilation every frame.
@@ -220,6 +225,8 @@ class SceneHandle:
         out = {}
         for i, refinement in self.refinements.items():
             frames = geometry[i]
+            if frames is None:
+                continue
             offset = dr.opaque(backend.UInt32, batch_index * self._n_points[i] * 3)
             normals = None
             if frames.normals is not None and refinement.refined.topology.normals_interpolation in ("vertex",

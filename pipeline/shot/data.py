@@ -103,6 +103,8 @@ class Shot:
     view: the display view of the PNG previews (:func:`shading.colour.display_views`).
     subdivision_level: times each mesh is refined by its ``subdivisionScheme`` at render
         time (``facerender:subdivisionLevel``; 0: the control cage, as authored).
+    characters: the SkelRoot paths, one rig each (:func:`rig.controls.load_rig`), in stage order.
+    props: the meshes outside them (:mod:`pipeline.shot.props`), static or animated.
     origin: where width, height and spp were set ("file: prim: attribute", or
         the option that overrode it), for messages about them.
 
@@ -138,6 +140,8 @@ class Shot:
     subdivision_level: int = 0
     origin: dict[str, str] = field(default_factory=dict)
     time_codes_per_second: float = 24.0
+    characters: tuple[str, ...] = ()
+    props: tuple = ()  # of pipeline.shot.props.Prop (not imported: that reader imports this module)
 
     @property
     def frames(self) -> list[int]:

@@ -1,7 +1,8 @@
 """Read a USD shot once into plain Python data (:mod:`pipeline.shot.data`):
 frame range, render settings and product (:mod:`pipeline.shot.settings`),
 camera (:mod:`pipeline.shot.camera`), lights (:mod:`pipeline.shot.lights`)
-and the materials its characters are bound to (:mod:`shading.material_reading`).
+the meshes outside the characters (:mod:`pipeline.shot.props`: props, sets, instances), the
+characters' SkelRoots, and the materials (:mod:`shading.material_reading`).
 
 Nothing here is called per frame; after :func:`read_shot` the frame loop never
 touches ``pxr``. Everything the shot asks for that facerender cannot do yet is
@@ -23,14 +24,15 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import Usd
 
 from pipeline.shot.camera import read_camera
 from pipeline.shot.data import DEFAULT_AOVS, Shot, ShotError, shot_error
 from pipeline.shot.lights import read_lights
 from pipeline.shot.limits import MAX_SEED
+from pipeline.shot.props import read_props
 from pipeline.shot.settings import read_render_product, read_render_settings
-from rig.usd_import import open_stage
+from rig.usd_import import find_skel_roots, open_stage
 from shading.material_reading import MaterialError, read_materials
 
 
@@ -56,9 +58,10 @@ def read_shot(path: str | Path) -> Shot:
     lights = tuple(read_lights(path, stage, frames, times))
     if not lights:
         warnings.warn(f"{path}: the shot has no UsdLux lights; rendering with a dim grey environment")
-    if not any(p.IsA(UsdSkel.Root) for p in stage.Traverse()):
+    characters = find_skel_roots(stage)
+    if not characters:
         raise shot_error(path, "/", "no UsdSkel SkelRoot (character) in the shot")
-    _warn_unrendered_geometry(path, stage)
+    props = read_props(path, stage, times)
     try:
         materials = read_materials(path, stage)
     except MaterialError as exc:  # shading does not know pipeline's error: the same message, as a ShotError
@@ -71,7 +74,7 @@ def read_shot(path: str | Path) -> Shot:
         spp=settings["facerender:samplesPerPixel"],
         max_depth=settings["facerender:maxDepth"],
         seed=seed, origin=origin,
-        camera=camera, lights=lights, materials=materials,
+        camera=camera, lights=lights, materials=materials, characters=characters, props=props,
         product_pattern=product.get("pattern"), aovs=product.get("aovs", DEFAULT_AOVS),
         quality=settings["facerender:quality"], denoise=settings["facerender:denoise"],
         view=settings["facerender:view"],
@@ -110,17 +113,6 @@ def _frame_range(path: Path, stage: Usd.Stage, fps: float, tcps: float) -> tuple
                              f"start/end time codes must be whole frames, got {start:g}..{end:g}")
         ends.append(int(round(frame)))
     return ends[0], ends[1]
-
-
-def _warn_unrendered_geometry(path: Path, stage: Usd.Stage) -> None:
-    """Only characters (geometry under a SkelRoot) are rendered so far: say so
-    for any other gprim instead of leaving it out silently."""
-    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
-    for prim in it:
-        if prim.IsA(UsdSkel.Root):
-            it.PruneChildren()
-        elif prim.IsA(UsdGeom.Gprim):
-            warnings.warn(f"{path}: {prim.GetPath()}: {prim.GetTypeName()} outside a SkelRoot is not rendered yet")
 
 
 __all__ = ["read_shot"]
