@@ -187,6 +187,12 @@ def read_mesh_topology(prim, file: str) -> MeshTopology:
         return _read_topology(prim, file)
 
 
+def check_attribute_types(prim, file: str) -> None:
+    """RigError for an attribute of ``prim`` authored with another value type than its
+    schema's (``string positions = "3"``), naming the file, the prim and the value."""
+    _check_attribute_types(prim, file)
+
+
 def _find_skel_root(stage, file, skel_root):
     from pxr import Usd, UsdSkel
 
@@ -921,4 +927,5 @@ def load_character(source, skel_root: str | None = None) -> Character:
     return character
 
 
-__all__ = ["load_character", "open_stage", "sample_world_transforms", "find_skel_roots", "read_mesh_topology"]
+__all__ = ["load_character", "open_stage", "sample_world_transforms", "find_skel_roots", "read_mesh_topology",
+           "check_attribute_types"]

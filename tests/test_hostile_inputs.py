@@ -3,8 +3,8 @@
 Seeded mutations of the small test shot (``shot_builders.tiny_shot``), each run through
 the command line in this process (``pipeline.cli.main``):
 
-- every rig, camera and settings attribute set to NaN, inf, empty, huge, negative or of
-  the wrong type;
+- every rig, camera and settings attribute, and a prop's and a PointInstancer's outside the
+  SkelRoot (:func:`_with_props`), set to NaN, inf, empty, huge, negative or of the wrong type;
 - DOF expressions from the grammar fuzzer, up to the parser's limits and past them;
 - the shot file truncated at random offsets;
 - manifests with fields of the wrong type.
@@ -29,7 +29,7 @@ from pxr import Sdf, Usd, Vt
 
 from pipeline.cli import main
 from rig.expressions import MAX_DEPTH
-from shot_builders import tiny_shot
+from shot_builders import add_point_instancer, add_quad, tiny_shot
 from test_expression_fuzz import mutate, nested_to, valid
 
 SEED = 18
@@ -62,7 +62,40 @@ SETTINGS_ATTRIBUTES = [
     ("/Render/Settings", "resolution", False),
     ("/Render/Settings", "facerender:samplesPerPixel", False),
 ]
+# Geometry outside the SkelRoot (_with_props adds it)
+PROP_ATTRIBUTES = [
+    ("/Set/Prop", "points", True),
+    ("/Set/Prop", "faceVertexCounts", False),
+    ("/Set/Prop", "faceVertexIndices", False),
+    ("/Set/Prop", "xformOp:translate", True),
+    ("/Set/Pebbles", "protoIndices", False),
+    ("/Set/Pebbles", "positions", True),
+    ("/Set/Pebbles", "orientations", False),
+    ("/Set/Pebbles", "scales", False),
+]
 MUTATIONS = ("nan", "inf", "empty", "huge", "negative", "wrong_type")
+
+
+def _with_props(shot: Path) -> Path:
+    """The shot plus an animated prop (its points and transform keyed at frames 1 and 2) and a
+    PointInstancer of three instances (positions keyed), beside the character."""
+    from pxr import Gf, UsdGeom
+
+    stage = Usd.Stage.Open(str(shot))
+    prop = add_quad(stage, "/Set/Prop", (-2, 0, 0), 0.5, (0.2, 0.6, 0.2))
+    points = prop.GetPointsAttr().Get()
+    for t in (1, 2):
+        prop.GetPointsAttr().Set(points, t)
+    op = UsdGeom.Xformable(prop).AddTranslateOp()
+    op.Set(Gf.Vec3d(0, 0, 0), 1)
+    op.Set(Gf.Vec3d(0.5, 0, 0), 2)
+    inst = add_point_instancer(stage, "/Set/Pebbles", [(-2, -2, 0), (0, -2, 0), (2, -2, 0)],
+                               orientations=[Gf.Quath(1, 0, 0, 0)] * 3, scales=[(1, 1, 1)] * 3)
+    positions = inst.GetPositionsAttr().Get()
+    for t in (1, 2):
+        inst.GetPositionsAttr().Set(positions, t)
+    stage.Save()
+    return shot
 
 
 def _mutated(value, kind: str, rng: random.Random):
@@ -114,7 +147,7 @@ def _apply(shot: Path, prim_path: str, name: str, kind: str, rng: random.Random)
 def _cases():
     rng = random.Random(SEED)
     cases = []
-    for prim, name, _ in RIG_ATTRIBUTES + CAMERA_ATTRIBUTES + SETTINGS_ATTRIBUTES:
+    for prim, name, _ in RIG_ATTRIBUTES + CAMERA_ATTRIBUTES + SETTINGS_ATTRIBUTES + PROP_ATTRIBUTES:
         for kind in MUTATIONS:
             cases.append(pytest.param(prim, name, kind, rng.randrange(2**31), id=f"{prim}.{name}-{kind}"))
     return cases
@@ -150,6 +183,8 @@ def _check(code: int, err: str, names: tuple[str, ...], out: Path) -> None:
 @pytest.mark.parametrize("prim, name, kind, seed", _cases())
 def test_mutated_attribute(tmp_path, capsys, prim, name, kind, seed):
     shot = tiny_shot(tmp_path / "shot.usda")
+    if prim.startswith("/Set/"):
+        _with_props(shot)
     _apply(shot, prim, name, kind, random.Random(seed))
     out = tmp_path / "out"
     code, err = _run(["-q", "render", str(shot), "-o", str(out), "--frames", "1-2", "--retries", "0"], capsys)

@@ -123,3 +123,62 @@ def test_a_bad_second_character_is_an_input_error_before_any_frame(shot, tmp_pat
     with pytest.raises(RigError, match=r"/Shot/Right/Anim"):
         render_shot(bad, tmp_path / "out", RenderOptions(frames="1", progress=False))
     assert not any((tmp_path / "out").glob("*.exr"))
+
+
+def ict_pair_shot(path: Path, asset: Path) -> Path:
+    """Two references to the ICT head side by side (/Shot/Left, /Shot/Right, 32 cm apart),
+    each with its own ``over "Controls"``: only the right one keys ``joy`` 0 → 1 over frames 1-2."""
+    from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdRender
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(2)
+    stage.SetFramesPerSecond(24)
+    for name, x in (("Left", -16.0), ("Right", 16.0)):
+        char = stage.DefinePrim(f"/Shot/{name}")
+        char.GetReferences().AddReference(str(asset), "/ICTFace")
+        UsdGeom.Xformable(char).AddTranslateOp().Set(Gf.Vec3d(x, 0, 0))
+    for name, joy in (("Left", (0.0, 0.0)), ("Right", (0.0, 1.0))):
+        attr = stage.OverridePrim(f"/Shot/{name}/Controls").CreateAttribute("facerender:dof:joy",
+                                                                            Sdf.ValueTypeNames.Float)
+        attr.Set(joy[0], 1)
+        attr.Set(joy[1], 2)
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(1.0, 1000.0))
+    UsdGeom.Xformable(cam).AddTranslateOp().Set(Gf.Vec3d(0, -4, 110))
+    UsdLux.DistantLight.Define(stage, "/Sun").CreateIntensityAttr(3.0)
+    settings = UsdRender.Settings.Define(stage, "/Render/Settings")
+    settings.CreateResolutionAttr(Gf.Vec2i(96, 48))
+    settings.CreateCameraRel().SetTargets([cam.GetPath()])
+    settings.GetPrim().CreateAttribute("facerender:samplesPerPixel", Sdf.ValueTypeNames.Int).Set(1)
+    stage.Save()
+    return path
+
+
+def test_two_ict_faces_one_smiling(ict_asset, tmp_path):
+    """The issue's case: two ICT characters keyed through their own controls; both render,
+    the smiling one's mouth moves, the other's pixels stay as they were."""
+    renderer = ShotRenderer(ict_pair_shot(tmp_path / "pair.usda", ict_asset),
+                            RenderOptions(progress=False, texture_resolution=64))
+    renderer._ensure_scene([1, 2])
+    handle, masks = renderer._handle, {}
+    geometry = {}
+    for frame in (1, 2):
+        geometry[frame] = [np.array(m.points) for m in renderer.evaluate([frame])]
+        handle.set_frame(renderer.evaluate([frame]), 0, frame - 1)
+        _, layers = handle.render_layers(renderer.shot.seed, ("objectId",))
+        ids = {name: i for i, name in handle.object_names.items()}
+        masks[frame] = {c: layers["objectId"][..., 0] == ids[f"{c}/Head"] for c in CHARACTERS}
+    assert all(masks[f][c].sum() > 100 for f in (1, 2) for c in CHARACTERS)
+    meshes = [m.path for r in renderer._rigs for m in r.meshes]
+    left = [i for i, p in enumerate(meshes) if p.startswith("/Shot/Left/")]
+    right = [i for i, p in enumerate(meshes) if p.startswith("/Shot/Right/")]
+    assert all(np.array_equal(geometry[1][i], geometry[2][i]) for i in left)
+    head = meshes.index("/Shot/Right/Head")
+    assert np.abs(geometry[2][head] - geometry[1][head]).max() > 0.3  # cm: the smile
+    assert any(not np.array_equal(geometry[1][i], geometry[2][i]) for i in right)
+    np.testing.assert_array_equal(masks[1]["/Shot/Left"], masks[2]["/Shot/Left"])

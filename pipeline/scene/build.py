@@ -109,10 +109,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
-    # (mesh topology, its character's index or None for a prop, double-sided)
-    sources = [(cage, owner, False) for owner, r in enumerate(rigs) for cage in r.meshes]
-    sources += [(prop.topology, None, prop.double_sided) for prop in shot.props]
-    for mesh_index, (cage, owner, double_sided) in enumerate(sources):
+    for mesh_index, (cage, owner, double_sided) in enumerate(mesh_sources(rigs, shot)):
         n_points.append(len(cage.rest_points))
         mesh = cage
         refined = refine_for_render(cage, shot.subdivision_level)
@@ -153,9 +150,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                         groups.append((len(parts), mitsuba_texcoords(st, skin.tile), skin.resolution, gain,
                                        maps["albedo"]))
             else:
-                bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st)
-                if double_sided and bsdf["type"] not in ("twosided", "mask"):  # (a mask's layer is two-sided)
-                    bsdf = {"type": "twosided", "material": bsdf}
+                bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st, double_sided)
             props["bsdf"] = mi.load_dict(bsdf)
             emitter = emitter_for(material, load_inputs(material) if st is not None else None)
             if emitter is not None:
@@ -254,13 +249,24 @@ def material_groups(mesh) -> dict[str, np.ndarray]:
     return groups
 
 
-def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st) -> dict:
+def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st, double_sided: bool = False) -> dict:
     """The BSDF dict of a group that is not skin: its material's inputs, with the
-    material's texture files where the mesh has UVs (``st``)."""
+    material's texture files where the mesh has UVs (``st``); ``double_sided`` (a prop's
+    ``doubleSided``): wrapped in a ``twosided`` (a mask's layer already is)."""
     if material is not None and material.textures and st is None:
         warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
                       "primvars:st; its textures are not used")
-    return bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
+    bsdf = bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
+    if double_sided and bsdf["type"] not in ("twosided", "mask"):
+        bsdf = {"type": "twosided", "material": bsdf}
+    return bsdf
+
+
+def mesh_sources(rigs, shot: Shot) -> list[tuple]:
+    """The scene's meshes in mesh-index order: (topology, the index of its character in
+    ``rigs`` or None for a prop, double-sided) for every rig's meshes, then the props'."""
+    sources = [(cage, owner, False) for owner, r in enumerate(rigs) for cage in r.meshes]
+    return sources + [(prop.topology, None, prop.double_sided) for prop in shot.props]
 
 
 def _skin_tone_medium(media: dict, key: tuple, skin_medium: str, meters_per_unit: float) -> tuple:

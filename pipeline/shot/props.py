@@ -21,18 +21,19 @@ them and is built once.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import Tf, Usd, UsdGeom, UsdSkel
 
 from pipeline.shot.data import ShotError, shot_error
 from rig.character import MeshTopology
 from rig.errors import RigError
 from rig.transforms import from_usd_matrix
-from rig.usd_import import read_mesh_topology
+from rig.usd_import import check_attribute_types, read_mesh_topology
 
 RENDER_PURPOSES = ("default", "render")
 
@@ -109,18 +110,59 @@ def read_props(path: Path, stage: Usd.Stage, times: np.ndarray) -> tuple[Prop, .
             continue
         if prim.IsA(UsdGeom.PointInstancer):
             it.PruneChildren()  # its prototypes render through it
-            props += _instancer_props(path, stage, UsdGeom.PointInstancer(prim), times, caches)
-        elif prim.IsA(UsdGeom.Mesh):
-            visible = _visibility(prim, times)
-            if visible is not None and not visible.any():
-                continue
-            prop = _mesh_prop(path, prim, times, caches)
-            if prop is not None:
-                props.append(replace(prop, visible=visible))
+        if prim.IsA(UsdGeom.PointInstancer) or prim.IsA(UsdGeom.Mesh):
+            with _reading(path, prim):
+                found = _prim_props(path, stage, prim, times, caches)
+            for prop in found:
+                _check_world_points(path, prop, times)
+            props += found
         elif prim.IsA(UsdGeom.Gprim):
             warnings.warn(f"{path}: {prim.GetPath()}: {prim.GetTypeName()} outside a SkelRoot is not rendered "
                           "(of the gprims, only Mesh prims are)")
     return tuple(props)
+
+
+def _prim_props(path: Path, stage, prim, times, caches) -> list[Prop]:
+    """The Props of one PointInstancer or Mesh prim (none for a mesh invisible throughout)."""
+    if prim.IsA(UsdGeom.PointInstancer):
+        return _instancer_props(path, stage, UsdGeom.PointInstancer(prim), times, caches)
+    visible = _visibility(prim, times)
+    if visible is not None and not visible.any():
+        return []
+    prop = _mesh_prop(path, prim, times, caches)
+    return [] if prop is None else [replace(prop, visible=visible)]
+
+
+@contextlib.contextmanager
+def _reading(path: Path, prim):
+    """A value pxr itself refuses to compute (an xformOp of the wrong type: Tf.ErrorException)
+    or one the characters' checks refuse (RigError) is a ShotError naming the file and the
+    prim, not a traceback."""
+    try:
+        yield
+    except RigError as exc:  # (the checks shared with the characters' reader)
+        raise ShotError(str(exc)) from None
+    except Tf.ErrorException as exc:
+        text = " ".join(str(exc).split())
+        raise shot_error(path, prim.GetPath(), f"cannot be read: {text[-300:]}") from None
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _check_world_points(path: Path, prop: Prop, times, chunk: int = 64) -> None:
+    """ShotError when the prop's world-space points are not finite in float32 at some frame
+    (a huge transform of huge points): checked here, before the first frame renders."""
+    frames = len(times) if prop.animated else 1
+    for start in range(0, frames, chunk):
+        idx = np.arange(start, min(frames, start + chunk))
+        with np.errstate(over="ignore", invalid="ignore"):
+            points, _ = prop.world_frames(idx)
+        bad = ~np.isfinite(points).all(axis=(1, 2))
+        if bad.any():
+            f = int(idx[np.flatnonzero(bad)[0]])
+            raise shot_error(path, prop.path, f"its world-space points are not finite in float32 at time code "
+                             f"{times[f]:g} (a transform or point beyond ±3.4e38)")
 
 
 def _visibility(prim, times) -> np.ndarray | None:
@@ -218,6 +260,7 @@ def _instancer_props(path: Path, stage, instancer, times, caches) -> list[Prop]:
     beyond the count at a frame are invisible there."""
     prim = instancer.GetPrim()
     where = prim.GetPath()
+    check_attribute_types(prim, str(path))  # (a RigError: _reading makes it a ShotError)
     if _visibility(prim, times) is not None:
         warnings.warn(f"{path}: {where}: the visibility of a PointInstancer is not applied per frame; "
                       "it is rendered where visible at the first frame")
