@@ -163,7 +163,7 @@ def test_two_ict_faces_one_smiling(ict_asset, tmp_path):
     """The issue's case: two ICT characters keyed through their own controls; both render,
     the smiling one's mouth moves, the other's pixels stay as they were."""
     renderer = ShotRenderer(ict_pair_shot(tmp_path / "pair.usda", ict_asset),
-                            RenderOptions(progress=False, texture_resolution=64))
+                            RenderOptions(progress=False, texture_resolution=64, write_masks=True))
     renderer._ensure_scene([1, 2])
     handle, masks = renderer._handle, {}
     geometry = {}
@@ -182,3 +182,8 @@ def test_two_ict_faces_one_smiling(ict_asset, tmp_path):
     assert np.abs(geometry[2][head] - geometry[1][head]).max() > 0.3  # cm: the smile
     assert any(not np.array_equal(geometry[1][i], geometry[2][i]) for i in right)
     np.testing.assert_array_equal(masks[1]["/Shot/Left"], masks[2]["/Shot/Left"])
+    # --write-masks: each head's skin groups get files of their own (not one overwriting the other)
+    assert [r.status for r in renderer.render([2], tmp_path / "out")] == ["done"]
+    masks_written = sorted(p.name for p in (tmp_path / "out" / "masks").glob("*.exr"))
+    for c in ("Shot_Left_Head", "Shot_Right_Head"):
+        assert any(name.startswith(f"pair.{c}_") for name in masks_written), masks_written
