@@ -147,9 +147,6 @@ def _reading(path: Path, prim):
         raise shot_error(path, prim.GetPath(), f"cannot be read: {text[-300:]}") from None
 
 
-_FLOAT32_MAX = float(np.finfo(np.float32).max)
-
-
 def _check_world_points(path: Path, prop: Prop, times, chunk: int = 64) -> None:
     """ShotError when the prop's world-space points are not finite in float32 at some frame
     (a huge transform of huge points): checked here, before the first frame renders."""
@@ -181,24 +178,17 @@ def _visibility(prim, times) -> np.ndarray | None:
     return None if vis.all() else vis
 
 
-def _read_topology(path: Path, prim, name: str | None = None) -> MeshTopology:
-    """The mesh as :func:`rig.usd_import.read_mesh_topology` reads it (validated: NaN points,
-    counts that do not sum, indices out of range), its error as a ShotError."""
-    try:
-        topo = read_mesh_topology(prim, str(path))
-    except RigError as exc:
-        raise ShotError(str(exc)) from None
-    return topo if name is None else replace(topo, path=name)
-
-
-def _mesh_prop(path: Path, prim, times, caches, name: str | None = None) -> Prop | None:
+def _mesh_prop(path: Path, prim, times, caches) -> Prop | None:
     """A Prop of the Mesh ``prim`` (None, warned, when it has no faces): its points,
-    normals and local-to-world transform sampled at every frame where they vary."""
+    normals and local-to-world transform sampled at every frame where they vary. The
+    mesh is read as a character's (:func:`rig.usd_import.read_mesh_topology`: NaN points,
+    counts that do not sum, indices out of range; a RigError that :func:`_reading` turns
+    into a ShotError)."""
     mesh = UsdGeom.Mesh(prim)
     if not len(mesh.GetFaceVertexCountsAttr().Get() or ()):
         warnings.warn(f"{path}: {prim.GetPath()}: mesh has no faces; skipped")
         return None
-    topo = _read_topology(path, prim, name)
+    topo = read_mesh_topology(prim, str(path))
     for attr in (mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()):
         if attr.ValueMightBeTimeVarying():
             warnings.warn(f"{path}: {prim.GetPath()}: {attr.GetName()} is time-sampled; the topology of the "
@@ -269,26 +259,27 @@ def _instancer_props(path: Path, stage, instancer, times, caches) -> list[Prop]:
     prototypes = instancer.GetPrototypesRel().GetForwardedTargets()
     per_frame = [_instances_at(path, instancer, t, len(prototypes)) for t in times]
     count = max(len(p) for p, _, _ in per_frame)
-    meshes = [_prototype_meshes(path, stage, where, target) for target in prototypes]
+    above = np.stack([from_usd_matrix(c.GetLocalToWorldTransform(prim)) for c in caches])
     props = []
-    for proto, mesh_list in enumerate(meshes):
+    for proto, target in enumerate(prototypes):
+        # Each prototype mesh is read once: (its Prop, its name below the instancer, mesh-to-prototype-root (F, 4, 4))
+        bases = []
+        for mesh_prim, root in _prototype_meshes(path, stage, where, target):
+            base = _mesh_prop(path, mesh_prim, times, caches)
+            if base is not None:
+                below = np.stack([from_usd_matrix(c.ComputeRelativeTransform(mesh_prim, root)[0]) for c in caches])
+                bases.append((base, str(mesh_prim.GetPath().MakeRelativePath(root.GetPath().GetParentPath())),
+                              below))
         for i in range(count):
             seen = np.array([i < len(p) and p[i] == proto and shown[i] for p, _, shown in per_frame])
             if not seen.any():
                 continue
             xf = np.stack([x[i] if i < len(x) else np.eye(4) for _, x, _ in per_frame])
-            for mesh_prim, root in mesh_list:
-                rel = str(mesh_prim.GetPath().MakeRelativePath(root.GetPath().GetParentPath()))
-                prop = _mesh_prop(path, mesh_prim, times, caches, f"{where}[{i}]/{rel}")
-                if prop is None:
-                    continue
-                # prototype-root space -> world: the mesh below its root, then the instance, then the instancer
-                below = np.stack([from_usd_matrix(c.ComputeRelativeTransform(mesh_prim, root)[0]) for c in caches])
-                above = np.stack([from_usd_matrix(c.GetLocalToWorldTransform(prim)) for c in caches])
-                worlds = above @ xf @ below
+            for base, rel, below in bases:
+                worlds = above @ xf @ below  # the mesh below its root, then the instance, then the instancer
                 _check_matrices(path, where, worlds, times)
-                topo = replace(prop.topology, world_from_mesh=worlds[0])
-                props.append(replace(prop, topology=topo, world_from_mesh=worlds if np.any(worlds != worlds[0])
+                topo = replace(base.topology, path=f"{where}[{i}]/{rel}", world_from_mesh=worlds[0])
+                props.append(replace(base, topology=topo, world_from_mesh=worlds if np.any(worlds != worlds[0])
                                      else None, visible=None if seen.all() else seen))
     return props
 
