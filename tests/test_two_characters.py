@@ -187,3 +187,15 @@ def test_two_ict_faces_one_smiling(ict_asset, tmp_path):
     masks_written = sorted(p.name for p in (tmp_path / "out" / "masks").glob("*.exr"))
     for c in ("Shot_Left_Head", "Shot_Right_Head"):
         assert any(name.startswith(f"pair.{c}_") for name in masks_written), masks_written
+
+
+def test_bake_bakes_both_characters_like_usdskel(shot, tmp_path):
+    from rig.bake import bake_usd
+    from test_bake import assert_baked_like_usdskel
+
+    out = tmp_path / "baked.usda"
+    bake_usd(shot, out)
+    baked = assert_baked_like_usdskel(str(shot), out)
+    for root in CHARACTERS:
+        assert baked.GetPrimAtPath(f"{root}/Geo").GetAttribute("points").GetNumTimeSamples() == len(
+            range(FRAMES[0], FRAMES[1] + 1))
