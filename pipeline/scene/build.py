@@ -109,7 +109,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
-    for mesh_index, (cage, owner, double_sided) in enumerate(mesh_sources(rigs, shot)):
+    for mesh_index, (cage, owner, double_sided, static) in enumerate(mesh_sources(rigs, shot)):
         n_points.append(len(cage.rest_points))
         mesh = cage
         refined = refine_for_render(cage, shot.subdivision_level)
@@ -167,7 +167,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                                             vertex_attributes)
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
             parts.append(Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
-                              name=name, tile=tile, material=material_path, mesh_path=mesh.path))
+                              name=name, tile=tile, material=material_path, mesh_path=mesh.path, static=static))
     if emissive:
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
@@ -264,9 +264,10 @@ def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st, dou
 
 def mesh_sources(rigs, shot: Shot) -> list[tuple]:
     """The scene's meshes in mesh-index order: (topology, the index of its character in
-    ``rigs`` or None for a prop, double-sided) for every rig's meshes, then the props'."""
-    sources = [(cage, owner, False) for owner, r in enumerate(rigs) for cage in r.meshes]
-    return sources + [(prop.topology, None, prop.double_sided) for prop in shot.props]
+    ``rigs`` or None for a prop, double-sided, static: never written per frame) for every
+    rig's meshes, then the props'."""
+    sources = [(cage, owner, False, False) for owner, r in enumerate(rigs) for cage in r.meshes]
+    return sources + [(prop.topology, None, prop.double_sided, not prop.animated) for prop in shot.props]
 
 
 def _skin_tone_medium(media: dict, key: tuple, skin_medium: str, meters_per_unit: float) -> tuple:

@@ -76,6 +76,7 @@ class Part:
     map_keys: dict = field(default_factory=dict)  # skin map name -> its bitmap's parameter key
     material: str | None = None  # bound material path
     mesh_path: str = ""
+    static: bool = False  # a static prop: never written after the build
 
 
 @dataclass
@@ -127,6 +128,11 @@ class SceneHandle:
                 keys = [k for k in params.keys() if k.startswith(part.key + ".")]
                 part.map_keys = {name: next(k for k in keys if k.endswith(suffix))
                                  for name, suffix in KEY_MAP_SUFFIXES.items()}
+        # A static prop's parameters are never written: out of the map, so that update(),
+        # which schedules every parameter it holds, costs nothing per static prop.
+        static = tuple(f"{p.key}." for p in parts if p.static)
+        for key in [k for k in params.keys() if k.startswith(static)] if static else ():
+            del params[key]
         self._integrators: dict = {}
         # Registry id of each part's Mitsuba shape (what the shape_index AOV holds).
         self._shape_ids = {s.id(): int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in scene.shapes()}
