@@ -55,7 +55,6 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 from rig.backend import dr
 
