@@ -264,3 +264,20 @@ def test_a_shot_without_props_reads_none(tmp_path):
     assert read_shot(tiny_shot(tmp_path / "tiny.usda")).props == ()
 
 
+
+
+def test_a_set_without_a_character_renders(tmp_path):
+    """Props alone are a shot (a set, a lookdev plate); a shot with neither is an error."""
+    path = tiny_shot(tmp_path / "set.usda", frames=(1, 2))
+    stage = Usd.Stage.Open(str(path))
+    stage.RemovePrim("/Char")
+    add_quad(stage, "/Set/Backdrop", (0, 0, -3), 10, (0.5, 0.5, 0.5))
+    stage.Save()
+    renderer, frames = render_frames(path, (1, 2))
+    assert renderer._rigs == [] and renderer.shot.characters == ()
+    np.testing.assert_allclose(frames[2][0][..., 3], 1.0, atol=1e-6)
+    assert (_pixels(frames[2], "/Set/Backdrop")).all()
+    stage.RemovePrim("/Set")
+    stage.Save()
+    with pytest.raises(ShotError, match=r"set\.usda: /: nothing to render"):
+        read_shot(path)

@@ -106,7 +106,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     media: dict = {}
     if shot.quality == "final":
         register_skin_volume()
-    meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01)
+    meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01) if rigs else 0.01  # (skin only)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
     for mesh_index, (cage, owner, double_sided, static) in enumerate(mesh_sources(rigs, shot)):

@@ -59,9 +59,9 @@ def read_shot(path: str | Path) -> Shot:
     if not lights:
         warnings.warn(f"{path}: the shot has no UsdLux lights; rendering with a dim grey environment")
     characters = find_skel_roots(stage)
-    if not characters:
-        raise shot_error(path, "/", "no UsdSkel SkelRoot (character) in the shot")
     props = read_props(path, stage, times)
+    if not characters and not props:
+        raise shot_error(path, "/", "nothing to render: no UsdSkel SkelRoot (character) and no Mesh in the shot")
     try:
         materials = read_materials(path, stage)
     except MaterialError as exc:  # shading does not know pipeline's error: the same message, as a ShotError
