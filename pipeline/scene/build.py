@@ -1,7 +1,8 @@
 """The Mitsuba scene of a shot, built once per process (:func:`build_scene`).
 
-From a resolved :class:`~pipeline.shot.data.Shot` and a :class:`~rig.rig.Rig`:
-one Mitsuba mesh per (USD mesh, material subset), with its faces triangulated
+From a resolved :class:`~pipeline.shot.data.Shot` and its rigs (one per character):
+one Mitsuba mesh per (USD mesh, material subset) of the characters and of the shot's
+props (:mod:`pipeline.shot.props`; point instances flattened, one mesh each), with its faces triangulated
 and its vertices split once where faceVarying UVs have seams; a skin group
 also gets its texture set (:mod:`shading.skin_shader`) and, at ``final``, its
 skin tone's volume (:mod:`shading.skin_volume`). The camera and lights come
@@ -23,7 +24,7 @@ import warnings
 import numpy as np
 
 from rig import backend
-from pipeline.scene.dof_targets import blend_bsdf, blend_partners, check_targets
+from pipeline.scene.dof_targets import blend_bsdf, blend_partners, render_rig
 from pipeline.scene.emitters import emitter_dicts
 from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
 from pipeline.scene.sensor import sensor_dict
@@ -80,8 +81,13 @@ SKIN_MEDIA = ("maps", "homogeneous")
 
 
 def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_medium: str = "maps") -> SceneHandle:
-    """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose.
+    """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose and the shot's
+    props (:attr:`Shot.props`) at its first frame.
 
+    rig: a :class:`~rig.rig.Rig` (or ControlledRig), or a sequence of them, one per
+    character (:attr:`Shot.characters`). Mesh indices (:attr:`Part.mesh_index`, the
+    per-frame geometry list :meth:`SceneHandle.set_frame` reads) run over the rigs' meshes
+    in order, then the props'.
     texture_resolution: texels per side of the skin texture sets (None: each
     material's own ``facerender:skinMaps:resolution``).
     skin_medium: the final skin's volume: ``maps`` (coloured by the skin maps,
@@ -93,19 +99,20 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
         raise ValueError(f"skin_medium {skin_medium!r}: choose one of {', '.join(SKIN_MEDIA)}")
 
     mi.set_variant(backend.MITSUBA_VARIANT)
-    check_targets(shot, rig)  # the lights and materials render DOFs name (ShotError)
-    blends = blend_partners(shot, rig)  # material -> the one a blend DOF mixes it with
+    rigs = list(rig) if isinstance(rig, (list, tuple)) else [rig]
+    driver = render_rig(shot, rigs)  # the rig whose render DOFs the scene writes (ShotError if ambiguous)
+    blends = blend_partners(shot, driver) if driver is not None else {}  # material -> its blend partner
     scene_dict = _scene_dict(shot)
     parts: list[Part] = []
     n_points = []
-    # final: skin tone -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
+    # final: (character, skin tone) -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
     media: dict = {}
     if shot.quality == "final":
         register_skin_volume()
-    meters_per_unit = getattr(rig.character, "meters_per_unit", 0.01)
+    meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01) if rigs else 0.01  # (skin only)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
-    for mesh_index, cage in enumerate(rig.meshes):
+    for mesh_index, (cage, owner, double_sided, static) in enumerate(mesh_sources(rigs, shot)):
         n_points.append(len(cage.rest_points))
         mesh = cage
         refined = refine_for_render(cage, shot.subdivision_level)
@@ -136,16 +143,16 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                 maps = skin.frame(None, None)
                 bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
                 if shot.quality == "final":
-                    medium, groups = _skin_tone_medium(media, tuple(material.diffuse_color), skin_medium,
-                                                       meters_per_unit)
+                    medium, groups = _skin_tone_medium(media, (owner, tuple(material.diffuse_color)),
+                                                       skin_medium, meters_per_unit)
                     props["interior"] = medium
                     if skin_medium == "maps":
                         groups.append((len(parts), mitsuba_texcoords(st, skin.tile), skin.resolution, gain,
                                        maps["albedo"]))
             else:
-                bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st)
+                bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st, double_sided)
             if partner is not None:
-                bsdf = blend_bsdf(bsdf, _plain_bsdf(shot, mesh, name, partner, attributes, st))
+                bsdf = blend_bsdf(bsdf, _plain_bsdf(shot, mesh, name, partner, attributes, st, double_sided))
             props["bsdf"] = mi.load_dict(bsdf)
             emitter = emitter_for(material, load_inputs(material) if st is not None else None)
             if emitter is not None:
@@ -163,13 +170,13 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
             parts.append(Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
                               name=name, tile=tile, material=material_path, mesh_path=mesh.path,
-                              blended=partner is not None))
+                              blended=partner is not None, static=static))
     if emissive:
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
     scene = mi.load_dict(scene_dict)
-    dofs = tuple(getattr(rig, "render_dofs", ()))
-    controls = (rig.controls.file or str(shot.path), rig.controls.prim) if dofs else ("", "")
+    dofs = tuple(driver.render_dofs) if driver is not None else ()
+    controls = (driver.controls.file or str(shot.path), driver.controls.prim) if dofs else ("", "")
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements,
                        render_dofs=dofs, controls=controls)
 
@@ -259,32 +266,46 @@ def _vertex_attributes(mesh, material, partner=None) -> dict:
     return attributes
 
 
-def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st) -> dict:
+def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st, double_sided: bool = False) -> dict:
     """The BSDF dict of a group that is not skin: its material's inputs, with the
-    material's texture files where the mesh has UVs (``st``)."""
+    material's texture files where the mesh has UVs (``st``); ``double_sided`` (a prop's
+    ``doubleSided``): wrapped in a ``twosided`` (a mask's layer already is)."""
     if material is not None and material.textures and st is None:
         warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
                       "primvars:st; its textures are not used")
-    return bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
+    bsdf = bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
+    if double_sided and bsdf["type"] not in ("twosided", "mask"):
+        bsdf = {"type": "twosided", "material": bsdf}
+    return bsdf
 
 
-def _skin_tone_medium(media: dict, tone: tuple, skin_medium: str, meters_per_unit: float) -> tuple:
-    """(interior medium, its groups) of skin tone ``tone`` at ``final``: one medium per
-    tone, loaded on first use and shared by the tone's groups (a random walk may cross
-    between them); the caller appends the groups its albedo grid covers."""
+def mesh_sources(rigs, shot: Shot) -> list[tuple]:
+    """The scene's meshes in mesh-index order: (topology, the index of its character in
+    ``rigs`` or None for a prop, double-sided, static: never written per frame) for every
+    rig's meshes, then the props'."""
+    sources = [(cage, owner, False, False) for owner, r in enumerate(rigs) for cage in r.meshes]
+    return sources + [(prop.topology, None, prop.double_sided, not prop.animated) for prop in shot.props]
+
+
+def _skin_tone_medium(media: dict, key: tuple, skin_medium: str, meters_per_unit: float) -> tuple:
+    """(interior medium, its groups) of ``key`` = (character index, skin tone) at ``final``:
+    one medium per tone of a character, loaded on first use and shared by its groups (a
+    random walk may cross between them; two characters get a grid each, not one spanning
+    both); the caller appends the groups its albedo grid covers."""
     import mitsuba as mi
 
-    if tone not in media:
+    tone = key[1]
+    if key not in media:
         medium = skin_volume_dict(tone, meters_per_unit) if skin_medium == "maps" else \
             skin_medium_homogeneous(tone, meters_per_unit)
-        media[tone] = (mi.load_dict(medium), [])
-    return media[tone]
+        media[key] = (mi.load_dict(medium), [])
+    return media[key]
 
 
 def _skin_volumes(media: dict) -> list[Volume]:
     """The albedo grid of each skin tone's volume over its groups (none with skin_medium="homogeneous")."""
     volumes = []
-    for tone, (_, groups) in media.items():
+    for (_, tone), (_, groups) in media.items():
         if groups:
             index, uv, res, gain, rest = zip(*groups)
             volumes.append(Volume(SkinVolumeGrid(list(zip(uv, res, gain)), tone), list(index), list(rest)))

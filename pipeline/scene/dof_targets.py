@@ -56,6 +56,22 @@ def _where(shot: Shot, rig) -> tuple[str, str]:
     return controls.file or str(shot.path), controls.prim
 
 
+def render_rig(shot: Shot, rigs) -> object | None:
+    """The rig whose render DOFs the scene writes: the one character's that has any, or None.
+    Render DOFs in a shot of several characters are a ShotError naming the rigs' Controls
+    prims: a skin layer's gain or a DOF's name would be ambiguous between the characters, so
+    facerender supports them in one-character shots only (documented in the README)."""
+    driving = [r for r in rigs if _render_dofs(r)]
+    if not driving:
+        return None
+    if len(rigs) > 1:
+        file, prim = _where(shot, driving[0])
+        raise shot_error(file, prim, f"render DOFs (light, material, skinLayer: "
+                                     f"{', '.join(d.name for d in _render_dofs(driving[0]))}) in a shot of "
+                                     f"{len(rigs)} characters; facerender supports them with one character only")
+    return driving[0]
+
+
 def check_targets(shot: Shot, rig) -> None:
     """ShotError (naming the Controls prim, the DOF and the path) for a render DOF whose light,
     material or ``blendWith`` material the shot does not have. A rig without render DOFs passes."""
@@ -258,4 +274,4 @@ def _product(dofs, values: dict, i: int):
     return out
 
 
-__all__ = ["DofTargets", "check_targets", "blend_partners", "blend_bsdf", "scaled_channels", "KEY_EMISSION"]
+__all__ = ["DofTargets", "check_targets", "render_rig", "blend_partners", "blend_bsdf", "scaled_channels", "KEY_EMISSION"]

@@ -79,6 +79,7 @@ class Part:
     material: str | None = None  # bound material path
     mesh_path: str = ""
     blended: bool = False  # its BSDF is a blend DOF's blendbsdf (the second material under bsdf.bsdf_1)
+    static: bool = False  # a static prop: never written after the build
 
 
 @dataclass
@@ -156,6 +157,11 @@ class SceneHandle:
                         and not (part.blended and k.startswith(f"{part.key}.{BLENDED}"))]
                 part.map_keys = {name: next(k for k in keys if k.endswith(suffix))
                                  for name, suffix in KEY_MAP_SUFFIXES.items()}
+        # A static prop's parameters are never written: out of the map, so that update(),
+        # which schedules every parameter it holds, costs nothing per static prop.
+        static = tuple(f"{p.key}." for p in parts if p.static)
+        for key in [k for k in params.keys() if k.startswith(static)] if static else ():
+            del params[key]
         self._integrators: dict = {}
         # Registry id of each part's Mitsuba shape (what the shape_index AOV holds).
         self._shape_ids = {s.id(): int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in scene.shapes()}
@@ -190,8 +196,10 @@ class SceneHandle:
     def set_frame(self, geometry, batch_index: int, camera_index: int) -> None:
         """Write frame ``batch_index`` of the rig output into the scene.
 
-        geometry: the rig's per-mesh outputs for a batch of frames, world space,
-            points (F, N, 3) float32 (and normals) as drjit tensors.
+        geometry: per mesh (:attr:`Part.mesh_index`) its outputs for a batch of frames,
+            world space, points (F, N, 3) float32 (and normals) as drjit tensors: the
+            rigs' MeshFrames, then the props' (:func:`pipeline.scene.prop_frames.prop_frames`);
+            None for a static prop, which is not written.
         camera_index: frame index into the shot's per-frame camera and light
             data (0 = the shot's first frame).
         The render DOFs' values travel with ``geometry`` (:class:`rig.controls.RigFrames`
@@ -208,6 +216,9 @@ class SceneHandle:
         refined = self._refined_frame(geometry, batch_index)
         for part in self.parts:
             frames = geometry[part.mesh_index]
+            if frames is None:  # static: as built
+                positions.append(None)
+                continue
             n = self._n_points[part.mesh_index]
             # The offset must be opaque: a Python literal would be baked into the
             # gather kernel and force a recompilation every frame.
@@ -258,6 +269,8 @@ class SceneHandle:
         out = {}
         for i, refinement in self.refinements.items():
             frames = geometry[i]
+            if frames is None:
+                continue
             offset = dr.opaque(backend.UInt32, batch_index * self._n_points[i] * 3)
             normals = None
             if frames.normals is not None and refinement.refined.topology.normals_interpolation in ("vertex",
