@@ -2,7 +2,7 @@
 
     facerender render SHOT... [-o DIR] [--frames SPEC] [--quality preview|final] [--denoise] [--aovs LIST]
                       [--width W --height H --spp N] [--texture-resolution R] [--subdivision-level N]
-                      [--write-masks] [--force] [--view VIEW]
+                      [--motion-samples N] [--write-masks] [--force] [--view VIEW]
                       [--workers N|auto | --scheduler ADDRESS] [--threads T] [--chunk K] [--retries R]
     facerender turntable SHOT_OR_ASSET [-o DIR] [--expression NAME[=V]]... [--frames N] [--mode orbit|head]
                          [--view VIEW]
@@ -40,6 +40,7 @@ from pathlib import Path
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 from rig.subdivision import MAX_LEVEL
+from pipeline.shot.settings import MAX_MOTION_SAMPLES
 
 EXIT_BAD_INPUT = 2
 EXIT_FRAMES_FAILED = 1
@@ -105,6 +106,7 @@ def _cmd_render(args) -> int:
         texture_resolution=args.texture_resolution, write_masks=args.write_masks, aovs=args.aovs,
         view=args.view,
         subdivision_level=args.subdivision_level,
+        motion_samples=args.motion_samples,
     )
     workers = _workers(args.workers)
     from pipeline.farm.cluster import FarmOptions, run_farm
@@ -268,6 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--subdivision-level", type=whole(0, MAX_LEVEL), metavar="N",
                    help="refine each mesh N times by its subdivisionScheme (catmullClark, loop, bilinear; "
                         "none stays the cage) (default: the shot's facerender:subdivisionLevel, else 0)")
+    r.add_argument("--motion-samples", type=whole(1, MAX_MOTION_SAMPLES), metavar="N",
+                   help="sub-frame passes of a frame whose camera shutter is open (shutter:open < shutter:close), "
+                        "the samples per pixel split across them (default: the shot's facerender:motionSamples, "
+                        "else 8; a closed shutter renders one pass)")
     r.add_argument("--write-masks", action="store_true",
                    help="also write each skin group's UV-space blush/wrinkle masks to OUT/masks/")
     r.add_argument("--force", action="store_true", help="re-render frames that are already complete")

@@ -122,7 +122,7 @@ def render_task(task: dict) -> list[dict]:
     """The Dask task: render ``task['frames']`` of one shot on this worker.
 
     task: shot (absolute path), shot_index, out_dir, overrides (RenderOptions fields: width, height, spp,
-        texture resolution, quality, denoise, write_masks),
+        texture resolution, quality, denoise, write_masks, motion_samples),
         frames, attempts ({frame: n}), preview, force, job_id, plan (threads), topic.
     Returns one :class:`FrameResult` (as a dict) per frame; also sends each as
     an event on ``topic`` for the driver's progress bar.
@@ -275,7 +275,8 @@ class _Driver:
         o = job.options
         task = {"shot": str(Path(job.shot).resolve()), "shot_index": si, "out_dir": str(job.out_dir.resolve()),
                 "overrides": {k: getattr(o, k) for k in ("width", "height", "spp", "texture_resolution", "quality",
-                                                          "denoise", "write_masks", "aovs") if getattr(o, k) is not None},
+                                                          "denoise", "write_masks", "aovs", "motion_samples")
+                              if getattr(o, k) is not None},
                 "frames": list(frames), "attempts": {str(f): attempts[f] for f in frames}, "preview": o.preview,
                 "force": o.force, "job_id": self.job_id, "plan": self.plan, "topic": self.topic}
         fut = self.client.submit(render_task, task, pure=False, priority=-si,

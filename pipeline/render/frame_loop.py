@@ -67,6 +67,8 @@ from pipeline.scene.handle import AOV_NAMES, aov_layers
 from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
 from pipeline.shot.reader import read_shot
 from pipeline.shot.settings import format_product
+from pipeline.shot.shutter import shutter_header, with_motion
+from pipeline.scene.motion_blur import render_blurred
 from pipeline.output.version_info import git_commit
 from shading.colour import DEFAULT_VIEW, check_view, linear_to_display, working_chromaticities
 
@@ -105,6 +107,8 @@ class RenderOptions:
         :data:`pipeline.scene.handle.AOV_NAMES`; ``()``: the beauty only), over the shot's.
     subdivision_level: over the shot's ``facerender:subdivisionLevel`` (0..
         :data:`rig.subdivision.MAX_LEVEL`; 0 renders the control cages).
+    motion_samples: sub-frame passes of a frame whose camera shutter is open, over the
+        shot's ``facerender:motionSamples`` (1..64; :mod:`pipeline.shot.shutter`).
     """
 
     frames: str | Sequence[int] | None = None
@@ -123,6 +127,7 @@ class RenderOptions:
     aovs: Sequence[str] | None = None
     view: str | None = None
     subdivision_level: int | None = None
+    motion_samples: int | None = None
 
 
 @dataclass(frozen=True)
@@ -182,7 +187,7 @@ def log_path(out_dir: Path, shot_name: str, frame: int) -> Path:
 
 
 def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
-    """The shot with ``opts``' width/height/spp/quality/denoise/aovs/view overrides (the frame range is
+    """The shot with ``opts``' width/height/spp/quality/denoise/aovs/view/motion-samples overrides (the frame range is
     checked by :func:`select_frames`, not changed: camera samples stay per shot frame)."""
     changes = {}
     if opts.quality is not None:
@@ -208,6 +213,7 @@ def apply_options(shot: Shot, opts: RenderOptions) -> Shot:
         if value is not None:
             changes[name], origin[name] = value, f"--{name}"
     shot = replace(shot, **changes, origin=origin)
+    shot = with_motion(shot, opts.motion_samples)  # the passes split the spp decided above
     check_frame(shot, origin, preview=opts.preview)  # sizes and memory, before any frame (ShotError)
     return shot
 
@@ -233,6 +239,8 @@ def shot_settings(shot: Shot) -> dict:
            "variant": backend.MITSUBA_VARIANT, "facerender": __version__}
     if shot.subdivision_level:  # only when set: frames rendered before it existed stay done
         out["subdivision_level"] = shot.subdivision_level
+    if shot.motion is not None:  # likewise: a shot without motion blur keeps its settings
+        out["motion_samples"] = shot.motion.passes
     return out
 
 
@@ -420,8 +428,36 @@ class ShotRenderer:
             self._rig = load_rig(self.shot.stage)
         todo = sorted({int(f) for f in frames} - self._checked)
         for start in range(0, len(todo), 1024):  # (F, J) numbers per chunk: bounded memory on long shots
-            check_frames(self._rig, self.shot.time_codes(todo[start:start + 1024]))
+            check_frames(self._rig, np.concatenate([self.sample_times(f) for f in todo[start:start + 1024]]))
         self._checked.update(todo)
+
+    def sample_times(self, frame: int) -> np.ndarray:
+        """The stage time codes ``frame`` is rendered from: its own, or with an open shutter its
+        sub-frame samples (:class:`pipeline.shot.data.Motion`), (1,) or (M,) float64."""
+        if self.blurred(frame):
+            return self.shot.motion.time_codes[frame - self.shot.frame_start]
+        return self.shot.time_codes([frame])
+
+    def blurred(self, frame: int) -> bool:
+        """Whether ``frame``'s shutter is open (it renders as sub-frame passes)."""
+        motion = self.shot.motion
+        return motion is not None and bool(motion.blurred[frame - self.shot.frame_start])
+
+    def _batches(self, frames: list[int]) -> list[list[int]]:
+        """``frames`` in rig batches: up to RIG_BATCH sharp frames, and each blurred frame alone
+        (its M sub-frames are one batch). A blurred batch always has M time codes: the rig's
+        kernels depend on the batch's size, so a differently sized batch would compile anew."""
+        batches, sharp = [], []
+        for f in frames:
+            if self.blurred(f):
+                batches += ([sharp] if sharp else []) + [[f]]  # in frame order
+                sharp = []
+                continue
+            sharp.append(f)
+            if len(sharp) == RIG_BATCH:
+                batches.append(sharp)
+                sharp = []
+        return batches + ([sharp] if sharp else [])
 
     def _ensure_scene(self, frames: Iterable[int] = ()) -> None:
         t0 = time.perf_counter()
@@ -462,14 +498,16 @@ class ShotRenderer:
                 report(done)
             else:
                 todo.append(int(f))
-        for start in range(0, len(todo), RIG_BATCH):
-            batch = todo[start:start + RIG_BATCH]
+        for batch in self._batches(todo):
             t0 = time.perf_counter()
             try:
                 self._ensure_scene(todo)  # all of this call's frames checked before the first renders
-                # Frames are sampled at their time codes (frame · tcps / fps; see Shot).
-                geometry = self._rig.evaluate(self.shot.time_codes(batch), space="world")
-                check_geometry(geometry, batch, self._rig.character.source)
+                # Frames are sampled at their time codes (frame · tcps / fps; see Shot), a blurred
+                # frame at its sub-frames' (pipeline.shot.shutter), all of the batch in one call.
+                times = [self.sample_times(f) for f in batch]
+                geometry = self._rig.evaluate(np.concatenate(times), space="world")
+                check_geometry(geometry, np.concatenate(times) / self.shot.time_codes_per_frame,
+                               self._rig.character.source)
             except INPUT_ERRORS:
                 raise  # the input, not a fault: not a failed attempt (see above)
             except Exception as exc:  # the whole batch fails this attempt
@@ -479,9 +517,10 @@ class ShotRenderer:
                                         time.perf_counter() - t0))
                 continue
             rig_seconds = (time.perf_counter() - t0) / len(batch)
+            first = np.cumsum([0] + [len(t) for t in times])  # each frame's first sample in the batch
             for i, frame in enumerate(batch):
-                report(self._frame(out_dir, geometry, i, frame, attempts.get(frame, 1), preview, job_id, worker,
-                                   fault, rig_seconds))
+                report(self._frame(out_dir, geometry, int(first[i]), frame, attempts.get(frame, 1), preview, job_id,
+                                   worker, fault, rig_seconds))
         return results
 
     def frame_path(self, out_dir, frame: int, ext: str = "exr") -> Path:
@@ -498,8 +537,12 @@ class ShotRenderer:
             warnings.simplefilter("always")
             try:
                 handle = self._handle
-                handle.set_frame(geometry, i, frame - shot.frame_start)
-                rgba, layers = handle.render_layers(shot.seed + frame, frame_aovs(shot))
+                if self.blurred(frame):  # the shutter is open: sub-frame passes
+                    rgba, layers = render_blurred(handle, geometry, i, frame - shot.frame_start, shot.seed + frame,
+                                                  frame_aovs(shot), with_centre=self.options.write_masks)
+                else:
+                    handle.set_frame(geometry, i, frame - shot.frame_start)
+                    rgba, layers = handle.render_layers(shot.seed + frame, frame_aovs(shot))
                 rgba, layers, header = finish_layers(shot, handle, rgba, layers)
                 if fault is not None:
                     fault(shot.name, frame, attempt, path)
@@ -752,6 +795,7 @@ def _metadata(shot: Shot, frame: int, seconds: float, job_id: str = "", worker: 
         "facerender:renderSeconds": float(round(seconds, 4)),
         "facerender:job": job_id,
         "facerender:worker": worker,
+        **shutter_header(shot, frame - shot.frame_start),
     }
 
 

@@ -26,6 +26,7 @@ from rig import backend
 from pipeline.scene.emitters import emitter_dicts
 from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
 from pipeline.scene.sensor import sensor_dict
+from pipeline.shot.shutter import motion_timeline
 from pipeline.shot.data import Shot
 from rig.subdivision import SCHEMES, Refinement, SubdivisionError, refine
 from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, emitter_for, final_albedo_gain,
@@ -196,7 +197,8 @@ def _scene_dict(shot: Shot) -> dict:
         "type": "scene",
         "integrator": integrator_dict(shot),
         "sensor": {
-            **sensor_dict(shot),
+            # The sub-frames' camera too: a thin lens only between frames still needs its parameters.
+            **sensor_dict(motion_timeline(shot)),
             # Box filter: no splatting across pixels, so frames are repeatable.
             "film": {"type": "hdrfilm", "width": shot.width, "height": shot.height,
                      "pixel_format": "rgba", "rfilter": {"type": "box"}},

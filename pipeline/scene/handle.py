@@ -27,6 +27,7 @@ from pipeline.scene import cryptomatte
 from pipeline.scene.emitters import light_updates
 from pipeline.scene.sensor import camera_updates
 from pipeline.shot.data import Shot
+from pipeline.shot.shutter import motion_timeline
 from shading.skin_shader import SkinTextureSet, frame_values
 from shading.skin_volume import SkinVolumeGrid
 
@@ -144,13 +145,16 @@ class SceneHandle:
             "CryptoMaterial": [self.material_names[self.material_id_of[p.key]] for p in parts],
         }
         self._crypto_sampler = None
-        self._camera_index = 0  # the frame index (into the shot's camera data) the scene holds
+        # The camera and lights by frame, then by sub-frame (pipeline.shot.shutter.timeline_index);
+        # the shot's own when no frame is motion blurred.
+        self._timeline = motion_timeline(shot)
+        self._camera_index = 0  # the index (into the timeline's camera data) the scene holds
         # The skin maps of the current frame, by part key (for AOVs and mask output).
         self.maps: dict[str, dict] = {}
         # Seconds of the last set_frame: blending the skin maps, and everything else it did.
         self.timings = {"maps": 0.0, "update": 0.0}
         # Camera/light values the scene holds now (it is built at frame 0).
-        self._written = {**camera_updates(shot, 0), **light_updates(shot, 0)}
+        self._written = {**camera_updates(self._timeline, 0), **light_updates(self._timeline, 0)}
 
     def __repr__(self) -> str:
         verts = sum(len(p.point_ids) for p in self.parts)
@@ -163,7 +167,8 @@ class SceneHandle:
         geometry: the rig's per-mesh outputs for a batch of frames, world space,
             points (F, N, 3) float32 (and normals) as drjit tensors.
         camera_index: frame index into the shot's per-frame camera and light
-            data (0 = the shot's first frame).
+            data (0 = the shot's first frame), or past the frames a sub-frame's
+            (:func:`pipeline.shot.shutter.timeline_index`).
         """
         import mitsuba as mi
 
@@ -203,7 +208,7 @@ class SceneHandle:
                 self.params[key] = value
             dr.sync_thread()
             maps_seconds += time.perf_counter() - t_maps
-        updates = {**camera_updates(self.shot, camera_index), **light_updates(self.shot, camera_index)}
+        updates = {**camera_updates(self._timeline, camera_index), **light_updates(self._timeline, camera_index)}
         for key, value in updates.items():
             if not np.array_equal(self._written.get(key), value):  # write only what changed
                 self.params[key] = _param_value(value)
@@ -243,36 +248,62 @@ class SceneHandle:
         (data must not average across an edge: an id or a depth halfway
         between two surfaces is neither); the Cryptomatte types from the first
         hits of min(spp, :data:`CRYPTO_SPP`) camera rays per pixel
-        (:meth:`_crypto_samples`), ranked by coverage."""
-        import mitsuba as mi
-
+        (:meth:`crypto_samples`), ranked by coverage."""
         unknown = [a for a in aovs if a not in AOV_NAMES]
         if unknown:
             raise ValueError(f"unknown AOV(s) {unknown}; known: {', '.join(AOV_NAMES)}")
-        # np.array copies out of drjit memory
-        rgba = np.array(mi.render(self.scene, spp=self.shot.spp, seed=seed), dtype=np.float32)
-        layers = {}
-        guides = [a for a in GUIDE_AOVS if a in aovs]
-        if guides:
-            img = np.array(mi.render(self.scene, integrator=self._integrator(("guides",)),
-                                     spp=min(self.shot.spp, GUIDE_SPP), seed=seed), dtype=np.float32)
-            c = 0
-            for a, (_, n) in GUIDE_AOVS.items():
-                if a in guides:
-                    layers[a] = img[..., c:c + n]
-                c += n
-        data_aovs = [a for a in aovs if a not in GUIDE_AOVS and a not in cryptomatte.TYPES]
-        if data_aovs:
-            data = np.array(mi.render(self.scene, integrator=self._integrator(("data",)), spp=1, seed=seed),
-                            dtype=np.float32)
-            layers.update(self._data_layers(data, data_aovs))
+        rgba = self.render_beauty(seed, self.shot.spp)
+        layers = self.render_guides(seed, min(self.shot.spp, GUIDE_SPP), aovs)
+        layers.update(self.render_data(seed, aovs))
         types = [a for a in cryptomatte.TYPES if a in aovs]
         if types:
-            parts = self._crypto_samples(seed, min(self.shot.spp, CRYPTO_SPP))
-            for typename in types:
-                bits = np.array([0] + [cryptomatte.id_bits(n) for n in self.crypto_names[typename]], np.uint32)
-                layers.update(cryptomatte.rank_layers(typename, bits[parts + 1]))
+            layers.update(self.crypto_layers([self.crypto_samples(seed, min(self.shot.spp, CRYPTO_SPP))], types))
         return rgba, layers
+
+    # The passes of render_layers, one by one (pipeline.scene.motion_blur renders each sub-frame's).
+    def render_beauty(self, seed: int, spp: int) -> np.ndarray:
+        """(H, W, 4) float32 linear RGBA of the current state at ``spp`` samples per pixel."""
+        import mitsuba as mi
+
+        return np.array(mi.render(self.scene, spp=spp, seed=seed), dtype=np.float32)  # a copy out of drjit
+
+    def render_guides(self, seed: int, spp: int, aovs) -> dict[str, np.ndarray]:
+        """The denoiser guides among ``aovs`` (:data:`GUIDE_AOVS`) at ``spp`` samples per pixel;
+        {} when none is wanted or ``spp`` is 0."""
+        import mitsuba as mi
+
+        guides = [a for a in GUIDE_AOVS if a in aovs]
+        if not guides or spp < 1:
+            return {}
+        img = np.array(mi.render(self.scene, integrator=self._integrator(("guides",)), spp=spp, seed=seed),
+                       dtype=np.float32)
+        layers, c = {}, 0
+        for a, (_, n) in GUIDE_AOVS.items():
+            if a in guides:
+                layers[a] = img[..., c:c + n]
+            c += n
+        return layers
+
+    def render_data(self, seed: int, aovs) -> dict[str, np.ndarray]:
+        """The one-sample data layers among ``aovs`` (Z, distance, P, uv, ids, masks); {} for none."""
+        import mitsuba as mi
+
+        data_aovs = [a for a in aovs if a not in GUIDE_AOVS and a not in cryptomatte.TYPES]
+        if not data_aovs:
+            return {}
+        data = np.array(mi.render(self.scene, integrator=self._integrator(("data",)), spp=1, seed=seed),
+                        dtype=np.float32)
+        return self._data_layers(data, data_aovs)
+
+    def crypto_layers(self, samples: list[np.ndarray], types) -> dict[str, np.ndarray]:
+        """The rank layers of the Cryptomatte ``types`` from :meth:`crypto_samples` arrays, joined
+        along the sample axis (several passes' samples are one pixel's)."""
+        parts = np.concatenate(samples, axis=-1)
+        layers = {}
+        for typename in types:
+            bits = np.array([0] + [cryptomatte.id_bits(n) for n in self.crypto_names[typename]], np.uint32)
+            layers.update(cryptomatte.rank_layers(typename, bits[parts + 1]))
+        return layers
 
     def crypto_header(self, typename: str) -> dict[str, str]:
         """The EXR header attributes of a Cryptomatte type (:func:`pipeline.scene.cryptomatte.header`),
@@ -286,7 +317,7 @@ class SceneHandle:
             part_of[self._shape_ids[part.key]] = i
         return part_of
 
-    def _crypto_samples(self, seed: int, spp: int) -> np.ndarray:
+    def crypto_samples(self, seed: int, spp: int) -> np.ndarray:
         """(H, W, spp) int32: the part each of a pixel's ``spp`` camera rays hits first, -1 for none.
 
         One wavefront of H × W × spp rays, sampled as the beauty's are (box
@@ -335,7 +366,7 @@ class SceneHandle:
         axis, USD's -Z, positive in front) and the straight distance from the camera's
         position (the pinhole; the lens centre with depth of field); 0 where ``hit``
         (H, W) is False."""
-        world_from_camera = self.shot.camera.world_from_camera[self._camera_index]
+        world_from_camera = self._timeline.camera.world_from_camera[self._camera_index]
         eye = world_from_camera[:3, 3]
         forward = -world_from_camera[:3, 2] / np.linalg.norm(world_from_camera[:3, 2])
         offset = position.astype(np.float64) - eye

@@ -80,9 +80,27 @@ def read_camera(path: Path, stage: Usd.Stage, wanted: Sdf.Path | None, frames: n
         warnings.warn(f"{path}: {where}: an animated clippingRange is not supported; the first frame's is used")
     near, far = clips[0]
     fov_x = float(horizontal_fov(focal[0], h_ap[0]))
+    shutter_open, shutter_close = read_shutter(path, prim, frames, times)
     return Camera(str(where), np.stack(world_from_camera), fov_x, float(near), float(far),
-                  focal, h_ap, f_stop, focus)
+                  focal, h_ap, f_stop, focus, shutter_open, shutter_close)
+
+
+def read_shutter(path: Path, prim: Usd.Prim, frames, times: list) -> tuple[np.ndarray, np.ndarray]:
+    """``shutter:open`` and ``shutter:close`` of camera ``prim`` at each of ``times``
+    (``Usd.TimeCode``s of ``frames``, shot frames for messages): (F,) float64 each, time codes
+    relative to the frame's own (UsdGeom's fallbacks 0 and 0: closed). Each must be finite
+    and close >= open (ShotError naming the value and the frame)."""
+    cam = UsdGeom.Camera(prim)
+    opens = np.array([finite_number(path, prim, cam.GetShutterOpenAttr(), t, 0.0) for t in times], np.float64)
+    closes = np.array([finite_number(path, prim, cam.GetShutterCloseAttr(), t, 0.0) for t in times], np.float64)
+    bad = closes < opens
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise shot_error(path, prim.GetPath(), f"shutter:close = {closes[i]:g} is before shutter:open = "
+                                               f"{opens[i]:g} at frame {frames[i]:g}; the shutter closes after "
+                                               "it opens (offsets in time codes from the frame)")
+    return opens, closes
 
 
 
-__all__ = ["read_camera", "horizontal_fov"]
+__all__ = ["read_camera", "read_shutter", "horizontal_fov"]

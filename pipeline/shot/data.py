@@ -45,6 +45,9 @@ class Camera:
     focal_length, horizontal_aperture: (F,) float64, tenths of a scene unit.
     f_stop: (F,) float64, unitless; 0 = no depth of field.
     focus_distance: (F,) float64, scene units; 0 = not set.
+    shutter_open, shutter_close: (F,) float64 ``shutter:open`` / ``shutter:close``, time
+        codes relative to each frame's own time code (open <= close; equal: closed, no
+        motion blur); None: both 0 at every frame.
     """
 
     path: str
@@ -56,6 +59,8 @@ class Camera:
     horizontal_aperture: np.ndarray
     f_stop: np.ndarray
     focus_distance: np.ndarray
+    shutter_open: np.ndarray | None = None
+    shutter_close: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,37 @@ class Light:
 
 
 @dataclass(frozen=True)
+class Motion:
+    """How the frames whose shutter is open are integrated over it (motion blur,
+    :mod:`pipeline.shot.shutter`). F = the shot's frame count, M = samples per frame.
+
+    passes: N, the sub-frame passes of a frame whose shutter is open; pass k is
+        sampled at the centre of the k-th of N equal slices of [open, close].
+    spp: (N,) samples per pixel of each pass (they add up to the shot's spp).
+    centre: index (0..M-1) of the sample at the shutter's centre, (open + close) / 2:
+        a pass when N is odd, else one more sample, M = N + 1, that renders no beauty.
+    time_codes: (F, M) float64 stage time codes of each frame's samples (the passes,
+        then the centre when it is not one of them); a row of a closed frame is unused.
+    blurred: (F,) bool, the frames whose shutter is open.
+    camera, lights: the shot's camera and lights sampled at every one of
+        ``time_codes`` (F · M per-frame entries, frame i's sample j at i · M + j).
+    """
+
+    passes: int
+    spp: tuple[int, ...]
+    centre: int
+    time_codes: np.ndarray
+    blurred: np.ndarray
+    camera: Camera
+    lights: tuple[Light, ...]
+
+    @property
+    def samples(self) -> int:
+        """M, the samples per frame (N passes and, for even N, the centre)."""
+        return int(self.time_codes.shape[1])
+
+
+@dataclass(frozen=True)
 class Shot:
     """Everything the renderer needs from a shot file, resolved once.
 
@@ -103,6 +139,12 @@ class Shot:
     view: the display view of the PNG previews (:func:`shading.colour.display_views`).
     subdivision_level: times each mesh is refined by its ``subdivisionScheme`` at render
         time (``facerender:subdivisionLevel``; 0: the control cage, as authored).
+    motion_samples: ``facerender:motionSamples`` (sub-frame passes of a frame whose shutter
+        is open), None when not authored (8).
+    motion: the sub-frame samples of the frames whose camera shutter is open, once the
+        job's spp and motion samples are known (:func:`pipeline.shot.shutter.with_motion`,
+        which the renderer's ``apply_options`` calls; :func:`read_shot` leaves it None);
+        None when every frame's shutter is closed: every frame renders as one sharp pass.
     origin: where width, height and spp were set ("file: prim: attribute", or
         the option that overrode it), for messages about them.
 
@@ -138,6 +180,8 @@ class Shot:
     subdivision_level: int = 0
     origin: dict[str, str] = field(default_factory=dict)
     time_codes_per_second: float = 24.0
+    motion_samples: int | None = None
+    motion: Motion | None = None
 
     @property
     def frames(self) -> list[int]:
@@ -163,4 +207,4 @@ def shot_error(path, prim, what) -> ShotError:
     return ShotError(f"{path}: {prim}: {what}")
 
 
-__all__ = ["Shot", "Camera", "Light", "ShotError", "shot_error", "QUALITY_LEVELS", "DEFAULT_AOVS"]
+__all__ = ["Shot", "Camera", "Light", "Motion", "ShotError", "shot_error", "QUALITY_LEVELS", "DEFAULT_AOVS"]

@@ -76,6 +76,7 @@ def read_shot(path: str | Path) -> Shot:
         quality=settings["facerender:quality"], denoise=settings["facerender:denoise"],
         view=settings["facerender:view"],
         subdivision_level=settings["facerender:subdivisionLevel"],
+        motion_samples=settings["facerender:motionSamples"],
     )
 
 

@@ -23,6 +23,9 @@ from pipeline.shot.values import typed_value
 from shading.colour import DEFAULT_VIEW, check_view
 from rig.subdivision import MAX_LEVEL
 
+# facerender:motionSamples above this is a mistake: the rig holds every sub-frame of a frame at once.
+MAX_MOTION_SAMPLES = 64
+
 # Render-setting attributes that USD does not name, on the UsdRender.Settings prim.
 # Any other ``facerender:*`` attribute there is a typo and an error.
 SETTING_DEFAULTS = {
@@ -34,6 +37,9 @@ SETTING_DEFAULTS = {
     # The display view of the PNG previews (shading.colour.display_views); the EXRs stay linear.
     "facerender:view": DEFAULT_VIEW,
     "facerender:subdivisionLevel": 0,
+    # Sub-frame passes of a frame whose camera shutter is open (pipeline.shot.shutter);
+    # None: not authored, 8 (a closed shutter renders one pass whatever this says).
+    "facerender:motionSamples": None,
 }
 
 # How each setting is checked: "count" a whole number >= 1, "whole" a whole
@@ -47,6 +53,7 @@ SETTING_TYPES = {
     "facerender:denoise": "bool",
     "facerender:view": "view",
     "facerender:subdivisionLevel": "whole",
+    "facerender:motionSamples": "count",
 }
 
 DEFAULT_RESOLUTION = (512, 512)
@@ -155,6 +162,9 @@ def read_render_settings(path: Path, stage: Usd.Stage) -> dict:
         if name == "facerender:subdivisionLevel" and out[name] > MAX_LEVEL:
             raise shot_error(path, prim.GetPath(), f"{name} = {out[name]} must be at most {MAX_LEVEL} (each level "
                                                    "has about 4 times the faces of the last)")
+        if name == "facerender:motionSamples" and out[name] > MAX_MOTION_SAMPLES:
+            raise shot_error(path, prim.GetPath(), f"{name} = {out[name]} must be at most {MAX_MOTION_SAMPLES} "
+                                                   "(sub-frame passes per frame)")
         if name == "facerender:samplesPerPixel":
             out["origin"]["spp"] = f"{path}: {prim.GetPath()}: {name}"
     return out
@@ -271,4 +281,4 @@ def read_render_product(path: Path, stage: Usd.Stage, target: Sdf.Path | None, n
 
 
 __all__ = ["read_render_settings", "read_render_product", "format_product", "named_or_first", "SETTING_DEFAULTS",
-           "SETTING_TYPES", "DEFAULT_RESOLUTION", "AOV_SOURCES", "FRAME_TOKEN", "BEAUTY"]
+           "SETTING_TYPES", "MAX_MOTION_SAMPLES", "DEFAULT_RESOLUTION", "AOV_SOURCES", "FRAME_TOKEN", "BEAUTY"]
