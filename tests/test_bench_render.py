@@ -108,3 +108,20 @@ def test_kernel_counter_tells_compiled_from_cached():
     assert [k["cache"] for k in fresh] == ["compiled"] and fresh[0]["hash"] != first[0]["hash"]
     diff = bench_render._ir_difference(fresh[0], first)
     assert diff.startswith(f"vs {first[0]['hash'][:12]}") and "+" in diff and "-" in diff
+
+
+def test_motion_blur_beside_the_closed_shutter(tmp_path):
+    """The motion-blur line: the same frames with the shutter open (4 sub-frames of 2 spp) and closed
+    (8 spp), their ratio, and no kernel compiled after the first blurred frame."""
+    shot = tiny_shot(tmp_path / "tiny.usda", moving=True)
+    result = bench_render.run(shot, "1-3", ("preview",), width=32, height=24, spp=8, motion_samples=4, out=open(
+        tmp_path / "table.txt", "w"))
+    mb = result["motion_blur"]
+    assert mb["frames"] == [1, 2, 3] and (mb["width"], mb["height"]) == (32, 24)
+    assert (mb["open"]["passes"], mb["open"]["pass_spp"], mb["open"]["spp"]) == (4, [2, 2, 2, 2], 8)
+    assert (mb["closed"]["passes"], mb["closed"]["pass_spp"]) == (1, [8])
+    assert mb["ratio"] == pytest.approx(mb["open"]["ms_per_frame"] / mb["closed"]["ms_per_frame"])
+    assert mb["open"]["kernels_compiled_after_first"] == 0 and mb["open"]["kernels_new_after_first"] == 0
+    table = bench_render.format_table(result)
+    assert "4 sub-frames of 2 spp (8 in all)" in table and "open / closed = " in table
+    assert "kernels compiled after frame 1 (motion blur): 0" in table

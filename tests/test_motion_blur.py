@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from pipeline.output import image_io
 from pipeline.render.frame_loop import RenderOptions, ShotRenderer, render_shot
@@ -75,7 +75,7 @@ def _retimed_reference(tmp_path: Path, k: int, time_code: float, spp: int, frame
     frame = time_code * fps / FPS
     assert abs(frame - round(frame)) < 1e-9
     frame = int(round(frame))
-    path = _shot(tmp_path / f"ref{k}.usda", shutter=None, spp=spp)
+    path = _shot(tmp_path / f"ref{k}.usda", shutter=None, spp=spp, moving=True)
     stage = Usd.Stage.Open(str(path))
     stage.SetFramesPerSecond(fps)
     stage.SetTimeCodesPerSecond(FPS)  # the animation stays on its time codes
@@ -87,11 +87,11 @@ def _retimed_reference(tmp_path: Path, k: int, time_code: float, spp: int, frame
 
 
 def test_an_open_shutter_is_the_average_of_the_sharp_sub_frames(tmp_path):
-    """Four passes of 2 samples over [-0.25, 0.25] at frame 2: the beauty and the albedo/N guides
-    are the mean of four sharp renders at time codes 2 ± 0.0625, 2 ± 0.1875 with 2 samples and the
+    """Four passes of 2 samples over [-0.25, 0.25] at frame 2, the quad rising, the camera dollying
+    and the light turning: the beauty and the albedo/N guides are the mean of four sharp renders at time codes 2 ± 0.0625, 2 ± 0.1875 with 2 samples and the
     passes' seeds (equal to the half-float rounding of the files); Z and P are the sharp frame's at
     the shutter's centre (time code 2, the frame's own seed)."""
-    shot = _shot(tmp_path / "blur.usda", samples=4)
+    shot = _shot(tmp_path / "blur.usda", samples=4, moving=True)
     rgba, layers, spec = _render(shot, tmp_path / "blur")
     frame_seed = SEED + 2
     offsets = pass_offsets(-0.25, 0.25, 4)
@@ -105,16 +105,32 @@ def test_an_open_shutter_is_the_average_of_the_sharp_sub_frames(tmp_path):
                                    atol=2e-4, err_msg=name)
     # A single sharp sub-frame is far from the average: the comparison can tell them apart.
     assert np.abs(refs[0][0] - rgba).max() > 0.2
-    sharp, sharp_layers, _ = _render(_shot(tmp_path / "sharp.usda", shutter=None), tmp_path / "sharp")
+    sharp, sharp_layers, _ = _render(_shot(tmp_path / "sharp.usda", shutter=None, moving=True), tmp_path / "sharp")
     for name in ("Z", "P", "objectId"):
         np.testing.assert_array_equal(layers[name], sharp_layers[name], err_msg=name)
     assert not np.array_equal(rgba, sharp)
 
 
-def test_the_streak_lies_along_the_motion(tmp_path):
-    """The quad rises 1 unit a frame in front of a still camera: with the shutter open for the
-    whole frame its alpha ramps over ~1 unit (7 px) at its top and bottom edges, while its left
-    and right edges stay as sharp as the closed shutter's."""
+def _move_char_along_x(path: Path) -> Path:
+    """The character's SkelRoot slides 1 unit a frame along +X (an animated transform), its joint
+    held still at frame 2's height."""
+    stage = Usd.Stage.Open(str(path))
+    op = UsdGeom.Xformable(stage.GetPrimAtPath("/Char")).AddTranslateOp()
+    for t in (1, 2, 3):
+        op.Set(Gf.Vec3d(t - 2.0, 0, 0), t)
+    rise = stage.GetPrimAtPath("/Char/Anim").GetAttribute("translations")
+    for t in rise.GetTimeSamples():
+        rise.Set(Vt.Vec3fArray([Gf.Vec3f(0, 1, 0)]), t)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize("mover", ["joint", "skel_root"])
+def test_the_streak_lies_along_the_motion(tmp_path, mover):
+    """The quad moves 1 unit a frame in front of a still camera, up by its joint or sideways with
+    its SkelRoot's transform: with the shutter open for the whole frame its alpha ramps over ~1 unit
+    (7 px) at the two edges across the motion, while the edges along it stay as sharp as the closed
+    shutter's."""
     def partial(alpha, axis):
         """Pixels of partial coverage across the quad's middle, along ``axis`` (0: a column)."""
         ys, xs = np.indices(alpha.shape)
@@ -123,14 +139,20 @@ def test_the_streak_lies_along_the_motion(tmp_path):
         return int(np.sum((line > 0.1) & (line < 0.9)))
 
     common = dict(spp=64, size=(64, 64), moving=False)
-    blurred = _render(_shot(tmp_path / "blur.usda", shutter=(-0.5, 0.5), samples=8, **common), tmp_path / "b")[0]
-    sharp = _render(_shot(tmp_path / "sharp.usda", shutter=None, **common), tmp_path / "s")[0]
+    shots = [_shot(tmp_path / "blur.usda", shutter=(-0.5, 0.5), samples=8, **common),
+             _shot(tmp_path / "sharp.usda", shutter=None, **common)]
+    if mover == "skel_root":
+        for path in shots:
+            _move_char_along_x(path)
+    blurred = _render(shots[0], tmp_path / "b")[0][..., 3]
+    sharp = _render(shots[1], tmp_path / "s")[0][..., 3]
+    across, along = (0, 1) if mover == "joint" else (1, 0)
     # 64 px span 2 · 12 · 18 / 50 = 8.64 units: 7.4 px a unit; an edge ramps over ~7 px, in two edges.
-    assert partial(blurred[..., 3], 0) >= 10
-    assert partial(blurred[..., 3], 1) <= 2
-    assert partial(sharp[..., 3], 0) <= 2 and partial(sharp[..., 3], 1) <= 2
+    assert partial(blurred, across) >= 10
+    assert partial(blurred, along) <= 2
+    assert partial(sharp, 0) <= 2 and partial(sharp, 1) <= 2
     # Coverage is conserved: the streak spreads the quad's area, it does not add to it.
-    assert blurred[..., 3].sum() == pytest.approx(sharp[..., 3].sum(), rel=0.03)
+    assert blurred.sum() == pytest.approx(sharp.sum(), rel=0.03)
 
 
 def test_the_exr_header_records_the_shutter(tmp_path):
@@ -209,3 +231,14 @@ def test_no_kernel_is_compiled_after_the_first_blurred_frame(tmp_path):
     assert history, "no kernels launched: the history does not record"
     new = [e for e in history if not e.get("cache_hit", True) or e.get("cache_disk", False)]
     assert new == [], [(e.get("hash"), e.get("size")) for e in new]
+
+
+def test_cryptomatte_covers_the_streak_and_sums_to_the_blurred_alpha(tmp_path):
+    """At spp <= 16 the Cryptomatte samples are the passes' own beauty samples, ranked together:
+    a pixel's coverages add up to its shutter-averaged alpha, partial along the streak."""
+    shot = _shot(tmp_path / "blur.usda", shutter=(-0.5, 0.5), spp=16, samples=8, size=(32, 32), moving=False)
+    rgba, layers, _ = _render(shot, tmp_path / "out", aovs=("CryptoObject",))
+    coverage = sum(layers[f"CryptoObject0{i}"][..., c] for i in range(3) for c in (1, 3))
+    np.testing.assert_allclose(coverage, rgba[..., 3], atol=1e-3)  # alpha is half in the file
+    partial = (coverage > 0.05) & (coverage < 0.95)
+    assert partial.sum() >= 8

@@ -37,8 +37,16 @@ list the kernels (quality, frame, step, hash, size, operation count) and how
 their IR differs from the most similar kernel the first frame compiled in the
 same step, which usually names the baked-in literal.
 
+Motion blur: the same shot with its camera's shutter opened (``shutter:open`` /
+``shutter:close`` = -0.25 / 0.25 time codes, a 180° shutter, in a scratch layer over the
+shot) at ``preview``, the first three of the frames above by default, each rendered through
+:meth:`ShotRenderer.render` (rig, sub-frame passes, EXR: the whole frame as a job renders it),
+beside the same frames with the shutter closed, at the same total spp: ms per frame (median
+after the warm-up frame), their ratio, and the kernels compiled after the first blurred frame.
+
     facerender bench render [--shot scenes/default.usda] [--frames 2-5] [--width W --height H --spp N]
-                            [--qualities preview,final] [--final-spp 16] [--texture-resolution R] [--json]
+                            [--qualities preview,final] [--final-spp 16] [--texture-resolution R]
+                            [--motion-frames SPEC] [--motion-samples 8] [--json]
 """
 
 from __future__ import annotations
@@ -69,6 +77,9 @@ STAGES = ("rig", "maps", "update", "render", "write")
 OVERHEAD_STAGES = ("rig", "maps", "update")
 OVERHEAD_GOAL = 0.10
 SHOWN_KERNELS = 5  # new kernels listed per quality when there are any
+DEFAULT_MOTION_FRAMES = "auto"  # the first three frames of --frames
+DEFAULT_MOTION_SAMPLES = 8
+BENCH_SHUTTER = (-0.25, 0.25)  # time codes around the frame: a 180° shutter at 1 time code a frame
 
 
 # --------------------------------------------------------------------------
@@ -293,18 +304,103 @@ def measure(shot_path, frames, quality: str, *, width=None, height=None, spp=Non
 
 
 # --------------------------------------------------------------------------
+# Motion blur
+# --------------------------------------------------------------------------
+
+def open_shutter_shot(shot_path: Path, out_dir: Path, shutter=BENCH_SHUTTER) -> Path:
+    """A layer over ``shot_path`` that opens its camera's shutter: ``out_dir/<shot>-blur.usda``.
+    The stage metadata the shot's root layer holds (frame range, rates, settings prim) is copied:
+    a sublayer's is not the stage's."""
+    from pxr import Sdf, Usd
+
+    from pipeline.shot.reader import read_shot
+
+    camera = read_shot(shot_path).camera.path
+    source = Sdf.Layer.FindOrOpen(str(shot_path))
+    layer = Sdf.Layer.CreateNew(str(out_dir / f"{Path(shot_path).stem}-blur.usda"))
+    layer.subLayerPaths.append(str(Path(shot_path).resolve()))
+    for key in ("startTimeCode", "endTimeCode", "framesPerSecond", "timeCodesPerSecond", "renderSettingsPrimPath",
+                "upAxis", "metersPerUnit"):
+        if source.pseudoRoot.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
+    stage = Usd.Stage.Open(layer)
+    prim = stage.OverridePrim(camera)
+    for name, value in zip(("shutter:open", "shutter:close"), shutter):
+        prim.CreateAttribute(name, Sdf.ValueTypeNames.Double).Set(float(value))
+    layer.Save()
+    return Path(layer.realPath)
+
+
+def _frame_ms(renderer, frames, out_dir: Path, count_kernels: bool) -> tuple[list[float], list[dict]]:
+    """ms of each of ``frames`` rendered one call each (the whole frame: rig, passes, EXR); the
+    kernels launched after the first frame when ``count_kernels``."""
+    ms, kernels = [], []
+    was = dr.flag(dr.JitFlag.KernelHistory)
+    try:
+        for i, frame in enumerate(frames):
+            if count_kernels and i == 1:
+                dr.set_flag(dr.JitFlag.KernelHistory, True)
+                dr.kernel_history_clear()
+            t0 = time.perf_counter()
+            (result,) = renderer.render([frame], out_dir)
+            if not result.ok:
+                raise RuntimeError(f"frame {frame}: {result.error}")
+            ms.append(1e3 * (time.perf_counter() - t0))
+        if count_kernels:
+            kernels = _kernels("frame", frames[-1], False)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, was)
+    return ms, kernels
+
+
+def measure_motion_blur(shot_path, frames, *, samples: int = DEFAULT_MOTION_SAMPLES, width=None, height=None,
+                        spp=None, texture_resolution=None) -> dict:
+    """ms per frame of ``frames`` of ``shot_path`` at ``preview`` with the shutter open
+    (:data:`BENCH_SHUTTER`, ``samples`` sub-frame passes) and closed, same total spp."""
+    from pipeline.render.frame_loop import RenderOptions, ShotRenderer, select_frames
+
+    opts = RenderOptions(frames=frames, width=width, height=height, spp=spp, quality="preview",
+                         texture_resolution=texture_resolution, progress=False, preview=True, force=True,
+                         motion_samples=samples)
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="facerender-bench-blur-") as tmp:
+        tmp = Path(tmp)
+        for name, path in (("closed", Path(shot_path)), ("open", open_shutter_shot(Path(shot_path), tmp))):
+            renderer = ShotRenderer(path, opts)
+            todo = select_frames(renderer.shot, opts.frames)
+            if len(todo) < 2:
+                raise ValueError(f"--motion-frames {frames}: need at least 2 frames (the first is the warm-up)")
+            renderer.prepare(todo)
+            ms, kernels = _frame_ms(renderer, todo, tmp / name, count_kernels=name == "open")
+            new = [k for k in kernels if k["cache"] != "memory" and k["recording_mode"] != "Replay"]
+            motion = renderer.shot.motion
+            out[name] = {"ms_per_frame": float(statistics.median(ms[1:])), "per_frame_ms": ms,
+                         "first_frame_ms": ms[0], "spp": renderer.shot.spp,
+                         "passes": motion.passes if motion is not None else 1,
+                         "pass_spp": list(motion.spp) if motion is not None else [renderer.shot.spp]}
+            if name == "open":
+                out[name].update(kernels_compiled_after_first=sum(k["cache"] == "compiled" for k in new),
+                                 kernels_new_after_first=len(new))
+        out.update(frames=list(todo), width=renderer.shot.width, height=renderer.shot.height,
+                   shutter=list(BENCH_SHUTTER), ratio=out["open"]["ms_per_frame"] / out["closed"]["ms_per_frame"])
+    return out
+
+
+# --------------------------------------------------------------------------
 # The report
 # --------------------------------------------------------------------------
 
 def run(shot=DEFAULT_SHOT, frames: str | None = DEFAULT_FRAMES, qualities=DEFAULT_QUALITIES, *, width=None,
         height=None, spp=None, final_spp: int = DEFAULT_FINAL_SPP, texture_resolution=None,
+        motion_frames: str | None = DEFAULT_MOTION_FRAMES, motion_samples: int = DEFAULT_MOTION_SAMPLES,
         as_json: bool = False, out=None) -> dict:
     """Measure every preset of ``qualities``; print a table (or one JSON object); return the figures.
 
     Keys: ``"qualities"`` (``preset`` → :func:`measure`'s dict: ``ms_per_frame`` per step, medians
     over the frames after the warm-up; ``first_frame``; ``kernels_compiled_after_first`` …),
     ``"overhead"`` (share, goal, met; at preview), ``"settings"``, ``"machine"``.
-    ``spp`` applies to ``preview`` (None: the shot's), ``final_spp`` to ``final``."""
+    ``spp`` applies to ``preview`` (None: the shot's), ``final_spp`` to ``final``.
+    ``"motion_blur"``: :func:`measure_motion_blur` of ``motion_frames`` (None: not measured)."""
     from pipeline.shot.data import QUALITY_LEVELS
 
     qualities = tuple(qualities)
@@ -322,6 +418,12 @@ def run(shot=DEFAULT_SHOT, frames: str | None = DEFAULT_FRAMES, qualities=DEFAUL
         result["qualities"][q] = measure(shot, frames, q, width=width, height=height,
                                          spp=final_spp if q == "final" else spp,
                                          texture_resolution=texture_resolution)
+    result["motion_blur"] = None
+    if motion_frames:
+        if motion_frames == "auto":
+            motion_frames = next(iter(result["qualities"].values()))["frames"][:3]
+        result["motion_blur"] = measure_motion_blur(shot, motion_frames, samples=motion_samples, width=width,
+                                                    height=height, spp=spp, texture_resolution=texture_resolution)
     wall = time.perf_counter() - t0
     some = next(iter(result["qualities"].values()))
     result["settings"] = {"shot": str(shot), "frames": some["frames"], "warmup_frame": some["warmup_frame"],
@@ -379,6 +481,17 @@ def format_table(result: dict) -> str:
         for k in r["new_kernels"]:
             lines.append(f"    frame {k['frame']} {k['step']}: {k['hash']} size {k['size']} ops "
                          f"{k['operation_count']} ({k['cache']}) {k['ir_difference']}")
+    mb = result.get("motion_blur")
+    if mb:
+        o, c = mb["open"], mb["closed"]
+        ok = o["kernels_compiled_after_first"] == 0 and o["kernels_new_after_first"] == 0
+        lines += ["", f"motion blur at preview, frames {mb['frames'][0]}-{mb['frames'][-1]} (median after the warm-up), "
+                      f"whole frames (rig, passes, EXR), shutter {mb['shutter'][0]:g}..{mb['shutter'][1]:g} time codes:",
+                  f"  shutter open, {o['passes']} sub-frames of {'/'.join(map(str, sorted(set(o['pass_spp']))))} spp "
+                  f"({o['spp']} in all): {o['ms_per_frame']:.0f} ms; shutter closed, {c['spp']} spp: "
+                  f"{c['ms_per_frame']:.0f} ms; open / closed = {mb['ratio']:.2f}x",
+                  f"  kernels compiled after frame 1 (motion blur): {o['kernels_compiled_after_first']} (new to the "
+                  f"process: {o['kernels_new_after_first']})" + ("" if ok else "  <- should be 0")]
     lines.append(f"wall {s['wall_s']:.0f} s")
     return "\n".join(lines)
 
@@ -400,13 +513,19 @@ def main(argv=None) -> int:
                         help="comma-separated presets (default preview,final)")
     parser.add_argument("--texture-resolution", type=int, metavar="TEXELS",
                         help="texels per side of the skin maps (default: the material's)")
+    parser.add_argument("--motion-frames", default=DEFAULT_MOTION_FRAMES,
+                        help="frames of the motion-blur comparison, the first the warm-up ('' to skip; default: "
+                             "the first three of --frames)")
+    parser.add_argument("--motion-samples", type=int, default=DEFAULT_MOTION_SAMPLES,
+                        help=f"sub-frame passes of the blurred frames (default {DEFAULT_MOTION_SAMPLES})")
     args = parser.parse_args(argv)
     from pipeline.shot.data import ShotError
 
     try:
         run(args.shot, args.frames, [q.strip() for q in args.qualities.split(",") if q.strip()],
             width=args.width, height=args.height, spp=args.spp, final_spp=args.final_spp,
-            texture_resolution=args.texture_resolution, as_json=args.json)
+            texture_resolution=args.texture_resolution, motion_frames=args.motion_frames or None,
+            motion_samples=args.motion_samples, as_json=args.json)
     except (FileNotFoundError, ValueError, ShotError) as err:
         print(f"facerender bench render: {err}", file=sys.stderr)
         return 2
