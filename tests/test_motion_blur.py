@@ -242,3 +242,24 @@ def test_cryptomatte_covers_the_streak_and_sums_to_the_blurred_alpha(tmp_path):
     np.testing.assert_allclose(coverage, rgba[..., 3], atol=1e-3)  # alpha is half in the file
     partial = (coverage > 0.05) & (coverage < 0.95)
     assert partial.sum() >= 8
+
+
+def test_an_animated_shutter_blurs_only_the_frames_it_is_open_on(tmp_path):
+    """shutter:close keyed 0, 0.5, 0 on frames 1-3 (read at each frame's time code): frame 2 blurs, frames 1 and 3 are
+    the sharp frames of a shot without a shutter, rendered in the same job."""
+    shot = _shot(tmp_path / "keyed.usda", shutter=(0.0, 0.0), samples=2)
+    stage = Usd.Stage.Open(str(shot))
+    close = stage.GetPrimAtPath("/Cam").GetAttribute("shutter:close")
+    for t, value in ((1, 0.0), (2, 0.5), (3, 0.0)):
+        close.Set(value, t)
+    stage.GetRootLayer().Save()
+    results = render_shot(shot, tmp_path / "out", RenderOptions(progress=False, preview=False))
+    plain = render_shot(_shot(tmp_path / "plain.usda", shutter=None), tmp_path / "plain",
+                        RenderOptions(progress=False, preview=False))
+    for r, p in zip(results, plain):
+        rgba, _, spec = image_io.read_exr_layers(r.path)
+        sharp, _, _ = image_io.read_exr_layers(p.path)
+        blurred = r.frame == 2
+        assert spec.getattribute("facerender:motionSamples") == (2 if blurred else 1), r.frame
+        assert spec.getattribute("facerender:shutterClose") == (0.5 if blurred else 0.0)
+        assert np.array_equal(rgba, sharp) != blurred, r.frame

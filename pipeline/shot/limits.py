@@ -41,19 +41,22 @@ BASE_RESIDENT = 340 * 2**20
 BASE_ADDRESS = 1900 * 2**20
 ADDRESS_PER_RESIDENT = 1.1
 BYTES_PER_PIXEL = {"beauty": 100, "preview": 90, "guides": 150, "data": 95, "data_layer": 21, "denoise": 650,
-                   "cryptomatte": 400, "cryptomatte_type": 100}
+                   "cryptomatte": 400, "cryptomatte_type": 100, "motion": 80}
 GUIDE_LAYERS = ("albedo", "N")
 # Cryptomatte types (pipeline.scene.cryptomatte.TYPES; not imported: the scene comes after the shot).
 # Their id pass is estimated, not calibrated as the figures above: 16 samples' hit ids
 # (4 B in Dr.Jit, 8 + 4 B in NumPy) and the ranking's chunked work, then 6 float RGBA
 # ranks (96 B) per type, held until the EXR is written.
 CRYPTOMATTE_LAYERS = ("CryptoObject", "CryptoMaterial")
+# A motion-blurred frame (pipeline.scene.motion_blur) also holds float64 sums of the beauty (32 B)
+# and the guides (48 B) across its passes: estimated, like the Cryptomatte figures.
 
 
-def bytes_per_pixel(aovs, *, preview: bool = True, denoise: bool = False) -> int:
-    """Resident bytes per pixel of one frame writing ``aovs`` (see the module docstring)."""
+def bytes_per_pixel(aovs, *, preview: bool = True, denoise: bool = False, motion: bool = False) -> int:
+    """Resident bytes per pixel of one frame writing ``aovs`` (see the module docstring);
+    ``motion``: the frame is motion blurred (sub-frame passes summed)."""
     cost = BYTES_PER_PIXEL
-    total = cost["beauty"] + (cost["preview"] if preview else 0)
+    total = cost["beauty"] + (cost["preview"] if preview else 0) + (cost["motion"] if motion else 0)
     if denoise or any(a in GUIDE_LAYERS for a in aovs):
         total += cost["guides"]
     crypto = [a for a in aovs if a in CRYPTOMATTE_LAYERS]
@@ -67,9 +70,10 @@ def bytes_per_pixel(aovs, *, preview: bool = True, denoise: bool = False) -> int
     return total
 
 
-def frame_memory(width: int, height: int, aovs, *, preview: bool = True, denoise: bool = False) -> tuple[int, int]:
+def frame_memory(width: int, height: int, aovs, *, preview: bool = True, denoise: bool = False,
+                 motion: bool = False) -> tuple[int, int]:
     """(resident, address space) bytes one frame is estimated to need, the process included."""
-    per_pixel = bytes_per_pixel(aovs, preview=preview, denoise=denoise) * width * height
+    per_pixel = bytes_per_pixel(aovs, preview=preview, denoise=denoise, motion=motion) * width * height
     return BASE_RESIDENT + per_pixel, max(BASE_ADDRESS, _status_bytes("VmSize")) + int(ADDRESS_PER_RESIDENT * per_pixel)
 
 
@@ -136,8 +140,10 @@ def check_frame(shot: Shot, origin: dict[str, str], *, preview: bool = True) -> 
     bounds or will not fit in memory (:func:`frame_memory` vs :func:`memory_limits`)."""
     origin = {k: origin.get(k, f"{shot.path}: {k}") for k in ("width", "height", "spp")}
     check_bounds(shot.width, shot.height, shot.spp, origin)
-    resident, address = frame_memory(shot.width, shot.height, shot.aovs, preview=preview, denoise=shot.denoise)
-    per_pixel = bytes_per_pixel(shot.aovs, preview=preview, denoise=shot.denoise)
+    motion = shot.motion is not None
+    resident, address = frame_memory(shot.width, shot.height, shot.aovs, preview=preview, denoise=shot.denoise,
+                                     motion=motion)
+    per_pixel = bytes_per_pixel(shot.aovs, preview=preview, denoise=shot.denoise, motion=motion)
     over = [(limit, name, counts_address) for name, limit, counts_address in memory_limits()
             if (address if counts_address else resident) > limit]
     if not over:
