@@ -121,7 +121,7 @@ def test_motion_blur_beside_the_closed_shutter(tmp_path):
     assert (mb["open"]["passes"], mb["open"]["pass_spp"], mb["open"]["spp"]) == (4, [2, 2, 2, 2], 8)
     assert (mb["closed"]["passes"], mb["closed"]["pass_spp"]) == (1, [8])
     assert mb["ratio"] == pytest.approx(mb["open"]["ms_per_frame"] / mb["closed"]["ms_per_frame"])
-    assert mb["open"]["kernels_compiled_after_first"] == 0 and mb["open"]["kernels_new_after_first"] == 0
+    assert mb["kernels_compiled_after_first"] == 0 and mb["kernels_new_after_first"] == 0
     table = bench_render.format_table(result)
     assert "4 sub-frames of 2 spp (8 in all)" in table and "open / closed = " in table
     assert "kernels compiled after frame 1 (motion blur): 0" in table

@@ -41,8 +41,9 @@ Motion blur: the same shot with its camera's shutter opened (``shutter:open`` /
 ``shutter:close`` = -0.25 / 0.25 time codes, a 180° shutter, in a scratch layer over the
 shot) at ``preview``, the first three of the frames above by default, each rendered through
 :meth:`ShotRenderer.render` (rig, sub-frame passes, EXR: the whole frame as a job renders it),
-beside the same frames with the shutter closed, at the same total spp: ms per frame (median
-after the warm-up frame), their ratio, and the kernels compiled after the first blurred frame.
+beside the same frames with the shutter closed, at the same total spp, the two alternating
+frame by frame: ms per frame (median after the warm-up frame), their ratio, and the kernels
+compiled after the first frame.
 
     facerender bench render [--shot scenes/default.usda] [--frames 2-5] [--width W --height H --spp N]
                             [--qualities preview,final] [--final-spp 16] [--texture-resolution R]
@@ -331,58 +332,60 @@ def open_shutter_shot(shot_path: Path, out_dir: Path, shutter=BENCH_SHUTTER) -> 
     return Path(layer.realPath)
 
 
-def _frame_ms(renderer, frames, out_dir: Path, count_kernels: bool) -> tuple[list[float], list[dict]]:
-    """ms of each of ``frames`` rendered one call each (the whole frame: rig, passes, EXR); the
-    kernels launched after the first frame when ``count_kernels``."""
-    ms, kernels = [], []
-    was = dr.flag(dr.JitFlag.KernelHistory)
-    try:
-        for i, frame in enumerate(frames):
-            if count_kernels and i == 1:
-                dr.set_flag(dr.JitFlag.KernelHistory, True)
-                dr.kernel_history_clear()
-            t0 = time.perf_counter()
-            (result,) = renderer.render([frame], out_dir)
-            if not result.ok:
-                raise RuntimeError(f"frame {frame}: {result.error}")
-            ms.append(1e3 * (time.perf_counter() - t0))
-        if count_kernels:
-            kernels = _kernels("frame", frames[-1], False)
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, was)
-    return ms, kernels
+def _frame_ms(renderer, frame: int, out_dir: Path) -> float:
+    """ms of ``frame`` rendered by one call (the whole frame: rig, passes, EXR)."""
+    t0 = time.perf_counter()
+    (result,) = renderer.render([frame], out_dir)
+    if not result.ok:
+        raise RuntimeError(f"frame {frame}: {result.error}")
+    return 1e3 * (time.perf_counter() - t0)
 
 
 def measure_motion_blur(shot_path, frames, *, samples: int = DEFAULT_MOTION_SAMPLES, width=None, height=None,
                         spp=None, texture_resolution=None) -> dict:
     """ms per frame of ``frames`` of ``shot_path`` at ``preview`` with the shutter open
-    (:data:`BENCH_SHUTTER`, ``samples`` sub-frame passes) and closed, same total spp."""
+    (:data:`BENCH_SHUTTER`, ``samples`` sub-frame passes) and closed, same total spp. The two
+    alternate frame by frame (closed, open, closed, …), so a shared machine's changing load
+    weighs on both alike; kernels are counted over every frame after the two warm-ups."""
     from pipeline.render.frame_loop import RenderOptions, ShotRenderer, select_frames
 
     opts = RenderOptions(frames=frames, width=width, height=height, spp=spp, quality="preview",
                          texture_resolution=texture_resolution, progress=False, preview=True, force=True,
                          motion_samples=samples)
-    out = {}
     with tempfile.TemporaryDirectory(prefix="facerender-bench-blur-") as tmp:
         tmp = Path(tmp)
-        for name, path in (("closed", Path(shot_path)), ("open", open_shutter_shot(Path(shot_path), tmp))):
-            renderer = ShotRenderer(path, opts)
-            todo = select_frames(renderer.shot, opts.frames)
-            if len(todo) < 2:
-                raise ValueError(f"--motion-frames {frames}: need at least 2 frames (the first is the warm-up)")
+        renderers = {"closed": ShotRenderer(Path(shot_path), opts),
+                     "open": ShotRenderer(open_shutter_shot(Path(shot_path), tmp), opts)}
+        todo = select_frames(renderers["closed"].shot, opts.frames)
+        if len(todo) < 2:
+            raise ValueError(f"--motion-frames {frames}: need at least 2 frames (the first is the warm-up)")
+        ms = {}
+        for name, renderer in renderers.items():
             renderer.prepare(todo)
-            ms, kernels = _frame_ms(renderer, todo, tmp / name, count_kernels=name == "open")
-            new = [k for k in kernels if k["cache"] != "memory" and k["recording_mode"] != "Replay"]
-            motion = renderer.shot.motion
-            out[name] = {"ms_per_frame": float(statistics.median(ms[1:])), "per_frame_ms": ms,
-                         "first_frame_ms": ms[0], "spp": renderer.shot.spp,
-                         "passes": motion.passes if motion is not None else 1,
-                         "pass_spp": list(motion.spp) if motion is not None else [renderer.shot.spp]}
-            if name == "open":
-                out[name].update(kernels_compiled_after_first=sum(k["cache"] == "compiled" for k in new),
-                                 kernels_new_after_first=len(new))
-        out.update(frames=list(todo), width=renderer.shot.width, height=renderer.shot.height,
-                   shutter=list(BENCH_SHUTTER), ratio=out["open"]["ms_per_frame"] / out["closed"]["ms_per_frame"])
+            ms[name] = [_frame_ms(renderer, todo[0], tmp / name)]
+        was = dr.flag(dr.JitFlag.KernelHistory)
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history_clear()
+        try:
+            for frame in todo[1:]:
+                for name, renderer in renderers.items():
+                    ms[name].append(_frame_ms(renderer, frame, tmp / name))
+            kernels = _kernels("frame", todo[-1], False)
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, was)
+    new = [k for k in kernels if k["cache"] != "memory" and k["recording_mode"] != "Replay"]
+    out = {}
+    for name, renderer in renderers.items():
+        motion = renderer.shot.motion
+        out[name] = {"ms_per_frame": float(statistics.median(ms[name][1:])), "per_frame_ms": ms[name],
+                     "first_frame_ms": ms[name][0], "spp": renderer.shot.spp,
+                     "passes": motion.passes if motion is not None else 1,
+                     "pass_spp": list(motion.spp) if motion is not None else [renderer.shot.spp]}
+    shot = renderers["open"].shot
+    out.update(frames=list(todo), width=shot.width, height=shot.height, shutter=list(BENCH_SHUTTER),
+               ratio=out["open"]["ms_per_frame"] / out["closed"]["ms_per_frame"],
+               kernels_compiled_after_first=sum(k["cache"] == "compiled" for k in new),
+               kernels_new_after_first=len(new), kernels_launched_after_first=len(kernels))
     return out
 
 
@@ -484,14 +487,15 @@ def format_table(result: dict) -> str:
     mb = result.get("motion_blur")
     if mb:
         o, c = mb["open"], mb["closed"]
-        ok = o["kernels_compiled_after_first"] == 0 and o["kernels_new_after_first"] == 0
+        ok = mb["kernels_compiled_after_first"] == 0 and mb["kernels_new_after_first"] == 0
         lines += ["", f"motion blur at preview, frames {mb['frames'][0]}-{mb['frames'][-1]} (median after the warm-up), "
                       f"whole frames (rig, passes, EXR), shutter {mb['shutter'][0]:g}..{mb['shutter'][1]:g} time codes:",
                   f"  shutter open, {o['passes']} sub-frames of {'/'.join(map(str, sorted(set(o['pass_spp']))))} spp "
                   f"({o['spp']} in all): {o['ms_per_frame']:.0f} ms; shutter closed, {c['spp']} spp: "
                   f"{c['ms_per_frame']:.0f} ms; open / closed = {mb['ratio']:.2f}x",
-                  f"  kernels compiled after frame 1 (motion blur): {o['kernels_compiled_after_first']} (new to the "
-                  f"process: {o['kernels_new_after_first']})" + ("" if ok else "  <- should be 0")]
+                  f"  kernels compiled after frame 1 (motion blur): {mb['kernels_compiled_after_first']} (new to the "
+                  f"process: {mb['kernels_new_after_first']}; {mb['kernels_launched_after_first']} launches; "
+                  "the two shutters alternate frame by frame)" + ("" if ok else "  <- should be 0")]
     lines.append(f"wall {s['wall_s']:.0f} s")
     return "\n".join(lines)
 
