@@ -57,6 +57,8 @@ CAMERA_ATTRIBUTES = [
     ("/Cam", "horizontalAperture", False),
     ("/Cam", "clippingRange", False),
     ("/Cam", "xformOp:translate", False),
+    ("/Cam", "shutter:open", False),
+    ("/Cam", "shutter:close", False),
 ]
 SETTINGS_ATTRIBUTES = [
     ("/Render/Settings", "resolution", False),
@@ -100,7 +102,8 @@ def _apply(shot: Path, prim_path: str, name: str, kind: str, rng: random.Random)
     if kind == "wrong_type":  # written in the layer as a user's text editor would, past the schema
         layer = stage.GetRootLayer()
         prim_spec = layer.GetPrimAtPath(prim_path)
-        prim_spec.RemoveProperty(prim_spec.attributes[name])
+        if name in prim_spec.attributes:  # (a schema attribute left at its fallback has no spec to remove)
+            prim_spec.RemoveProperty(prim_spec.attributes[name])
         type_name, value = rng.choice([(Sdf.ValueTypeNames.String, "3"), (Sdf.ValueTypeNames.Bool, True),
                                        (Sdf.ValueTypeNames.Float4, (1.0, 2.0, 3.0, 4.0))])
         Sdf.AttributeSpec(prim_spec, name, type_name).default = value

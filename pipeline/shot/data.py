@@ -143,7 +143,7 @@ class Shot:
         is open), None when not authored (8).
     motion: the sub-frame samples of the frames whose camera shutter is open, once the
         job's spp and motion samples are known (:func:`pipeline.shot.shutter.with_motion`,
-        which the renderer's ``apply_options`` calls; :func:`read_shot` leaves it None);
+        which the renderer's ``apply_options`` calls; ``read_shot`` leaves it None);
         None when every frame's shutter is closed: every frame renders as one sharp pass.
     origin: where width, height and spp were set ("file: prim: attribute", or
         the option that overrode it), for messages about them.
