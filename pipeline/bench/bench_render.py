@@ -359,10 +359,11 @@ def measure_motion_blur(shot_path, frames, *, samples: int = DEFAULT_MOTION_SAMP
         todo = select_frames(renderers["closed"].shot, opts.frames)
         if len(todo) < 2:
             raise ValueError(f"--motion-frames {frames}: need at least 2 frames (the first is the warm-up)")
-        ms = {}
-        for name, renderer in renderers.items():
-            renderer.prepare(todo)
-            ms[name] = [_frame_ms(renderer, todo[0], tmp / name)]
+        # Both scenes first: Mitsuba's kernels count the shapes registered in the process, so a
+        # scene built after the other's warm-up would make the other compile its kernels anew.
+        for renderer in renderers.values():
+            renderer._ensure_scene(todo)
+        ms = {name: [_frame_ms(renderer, todo[0], tmp / name)] for name, renderer in renderers.items()}
         was = dr.flag(dr.JitFlag.KernelHistory)
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history_clear()
