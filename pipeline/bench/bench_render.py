@@ -489,8 +489,9 @@ def format_table(result: dict) -> str:
     if mb:
         o, c = mb["open"], mb["closed"]
         ok = mb["kernels_compiled_after_first"] == 0 and mb["kernels_new_after_first"] == 0
-        lines += ["", f"motion blur at preview, frames {mb['frames'][0]}-{mb['frames'][-1]} (median after the warm-up), "
-                      f"whole frames (rig, passes, EXR), shutter {mb['shutter'][0]:g}..{mb['shutter'][1]:g} time codes:",
+        lines += ["", f"motion blur at preview, frames {mb['frames'][0]}-{mb['frames'][-1]} (median after the "
+                      f"warm-up), whole frames (rig, passes, EXR), shutter {mb['shutter'][0]:g}.."
+                      f"{mb['shutter'][1]:g} time codes:",
                   f"  shutter open, {o['passes']} sub-frames of {'/'.join(map(str, sorted(set(o['pass_spp']))))} spp "
                   f"({o['spp']} in all): {o['ms_per_frame']:.0f} ms; shutter closed, {c['spp']} spp: "
                   f"{c['ms_per_frame']:.0f} ms; open / closed = {mb['ratio']:.2f}x",
