@@ -90,9 +90,8 @@ def test_an_open_shutter_is_the_average_of_the_sharp_sub_frames(tmp_path):
     """Four passes of 2 samples over [-0.25, 0.25] at frame 2, the quad rising, the camera dollying
     and the light turning: the beauty and the albedo/N guides are the mean of four sharp renders
     at time codes 2 ± 0.0625, 2 ± 0.1875 with 2 samples and the passes' seeds (equal to the
-    half-float rounding of the files; the passes render through a frozen mi.render, the
-    references through mi.render itself); Z, P and the ids are the sharp frame's at the
-    shutter's centre (time code 2, the frame's own seed)."""
+    half-float rounding of the files); Z, P and the ids are the sharp frame's at the shutter's
+    centre (time code 2, the frame's own seed)."""
     shot = _shot(tmp_path / "blur.usda", samples=4, moving=True)
     rgba, layers, spec = _render(shot, tmp_path / "blur")
     frame_seed = SEED + 2
@@ -231,9 +230,7 @@ def test_no_kernel_is_compiled_after_the_first_blurred_frame(tmp_path):
         dr.set_flag(dr.JitFlag.KernelHistory, was)
     assert all(r.ok for r in results), [r.error for r in results]
     assert history, "no kernels launched: the history does not record"
-    # (a frozen function's replay launches without a cache lookup: not a compilation)
-    new = [e for e in history if (not e.get("cache_hit", True) or e.get("cache_disk", False))
-           and str(e.get("recording_mode", "")).rsplit(".", 1)[-1] != "Replay"]
+    new = [e for e in history if not e.get("cache_hit", True) or e.get("cache_disk", False)]
     assert new == [], [(e.get("hash"), e.get("size")) for e in new]
 
 

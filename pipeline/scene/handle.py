@@ -89,23 +89,6 @@ class Volume:
     keys: tuple = ()  # its albedo_grid, bbox_min, inv_size parameter keys
 
 
-def _frozen_render():
-    """``mi.render`` as a Dr.Jit frozen function, for one scene: the first call per (integrator,
-    spp) records the kernels it launches, later calls replay them on the scene's current
-    ``mi.traverse`` parameters (vertices, camera, lights, maps: the scene is an input) without
-    tracing the integrator in Python again, which costs ~0.15 s a call here and would be paid
-    by each of a blurred frame's passes. The pixels are mi.render's (tested). One per
-    :class:`SceneHandle`: what the scene fixed at build time (the film's size, the integrator's
-    settings) is not an input, and another scene's recording would replay it."""
-    import mitsuba as mi
-
-    @dr.freeze
-    def render(scene, integrator, spp: int, seed):  # seed: an opaque UInt32
-        return mi.render(scene, integrator=integrator, spp=spp, seed=seed)
-
-    return render
-
-
 def _param_value(value):
     """A plain per-frame value from pipeline.scene.sensor / pipeline.scene.emitters as the
     Mitsuba type its parameter holds: (4, 4) -> Transform4f, (3,) -> Point3f,
@@ -162,7 +145,6 @@ class SceneHandle:
             "CryptoMaterial": [self.material_names[self.material_id_of[p.key]] for p in parts],
         }
         self._crypto_sampler = None
-        self._frozen = None  # _frozen_render(), made on first use
         # The camera and lights by frame, then by sub-frame (pipeline.shot.shutter.timeline_index);
         # the shot's own when no frame is motion blurred.
         self._timeline = motion_timeline(shot)
@@ -279,30 +261,22 @@ class SceneHandle:
         return rgba, layers
 
     # The passes of render_layers, one by one (pipeline.scene.motion_blur renders each sub-frame's).
-    def render_beauty(self, seed: int, spp: int, frozen: bool = False) -> np.ndarray:
-        """(H, W, 4) float32 linear RGBA of the current state at ``spp`` samples per pixel;
-        ``frozen``: through :func:`_frozen_render` (the same pixels, without tracing again)."""
+    def render_beauty(self, seed: int, spp: int) -> np.ndarray:
+        """(H, W, 4) float32 linear RGBA of the current state at ``spp`` samples per pixel."""
         import mitsuba as mi
 
-        if frozen:
-            img = self._frozen_renderer()(self.scene, None, spp, dr.opaque(mi.UInt32, seed))
-            return np.array(img, dtype=np.float32)
         return np.array(mi.render(self.scene, spp=spp, seed=seed), dtype=np.float32)  # a copy out of drjit
 
-    def render_guides(self, seed: int, spp: int, aovs, frozen: bool = False) -> dict[str, np.ndarray]:
+    def render_guides(self, seed: int, spp: int, aovs) -> dict[str, np.ndarray]:
         """The denoiser guides among ``aovs`` (:data:`GUIDE_AOVS`) at ``spp`` samples per pixel;
-        {} when none is wanted or ``spp`` is 0. ``frozen``: as :meth:`render_beauty`'s."""
+        {} when none is wanted or ``spp`` is 0."""
         import mitsuba as mi
 
         guides = [a for a in GUIDE_AOVS if a in aovs]
         if not guides or spp < 1:
             return {}
-        integrator = self._integrator(("guides",))
-        if frozen:
-            img = np.array(self._frozen_renderer()(self.scene, integrator, spp, dr.opaque(mi.UInt32, seed)),
-                           dtype=np.float32)
-        else:
-            img = np.array(mi.render(self.scene, integrator=integrator, spp=spp, seed=seed), dtype=np.float32)
+        img = np.array(mi.render(self.scene, integrator=self._integrator(("guides",)), spp=spp, seed=seed),
+                       dtype=np.float32)
         layers, c = {}, 0
         for a, (_, n) in GUIDE_AOVS.items():
             if a in guides:
@@ -320,12 +294,6 @@ class SceneHandle:
         data = np.array(mi.render(self.scene, integrator=self._integrator(("data",)), spp=1, seed=seed),
                         dtype=np.float32)
         return self._data_layers(data, data_aovs)
-
-    def _frozen_renderer(self):
-        """This scene's frozen ``mi.render`` (:func:`_frozen_render`), made on first use."""
-        if self._frozen is None:
-            self._frozen = _frozen_render()
-        return self._frozen
 
     def crypto_layers(self, samples: list[np.ndarray], types) -> dict[str, np.ndarray]:
         """The rank layers of the Cryptomatte ``types`` from :meth:`crypto_samples` arrays, joined

@@ -22,9 +22,6 @@ sharp frame: 0 kernels compiled after the first frame) and rendered. What each l
   then the sharp frame's.
 
 The scene is left at the shutter's centre, so the frame's data and masks describe it.
-The passes' beauty and guides render through a frozen ``mi.render``
-(``pipeline.scene.handle._frozen_render``): the same pixels, without paying Mitsuba's
-Python-side tracing of the integrator once per pass.
 """
 
 from __future__ import annotations
@@ -66,8 +63,8 @@ def render_blurred(handle: SceneHandle, geometry, first: int, frame_index: int, 
     for k in order:
         handle.set_frame(geometry, first + k, timeline_index(shot, frame_index, k))
         s = pass_seed(seed, k)
-        rgba += handle.render_beauty(s, motion.spp[k], frozen=True)
-        for name, img in handle.render_guides(s, guide_spp[k], aovs, frozen=True).items():
+        rgba += handle.render_beauty(s, motion.spp[k])
+        for name, img in handle.render_guides(s, guide_spp[k], aovs).items():
             guides[name] = guides.get(name, 0.0) + img.astype(np.float64)
         guide_weight += 1.0 if guide_spp[k] else 0.0
         if types and crypto_spp[k]:
