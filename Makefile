@@ -30,7 +30,8 @@ bench: $(STAMP)
 	$(BIN)/facerender bench rig
 
 # Where a frame's time goes (rig, maps, scene update, render, write) per quality preset,
-# and the kernels compiled after the first frame (must be 0); about 1½ minutes here.
+# and the kernels compiled after the first frame (must be 0), then a frame with 8 motion-blur
+# sub-frames beside the closed shutter at equal spp; a few minutes here.
 .PHONY: bench-render
 bench-render: $(STAMP)
 	$(BIN)/facerender bench render
