@@ -404,9 +404,10 @@ def test_dome_texture_errors_name_the_file_and_prim(tmp_path):
         read_shot(_dome_shot(tmp_path / "b.usda", tex, fmt="angular"))
     square = tmp_path / "square.exr"
     image_io.write_exr(square, np.ones((16, 16, 4), np.float32), {})
-    shot = read_shot(_dome_shot(tmp_path / "c.usda", square))
-    with pytest.raises(ShotError, match=r"c\.usda: /Dome: dome texture '.*square\.exr' is 16x16"):
-        emitter_dicts(shot)
+    # found when the shot is read, before any frame (lookdev tests: NaN pixels, the other bad HDRIs)
+    with pytest.raises(ShotError, match=r"c\.usda: /Dome: inputs:texture:file '.*square\.exr' is 16x16: "
+                                        r"a latlong environment must be 2:1"):
+        read_shot(_dome_shot(tmp_path / "c.usda", square))
 
 
 def test_procedural_sky_without_a_texture(tmp_path):

@@ -28,11 +28,24 @@ DomeLight(_1)      ``envmap``: the latlong texture × ``rgb``, or without a
 
 Frames: UsdLux lights emit along their local -Z, Mitsuba's area shapes,
 spot and directional lights along +Z: a half turn about X (:data:`FLIP_Z`)
-maps one onto the other. Dome orientation: UsdLux's DomeLight follows the
-OpenEXR latlong convention (+Y pole; image centre = +Z, a quarter in from the
-left = +X, left edge = -Z) and so does Mitsuba's ``envmap`` (u = atan2(x, -z) /
-2π, v = acos(y) / π): the envmap's ``to_world`` is the dome's rotation alone
-(DomeLight_1 with a +Z pole adds a quarter turn about +X, +Y onto +Z).
+maps one onto the other.
+
+Dome orientation. UsdLux's DomeLight follows the OpenEXR latlong convention
+(its schema doc quotes OpenEXR: the left edge is longitude +π, the right -π;
+longitude 0 is +Z, π/2 is +X; the top row +Y): so the image centre faces +Z,
+a quarter in from the left +X, the left edge -Z. Mitsuba 3's ``envmap``
+(``direction_to_uv``: u = atan2(x, -z) / 2π, v = acos(y) / π) maps the same
+way, so the envmap's ``to_world`` is the dome's world rotation alone
+(DomeLight_1 with a +Z pole adds a quarter turn about +X, +Y onto +Z); an
+animated DomeLight xform moves it per frame (:func:`light_updates`).
+``tests/test_lookdev.py`` renders a chrome ball to check that a 90° turn of
+the prim turns the brightest reflected direction by 90°.
+
+Importance sampling: ``envmap`` samples directions from a ``Hierarchical2D``
+warp built over the texture's luminance × sin θ (``rebuild_distribution`` in
+Mitsuba's ``envmap.cpp``; rebuilt only when the ``data`` parameter changes,
+not when ``to_world`` does), so a small sun or softbox in an HDRI is found by
+light samples rather than by chance.
 
 ``inputs:normalize`` divides radiance by the *world-space* emitting area
 (the transform's scale included), as UsdLux defines it: rect ``w h``, disk
@@ -54,7 +67,8 @@ import re
 
 import numpy as np
 
-from pipeline.shot.data import Light, Shot, ShotError
+from pipeline.shot.data import Light, Shot
+from pipeline.shot.environment import read_latlong
 from rig import backend
 
 # Half turn about X: a Mitsuba +Z emitter onto UsdLux's -Z.
@@ -203,21 +217,12 @@ def procedural_sky(rgb, height: int = SKY_HEIGHT) -> np.ndarray:
 
 
 def _dome_pixels(shot: Shot, light: Light) -> np.ndarray:
-    """(H, W, 3) float32 linear radiance of a dome: its texture × rgb, or the sky."""
-    mi = _mitsuba()
+    """(H, W, 3) float32 linear radiance of a dome: its texture (negatives clamped,
+    :func:`pipeline.shot.environment.read_latlong`) × rgb, or the sky."""
     texture = light.params.get("texture")
     if not texture:
         return procedural_sky(light.rgb)
-    try:
-        bitmap = mi.Bitmap(texture).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
-    except Exception as exc:  # Mitsuba raises RuntimeError with its own reason
-        raise ShotError(f"{shot.path}: {light.path}: cannot read the dome texture '{texture}': {exc}") from exc
-    pixels = np.array(bitmap, dtype=np.float32).reshape(bitmap.height(), bitmap.width(), 3)
-    h, w = pixels.shape[:2]
-    if light.params.get("texture_format") == "automatic" and w != 2 * h:
-        raise ShotError(f"{shot.path}: {light.path}: dome texture '{texture}' is {w}x{h}; with "
-                        "inputs:texture:format 'automatic' only a 2:1 latlong image is understood")
-    return pixels * np.asarray(light.rgb, dtype=np.float32)
+    return read_latlong(shot.path, light.path, texture) * np.asarray(light.rgb, dtype=np.float32)
 
 
 def _emitter(shot: Shot, light: Light) -> dict:

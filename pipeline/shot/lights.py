@@ -14,6 +14,7 @@ import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
 from pipeline.shot.data import Light, shot_error
+from pipeline.shot.environment import read_latlong
 from pipeline.shot.values import finite_number, typed_value, world_transforms
 from shading.colour import cct_to_linear_srgb
 
@@ -21,8 +22,8 @@ from shading.colour import cct_to_linear_srgb
 LIGHT_KINDS = ("DistantLight", "SphereLight", "RectLight", "DiskLight", "CylinderLight", "DomeLight",
                "DomeLight_1")
 
-# Dome texture layouts Mitsuba's envmap can take ("automatic" is checked to be
-# a 2:1 image when the texture is loaded, see pipeline/scene/emitters.py).
+# Dome texture layouts Mitsuba's envmap can take (either way the file must be a
+# 2:1 latlong image, checked here by pipeline/shot/environment.py).
 DOME_FORMATS = ("automatic", "latlong")
 
 
@@ -129,6 +130,7 @@ def _light_params(path: Path, prim: Usd.Prim, kind: str, t: Usd.TimeCode, stage:
             resolved = tex.resolvedPath
             if not resolved or not Path(resolved).is_file():
                 raise shot_error(path, where, f"inputs:texture:file '{tex.path}' not found")
+            read_latlong(path, where, resolved)  # refuse a bad HDRI before the first frame
             params["texture"] = resolved
         pole = "Y"
         if kind == "DomeLight_1":  # DomeLight's pole is always +Y; DomeLight_1 may ask for +Z
