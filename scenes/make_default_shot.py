@@ -1,6 +1,6 @@
 """Author ``scenes/default.usda``: the ICT character performing a short
-sequence of expressions with head and eye motion, a camera, a three-point
-light rig plus a dim dome, and render settings.
+sequence of expressions with head and eye motion, a camera, a portrait
+light rig (key, fill and rim softboxes, an HDRI dome), and render settings.
 
 The keys below are the performance; the joint rest transforms come from the
 asset, so the shot stays valid if the importer places joints differently.
@@ -11,6 +11,7 @@ Run from the repository root after re-importing the character:
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdSkel, Vt
@@ -145,34 +146,58 @@ def _author_camera(stage):
     return cam
 
 
-def _aim(light, pos, target=(0.0, 0.0, 5.0)):
+# The face the lights aim at (cm): between the eyes, a little in front of the head's centre.
+FACE = (0.0, 0.0, 5.0)
+# HDRI behind the portrait rig: committed under scenes/assets/hdri/ (CC0, SOURCE.md there).
+DOME_TEXTURE = "./assets/hdri/courtyard.exr"
+# courtyard's bright sky sits behind the face (longitude -157°); turning the dome +110° about
+# +Y brings it round to the key's side (longitude -47°), so the ambient agrees with the key.
+DOME_ROTATE_Y = 110.0
+
+
+def _toward(azimuth, elevation, distance, target=FACE):
+    """The point ``distance`` cm from ``target`` at ``azimuth`` degrees from the camera
+    axis (+Z; positive to camera-left, -X) and ``elevation`` degrees up."""
+    a, e = math.radians(azimuth), math.radians(elevation)
+    return (target[0] - distance * math.sin(a) * math.cos(e), target[1] + distance * math.sin(e),
+            target[2] + distance * math.cos(a) * math.cos(e))
+
+
+def _aim(light, pos, target=FACE):
     m = Gf.Matrix4d().SetLookAt(Gf.Vec3d(*pos), Gf.Vec3d(*target), Gf.Vec3d(0, 1, 0)).GetInverse()
     UsdGeom.Xformable(light).AddTransformOp().Set(m)
 
 
+def _softbox(stage, path, width, height, intensity, kelvin, pos):
+    """A RectLight softbox, width × height cm, facing the face from ``pos``."""
+    box = UsdLux.RectLight.Define(stage, path)
+    box.CreateWidthAttr(width)
+    box.CreateHeightAttr(height)
+    box.CreateIntensityAttr(intensity)
+    box.CreateEnableColorTemperatureAttr(True)
+    box.CreateColorTemperatureAttr(kelvin)
+    _aim(box, pos)
+    return box
+
+
 def _author_lights(stage) -> None:
-    """Warm key high camera-left, cool fill camera-right, rim behind, dim dome."""
-    key = UsdLux.RectLight.Define(stage, "/Shot/Lights/Key")
-    key.CreateWidthAttr(30.0)
-    key.CreateHeightAttr(30.0)
-    key.CreateIntensityAttr(6.0)
-    key.CreateEnableColorTemperatureAttr(True)
-    key.CreateColorTemperatureAttr(5200.0)
-    _aim(key, (-55.0, 45.0, 70.0))
-    fill = UsdLux.RectLight.Define(stage, "/Shot/Lights/Fill")
-    fill.CreateWidthAttr(40.0)
-    fill.CreateHeightAttr(40.0)
-    fill.CreateIntensityAttr(1.2)
-    fill.CreateEnableColorTemperatureAttr(True)
-    fill.CreateColorTemperatureAttr(7000.0)
-    _aim(fill, (70.0, 10.0, 60.0))
-    rim = UsdLux.SphereLight.Define(stage, "/Shot/Lights/Rim")
-    rim.CreateRadiusAttr(6.0)
-    rim.CreateIntensityAttr(25.0)
-    UsdGeom.Xformable(rim).AddTranslateOp().Set(Gf.Vec3d(35.0, 40.0, -45.0))
+    """A portrait rig: key, fill and rim softboxes and a dim HDRI dome.
+
+    Irradiance on the face, E ≈ L · A / d² (L the softbox radiance, A its area, d its
+    distance): key 1.4 · 80·80 / 110² ≈ 0.74, 45° camera-left and 40° up (Rembrandt-ish
+    loop lighting); fill 0.3 · 100·100 / 130² ≈ 0.18, camera-right, low, broad — about
+    2 stops under the key; rim, a 30 × 120 cm strip behind camera-right, grazing the cheek,
+    jaw and hair line. Strobe daylight (5600 K) for key and rim, a touch cooler fill.
+    The dome: courtyard at 0.08 of its level (mean radiance ≈ 0.045: a little warm ambient
+    in the shadows, no more), turned by an ordinary xform on the prim."""
+    _softbox(stage, "/Shot/Lights/Key", 80.0, 80.0, 1.4, 5600.0, _toward(45.0, 40.0, 110.0))
+    _softbox(stage, "/Shot/Lights/Fill", 100.0, 100.0, 0.3, 6500.0, _toward(-40.0, 5.0, 130.0))
+    _softbox(stage, "/Shot/Lights/Rim", 30.0, 120.0, 2.5, 5600.0, _toward(-140.0, 25.0, 120.0))
     dome = UsdLux.DomeLight.Define(stage, "/Shot/Lights/Dome")
-    dome.CreateIntensityAttr(0.15)
-    dome.CreateColorAttr(Gf.Vec3f(0.8, 0.85, 1.0))
+    dome.CreateTextureFileAttr(Sdf.AssetPath(DOME_TEXTURE))
+    dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+    dome.CreateIntensityAttr(0.08)
+    UsdGeom.Xformable(dome).AddRotateYOp().Set(DOME_ROTATE_Y)
 
 
 def _author_settings(stage, cam) -> None:
