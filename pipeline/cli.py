@@ -6,6 +6,8 @@
                       [--workers N|auto | --scheduler ADDRESS] [--threads T] [--chunk K] [--retries R]
     facerender turntable SHOT_OR_ASSET [-o DIR] [--expression NAME[=V]]... [--frames N] [--mode orbit|head]
                          [--view VIEW]
+    facerender lookdev ASSET -o SHEET.png [--hdri NAME_OR_FILE]... [--expression NAME[=V]]...
+                       [--width W --height H] [--spp N] [--quality preview|final] [--view VIEW]
     facerender status OUTDIR [--json]
     facerender bake IN.usd -o OUT.usd [--frames A-B]
     facerender import-ict DIR [-o OUT_DIR]
@@ -238,6 +240,20 @@ def _cmd_turntable(args) -> int:
     return 0
 
 
+def _cmd_lookdev(args) -> int:
+    from pipeline.lookdev import LookdevOptions, lookdev, parse_hdris
+    from pipeline.turntable import parse_expression
+
+    opts = LookdevOptions(
+        hdris=parse_hdris(args.hdri), resolution=(args.width, args.height), spp=args.spp, quality=args.quality,
+        expressions=tuple(parse_expression(e) for e in args.expression or ()), view=args.view, force=args.force,
+        progress=not args.quiet)
+    result = lookdev(args.input, args.output, opts)
+    print(f"facerender: lookdev sheet {result.sheet} ({len(result.tiles)} tiles: {', '.join(result.tiles)}; "
+          f"shots and frames in {result.shots[0].parent})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="facerender", description=__doc__.split("\n\n")[0])
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -341,6 +357,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"display view of the previews, contact sheet and MP4 (default: the shot's "
                         f"facerender:view, else sRGB): {VIEW_HELP}")
     t.set_defaults(func=_cmd_turntable)
+
+    lk = sub.add_parser("lookdev", help="a contact sheet of a character under several HDRI environments, "
+                                         "each tile with a grey and a chrome ball")
+    lk.add_argument("input", type=Path, metavar="ASSET", help="the character asset (or a shot: its lights are off)")
+    lk.add_argument("-o", "--output", type=Path, required=True, metavar="SHEET.png",
+                    help="the sheet; its shots and frames go to SHEET.lookdev/ beside it")
+    lk.add_argument("--hdri", action="append", metavar="NAME_OR_FILE",
+                    help="an environment: a name committed in scenes/assets/hdri (courtyard, interior, studio, city, "
+                         "forest, sunset) or a latlong image file; repeatable or comma-separated "
+                         "(default: every committed one)")
+    lk.add_argument("--expression", action="append", metavar="NAME[=VALUE]",
+                    help="hold a control (joy, AU12, ...) at VALUE (default 1); repeatable")
+    lk.add_argument("--width", type=whole(2), default=256, help="character render width (default 256)")
+    lk.add_argument("--height", type=whole(1), default=256, help="character render height (default 256)")
+    lk.add_argument("--spp", type=whole(1), default=64, help="samples per pixel (default 64)")
+    lk.add_argument("--quality", choices=("preview", "final"), default="preview",
+                    help="the character's skin: preview (surface) or final (subsurface) (default preview)")
+    lk.add_argument("--force", action="store_true", help="re-render tiles that are already complete")
+    lk.add_argument("--view", type=view_arg, metavar="VIEW", help=f"display view of the sheet (default sRGB): {VIEW_HELP}")
+    lk.set_defaults(func=_cmd_lookdev)
 
     sub.add_parser("bench", add_help=False,
                    help="benchmarks printing the project's figures beside its peers': "
