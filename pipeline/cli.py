@@ -242,13 +242,20 @@ def _cmd_turntable(args) -> int:
 
 def _cmd_lookdev(args) -> int:
     from pipeline.lookdev import LookdevOptions, lookdev, parse_hdris
+    from pipeline.render.frame_loop import FramesFailed
     from pipeline.turntable import parse_expression
 
     opts = LookdevOptions(
         hdris=parse_hdris(args.hdri), resolution=(args.width, args.height), spp=args.spp, quality=args.quality,
         expressions=tuple(parse_expression(e) for e in args.expression or ()), view=args.view, force=args.force,
         progress=not args.quiet)
-    result = lookdev(args.input, args.output, opts)
+    try:
+        result = lookdev(args.input, args.output, opts)
+    except FramesFailed as exc:
+        for r in exc.failed:
+            print(f"facerender lookdev: error: {r.shot} frame {r.frame}: {r.error}", file=sys.stderr)
+        print("facerender lookdev: rerun the same command to retry; finished tiles are kept", file=sys.stderr)
+        return EXIT_FRAMES_FAILED
     print(f"facerender: lookdev sheet {result.sheet} ({len(result.tiles)} tiles: {', '.join(result.tiles)}; "
           f"shots and frames in {result.shots[0].parent})")
     return 0

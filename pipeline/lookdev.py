@@ -261,7 +261,7 @@ def lookdev(source: str | Path, sheet: str | Path, options: LookdevOptions = Loo
     base, base_changed = author_turntable(source, work, TurntableOptions(
         frames=1, resolution=options.resolution, spp=options.spp, expressions=options.expressions))
     render = RenderOptions(force=False, preview=False, progress=False, aovs=(), denoise=False,
-                           quality=options.quality or "preview", retries=0)
+                           quality=options.quality or "preview")
     tiles, shots = [], []
     bar = tqdm(total=len(envs), desc=f"lookdev {source.stem}", unit="tile", disable=not options.progress,
                dynamic_ncols=True)

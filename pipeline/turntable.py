@@ -208,9 +208,10 @@ def _look_at(eye, target):
 def author_lights(stage, root: str, centre, metres: float) -> None:
     """A default portrait rig under ``root``: a warm key high camera-left, a cool
     fill camera-right, a rim behind and a dim blue dome, placed around ``centre``
-    (stage units) as the default shot places them around the face
-    (``scenes/make_default_shot.py``; there they are written inline, so they
-    cannot be imported). ``metres``: stage units per metre (1 / metersPerUnit)."""
+    (stage units) as the default shot placed them before its portrait rig
+    (``scenes/make_default_shot.py`` now has softboxes and an HDRI dome; this
+    rig is kept so that turntables stay comparable with earlier ones).
+    ``metres``: stage units per metre (1 / metersPerUnit)."""
     from pxr import Gf, UsdGeom, UsdLux
 
     c = np.asarray(centre, np.float64)
