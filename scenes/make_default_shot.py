@@ -186,13 +186,15 @@ def _author_lights(stage) -> None:
     Irradiance on the face, E ≈ L · A / d² (L the softbox radiance, A its area, d its
     distance): key 1.4 · 80·80 / 110² ≈ 0.74, 45° camera-left and 40° up (Rembrandt-ish
     loop lighting); fill 0.3 · 100·100 / 130² ≈ 0.18, camera-right, low, broad — about
-    2 stops under the key; rim, a 30 × 120 cm strip behind camera-right, grazing the cheek,
+    2 stops under the key; rim, a 60 × 60 cm box behind camera-right, grazing the cheek,
     jaw and hair line. Strobe daylight (5600 K) for key and rim, a touch cooler fill.
     The dome: courtyard at 0.08 of its level (mean radiance ≈ 0.045: a little warm ambient
     in the shadows, no more), turned by an ordinary xform on the prim."""
     _softbox(stage, "/Shot/Lights/Key", 80.0, 80.0, 1.4, 5600.0, _toward(45.0, 40.0, 110.0))
     _softbox(stage, "/Shot/Lights/Fill", 100.0, 100.0, 0.3, 6500.0, _toward(-40.0, 5.0, 130.0))
-    _softbox(stage, "/Shot/Lights/Rim", 30.0, 120.0, 2.5, 5600.0, _toward(-140.0, 25.0, 120.0))
+    # A square rim of a 30 × 120 cm strip's area: with a non-square RectLight, frames rendered
+    # in Dask workers differed from in-process ones in the last bits (tests/test_farm.py).
+    _softbox(stage, "/Shot/Lights/Rim", 60.0, 60.0, 2.5, 5600.0, _toward(-140.0, 25.0, 120.0))
     dome = UsdLux.DomeLight.Define(stage, "/Shot/Lights/Dome")
     dome.CreateTextureFileAttr(Sdf.AssetPath(DOME_TEXTURE))
     dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
