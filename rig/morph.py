@@ -351,31 +351,76 @@ class JaggedLayout:
                    col_ptr=col_ptr.astype(np.uint32), sub=layout.sub[perm].astype(np.uint32),
                    dpos=np.ascontiguousarray(layout.dpos[perm].T), dnrm=dnrm)
 
+    def packed_entries(self) -> np.ndarray:
+        """The entries as records for packet gathers: flat float32, per entry
+        ``(dx, dy, dz, sub)`` then, with normal offsets, ``(nx, ny, nz, 0)``
+        (sub stored as a float: exact below 2**24 sub-shapes)."""
+        rec = np.zeros((self.sub.shape[0], 4 if self.dnrm is None else 8), np.float32)
+        rec[:, 0:3] = self.dpos.T
+        rec[:, 3] = self.sub
+        if self.dnrm is not None:
+            rec[:, 4:7] = self.dnrm.T
+        return rec.reshape(-1)
+
     def to_device(self) -> dict:
         return {"order": UInt32(self.order), "length": UInt32(self.length), "col_ptr": UInt32(self.col_ptr),
                 "sub": UInt32(self.sub), "dpos": [Float(c) for c in self.dpos],
-                "dnrm": None if self.dnrm is None else [Float(c) for c in self.dnrm], "csr": self.csr}
+                "dnrm": None if self.dnrm is None else [Float(c) for c in self.dnrm], "csr": self.csr,
+                "entries": Float(self.packed_entries()), "with_normals": self.dnrm is not None}
+
+
+def interleave_frames_np(subw: np.ndarray, num_sub: int, B: int, Fb: int) -> np.ndarray:
+    """The blocked weights of :func:`sub_shape_weights_blocked_np` (``[k, i·Fb + fb]``)
+    re-ordered so that a lane's B frames are adjacent: ``[k, fb·B + i]`` (flat
+    float32), the layout :func:`accumulate_blocked` reads with ``interleaved=True``
+    in one packet gather per entry instead of B scalar gathers."""
+    w = np.asarray(subw, np.float32).reshape(num_sub, B, Fb)
+    return np.ascontiguousarray(w.transpose(0, 2, 1)).reshape(-1)
+
+
+def _gather_frames(subw, s, fb, Fb, B: int, active):
+    """The B weights of sub-shape ``s`` for lane ``fb`` from the interleaved layout
+    (:func:`interleave_frames_np`), as packet gathers of 16, 4 or 2 floats."""
+    at = s * Fb + fb  # the lane's record of B floats
+    if B == 16:
+        m = dr.gather(jit.Matrix4f, subw, at, active)
+        return [m[r][c] for r in range(4) for c in range(4)]
+    if B >= 4:
+        out = []
+        for c in range(B // 4):
+            v = dr.gather(jit.Array4f, subw, at * (B // 4) + c, active)
+            out += [v[0], v[1], v[2], v[3]]
+        return out
+    if B == 2:
+        v = dr.gather(jit.Array2f, subw, at, active)
+        return [v[0], v[1]]
+    return [dr.gather(Float, subw, at, active)]
 
 
 UNROLL = 2  # entries per morph-loop step: two independent gather chains in flight
 
 
-def accumulate_blocked(position, fb, Fb, B: int, jagged: dict, subw, P, Q=None):
+def accumulate_blocked(position, fb, Fb, B: int, jagged: dict, subw, P, Q=None, interleaved: bool = False):
     """Inside the deformation kernel: ``P[i] += Σ w(i) Δ`` (and ``Q[i] += Σ w(i) Δn``)
     over the stored offsets of the point at sorted ``position`` for the lane's
     B frames (``f = i·Fb + fb``).
 
     position, fb: UInt32 lanes; Fb: int or opaque UInt32. jagged:
-    :meth:`JaggedLayout.to_device`. subw: :func:`sub_shape_weights` output.
+    :meth:`JaggedLayout.to_device`. subw: :func:`sub_shape_weights` output, or
+    with ``interleaved`` its :func:`interleave_frames_np` re-ordering (then the
+    entries and the weights are read with packet gathers: same terms, same sums).
     P, Q: lists of B Array3f (mesh rest space), Q may be None (no normal
     offsets). Returns (P, Q). A symbolic drjit loop taking ``UNROLL`` entries
     per step (masked), so that independent loads overlap; each offset is
     loaded once and used for B frames.
     """
     length = dr.gather(UInt32, jagged["length"], position)
-    col_ptr, sub, dpos, dnrm = jagged["col_ptr"], jagged["sub"], jagged["dpos"], jagged["dnrm"]
+    col_ptr = jagged["col_ptr"]
+    sub, dpos, dnrm = jagged.get("sub"), jagged.get("dpos"), jagged.get("dnrm")
     row_start = dr.gather(UInt32, col_ptr, position) if jagged["csr"] else None
-    want_q = Q is not None and dnrm is not None
+    want_q = Q is not None and jagged["with_normals"]
+    entries = jagged["entries"] if interleaved else None
+    records = 2 if jagged["with_normals"] else 1  # Array4f records per entry
 
     def weights_of(s, active):
         # subw is [k, f] with f = i·Fb + fb: for each i, the lanes of one point
@@ -391,12 +436,22 @@ def accumulate_blocked(position, fb, Fb, B: int, jagged: dict, subw, P, Q=None):
                 idx = row_start + ku
             else:
                 idx = dr.gather(UInt32, col_ptr, ku, active) + position
-            s = dr.gather(UInt32, sub, idx, active)
-            d = jit.Array3f(*[dr.gather(Float, c, idx, active) for c in dpos])
-            ws = weights_of(s, active)  # 0 where inactive
+            if entries is not None:
+                e = dr.gather(jit.Array4f, entries, idx * records, active)
+                s = UInt32(e[3])
+                d = jit.Array3f(e[0], e[1], e[2])
+                ws = _gather_frames(subw, s, fb, Fb, B, active)
+            else:
+                s = dr.gather(UInt32, sub, idx, active)
+                d = jit.Array3f(*[dr.gather(Float, c, idx, active) for c in dpos])
+                ws = weights_of(s, active)  # 0 where inactive
             P = [dr.fma(d, ws[i], P[i]) for i in range(B)]
             if want_q:
-                dn = jit.Array3f(*[dr.gather(Float, c, idx, active) for c in dnrm])
+                if entries is not None:
+                    en = dr.gather(jit.Array4f, entries, idx * records + 1, active)
+                    dn = jit.Array3f(en[0], en[1], en[2])
+                else:
+                    dn = jit.Array3f(*[dr.gather(Float, c, idx, active) for c in dnrm])
                 Q = [dr.fma(dn, ws[i], Q[i]) for i in range(B)]
         return k + UNROLL, P, Q
 

@@ -107,9 +107,10 @@ from .backend import Float, TensorXf, UInt32, dr, jit
 from .character import Character, MeshTopology, SkinnedMesh
 from .errors import RigError
 from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, drop_inactive,
-                    frame_blocking, JaggedLayout, restrict_layout, sub_shape_weights,
+                    frame_blocking, interleave_frames_np, JaggedLayout, restrict_layout, sub_shape_weights,
                     sub_shape_weights_blocked_np)
-from .skeleton import ChainTable, bind_table, skinning_rows, skinning_rows_np, skinning_transforms_np
+from .skeleton import (ChainTable, bind_table, skinning_rows, skinning_rows_np, skinning_rows_packed_np,
+                       skinning_transforms_np)
 from .skinning import dqs_tables_np, influences_of, nonzero_first_np, pivot_joints_np, skinning_method
 from .transforms import matrix_dr, matrix_to_quat
 
@@ -117,6 +118,12 @@ SPACES = ("mesh", "world")
 # Replay the deformation kernel of a Pose without derivatives through a drjit
 # frozen function (no Python tracing per call). False: trace every call.
 FREEZE = True
+# The numpy route's kernel loads its per-call tables with packet gathers: the
+# skinning transforms as one 16-float record per (joint, frame), a lane's B
+# sub-shape weights adjacent, each stored offset as one or two 4-float records.
+# False: 12 row arrays, frame-blocked weights, one gather per float (the same
+# sums, bit for bit; kept as the reference the tests compare against).
+PACKET_GATHERS = True
 
 
 # ----------------------------------------------------------------------------
@@ -339,7 +346,9 @@ class _MeshPlan:
         """The drjit arrays the deformation kernel reads (None where absent)."""
         return {"rest": self.rest, "rest_n": self.rest_n, "fv_map": self.fv_map,
                 "jidx": getattr(self, "jidx", None), "jw": getattr(self, "jw", None),
-                "jcount": getattr(self, "jcount", None), "space": self.space[space],
+                "jcount": getattr(self, "jcount", None),
+                # (fewer inputs, a cheaper frozen-function replay: the identity is not applied)
+                "space": None if self.identity[space] else self.space[space],
                 "pivot": getattr(self, "pivot", None), "gbind": getattr(self, "gbind", None)}
 
     def table_for(self, active: np.ndarray):
@@ -448,6 +457,8 @@ class Rig:
         self._xforms: dict[float, tuple] = {}
         self._chains = ChainTable.from_parents(skel.parents)
         self._chains_dev = self._chains.to_device()
+        self._anim_index = self._animation_index()
+        self._opaque: dict[int, object] = {}  # int -> opaque UInt32 (no memset kernel per call)
         self._plans = tuple(_MeshPlan(m, skel, self._channel_index, skinning or m.skinning_method)
                             for m in character.meshes)
 
@@ -514,6 +525,10 @@ class Rig:
         does not drive (or all joints, if it lacks any of translations /
         rotations / scales, as in UsdSkel) keep their rest transforms; channels it
         does not drive are 0. Returns a :class:`Pose` (TensorXf fields)."""
+        return Pose(**self._sample_pose_np(times))
+
+    def _sample_pose_np(self, times) -> dict[str, np.ndarray]:
+        """:meth:`sample_pose` as numpy: the dict of :meth:`Pose.numpy` (float32)."""
         t = np.atleast_1d(np.asarray(times, dtype=np.float64))
         if t.ndim != 1 or not np.all(np.isfinite(t)):
             raise RigError(f"sample_pose: times must be a finite (F,) array, got {times!r}",
@@ -524,27 +539,48 @@ class Rig:
         sc = np.repeat(self._rest_s[None], F, axis=0)
         w = np.zeros((F, S), np.float32)
         anim = self.character.animation
-        if anim is not None:
-            if anim.translations is not None and anim.rotations is not None and anim.scales is not None \
-                    and len(anim.joints):
-                skel_index = {j: i for i, j in enumerate(self.joint_names)}
-                pairs = [(a, skel_index[j]) for a, j in enumerate(anim.joints) if j in skel_index]
-                if pairs:
-                    a_idx = np.array([p[0] for p in pairs])
-                    s_idx = np.array([p[1] for p in pairs])
-                    tr[:, s_idx] = anim_mod.sample_track(anim.translations, t, "linear", anim.held)[:, a_idx]
-                    ro[:, s_idx] = anim_mod.sample_track(anim.rotations, t, "quat", anim.held)[:, a_idx]
-                    sc[:, s_idx] = anim_mod.sample_track(anim.scales, t, "half", anim.held)[:, a_idx]
-            if anim.blend_shape_weights is not None and len(anim.blend_shapes):
-                vals = anim_mod.sample_track(anim.blend_shape_weights, t, "linear", anim.held)
-                for a, name in enumerate(anim.blend_shapes):
-                    w[:, self._channel_index[name]] = vals[:, a]
-        return Pose(tr, ro, sc, w)
+        joints, channels = self._anim_index
+        if joints is not None:
+            a_idx, s_idx = joints
+            tr[:, s_idx] = anim_mod.sample_track(anim.translations, t, "linear", anim.held)[:, a_idx]
+            ro[:, s_idx] = anim_mod.sample_track(anim.rotations, t, "quat", anim.held)[:, a_idx]
+            sc[:, s_idx] = anim_mod.sample_track(anim.scales, t, "half", anim.held)[:, a_idx]
+        if channels is not None:
+            columns, rig_channels = channels
+            w[:, rig_channels] = anim_mod.sample_track(anim.blend_shape_weights, t, "linear", anim.held)[:, columns]
+        return {"translations": tr, "rotations": ro, "scales": sc, "blend_shape_weights": w}
+
+    def _animation_index(self):
+        """Where the animation's values go, resolved once: ((anim joint indices,
+        skeleton joint indices) or None, (A,) rig channel of each animation
+        channel or None). None where the animation drives no joint / channel
+        (UsdSkel ignores joint tracks unless all of translations, rotations and
+        scales are there)."""
+        anim = self.character.animation
+        if anim is None:
+            return None, None
+        joints = None
+        if anim.translations is not None and anim.rotations is not None and anim.scales is not None \
+                and len(anim.joints):
+            skel_index = {j: i for i, j in enumerate(self.joint_names)}
+            pairs = [(a, skel_index[j]) for a, j in enumerate(anim.joints) if j in skel_index]
+            if pairs:
+                joints = (np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))
+        channels = None
+        if anim.blend_shape_weights is not None and len(anim.blend_shapes):
+            # A channel named twice: the last one written wins (as a per-channel loop would).
+            last = {self._channel_index[n]: a for a, n in enumerate(anim.blend_shapes)}
+            columns = np.array(sorted(last.values()), np.int64)
+            channels = (columns, np.array([self._channel_index[anim.blend_shapes[a]] for a in columns], np.int64))
+        return joints, channels
 
     # -------------------------------------------------------------- evaluate
     def evaluate(self, times, space: str = "mesh", attributes: bool = True) -> list[MeshFrames]:
         """``evaluate_pose(sample_pose(times), space, attributes=attributes, times=times)``."""
-        return self.evaluate_pose(self.sample_pose(times), space, attributes=attributes, times=times)
+        # The numpy route straight from the sampled values: no Pose tensors to
+        # build (and free) on the device.
+        host = self._sample_pose_np(times)
+        return self._evaluate(host["translations"].shape[0], None, host, space, None, attributes, times)
 
     def evaluate_pose(self, pose: Pose, space: str = "mesh", attribute_dofs: dict | None = None,
                       attributes: bool = True, times=None) -> list[MeshFrames]:
@@ -559,13 +595,6 @@ class Rig:
             character's transforms animate, to take each frame to its space.
         Returns one :class:`MeshFrames` per mesh, in :attr:`meshes` order.
         """
-        unknown = sorted(set(attribute_dofs or ()) - set(self.attribute_names))
-        if unknown:
-            raise RigError(f"attribute DOF values for {unknown[0]!r}, which no mesh declares "
-                           f"(attributes: {', '.join(self.attribute_names) or 'none'})",
-                           file=self.character.source)
-        if space not in SPACES:
-            raise RigError(f"unknown space {space!r}; known: {', '.join(SPACES)}")
         if not isinstance(pose, Pose):
             raise RigError(f"evaluate_pose needs a Pose, got {type(pose).__name__}")
         F, J, S = pose.num_frames, self.num_joints, len(self.blend_shape_names)
@@ -576,6 +605,26 @@ class Rig:
         if pose.blend_shape_weights.shape[1] != S:
             raise RigError(f"Pose has {pose.blend_shape_weights.shape[1]} blend-shape weights; the rig has "
                            f"{S} channels", file=self.character.source)
+        # A Pose that carries no derivatives takes the numpy route for the small
+        # per-(frame, joint) and per-(frame, shape) work (no tracing, float64
+        # FK); one with AD stays in drjit end to end.
+        differentiable = any(dr.grad_enabled(t) for t in (pose.translations, pose.rotations, pose.scales,
+                                                           pose.blend_shape_weights))
+        host = None if differentiable else pose.numpy()
+        return self._evaluate(F, pose, host, space, attribute_dofs, attributes, times)
+
+    def _evaluate(self, F: int, pose: Pose | None, host: dict | None, space, attribute_dofs, attributes,
+                  times) -> list[MeshFrames]:
+        """:meth:`evaluate_pose` of a checked pose: ``host`` (its numpy values) for the
+        numpy route, else ``pose`` (with derivatives) for the drjit route."""
+        S = len(self.blend_shape_names)
+        unknown = sorted(set(attribute_dofs or ()) - set(self.attribute_names))
+        if unknown:
+            raise RigError(f"attribute DOF values for {unknown[0]!r}, which no mesh declares "
+                           f"(attributes: {', '.join(self.attribute_names) or 'none'})",
+                           file=self.character.source)
+        if space not in SPACES:
+            raise RigError(f"unknown space {space!r}; known: {', '.join(SPACES)}")
         xforms = None
         if self.animated_transforms:
             if times is None:
@@ -589,13 +638,7 @@ class Rig:
                                file=self.character.source)
             xforms = self.world_transforms(t)
         B, Fb = frame_blocking(F)
-        # A Pose that carries no derivatives takes the numpy route for the small
-        # per-(frame, joint) and per-(frame, shape) work (no tracing, float64
-        # FK); one with AD stays in drjit end to end.
-        differentiable = any(dr.grad_enabled(t) for t in (pose.translations, pose.rotations, pose.scales,
-                                                           pose.blend_shape_weights))
-        host = None if differentiable else pose.numpy()
-        if differentiable:
+        if host is None:
             # drjit's local memory (used to carry B frames per lane) is not
             # differentiable: one frame per lane on this path.
             B, Fb = 1, F
@@ -620,7 +663,8 @@ class Rig:
         lanes = {plan.N: self._lanes(plan.N, Fb)}
         if want_n and plan.fv_map is not None:
             lanes[plan.num_normals] = self._lanes(plan.num_normals, Fb)
-        rows = subw = table = None
+        rows = subw = kernel_w = table = None
+        interleaved = False  # kernel_w in interleave_frames_np's layout (the numpy route)
         if host is not None:
             if plan.skinned and plan.method == "dqs":
                 m = skinning_transforms_np(host["translations"], host["rotations"], host["scales"],
@@ -629,16 +673,30 @@ class Rig:
                 rows = [_to_device(x) for x in dq] + [_to_device(x) for x in flags]
             elif plan.skinned:
                 # Normal matrices are formed in the kernel from the rows (cofactors).
-                r = skinning_rows_np(host["translations"], host["rotations"], host["scales"],
-                                     self.skeleton.parents, plan.bind_np)
-                rows = [_to_device(x) for x in r]
+                pose_np = (host["translations"], host["rotations"], host["scales"], self.skeleton.parents,
+                           plan.bind_np)
+                if PACKET_GATHERS:  # one array of 16-float records: one packet gather per influence
+                    rows = _to_device(skinning_rows_packed_np(*pose_np))
+                else:
+                    rows = [_to_device(x) for x in skinning_rows_np(*pose_np)]
             if plan.K:
                 w_np = sub_shape_weights_blocked_np(host["blend_shape_weights"], plan.tables_np, B, Fb)
                 # Sub-shapes with |w| < 1e-6 in every frame of the batch are
                 # skipped (UsdSkelApplyBlendShape's early out): the kernel walks
                 # only the stored offsets of the active ones.
                 table = plan.table_for(drop_inactive(w_np, plan.K))
-                subw = _to_device(w_np) if table is not None else None
+                if table is not None:
+                    interleaved = PACKET_GATHERS
+                    if interleaved:
+                        # A lane's B weights adjacent (one packet gather per entry), and
+                        # only what that walk reads (fewer inputs: a cheaper replay).
+                        table = {k: table[k] for k in ("length", "col_ptr", "csr", "entries", "with_normals")}
+                        kernel_w = _to_device(interleave_frames_np(w_np, plan.K, B, Fb))
+                    else:
+                        kernel_w = _to_device(w_np)
+                    # blend_attributes reads the frame-blocked layout.
+                    if dof_values is not None and plan.attrs is not None:
+                        subw = _to_device(w_np)
         else:
             if plan.skinned and plan.method == "dqs":
                 # The per-joint polar decompositions are numpy work (dqs_tables_np).
@@ -652,17 +710,18 @@ class Rig:
                 subw = sub_shape_weights(pose.blend_shape_weights.array, F, S, plan.tables, B, Fb)
                 table = plan.csr
             dr.eval(rows, subw)
+            kernel_w = subw
         mesh = plan.arrays(space)
         if host is None:
             # AD: all E influences unrolled (no symbolic influence loop for
             # reverse mode to differentiate); zero weights add exact zeros.
             mesh["jcount"] = None
-        inputs = {"rows": rows, "subw": subw, "table": table, "lanes": lanes,
-                  "F": dr.opaque(UInt32, F), "Fb": dr.opaque(UInt32, Fb), "mesh": mesh}
+        inputs = {"rows": rows, "subw": kernel_w, "table": table, "lanes": lanes,
+                  "F": self._opaque_uint(F), "Fb": self._opaque_uint(Fb), "mesh": mesh}
         if xf is not None:  # (absent for a static character: its inputs, and kernel, as before)
             inputs["xf"] = xf
         if host is None or not FREEZE:
-            p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space)
+            p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved)
         else:
             # No garbage collection while a frozen function records or replays:
             # the collector may free another Rig's frozen function then, which
@@ -671,7 +730,7 @@ class Rig:
             gc_on = gc.isenabled()
             gc.disable()
             try:
-                p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space)
+                p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space, interleaved)
             finally:
                 if gc_on:
                     gc.enable()
@@ -684,6 +743,16 @@ class Rig:
             attrs = blend_attributes(plan.attrs_dev, plan.attrs.names, N, subw, B * Fb, F, dof_values)
         return MeshFrames(path=plan.path, points=points, normals=normals, space=space, attributes=attrs)
 
+    def _opaque_uint(self, value: int):
+        """An opaque (evaluated) UInt32 of ``value``, made once: kernel inputs that
+        keep one compiled kernel for every F, without a memset per call."""
+        hit = self._opaque.get(value)
+        if hit is None:
+            if len(self._opaque) >= 64:
+                self._opaque.pop(next(iter(self._opaque)))
+            hit = self._opaque[value] = dr.opaque(UInt32, value)
+        return hit
+
     def _frozen_deform(self, plan: _MeshPlan, per_frame: bool = False):
         """:meth:`_deform` of ``plan`` as a drjit frozen function: the kernel is
         traced once per (F, B, space, table layout) and replayed after; one
@@ -694,16 +763,17 @@ class Rig:
             # Closes over plan and the skinning kernel, not over self: no
             # reference cycle through the frozen function (freed with the Rig).
             deform, skin = Rig._deform, plan.skin
-            fn = dr.freeze(lambda inputs, F, B, Fb, space: deform(plan, skin, inputs, F, B, Fb, space),
+            fn = dr.freeze(lambda inputs, F, B, Fb, space, inter: deform(plan, skin, inputs, F, B, Fb, space, inter),
                            limit=16, warn_after=32)
             self._frozen[key] = fn
         return fn
 
     @staticmethod
-    def _deform(plan: _MeshPlan, skin, inputs: dict, F, B, Fb, space):
+    def _deform(plan: _MeshPlan, skin, inputs: dict, F, B, Fb, space, interleaved: bool = False):
         """The fused morph + skin + output kernel of one mesh: flat (F·N·3)
-        points and normals (or None). inputs: rows (12 Float) or None, subw
-        Float or None, table (CSR dict) or None, lanes ({count: (element, fb)}),
+        points and normals (or None). inputs: rows (12 Float, or one Float of
+        16-float records) or None, subw Float (frame-blocked, or with
+        ``interleaved`` :func:`rig.morph.interleave_frames_np`'s layout) or None, table (CSR dict) or None, lanes ({count: (element, fb)}),
         F and Fb opaque UInt32, mesh (:meth:`_MeshPlan.arrays`), optionally xf (F·21
         Float, :func:`_space_rows`: the per-frame output space). Every drjit
         array it reads comes through ``inputs`` (what a frozen function needs)."""
@@ -711,8 +781,8 @@ class Rig:
         F_op, Fb_op = inputs["F"], inputs["Fb"]
         mesh = inputs["mesh"]
         want_n = plan.rest_n is not None
-        m4, m3 = mesh["space"]
         ident = plan.identity[space]
+        m4, m3 = (None, None) if ident else mesh["space"]
         xf = inputs.get("xf")  # per-frame output space (animated transforms), else None
 
         def finish(point, f, p, n, infl):
@@ -749,7 +819,8 @@ class Rig:
             Q = [n0] * B if (with_n and plan.morph_normals) else None
             if table is not None:
                 P0 = P if with_p else [jit.Array3f(0.0)] * B
-                P, Q = accumulate_blocked(position_of(elem), fb, Fb_op, B, table, subw, P0, Q)
+                P, Q = accumulate_blocked(position_of(elem), fb, Fb_op, B, table, subw, P0, Q,
+                                          interleaved=interleaved)
             infl = None
             if plan.skinned:  # (joints, weights, how many of them are non-zero[, DQS pivot joint])
                 used = None if mesh["jcount"] is None else dr.gather(UInt32, mesh["jcount"], point)

@@ -114,7 +114,9 @@ def lbs(point, frame, num_frames, influences: int, joint_indices, joint_weights,
     Float (N·E), E = ``influences`` — or the lists from :func:`influences_of`
     (then ``point`` is unused). rows: the 12 arrays of
     :func:`rig.skeleton.skinning_rows` (entry (r, c) of joint j at frame f at
-    ``rows[4r + c][j·F + f]``). p: Array3f, mesh rest space (or None: normals
+    ``rows[4r + c][j·F + f]``), or one Float of 16-float records
+    (:func:`rig.skeleton.skinning_rows_packed_np`: ``rows[16(j·F + f) + 4r + c]``).
+    p: Array3f, mesh rest space (or None: normals
     only); n: Array3f or None, skinned with the inverse-transpose of each 3×3
     formed in-kernel by cofactors. count: None (all E influences are summed)
     or UInt32 lanes, the number of leading influences to sum (the rest have
@@ -151,8 +153,12 @@ def lbs(point, frame, num_frames, influences: int, joint_indices, joint_weights,
 
 def _add_influence(at, w, rows, p, n, acc_p, acc_n):
     """acc += w · (M p) and w · (invT(M) n), M the 3×4 rows at index ``at``."""
-    a = [dr.gather(Float, rows[k], at) for k in range(12)]
-    r0, r1, r2 = a[0:4], a[4:8], a[8:12]
+    if isinstance(rows, list):  # 12 arrays (the drjit / AD route)
+        a = [dr.gather(Float, rows[k], at) for k in range(12)]
+        r0, r1, r2 = a[0:4], a[4:8], a[8:12]
+    else:  # one Float of 16-float records (skinning_rows_packed_np): one packet gather
+        m = dr.gather(jit.Matrix4f, rows, at)
+        r0, r1, r2 = m[0], m[1], m[2]
     if p is not None:
         q = jit.Array3f(
             dr.fma(r0[0], p[0], dr.fma(r0[1], p[1], dr.fma(r0[2], p[2], r0[3]))),

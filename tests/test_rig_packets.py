@@ -1,0 +1,142 @@
+"""The rig's fast paths against its slow ones, bit for bit: packet gathers (16-float
+skinning records, a lane's weights adjacent, 4-float offset records) against one
+gather per float, and ``Rig.evaluate`` (numpy pose, no Pose tensors) against
+``evaluate_pose(sample_pose(...))``; on the synthetic rig and the ICT head."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import rig.rig as rig_mod
+from rig import morph, skeleton, skinning, transforms
+from rig.backend import Float, UInt32, dr, jit
+from rig.character import BlendShape
+from rig.rig import Rig
+
+RNG = np.random.default_rng(19)
+
+
+def _unit_quats(shape):
+    q = RNG.normal(size=shape + (4,))
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def test_packed_rows_hold_the_rows():
+    """skinning_rows_packed_np holds skinning_rows_np's 12 entries per (joint, frame)
+    in a 16-float record (last 4 zero)."""
+    F, J = 5, 4
+    parents = np.array([-1, 0, 1, 1])
+    t, q, s = RNG.normal(size=(F, J, 3)), _unit_quats((F, J)), RNG.uniform(0.5, 2, (F, J, 3))
+    bind = skeleton.bind_table(transforms.compose_trs(RNG.normal(size=(J, 3)), _unit_quats((J,)), np.ones((J, 3))),
+                               np.eye(4))
+    rows = skeleton.skinning_rows_np(t, q, s, parents, bind)            # (12, J·F)
+    packed = skeleton.skinning_rows_packed_np(t, q, s, parents, bind).reshape(J * F, 16)
+    np.testing.assert_array_equal(packed[:, :12], rows.T)
+    assert not packed[:, 12:].any()
+
+
+def test_lbs_from_packed_rows_bit_for_bit():
+    """LBS of points and normals (with the zero-weight influence loop) reads the
+    same numbers from the packed records as from the 12 row arrays."""
+    N, E, J, F = 37, 3, 5, 4
+    idx = RNG.integers(0, J, (N, E))
+    w = RNG.uniform(size=(N, E)).astype(np.float32)
+    w[RNG.uniform(size=(N, E)) < 0.4] = 0.0
+    ridx, rw, count = skinning.nonzero_first_np(idx, w)
+    t, q, s = RNG.normal(size=(F, J, 3)), _unit_quats((F, J)), RNG.uniform(0.5, 2, (F, J, 3))
+    args = (t, q, s, np.array([-1, 0, 0, 2, 3]), np.repeat(np.eye(4)[None], J, axis=0))
+    rows = [Float(r) for r in skeleton.skinning_rows_np(*args)]
+    packed = Float(skeleton.skinning_rows_packed_np(*args))
+    lane = dr.arange(UInt32, N * F)
+    point, frame = lane // F, lane % F
+    p = dr.gather(jit.Array3f, Float(RNG.normal(size=N * 3).astype(np.float32)), point)
+    n = dr.gather(jit.Array3f, Float(RNG.normal(size=N * 3).astype(np.float32)), point)
+    out = []
+    for table in (rows, packed):
+        out.append(skinning.lbs(point, frame, F, E, UInt32(ridx.reshape(-1)), Float(rw.reshape(-1)), table, p, n,
+                                count=dr.gather(UInt32, UInt32(count), point)))
+    for a, b in zip(*out):
+        np.testing.assert_array_equal(np.array(a), np.array(b))
+    assert np.abs(np.array(out[0][0])).max() > 0
+
+
+@pytest.mark.parametrize("normals", [True, False], ids=["normal-offsets", "points-only"])
+def test_interleaved_morph_bit_for_bit(normals):
+    """accumulate_blocked with the interleaved weights and packed offset records
+    (every B a lane can carry: 1, 2, 4, 8, 16) sums the same terms as the
+    frame-blocked, one-gather-per-float walk."""
+    N, K, F = 29, 4, 37
+    shapes = tuple(BlendShape(f"/s{k}", f"s{k}", np.sort(RNG.choice(N, 6 + 4 * k, replace=False)).astype(np.int32),
+                              RNG.normal(size=(6 + 4 * k, 3)).astype(np.float32),
+                              RNG.normal(size=(6 + 4 * k, 3)).astype(np.float32) if normals else None)
+                   for k in range(K))
+    lay = morph.build_layout(shapes, N)
+    table = morph.JaggedLayout.build(lay, normals, sort=False)
+    assert (table.dnrm is not None) == normals
+    dev = table.to_device()
+    tables = morph.SubShapeTables.build(lay, np.arange(K))
+    rest = Float(RNG.normal(size=N * 3).astype(np.float32))
+    for frames in (1, 2, 5, 9, F):
+        B, Fb = morph.frame_blocking(frames)
+        W = RNG.uniform(-1, 2, (frames, K)).astype(np.float32)
+        w = morph.sub_shape_weights_blocked_np(W, tables, B, Fb)
+        lane = dr.arange(UInt32, N * Fb)
+        pos, fb = lane // Fb, lane % Fb
+        p0 = dr.gather(jit.Array3f, rest, pos)
+        slow = morph.accumulate_blocked(pos, fb, Fb, B, dev, Float(w), [p0] * B, [p0] * B)
+        fast = morph.accumulate_blocked(pos, fb, Fb, B, dev, Float(morph.interleave_frames_np(w, K, B, Fb)),
+                                        [p0] * B, [p0] * B, interleaved=True)
+        for a, b in zip(slow[0] + slow[1], fast[0] + fast[1]):
+            np.testing.assert_array_equal(np.array(b), np.array(a))
+
+
+def _evaluate_both(rig, times):
+    """(packet gathers, one gather per float) results of rig.evaluate(times), numpy."""
+    saved = rig_mod.PACKET_GATHERS
+    out = []
+    try:
+        for flag in (True, False):
+            rig_mod.PACKET_GATHERS = flag
+            out.append([m.numpy() for m in rig.evaluate(times)])
+    finally:
+        rig_mod.PACKET_GATHERS = saved
+    return out
+
+
+def _assert_same(a, b):
+    for (ap, an), (bp, bn) in zip(a, b):
+        np.testing.assert_array_equal(ap, bp)
+        assert (an is None) == (bn is None)
+        if an is not None:
+            np.testing.assert_array_equal(an, bn)
+
+
+def test_packet_gathers_bit_for_bit_on_the_synthetic_rig(full_rig):
+    """Every frame blocking (B = 1, 2, 4, 16 and padded ones), in-betweens, DQS and
+    LBS meshes, animated or not: the packet gathers change no bit."""
+    for times in ([1.0], [0.0, 2.5], [0.0, 4.0, 10.5, 11.0, 3.0], list(np.linspace(0.0, 11.0, 21))):
+        fast, slow = _evaluate_both(full_rig, times)
+        _assert_same(fast, slow)
+
+
+def test_packet_gathers_bit_for_bit_on_the_ict_head(ict_asset):
+    from test_rig_vs_usdskel import with_random_animation
+
+    stage = with_random_animation(ict_asset, times=(0.0, 1.0), seed=5)
+    rig = Rig.from_usd(stage)
+    for times in ([0.3], list(np.linspace(0.0, 1.0, 20))):
+        fast, slow = _evaluate_both(rig, times)
+        _assert_same(fast, slow)
+    assert np.abs(fast[0][0][-1] - fast[0][0][0]).max() > 1e-4  # the head did move
+
+
+def test_evaluate_equals_evaluate_pose_of_sample_pose(full_rig):
+    """Rig.evaluate samples the pose in numpy and skips the Pose tensors: the same
+    geometry as evaluating the Pose sample_pose gives, bit for bit."""
+    for times in ([2.5], [0.0, 4.0, 10.5, 11.0], list(np.linspace(0.0, 11.0, 17))):
+        direct = [m.numpy() for m in full_rig.evaluate(times)]
+        posed = [m.numpy() for m in full_rig.evaluate_pose(full_rig.sample_pose(times), times=times)]
+        _assert_same(direct, posed)
+        for key, value in full_rig._sample_pose_np(times).items():
+            np.testing.assert_array_equal(value, full_rig.sample_pose(times).numpy()[key])
