@@ -18,6 +18,7 @@ def test_bench_json_shape_and_agreement(ict_asset, capsys):
         assert set(result[f]) == {"project", "usdskel", "numpy"}
         assert all(isinstance(v, float) and v > 0 for v in result[f].values())
         assert result["cold_ms"][f] > 0
+        assert result["write_floor"][f] > 0  # the same outputs written by NumPy alone
         for pair in ("project_vs_usdskel", "numpy_vs_usdskel"):
             a = result["agreement"][f][pair]
             # points: 1e-5 × bbox diagonal (float32); normals are unit vectors
@@ -29,7 +30,7 @@ def test_bench_json_shape_and_agreement(ict_asset, capsys):
 def test_bench_table_and_cli_arguments(ict_asset, capsys):
     assert bench_rig.main(["--frames", "2", "--repeats", "1", "--asset", str(ict_asset)]) == 0
     table = capsys.readouterr().out
-    assert "usdskel/project" in table and "numpy/project" in table
+    assert "usdskel/project" in table and "numpy/project" in table and "usdskel/floor" in table
     with pytest.raises(SystemExit):
         bench_rig.main(["--frames", "0,x"])
     assert bench_rig.main(["--asset", str(ict_asset.parent / "missing.usdc")]) == 2

@@ -21,7 +21,14 @@ project evaluates with ``attributes=False``.
 - ``numpy``: :mod:`rig.numpy_reference`, pose sampled with pxr then NumPy
   deformation, batched over the F frames.
 
-The median of ``repeats`` runs is reported, in ms per frame.
+The median of ``repeats`` runs is reported, in ms per frame. Both sides end
+with the points and normals of all F frames in host memory: UsdSkel's in
+NumPy arrays, the project's in drjit arrays (on the LLVM backend these are
+host memory; ``MeshFrames.numpy()`` would add one copy, which the renderer
+never makes). ``write floor``: NumPy filling the same number of output bytes
+(points + normals, F·N·3 float32 each) in warm memory, in the same run —
+what writing the output alone costs any peer, so usdskel / floor is the
+largest ratio this machine allows.
 
 The expression layer (:mod:`rig.controls`): at the largest F (240 by
 default) the same stage with the character's controls keyed on every frame
@@ -404,6 +411,20 @@ def _max_diff(a, b) -> dict:
     return out
 
 
+def write_floor(shapes, repeats: int) -> float:
+    """ms to write output arrays of ``shapes`` ((F, N, 3) each, float32) once, median
+    of ``repeats``: NumPy ``fill`` of buffers already in memory (pages faulted in, as
+    drjit's allocator reuses its own); the memory-bandwidth floor of any peer."""
+    bufs = [np.zeros(sh, np.float32) for sh in shapes]
+    samples = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        for b in bufs:
+            b.fill(float(r + 1))
+        samples.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(samples)
+
+
 def _machine() -> dict:
     from rig.backend import LIBLLVM_PATH, MITSUBA_VARIANT, USE_CUDA
 
@@ -422,7 +443,8 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     per frame). Extra keys: ``"cold_ms"`` (``"<F>"`` → ms of the project's first
     call, whole call), ``"agreement"`` (``"<F>"`` → max abs diffs of
     project/numpy vs usdskel), ``"resolve_ms"`` (per peer, one-off set-up),
-    ``"repeats"``, ``"machine"``, ``"expressions"`` (:func:`measure_expressions` at the
+    ``"write_floor"`` (``"<F>"`` → ms per frame of :func:`write_floor` for the
+    same outputs), ``"repeats"``, ``"machine"``, ``"expressions"`` (:func:`measure_expressions` at the
     largest F: controlled vs direct ms per frame and their ``"overhead"`` ratio),
     ``"groups"`` (:func:`pipeline.bench.bench_rig_groups.measure_groups` at the largest F:
     keyed groups vs their members keyed directly).
@@ -445,7 +467,7 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     resolve_ms["numpy"], numpy_peer = _timed(NumpyPeer, stage)
 
     result: dict = {}
-    cold, agreement = {}, {}
+    cold, agreement, floor = {}, {}, {}
     peers = {"project": project, "usdskel": usdskel, "numpy": numpy_peer}
     for f_count in frame_counts:
         def times_for(r):  # a different window each call (all frames when F = len)
@@ -475,11 +497,14 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
                     peer.evaluate(times_for(r * calls + c))
                 samples[name].append((time.perf_counter() - t0) * 1e3 / (calls * f_count))
         result[str(f_count)] = {p: statistics.median(v) for p, v in samples.items()}
+        shapes = [a.shape for m in outputs["usdskel"] for a in m if a is not None]
+        floor[str(f_count)] = write_floor(shapes, max(repeats, 3)) / f_count
 
     result["expressions"] = measure_expressions(asset, num_frames, max(frame_counts), repeats)
     result["groups"] = measure_groups(lambda: build_bench_stage(asset, num_frames), num_frames,
                                       max(frame_counts), repeats, ICT_ROOT)
     result["cold_ms"] = cold
+    result["write_floor"] = floor
     result["agreement"] = agreement
     result["resolve_ms"] = resolve_ms
     result["repeats"] = repeats
@@ -496,13 +521,15 @@ def format_table(result: dict, frame_counts) -> str:
     lines = ["facerender bench rig: ICT face, points + normals, mesh space (ms per frame, "
              f"median of {result['repeats']})", ""]
     head = f"{'F':>5} {'project':>10} {'usdskel':>10} {'numpy':>10} " \
-           f"{'usdskel/project':>16} {'numpy/project':>14} {'cold call ms':>13}"
+           f"{'usdskel/project':>16} {'numpy/project':>14} {'cold call ms':>13} " \
+           f"{'write floor':>12} {'usdskel/floor':>14}"
     lines += [head, "-" * len(head)]
     for f in frame_counts:
         r = result[str(f)]
         lines.append(f"{f:>5} {r['project']:>10.3f} {r['usdskel']:>10.3f} {r['numpy']:>10.3f} "
                      f"{r['usdskel'] / r['project']:>16.1f} {r['numpy'] / r['project']:>14.1f} "
-                     f"{result['cold_ms'][str(f)]:>13.1f}")
+                     f"{result['cold_ms'][str(f)]:>13.1f} {result['write_floor'][str(f)]:>12.3f} "
+                     f"{r['usdskel'] / result['write_floor'][str(f)]:>14.1f}")
     lines += ["", "agreement with usdskel (max abs diff; points in stage units):"]
     for f in frame_counts:
         a = result["agreement"][str(f)]
