@@ -81,10 +81,23 @@ On the numpy route (no derivatives) three things keep the work down:
 * The kernel is traced inside a drjit frozen function (:data:`FREEZE`), replayed
   without Python tracing for later calls with the same F, space and active-set
   layout (a new active set or F records once more).
+* Packet gathers (:data:`PACKET_GATHERS`; drjit's ``PacketOps``): the skinning
+  transforms are one 16-float record per (joint, frame)
+  (:func:`rig.skeleton.skinning_rows_packed_np`), a lane's B sub-shape weights
+  are adjacent (:func:`rig.morph.interleave_frames_np`) and each stored offset
+  is a 4-float record (plus one for its normal offset), so each is one vector
+  load and a transpose instead of 12, B and 7 scalar gathers. Same numbers in,
+  same sums: bit-for-bit the scalar-gather kernel (tests/test_rig_packets.py).
+  :meth:`Rig.evaluate` samples the pose straight into numpy (no Pose tensors to
+  build and free on the device) and F, Fb are opaque arrays made once.
 
 Measured on the ICT head (bench: 12 of 57 shapes driven, 2 cores, Zen 4,
 kernel time): F = 240 81 → 40 ms (active set 81 → 67, influences 67 → 40);
 F = 1 2.8 → 0.34 ms, whole call ~3.8 → ~0.7 ms (freeze saves ~0.2 ms of it).
+Packet gathers (issue 19; kernel time, min of runs, machine under load ~8,
+each change A/B in one process): the skinning records F = 240 296 → 222 ms,
+F = 1 1.48 → 1.19 ms; the weights and offset records on top of them 315 →
+194 ms and 0.70 → 0.48 ms.
 Tried and dropped: masked gathers for zero-weight influences (no gain),
 unrolling the B frames in Python instead of the local-memory loop (2× slower),
 frame-major lanes (1.7× slower), UNROLL 1 or 3 in the morph loop (no change).
