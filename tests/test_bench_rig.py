@@ -10,6 +10,9 @@ from pipeline.bench import bench_rig
 
 
 def test_bench_json_shape_and_agreement(ict_asset, capsys):
+    from rig.backend import dr
+
+    threads = dr.thread_count()
     result = bench_rig.run(frame_counts=(1, 4), repeats=1, as_json=True, asset=ict_asset)
     printed = capsys.readouterr().out
     assert json.loads(printed) == json.loads(json.dumps(result))  # exactly one JSON object
@@ -25,6 +28,9 @@ def test_bench_json_shape_and_agreement(ict_asset, capsys):
             assert a["points"] <= 1e-5 * a["bbox_diagonal"], (f, pair, a)
             assert a["normals"] <= 1e-5, (f, pair, a)
     assert result["repeats"] == 1 and result["machine"]["cpus"] >= 1
+    if result["machine"]["backend"] == "llvm":  # F = 1 with one thread each
+        assert set(result["one_thread"]) == {"project", "usdskel"} and min(result["one_thread"].values()) > 0
+    assert dr.thread_count() == threads  # the pool is given back its size
 
 
 def test_bench_table_and_cli_arguments(ict_asset, capsys):

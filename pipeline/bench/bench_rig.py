@@ -16,7 +16,8 @@ project evaluates with ``attributes=False``.
   AnimQuery weights, BlendShapeQuery sub-shape weights and deformed points
   (and normals, through the same C++ routine with the normal offsets), then
   ``UsdSkel.SkinPointsLBS`` / ``SkinNormalsLBS`` (multi-threaded,
-  ``inSerial=False``). Per-asset parts (offsets, indices, influences) are
+  ``inSerial=False``; :func:`measure_one_thread` adds F = 1 with one thread
+  on each side). Per-asset parts (offsets, indices, influences) are
   resolved once, outside the timed loop, as the project resolves once.
 - ``numpy``: :mod:`rig.numpy_reference`, pose sampled with pxr then NumPy
   deformation, batched over the F frames.
@@ -167,6 +168,7 @@ class UsdSkelPeer:
     def __init__(self, stage, skel_root: str = ICT_ROOT):
         from pxr import Gf, Usd, UsdGeom, UsdSkel
 
+        self.serial = False  # True: the skinning calls' inSerial (one thread)
         self._cache = UsdSkel.Cache()
         root = UsdSkel.Root(stage.GetPrimAtPath(skel_root))
         self._cache.Populate(root, Usd.PrimDefaultPredicate)
@@ -252,10 +254,10 @@ class UsdSkelPeer:
                                            for x in jx])
                 idx, wts = m["influences"]
                 UsdSkel.SkinPointsLBS(m["geom_bind"], jx, idx, wts, m["num_influences"], points,
-                                      False)
+                                      self.serial)
                 if normals is not None:
                     UsdSkel.SkinNormalsLBS(m["geom_bind_inv_t"], jn, idx, wts,
-                                           m["num_influences"], normals, False)
+                                           m["num_influences"], normals, self.serial)
                 p = np.asarray(points)
                 n = None if normals is None else np.asarray(normals)
                 skel_to_mesh = skel_world * self._xf.GetLocalToWorldTransform(m["prim"]).GetInverse()
@@ -411,6 +413,35 @@ def _max_diff(a, b) -> dict:
     return out
 
 
+def measure_one_thread(project: ProjectPeer, usdskel: UsdSkelPeer, num_frames: int, repeats: int) -> dict:
+    """F = 1 with one thread on each side (what a farm worker per core runs): drjit's
+    pool at 1 thread (``dr.set_thread_count(1)``, restored after) against UsdSkel's
+    skinning with ``inSerial=True``; ms per frame, median of ``repeats`` samples of
+    16 calls, the peers alternating sample by sample. On a 2-core machine shared
+    with other jobs the 2-thread F = 1 call mostly waits for its pool's threads."""
+    from rig.backend import USE_CUDA, dr
+
+    if USE_CUDA:
+        return {}
+    threads = dr.thread_count()
+    samples = {"project": [], "usdskel": []}
+    try:
+        dr.set_thread_count(1)
+        usdskel.serial = True
+        for peer in (project, usdskel):
+            peer.evaluate(np.array([1.0]))  # warm-up (a new pool)
+        for r in range(repeats):
+            for name, peer in (("project", project), ("usdskel", usdskel)):
+                t0 = time.perf_counter()
+                for c in range(INNER_FRAMES):
+                    peer.evaluate(np.array([1.0 + ((r * INNER_FRAMES + c) * 37) % num_frames]))
+                samples[name].append((time.perf_counter() - t0) * 1e3 / INNER_FRAMES)
+    finally:
+        dr.set_thread_count(threads)
+        usdskel.serial = False
+    return {k: statistics.median(v) for k, v in samples.items()}
+
+
 def write_floor(shapes, repeats: int) -> float:
     """ms to write output arrays of ``shapes`` ((F, N, 3) each, float32) once, median
     of ``repeats``: NumPy ``fill`` of buffers already in memory (pages faulted in, as
@@ -443,7 +474,8 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     per frame). Extra keys: ``"cold_ms"`` (``"<F>"`` → ms of the project's first
     call, whole call), ``"agreement"`` (``"<F>"`` → max abs diffs of
     project/numpy vs usdskel), ``"resolve_ms"`` (per peer, one-off set-up),
-    ``"write_floor"`` (``"<F>"`` → ms per frame of :func:`write_floor` for the
+    ``"one_thread"`` (:func:`measure_one_thread`: F = 1, ``"project"`` / ``"usdskel"`` ms
+    per frame, one thread each; empty on CUDA), ``"write_floor"`` (``"<F>"`` → ms per frame of :func:`write_floor` for the
     same outputs), ``"repeats"``, ``"machine"``, ``"expressions"`` (:func:`measure_expressions` at the
     largest F: controlled vs direct ms per frame and their ``"overhead"`` ratio),
     ``"groups"`` (:func:`pipeline.bench.bench_rig_groups.measure_groups` at the largest F:
@@ -503,6 +535,7 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     result["expressions"] = measure_expressions(asset, num_frames, max(frame_counts), repeats)
     result["groups"] = measure_groups(lambda: build_bench_stage(asset, num_frames), num_frames,
                                       max(frame_counts), repeats, ICT_ROOT)
+    result["one_thread"] = measure_one_thread(project, usdskel, num_frames, repeats)
     result["cold_ms"] = cold
     result["write_floor"] = floor
     result["agreement"] = agreement
@@ -538,6 +571,10 @@ def format_table(result: dict, frame_counts) -> str:
                      f"numpy points {a['numpy_vs_usdskel']['points']:.3g} "
                      f"normals {a['numpy_vs_usdskel']['normals']:.3g} "
                      f"(bbox diagonal {a['numpy_vs_usdskel']['bbox_diagonal']:.3g})")
+    one = result.get("one_thread")
+    if one:
+        lines.append(f"F=1, one thread each (drjit pool of 1, UsdSkel inSerial=True): project {one['project']:.3f} "
+                     f"vs usdskel {one['usdskel']:.3f} ms/frame: {one['usdskel'] / one['project']:.1f}x")
     ex = result.get("expressions")
     if ex:
         lines.append(f"expressions (F={ex['frames']}, {ex['expressions']} expressions over {ex['dofs']} DOFs, "
