@@ -665,6 +665,45 @@ class Rig:
             out.append(self._evaluate_mesh(plan, pose, host, F, S, B, Fb, space, dof_values, xf))
         return out
 
+    def _host_tables(self, plan: _MeshPlan, host: dict, B: int, Fb: int, want_attrs: bool):
+        """The numpy route's per-call kernel tables of one mesh: (rows, frame-blocked
+        sub-shape weights for the attributes or None, kernel weights, CSR table or
+        None, interleaved) from the pose's numpy values ``host``."""
+        rows = subw = kernel_w = table = None
+        interleaved = False
+        if plan.skinned and plan.method == "dqs":
+            m = skinning_transforms_np(host["translations"], host["rotations"], host["scales"],
+                                       self.skeleton.parents, plan.joint_bind_np)
+            dq, flags = dqs_tables_np(m, plan.skin_joints)
+            rows = [_to_device(x) for x in dq] + [_to_device(x) for x in flags]
+        elif plan.skinned:
+            # Normal matrices are formed in the kernel from the rows (cofactors).
+            pose_np = (host["translations"], host["rotations"], host["scales"], self.skeleton.parents,
+                       plan.bind_np)
+            if PACKET_GATHERS:  # one array of 16-float records: one packet gather per influence
+                rows = _to_device(skinning_rows_packed_np(*pose_np))
+            else:
+                rows = [_to_device(x) for x in skinning_rows_np(*pose_np)]
+        if plan.K:
+            w_np = sub_shape_weights_blocked_np(host["blend_shape_weights"], plan.tables_np, B, Fb)
+            # Sub-shapes with |w| < 1e-6 in every frame of the batch are
+            # skipped (UsdSkelApplyBlendShape's early out): the kernel walks
+            # only the stored offsets of the active ones.
+            table = plan.table_for(drop_inactive(w_np, plan.K))
+            if table is not None:
+                interleaved = PACKET_GATHERS
+                if interleaved:
+                    # A lane's B weights adjacent (one packet gather per entry), and
+                    # only what that walk reads (fewer inputs: a cheaper replay).
+                    table = {k: table[k] for k in ("length", "col_ptr", "csr", "entries", "with_normals")}
+                    kernel_w = _to_device(interleave_frames_np(w_np, plan.K, B, Fb))
+                else:
+                    kernel_w = _to_device(w_np)
+                # blend_attributes reads the frame-blocked layout.
+                if want_attrs:
+                    subw = _to_device(w_np)
+        return rows, subw, kernel_w, table, interleaved
+
     def _evaluate_mesh(self, plan: _MeshPlan, pose: Pose, host, F, S, B, Fb, space, dof_values,
                        xf=None) -> MeshFrames:
         """Skinning transforms (F·J), sub-shape weights (K·F), then one fused
@@ -679,37 +718,8 @@ class Rig:
         rows = subw = kernel_w = table = None
         interleaved = False  # kernel_w in interleave_frames_np's layout (the numpy route)
         if host is not None:
-            if plan.skinned and plan.method == "dqs":
-                m = skinning_transforms_np(host["translations"], host["rotations"], host["scales"],
-                                           self.skeleton.parents, plan.joint_bind_np)
-                dq, flags = dqs_tables_np(m, plan.skin_joints)
-                rows = [_to_device(x) for x in dq] + [_to_device(x) for x in flags]
-            elif plan.skinned:
-                # Normal matrices are formed in the kernel from the rows (cofactors).
-                pose_np = (host["translations"], host["rotations"], host["scales"], self.skeleton.parents,
-                           plan.bind_np)
-                if PACKET_GATHERS:  # one array of 16-float records: one packet gather per influence
-                    rows = _to_device(skinning_rows_packed_np(*pose_np))
-                else:
-                    rows = [_to_device(x) for x in skinning_rows_np(*pose_np)]
-            if plan.K:
-                w_np = sub_shape_weights_blocked_np(host["blend_shape_weights"], plan.tables_np, B, Fb)
-                # Sub-shapes with |w| < 1e-6 in every frame of the batch are
-                # skipped (UsdSkelApplyBlendShape's early out): the kernel walks
-                # only the stored offsets of the active ones.
-                table = plan.table_for(drop_inactive(w_np, plan.K))
-                if table is not None:
-                    interleaved = PACKET_GATHERS
-                    if interleaved:
-                        # A lane's B weights adjacent (one packet gather per entry), and
-                        # only what that walk reads (fewer inputs: a cheaper replay).
-                        table = {k: table[k] for k in ("length", "col_ptr", "csr", "entries", "with_normals")}
-                        kernel_w = _to_device(interleave_frames_np(w_np, plan.K, B, Fb))
-                    else:
-                        kernel_w = _to_device(w_np)
-                    # blend_attributes reads the frame-blocked layout.
-                    if dof_values is not None and plan.attrs is not None:
-                        subw = _to_device(w_np)
+            rows, subw, kernel_w, table, interleaved = self._host_tables(
+                plan, host, B, Fb, dof_values is not None and plan.attrs is not None)
         else:
             if plan.skinned and plan.method == "dqs":
                 # The per-joint polar decompositions are numpy work (dqs_tables_np).
