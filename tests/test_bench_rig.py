@@ -10,6 +10,9 @@ from pipeline.bench import bench_rig
 
 
 def test_bench_json_shape_and_agreement(ict_asset, capsys):
+    from rig.backend import dr
+
+    threads = dr.thread_count()
     result = bench_rig.run(frame_counts=(1, 4), repeats=1, as_json=True, asset=ict_asset)
     printed = capsys.readouterr().out
     assert json.loads(printed) == json.loads(json.dumps(result))  # exactly one JSON object
@@ -18,18 +21,22 @@ def test_bench_json_shape_and_agreement(ict_asset, capsys):
         assert set(result[f]) == {"project", "usdskel", "numpy"}
         assert all(isinstance(v, float) and v > 0 for v in result[f].values())
         assert result["cold_ms"][f] > 0
+        assert result["write_floor"][f] > 0  # the same outputs written by NumPy alone
         for pair in ("project_vs_usdskel", "numpy_vs_usdskel"):
             a = result["agreement"][f][pair]
             # points: 1e-5 × bbox diagonal (float32); normals are unit vectors
             assert a["points"] <= 1e-5 * a["bbox_diagonal"], (f, pair, a)
             assert a["normals"] <= 1e-5, (f, pair, a)
     assert result["repeats"] == 1 and result["machine"]["cpus"] >= 1
+    if result["machine"]["backend"] == "llvm":  # F = 1 with one thread each
+        assert set(result["one_thread"]) == {"project", "usdskel"} and min(result["one_thread"].values()) > 0
+    assert dr.thread_count() == threads  # the pool is given back its size
 
 
 def test_bench_table_and_cli_arguments(ict_asset, capsys):
     assert bench_rig.main(["--frames", "2", "--repeats", "1", "--asset", str(ict_asset)]) == 0
     table = capsys.readouterr().out
-    assert "usdskel/project" in table and "numpy/project" in table
+    assert "usdskel/project" in table and "numpy/project" in table and "usdskel/floor" in table
     with pytest.raises(SystemExit):
         bench_rig.main(["--frames", "0,x"])
     assert bench_rig.main(["--asset", str(ict_asset.parent / "missing.usdc")]) == 2
