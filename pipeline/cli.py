@@ -264,11 +264,8 @@ def _cmd_lookdev(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="facerender", description=__doc__.split("\n\n")[0])
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _add_render_parser(sub) -> None:
+    """`facerender render`: its options, over the shot's settings."""
     r = sub.add_parser("render", help="render USD shots to EXR sequences (in this process or on a Dask cluster)")
     r.add_argument("shots", nargs="+", type=Path, metavar="SHOT",
                    help="USD shot files and/or TOML job files (see pipeline/farm/plan.py read_job_file)")
@@ -317,6 +314,53 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"retries of a frame that raises before it is marked failed (default {DEFAULT_RETRIES})")
     r.set_defaults(func=_cmd_render)
 
+
+def _add_preview_parsers(sub) -> None:
+    """`facerender turntable` and `facerender lookdev`: the character previews."""
+    t = sub.add_parser("turntable", help="one turn around a shot's or asset's head: frames, contact sheet, MP4")
+    t.add_argument("input", type=Path, metavar="SHOT_OR_ASSET")
+    t.add_argument("-o", "--output", type=Path, help="output folder (default renders/<input>_turntable, or _headturn)")
+    t.add_argument("--expression", action="append", metavar="NAME[=VALUE]",
+                   help="hold a control (joy, AU12, ...) at VALUE (default 1) on every frame; repeatable")
+    t.add_argument("--frames", type=whole(1), default=48, help="frames in the turn (default 48)")
+    t.add_argument("--resolution", default="512", metavar="N|WxH", help="image size (default 512, square)")
+    t.add_argument("--spp", type=whole(1), help="samples per pixel (default: the shot's)")
+    t.add_argument("--mode", choices=("orbit", "head"), default="orbit",
+                   help="orbit: the camera circles the head; head: the camera stays, the head turns (default orbit)")
+    t.add_argument("--force", action="store_true", help="re-render frames that are already complete")
+    t.add_argument("--view", type=view_arg, metavar="VIEW",
+                   help=f"display view of the previews, contact sheet and MP4 (default: the shot's "
+                        f"facerender:view, else sRGB): {VIEW_HELP}")
+    t.set_defaults(func=_cmd_turntable)
+
+    lk = sub.add_parser("lookdev", help="a contact sheet of a character under several HDRI environments, "
+                                         "each tile with a grey and a chrome ball")
+    lk.add_argument("input", type=Path, metavar="ASSET", help="the character asset (or a shot: its lights are off)")
+    lk.add_argument("-o", "--output", type=Path, required=True, metavar="SHEET.png",
+                    help="the sheet; its shots and frames go to SHEET.lookdev/ beside it")
+    lk.add_argument("--hdri", action="append", metavar="NAME_OR_FILE",
+                    help="an environment: a name committed in scenes/assets/hdri (courtyard, interior, studio, city, "
+                         "forest, sunset) or a latlong image file; repeatable or comma-separated "
+                         "(default: every committed one)")
+    lk.add_argument("--expression", action="append", metavar="NAME[=VALUE]",
+                    help="hold a control (joy, AU12, ...) at VALUE (default 1); repeatable")
+    lk.add_argument("--width", type=whole(2), default=256, help="character render width (default 256)")
+    lk.add_argument("--height", type=whole(1), default=256, help="character render height (default 256)")
+    lk.add_argument("--spp", type=whole(1), default=64, help="samples per pixel (default 64)")
+    lk.add_argument("--quality", choices=("preview", "final"), default="preview",
+                    help="the character's skin: preview (surface) or final (subsurface) (default preview)")
+    lk.add_argument("--force", action="store_true", help="re-render tiles that are already complete")
+    lk.add_argument("--view", type=view_arg, metavar="VIEW", help=f"display view of the sheet (default sRGB): {VIEW_HELP}")
+    lk.set_defaults(func=_cmd_lookdev)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="facerender", description=__doc__.split("\n\n")[0])
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    _add_render_parser(sub)
+
     st = sub.add_parser("status", help="summarise an output folder's manifest")
     st.add_argument("outdir", type=Path)
     st.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -356,45 +400,11 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("path", type=Path)
     n.set_defaults(func=_cmd_info)
 
-    t = sub.add_parser("turntable", help="one turn around a shot's or asset's head: frames, contact sheet, MP4")
-    t.add_argument("input", type=Path, metavar="SHOT_OR_ASSET")
-    t.add_argument("-o", "--output", type=Path, help="output folder (default renders/<input>_turntable, or _headturn)")
-    t.add_argument("--expression", action="append", metavar="NAME[=VALUE]",
-                   help="hold a control (joy, AU12, ...) at VALUE (default 1) on every frame; repeatable")
-    t.add_argument("--frames", type=whole(1), default=48, help="frames in the turn (default 48)")
-    t.add_argument("--resolution", default="512", metavar="N|WxH", help="image size (default 512, square)")
-    t.add_argument("--spp", type=whole(1), help="samples per pixel (default: the shot's)")
-    t.add_argument("--mode", choices=("orbit", "head"), default="orbit",
-                   help="orbit: the camera circles the head; head: the camera stays, the head turns (default orbit)")
-    t.add_argument("--force", action="store_true", help="re-render frames that are already complete")
-    t.add_argument("--view", type=view_arg, metavar="VIEW",
-                   help=f"display view of the previews, contact sheet and MP4 (default: the shot's "
-                        f"facerender:view, else sRGB): {VIEW_HELP}")
-    t.set_defaults(func=_cmd_turntable)
-
-    lk = sub.add_parser("lookdev", help="a contact sheet of a character under several HDRI environments, "
-                                         "each tile with a grey and a chrome ball")
-    lk.add_argument("input", type=Path, metavar="ASSET", help="the character asset (or a shot: its lights are off)")
-    lk.add_argument("-o", "--output", type=Path, required=True, metavar="SHEET.png",
-                    help="the sheet; its shots and frames go to SHEET.lookdev/ beside it")
-    lk.add_argument("--hdri", action="append", metavar="NAME_OR_FILE",
-                    help="an environment: a name committed in scenes/assets/hdri (courtyard, interior, studio, city, "
-                         "forest, sunset) or a latlong image file; repeatable or comma-separated "
-                         "(default: every committed one)")
-    lk.add_argument("--expression", action="append", metavar="NAME[=VALUE]",
-                    help="hold a control (joy, AU12, ...) at VALUE (default 1); repeatable")
-    lk.add_argument("--width", type=whole(2), default=256, help="character render width (default 256)")
-    lk.add_argument("--height", type=whole(1), default=256, help="character render height (default 256)")
-    lk.add_argument("--spp", type=whole(1), default=64, help="samples per pixel (default 64)")
-    lk.add_argument("--quality", choices=("preview", "final"), default="preview",
-                    help="the character's skin: preview (surface) or final (subsurface) (default preview)")
-    lk.add_argument("--force", action="store_true", help="re-render tiles that are already complete")
-    lk.add_argument("--view", type=view_arg, metavar="VIEW", help=f"display view of the sheet (default sRGB): {VIEW_HELP}")
-    lk.set_defaults(func=_cmd_lookdev)
+    _add_preview_parsers(sub)
 
     sub.add_parser("bench", add_help=False,
                    help="benchmarks printing the project's figures beside its peers': "
-                        "'bench rig [--json] [--frames 1,240]', 'bench farm [--json]', 'bench maps [--json]', "
+                        "'bench rig [--json] [--frames 1,240]', 'bench bake [--json]', 'bench farm [--json]', 'bench maps [--json]', "
                         "'bench render [--json]', 'bench volume [--json]'")
     return p
 

@@ -115,17 +115,10 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
     for mesh_index, (cage, owner, double_sided, static) in enumerate(mesh_sources(rigs, shot)):
         n_points.append(len(cage.rest_points))
-        mesh = cage
-        refined = refine_for_render(cage, shot.subdivision_level)
+        mesh, refined, rest_world, has_normals = _render_mesh(cage, shot.subdivision_level)
         if refined is not None:
             refinements[mesh_index] = Refinement(refined)
-            mesh = refined.topology
         cage_groups = material_groups(cage)  # the skin maps are baked over the cage's UV layout
-        world = mesh.world_from_mesh
-        rest_world = mesh.rest_points.astype(np.float64) @ world[:3, :3].T + world[:3, 3]
-        # Per-point normals go to Mitsuba as vertex normals; faceVarying normals
-        # would need split vertices, so such meshes shade with face normals for now.
-        has_normals = mesh.rest_normals is not None and mesh.normals_interpolation in ("vertex", "varying")
         for name, faces in material_groups(mesh).items():
             point_ids, local, st = split_vertices(mesh, faces)
             if len(local) == 0:
@@ -180,6 +173,19 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     controls = (driver.controls.file or str(shot.path), driver.controls.prim) if dofs else ("", "")
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements,
                        render_dofs=dofs, controls=controls)
+
+
+def _render_mesh(cage, level: int):
+    """(mesh to render, its :class:`rig.subdivision.Refined` or None, (N, 3) float64 world rest
+    points, whether it has per-point normals) for ``cage`` at subdivision ``level``. Per-point
+    normals go to Mitsuba as vertex normals; faceVarying normals would need split vertices, so
+    such meshes shade with face normals for now."""
+    refined = refine_for_render(cage, level)
+    mesh = refined.topology if refined is not None else cage
+    world = mesh.world_from_mesh
+    rest_world = mesh.rest_points.astype(np.float64) @ world[:3, :3].T + world[:3, 3]
+    has_normals = mesh.rest_normals is not None and mesh.normals_interpolation in ("vertex", "varying")
+    return mesh, refined, rest_world, has_normals
 
 
 def refine_for_render(mesh, level: int):
