@@ -408,31 +408,28 @@ def write_controls(stage, skel_root: str, table: DofTable, rigs, *, active: str 
 def key_dofs(stage, controls_prim: str, keys: dict) -> None:
     """Author animation: ``keys`` maps DOF name -> [(time code, value), ...] as time samples on
     ``facerender:dof:<name>`` (a float attribute) of ``controls_prim`` (an ``over`` is fine)."""
-    from pxr import Sdf
-
-    prim = stage.OverridePrim(controls_prim)
-    defined = prim.GetAttribute(f"{NS}:dofs").Get() if prim.HasAttribute(f"{NS}:dofs") else None
-    for name, samples in keys.items():
-        if defined is not None and name not in defined:
-            raise RigError(f"cannot key unknown DOF {name!r}{suggest(name, [str(d) for d in defined])}",
-                           prim=controls_prim)
-        attr = prim.CreateAttribute(f"{NS}:dof:{name}", Sdf.ValueTypeNames.Float, custom=True)
-        for t, v in samples:
-            attr.Set(float(v), float(t))
+    _key(stage, controls_prim, keys, "dof", "DOF")
 
 
 def key_groups(stage, controls_prim: str, keys: dict) -> None:
     """Author group animation: ``keys`` maps group name -> [(time code, value), ...] as time
     samples on ``facerender:group:<name>`` (a float attribute) of ``controls_prim``."""
+    _key(stage, controls_prim, keys, "group", "group")
+
+
+def _key(stage, controls_prim: str, keys: dict, kind: str, what: str) -> None:
+    """Time samples on ``facerender:<kind>:<name>``; a name the prim's ``facerender:<kind>s``
+    list does not hold (when it has the list) is a RigError naming ``what`` it is."""
     from pxr import Sdf
 
     prim = stage.OverridePrim(controls_prim)
-    defined = prim.GetAttribute(f"{NS}:groups").Get() if prim.HasAttribute(f"{NS}:groups") else None
+    listed = f"{NS}:{kind}s"
+    defined = prim.GetAttribute(listed).Get() if prim.HasAttribute(listed) else None
     for name, samples in keys.items():
         if defined is not None and name not in defined:
-            raise RigError(f"cannot key unknown group {name!r}{suggest(name, [str(g) for g in defined])}",
+            raise RigError(f"cannot key unknown {what} {name!r}{suggest(name, [str(d) for d in defined])}",
                            prim=controls_prim)
-        attr = prim.CreateAttribute(f"{NS}:group:{name}", Sdf.ValueTypeNames.Float, custom=True)
+        attr = prim.CreateAttribute(f"{NS}:{kind}:{name}", Sdf.ValueTypeNames.Float, custom=True)
         for t, v in samples:
             attr.Set(float(v), float(t))
 

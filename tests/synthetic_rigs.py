@@ -566,3 +566,18 @@ def pose_oracle_stage(stage: Usd.Stage, skel_root: str, times, weights: dict, ro
     UsdSkel.BindingAPI.Apply(oracle.GetPrimAtPath(str(skel.GetPrim().GetPath()))).CreateAnimationSourceRel().SetTargets(
         [anim.GetPath()])
     return oracle
+
+
+def assert_matches_usdskel(rig, oracle, times, skel_root):
+    """``rig``'s meshes at ``times`` equal what pxr.UsdSkel computes on ``oracle``: points to
+    1e-5 × the bounding-box diagonal, normals to 2e-5; returns the rig's frames by mesh path."""
+    want = usdskel_reference(oracle, times, skel_root)
+    got = {m.path: m.numpy() for m in rig.evaluate(times, space="mesh")}
+    assert set(got) == set(want)
+    for path, (wp, wn) in want.items():
+        gp, gn = got[path]
+        diag = float(np.linalg.norm(wp.reshape(-1, 3).max(0) - wp.reshape(-1, 3).min(0)))
+        assert np.abs(gp - wp).max() <= 1e-5 * diag, path
+        if wn is not None:
+            assert np.abs(gn - wn).max() <= 2e-5, path
+    return got

@@ -13,7 +13,7 @@ from rig.dof import Dof, DofTable
 from rig.errors import RigError
 from rig.rig import Rig
 from rig.transforms import quat_multiply
-from synthetic_rigs import full_rig_stage, save, simple_rig_stage, usdskel_reference
+from synthetic_rigs import assert_matches_usdskel, full_rig_stage, save, simple_rig_stage
 
 JAW = "Hips/Spine/Head/Jaw"
 HEAD = "Hips/Spine/Head"
@@ -304,15 +304,7 @@ def test_dof_driven_rig_equals_usdskel_given_the_same_values(full_controlled):
     """Grouping (jaw -> rotation + shape), a product corrective, in-betweens underneath,
     weights outside [0, 1], a keyed translation, two rotations composed on one joint."""
     rig = load_rig(full_controlled)
-    want = usdskel_reference(_oracle_stage(full_controlled, rig, TIMES), TIMES, "/Char")
-    frames = {m.path: m.numpy() for m in rig.evaluate(TIMES, space="mesh")}
-    assert set(frames) == set(want)
-    for path, (wp, wn) in want.items():
-        gp, gn = frames[path]
-        diag = float(np.linalg.norm(wp.reshape(-1, 3).max(0) - wp.reshape(-1, 3).min(0)))
-        assert np.abs(gp - wp).max() <= 1e-5 * diag, path
-        if wn is not None:
-            assert np.abs(gn - wn).max() <= 2e-5, path
+    frames = assert_matches_usdskel(rig, _oracle_stage(full_controlled, rig, TIMES), TIMES, "/Char")
     # and the DOFs did something: the plain rig differs
     plain = {m.path: m.numpy() for m in Rig.from_usd(full_controlled).evaluate(TIMES)}
     assert max(np.abs(plain[p][0] - frames[p][0]).max() for p in frames) > 0.05

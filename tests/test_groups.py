@@ -14,7 +14,7 @@ from rig.describe import describe
 from rig.dof import Dof, DofTable
 from rig.errors import RigError
 from rig.groups import EASINGS, make_group
-from synthetic_rigs import full_rig_stage, pose_oracle_stage, save, usdskel_reference
+from synthetic_rigs import assert_matches_usdskel, full_rig_stage, pose_oracle_stage, save
 
 JAW = "Hips/Spine/Head/Jaw"
 HEAD = "Hips/Spine/Head"
@@ -71,18 +71,6 @@ def expected_members(stage, times):
         "jawRot": np.clip(15 * grin - 0.1 * _ease_signed("easeOut", turn, -60, 60), -45, 45),
         "headTurn": np.clip(0.6 * turn, -90, 90),
     }
-
-
-def assert_matches_usdskel(rig, oracle, times, skel_root):
-    want = usdskel_reference(oracle, times, skel_root)
-    got = {m.path: m.numpy() for m in rig.evaluate(times, space="mesh")}
-    assert set(got) == set(want)
-    for path, (wp, wn) in want.items():
-        gp, gn = got[path]
-        diag = float(np.linalg.norm(wp.reshape(-1, 3).max(0) - wp.reshape(-1, 3).min(0)))
-        assert np.abs(gp - wp).max() <= 1e-5 * diag, path
-        if wn is not None:
-            assert np.abs(gn - wn).max() <= 2e-5, path
 
 
 # ------------------------------------------------------------------------------ round trip

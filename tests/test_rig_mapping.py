@@ -13,8 +13,7 @@ from rig.controls import RigSpec, key_dofs, key_groups, load_rig, write_controls
 from rig.dof import Dof, DofTable
 from rig.errors import RigError
 from rig.groups import make_group
-from synthetic_rigs import full_rig_stage, pose_oracle_stage, save, simple_rig_stage
-from test_groups import assert_matches_usdskel
+from synthetic_rigs import assert_matches_usdskel, full_rig_stage, pose_oracle_stage, save, simple_rig_stage
 
 TIMES = np.array([1.0, 3.0, 5.5, 8.0, 11.0])
 JAW, HEAD, SPINE = "Hips/Spine/Head/Jaw", "Hips/Spine/Head", "Hips/Spine"
