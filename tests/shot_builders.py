@@ -7,6 +7,18 @@ from pathlib import Path
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, UsdSkel, Vt
 
 
+def one_joint_skeleton(stage, root: str):
+    """``root``/Skel with one joint ``j`` (identity bind and rest) and ``root``/Anim animating
+    ``j`` (its attributes left to the caller): (Skeleton, Animation)."""
+    skel = UsdSkel.Skeleton.Define(stage, f"{root}/Skel")
+    skel.CreateJointsAttr(Vt.TokenArray(["j"]))
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    anim = UsdSkel.Animation.Define(stage, f"{root}/Anim")
+    anim.CreateJointsAttr(Vt.TokenArray(["j"]))
+    return skel, anim
+
+
 def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setting: str | None = None,
                frames: tuple[int, int] = (1, 3), second_quad: bool = False,
                time_codes_per_second: float | None = None, moving: bool = False,
@@ -35,12 +47,7 @@ def tiny_shot(path: Path, *, quad_x: float = 2.0, rise: float = 2.0, extra_setti
     codes = range(int(round(frames[0] * per)), int(round(frames[1] * per)) + 1)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdSkel.Root.Define(stage, "/Char")
-    skel = UsdSkel.Skeleton.Define(stage, "/Char/Skel")
-    skel.CreateJointsAttr(Vt.TokenArray(["j"]))
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
-    anim = UsdSkel.Animation.Define(stage, "/Char/Anim")
-    anim.CreateJointsAttr(Vt.TokenArray(["j"]))
+    skel, anim = one_joint_skeleton(stage, "/Char")
     anim.CreateRotationsAttr(Vt.QuatfArray([Gf.Quatf(1, 0, 0, 0)]))
     anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))
     tr = anim.CreateTranslationsAttr()
@@ -193,12 +200,7 @@ def smile_character(path: Path) -> Path:
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     root = UsdSkel.Root.Define(stage, "/Face")
     stage.SetDefaultPrim(root.GetPrim())
-    skel = UsdSkel.Skeleton.Define(stage, "/Face/Skel")
-    skel.CreateJointsAttr(Vt.TokenArray(["j"]))
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
-    anim = UsdSkel.Animation.Define(stage, "/Face/Anim")
-    anim.CreateJointsAttr(Vt.TokenArray(["j"]))
+    skel, anim = one_joint_skeleton(stage, "/Face")
     anim.CreateTranslationsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0)]))
     anim.CreateRotationsAttr(Vt.QuatfArray([Gf.Quatf(1, 0, 0, 0)]))
     anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))

@@ -251,12 +251,14 @@ def test_bad_geometry_is_a_shot_error_naming_file_prim_and_value(tmp_path, how, 
         read_shot(path)
 
 
-def test_other_gprims_outside_a_skelroot_are_warned_about(tmp_path):
+@pytest.mark.parametrize("schema, prim", [(UsdGeom.Sphere, "/Set/Ball"), (UsdGeom.Cube, "/Set/Backdrop")])
+def test_other_gprims_outside_a_skelroot_are_warned_about(schema, prim, tmp_path):
     path = tiny_shot(tmp_path / "tiny.usda")
     stage = Usd.Stage.Open(str(path))
-    UsdGeom.Sphere.Define(stage, "/Set/Ball")
+    schema.Define(stage, prim)
     stage.Save()
-    with pytest.warns(UserWarning, match=r"/Set/Ball: Sphere outside a SkelRoot is not rendered"):
+    kind = schema.__name__
+    with pytest.warns(UserWarning, match=rf"{prim}: {kind} outside a SkelRoot is not rendered"):
         assert read_shot(path).props == ()
 
 

@@ -151,17 +151,6 @@ def test_default_shot_renders_the_face(tmp_path):
     assert np.abs(first[..., :3] - last[..., :3]).mean() > 1e-3
 
 
-def test_geometry_outside_characters_is_reported_not_dropped(tmp_path):
-    from pxr import Usd, UsdGeom
-
-    path = tiny_shot(tmp_path / "tiny.usda")
-    stage = Usd.Stage.Open(str(path))
-    UsdGeom.Cube.Define(stage, "/Set/Backdrop")
-    stage.Save()
-    with pytest.warns(UserWarning, match=r"/Set/Backdrop: Cube outside a SkelRoot is not rendered"):
-        read_shot(path)
-
-
 def test_render_settings_naming_a_non_camera_is_an_error(tmp_path):
     from pxr import Usd
 
