@@ -283,8 +283,16 @@ def lookdev(source: str | Path, sheet: str | Path, options: LookdevOptions = Loo
 
 
 def parse_hdris(values) -> tuple[str, ...]:
-    """``--hdri`` values, each a name, a path, or a comma-separated list of them."""
-    return tuple(part.strip() for v in values or () for part in v.split(",") if part.strip())
+    """``--hdri`` values, each a name, a path, or a comma-separated list of them. A value that
+    names nothing (``--hdri ""``, ``--hdri ,``: an empty shell variable) is a ValueError, not
+    the default of every committed environment."""
+    out = []
+    for v in values or ():
+        parts = [part.strip() for part in v.split(",") if part.strip()]
+        if not parts:
+            raise ValueError(f"--hdri {v!r} names no environment")
+        out += parts
+    return tuple(out)
 
 
 __all__ = ["LookdevOptions", "LookdevResult", "lookdev", "committed_hdris", "resolve_hdri", "author_tile_shot",

@@ -257,3 +257,18 @@ def test_committed_hdris_are_latlong_with_their_licence():
     raw, _ = image_io.read_image(HDRI_DIR / "forest.exr")
     assert raw.min() < 0
     assert "CC0" in (HDRI_DIR / "LICENSE.txt").read_text() and "Greg Zaal" in (HDRI_DIR / "SOURCE.md").read_text()
+
+
+@pytest.mark.parametrize("value", ["", " , "])
+def test_an_hdri_option_naming_nothing_is_an_error_not_every_environment(value, tmp_path):
+    """``--hdri ""`` (an empty shell variable) exits 2 naming the value; nothing is written."""
+    import subprocess
+    import sys
+
+    sheet = tmp_path / "sheet.png"
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "lookdev", "scenes/assets/ict_face/ict_face.usdc",
+                           "--hdri", value, "-o", str(sheet)], cwd=Path(__file__).resolve().parents[1],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert f"--hdri {value!r} names no environment" in proc.stderr
+    assert not sheet.exists() and not any(tmp_path.iterdir())
