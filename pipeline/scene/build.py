@@ -26,6 +26,7 @@ import numpy as np
 from rig import backend
 from pipeline.scene.dof_targets import blend_bsdf, blend_partners, render_rig
 from pipeline.scene.emitters import emitter_dicts
+from pipeline.scene.hair import hair_shapes
 from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
 from pipeline.scene.sensor import sensor_dict
 from pipeline.shot.shutter import motion_timeline
@@ -113,13 +114,17 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01) if rigs else 0.01  # (skin only)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
-    for mesh_index, (cage, owner, double_sided, static) in enumerate(mesh_sources(rigs, shot)):
+    hidden = {subset for curves in shot.curves for subset in curves.hides}  # lash cards the curves replace
+    sources = mesh_sources(rigs, shot)
+    for mesh_index, (cage, owner, double_sided, static) in enumerate(sources):
         n_points.append(len(cage.rest_points))
         mesh, refined, rest_world, has_normals = _render_mesh(cage, shot.subdivision_level)
         if refined is not None:
             refinements[mesh_index] = Refinement(refined)
         cage_groups = material_groups(cage)  # the skin maps are baked over the cage's UV layout
         for name, faces in material_groups(mesh).items():
+            if f"{cage.path}/{name}" in hidden:
+                continue
             point_ids, local, st = split_vertices(mesh, faces)
             if len(local) == 0:
                 continue
@@ -168,11 +173,19 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     if emissive:
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
+    curve_shapes, hair = hair_shapes(shot, [c.path for c, *_ in sources], [_world_rest(c) for c, *_ in sources])
+    scene_dict.update(curve_shapes)
     scene = mi.load_dict(scene_dict)
     dofs = tuple(driver.render_dofs) if driver is not None else ()
     controls = (driver.controls.file or str(shot.path), driver.controls.prim) if dofs else ("", "")
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements,
-                       render_dofs=dofs, controls=controls)
+                       render_dofs=dofs, controls=controls, hair=hair)
+
+
+def _world_rest(cage) -> np.ndarray:
+    """(N, 3) float64 world rest points of a mesh (what the strands bound to it are authored on)."""
+    world = cage.world_from_mesh
+    return cage.rest_points.astype(np.float64) @ world[:3, :3].T + world[:3, 3]
 
 
 def _render_mesh(cage, level: int):

@@ -27,6 +27,7 @@ from rig.backend import dr
 from pipeline.scene import cryptomatte
 from pipeline.scene.dof_targets import BLENDED, DofTargets, scaled_channels
 from pipeline.scene.emitters import light_updates
+from pipeline.scene.hair import KEY_CONTROL_POINTS
 from pipeline.scene.sensor import camera_updates
 from pipeline.shot.data import Shot
 from pipeline.shot.shutter import motion_timeline
@@ -134,9 +135,10 @@ class SceneHandle:
 
     def __init__(self, scene, params, parts: list[Part], shot: Shot, n_points: list[int],
                  volumes: list[Volume] = (), refinements: dict | None = None, render_dofs=(),
-                 controls: tuple[str, str] = ("", "")):
+                 controls: tuple[str, str] = ("", ""), hair=()):
         """render_dofs: the rig's light / material / skinLayer DOFs; controls: (file, prim)
-        of its Controls prim, for the errors that name them (:class:`DofTargets`)."""
+        of its Controls prim, for the errors that name them (:class:`DofTargets`); hair: the
+        curve shapes (:class:`pipeline.scene.hair.HairPart`), those bound to a mesh moved with it."""
         import mitsuba as mi
 
         self.scene = scene
@@ -160,7 +162,8 @@ class SceneHandle:
                                  for name, suffix in KEY_MAP_SUFFIXES.items()}
         # A static prop's parameters are never written: out of the map, so that update(),
         # which schedules every parameter it holds, costs nothing per static prop.
-        static = tuple(f"{p.key}." for p in parts if p.static)
+        self.hair = list(hair)
+        static = tuple(f"{p.key}." for p in [*parts, *self.hair] if p.static)
         for key in [k for k in params.keys() if k.startswith(static)] if static else ():
             del params[key]
         self._integrators: dict = {}
@@ -246,6 +249,11 @@ class SceneHandle:
                 self.maps[part.key] = maps
                 dr.sync_thread()  # kernels run asynchronously: count them here, not in the update
                 maps_seconds += time.perf_counter() - t_maps
+        for hair in self.hair:  # strands ride their mesh's deformed triangles
+            frames = None if hair.static else geometry[hair.mesh_index]
+            if frames is not None:
+                frame = dr.opaque(backend.UInt32, batch_index)  # (opaque: one kernel for every frame)
+                self.params[f"{hair.key}.{KEY_CONTROL_POINTS}"] = hair.control_points(frames.points.array, frame)
         for volume in self.volumes:  # the skin's scattering albedo follows the maps and the vertices
             t_maps = time.perf_counter()
             albedo = [self.maps[self.parts[i].key]["albedo"] if self.parts[i].key in self.maps else rest

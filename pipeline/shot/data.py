@@ -141,6 +141,7 @@ class Shot:
         time (``facerender:subdivisionLevel``; 0: the control cage, as authored).
     characters: the SkelRoot paths, one rig each (:func:`rig.controls.load_rig`), in stage order.
     props: the meshes outside them (:mod:`pipeline.shot.props`), static or animated.
+    curves: every BasisCurves prim (:mod:`pipeline.shot.curves`), hair bound to a character's skin too.
     motion_samples: ``facerender:motionSamples`` (sub-frame passes of a frame whose shutter
         is open), None when not authored (8).
     motion: the sub-frame samples of the frames whose camera shutter is open, once the
@@ -184,6 +185,7 @@ class Shot:
     time_codes_per_second: float = 24.0
     characters: tuple[str, ...] = ()
     props: tuple = ()  # of pipeline.shot.props.Prop (not imported: that reader imports this module)
+    curves: tuple = ()  # of pipeline.shot.curves.Curves (likewise)
     motion_samples: int | None = None
     motion: Motion | None = None
 

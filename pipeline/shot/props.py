@@ -116,9 +116,9 @@ def read_props(path: Path, stage: Usd.Stage, times: np.ndarray) -> tuple[Prop, .
             for prop in found:
                 _check_world_points(path, prop, times)
             props += found
-        elif prim.IsA(UsdGeom.Gprim):
+        elif prim.IsA(UsdGeom.Gprim) and not prim.IsA(UsdGeom.BasisCurves):  # (curves: shot/curves.py)
             warnings.warn(f"{path}: {prim.GetPath()}: {prim.GetTypeName()} outside a SkelRoot is not rendered "
-                          "(of the gprims, only Mesh prims are)")
+                          "(of the gprims, only Mesh and BasisCurves prims are)")
     return tuple(props)
 
 

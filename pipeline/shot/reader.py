@@ -2,6 +2,7 @@
 frame range, render settings and product (:mod:`pipeline.shot.settings`),
 camera (:mod:`pipeline.shot.camera`), lights (:mod:`pipeline.shot.lights`)
 the meshes outside the characters (:mod:`pipeline.shot.props`: props, sets, instances), the
+curves, hair bound to the characters' skin too (:mod:`pipeline.shot.curves`), the
 characters' SkelRoots, and the materials (:mod:`shading.material_reading`).
 
 Nothing here is called per frame; after :func:`read_shot` the frame loop never
@@ -27,6 +28,7 @@ import numpy as np
 from pxr import Usd
 
 from pipeline.shot.camera import read_camera
+from pipeline.shot.curves import read_curves
 from pipeline.shot.data import DEFAULT_AOVS, Shot, ShotError, shot_error
 from pipeline.shot.lights import read_lights
 from pipeline.shot.limits import MAX_SEED
@@ -60,8 +62,10 @@ def read_shot(path: str | Path) -> Shot:
         warnings.warn(f"{path}: the shot has no UsdLux lights; rendering with a dim grey environment")
     characters = find_skel_roots(stage)
     props = read_props(path, stage, times)
-    if not characters and not props:
-        raise shot_error(path, "/", "nothing to render: no UsdSkel SkelRoot (character) and no Mesh in the shot")
+    curves = read_curves(path, stage, times)
+    if not characters and not props and not curves:
+        raise shot_error(path, "/", "nothing to render: no UsdSkel SkelRoot (character), no Mesh and no "
+                         "BasisCurves in the shot")
     try:
         materials = read_materials(path, stage)
     except MaterialError as exc:  # shading does not know pipeline's error: the same message, as a ShotError
@@ -74,7 +78,7 @@ def read_shot(path: str | Path) -> Shot:
         spp=settings["facerender:samplesPerPixel"],
         max_depth=settings["facerender:maxDepth"],
         seed=seed, origin=origin,
-        camera=camera, lights=lights, materials=materials, characters=characters, props=props,
+        camera=camera, lights=lights, materials=materials, characters=characters, props=props, curves=curves,
         product_pattern=product.get("pattern"), aovs=product.get("aovs", DEFAULT_AOVS),
         quality=settings["facerender:quality"], denoise=settings["facerender:denoise"],
         view=settings["facerender:view"],

@@ -1,0 +1,158 @@
+"""The shot's curves (:mod:`pipeline.shot.curves`) as Mitsuba curve shapes, and their
+per-frame control points.
+
+Build (:func:`hair_shapes`): each BasisCurves prim becomes one Mitsuba ``bsplinecurve``
+or ``linearcurve`` per pigment group (the ``hair`` BSDF, :mod:`shading.hair`, is one per
+shape, so strands are grouped by their melanin or colour quantised to
+:data:`PIGMENT_LEVELS` levels over the prim's range; a bound material makes one group
+with its UsdPreviewSurface), its control points converted to B-splines by
+:mod:`pipeline.scene.curve_basis`. Mitsuba 3.9 loads curves only from a text file (one
+"x y z radius" line per control point, a blank line between curves): written to a
+temporary folder, loaded, deleted.
+
+Per frame (:meth:`HairPart.control_points`): a strand bound to a character's mesh is
+carried by it (:class:`rig.strands.StrandBinding` over the rig's world points), then
+the basis stencil makes Mitsuba's control points; the handle writes them through
+``mi.traverse`` (``control_points``: x, y, z, radius per point). Free curves are static.
+
+Spaces: world space, stage units (Mitsuba's shapes have an identity ``to_world``).
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.scene.curve_basis import Stencil, stencil
+from rig import backend
+from rig.backend import dr
+from rig.strands import StrandBinding
+from shading.hair import hair_bsdf
+from shading.materials import bsdf_for
+
+KEY_CONTROL_POINTS = "control_points"  # Mitsuba 3.9's curve parameter: (x, y, z, radius) per point
+PIGMENT_LEVELS = 6  # per pigment channel and prim: a BSDF (a shape) per level combination in use
+MIN_RADIUS = 1e-6  # a converted width can dip below 0 between steep widths: clamped
+
+
+@dataclass
+class HairPart:
+    """One Mitsuba curve shape: a pigment group of one curves prim.
+
+    key: its id in the scene; curves_path: the prim; mesh_index: the mesh (into the
+    scene's per-frame geometry) its strands ride, None for static curves; binding: the
+    group's :class:`StrandBinding` or None; taps: [(UInt32 index, Float weight)] the
+    basis stencil's K taps; radius: (M,) Float per control point."""
+
+    key: str
+    curves_path: str
+    strands: int
+    mesh_index: int | None = None
+    binding: StrandBinding | None = None
+    taps: tuple = ()
+    radius: object = None
+
+    @property
+    def static(self) -> bool:
+        return self.binding is None
+
+    def control_points(self, points, frame) -> object:
+        """Flat Float (4M,) control points at frame ``frame`` (an opaque UInt32) of the mesh's
+        world ``points`` (the rig's flat (F, N, 3) Float)."""
+        moved = dr.ravel(self.binding.carry(points, frame))
+        out = None
+        for index, weight in self.taps:
+            term = dr.gather(backend.Array3f, moved, index) * weight
+            out = term if out is None else out + term
+        return dr.ravel(backend.Array4f(out.x, out.y, out.z, self.radius))
+
+
+def hair_shapes(shot, mesh_paths: list[str], rest_points: list[np.ndarray]) -> tuple[dict, list[HairPart]]:
+    """({scene key: loaded Mitsuba shape}, [HairPart]) for every curves prim of ``shot``.
+
+    mesh_paths / rest_points: the scene's meshes in mesh-index order and their world rest
+    points (N, 3), for strands bound to one; a binding to a mesh the scene does not hold
+    (a prop or an unrendered mesh) is warned about and the curves render unbound."""
+    import mitsuba as mi
+
+    shapes, parts = {}, []
+    with tempfile.TemporaryDirectory(prefix="facerender-curves-") as folder:
+        for curves in getattr(shot, "curves", ()):
+            mesh_index = None
+            if curves.binding is not None:
+                if curves.binding.mesh in mesh_paths:
+                    mesh_index = mesh_paths.index(curves.binding.mesh)
+                else:
+                    warnings.warn(f"{curves.path}: bound to {curves.binding.mesh}, which is not a character's "
+                                  "mesh in this shot; rendered where authored, not moved with it")
+            for g, strands in enumerate(_pigment_groups(curves)):
+                key = re.sub(r"[^A-Za-z0-9_]", "_", f"{curves.path}_hair{g}").strip("_")
+                part, shape = _group_shape(shot, curves, strands, key, mesh_index,
+                                           None if mesh_index is None else rest_points[mesh_index], Path(folder))
+                shapes[key] = mi.load_dict(shape)
+                parts.append(part)
+    return shapes, parts
+
+
+def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, rest, folder: Path):
+    """(HairPart, Mitsuba shape dict) of the strands ``strands`` (indices) of ``curves``."""
+    starts = np.concatenate([[0], np.cumsum(curves.counts)[:-1]])
+    counts = curves.counts[strands]
+    ids = np.concatenate([np.arange(starts[s], starts[s] + curves.counts[s]) for s in strands])
+    world = curves.world_points[ids]
+    st: Stencil = stencil(counts, curves.curve_type, curves.basis, curves.wrap)
+    radius = np.maximum(st.apply(curves.widths[ids].astype(np.float64) / 2), MIN_RADIUS)
+    control = np.column_stack([st.apply(world), radius])
+    lines, at = [], 0
+    for n in st.lengths:
+        lines += [" ".join(f"{v:.9g}" for v in row) for row in control[at:at + n]] + [""]
+        at += n
+    file = folder / f"{key}.txt"
+    file.write_text("\n".join(lines))
+    binding = None
+    if mesh_index is not None:
+        b = curves.binding
+        binding = StrandBinding.at_rest(rest, b.corners[strands], b.barycentric[strands], world, counts)
+    taps = tuple((backend.UInt32(st.index[:, k].astype(np.uint32)), backend.Float(st.weight[:, k].astype(np.float32)))
+                 for k in range(st.index.shape[1]))
+    part = HairPart(key, curves.path, len(strands), mesh_index, binding, taps,
+                    backend.Float(radius.astype(np.float32)))
+    return part, {"type": st.shape, "filename": str(file), "bsdf": _bsdf(shot, curves, strands)}
+
+
+def _pigment_groups(curves) -> list[np.ndarray]:
+    """Strand indices of each pigment group (one group with a material or one pigment)."""
+    c = len(curves.counts)
+    if curves.material is not None:
+        return [np.arange(c)]
+    channels = [v for v in (curves.eumelanin, curves.pheomelanin) if v is not None]
+    if not channels and curves.colour is not None:
+        channels = [curves.colour[:, i] for i in range(3)]
+    if not channels:
+        return [np.arange(c)]
+    codes = np.zeros(c, np.int64)
+    for values in channels:
+        lo, hi = float(values.min()), float(values.max())
+        level = np.zeros(c, np.int64) if hi - lo < 1e-6 else \
+            np.minimum((values - lo) / (hi - lo) * PIGMENT_LEVELS, PIGMENT_LEVELS - 1).astype(np.int64)
+        codes = codes * PIGMENT_LEVELS + level
+    return [np.flatnonzero(codes == code) for code in np.unique(codes)]
+
+
+def _bsdf(shot, curves, strands: np.ndarray) -> dict:
+    """The group's BSDF: the bound material's, else the hair BSDF at the group's mean pigment."""
+    if curves.material is not None:
+        material = shot.materials.get(curves.material)
+        if material is not None:
+            return bsdf_for(material, (), shot.quality, None)
+    mean = (lambda v: None if v is None else float(np.mean(v[strands])))
+    colour = None if curves.colour is None else np.mean(curves.colour[strands], axis=0)
+    return hair_bsdf(mean(curves.eumelanin), mean(curves.pheomelanin), colour)
+
+
+__all__ = ["HairPart", "hair_shapes", "KEY_CONTROL_POINTS", "PIGMENT_LEVELS"]
