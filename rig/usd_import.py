@@ -716,6 +716,24 @@ def _read_blend_shapes(sq, topo, stage, file, declared=()) -> tuple[BlendShape, 
     return tuple(shapes)
 
 
+def _curves_topology(prim, file) -> MeshTopology:
+    """A skinned BasisCurves prim as a faceless "mesh" of its control points (mesh-local rest
+    space, stage units), so the rig skins them as it skins a mesh's points; the renderer
+    takes them from there (``pipeline/scene/hair.py``). Non-finite points are a RigError."""
+    from pxr import Usd, UsdGeom
+
+    points = np.asarray(_get(UsdGeom.BasisCurves(prim).GetPointsAttr()) or [], np.float32).reshape(-1, 3)
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise RigError(f"points[{k}] = {points[k].tolist()} is not finite", file=file, prim=str(prim.GetPath()))
+    world = from_usd_matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    return MeshTopology(path=str(prim.GetPath()), face_vertex_counts=np.zeros(0, np.int32),
+                        face_vertex_indices=np.zeros(0, np.int32), rest_points=points, rest_normals=None,
+                        normals_interpolation=None, st=None, st_indices=None, st_interpolation=None, subsets={},
+                        subset_materials={}, material=None, world_from_mesh=world, subdivision_scheme="none")
+
+
 def _has_no_faces(prim) -> bool:
     """An empty mesh (a placeholder, a stripped LOD): nothing to skin, render or bake.
     Points without faces count as empty too; faces without points are an error
@@ -889,14 +907,15 @@ def load_character(source, skel_root: str | None = None) -> Character:
     for b in bindings:
         for sq in b.GetSkinningTargets():
             prim = sq.GetPrim()
-            if not prim.IsA(UsdGeom.Mesh):
-                continue  # other skinnable prims (points, curves) are not rendered here
+            curves = prim.IsA(UsdGeom.BasisCurves)  # strands with their own influences: skinned as points
+            if not prim.IsA(UsdGeom.Mesh) and not curves:
+                continue  # other skinnable prims (points) are not rendered here
             seen.add(str(prim.GetPath()))
-            if _has_no_faces(prim):
+            if not curves and _has_no_faces(prim):
                 empty.append(str(prim.GetPath()))
                 continue
             with _reading(file, str(prim.GetPath())):
-                topo = _read_topology(prim, file)
+                topo = _curves_topology(prim, file) if curves else _read_topology(prim, file)
                 idx, w, rigid, skinned, skin_joints = _read_influences(sq, topo, skeleton, file)
                 method = _read_skinning_method(sq, file) if skinned else "lbs"
                 attributes = _read_mesh_attributes(prim, topo, file)

@@ -159,3 +159,34 @@ def test_hides_removes_the_subset_the_curves_replace(tmp_path):
     renderer._ensure_scene()
     names = [p.name for p in renderer._handle.parts]
     assert "Cards" not in names and "_unassigned" in names
+
+
+def test_curves_skinned_through_usdskel_match_pxr(tmp_path):
+    """Curves with their own joint influences (no root binding) are skinned by the rig like a mesh's
+    points: their control points every frame against pxr.UsdSkel's skinning of the same prim."""
+    from pipeline.render.frame_loop import RenderOptions, ShotRenderer
+
+    path, *_ = bent_face_shot(tmp_path / "face.usda", strands=2)
+    stage = Usd.Stage.Open(str(path))
+    stage.RemovePrim("/Face/Hair")
+    whiskers = UsdGeom.BasisCurves.Define(stage, "/Face/Whiskers")
+    whiskers.CreateTypeAttr("linear")
+    whiskers.CreateCurveVertexCountsAttr(Vt.IntArray([3, 3]))
+    whiskers.CreatePointsAttr(Vt.Vec3fArray([(0.5, 0, 0.1), (0.8, 0.1, 0.3), (1.0, 0.3, 0.4),
+                                             (-0.5, 0, 0.1), (-0.8, 0.1, 0.3), (-1.0, 0.3, 0.4)]))
+    whiskers.CreateWidthsAttr(Vt.FloatArray([0.02]))
+    whiskers.SetWidthsInterpolation("constant")
+    binding = UsdSkel.BindingAPI.Apply(whiskers.GetPrim())
+    binding.CreateSkeletonRel().SetTargets(["/Face/Skel"])
+    binding.CreateJointIndicesPrimvar(constant=True, elementSize=1).Set(Vt.IntArray([0]))
+    binding.CreateJointWeightsPrimvar(constant=True, elementSize=1).Set(Vt.FloatArray([1.0]))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d().SetTranslate(Gf.Vec3d(0.2, -0.1, 0.3)))
+    stage.Save()
+    renderer = ShotRenderer(path, RenderOptions(progress=False))
+    frames = list(range(FRAMES[0], FRAMES[1] + 1))
+    ours = _control_points(renderer, frames)
+    reference = usdskel_reference(Usd.Stage.Open(str(path)), [float(f) for f in frames], space="world")
+    theirs = reference["/Face/Whiskers"][0]
+    for i, f in enumerate(frames):
+        np.testing.assert_allclose(ours[f], theirs[i], atol=1e-5)
+    assert np.abs(theirs[-1] - theirs[0]).max() > 0.3  # the joint turned them

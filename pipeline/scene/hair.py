@@ -45,9 +45,11 @@ class HairPart:
     """One Mitsuba curve shape: a pigment group of one curves prim.
 
     key: its id in the scene; curves_path: the prim; mesh_index: the mesh (into the
-    scene's per-frame geometry) its strands ride, None for static curves; binding: the
-    group's :class:`StrandBinding` or None; taps: [(UInt32 index, Float weight)] the
-    basis stencil's K taps; radius: (M,) Float per control point."""
+    scene's per-frame geometry) its strands ride, or the curves' own entry there when the
+    rig skins them (their own joint influences), None for static curves; binding: the
+    group's :class:`StrandBinding` (None when skinned or static); taps: [(UInt32 index into
+    the group's points (or the skinned prim's), Float weight)] the basis stencil's K taps;
+    radius: (M,) Float per control point; num_points: the skinned prim's points (N)."""
 
     key: str
     curves_path: str
@@ -56,18 +58,22 @@ class HairPart:
     binding: StrandBinding | None = None
     taps: tuple = ()
     radius: object = None
+    num_points: int = 0
 
     @property
     def static(self) -> bool:
-        return self.binding is None
+        return self.mesh_index is None
 
     def control_points(self, points, frame) -> object:
-        """Flat Float (4M,) control points at frame ``frame`` (an opaque UInt32) of the mesh's
-        world ``points`` (the rig's flat (F, N, 3) Float)."""
-        moved = dr.ravel(self.binding.carry(points, frame))
+        """Flat Float (4M,) control points at frame ``frame`` (an opaque UInt32) of the world
+        ``points`` (the rig's flat (F, N, 3) Float of the bound mesh, or of the skinned curves)."""
+        if self.binding is not None:
+            source, base = dr.ravel(self.binding.carry(points, frame)), 0
+        else:
+            source, base = points, frame * self.num_points
         out = None
         for index, weight in self.taps:
-            term = dr.gather(backend.Array3f, moved, index) * weight
+            term = dr.gather(backend.Array3f, source, index + base) * weight
             out = term if out is None else out + term
         return dr.ravel(backend.Array4f(out.x, out.y, out.z, self.radius))
 
@@ -83,8 +89,13 @@ def hair_shapes(shot, mesh_paths: list[str], rest_points: list[np.ndarray]) -> t
     shapes, parts = {}, []
     with tempfile.TemporaryDirectory(prefix="facerender-curves-") as folder:
         for curves in getattr(shot, "curves", ()):
-            mesh_index = None
-            if curves.binding is not None:
+            mesh_index, skinned = None, curves.path in mesh_paths  # (the rig skins it: its own influences)
+            if skinned:
+                mesh_index = mesh_paths.index(curves.path)
+                if curves.binding is not None:
+                    warnings.warn(f"{curves.path}: skinned through UsdSkel and bound to {curves.binding.mesh}; "
+                                  "the skinning is used")
+            elif curves.binding is not None:
                 if curves.binding.mesh in mesh_paths:
                     mesh_index = mesh_paths.index(curves.binding.mesh)
                 else:
@@ -92,14 +103,14 @@ def hair_shapes(shot, mesh_paths: list[str], rest_points: list[np.ndarray]) -> t
                                   "mesh in this shot; rendered where authored, not moved with it")
             for g, strands in enumerate(_pigment_groups(curves)):
                 key = re.sub(r"[^A-Za-z0-9_]", "_", f"{curves.path}_hair{g}").strip("_")
-                part, shape = _group_shape(shot, curves, strands, key, mesh_index,
+                part, shape = _group_shape(shot, curves, strands, key, mesh_index, skinned,
                                            None if mesh_index is None else rest_points[mesh_index], Path(folder))
                 shapes[key] = mi.load_dict(shape)
                 parts.append(part)
     return shapes, parts
 
 
-def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, rest, folder: Path):
+def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, skinned: bool, rest, folder: Path):
     """(HairPart, Mitsuba shape dict) of the strands ``strands`` (indices) of ``curves``."""
     starts = np.concatenate([[0], np.cumsum(curves.counts)[:-1]])
     counts = curves.counts[strands]
@@ -115,13 +126,14 @@ def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, rest, 
     file = folder / f"{key}.txt"
     file.write_text("\n".join(lines))
     binding = None
-    if mesh_index is not None:
+    index = ids[st.index] if skinned else st.index  # skinned: into the prim's own points, as the rig outputs them
+    if mesh_index is not None and not skinned:
         b = curves.binding
         binding = StrandBinding.at_rest(rest, b.corners[strands], b.barycentric[strands], world, counts)
-    taps = tuple((backend.UInt32(st.index[:, k].astype(np.uint32)), backend.Float(st.weight[:, k].astype(np.float32)))
+    taps = tuple((backend.UInt32(index[:, k].astype(np.uint32)), backend.Float(st.weight[:, k].astype(np.float32)))
                  for k in range(st.index.shape[1]))
     part = HairPart(key, curves.path, len(strands), mesh_index, binding, taps,
-                    backend.Float(radius.astype(np.float32)))
+                    backend.Float(radius.astype(np.float32)), len(curves.points))
     return part, {"type": st.shape, "filename": str(file), "bsdf": _bsdf(shot, curves, strands)}
 
 
