@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.facerender-installed
 
-.PHONY: render test bench golden emotions turntable shots setup clean-venv
+.PHONY: render test bench golden emotions turntable shots groom setup clean-venv
 
 setup: $(STAMP)
 
@@ -46,7 +46,11 @@ emotions: $(STAMP)
 
 # One turn around the character holding a smile: frames, contact sheet and MP4.
 turntable: $(STAMP)
-	$(BIN)/facerender turntable scenes/assets/ict_face/ict_face.usdc --expression joy -o renders/turntable
+	$(BIN)/facerender turntable scenes/assets/ict_face/ict_face_groomed.usda --expression joy -o renders/turntable
+
+# Regrow the character's procedural groom (brows, lashes, vellus) after re-importing it.
+groom: $(STAMP)
+	$(BIN)/python -m rig.ict.groom scenes/assets/ict_face/ict_face.usdc -o scenes/assets/ict_face/groom.usdc
 
 # Re-author the shots after re-importing the character.
 shots: $(STAMP)

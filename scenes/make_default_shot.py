@@ -17,7 +17,7 @@ from pathlib import Path
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdSkel, Vt
 
 HERE = Path(__file__).resolve().parent
-ASSET = "./assets/ict_face/ict_face.usdc"
+ASSET = "./assets/ict_face/ict_face_groomed.usda"  # the character and its groom (rig/ict/groom.py)
 FIRST, LAST = 1, 48
 
 # Blend-shape keys: name -> [(frame, weight)], linearly interpolated by USD.

@@ -48,16 +48,16 @@ BROW = {
     "strands": 1500,
     "u_x": (-1.95, 2.55),  # cm from the eye centre along x (medial, lateral), for u = 0 and 1
     "centre_y": ((0.0, 1.95), (0.35, 2.3), (0.65, 2.45), (1.0, 2.0)),  # (u, cm above the eye centre)
-    "height": ((0.0, 1.0), (0.3, 0.8), (0.7, 0.6), (1.0, 0.25)),  # (u, cm band height)
+    "height": ((0.0, 1.1), (0.3, 0.95), (0.7, 0.7), (1.0, 0.3)),  # (u, cm band height)
     "length": ((0.0, 0.55), (0.35, 0.9), (0.75, 0.85), (1.0, 0.6)),  # (u, cm)
     "lift_degrees": ((0.0, 38.0), (0.3, 20.0), (1.0, 14.0)),  # out of the skin at the root
     "curl": 0.55,  # how far the strand bends back to the skin by its tip (0: straight)
     "width": 0.0075,  # cm at the root, tapering to a third at the tip
-    "eumelanin": ((0.0, 0.9), (0.4, 1.6), (1.0, 1.1)),
+    "eumelanin": ((0.0, 1.1), (0.4, 1.7), (1.0, 1.35)),
     "pheomelanin": 0.25,
 }
 LASHES = {
-    "upper": {"count": 110, "length": (0.45, 1.05), "curl": 0.75, "width": 0.011, "lift": 0.25},
+    "upper": {"count": 120, "length": (0.45, 1.1), "curl": 0.75, "width": 0.013, "lift": 0.25},
     "lower": {"count": 60, "length": (0.22, 0.5), "curl": 0.45, "width": 0.007, "lift": 0.15},
     "clump": 4,  # lashes per clump
     "gather": 0.55,  # how far each tip moves to its clump's mean tip
