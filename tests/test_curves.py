@@ -5,7 +5,6 @@ bad curves refused with the prim named."""
 
 from __future__ import annotations
 
-import warnings
 
 import numpy as np
 import pytest

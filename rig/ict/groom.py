@@ -94,7 +94,6 @@ class StrandSet:
     face: np.ndarray
     triangle: np.ndarray
     barycentric: np.ndarray
-    hides: tuple[str, ...] = ()
 
     @property
     def count(self) -> int:
@@ -204,13 +203,13 @@ def _grow(roots, normals, direction, length, lift, curl) -> np.ndarray:
     return out
 
 
-def _strand_set(name, head, strands, tri, bary, width, eu, pheo, hides=()) -> StrandSet:
+def _strand_set(name, head, strands, tri, bary, width, eu, pheo) -> StrandSet:
     n, k = strands.shape[:2]
     taper = np.linspace(1.0, 0.35, k)
     widths = (np.broadcast_to(np.asarray(width, np.float64).reshape(-1, 1), (n, 1)) * taper).ravel()
     return StrandSet(name, strands.reshape(-1, 3), widths, np.broadcast_to(eu, (n,)).astype(np.float64),
                      np.broadcast_to(pheo, (n,)).astype(np.float64), head.tri_face[tri], head.tri_index[tri],
-                     bary, tuple(hides))
+                     bary)
 
 
 def brows(head: HeadMesh, side: str, rng) -> StrandSet:
@@ -331,7 +330,7 @@ def lashes(head: HeadMesh, side: str, lid: str, rng) -> StrandSet:
     taper = np.linspace(1.0, 0.3, k)
     return StrandSet(f"Lashes{lid.capitalize()}{side}", strands.reshape(-1, 3), (width[:, None] * taper).ravel(),
                      np.full(n, LASHES["eumelanin"]), np.full(n, LASHES["pheomelanin"]), head.tri_face[tri],
-                     head.tri_index[tri], np.array(barys), ())
+                     head.tri_index[tri], np.array(barys))
 
 
 def _clump(strands: np.ndarray, size: int, gather: float) -> np.ndarray:
