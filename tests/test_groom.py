@@ -73,47 +73,50 @@ def test_brows_lashes_and_vellus_where_a_face_has_them(ict_groom):
     assert sets["VellusCheeks"].widths.max() < 0.2 * sets["BrowLeft"].widths.max() * 2
 
 
-def _posed_stage(weights: dict) -> Usd.Stage:
-    """The groomed character under a SkelAnimation holding ``weights`` at time 1 (0 at time 0)."""
-    stage = Usd.Stage.CreateInMemory()
-    char = stage.DefinePrim("/Char")
-    char.GetReferences().AddReference(str(GROOMED), "/ICTFace")
-    anim = UsdSkel.Animation.Define(stage, "/Char/Pose")
-    anim.CreateBlendShapesAttr(Vt.TokenArray(list(weights)))
-    attr = anim.CreateBlendShapeWeightsAttr()
-    attr.Set(Vt.FloatArray([0.0] * len(weights)), 0)
-    attr.Set(Vt.FloatArray(list(weights.values())), 1)
-    UsdSkel.BindingAPI.Apply(char).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
-    return stage
+POSES = {1.0: {"eyeBlink_L": 1.0}, 2.0: {"browInnerUp_L": 1.0}, 3.0: {"browDown_L": 1.0}}  # time 0: rest
 
 
-def _carried(stage, curves_name, times):
-    """(strand points (F, C, K, 3) on the posed skin, skin points (F, N, 3)) of one groom prim."""
+@pytest.fixture(scope="module")
+def posed(ict_asset):
+    """{prim name: (strand points (4, C, K, 3) at times 0-3 on the posed skin)} and the skin's points
+    (4, N, 3): the groomed character under a SkelAnimation keying :data:`POSES` (rig evaluated once)."""
     from pipeline.shot.curves import read_curves
     from rig.backend import UInt32, dr
     from rig.rig import Rig
     from rig.strands import StrandBinding
 
+    stage = Usd.Stage.CreateInMemory()
+    char = stage.DefinePrim("/Char")
+    char.GetReferences().AddReference(str(GROOMED), "/ICTFace")
+    anim = UsdSkel.Animation.Define(stage, "/Char/Pose")
+    shapes = sorted({k for pose in POSES.values() for k in pose})
+    anim.CreateBlendShapesAttr(Vt.TokenArray(shapes))
+    attr = anim.CreateBlendShapeWeightsAttr()
+    attr.Set(Vt.FloatArray([0.0] * len(shapes)), 0)
+    for t, pose in POSES.items():
+        attr.Set(Vt.FloatArray([pose.get(k, 0.0) for k in shapes]), t)
+    UsdSkel.BindingAPI.Apply(char).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    times = [0.0, *POSES]
     rig = Rig.from_usd(stage)
     (head,) = [m for m in rig.evaluate(times, space="world") if m.path == "/Char/Head"]
-    skin = np.array(head.points)
-    curves = next(c for c in read_curves("groomed", stage, np.array(times)) if c.path.endswith(curves_name))
     cage = next(m for m in rig.meshes if m.path == "/Char/Head")
-    binding = StrandBinding.at_rest(cage.rest_points.astype(np.float64), curves.binding.corners,
-                                    curves.binding.barycentric, curves.world_points, curves.counts)
-    out = []
-    for i in range(len(times)):
-        p = binding.carry(head.points.array, dr.opaque(UInt32, i))
-        out.append(np.array(p).T.reshape(-1, POINTS_PER_STRAND, 3))  # (3, P) -> strands
-    return np.stack(out), skin
+    out = {}
+    for curves in read_curves("groomed", stage, np.array(times)):
+        if not curves.path.endswith(("LashesUpperLeft", "BrowLeft")):
+            continue
+        binding = StrandBinding.at_rest(cage.rest_points.astype(np.float64), curves.binding.corners,
+                                        curves.binding.barycentric, curves.world_points, curves.counts)
+        out[curves.path.rsplit("/", 1)[1]] = np.stack([
+            np.array(binding.carry(head.points.array, dr.opaque(UInt32, i))).T.reshape(-1, POINTS_PER_STRAND, 3)
+            for i in range(len(times))])  # ((3, P) per time -> strands)
+    return out, np.array(head.points)
 
 
-def test_a_blink_carries_the_lashes_with_the_lids_and_never_into_the_eyeball(ict_asset):
-    stage = _posed_stage({"eyeBlink_L": 1.0})
-    strands, skin = _carried(stage, "LashesUpperLeft", [0.0, 1.0])
+def test_a_blink_carries_the_lashes_with_the_lids_and_never_into_the_eyeball(ict_asset, posed):
+    strands, skin = posed[0]["LashesUpperLeft"], posed[1]
     head, _ = read_head(ict_asset)
     ids = np.unique(np.concatenate([head.face_points(f) for f in head.subsets["M_ScleraLeft"]]))
-    for f in range(2):  # the eyeball where the rig puts it, open and closed
+    for f in (0, 1):  # the eyeball where the rig puts it, open and closed (eyeBlink_L at time 1)
         p = skin[f][ids]
         a = np.column_stack([2 * p, np.ones(len(p))])
         sol, *_ = np.linalg.lstsq(a, (p ** 2).sum(axis=1), rcond=None)
@@ -123,10 +126,9 @@ def test_a_blink_carries_the_lashes_with_the_lids_and_never_into_the_eyeball(ict
     assert np.median(drop) > 0.4  # the upper lid came down, and its lashes with it (cm)
 
 
-@pytest.mark.parametrize("shape,sign", [("browInnerUp_L", 1.0), ("browDown_L", -1.0)])
-def test_brow_shapes_move_the_brows(shape, sign):
-    stage = _posed_stage({shape: 1.0})
-    strands, _ = _carried(stage, "BrowLeft", [0.0, 1.0])
-    rise = strands[1, :, 0, 1] - strands[0, :, 0, 1]
+@pytest.mark.parametrize("time,sign", [(2, 1.0), (3, -1.0)], ids=["browInnerUp_L", "browDown_L"])
+def test_brow_shapes_move_the_brows(posed, time, sign):
+    strands = posed[0]["BrowLeft"]
+    rise = strands[time, :, 0, 1] - strands[0, :, 0, 1]
     medial = np.abs(strands[0, :, 0, 0]) < np.percentile(np.abs(strands[0, :, 0, 0]), 25)
     assert sign * np.median(rise[medial]) > 0.15  # cm
