@@ -7,7 +7,8 @@ specular colour), a
 ``UsdPrimvarReader_*`` feeding one of them gives the primvar it reads, a
 ``UsdUVTexture`` the texture file (:class:`shading.materials.TextureFile`),
 and ``facerender:skinMaps*`` the procedural skin maps
-(:class:`shading.materials.SkinMapsSpec`). Anything else is warned about,
+(:class:`shading.materials.SkinMapsSpec`), ``facerender:translucency:meanFreePathMm``
+a final-quality scattering volume (:mod:`shading.translucency`). Anything else is warned about,
 naming the prim and the input; nothing is dropped silently. Two inputs are
 read only to be warned about: ``occlusion`` (for real-time renderers; a path
 tracer computes occlusion itself) and ``displacement`` (Mitsuba 3 has none). Read once per shot (by
@@ -16,12 +17,14 @@ the shot reader), never per frame.
 
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
 from pxr import Usd, UsdShade
 
 from shading.materials import CLEARCOAT_ROUGHEST, TEXTURE_INPUTS, Material, SkinMapsSpec, TextureFile
+from shading.translucency import TRANSLUCENCY_ATTRIBUTE
 
 
 class MaterialError(ValueError):
@@ -115,6 +118,22 @@ def _skin_maps_spec(path: Path, prim) -> SkinMapsSpec | None:
     return SkinMapsSpec(**values)
 
 
+def _mean_free_path(path: Path, prim) -> tuple[float, float, float] | None:
+    """``facerender:translucency:meanFreePathMm`` on a Material prim: three finite
+    lengths > 0, mm (see :mod:`shading.translucency`), or None when not authored."""
+    attr = prim.GetAttribute(TRANSLUCENCY_ATTRIBUTE)
+    if not attr or attr.Get() is None:
+        return None
+    value = attr.Get()
+    try:
+        mfp = tuple(float(v) for v in value)
+    except TypeError:
+        mfp = ()
+    if len(mfp) != 3 or not all(math.isfinite(v) and v > 0.0 for v in mfp):
+        raise _error(path, prim.GetPath(), f"{TRANSLUCENCY_ATTRIBUTE} = {value!r} is not three lengths > 0 (mm)")
+    return mfp
+
+
 def _preview_surface(path: Path, prim, surface) -> Material:
     """The Material of one UsdPreviewSurface ``surface`` of Material prim ``prim``."""
     where = surface.GetPath()
@@ -180,6 +199,7 @@ def _preview_surface(path: Path, prim, surface) -> Material:
     kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
     kwargs["opacity_primvar"] = primvars.get("opacity")
     kwargs["skin_maps"] = _skin_maps_spec(path, prim)
+    kwargs["mean_free_path_mm"] = _mean_free_path(path, prim)
     kwargs["textures"] = textures
     return Material(str(prim.GetPath()), **kwargs)
 

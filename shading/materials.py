@@ -104,6 +104,9 @@ class Material:
     opacity_primvar: str | None = None
     # A per-frame skin texture set (blush and wrinkle blended in), or None.
     skin_maps: SkinMapsSpec | None = None
+    # ``facerender:translucency:meanFreePathMm`` (R, G, B) of a closed shell that renders at
+    # ``final`` as a scattering volume (shading/translucency.py: the teeth), or None.
+    mean_free_path_mm: tuple[float, float, float] | None = None
     # Inputs read from texture files: input name -> TextureFile (TEXTURE_INPUTS).
     textures: dict = field(default_factory=dict)
 

@@ -189,7 +189,7 @@ def test_head_mesh(head):
 
 def test_material_subsets_partition_the_faces(head, stage):
     subsets = UsdGeom.Subset.GetGeomSubsets(head, UsdGeom.Tokens.face, "materialBind")
-    assert len(subsets) == 12
+    assert len(subsets) == 13  # the OBJ's 12 groups, the mouth's lining split out of M_BackHead
     ok, reason = UsdGeom.Subset.ValidateFamily(head, UsdGeom.Tokens.face, "materialBind")
     assert ok, reason
     hits = np.zeros(N_FACES, dtype=int)

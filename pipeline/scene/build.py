@@ -5,7 +5,8 @@ one Mitsuba mesh per (USD mesh, material subset) of the characters and of the sh
 props (:mod:`pipeline.shot.props`; point instances flattened, one mesh each), with its faces triangulated
 and its vertices split once where faceVarying UVs have seams; a skin group
 also gets its texture set (:mod:`shading.skin_shader`) and, at ``final``, its
-skin tone's volume (:mod:`shading.skin_volume`). The camera and lights come
+skin tone's volume (:mod:`shading.skin_volume`); a translucent shell (the teeth) its
+scattering volume (:mod:`shading.translucency`). The camera and lights come
 from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`. What
 changes per frame is written through the :class:`~pipeline.scene.handle.SceneHandle`
 it returns.
@@ -37,6 +38,7 @@ from shading.materials import skin_medium as skin_medium_homogeneous
 from shading.skin_shader import SkinTextureSet
 from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
 from shading.texture_files import load_inputs
+from shading.translucency import translucent_medium, translucent_surface
 from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
 
 
@@ -110,7 +112,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     media: dict = {}
     if shot.quality == "final":
         register_skin_volume()
-    meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01) if rigs else 0.01  # (skin only)
+    meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01) if rigs else 0.01  # (skin, translucent shells)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
     for mesh_index, (cage, owner, double_sided, static) in enumerate(mesh_sources(rigs, shot)):
@@ -145,6 +147,10 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                                        maps["albedo"]))
             else:
                 bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st, double_sided)
+                if shot.quality == "final" and material is not None and material.mean_free_path_mm is not None:
+                    bsdf = translucent_surface(bsdf)  # a closed shell around a scattering volume
+                    props["interior"] = mi.load_dict(translucent_medium(
+                        material.diffuse_color, material.mean_free_path_mm, meters_per_unit))
             if partner is not None:
                 bsdf = blend_bsdf(bsdf, _plain_bsdf(shot, mesh, name, partner, attributes, st, double_sided))
             props["bsdf"] = mi.load_dict(bsdf)

@@ -24,7 +24,8 @@ from ..facs import author_facs
 from .blend_shapes import SparseShape
 from .blush_wrinkle import ATTRIBUTES
 from .facekit import JOINTS, SKIN_GROUPS, IctImportError
-from .look import EYE_PRIMVAR_MATERIALS, LOOK, SKIN_MAP_RESOLUTION, SKIN_MAP_SEED, vertex_shading
+from .look import LOOK, PRIMVAR_MATERIALS, SKIN_MAP_RESOLUTION, SKIN_MAP_SEED, vertex_shading
+from .mouth_look import MTL_SOURCE, TRANSLUCENCY_ATTRIBUTE, TRANSLUCENT, binding_groups
 from .obj import ObjMesh
 from .rigging import DerivedRig
 
@@ -160,16 +161,18 @@ def _define_blend_shapes(stage, shapes: list[SparseShape]) -> None:
 
 def _define_materials(stage, head, mesh: ObjMesh, mtl: dict, mtl_path: Path) -> None:
     """/ICTFace/Looks/<M_Name>: one material per OBJ group, bound to the group's GeomSubset
-    of the head (a partition of its faces)."""
+    of the head (a partition of its faces); the mouth's lining is split out of M_BackHead
+    into M_MouthSocket, with M_BackHead's MTL values (:func:`rig.ict.mouth_look.binding_groups`)."""
     from pxr import UsdGeom, UsdShade, Vt
 
     UsdGeom.Scope.Define(stage, "/ICTFace/Looks")
     UsdShade.MaterialBindingAPI.Apply(head.GetPrim())
     bind_api = UsdShade.MaterialBindingAPI(head.GetPrim())
-    for name, faces in mesh.groups.items():
-        if name not in mtl:
-            raise IctImportError(f"{mtl_path}: material {name!r} (used by {mesh.path.name}) is not defined")
-        mat = _define_material(stage, name, mtl[name])
+    for name, faces in binding_groups(mesh).items():
+        source = MTL_SOURCE.get(name, name)
+        if source not in mtl:
+            raise IctImportError(f"{mtl_path}: material {source!r} (used by {mesh.path.name}) is not defined")
+        mat = _define_material(stage, name, mtl[source])
         subset = bind_api.CreateMaterialBindSubset(name, Vt.IntArray.FromNumpy(faces), UsdGeom.Tokens.face)
         UsdShade.MaterialBindingAPI.Apply(subset.GetPrim())
         UsdShade.MaterialBindingAPI(subset.GetPrim()).Bind(mat)
@@ -193,10 +196,11 @@ def _define_material(stage, name: str, m: dict):
     shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
     opacity = look.get("opacity", m.get("d", [1.0])[0])
     shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(float(opacity))
-    if "ior" in look:
-        shader.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(float(look["ior"]))
+    for input_name in ("ior", "clearcoat", "clearcoatRoughness"):
+        if input_name in look:
+            shader.CreateInput(input_name, Sdf.ValueTypeNames.Float).Set(float(look[input_name]))
     for input_name, varname, value_type, shader_id in zip(
-            ("diffuseColor", "opacity"), EYE_PRIMVAR_MATERIALS.get(name, (None, None)),
+            ("diffuseColor", "opacity"), PRIMVAR_MATERIALS.get(name, (None, None)),
             (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Float),
             ("UsdPrimvarReader_float3", "UsdPrimvarReader_float")):
         if varname is None:
@@ -208,6 +212,9 @@ def _define_material(stage, name: str, m: dict):
         shader.GetInput(input_name).ConnectToSource(reader.ConnectableAPI(), "result", UsdShade.AttributeType.Output,
                                                     value_type)
     mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    if name in TRANSLUCENT:  # a scattering volume at final quality (shading/translucency.py)
+        mat.GetPrim().CreateAttribute(TRANSLUCENCY_ATTRIBUTE, Sdf.ValueTypeNames.Float3,
+                                      variability=Sdf.VariabilityUniform).Set(Gf.Vec3f(*TRANSLUCENT[name]))
     if name in SKIN_GROUPS:  # a per-frame skin texture set (shading/materials.py SkinMapsSpec)
         uniform = Sdf.VariabilityUniform
         mp = mat.GetPrim()
