@@ -1,5 +1,6 @@
 """Translucent shells at ``final`` quality: a short-mean-free-path scattering volume inside a
-closed, non-skin mesh (the teeth), behind the skin's half-coated boundary.
+closed, non-skin mesh (the teeth) or a side of one (the ICT mouth's lining, which closes
+the head with the skin), behind the skin's half-coated boundary.
 
 A material asks for it with ``uniform float3 facerender:translucency:meanFreePathMm`` on
 its Material prim (R, G, B diffuse mean free paths, mm); at ``preview`` it is ignored (the
@@ -14,7 +15,10 @@ through and show the dark of the mouth behind them, as teeth do.
 Why a volume and not a coat: the translucency of a tooth is light that crosses it, which a
 coated opaque surface cannot give; the mesh is closed (each ICT tooth is a closed shell), so
 its interior is well defined. The medium is one colour per material: the per-vertex colour
-stays on the surface layer.
+stays on the surface layer. The mouth's lining is tissue like the skin around it, with
+skin's mean free paths: a walk that enters the head through the lining scatters in this
+medium, one that enters through the face in the skin's, and either may leave through the
+other side (Mitsuba follows the medium of the surface a path last crossed).
 
 The ICT teeth's mean free paths follow Fried, Glena, Featherstone and Seka (1995), "Nature
 of light scattering in dental enamel and dentin at visible and near-infrared wavelengths"

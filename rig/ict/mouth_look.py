@@ -8,22 +8,28 @@ Regions (all from the neutral mesh, OBJ space, cm; the face looks down +Z)
       looking incisal third through a brighter body to a more chromatic, yellower cervical
       third: enamel thins towards the gum, so dentin shows through it there, while the
       edge is enamel alone, with the dark mouth behind it (what dental shade guides
-      describe: the cervical third most chromatic, the incisal third most translucent).
+      describe: the cervical third most chromatic, the incisal third most translucent);
+      the grey edge is the front teeth's (incisors, canines), not the back teeth's cusps.
     - ``M_GumsTongue``: one shell in UV islands. An island that wraps the teeth's roots
       (the median distance of its vertices to the nearest tooth is under
       ``GUM_ISLAND_CM``) is gum; the rest — the tongue, the floor of the mouth, the back
-      of the throat and the uvula — is "tongue" here (redder, wetter mucosa). Gum within
+      of the throat and the uvula — is "tongue" here (redder mucosa; gums and tongue share
+      one material, so one roughness and one clear coat of saliva). Gum within
       ``GUM_MARGIN_CM`` of a tooth darkens into the margin's colour (the free gingiva and
       its sulcus, where the gum meets the tooth).
     - ``M_MouthSocket``: ICT models the mouth's lining (cheeks inside, palate, throat) as
       one UV island of ``M_BackHead``, the skin of the back of the head; it is split out
-      into its own subset and material (mucosa, not skin: no skin maps, no skin volume).
+      into its own subset and material (mucosa, not skin: no skin maps; at final its own
+      scattering volume, see ``TRANSLUCENT``).
     - A cavity term darkens all three towards the throat: the colour is scaled by
       1 − (1 − ``CAVITY_FLOOR``) · S(depth) where depth is the distance behind the front of
       the front teeth along the mouth's axis (−Z) and S ramps over ``CAVITY_DEPTH_CM``.
-      It stands in for the occlusion that a baked ambient-occlusion pass would give:
-      light reaches the back of the mouth only through the lips, and the path tracer's
-      few bounces there left it either black (the albedo too low) or flatly lit.
+      It stands in for the occlusion a baked ambient-occlusion pass would add to what the
+      path tracer finds (light reaches the back of the mouth only through the lips), and
+      is kept mild: the teeth and the front of the tongue (less than 3 cm in) are not
+      darkened, the throat at most to half. A stronger term (to 0.3 from 1.5 cm in)
+      rendered the close-up's tongue a quarter darker than the flat albedo before it, and
+      the open mouth read as a hole (scenes/mouth_closeup.usda, frame 26).
 
 Colours are linear Rec.709, converted once from the CIELAB values in the comments
 (D65, 2°; colour-science), chosen within the ranges reported for natural teeth and oral
@@ -48,20 +54,21 @@ MTL_SOURCE = {MOUTH_SOCKET: SKIN_BACK}
 TOOTH_INCISAL = (0.361, 0.383, 0.398)   # L* 68, a* -1, b* -2: enamel alone, the mouth behind it
 TOOTH_BODY = (0.604, 0.524, 0.406)      # L* 78, a* 1, b* 12
 TOOTH_CERVICAL = (0.568, 0.435, 0.274)  # L* 73, a* 3, b* 20: dentin through thin enamel
-INCISAL_T = (0.08, 0.35)  # incisal -> body
+INCISAL_T = (0.08, 0.35)  # incisal -> body (front teeth only: a molar's cusps stay body-coloured)
+FRONT_TEETH_CM = (1.4, 2.2)  # a tooth whose centroid is this far behind the front: front -> back
 CERVICAL_T = (0.55, 1.0)  # body -> cervical
 #: Tooth vertices this close (cm) to a gum vertex mark the gum line.
 GUM_LINE_CM = 0.06
 # Gums and tongue
-GUM_ALBEDO = (0.442, 0.136, 0.141)      # L* 52, a* 30, b* 12: attached gingiva, coral pink
-GUM_MARGIN = (0.292, 0.064, 0.067)      # L* 40, a* 32, b* 14: the margin at the teeth
-TONGUE_ALBEDO = (0.414, 0.101, 0.107)   # L* 48, a* 34, b* 14: redder than the gums
-SOCKET_ALBEDO = (0.412, 0.122, 0.127)   # L* 50, a* 30, b* 12: cheeks, palate, throat
+GUM_ALBEDO = (0.474, 0.176, 0.170)      # L* 56, a* 26, b* 12: attached gingiva, coral pink
+GUM_MARGIN = (0.344, 0.083, 0.085)      # L* 44, a* 32, b* 14: the margin at the teeth
+TONGUE_ALBEDO = (0.460, 0.131, 0.136)   # L* 52, a* 32, b* 13: redder than the gums
+SOCKET_ALBEDO = (0.458, 0.155, 0.155)   # L* 54, a* 28, b* 12: cheeks, palate, throat
 GUM_ISLAND_CM = 0.4
 GUM_MARGIN_CM = (0.03, 0.15)  # gum at the first distance from a tooth is all margin, from the second none
 # The cavity's falloff along the mouth's axis
-CAVITY_DEPTH_CM = (1.5, 8.0)
-CAVITY_FLOOR = 0.3
+CAVITY_DEPTH_CM = (3.0, 9.0)
+CAVITY_FLOOR = 0.5
 
 #: UsdPreviewSurface inputs of the mouth's materials (merged into look.LOOK); their
 #: diffuseColor is the fallback of the displayColor primvar they read.
@@ -74,11 +81,15 @@ MOUTH_LOOK = {
                    "clearcoat": 0.3, "clearcoatRoughness": 0.2},
 }
 MOUTH_PRIMVAR_MATERIALS = {name: ("displayColor", None) for name in MOUTH_LOOK}
-#: Final quality renders the teeth as a scattering volume (shading/translucency.py, which
-#: reads this attribute of the Material prim and gives the references): diffuse mean free
-#: paths R, G, B, mm — about 1 mm, between enamel's and dentin's, shorter in blue.
+#: Final quality renders these closed sides as scattering volumes (shading/translucency.py,
+#: which reads this attribute of the Material prim and gives the references): diffuse mean
+#: free paths R, G, B, mm. Teeth: about 1 mm, between enamel's and dentin's, shorter in
+#: blue. The mouth's lining: skin's (Jensen et al. 2001, shading.materials'
+#: SKIN_MEAN_FREE_PATH_CM), so light that crosses the cheeks still reaches the mouth red, as
+#: it did while the lining was skin (an opaque lining rendered the final close-up's tongue
+#: half as bright as that).
 TRANSLUCENCY_ATTRIBUTE = "facerender:translucency:meanFreePathMm"
-TRANSLUCENT = {TEETH: (1.2, 0.9, 0.7)}
+TRANSLUCENT = {TEETH: (1.2, 0.9, 0.7), MOUTH_SOCKET: (3.67, 1.37, 0.68)}
 
 
 def _face_starts(mesh: ObjMesh) -> np.ndarray:
@@ -168,14 +179,17 @@ def _mix(a, b, t: np.ndarray) -> np.ndarray:
     return a + (b - a) * t[:, None]
 
 
-def tooth_crown_position(mesh: ObjMesh) -> tuple[np.ndarray, np.ndarray]:
-    """(teeth vertex indices (K,), t (K,)): each tooth vertex's place along its crown, 0 at
-    the biting edge, 1 at the gum line (above 1: under the gums)."""
+def tooth_crown_position(mesh: ObjMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(teeth vertex indices (K,), t (K,), front (K,)): each tooth vertex's place along its
+    crown, 0 at the biting edge, 1 at the gum line (above 1: under the gums), and how much
+    its tooth is a front tooth (1: incisors and canines, 0 from the second premolar back;
+    by the tooth's centroid, ``FRONT_TEETH_CM`` behind the front of the front teeth)."""
     gum_points = mesh.points[group_vertices(mesh, (GUMS_TONGUE,))]
     teeth = [_face_points(mesh, faces) for faces in _components(mesh, mesh.groups[TEETH], mesh.face_vertex_indices)]
     centre_y = np.array([mesh.points[ids, 1].mean() for ids in teeth])
     occlusal_y = centre_y.mean()  # 16 upper and 16 lower teeth: their mean lies between the rows
-    ids_all, t_all = [], []
+    front_z = max(mesh.points[ids, 2].max() for ids in teeth)
+    ids_all, t_all, front_all = [], [], []
     for ids, cy in zip(teeth, centre_y):
         y = mesh.points[ids, 1]
         height = y.max() - y if cy < occlusal_y else y - y.min()  # from the biting edge
@@ -183,15 +197,17 @@ def tooth_crown_position(mesh: ObjMesh) -> tuple[np.ndarray, np.ndarray]:
         crown = np.median(height[at_gum]) if at_gum.any() else height.max()
         ids_all.append(ids)
         t_all.append(height / max(crown, 1e-6))
-    return np.concatenate(ids_all), np.concatenate(t_all)
+        behind = front_z - mesh.points[ids, 2].mean()
+        front_all.append(np.full(len(ids), 1.0 - ramp(np.array([behind]), *FRONT_TEETH_CM)[0]))
+    return np.concatenate(ids_all), np.concatenate(t_all), np.concatenate(front_all)
 
 
 def mouth_colours(mesh: ObjMesh, colour: np.ndarray) -> None:
     """Write the mouth's per-vertex albedo into ``colour`` (N, 3), linear Rec.709: teeth,
     gums and tongue, the mouth's lining, each darkened by the cavity term."""
-    teeth_ids, t = tooth_crown_position(mesh)
+    teeth_ids, t, front = tooth_crown_position(mesh)
     front_z = mesh.points[teeth_ids, 2].max()
-    tooth = _mix(TOOTH_INCISAL, TOOTH_BODY, ramp(t, *INCISAL_T))
+    tooth = _mix(TOOTH_INCISAL, TOOTH_BODY, 1.0 - front * (1.0 - ramp(t, *INCISAL_T)))
     tooth = _mix(tooth, TOOTH_CERVICAL, ramp(t, *CERVICAL_T))
     colour[teeth_ids] = tooth * cavity(mesh.points[teeth_ids], front_z)[:, None]
 
