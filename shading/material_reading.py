@@ -46,7 +46,7 @@ _PREVIEW_INPUTS = {
 }
 _COLOUR_INPUTS = ("diffuseColor", "emissiveColor", "specularColor")
 # Inputs that a UsdPrimvarReader may drive (Material has a primvar field for them).
-_PRIMVAR_INPUTS = ("diffuseColor", "opacity")
+_PRIMVAR_INPUTS = ("diffuseColor", "opacity", "roughness")
 # Read only to say why they are not used, when authored with an effect (connected, or a
 # value other than the fallback).
 _NOT_RENDERED = {
@@ -198,6 +198,7 @@ def _preview_surface(path: Path, prim, surface) -> Material:
                       f"than Mitsuba's clearcoat can be (roughness {CLEARCOAT_ROUGHEST:.3g}); rendered at that")
     kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
     kwargs["opacity_primvar"] = primvars.get("opacity")
+    kwargs["roughness_primvar"] = primvars.get("roughness")
     kwargs["skin_maps"] = _skin_maps_spec(path, prim)
     kwargs["mean_free_path_mm"] = _mean_free_path(path, prim)
     kwargs["textures"] = textures

@@ -102,6 +102,7 @@ class Material:
     # constant value above is then its fallback).
     diffuse_primvar: str | None = None
     opacity_primvar: str | None = None
+    roughness_primvar: str | None = None
     # A per-frame skin texture set (blush and wrinkle blended in), or None.
     skin_maps: SkinMapsSpec | None = None
     # ``facerender:translucency:meanFreePathMm`` (R, G, B) of a closed shell that renders at
@@ -299,6 +300,8 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
         "type": "principled",
         "base_color": base,
         "roughness": bitmap("roughness") if "roughness" in textures
+        else {"type": "mesh_attribute", "name": vertex_attribute(material.roughness_primvar)}
+        if material.roughness_primvar in vertex_primvars
         else float(min(max(material.roughness, 0.0), 1.0)),
         # the specular workflow has no metallic; its specularColor sets the dielectric's F0
         "metallic": 0.0 if specular else bitmap("metallic") if "metallic" in textures

@@ -234,3 +234,62 @@ def test_a_bad_mean_free_path_is_an_error_naming_the_prim_and_value(tmp_path, va
     path = _slab_shot(tmp_path / "bad.usda", 0.1, value)
     with pytest.raises(ShotError, match=r"bad\.usda.*/Looks/Enamel.*meanFreePathMm"):
         read_shot(path)
+
+
+def test_the_tongues_top_is_matte_and_its_underside_glossy(head):
+    """primvars:roughness, read by the gums-and-tongue material: the papillae of the tongue's
+    top are rougher than the wet underside and sides."""
+    points, _, verts, _, _ = head
+    stage = Usd.Stage.Open(str(ICT))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/ICTFace/Head"))
+    roughness = np.array(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("roughness").Get())
+    normals = np.array(mesh.GetNormalsAttr().Get())
+    inside = verts["M_GumsTongue"]
+    far = inside[_nearest(points[inside], points[verts["M_Teeth"]]) > 0.8]
+    top, under = far[normals[far, 1] > 0.8], far[normals[far, 1] < -0.3]
+    assert len(top) > 20 and len(under) > 20
+    print(f"tongue roughness: top {roughness[top].mean():.3f}, underside {roughness[under].mean():.3f}")
+    assert roughness[top].mean() > roughness[under].mean() + 0.2
+    reader = stage.GetPrimAtPath("/ICTFace/Looks/M_GumsTongue/roughnessReader")
+    assert reader and reader.GetAttribute("inputs:varname").Get() == "roughness"
+
+
+def _quad_shot(path: Path, roughness=None, primvar=None) -> Path:
+    """tiny_shot's quad, centred, facing the camera and the sun head-on (its highlight in the
+    middle), with a constant ``roughness`` or one read from a vertex ``primvar`` (4 values)."""
+    from shot_builders import tiny_shot
+
+    tiny_shot(path, quad_x=0.0, rise=0.0)
+    stage = Usd.Stage.Open(str(path))
+    quad = UsdGeom.Mesh(stage.GetPrimAtPath("/Char/Quad"))
+    mat = UsdShade.Material.Define(stage, "/Char/Looks/M")
+    surf = UsdShade.Shader.Define(stage, "/Char/Looks/M/Surface")
+    surf.CreateIdAttr("UsdPreviewSurface")
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.05, 0.05, 0.05))
+    rough = surf.CreateInput("roughness", Sdf.ValueTypeNames.Float)
+    rough.Set(0.5 if roughness is None else roughness)
+    if primvar is not None:
+        UsdGeom.PrimvarsAPI(quad).CreatePrimvar("roughness", Sdf.ValueTypeNames.FloatArray,
+                                                UsdGeom.Tokens.vertex).Set(Vt.FloatArray(primvar))
+        reader = UsdShade.Shader.Define(stage, "/Char/Looks/M/RoughnessReader")
+        reader.CreateIdAttr("UsdPrimvarReader_float")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("roughness")
+        rough.ConnectToSource(reader.ConnectableAPI(), "result")
+    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(quad.GetPrim()).Bind(mat)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def test_roughness_read_from_a_primvar_renders_as_that_roughness(tmp_path):
+    def centre(path):
+        renderer = ShotRenderer(path, RenderOptions(width=32, height=32, spp=64, denoise=False))
+        renderer._ensure_scene()
+        renderer._handle.set_frame(renderer.evaluate([1]), 0, 0)
+        return float(_luminance(renderer._handle.render_layers(seed=1, aovs=())[0][12:20, 12:20, :3]).mean())
+
+    glossy, matte = centre(_quad_shot(tmp_path / "g.usda", 0.2)), centre(_quad_shot(tmp_path / "m.usda", 0.8))
+    from_primvar = centre(_quad_shot(tmp_path / "p.usda", primvar=[0.2] * 4))
+    print(f"highlight: roughness 0.2 {glossy:.4f}, 0.8 {matte:.4f}, primvar 0.2 {from_primvar:.4f}")
+    assert glossy > 2.0 * matte
+    assert from_primvar == pytest.approx(glossy, rel=0.02)

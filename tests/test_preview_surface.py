@@ -189,15 +189,15 @@ def test_inputs_at_their_fallbacks_are_not_warned_about(tmp_path):
 def test_a_primvar_reader_on_an_input_read_only_as_a_constant_is_warned_about(tmp_path):
     shot = _shot(tmp_path)
     stage = Usd.Stage.Open(str(shot))
-    reader = UsdShade.Shader.Define(stage, "/Char/Looks/M/Rough")
+    reader = UsdShade.Shader.Define(stage, "/Char/Looks/M/Metal")
     reader.CreateIdAttr("UsdPrimvarReader_float")
-    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("rough")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("metal")
     reader.CreateInput("fallback", Sdf.ValueTypeNames.Float).Set(0.25)
     reader.CreateOutput("result", Sdf.ValueTypeNames.Float)
     surf = UsdShade.Shader(stage.GetPrimAtPath(SURFACE))
-    surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).ConnectToSource(reader.ConnectableAPI(), "result")
+    surf.CreateInput("metallic", Sdf.ValueTypeNames.Float).ConnectToSource(reader.ConnectableAPI(), "result")
     stage.GetRootLayer().Save()
     messages = _warnings(shot)
-    assert [m for m in messages if f"{SURFACE}: inputs:roughness reads primvar 'rough'" in m], messages
-    with pytest.warns(UserWarning, match="inputs:roughness reads primvar"):
-        assert read_shot(shot).materials["/Char/Looks/M"].roughness == 0.25  # the reader's fallback
+    assert [m for m in messages if f"{SURFACE}: inputs:metallic reads primvar 'metal'" in m], messages
+    with pytest.warns(UserWarning, match="inputs:metallic reads primvar"):
+        assert read_shot(shot).materials["/Char/Looks/M"].metallic == 0.25  # the reader's fallback

@@ -272,7 +272,8 @@ def material_groups(mesh) -> dict[str, np.ndarray]:
 def _vertex_attributes(mesh, material, partner=None) -> dict:
     """{primvar: (N, C)} the mesh's vertex primvars that ``material`` (or the ``partner`` a
     blend DOF mixes it with) reads, a cut-out opacity thresholded per vertex."""
-    wanted = {p for m in (material, partner) if m is not None for p in (m.diffuse_primvar, m.opacity_primvar)}
+    wanted = {p for m in (material, partner) if m is not None
+              for p in (m.diffuse_primvar, m.opacity_primvar, m.roughness_primvar)}
     attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
     if material is not None and material.opacity_threshold > 0 and material.opacity_primvar in attributes:
         attributes[material.opacity_primvar] = opacity_cutout(attributes[material.opacity_primvar],

@@ -81,6 +81,14 @@ MOUTH_LOOK = {
                    "clearcoat": 0.3, "clearcoatRoughness": 0.2},
 }
 MOUTH_PRIMVAR_MATERIALS = {name: ("displayColor", None) for name in MOUTH_LOOK}
+#: Roughness per vertex (``primvars:roughness``), read by these materials: the gums and the
+#: lining one wet value; the tongue glossy on its wet sides, tip and underside and matte on
+#: its top, where the filiform papillae stand (by how much the vertex's normal faces up).
+ROUGHNESS_PRIMVAR = "roughness"
+ROUGHNESS_PRIMVAR_MATERIALS = (GUMS_TONGUE, MOUTH_SOCKET)
+GUM_ROUGHNESS = SOCKET_ROUGHNESS = 0.4
+TONGUE_ROUGHNESS = (0.3, 0.65)  # sides and underside -> top
+TONGUE_TOP_NY = (0.2, 0.7)      # the normal's +Y component over which the top takes over
 #: Final quality renders these closed sides as scattering volumes (shading/translucency.py,
 #: which reads this attribute of the Material prim and gives the references): diffuse mean
 #: free paths R, G, B, mm. Teeth: about 1 mm, between enamel's and dentin's, shorter in
@@ -221,3 +229,16 @@ def mouth_colours(mesh: ObjMesh, colour: np.ndarray) -> None:
 
     socket = _face_points(mesh, mouth_socket_faces(mesh))  # (the lips' seam too: the skin reads its maps)
     colour[socket] = np.asarray(SOCKET_ALBEDO) * cavity(mesh.points[socket], front_z)[:, None]
+
+
+def mouth_roughness(mesh: ObjMesh, normals: np.ndarray) -> np.ndarray:
+    """(N,) float32 ``primvars:roughness`` (UsdPreviewSurface's perceptual roughness) of the
+    mouth's mucosa (see ``ROUGHNESS_PRIMVAR``); 0.5 on the vertices no material reads it on.
+    normals: (N, 3) unit outward vertex normals of the neutral, OBJ space."""
+    out = np.full(len(mesh.points), 0.5)
+    out[_face_points(mesh, mouth_socket_faces(mesh))] = SOCKET_ROUGHNESS
+    inside = group_vertices(mesh, (GUMS_TONGUE,))
+    lo, hi = TONGUE_ROUGHNESS
+    out[inside] = lo + (hi - lo) * ramp(normals[inside, 1], *TONGUE_TOP_NY)
+    out[np.intersect1d(inside, gum_vertices(mesh))] = GUM_ROUGHNESS
+    return out.astype(np.float32)

@@ -25,7 +25,8 @@ from .blend_shapes import SparseShape
 from .blush_wrinkle import ATTRIBUTES
 from .facekit import JOINTS, SKIN_GROUPS, IctImportError
 from .look import LOOK, PRIMVAR_MATERIALS, SKIN_MAP_RESOLUTION, SKIN_MAP_SEED, vertex_shading
-from .mouth_look import MTL_SOURCE, TRANSLUCENCY_ATTRIBUTE, TRANSLUCENT, binding_groups
+from .mouth_look import (MTL_SOURCE, ROUGHNESS_PRIMVAR, ROUGHNESS_PRIMVAR_MATERIALS, TRANSLUCENCY_ATTRIBUTE,
+                         TRANSLUCENT, binding_groups, mouth_roughness)
 from .obj import ObjMesh
 from .rigging import DerivedRig
 
@@ -111,6 +112,8 @@ def _define_head(stage, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig, ori
     display_colour, display_opacity = vertex_shading(mesh, rig)
     head.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set(Vt.Vec3fArray.FromNumpy(display_colour))
     head.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(display_opacity))
+    UsdGeom.PrimvarsAPI(head).CreatePrimvar(ROUGHNESS_PRIMVAR, Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex
+                                            ).Set(Vt.FloatArray.FromNumpy(mouth_roughness(mesh, normals)))
 
     # Shading attributes the rig blends (rig/character.py MeshAttribute; rig/ict/blush_wrinkle.py)
     head.GetPrim().CreateAttribute("facerender:attributes", Sdf.ValueTypeNames.TokenArray,
@@ -199,10 +202,12 @@ def _define_material(stage, name: str, m: dict):
     for input_name in ("ior", "clearcoat", "clearcoatRoughness"):
         if input_name in look:
             shader.CreateInput(input_name, Sdf.ValueTypeNames.Float).Set(float(look[input_name]))
-    for input_name, varname, value_type, shader_id in zip(
-            ("diffuseColor", "opacity"), PRIMVAR_MATERIALS.get(name, (None, None)),
-            (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Float),
-            ("UsdPrimvarReader_float3", "UsdPrimvarReader_float")):
+    readers = list(zip(("diffuseColor", "opacity"), PRIMVAR_MATERIALS.get(name, (None, None)),
+                       (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Float),
+                       ("UsdPrimvarReader_float3", "UsdPrimvarReader_float")))
+    if name in ROUGHNESS_PRIMVAR_MATERIALS:
+        readers.append(("roughness", ROUGHNESS_PRIMVAR, Sdf.ValueTypeNames.Float, "UsdPrimvarReader_float"))
+    for input_name, varname, value_type, shader_id in readers:
         if varname is None:
             continue
         reader = UsdShade.Shader.Define(stage, f"/ICTFace/Looks/{name}/{varname}Reader")
