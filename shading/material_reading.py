@@ -201,6 +201,9 @@ def _preview_surface(path: Path, prim, surface) -> Material:
     kwargs["roughness_primvar"] = primvars.get("roughness")
     kwargs["skin_maps"] = _skin_maps_spec(path, prim)
     kwargs["mean_free_path_mm"] = _mean_free_path(path, prim)
+    if kwargs["mean_free_path_mm"] is not None and kwargs["skin_maps"] is not None:
+        warnings.warn(f"{path}: {prim.GetPath()}: {TRANSLUCENCY_ATTRIBUTE} is not used on a material with "
+                      "facerender:skinMaps: at final its groups scatter in the skin's own volume")
     kwargs["textures"] = textures
     return Material(str(prim.GetPath()), **kwargs)
 

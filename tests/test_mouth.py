@@ -293,3 +293,13 @@ def test_roughness_read_from_a_primvar_renders_as_that_roughness(tmp_path):
     print(f"highlight: roughness 0.2 {glossy:.4f}, 0.8 {matte:.4f}, primvar 0.2 {from_primvar:.4f}")
     assert glossy > 2.0 * matte
     assert from_primvar == pytest.approx(glossy, rel=0.02)
+
+
+def test_translucency_on_a_skin_material_is_warned_about_naming_it(tmp_path):
+    path = _slab_shot(tmp_path / "skin.usda", 0.1, (1.0, 1.0, 1.0))
+    stage = Usd.Stage.Open(str(path))
+    stage.GetPrimAtPath("/Looks/Enamel").CreateAttribute("facerender:skinMaps", Sdf.ValueTypeNames.Token,
+                                                         variability=Sdf.VariabilityUniform).Set("procedural")
+    stage.GetRootLayer().Save()
+    with pytest.warns(UserWarning, match=r"skin\.usda: /Looks/Enamel: facerender:translucency:meanFreePathMm is not"):
+        read_shot(path)
