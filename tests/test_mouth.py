@@ -1,7 +1,8 @@
 """The mouth's look (rig/ict/mouth_look.py, shading/translucency.py), tested on the committed
-ICT asset against the OBJ's own geometry, and by rendering: the open mouth of surprise in
-the mouth close-up (scenes/mouth_closeup.usda, frame 26), and a thin translucent slab at
-final quality."""
+ICT asset against its own geometry (vertex colours and roughness sampled where the geometry
+says gum, tongue, incisal edge), and by rendering: the open mouth of surprise in the mouth
+close-up (scenes/mouth_closeup.usda, frame 26), a thin translucent slab at final quality,
+and roughness read from a primvar."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, Vt
 from pipeline.render.frame_loop import RenderOptions, ShotRenderer
 from pipeline.shot.data import ShotError
 from pipeline.shot.reader import read_shot
+from shot_builders import tiny_shot
 
 REPO = Path(__file__).resolve().parents[1]
 ICT = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
@@ -257,8 +259,6 @@ def test_the_tongues_top_is_matte_and_its_underside_glossy(head):
 def _quad_shot(path: Path, roughness=None, primvar=None) -> Path:
     """tiny_shot's quad, centred, facing the camera and the sun head-on (its highlight in the
     middle), with a constant ``roughness`` or one read from a vertex ``primvar`` (4 values)."""
-    from shot_builders import tiny_shot
-
     tiny_shot(path, quad_x=0.0, rise=0.0)
     stage = Usd.Stage.Open(str(path))
     quad = UsdGeom.Mesh(stage.GetPrimAtPath("/Char/Quad"))
