@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .facekit import IctImportError
 from .geometry import ramp
 from .obj import ObjMesh, group_vertices
 
@@ -100,6 +101,12 @@ TRANSLUCENCY_ATTRIBUTE = "facerender:translucency:meanFreePathMm"
 TRANSLUCENT = {TEETH: (1.2, 0.9, 0.7), MOUTH_SOCKET: (3.67, 1.37, 0.68)}
 
 
+def _group_faces(mesh: ObjMesh, name: str) -> np.ndarray:
+    if name not in mesh.groups:
+        raise IctImportError(f"{mesh.path}: material group {name!r} not found (groups: {', '.join(mesh.groups)})")
+    return mesh.groups[name]
+
+
 def _face_starts(mesh: ObjMesh) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(mesh.face_counts)[:-1]])
 
@@ -146,7 +153,7 @@ def mouth_socket_faces(mesh: ObjMesh) -> np.ndarray:
     """(K,) faces of ``M_BackHead``'s UV island that lines the mouth: the island holding the
     back-of-head vertex nearest the gums' centroid."""
     gums = mesh.points[group_vertices(mesh, (GUMS_TONGUE,))].mean(axis=0)
-    islands = _components(mesh, mesh.groups[SKIN_BACK], mesh.face_uv_indices)
+    islands = _components(mesh, _group_faces(mesh, SKIN_BACK), mesh.face_uv_indices)
     nearest = [np.linalg.norm(mesh.points[_face_points(mesh, faces)] - gums, axis=1).min() for faces in islands]
     return np.sort(islands[int(np.argmin(nearest))])
 
@@ -169,7 +176,7 @@ def gum_vertices(mesh: ObjMesh) -> np.ndarray:
     """(K,) sorted vertex indices of ``M_GumsTongue``'s gum islands (see the module doc)."""
     teeth = mesh.points[group_vertices(mesh, (TEETH,))]
     gums = []
-    for faces in _components(mesh, mesh.groups[GUMS_TONGUE], mesh.face_uv_indices):
+    for faces in _components(mesh, _group_faces(mesh, GUMS_TONGUE), mesh.face_uv_indices):
         ids = _face_points(mesh, faces)
         if np.median(nearest_distance(mesh.points[ids], teeth)) < GUM_ISLAND_CM:
             gums.append(ids)
@@ -193,7 +200,7 @@ def tooth_crown_position(mesh: ObjMesh) -> tuple[np.ndarray, np.ndarray, np.ndar
     its tooth is a front tooth (1: incisors and canines, 0 from the second premolar back;
     by the tooth's centroid, ``FRONT_TEETH_CM`` behind the front of the front teeth)."""
     gum_points = mesh.points[group_vertices(mesh, (GUMS_TONGUE,))]
-    teeth = [_face_points(mesh, faces) for faces in _components(mesh, mesh.groups[TEETH], mesh.face_vertex_indices)]
+    teeth = [_face_points(mesh, faces) for faces in _components(mesh, _group_faces(mesh, TEETH), mesh.face_vertex_indices)]
     centre_y = np.array([mesh.points[ids, 1].mean() for ids in teeth])
     occlusal_y = centre_y.mean()  # 16 upper and 16 lower teeth: their mean lies between the rows
     front_z = max(mesh.points[ids, 2].max() for ids in teeth)
