@@ -102,8 +102,12 @@ class Material:
     # constant value above is then its fallback).
     diffuse_primvar: str | None = None
     opacity_primvar: str | None = None
+    roughness_primvar: str | None = None
     # A per-frame skin texture set (blush and wrinkle blended in), or None.
     skin_maps: SkinMapsSpec | None = None
+    # ``facerender:translucency:meanFreePathMm`` (R, G, B) of a closed shell that renders at
+    # ``final`` as a scattering volume (shading/translucency.py: the teeth), or None.
+    mean_free_path_mm: tuple[float, float, float] | None = None
     # Inputs read from texture files: input name -> TextureFile (TEXTURE_INPUTS).
     textures: dict = field(default_factory=dict)
 
@@ -296,6 +300,8 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
         "type": "principled",
         "base_color": base,
         "roughness": bitmap("roughness") if "roughness" in textures
+        else {"type": "mesh_attribute", "name": vertex_attribute(material.roughness_primvar)}
+        if material.roughness_primvar in vertex_primvars
         else float(min(max(material.roughness, 0.0), 1.0)),
         # the specular workflow has no metallic; its specularColor sets the dielectric's F0
         "metallic": 0.0 if specular else bitmap("metallic") if "metallic" in textures
