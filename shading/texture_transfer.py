@@ -61,7 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.backend import MITSUBA_VARIANT
+from rig.backend import MITSUBA_VARIANT, dr
 from rig.character import MeshTopology
 from shading.uv_layout import EMPTY, UVLayout, fan_triangles, nearest_source
 
@@ -206,10 +206,12 @@ def _cast(scene, origins: np.ndarray, directions: np.ndarray, max_distance: floa
                        mi.Vector3f(*(mi.Float(d[:, k]) for k in range(3))))
         ray.maxt = mi.Float(float(max_distance))
         si = scene.ray_intersect(ray)
-        out["t"].append(np.where(np.array(si.is_valid()), np.array(si.t), np.inf))
-        out["prim"].append(np.array(si.prim_index).astype(np.int64))
-        for key, v in (("uv", si.uv), ("n", si.sh_frame.n), ("dp_du", si.dp_du), ("dp_dv", si.dp_dv)):
-            out[key].append(np.array(v).T.astype(np.float64))  # drjit arrays come out (C, M)
+        fields = {"t": dr.select(si.is_valid(), si.t, dr.inf), "prim": si.prim_index, "uv": si.uv,
+                  "n": si.sh_frame.n, "dp_du": si.dp_du, "dp_dv": si.dp_dv}
+        dr.eval(*fields.values())  # one kernel: converting field by field would trace once per field
+        for key, v in fields.items():
+            a = np.array(v)
+            out[key].append(a.astype(np.int64) if key == "prim" else (a if a.ndim == 1 else a.T).astype(np.float64))
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
@@ -240,14 +242,13 @@ def ambient_occlusion(scene, points: np.ndarray, normals: np.ndarray, distance: 
     t = np.cross(n, a)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     b = np.cross(n, t)
-    free = np.zeros(len(points))
-    for _ in range(rays):
-        u1, u2 = rng.random(len(points)), rng.random(len(points))
-        r, phi = np.sqrt(u1), 2 * np.pi * u2
-        d = t * (r * np.cos(phi))[:, None] + b * (r * np.sin(phi))[:, None] + n * np.sqrt(1 - u1)[:, None]
-        hit = _cast(scene, points + n * (1e-3 * distance), d, distance)["t"]
-        free += ~np.isfinite(hit)
-    return free / rays
+    M = len(points)
+    u1, u2 = rng.random((rays, M, 1)), rng.random((rays, M, 1))
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    d = t * (r * np.cos(phi)) + b * (r * np.sin(phi)) + n * np.sqrt(1 - u1)  # (rays, M, 3)
+    o = np.broadcast_to(points + n * (1e-3 * distance), d.shape)
+    hit = _cast(scene, o.reshape(-1, 3), d.reshape(-1, 3), distance)["t"].reshape(rays, M)
+    return (~np.isfinite(hit)).mean(axis=0)
 
 
 def _occlusion_at(src: _Mesh, scene, hit: dict, valid: np.ndarray, distance: float) -> np.ndarray:
@@ -399,7 +400,8 @@ def measure_shading(luminance: np.ndarray, normals: np.ndarray, ao: np.ndarray, 
     A = _shading_design(normals, ao)
     keep = np.ones(len(luminance), bool)
     for _ in range(iterations):
-        coef, *_ = np.linalg.lstsq(A[keep], luminance[keep], rcond=None)
+        Ak = A[keep]  # normal equations: 5 × 5, millions of texels
+        coef = np.linalg.lstsq(Ak.T @ Ak, Ak.T @ luminance[keep], rcond=None)[0]
         res = luminance - A @ coef
         keep = np.abs(res) <= 2.0 * res[keep].std()
     pred = A @ coef
@@ -479,17 +481,11 @@ def _sample_maps(source_maps: dict, hit: dict, valid: np.ndarray, frames) -> dic
     return out
 
 
-def _compose(name: str, values: np.ndarray, valid_texels: np.ndarray, R: int, weight: np.ndarray,
-             fallback, layout: UVLayout, feather_texels: int, pad_texels: int) -> np.ndarray:
-    """One output map: scan values at their texels, spread into small holes, blended over the
-    fallback by ``weight``, padded into the gutter."""
-    C = values.shape[1]
-    scan = np.zeros((R * R, C), np.float32)
-    scan[valid_texels] = values
-    has = np.zeros(R * R, bool)
-    has[valid_texels] = True
-    src = nearest_source(has.reshape(R, R), feather_texels).ravel()  # holes the feather bridges
-    scan = np.where((src >= 0)[:, None], scan[np.maximum(src, 0)], 0.0).reshape(R, R, C)
+def _compose(name: str, scan: np.ndarray, weight: np.ndarray, fallback, pad_src: np.ndarray) -> np.ndarray:
+    """One output map: the scan's texels ``scan`` (R, R, C, holes already bridged) blended over
+    the fallback by ``weight`` (R, R), then padded into the gutter from ``pad_src``
+    (:func:`shading.uv_layout.nearest_source` of the layout's texels)."""
+    R, C = scan.shape[0], scan.shape[2]
     w = weight[..., None]
     if fallback is None:
         out = np.where(w > 0, scan, 0.0).astype(np.float32)
@@ -505,12 +501,28 @@ def _compose(name: str, values: np.ndarray, valid_texels: np.ndarray, R: int, we
         out = (w * scan + (1 - w) * fb).astype(np.float32)
         if name in NORMAL_MAPS:
             out /= np.maximum(np.linalg.norm(out, axis=2, keepdims=True), 1e-12)
-    pad = nearest_source(layout.covered_np, pad_texels).ravel()
-    ok = pad >= 0
     flat = out.reshape(-1, C)
+    ok = pad_src >= 0
     padded = flat.copy()
-    padded[ok] = flat[pad[ok]]
+    padded[ok] = flat[pad_src[ok]]
     return padded.reshape(R, R, C)
+
+
+def _scan_images(values: dict, texels: np.ndarray, R: int, bridge_texels: int) -> dict:
+    """Valid texels' values → (R, R, C) images; small holes (within ``bridge_texels`` of data,
+    where the feathered weight can still be > 0) take the nearest valid texel's value."""
+    has = np.zeros(R * R, bool)
+    has[texels] = True
+    src = nearest_source(has.reshape(R, R), bridge_texels).ravel()
+    ok = src >= 0
+    out = {}
+    for name, v in values.items():
+        img = np.zeros((R * R, v.shape[1]), np.float32)
+        img[texels] = v
+        img[ok] = img[src[ok]]
+        img[~ok] = 0.0
+        out[name] = img.reshape(R, R, v.shape[1])
+    return out
 
 
 def transfer_maps(target_points, target_faces, target_uvs, target_uv_faces,
@@ -576,8 +588,9 @@ def transfer_maps(target_points, target_faces, target_uvs, target_uv_faces,
     valid_img[texels[valid]] = True
     valid_img = valid_img.reshape(R, R)
     weight = feather(valid_img, layout.covered_np, feather_texels)
-    out = {name: _compose(name, v, texels[valid], R, weight, fallback.get(name), layout, feather_texels, pad_texels)
-           for name, v in values.items()}
+    scan = _scan_images(values, texels[valid], R, feather_texels)
+    pad_src = nearest_source(layout.covered_np, pad_texels).ravel()
+    out = {name: _compose(name, scan[name], weight, fallback.get(name), pad_src) for name in values}
     t4 = time.perf_counter()
     info["seconds"] = {"layout": t1 - t0, "rays": t2 - t1, "sample_delight": t3 - t2, "blend_pad": t4 - t3,
                        "total": t4 - t0}
