@@ -200,3 +200,17 @@ def test_map_files_that_are_missing_or_do_not_decode(tmp_path):
     broken.write_bytes(b"\xff\xd8\xff\xe0 this is not a JPEG")
     with pytest.raises(TransferError, match=f"{broken}: the texture does not decode"):
         read_map(broken)
+
+
+def test_only_the_detail_travels_not_the_tilt_between_the_surfaces():
+    # the source plane is turned 10° against the target plane: a flat source normal map
+    # (0, 0, 1) must stay flat on the target (the surfaces' difference is not detail)
+    s, t, quads = grid(10, 10)
+    tp = np.stack([10 * s, 10 * t, np.zeros_like(s)], axis=1)
+    a = np.radians(10.0)
+    sp = np.stack([5 + (10 * s - 5) * np.cos(a), 10 * t, (10 * s - 5) * np.sin(a)], axis=1)
+    uv = np.stack([s, t], axis=1)
+    maps, cov = transfer_maps(tp, quads, uv, quads, sp, quads, uv, quads,
+                              {"normal": np.tile(np.float32([0, 0, 1]), (16, 16, 1))}, 32, max_distance=1.0)
+    assert cov.mean() > 0.8
+    assert np.abs(maps["normal"][cov > 0] - [0, 0, 1]).max() < 1e-3
