@@ -75,6 +75,7 @@ DELIGHT_MAPS = ("albedo",)  # source maps whose baked lighting is measured and r
 MATCHED_MAPS = ("albedo",)  # maps whose fallback is scaled to the scan's mean along the blend band
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec.709 Y of the working space
 _RAY_CHUNK = 1 << 21  # rays traced at once (bounds the device arrays at 4096²)
+_FIT_SAMPLES = 1 << 20  # texels the de-lighting fit uses at most (a fixed stride through them)
 
 
 class TransferError(ValueError):
@@ -211,7 +212,7 @@ def _cast(scene, origins: np.ndarray, directions: np.ndarray, max_distance: floa
         dr.eval(*fields.values())  # one kernel: converting field by field would trace once per field
         for key, v in fields.items():
             a = np.array(v)
-            out[key].append(a.astype(np.int64) if key == "prim" else (a if a.ndim == 1 else a.T).astype(np.float64))
+            out[key].append(a.astype(np.int64) if key == "prim" else np.ascontiguousarray(a if a.ndim == 1 else a.T, np.float32))
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
@@ -432,15 +433,19 @@ def delight(albedo: np.ndarray, normals: np.ndarray, ao: np.ndarray, points: np.
     The shading ``a + b · n + c · ao`` is normalised to mean 1 over the texels and clipped
     to ``clip`` (a bad fit cannot blow the albedo up). Returns (albedo, report) with
     ``before`` / ``after`` (:func:`measure_shading` plus :func:`_halves`)."""
+    normals, ao = np.asarray(normals, np.float64), np.asarray(ao, np.float64)
+    sub = slice(None, None, max(1, len(albedo) // _FIT_SAMPLES))  # a fixed stride: the fit needs no more
     lum = albedo.astype(np.float64) @ LUMINANCE.astype(np.float64)
-    before = measure_shading(lum, normals, ao)
-    before.update(_halves(lum, points, normals))
-    shade = _shading_design(normals, ao) @ before["coef"]
+    before = measure_shading(lum[sub], normals[sub], ao[sub])
+    before.update(_halves(lum[sub], points[sub], normals[sub]))
+    # the fit's centring is the sample's; the design is rebuilt with its means for every texel
+    centred = np.column_stack([np.ones(len(normals)), normals - normals[sub].mean(axis=0), ao - ao[sub].mean()])
+    shade = centred @ before["coef"]
     shade = np.clip(shade / max(float(shade.mean()), 1e-12), *clip)
-    out = (albedo / shade[:, None]).astype(np.float32)
+    out = (albedo / shade[:, None].astype(np.float32)).astype(np.float32)
     lum2 = out.astype(np.float64) @ LUMINANCE.astype(np.float64)
-    after = measure_shading(lum2, normals, ao)
-    after.update(_halves(lum2, points, normals))
+    after = measure_shading(lum2[sub], normals[sub], ao[sub])
+    after.update(_halves(lum2[sub], points[sub], normals[sub]))
     return out, {"before": {k: v for k, v in before.items() if k != "coef"},
                  "after": {k: v for k, v in after.items() if k != "coef"}}
 
@@ -458,17 +463,17 @@ def _target_tile(tgt: _Mesh) -> tuple[int, int]:
 
 
 def _texel_samples(tgt: _Mesh, layout: UVLayout):
-    """(texels (M,) flat indices of covered texels, points (M, 3) cm, unit normals (M, 3))."""
+    """(texels (M,) flat indices of covered texels, points (M, 3) cm, unit normals (M, 3)), float32."""
     texels = np.flatnonzero(layout.covered_np.ravel())
-    pts = layout.interpolate_np(tgt.points).reshape(-1, 3)[texels].astype(np.float64)
-    nrm = layout.interpolate_np(tgt.vertex_normals()).reshape(-1, 3)[texels].astype(np.float64)
+    pts = layout.interpolate_np(tgt.points).reshape(-1, 3)[texels]  # float32: 4096² texels fit in memory
+    nrm = layout.interpolate_np(tgt.vertex_normals()).reshape(-1, 3)[texels]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     return texels, pts, nrm
 
 
 def _sample_maps(source_maps: dict, hit: dict, valid: np.ndarray, frames) -> dict:
     """Each source map at the valid hits: name → (V, C) float32 (normals retargeted)."""
-    uv = hit["uv"][valid].astype(np.float64)
+    uv = hit["uv"][valid]
     out = {}
     for name, img in source_maps.items():
         v = sample_bilinear(img, uv)
@@ -476,7 +481,7 @@ def _sample_maps(source_maps: dict, hit: dict, valid: np.ndarray, frames) -> dic
             if v.shape[1] != 3:
                 raise TransferError(f"map {name!r}: a normal map needs 3 channels, got {v.shape[1]}")
             src = _orthonormal_frame(hit["n"][valid], hit["dp_du"][valid], hit["dp_dv"][valid])
-            v = retarget_normals(v.astype(np.float64), src, frames).astype(np.float32)
+            v = retarget_normals(v, src, frames).astype(np.float32)
         out[name] = v
     return out
 
