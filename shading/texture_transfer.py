@@ -377,6 +377,8 @@ def _texel_triangles(layout: UVLayout, tgt: _Mesh, texels: np.ndarray) -> np.nda
     p = layout.points_np[texels].astype(np.int64)
     want = (p[:, 0] * n + p[:, 1]) * n + p[:, 2]
     pos = np.clip(np.searchsorted(keys[order], want), 0, len(keys) - 1)
+    if not np.array_equal(keys[order][pos], want):  # the layout's table and the fan disagree: a bug
+        raise AssertionError(f"{tgt.name}: {int((keys[order][pos] != want).sum())} texels name no fan triangle")
     return order[pos]
 
 
@@ -514,18 +516,23 @@ def _compose(name: str, scan: np.ndarray, weight: np.ndarray, fallback, pad_src:
 
 
 def _scan_images(values: dict, texels: np.ndarray, R: int, bridge_texels: int) -> dict:
-    """Valid texels' values → (R, R, C) images; small holes (within ``bridge_texels`` of data,
-    where the feathered weight can still be > 0) take the nearest valid texel's value."""
-    has = np.zeros(R * R, bool)
-    has[texels] = True
-    src = nearest_source(has.reshape(R, R), bridge_texels).ravel()
-    ok = src >= 0
+    """Valid texels' values → (R, R, C) images; the other texels take the local mean of the
+    valid ones (normalised convolution, the feather's radius: wherever the feathered weight is
+    above 0 there is data near enough), 0 where there is none. Cost independent of the radius."""
+    has = np.zeros(R * R, np.float64)
+    has[texels] = 1.0
+    r = max(1, int(round(bridge_texels / 2)))
+    den = box_blur(has.reshape(R, R), r).ravel()
+    fill = (has == 0) & (den > 1e-6)
     out = {}
     for name, v in values.items():
         img = np.zeros((R * R, v.shape[1]), np.float32)
         img[texels] = v
-        img[ok] = img[src[ok]]
-        img[~ok] = 0.0
+        for ch in range(v.shape[1]):
+            num = box_blur(img[:, ch].reshape(R, R), r).ravel()
+            img[fill, ch] = (num[fill] / den[fill]).astype(np.float32)
+        if name in NORMAL_MAPS:  # a mean of unit vectors is shorter
+            img[fill] /= np.maximum(np.linalg.norm(img[fill], axis=1, keepdims=True), 1e-12)
         out[name] = img.reshape(R, R, v.shape[1])
     return out
 

@@ -214,3 +214,39 @@ def test_only_the_detail_travels_not_the_tilt_between_the_surfaces():
                               {"normal": np.tile(np.float32([0, 0, 1]), (16, 16, 1))}, 32, max_distance=1.0)
     assert cov.mean() > 0.8
     assert np.abs(maps["normal"][cov > 0] - [0, 0, 1]).max() < 1e-3
+
+
+# --------------------------------------------------------------------------
+# The real scan onto the ICT face (skipped without ../shared)
+# --------------------------------------------------------------------------
+
+def test_the_scans_colour_lands_on_the_ict_faces_features():
+    """Lee Perry-Smith's colour map on ICT's M_Face (the bench's 9-landmark alignment): the lips
+    come out redder than the jaw-line skin, where ICT's own UV layout has them (found from ICT's
+    landmark vertices, not from the transfer), and nearly all of the face finds the scan."""
+    from pipeline.bench import bench_transfer
+    from shading.uv_layout import UVLayout
+    from shading.texture_transfer import _Mesh
+
+    if not (bench_transfer.SCAN_DIR / "LeePerrySmith.obj").is_file():
+        pytest.skip("../shared/assets/lee-perry-smith is not beside the repository")
+    import json
+
+    target, source, maps = bench_transfer.workload()
+    R = 128
+    out, cov = transfer_maps(*target, *source, {"albedo": maps["albedo"]}, R, max_distance=2.0)
+    lm = json.loads((bench_transfer.ICT_DIR / "vertex_indices.json").read_text())["idx_to_landmark_verts"]
+    layout = UVLayout.build(_Mesh(*target, "ict").topology(), R, pad_texels=0)
+    # ICT landmark vertices → their texel: the UV of a corner that uses the vertex
+    fv, fuv = np.asarray(target[1]).ravel(), np.asarray(target[3]).ravel()
+
+    def texel(k):
+        corner = np.flatnonzero(fv == lm[k])[0]
+        return tuple(layout.texel_of_uv(np.asarray(target[2])[fuv[corner]]))
+
+    albedo = out["albedo"]
+    lip = np.mean([albedo[texel(k)] for k in (51, 57, 62, 66)], axis=0)  # lip centres
+    cheek = np.mean([albedo[texel(k)] for k in (2, 14)], axis=0)  # jaw-line sides, below the cheekbones
+    redness = lambda c: c[0] / c[1]  # noqa: E731
+    assert redness(lip) > 1.3 * redness(cheek), (lip, cheek)
+    assert cov[layout.covered_np].mean() > 0.9
