@@ -31,7 +31,9 @@ the scan's extent) the ``fallback_maps`` (procedural maps in the same layout,
 inward (normalised convolution over the layout's own texels, so a UV chart's
 border is not an edge; then a smoothstep ramp over ``feather_texels``), and the
 fallback's mean is matched to the scan's along the blend band (``albedo``), so
-there is no visible edge. Finally the maps are padded ``pad_texels`` into the
+there is no visible edge. A fallback ``normal`` (pores) is also laid over the scan's
+normal detail where there is scan data (whiteout blending): a 1k scan map does not resolve
+pores. Finally the maps are padded ``pad_texels`` into the
 gutter (nearest covered texel, :func:`shading.uv_layout.nearest_source`).
 
 Spaces and conventions
@@ -73,6 +75,9 @@ _KEY_POSITIONS, _KEY_NORMALS, _KEY_FACES, _KEY_TEXCOORDS = (
 NORMAL_MAPS = ("normal",)  # source maps holding tangent-space normals
 DELIGHT_MAPS = ("albedo",)  # source maps whose baked lighting is measured and removed
 MATCHED_MAPS = ("albedo",)  # maps whose fallback is scaled to the scan's mean along the blend band
+# normal maps whose fallback (procedural pores, finer than a 1k scan map resolves) stays on top of
+# the scan's detail by whiteout blending, as shading/maps.py lays wrinkles over pores
+DETAIL_OVER = ("normal",)
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec.709 Y of the working space
 _RAY_CHUNK = 1 << 21  # rays traced at once (bounds the device arrays at 4096²)
 _FIT_SAMPLES = 1 << 20  # texels the de-lighting fit uses at most (a fixed stride through them)
@@ -505,6 +510,9 @@ def _compose(name: str, scan: np.ndarray, weight: np.ndarray, fallback, pad_src:
             if band.sum() > 16:
                 gain = scan[band].mean(axis=0) / np.maximum(fb[band].mean(axis=0), 1e-6)
                 fb = fb * gain.astype(np.float32)
+        if name in DETAIL_OVER:  # the fallback's finer detail (pores) kept on top of the scan's
+            scan = np.concatenate([scan[..., :2] + fb[..., :2], scan[..., 2:] * fb[..., 2:]], axis=2)  # whiteout
+            scan /= np.maximum(np.linalg.norm(scan, axis=2, keepdims=True), 1e-12)
         out = (w * scan + (1 - w) * fb).astype(np.float32)
         if name in NORMAL_MAPS:
             out /= np.maximum(np.linalg.norm(out, axis=2, keepdims=True), 1e-12)
@@ -650,4 +658,4 @@ def read_map(path, kind: str = "colour") -> np.ndarray:
 
 __all__ = ["TransferError", "transfer_maps", "read_map", "project", "ambient_occlusion", "sample_bilinear",
            "feather", "box_blur", "retarget_normals", "measure_shading", "delight", "NORMAL_MAPS",
-           "DELIGHT_MAPS", "MATCHED_MAPS"]
+           "DELIGHT_MAPS", "MATCHED_MAPS", "DETAIL_OVER"]

@@ -250,3 +250,26 @@ def test_the_scans_colour_lands_on_the_ict_faces_features():
     redness = lambda c: c[0] / c[1]  # noqa: E731
     assert redness(lip) > 1.3 * redness(cheek), (lip, cheek)
     assert cov[layout.covered_np].mean() > 0.9
+
+
+def test_fallback_pores_stay_on_top_of_the_scans_normal_detail():
+    # scan detail tilted along +x, fallback "pores" tilted along +y: where the scan has data the
+    # output is their whiteout blend normalize(a.xy + b.xy, a.z · b.z); beyond it, the fallback
+    R = 64
+    tp, tq, ts, tt = cylinder(5.0, 16, 8)
+    keep = ts[tq].max(axis=1) <= 0.5 + 1e-9
+    sp, sq, ss, st_ = cylinder(5.05, 16, 8)
+    sq = sq[keep]
+    a = np.array([0.3, 0.0, 1.0]) / np.linalg.norm([0.3, 0.0, 1.0])
+    b = np.array([0.0, 0.2, 1.0]) / np.linalg.norm([0.0, 0.2, 1.0])
+    maps, cov = transfer_maps(tp, tq, np.stack([ts, tt], 1), tq, sp, sq, np.stack([ss, st_], 1), sq,
+                              {"normal": np.tile(a.astype(np.float32), (8, 8, 1))}, R,
+                              {"normal": np.tile(b.astype(np.float32), (R, R, 1))}, max_distance=0.5,
+                              feather_texels=4)
+    both = np.array([a[0] + b[0], a[1] + b[1], a[2] * b[2]])
+    both /= np.linalg.norm(both)
+    u, _ = texel_st(R)
+    n = maps["normal"]
+    rows = slice(R // 4, 3 * R // 4)
+    assert np.abs(n[rows][u[rows] < 0.3] - both).max() < 1e-3
+    assert np.abs(n[rows][u[rows] > 0.55] - b).max() < 1e-5
