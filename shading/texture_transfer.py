@@ -257,16 +257,19 @@ def ambient_occlusion(scene, points: np.ndarray, normals: np.ndarray, distance: 
     return (~np.isfinite(hit)).mean(axis=0)
 
 
-def _occlusion_at(src: _Mesh, scene, hit: dict, valid: np.ndarray, distance: float) -> np.ndarray:
-    """(V,) ambient occlusion of the source at the valid hits: computed once per source
-    vertex (:func:`ambient_occlusion`, about its outward normal) and interpolated with the
-    hit's barycentrics in its triangle."""
+def _vertex_occlusion(src: _Mesh, scene, distance: float) -> np.ndarray:
+    """(N,) ambient occlusion at each source vertex, about its outward normal (the winding's
+    normal, flipped if it points into the mesh on average)."""
     n = src.vertex_normals()
     outward = np.sign(np.einsum("ij,ij->", n, src.points - src.points.mean(axis=0))) or 1.0
-    ao_v = ambient_occlusion(scene, src.points, n * outward, distance)
-    tri = src.flat[src.tri_corners[hit["prim"][valid]]]  # (V, 3) source points
+    return ambient_occlusion(scene, src.points, n * outward, distance)
+
+
+def _occlusion_at(src: _Mesh, ao_v: np.ndarray, prim: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(V,) the per-vertex occlusion ``ao_v`` interpolated at hit points ``p`` (V, 3) cm in
+    source fan triangles ``prim`` (V,), with the point's barycentrics."""
+    tri = src.flat[src.tri_corners[prim]]  # (V, 3) source points
     a, b, c = (src.points[tri[:, k]] for k in range(3))
-    p = hit["p"][valid]
     e1, e2, ep = b - a, c - a, p - a
     d11, d12, d22 = (np.einsum("ij,ij->i", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
     dp1, dp2 = np.einsum("ij,ij->i", ep, e1), np.einsum("ij,ij->i", ep, e2)
@@ -423,20 +426,20 @@ def measure_shading(luminance: np.ndarray, normals: np.ndarray, ao: np.ndarray, 
             "r2": float(1.0 - ((y - pred[keep]) ** 2).sum() / max(ss, 1e-12)), "used": int(keep.sum())}
 
 
-def _halves(luminance: np.ndarray, points: np.ndarray, normals: np.ndarray) -> dict:
+def _halves(luminance: np.ndarray, x: np.ndarray, normals: np.ndarray) -> dict:
     """Low-frequency luminance ratios: left/right of the median x, up/down-facing normals."""
-    x = points[:, 0] > np.median(points[:, 0])
+    x = x > np.median(x)
     up, down = normals[:, 1] > 0.3, normals[:, 1] < -0.3
     ratio = (lambda a, b: float(luminance[a].mean() / max(luminance[b].mean(), 1e-12))
              if a.any() and b.any() else float("nan"))
     return {"left_right": ratio(x, ~x), "up_down": ratio(up, down)}
 
 
-def delight(albedo: np.ndarray, normals: np.ndarray, ao: np.ndarray, points: np.ndarray,
+def delight(albedo: np.ndarray, normals: np.ndarray, ao: np.ndarray, x: np.ndarray,
             clip=(0.5, 2.0)) -> tuple[np.ndarray, dict]:
     """Texel albedo (M, 3) linear → (M, 3) with the fitted low-frequency shading divided out.
 
-    normals (M, 3) unit, points (M, 3) world cm (for the left/right figure), ao (M,).
+    normals (M, 3) unit world space, ao (M,), x (M,) world x in cm (for the left/right figure).
     The shading ``a + b · n + c · ao`` is normalised to mean 1 over the texels and clipped
     to ``clip`` (a bad fit cannot blow the albedo up). Returns (albedo, report) with
     ``before`` / ``after`` (:func:`measure_shading` plus :func:`_halves`)."""
@@ -444,7 +447,7 @@ def delight(albedo: np.ndarray, normals: np.ndarray, ao: np.ndarray, points: np.
     sub = slice(None, None, max(1, len(albedo) // _FIT_SAMPLES))  # a fixed stride: the fit needs no more
     lum = albedo.astype(np.float64) @ LUMINANCE.astype(np.float64)
     before = measure_shading(lum[sub], normals[sub], ao[sub])
-    before.update(_halves(lum[sub], points[sub], normals[sub]))
+    before.update(_halves(lum[sub], x[sub], normals[sub]))
     # the fit's centring is the sample's; the design is rebuilt with its means for every texel
     centred = np.column_stack([np.ones(len(normals)), normals - normals[sub].mean(axis=0), ao - ao[sub].mean()])
     shade = centred @ before["coef"]
@@ -452,7 +455,7 @@ def delight(albedo: np.ndarray, normals: np.ndarray, ao: np.ndarray, points: np.
     out = (albedo / shade[:, None].astype(np.float32)).astype(np.float32)
     lum2 = out.astype(np.float64) @ LUMINANCE.astype(np.float64)
     after = measure_shading(lum2[sub], normals[sub], ao[sub])
-    after.update(_halves(lum2[sub], points[sub], normals[sub]))
+    after.update(_halves(lum2[sub], x[sub], normals[sub]))
     return out, {"before": {k: v for k, v in before.items() if k != "coef"},
                  "after": {k: v for k, v in after.items() if k != "coef"}}
 
@@ -469,28 +472,54 @@ def _target_tile(tgt: _Mesh) -> tuple[int, int]:
     return int(t[0]), int(t[1])
 
 
-def _texel_samples(tgt: _Mesh, layout: UVLayout):
-    """(texels (M,) flat indices of covered texels, points (M, 3) cm, unit normals (M, 3)), float32."""
+def _texel_values(layout: UVLayout, values: np.ndarray, texels: np.ndarray) -> np.ndarray:
+    """Per-vertex ``values`` (N, k) interpolated at covered ``texels`` (M,): (M, k) float32."""
+    p = layout.points_np[texels].astype(np.int64)
+    w = layout.weights_np[texels]
+    v0 = values[p[:, 0]]
+    return (v0 + w[:, :1] * (values[p[:, 1]] - v0) + w[:, 1:2] * (values[p[:, 2]] - v0)).astype(np.float32)
+
+
+def _transfer_texels(layout: UVLayout, tgt: _Mesh, src: _Mesh, scene, maps_in: dict, tile, max_distance: float,
+                     max_angle_deg: float, ao_v: np.ndarray | None):
+    """Every covered texel of ``layout``, in chunks of :data:`_RAY_CHUNK` (memory stays bounded
+    at 4096²): its point and normal on the target, projected onto the source, each source map
+    sampled there (normals retargeted).
+
+    Returns (images: name → (R², C) float32, scan values at the valid texels, 0 elsewhere;
+    valid (R²,) bool; distance (V,) cm of the valid texels, in texel order; shading (V, 5)
+    float32 [n_source (outward), ao, x] per valid texel, or None without ``ao_v``)."""
+    R2 = layout.resolution ** 2
+    images = {name: np.zeros((R2, img.shape[2]), np.float32) for name, img in maps_in.items()}
+    valid_all = np.zeros(R2, bool)
+    vn = tgt.vertex_normals()
+    du, dv = _triangle_tangents(tgt, tile)
     texels = np.flatnonzero(layout.covered_np.ravel())
-    pts = layout.interpolate_np(tgt.points).reshape(-1, 3)[texels]  # float32: 4096² texels fit in memory
-    nrm = layout.interpolate_np(tgt.vertex_normals()).reshape(-1, 3)[texels]
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    return texels, pts, nrm
-
-
-def _sample_maps(source_maps: dict, hit: dict, valid: np.ndarray, frames) -> dict:
-    """Each source map at the valid hits: name → (V, C) float32 (normals retargeted)."""
-    uv = hit["uv"][valid]
-    out = {}
-    for name, img in source_maps.items():
-        v = sample_bilinear(img, uv)
-        if name in NORMAL_MAPS:
-            if v.shape[1] != 3:
-                raise TransferError(f"map {name!r}: a normal map needs 3 channels, got {v.shape[1]}")
-            src = _orthonormal_frame(hit["n"][valid], hit["dp_du"][valid], hit["dp_dv"][valid])
-            v = retarget_normals(v, src, frames).astype(np.float32)
-        out[name] = v
-    return out
+    dists, shading = [], []
+    for s in range(0, len(texels), _RAY_CHUNK):
+        tx = texels[s:s + _RAY_CHUNK]
+        pts = _texel_values(layout, tgt.points, tx)
+        nrm = _texel_values(layout, vn, tx)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        valid, hit, dist = project(scene, pts, nrm, max_distance, max_angle_deg)
+        tv, hv, nv = tx[valid], {k: v[valid] for k, v in hit.items()}, nrm[valid]
+        valid_all[tv] = True
+        dists.append(dist[valid])
+        frames = None
+        for name, img in maps_in.items():
+            v = sample_bilinear(img, hv["uv"])
+            if name in NORMAL_MAPS:
+                if frames is None:
+                    tri = _texel_triangles(layout, tgt, tv)
+                    frames = _orthonormal_frame(nv, du[tri], dv[tri])
+                v = retarget_normals(v, _orthonormal_frame(hv["n"], hv["dp_du"], hv["dp_dv"]), frames)
+            images[name][tv] = v
+        if ao_v is not None:
+            ns = hv["n"] * np.sign(np.einsum("ij,ij->i", hv["n"], nv))[:, None]  # outward, like the target's
+            ao = _occlusion_at(src, ao_v, hv["prim"], hv["p"])
+            shading.append(np.column_stack([ns, ao, hv["p"][:, 0]]).astype(np.float32))
+    return (images, valid_all, np.concatenate(dists),
+            np.concatenate(shading) if ao_v is not None else None)
 
 
 def _compose(name: str, scan: np.ndarray, weight: np.ndarray, fallback, pad_src: np.ndarray) -> np.ndarray:
@@ -513,7 +542,10 @@ def _compose(name: str, scan: np.ndarray, weight: np.ndarray, fallback, pad_src:
         if name in DETAIL_OVER:  # the fallback's finer detail (pores) kept on top of the scan's
             scan = np.concatenate([scan[..., :2] + fb[..., :2], scan[..., 2:] * fb[..., 2:]], axis=2)  # whiteout
             scan /= np.maximum(np.linalg.norm(scan, axis=2, keepdims=True), 1e-12)
-        out = (w * scan + (1 - w) * fb).astype(np.float32)
+        scan -= fb  # w · scan + (1 − w) · fb, in place (4096² maps are 200 MB each)
+        scan *= w
+        scan += fb
+        out = scan
         if name in NORMAL_MAPS:
             out /= np.maximum(np.linalg.norm(out, axis=2, keepdims=True), 1e-12)
     flat = out.reshape(-1, C)
@@ -523,25 +555,22 @@ def _compose(name: str, scan: np.ndarray, weight: np.ndarray, fallback, pad_src:
     return padded.reshape(R, R, C)
 
 
-def _scan_images(values: dict, texels: np.ndarray, R: int, bridge_texels: int) -> dict:
-    """Valid texels' values → (R, R, C) images; the other texels take the local mean of the
-    valid ones (normalised convolution, the feather's radius: wherever the feathered weight is
-    above 0 there is data near enough), 0 where there is none. Cost independent of the radius."""
-    has = np.zeros(R * R, np.float64)
-    has[texels] = 1.0
+def _bridge_holes(images: dict, valid: np.ndarray, R: int, bridge_texels: int) -> dict:
+    """(R², C) images holding values at the ``valid`` (R²,) texels → (R, R, C), in place: the
+    other texels take the local mean of the valid ones (normalised convolution, the feather's
+    radius: wherever the feathered weight is above 0 there is data near enough), 0 where there
+    is none. Cost independent of the radius."""
     r = max(1, int(round(bridge_texels / 2)))
-    den = box_blur(has.reshape(R, R), r).ravel()
-    fill = (has == 0) & (den > 1e-6)
+    den = box_blur(valid.reshape(R, R), r).ravel()
+    fill = ~valid & (den > 1e-6)
     out = {}
-    for name, v in values.items():
-        img = np.zeros((R * R, v.shape[1]), np.float32)
-        img[texels] = v
-        for ch in range(v.shape[1]):
+    for name, img in images.items():
+        for ch in range(img.shape[1]):
             num = box_blur(img[:, ch].reshape(R, R), r).ravel()
             img[fill, ch] = (num[fill] / den[fill]).astype(np.float32)
         if name in NORMAL_MAPS:  # a mean of unit vectors is shorter
             img[fill] /= np.maximum(np.linalg.norm(img[fill], axis=1, keepdims=True), 1e-12)
-        out[name] = img.reshape(R, R, v.shape[1])
+        out[name] = img.reshape(R, R, img.shape[1])
     return out
 
 
@@ -581,42 +610,38 @@ def transfer_maps(target_points, target_faces, target_uvs, target_uv_faces,
     tgt = _Mesh(target_points, target_faces, target_uvs, target_uv_faces, "target")
     src = _Mesh(source_points, source_faces, source_uvs, source_uv_faces, "source")
 
+    for name, img in maps_in.items():
+        if name in NORMAL_MAPS and img.shape[2] != 3:
+            raise TransferError(f"map {name!r}: a normal map needs 3 channels, got {img.shape[2]}")
     tile = _target_tile(tgt)
     layout = UVLayout.build(tgt.topology(), R, tile=tile, pad_texels=0)
-    texels, pts, nrm = _texel_samples(tgt, layout)
     t1 = time.perf_counter()
     scene = _source_scene(src)
-    valid, hit, dist = project(scene, pts, nrm, max_distance, max_angle_deg)
+    delit = [n for n in DELIGHT_MAPS if n in maps_in and maps_in[n].shape[2] == 3]
+    ao_v = _vertex_occlusion(src, scene, ao_distance) if delit else None
+    images, valid, dist, shading = _transfer_texels(layout, tgt, src, scene, maps_in, tile, max_distance,
+                                                    max_angle_deg, ao_v)
     t2 = time.perf_counter()
-
-    du, dv = _triangle_tangents(tgt, tile)
-    tri = _texel_triangles(layout, tgt, texels[valid])
-    frames = _orthonormal_frame(nrm[valid], du[tri], dv[tri])
-    values = _sample_maps(maps_in, hit, valid, frames)
-    info = {"resolution": R, "tile": tile, "texels": int(len(texels)), "covered": int(valid.sum()),
-            "distance_cm": {"median": float(np.median(dist[valid])) if valid.any() else float("nan"),
-                            "p95": float(np.percentile(dist[valid], 95)) if valid.any() else float("nan")}}
-    for name in DELIGHT_MAPS:
-        if name in values and values[name].shape[1] == 3 and valid.sum() > 64:
-            ns = hit["n"][valid]
-            ns = ns * np.sign(np.einsum("ij,ij->i", ns, nrm[valid]))[:, None]  # outward, like the target's
-            ao = _occlusion_at(src, scene, hit, valid, ao_distance)
-            values[name], info[f"delight_{name}"] = delight(values[name], ns, ao, hit["p"][valid])
+    info = {"resolution": R, "tile": tile, "texels": int(layout.covered_np.sum()), "covered": int(valid.sum()),
+            "distance_cm": {"median": float(np.median(dist)) if len(dist) else float("nan"),
+                            "p95": float(np.percentile(dist, 95)) if len(dist) else float("nan")}}
+    if len(dist) > 64:
+        tv = np.flatnonzero(valid)  # the order of ``shading``'s rows
+        for name in delit:
+            images[name][tv], info[f"delight_{name}"] = delight(images[name][tv], shading[:, :3], shading[:, 3],
+                                                                shading[:, 4])
     t3 = time.perf_counter()
 
-    valid_img = np.zeros(R * R, bool)
-    valid_img[texels[valid]] = True
-    valid_img = valid_img.reshape(R, R)
-    weight = feather(valid_img, layout.covered_np, feather_texels)
-    scan = _scan_images(values, texels[valid], R, feather_texels)
+    weight = feather(valid.reshape(R, R), layout.covered_np, feather_texels)
+    scan = _bridge_holes(images, valid, R, feather_texels)
     pad_src = nearest_source(layout.covered_np, pad_texels).ravel()
-    out = {name: _compose(name, scan[name], weight, fallback.get(name), pad_src) for name in values}
+    out = {name: _compose(name, scan.pop(name), weight, fallback.get(name), pad_src) for name in list(scan)}
     t4 = time.perf_counter()
-    info["seconds"] = {"layout": t1 - t0, "rays": t2 - t1, "sample_delight": t3 - t2, "blend_pad": t4 - t3,
+    info["seconds"] = {"layout": t1 - t0, "rays_sample": t2 - t1, "delight": t3 - t2, "blend_pad": t4 - t3,
                        "total": t4 - t0}
     if report is not None:
         report.update(info)
-    return out, valid_img.astype(np.float32)
+    return out, valid.reshape(R, R).astype(np.float32)
 
 
 # --------------------------------------------------------------------------

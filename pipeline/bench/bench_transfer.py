@@ -11,8 +11,9 @@ Per resolution R it times :func:`shading.texture_transfer.transfer_maps` (albedo
 normal, height, specular; the procedural maps as the fallback) and prints its stages. The
 peer, from the same run, is the obvious NumPy projection: the nearest scan vertex of each
 texel point, brute force in chunks, timed on a fixed sample of texels and given per texel
-beside the project's ray casting (two rays per texel, Mitsuba) per texel.
-``--json`` prints one object: ``{"2048": {"total_s": …, "rays_us_per_texel": …,
+beside the project's projection per texel (two Mitsuba rays per texel, and the maps sampled
+there: the peer does less work). ``--json`` prints one object: ``{"2048": {"total_s": …,
+"project_us_per_texel": …,
 "numpy_nearest_us_per_texel": …, …}, …}``.
 """
 
@@ -166,9 +167,9 @@ def run(resolutions=DEFAULT_RESOLUTIONS, as_json: bool = False, out=sys.stdout) 
         pts = np.asarray(target[0], np.float64)
         sample = pts[rng.integers(0, len(pts), PEER_SAMPLE)]  # positions on the head, as texels have
         peer = numpy_nearest_us(sample, np.asarray(source[0], np.float64))
-        rays_us = report["seconds"]["rays"] * 1e6 / report["texels"]
+        rays_us = report["seconds"]["rays_sample"] * 1e6 / report["texels"]
         result[str(R)] = {"total_s": total, "stages_s": report["seconds"], "texels": report["texels"],
-                          "covered": report["covered"], "rays_us_per_texel": rays_us,
+                          "covered": report["covered"], "project_us_per_texel": rays_us,
                           "numpy_nearest_us_per_texel": peer, "distance_cm": report["distance_cm"],
                           "delight": report.get("delight_albedo")}
     if as_json:
@@ -176,14 +177,14 @@ def run(resolutions=DEFAULT_RESOLUTIONS, as_json: bool = False, out=sys.stdout) 
         return result
     print(f"facerender bench transfer — Lee Perry-Smith scan → ICT M_Face (albedo, specular, normal, height), "
           f"backend {rig.backend.MITSUBA_VARIANT}", file=out)
-    print(f"{'R':>6} {'total s':>8} {'layout':>7} {'rays':>6} {'sample+delight':>15} {'blend+pad':>10} "
-          f"{'rays µs/texel':>14} {'numpy nearest µs/texel':>23} {'numpy/project':>14}", file=out)
+    print(f"{'R':>6} {'total s':>8} {'layout':>7} {'rays+sample':>12} {'delight':>8} {'blend+pad':>10} "
+          f"{'project µs/texel':>17} {'numpy nearest µs/texel':>23} {'numpy/project':>14}", file=out)
     for R in resolutions:
         r = result[str(R)]
         st = r["stages_s"]
-        print(f"{R:>6} {r['total_s']:>8.1f} {st['layout']:>7.1f} {st['rays']:>6.1f} {st['sample_delight']:>15.1f} "
-              f"{st['blend_pad']:>10.1f} {r['rays_us_per_texel']:>14.3f} {r['numpy_nearest_us_per_texel']:>23.3f} "
-              f"{r['numpy_nearest_us_per_texel'] / r['rays_us_per_texel']:>13.1f}x", file=out)
+        print(f"{R:>6} {r['total_s']:>8.1f} {st['layout']:>7.1f} {st['rays_sample']:>12.1f} {st['delight']:>8.1f} "
+              f"{st['blend_pad']:>10.1f} {r['project_us_per_texel']:>17.3f} {r['numpy_nearest_us_per_texel']:>23.3f} "
+              f"{r['numpy_nearest_us_per_texel'] / r['project_us_per_texel']:>13.1f}x", file=out)
     first = result[str(resolutions[0])]
     print(f"coverage {first['covered']}/{first['texels']} texels; scan distance median "
           f"{first['distance_cm']['median']:.2f} cm, p95 {first['distance_cm']['p95']:.2f} cm "
