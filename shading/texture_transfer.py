@@ -309,9 +309,9 @@ def box_blur(img: np.ndarray, radius: int, passes: int = 3) -> np.ndarray:
             pad[axis] = (r + 1, r)
             c = np.cumsum(np.pad(out, pad), axis=axis)
             n = out.shape[axis]
-            hi = np.take(c, np.arange(2 * r + 1, 2 * r + 1 + n), axis=axis)
-            lo = np.take(c, np.arange(0, n), axis=axis)
-            out = (hi - lo) / (2 * r + 1)
+            hi = c[2 * r + 1:2 * r + 1 + n] if axis == 0 else c[:, 2 * r + 1:2 * r + 1 + n]
+            lo = c[:n] if axis == 0 else c[:, :n]
+            out = (hi - lo) * (1.0 / (2 * r + 1))
     return out
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
-from shading.texture_transfer import TransferError, feather, read_map, transfer_maps
+from shading.texture_transfer import TransferError, box_blur, feather, read_map, transfer_maps
 
 CHECKS = 8  # checker squares per side of the source texture
 
@@ -146,6 +146,16 @@ def test_baked_directional_light_is_measured_and_removed():
     assert y.std() / y.mean() < 0.01  # the albedo is flat again
     raw_y = baked.ravel()
     assert raw_y.std() / raw_y.mean() > 0.15  # … and it was not before
+
+
+def test_box_blur_matches_repeated_convolution():
+    # the running-sum blur against np.convolve with a box kernel, zero outside, three passes
+    x = np.random.default_rng(0).random((60, 45))
+    ref = x.copy()
+    for _ in range(3):
+        for axis in (0, 1):
+            ref = np.apply_along_axis(lambda v: np.convolve(v, np.ones(7) / 7, mode="same"), axis, ref)
+    np.testing.assert_allclose(box_blur(x, 3), ref, atol=1e-12)
 
 
 # --------------------------------------------------------------------------
