@@ -522,32 +522,34 @@ def _transfer_texels(layout: UVLayout, tgt: _Mesh, src: _Mesh, scene, maps_in: d
             np.concatenate(shading) if ao_v is not None else None)
 
 
-def _compose(name: str, scan: np.ndarray, weight: np.ndarray, fallback, pad_src: np.ndarray) -> np.ndarray:
+def _compose(name: str, scan: np.ndarray, weight: np.ndarray, fallback, pad_src: np.ndarray,
+             valid: np.ndarray) -> np.ndarray:
     """One output map: the scan's texels ``scan`` (R, R, C, holes already bridged) blended over
     the fallback by ``weight`` (R, R), then padded into the gutter from ``pad_src``
-    (:func:`shading.uv_layout.nearest_source` of the layout's texels)."""
+    (:func:`shading.uv_layout.nearest_source` of the layout's texels). Without a fallback the
+    scan's median over its ``valid`` (R²,) texels fills in (a flat normal for normal maps), so
+    a height map has no pits where the scan has no data."""
     R, C = scan.shape[0], scan.shape[2]
     w = weight[..., None]
     if fallback is None:
-        out = np.where(w > 0, scan, 0.0).astype(np.float32)
-        if name in NORMAL_MAPS:
-            out[w[..., 0] <= 0] = (0.0, 0.0, 1.0)
-    else:
-        fb = fallback.astype(np.float32)
-        if name in MATCHED_MAPS:  # the fallback's mean brought to the scan's along the blend band
-            band = (weight > 0.02) & (weight < 0.98)
-            if band.sum() > 16:
-                gain = scan[band].mean(axis=0) / np.maximum(fb[band].mean(axis=0), 1e-6)
-                fb = fb * gain.astype(np.float32)
-        if name in DETAIL_OVER:  # the fallback's finer detail (pores) kept on top of the scan's
-            scan = np.concatenate([scan[..., :2] + fb[..., :2], scan[..., 2:] * fb[..., 2:]], axis=2)  # whiteout
-            scan /= np.maximum(np.linalg.norm(scan, axis=2, keepdims=True), 1e-12)
-        scan -= fb  # w · scan + (1 − w) · fb, in place (4096² maps are 200 MB each)
-        scan *= w
-        scan += fb
-        out = scan
-        if name in NORMAL_MAPS:
-            out /= np.maximum(np.linalg.norm(out, axis=2, keepdims=True), 1e-12)
+        flat_value = ((0.0, 0.0, 1.0) if name in NORMAL_MAPS else
+                      np.median(scan.reshape(-1, C)[valid], axis=0) if valid.any() else np.zeros(C))
+        fallback = np.broadcast_to(np.asarray(flat_value, np.float32), scan.shape)
+    fb = fallback.astype(np.float32)
+    if name in MATCHED_MAPS:  # the fallback's mean brought to the scan's along the blend band
+        band = (weight > 0.02) & (weight < 0.98)
+        if band.sum() > 16:
+            gain = scan[band].mean(axis=0) / np.maximum(fb[band].mean(axis=0), 1e-6)
+            fb = fb * gain.astype(np.float32)
+    if name in DETAIL_OVER:  # the fallback's finer detail (pores) kept on top of the scan's
+        scan = np.concatenate([scan[..., :2] + fb[..., :2], scan[..., 2:] * fb[..., 2:]], axis=2)  # whiteout
+        scan /= np.maximum(np.linalg.norm(scan, axis=2, keepdims=True), 1e-12)
+    scan -= fb  # w · scan + (1 − w) · fb, in place (4096² maps are 200 MB each)
+    scan *= w
+    scan += fb
+    out = scan
+    if name in NORMAL_MAPS:
+        out /= np.maximum(np.linalg.norm(out, axis=2, keepdims=True), 1e-12)
     flat = out.reshape(-1, C)
     ok = pad_src >= 0
     padded = flat.copy()
@@ -635,7 +637,7 @@ def transfer_maps(target_points, target_faces, target_uvs, target_uv_faces,
     weight = feather(valid.reshape(R, R), layout.covered_np, feather_texels)
     scan = _bridge_holes(images, valid, R, feather_texels)
     pad_src = nearest_source(layout.covered_np, pad_texels).ravel()
-    out = {name: _compose(name, scan.pop(name), weight, fallback.get(name), pad_src) for name in list(scan)}
+    out = {name: _compose(name, scan.pop(name), weight, fallback.get(name), pad_src, valid) for name in list(scan)}
     t4 = time.perf_counter()
     info["seconds"] = {"layout": t1 - t0, "rays_sample": t2 - t1, "delight": t3 - t2, "blend_pad": t4 - t3,
                        "total": t4 - t0}

@@ -119,6 +119,10 @@ def test_fallback_blends_in_without_an_edge():
     # a hard edge would step by 0.6 between two texels; the ramp spreads it over ~F texels
     step = np.abs(np.diff(h[mid], axis=1)).max()
     assert step < 0.6 * 2.5 / F, step
+    # without a fallback the scan's median fills in: no pits in a height map where it has no data
+    alone, _ = transfer_maps(tp, tq, np.stack([ts, tt], 1), tq, sp, sq, np.stack([ss, st_], 1), sq,
+                             {"height": np.full((16, 16, 1), 0.8, np.float32)}, R, max_distance=0.5)
+    assert np.abs(alone["height"][mid] - 0.8).max() < 1e-6
     # the weight itself: in [0, 1], 0 wherever the scan has no data
     valid = cov > 0
     w = feather(valid, np.ones_like(valid), F)
