@@ -65,7 +65,7 @@ import numpy as np
 
 from rig.backend import MITSUBA_VARIANT, dr
 from rig.character import MeshTopology
-from shading.uv_layout import EMPTY, UVLayout, fan_triangles, nearest_source
+from shading.uv_layout import UVLayout, fan_triangles, nearest_source
 
 # Mitsuba 3.9.1's parameter names of a mesh (the renderer's copy is pipeline/scene/handle.py,
 # which the shading layer may not import).
