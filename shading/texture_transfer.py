@@ -12,9 +12,9 @@ interpolated source UV looks up each source map (bilinear). Then, per map:
    there, from cosine-weighted rays): a directional term (first-order spherical
    harmonics, a key light) and an occlusion term. The fitted shading, normalised
    to mean 1 over the covered texels, is divided out. The figures (before and
-   after) go into ``report["delight"]``. Where albedo varies with the normal on
-   its own (brows face up and forward, stubble down) the fit can take some of it
-   for light; the robust weights drop the darkest and brightest texels to limit that.
+   after) go into ``report["delight_albedo"]``. Where albedo varies with the normal
+   on its own (brows face up and forward, stubble down) the fit can take some of it
+   for light; the robust fit drops texels beyond 2 σ of its residual to limit that.
 2. **Normal maps** (``normal``: unit tangent-space vectors, x along +u, y along +v,
    z out): the source detail is put into world space with the source's tangent
    frame at the hit (Mitsuba's ``dp_du``, ``dp_dv`` and smooth normal), turned by
@@ -33,8 +33,9 @@ border is not an edge; then a smoothstep ramp over ``feather_texels``), and the
 fallback's mean is matched to the scan's along the blend band (``albedo``), so
 there is no visible edge. A fallback ``normal`` (pores) is also laid over the scan's
 normal detail where there is scan data (whiteout blending): a 1k scan map does not resolve
-pores. Finally the maps are padded ``pad_texels`` into the
-gutter (nearest covered texel, :func:`shading.uv_layout.nearest_source`).
+pores. Without a fallback the scan's median (a flat normal) fills in. Finally the maps
+are padded ``pad_texels`` into the gutter (nearest covered texel,
+:func:`shading.uv_layout.nearest_source`).
 
 Spaces and conventions
 
