@@ -149,8 +149,9 @@ def numpy_nearest_us(points: np.ndarray, scan_points: np.ndarray, chunk: int = 2
     return (time.perf_counter() - t0) * 1e6 / max(len(points), 1)
 
 
-def run(resolutions=DEFAULT_RESOLUTIONS, as_json: bool = False, out=sys.stdout) -> dict:
-    """Measure; print a table (or one JSON object); return the figures."""
+def run(resolutions=DEFAULT_RESOLUTIONS, as_json: bool = False, out=None) -> dict:
+    """Measure; print a table (or one JSON object) to ``out`` (None: sys.stdout); return the figures."""
+    out = sys.stdout if out is None else out
     from shading.skin_textures import base_maps
     from shading.texture_transfer import transfer_maps
 
