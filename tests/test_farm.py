@@ -60,10 +60,6 @@ def faults(monkeypatch, tmp_path):
 
 
 @pytest.mark.skipif(not DEFAULT_SHOT.is_file(), reason="scenes/default.usda not authored yet")
-@pytest.mark.xfail(strict=False, reason=(
-    "known bug (README, 'Known problems'): with 2 Dr.Jit threads mi.render of identical inputs "
-    "returns one of two images in about one fresh process in eight, so the in-process frames "
-    "(all cores) do not always equal the 1-thread workers'"))
 def test_farm_frames_equal_in_process_frames(tmp_path):
     """Frames of the real default shot split over 2 workers (1 render thread
     each, chunks of 1) are bit-identical to this process's render (all cores)."""

@@ -160,11 +160,6 @@ _THREADS_SCRIPT = textwrap.dedent("""
 
 
 @needs_default_shot
-@pytest.mark.xfail(strict=False, reason=(
-    "known bug, found 2026-12-17 once the default shot had the portrait rig: with 2 Dr.Jit threads "
-    "a frame's pixels flip between two results in about one fresh process in five (the same two "
-    "each time; 1 thread is stable). Not the kernel cache (fresh caches flip too), not load_dict's "
-    "parallel loading, not the denoiser; cause not found yet. See the README's 'Known problems'."))
 def test_frames_are_bit_identical_whatever_the_thread_count(tmp_path):
     """The same frame (box filter, the shot's seed) rendered in fresh processes with 1 and 2
     Dr.Jit threads, at both presets: the beauty pixels are bit-identical."""

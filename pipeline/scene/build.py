@@ -168,7 +168,12 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     if emissive:
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
-    scene = mi.load_dict(scene_dict)
+    # optimize=False: Mitsuba 3.9.1's load optimisations (merging top-level geometry) return
+    # the shapes it instantiates from dicts (the lights) in an order that varies from one
+    # load to the next; the emitter list follows it, and a light sample picks emitter
+    # floor(u · count), so a swapped order is another noise pattern (README, Known problems).
+    # Without them the scene's children keep this dict's order: the shot's lights in order.
+    scene = mi.load_dict(scene_dict, optimize=False)
     dofs = tuple(driver.render_dofs) if driver is not None else ()
     controls = (driver.controls.file or str(shot.path), driver.controls.prim) if dofs else ("", "")
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements,
