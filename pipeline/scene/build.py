@@ -25,10 +25,12 @@ import numpy as np
 
 from rig import backend
 from pipeline.scene.dof_targets import blend_bsdf, blend_partners, render_rig
-from pipeline.scene.emitters import emitter_dicts
-from pipeline.scene.handle import KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part, SceneHandle, Volume
+from pipeline.scene.emitters import emitter_dicts, selection_weights
+from pipeline.scene.handle import (GUIDE_SPP, KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part,
+                                   SceneHandle, Volume)
+from pipeline.scene.sampling import Sampling, sampler_dict, sampling
 from pipeline.scene.sensor import sensor_dict
-from pipeline.shot.shutter import motion_timeline
+from pipeline.shot.shutter import motion_timeline, split_samples
 from pipeline.shot.data import Shot
 from rig.subdivision import SCHEMES, Refinement, SubdivisionError, refine
 from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, emitter_for, final_albedo_gain,
@@ -66,22 +68,36 @@ def _safe_key(text: str) -> str:
 
 
 
-def integrator_dict(shot: Shot) -> dict:
-    """``preview``: a unidirectional path tracer at the shot's depth; ``final``: the volume
-    path tracer the skin's random walk needs, unbounded (FINAL_MAX_DEPTH; the shot's
-    ``facerender:maxDepth`` applies to preview).
+def integrator_dict(shot: Shot, recipe: Sampling | None = None) -> dict:
+    """``preview``: a unidirectional path tracer at the shot's depth, the recipe's
+    (:mod:`pipeline.scene.sampling`: ``volpath``, whose shadow rays pass see-through layers);
+    ``final``: the volume path tracer the skin's random walk needs, unbounded
+    (FINAL_MAX_DEPTH; the shot's ``facerender:maxDepth`` applies to preview).
     hide_emitters: alpha is coverage (with a visible dome every pixel would count as
     covered); the dome still lights the face. A shot with emissive materials turns it off
     (:func:`_show_emissive_surfaces`): hidden emitters are passed through by camera rays."""
     if shot.quality == "final":
         return {"type": FINAL_INTEGRATOR, "max_depth": FINAL_MAX_DEPTH, "hide_emitters": True}
-    return {"type": "path", "max_depth": shot.max_depth, "hide_emitters": True}
+    recipe = recipe or sampling()
+    return {"type": recipe.preview_integrator, "max_depth": shot.max_depth, "hide_emitters": True}
+
+
+def sample_counts(shot: Shot) -> set[int]:
+    """Every samples-per-pixel count the scene's sensor is rendered with: the beauty's, the
+    guides' (min(spp, GUIDE_SPP)), the data pass's 1 and each motion-blur pass's (beauty and
+    guides, :mod:`pipeline.scene.motion_blur`)."""
+    counts = {shot.spp, min(shot.spp, GUIDE_SPP), 1}
+    if shot.motion is not None:
+        counts |= {int(n) for n in shot.motion.spp}
+        counts |= set(split_samples(min(shot.spp, GUIDE_SPP), shot.motion.passes))
+    return counts
 
 
 SKIN_MEDIA = ("maps", "homogeneous")
 
 
-def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_medium: str = "maps") -> SceneHandle:
+def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_medium: str = "maps",
+                sampling_name: str | None = None) -> SceneHandle:
     """Mitsuba scene for ``shot`` with the rig's meshes at their rest pose and the shot's
     props (:attr:`Shot.props`) at its first frame.
 
@@ -93,7 +109,9 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     material's own ``facerender:skinMaps:resolution``).
     skin_medium: the final skin's volume: ``maps`` (coloured by the skin maps,
     :mod:`shading.skin_volume`) or ``homogeneous`` (Mitsuba's, one colour per skin
-    tone: what ``facerender bench volume`` compares against)."""
+    tone: what ``facerender bench volume`` compares against).
+    sampling_name: the sampling recipe (:data:`pipeline.scene.sampling.SAMPLINGS`; None: the
+    current one; ``facerender bench convergence`` builds the previous one beside it)."""
     import mitsuba as mi
 
     if skin_medium not in SKIN_MEDIA:
@@ -103,7 +121,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     rigs = list(rig) if isinstance(rig, (list, tuple)) else [rig]
     driver = render_rig(shot, rigs)  # the rig whose render DOFs the scene writes (ShotError if ambiguous)
     blends = blend_partners(shot, driver) if driver is not None else {}  # material -> its blend partner
-    scene_dict = _scene_dict(shot)
+    recipe = sampling(sampling_name)
+    scene_dict = _scene_dict(shot, recipe, _subject(rigs, shot))
     parts: list[Part] = []
     n_points = []
     # final: (character, skin tone) -> (its SkinVolume, [(part index, texcoords, map resolution, gain, rest albedo)])
@@ -210,21 +229,35 @@ def refine_for_render(mesh, level: int):
     return refined
 
 
-def _scene_dict(shot: Shot) -> dict:
-    """The scene's dict without its meshes: integrator, sensor (film, sampler) and emitters."""
+def _subject(rigs, shot: Shot) -> np.ndarray:
+    """(3,) world point the light samples are aimed at: the centre of the characters' rest
+    bounds (the props' without characters; the origin with neither)."""
+    points = [_render_mesh(cage, 0)[2] for cage, *_ in mesh_sources(rigs, shot) if len(cage.rest_points)]
+    if not points:
+        return np.zeros(3)
+    if rigs:
+        points = points[:sum(len(r.meshes) for r in rigs)] or points
+    allp = np.concatenate(points)
+    return 0.5 * (allp.min(axis=0) + allp.max(axis=0))
+
+
+def _scene_dict(shot: Shot, recipe: Sampling, subject) -> dict:
+    """The scene's dict without its meshes: integrator, sensor (film, sampler) and emitters
+    (their selection weights by the recipe, aimed at ``subject``, (3,) world)."""
     scene_dict: dict = {
         "type": "scene",
-        "integrator": integrator_dict(shot),
+        "integrator": integrator_dict(shot, recipe),
         "sensor": {
             # The sub-frames' camera too: a thin lens only between frames still needs its parameters.
             **sensor_dict(motion_timeline(shot)),
             # Box filter: no splatting across pixels, so frames are repeatable.
             "film": {"type": "hdrfilm", "width": shot.width, "height": shot.height,
                      "pixel_format": "rgba", "rfilter": {"type": "box"}},
-            "sampler": {"type": "independent"},
+            "sampler": sampler_dict(recipe, sample_counts(shot)),
         },
     }
-    scene_dict.update(emitter_dicts(shot))
+    weights = selection_weights(shot, subject) if recipe.emitter_selection == "irradiance" else None
+    scene_dict.update(emitter_dicts(shot, weights))
     if not shot.lights:
         scene_dict["light_default"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.2] * 3}}
     return scene_dict
@@ -352,4 +385,4 @@ def _mitsuba_mesh(key: str, props, triangles: np.ndarray, points: np.ndarray, te
     return mm
 
 
-__all__ = ["SKIN_MEDIA", "build_scene", "split_vertices", "material_groups", "integrator_dict"]
+__all__ = ["SKIN_MEDIA", "build_scene", "split_vertices", "material_groups", "integrator_dict", "sample_counts"]

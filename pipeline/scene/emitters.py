@@ -203,6 +203,12 @@ def _placement(light: Light, m: np.ndarray) -> tuple[str, np.ndarray]:
     raise AssertionError(form)
 
 
+def placement(light: Light, frame_index: int = 0) -> tuple[str, np.ndarray]:
+    """(traverse key suffix, value) placing ``light`` at frame ``frame_index`` as its Mitsuba
+    emitter holds it (an ``envmap``'s ``to_world``: the dome's world rotation)."""
+    return _placement(light, light.world_from_light[frame_index])
+
+
 def procedural_sky(rgb, height: int = SKY_HEIGHT) -> np.ndarray:
     """(height, 2·height, 3) float32 latlong radiance (row 0 = zenith), the
     gradient of SKY_ZENITH / SKY_HORIZON / SKY_GROUND × ``rgb``, scaled so its
@@ -216,7 +222,7 @@ def procedural_sky(rgb, height: int = SKY_HEIGHT) -> np.ndarray:
     return np.repeat(rows[:, None, :], 2 * height, axis=1).astype(np.float32)
 
 
-def _dome_pixels(shot: Shot, light: Light) -> np.ndarray:
+def dome_pixels(shot: Shot, light: Light) -> np.ndarray:
     """(H, W, 3) float32 linear radiance of a dome: its texture (negatives clamped,
     :func:`pipeline.shot.environment.read_latlong`) × rgb, or the sky."""
     texture = light.params.get("texture")
@@ -241,14 +247,96 @@ def _emitter(shot: Shot, light: Light) -> dict:
         beam = max(cone * (1.0 - light.params["cone_softness"]), 1e-3)
         return {"type": "spot", "to_world": to_world, "intensity": rgb, "cutoff_angle": cone, "beam_width": beam}
     if form == "envmap":
-        return {"type": "envmap", "bitmap": mi.Bitmap(_dome_pixels(shot, light)), "to_world": to_world}
+        return {"type": "envmap", "bitmap": mi.Bitmap(dome_pixels(shot, light)), "to_world": to_world}
     return {"type": form, "to_world": to_world, "emitter": {"type": "area", "radiance": rgb}}
 
 
-def emitter_dicts(shot: Shot) -> dict[str, dict]:
+def emitter_dicts(shot: Shot, weights: dict[str, float] | None = None) -> dict[str, dict]:
     """Mitsuba dicts of every light of the shot at its first frame, by
-    :func:`light_key`. Raises ShotError for a dome texture that cannot be used."""
-    return {light_key(i, light): _emitter(shot, light) for i, light in enumerate(shot.lights)}
+    :func:`light_key`. Raises ShotError for a dome texture that cannot be used.
+    weights: each light's ``sampling_weight`` by key (:func:`selection_weights`); None:
+    Mitsuba's default, 1 each (light samples choose uniformly)."""
+    out = {}
+    for i, light in enumerate(shot.lights):
+        key = light_key(i, light)
+        out[key] = _emitter(shot, light)
+        if weights is not None:
+            target = out[key]["emitter"] if "emitter" in out[key] else out[key]  # an area light's emitter
+            target["sampling_weight"] = float(weights[key])
+    return out
+
+
+# Share of the light samples spread evenly over the lights whatever their weights: a light
+# that sends little towards the subject as a whole may still light a part of it alone (a rim
+# on the jaw line), and a light sample chosen with probability p costs variance ∝ 1/p there.
+UNIFORM_SHARE = 0.25
+_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec.709
+
+
+def _toward_camera(omega: np.ndarray, camera_dir: np.ndarray) -> np.ndarray:
+    """Mean of max(0, n·ω) over normals n on the hemisphere facing the camera, for unit
+    directions ω (…, 3) towards a light: 1/2 facing the camera, 1/4 side-on, 0 from behind
+    (linear in ω·c between them): how much a light can reach of what the camera sees."""
+    return (1.0 + np.clip(omega @ camera_dir, -1.0, 1.0)) / 4.0
+
+
+def _dome_reach(shot: Shot, light: Light, camera_dir: np.ndarray) -> float:
+    """∫ luminance L(ω) · :func:`_toward_camera` dω over the dome's latlong (sr-weighted)."""
+    pixels = dome_pixels(shot, light)
+    h, w = pixels.shape[:2]
+    theta = (np.arange(h) + 0.5) / h * math.pi  # Mitsuba's envmap: v = θ / π, u = atan2(x, −z) / 2π
+    phi = (np.arange(w) + 0.5) / w * 2.0 * math.pi
+    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
+    local = np.stack(np.broadcast_arrays(st * np.sin(phi)[None, :], ct, -st * np.cos(phi)[None, :]), axis=-1)
+    _, to_world = _placement(light, light.world_from_light[0])
+    omega = local @ to_world[:3, :3].T
+    d_omega = (math.pi / h) * (2.0 * math.pi / w) * st  # solid angle of a texel
+    return float(np.sum((pixels @ _LUMINANCE) * _toward_camera(omega, camera_dir) * d_omega))
+
+
+def _reach(shot: Shot, light: Light, subject: np.ndarray, camera_dir: np.ndarray) -> float:
+    """Luminance a light sends to a point at ``subject`` (world, stage units) on the side
+    the camera sees: solid angle × radiance for shapes (projected area / d²), intensity / d²
+    for points and spots, irradiance for a distant light, the dome's integral."""
+    form = mitsuba_form(light)
+    if form == "envmap":
+        return _dome_reach(shot, light, camera_dir)
+    m = light.world_from_light[0]
+    lum = float(emitted_rgb(light) @ _LUMINANCE)
+    if form == "directional":
+        omega = m[:3, 2] / max(np.linalg.norm(m[:3, 2]), 1e-12)  # UsdLux's light travels along −Z
+        return lum * float(_toward_camera(omega, camera_dir))
+    offset = m[:3, 3] - subject
+    d2 = max(float(offset @ offset), 1e-12)
+    omega = offset / math.sqrt(d2)
+    if form in ("point", "spot"):
+        return lum / d2 * float(_toward_camera(omega, camera_dir))
+    area = world_area(light)
+    if form in ("rectangle", "disk"):  # one-sided, facing its −Z
+        facing = -m[:3, 2] / max(np.linalg.norm(m[:3, 2]), 1e-12)
+        projected = area * max(float(-omega @ facing), 0.0)
+    else:  # sphere: a disc of a quarter of its area; cylinder: about its length × diameter
+        projected = area / 4.0 if form == "sphere" else area / math.pi
+    solid_angle = min(projected / d2, 2.0 * math.pi)
+    return lum * solid_angle * float(_toward_camera(omega, camera_dir))
+
+
+def selection_weights(shot: Shot, subject) -> dict[str, float]:
+    """Each light's ``sampling_weight`` by :func:`light_key`: its share of what the lights
+    send towards ``subject`` ((3,) world point, stage units: the characters' centre) on the
+    side the camera sees (:func:`_reach`), mixed with :data:`UNIFORM_SHARE` of an even share,
+    scaled to a mean of 1 (Mitsuba's default weight, which emissive surfaces keep)."""
+    if not shot.lights:
+        return {}
+    subject = np.asarray(subject, np.float64)
+    camera = np.asarray(shot.camera.world_from_camera[0], np.float64)[:3, 3]
+    to_camera = camera - subject
+    camera_dir = to_camera / max(float(np.linalg.norm(to_camera)), 1e-12)
+    reach = np.array([max(_reach(shot, light, subject, camera_dir), 0.0) for light in shot.lights])
+    n = len(reach)
+    share = reach / reach.sum() if reach.sum() > 0 else np.full(n, 1.0 / n)
+    weights = n * ((1.0 - UNIFORM_SHARE) * share + UNIFORM_SHARE / n)
+    return {light_key(i, light): float(w) for i, (light, w) in enumerate(zip(shot.lights, weights))}
 
 
 def light_updates(shot: Shot, frame_index: int) -> dict[str, np.ndarray]:
@@ -263,5 +351,5 @@ def light_updates(shot: Shot, frame_index: int) -> dict[str, np.ndarray]:
     return out
 
 
-__all__ = ["emitter_dicts", "light_updates", "light_key", "mitsuba_form", "world_area", "emitted_rgb",
+__all__ = ["emitter_dicts", "selection_weights", "UNIFORM_SHARE", "placement", "dome_pixels", "light_updates", "light_key", "mitsuba_form", "world_area", "emitted_rgb",
            "procedural_sky", "FLIP_Z"]
