@@ -416,7 +416,8 @@ FORWARDED = {"diff": ("pipeline.review.diff_cli", "main_diff"), "bless": ("pipel
 BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "bake": ("pipeline.bench.bench_bake", "main"),
            "farm": ("pipeline.bench.bench_farm", "main"),
            "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
-           "volume": ("pipeline.bench.bench_volume", "main")}
+           "volume": ("pipeline.bench.bench_volume", "main"),
+           "convergence": ("pipeline.bench.bench_convergence", "main")}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,474 @@
+"""``facerender bench convergence``: how fast a frame's noise falls, ours against Blender Cycles'.
+
+The workload: the default shot's frame 1 at 256², ``preview`` and ``final``, each with the
+current sampling recipe and the previous one (:mod:`pipeline.scene.sampling`), and the same
+frame in Cycles (Blender 4.5 as the ``bpy`` module, in its own virtualenv, run as a
+subprocess: :mod:`pipeline.bench.cycles_render`), all in one run, one after the other.
+
+Per renderer and preset:
+
+- a **reference**: two renders of ``reference spp`` each with seeds of their own; their
+  mean is the reference, their difference tells the reference's own noise, which is taken
+  out of every figure below (E|x − r|² = σ²(x) + σ²(r) for independent renders);
+- a **ladder** of spp, two renders per rung, each with a seed of its own;
+- **noise**: the relative RMSE of the luminance (Rec.709) over the character's pixels (the
+  object-id pass: pixels where a character's mesh is hit; Cycles is masked by the same
+  pixels), RMSE / mean luminance of the reference there;
+- the **fit** noise = k · spp^−b by least squares in log–log over the rungs: k is the noise
+  at 1 spp, b the exponent (0.5 for independent samples);
+- **ns per sample per pixel**: the slope of render seconds against spp over every timed
+  render (the fixed cost of a render call is left out; Cycles' too), per pixel;
+- **spp and seconds to 2 %**: (k / 0.02)^(1/b) samples, times the cost of a sample;
+- **FLIP** (NVIDIA's ``flip-evaluator`` package, LDR-FLIP of Andersson et al. 2020 through
+  the sRGB display view, averaged over the character) of the frame at ``denoise spp``
+  denoised by OIDN with its albedo and normal guides, and raw, against the reference; not
+  measured (and said so) without the package (``pip install '.[bench]'``).
+
+The default run is short (a few minutes on an idle 2-core machine); ``--full`` renders the
+references at 1024 spp, the ladders up to 256 / 64 and the denoised frames at 64 spp. On a
+shared machine timings move with the load: compare ratios from one run (the load is printed).
+
+    facerender bench convergence [--full] [--qualities preview,final] [--no-cycles]
+                                 [--cycles-python PATH] [--images DIR] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import rig.backend  # noqa: F401  (libLLVM before drjit)
+from pipeline.bench.bench_render import DEFAULT_SHOT, machine
+
+FRAME = 1
+SIZE = 256
+NOISE_GOAL = 0.02  # relative RMSE at which time-to-noise is read off
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec.709
+SEEDS_PER_RUNG = 2
+# Counts the multijitter sampler keeps exactly (pipeline.scene.sampling.keeps_count).
+PLANS = {
+    "short": {"ladder": {"preview": (1, 4, 16), "final": (1, 4)},
+              "reference": {"preview": 64, "final": 16}, "denoise": {"preview": 16, "final": 16}},
+    "full": {"ladder": {"preview": (1, 4, 16, 64, 256), "final": (1, 4, 16, 64)},
+             "reference": {"preview": 1024, "final": 1024}, "denoise": {"preview": 64, "final": 64}},
+}
+BPY_PYTHON_ENV = "FACERENDER_BPY_PYTHON"
+DEFAULT_BPY_PYTHON = "/tmp/bpy-venv/bin/python"
+CYCLES_SCRIPT = Path(__file__).with_name("cycles_render.py")
+
+
+# --------------------------------------------------------------------------
+# Measures
+# --------------------------------------------------------------------------
+
+def luminance(rgba: np.ndarray) -> np.ndarray:
+    """(H, W) Rec.709 luminance of (H, W, ≥3) linear pixels."""
+    return np.asarray(rgba, np.float64)[..., :3] @ LUMINANCE
+
+
+class Reference:
+    """Two renders of the same frame with independent seeds: their mean is the reference,
+    half their squared difference the variance of one of them (per pixel, luminance)."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, mask: np.ndarray):
+        la, lb = luminance(a), luminance(b)
+        self.mask = mask
+        self.image = 0.5 * (np.asarray(a, np.float64) + np.asarray(b, np.float64))
+        self.lum = 0.5 * (la + lb)
+        self.mean = float(self.lum[mask].mean())
+        # var(mean of two) = var(one) / 2 = E[(a − b)²] / 4
+        self.variance = float(np.mean((la - lb)[mask] ** 2) / 4.0)
+
+    @property
+    def noise(self) -> float:
+        """The reference's own relative RMSE."""
+        return float(np.sqrt(self.variance)) / self.mean
+
+    def noise_of(self, images) -> float:
+        """Relative RMSE of renders (each (H, W, ≥3)) against the true image: their mean
+        squared error against the reference, less the reference's variance."""
+        mse = np.mean([np.mean((luminance(img) - self.lum)[self.mask] ** 2) for img in images])
+        return float(np.sqrt(max(mse - self.variance, 0.0))) / self.mean
+
+
+def fit_power_law(spp, noise) -> tuple[float, float]:
+    """(k, b) of noise = k · spp^−b, least squares in log–log (rungs with noise > 0)."""
+    spp, noise = np.asarray(spp, np.float64), np.asarray(noise, np.float64)
+    keep = noise > 0
+    if keep.sum() < 2:
+        return float("nan"), float("nan")
+    slope, intercept = np.polyfit(np.log(spp[keep]), np.log(noise[keep]), 1)
+    return float(np.exp(intercept)), float(-slope)
+
+
+def sample_cost(spp, seconds) -> float:
+    """Seconds per sample (per frame): the slope of seconds against spp (least squares)."""
+    spp, seconds = np.asarray(spp, np.float64), np.asarray(seconds, np.float64)
+    if len(set(spp.tolist())) < 2:
+        return float(seconds.sum() / spp.sum())
+    slope, _ = np.polyfit(spp, seconds, 1)
+    return float(max(slope, 1e-12))
+
+
+def flip_error(reference: np.ndarray, test: np.ndarray, mask: np.ndarray) -> float | None:
+    """Mean LDR-FLIP over ``mask`` of ``test`` against ``reference`` ((H, W, ≥3) linear), both
+    seen through the sRGB display view as the previews are; None without ``flip-evaluator``.
+    (HDR-FLIP picks its exposures from the whole image's median, which the empty background
+    drags to 0: it then judged a denoiser's 1e-6 residue in the black at +24 stops.)"""
+    try:
+        import flip_evaluator
+    except ImportError:
+        return None
+    from shading.colour import linear_to_display
+
+    def view(img):
+        rgb = np.ascontiguousarray(np.maximum(img[..., :3], 0.0), np.float32)
+        return np.ascontiguousarray(linear_to_display(rgb).astype(np.float32) / 255.0)
+
+    error, _, _ = flip_evaluator.evaluate(view(reference), view(test), "LDR", inputsRGB=True, applyMagma=False,
+                                          computeMeanError=False)
+    return float(np.asarray(error).reshape(mask.shape)[mask].mean())
+
+
+def summarise(name: str, ref: Reference, rungs: dict, timings: list, pixels: int, denoised=None) -> dict:
+    """The figures of one renderer and preset (see the module docstring).
+    rungs: spp -> [images]; timings: [(spp, seconds)]; denoised: {raw, denoised, spp} or None."""
+    spp = sorted(rungs)
+    noise = [ref.noise_of(rungs[n]) for n in spp]
+    k, b = fit_power_law(spp, noise)
+    per_sample = sample_cost(*zip(*timings))
+    spp_goal = (k / NOISE_GOAL) ** (1.0 / b) if np.isfinite(k) and b > 0 else float("nan")
+    out = {"renderer": name, "ladder": spp, "noise": noise, "noise_at_1spp": k, "exponent": b,
+           "ns_per_sample_per_pixel": 1e9 * per_sample / pixels, "spp_to_goal": spp_goal,
+           "seconds_to_goal": spp_goal * per_sample, "reference_noise": ref.noise,
+           "timings": [list(t) for t in timings]}
+    if denoised is not None:
+        out.update(denoise_spp=denoised["spp"], flip_denoised=flip_error(ref.image, denoised["denoised"], ref.mask),
+                   flip_raw=flip_error(ref.image, denoised["raw"], ref.mask))
+    return out
+
+
+# --------------------------------------------------------------------------
+# facerender
+# --------------------------------------------------------------------------
+
+def _frame_scene(shot_path: Path, quality: str, recipe: str, size: int, texture_resolution):
+    """(renderer, scene handle) of frame 1 at ``quality`` with the sampling ``recipe``."""
+    from pipeline.render.frame_loop import RenderOptions, ShotRenderer
+    from pipeline.scene.build import build_scene
+
+    opts = RenderOptions(frames=(FRAME,), width=size, height=size, quality=quality, progress=False,
+                         texture_resolution=texture_resolution)
+    renderer = ShotRenderer(shot_path, opts)
+    renderer.prepare([FRAME])
+    handle = build_scene(renderer.shot, renderer._rigs, texture_resolution, sampling_name=recipe)
+    handle.set_frame(renderer.evaluate([FRAME], check=False), 0, FRAME - renderer.shot.frame_start)
+    return renderer, handle
+
+
+def character_mask(handle) -> np.ndarray:
+    """(H, W) bool: the pixels whose one-sample data pass hits a character's mesh."""
+    rig_meshes = {p.mesh_path for p in handle.parts if not p.static}
+    ids = [i for i, path in handle.object_names.items() if path in rig_meshes]
+    object_id = handle.render_data(0, ["objectId"])["objectId"][..., 0]
+    return np.isin(np.rint(object_id).astype(int), ids)
+
+
+def _timed(fn, *args):
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t0
+
+
+def measure_facerender(shot_path: Path, quality: str, recipe: str, plan: dict, size: int = SIZE,
+                       texture_resolution=None, mask=None) -> tuple[dict, np.ndarray, object]:
+    """(figures, the mask used, the scene handle) of one preset and recipe."""
+    from pipeline.scene.denoise import denoise
+    from pipeline.scene.sampling import keeps_count, sampling
+
+    _, handle = _frame_scene(shot_path, quality, recipe, size, texture_resolution)
+    sampler = str(handle.scene.sensors()[0].sampler()).split("[")[0].strip()
+    counts = (*plan["ladder"][quality], plan["reference"][quality], plan["denoise"][quality])
+    if not all(keeps_count(sampling(recipe).sampler, n) for n in counts):
+        raise ValueError(f"{counts}: a count the recipe's sampler would round")
+    mask = character_mask(handle) if mask is None else mask
+    handle.render_beauty(7, 1)  # warm-up: the kernels
+    timings, rungs = [], {}
+    for n in plan["ladder"][quality]:
+        for s in range(SEEDS_PER_RUNG):
+            img, seconds = _timed(handle.render_beauty, 1000 * n + s, n)
+            rungs.setdefault(n, []).append(img)
+            timings.append((n, seconds))
+    halves = []
+    for s in (1, 2):
+        img, seconds = _timed(handle.render_beauty, 10 ** 7 + s, plan["reference"][quality])
+        halves.append(img)
+        timings.append((plan["reference"][quality], seconds))
+    ref = Reference(*halves, mask)
+    n = plan["denoise"][quality]
+    raw = handle.render_beauty(99, n)
+    guides = handle.render_guides(99, min(n, 16), ("albedo", "N"))
+    clean = denoise(np.maximum(raw[..., :3], 0.0), guides["albedo"], guides["N"])
+    figures = summarise(f"facerender {recipe}", ref, rungs, timings, size * size,
+                        {"spp": n, "raw": raw, "denoised": clean})
+    figures.update(sampler=sampler, integrator=str(handle.scene.integrator()).split("[")[0].strip(),
+                   images={"reference": ref.image, "low": rungs[plan["ladder"][quality][1]][0],
+                           "denoised": clean, "raw": raw})
+    return figures, mask, handle
+
+
+# --------------------------------------------------------------------------
+# Cycles
+# --------------------------------------------------------------------------
+
+def _part_material(handle, part, key: str, out: dict) -> None:
+    """Part ``part``'s material inputs into ``out`` under ``key`` (Cycles' Principled BSDF:
+    :mod:`pipeline.bench.cycles_render` reads them)."""
+    from shading.materials import final_albedo_gain
+
+    shot = handle.shot
+    material = shot.materials.get(part.material)
+    base = material.diffuse_color if material is not None else (0.18, 0.18, 0.18)
+    out[key + "base"] = np.asarray(base, np.float32)
+    out[key + "roughness"] = np.float32(material.roughness if material is not None else 0.5)
+    out[key + "metallic"] = np.float32(material.metallic if material is not None else 0.0)
+    out[key + "ior"] = np.float32(max(material.ior, 1.01) if material is not None else 1.5)
+    out[key + "opacity"] = np.float32(material.opacity if material is not None else 1.0)
+    if part.skin is not None:
+        albedo = np.array(handle.params[part.map_keys["albedo"]], np.float32)
+        if shot.quality == "final":  # the surface layer's map carries the calibration's gain
+            albedo = albedo / final_albedo_gain(material.diffuse_color).astype(np.float32)
+        out[key + "albedo_map"] = albedo
+        out[key + "roughness_map"] = np.array(handle.params[part.map_keys["roughness"]], np.float32)
+        out[key + "subsurface"] = np.float32(1.0 if shot.quality == "final" else 0.0)
+    if material is None:
+        return
+    for primvar, name in ((material.diffuse_primvar, "color_attr"), (material.opacity_primvar, "opacity_attr")):
+        param = f"{part.key}.vertex_{primvar}"
+        if primvar and param in handle.params.keys():
+            values = np.array(handle.params[param], np.float32)
+            out[key + name] = values.reshape(-1, 3) if name == "color_attr" else values.reshape(-1)
+    if shot.quality == "final" and material.ior > 1.01 and (material.opacity < 1.0 or material.opacity_primvar):
+        out[key + "refract"] = np.float32(1.0)  # the clear part is glass, as the dielectric blend at final
+
+
+def export_scene(handle, path: Path) -> Path:
+    """Write the Mitsuba scene as it stands (the frame set) for :mod:`pipeline.bench.cycles_render`:
+    world-space triangles of every part, materials, the camera, rect lights and the dome.
+    Lights of other kinds are left out (the default shot has none)."""
+    from pipeline.scene.emitters import emitted_rgb, mitsuba_form, placement
+
+    shot, params = handle.shot, handle.params
+    out: dict = {"part_count": np.int64(len(handle.parts)), "resolution": np.array([shot.width, shot.height]),
+                 "max_depth": np.int64(shot.max_depth if shot.quality == "preview" else -1),
+                 "quality": np.array(shot.quality)}
+    for i, part in enumerate(handle.parts):
+        key = f"p{i}_"
+        out[key + "positions"] = np.array(params[f"{part.key}.vertex_positions"], np.float32).reshape(-1, 3)
+        out[key + "faces"] = np.array(params[f"{part.key}.faces"], np.int64).reshape(-1, 3)
+        for name, param in (("normals", "vertex_normals"), ("uv", "vertex_texcoords")):
+            if f"{part.key}.{param}" in params.keys():
+                values = np.array(params[f"{part.key}.{param}"], np.float32)
+                out[key + name] = values.reshape(-1, 3 if name == "normals" else 2)
+        _part_material(handle, part, key, out)
+    index = FRAME - shot.frame_start
+    cam = shot.camera
+    out.update(camera_world=np.asarray(cam.world_from_camera[index]),
+               camera_focal_mm=np.float64(cam.focal_length[index]),
+               camera_aperture_mm=np.float64(cam.horizontal_aperture[index]),
+               camera_clip=np.array([cam.near, cam.far], np.float64))
+    rects = [light for light in shot.lights if mitsuba_form(light) == "rectangle"]
+    out["rect_count"] = np.int64(len(rects))
+    for j, light in enumerate(rects):
+        out[f"rect{j}_world"] = np.asarray(light.world_from_light[index])
+        out[f"rect{j}_size"] = np.array([light.params["width"], light.params["height"]], np.float64)
+        out[f"rect{j}_radiance"] = emitted_rgb(light)
+    domes = [light for light in shot.lights if mitsuba_form(light) == "envmap" and light.params.get("texture")]
+    if domes:
+        out.update(dome_texture=np.array(str(domes[0].params["texture"])),
+                   dome_rgb=np.asarray(domes[0].rgb, np.float64),
+                   dome_rotation=placement(domes[0], index)[1])
+    np.savez(path, **out)
+    return path
+
+
+def bpy_python(explicit: str | None = None) -> Path | None:
+    """The Python of the virtualenv that has bpy: ``--cycles-python``, else
+    $FACERENDER_BPY_PYTHON, else /tmp/bpy-venv/bin/python; None when it is not there."""
+    path = Path(explicit or os.environ.get(BPY_PYTHON_ENV) or DEFAULT_BPY_PYTHON)
+    return path if path.is_file() else None
+
+
+def measure_cycles(handle, quality: str, plan: dict, mask: np.ndarray, python: Path, threads: int) -> dict:
+    """Cycles' figures for the frame ``handle`` holds (see the module docstring)."""
+    from pipeline.output.image_io import read_image
+
+    ladder, ref_spp = plan["ladder"][quality], plan["reference"][quality]
+    jobs = [(n, 1000 * n + s) for n in ladder for s in range(SEEDS_PER_RUNG)]
+    jobs += [(ref_spp, 10 ** 7 + 1), (ref_spp, 10 ** 7 + 2)]
+    with tempfile.TemporaryDirectory(prefix="facerender-bench-cycles-") as tmp:
+        scene = export_scene(handle, Path(tmp) / "scene.npz")
+        cmd = [str(python), str(CYCLES_SCRIPT), str(scene), tmp, "--threads", str(threads),
+               *[f"{n}:{s}" for n, s in jobs]]
+        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise RuntimeError(f"Cycles ({python}) failed, exit {done.returncode}: {done.stderr[-2000:]}")
+        runs = [r for r in (json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")) if "spp" in r]
+        images = {(r["spp"], r["seed"]): read_image(r["path"])[0] for r in runs}
+    rungs = {n: [images[(n, s)] for m, s in jobs if m == n] for n in ladder}
+    ref = Reference(images[(ref_spp, 10 ** 7 + 1)], images[(ref_spp, 10 ** 7 + 2)], mask)
+    timings = [(r["spp"], r["seconds"]) for r in runs]
+    version = next((json.loads(line)["blender"] for line in done.stdout.splitlines() if '"blender"' in line), "?")
+    figures = summarise(f"Cycles {version}", ref, rungs, timings, handle.shot.width * handle.shot.height)
+    figures["images"] = {"reference": ref.image, "low": rungs[ladder[1] if len(ladder) > 1 else ladder[0]][0]}
+    return figures
+
+
+# --------------------------------------------------------------------------
+# The report
+# --------------------------------------------------------------------------
+
+def _save_images(images_dir: Path, quality: str, rows: list) -> list[str]:
+    """PNGs (the display view) of each row's reference, low-spp and denoised frames, side by
+    side per row: ``images_dir/convergence_<quality>.png``."""
+    from pipeline.output.image_io import write_png
+    from shading.colour import linear_to_display
+
+    images_dir.mkdir(parents=True, exist_ok=True)
+    strips = []
+    for row in rows:
+        imgs = row.get("images", {})
+        tiles = [imgs[k][..., :3] for k in ("low", "raw", "denoised", "reference") if k in imgs]
+        tiles += [np.zeros_like(tiles[0])] * (4 - len(tiles))
+        strips.append(np.concatenate(tiles, axis=1))
+    path = images_dir / f"convergence_{quality}.png"
+    write_png(path, linear_to_display(np.concatenate(strips, axis=0).astype(np.float32)))
+    return [str(path)]
+
+
+def run(shot=DEFAULT_SHOT, qualities=("preview", "final"), *, full: bool = False, cycles: bool = True,
+        cycles_python: str | None = None, images: str | None = None, texture_resolution=None,
+        size: int = SIZE, as_json: bool = False, out=None) -> dict:
+    """Measure each preset of ``qualities`` with the previous and the current recipe, and
+    Cycles; print a table (or one JSON object); return the figures (images left out)."""
+    from pipeline.scene.sampling import CURRENT, PREVIOUS
+    from rig.backend import dr
+
+    plan = PLANS["full" if full else "short"]
+    shot = Path(shot)
+    if not shot.is_file():
+        raise FileNotFoundError(f"{shot}: no such shot")
+    python = bpy_python(cycles_python) if cycles else None
+    result = {"qualities": {}, "cycles": None, "recipes": {"previous": PREVIOUS, "current": CURRENT},
+              "plan": "full" if full else "short", "size": size, "images": []}
+    if cycles and python is None:
+        result["cycles"] = (f"skipped: no Python with bpy at {cycles_python or os.environ.get(BPY_PYTHON_ENV) or DEFAULT_BPY_PYTHON} "
+                            f"(python3.11 -m venv /tmp/bpy-venv && /tmp/bpy-venv/bin/pip install bpy==4.5.0, "
+                            f"or --cycles-python / ${BPY_PYTHON_ENV})")
+    elif not cycles:
+        result["cycles"] = "skipped: --no-cycles"
+    t0 = time.perf_counter()
+    for q in qualities:
+        rows, mask = [], None
+        for recipe in (PREVIOUS, CURRENT):
+            figures, mask, handle = measure_facerender(shot, q, recipe, plan, size, texture_resolution, mask)
+            rows.append(figures)
+        if python is not None:
+            rows.append(measure_cycles(handle, q, plan, mask, python, threads=dr.thread_count()))
+            result["cycles"] = "measured"
+        if images:
+            result["images"] += _save_images(Path(images), q, rows)
+        for row in rows:
+            row.pop("images", None)
+        result["qualities"][q] = {"rows": rows, "mask_pixels": int(mask.sum())}
+    result["wall_s"] = time.perf_counter() - t0
+    result["machine"] = machine()
+    print(json.dumps(result) if as_json else format_table(result), file=sys.stdout if out is None else out)
+    return result
+
+
+def _ratio(a: float, b: float) -> str:
+    return f"{a / b:.2f}x" if b and np.isfinite(a) and np.isfinite(b) else "n/a"
+
+
+def format_table(result: dict) -> str:
+    """The human-readable report of a :func:`run` result."""
+    m = result["machine"]
+    lines = [f"facerender bench convergence: frame {FRAME} at {result['size']}x{result['size']}, "
+             f"{result['plan']} plan; noise = relative RMSE of luminance over the character, against each "
+             "renderer's own reference (its noise taken out)",
+             f"machine: {m['cpu_model']}, {m['cores']} cores, drjit threads {m['drjit_threads']}, "
+             f"load {m['load_1min']} at the end; Cycles: {result['cycles']}", ""]
+    head = (f"{'quality':<8} {'renderer':<30} {'ns/spp/px':>9} {'noise@1':>8} {'exp':>5} {'spp@2%':>8} "
+            f"{'s@2%':>8} {'ref':>6} {'FLIP dn':>8} {'FLIP raw':>8}  noise by spp")
+    lines += [head, "-" * len(head)]
+    for q, block in result["qualities"].items():
+        for r in block["rows"]:
+            flip = lambda k: f"{r[k]:.4f}" if r.get(k) is not None else "-"  # noqa: E731
+            ladder = ", ".join(f"{n}: {v:.3f}" for n, v in zip(r["ladder"], r["noise"]))
+            lines.append(f"{q:<8} {r['renderer'][:30]:<30} {r['ns_per_sample_per_pixel']:>9.0f} "
+                         f"{r['noise_at_1spp']:>8.3f} {r['exponent']:>5.2f} {r['spp_to_goal']:>8.0f} "
+                         f"{r['seconds_to_goal']:>8.1f} {r['reference_noise']:>6.3f} {flip('flip_denoised'):>8} "
+                         f"{flip('flip_raw'):>8}  {ladder}")
+        rows = block["rows"]
+        prev, cur = rows[0], rows[1]
+        text = (f"  {q}: time to 2 %: current / previous = {_ratio(cur['seconds_to_goal'], prev['seconds_to_goal'])}")
+        if len(rows) > 2:
+            cyc = rows[2]
+            text += (f"; current / Cycles = {_ratio(cur['seconds_to_goal'], cyc['seconds_to_goal'])}; previous / "
+                     f"Cycles = {_ratio(prev['seconds_to_goal'], cyc['seconds_to_goal'])}; noise at 1 spp current / "
+                     f"Cycles = {_ratio(cur['noise_at_1spp'], cyc['noise_at_1spp'])}")
+        dn = cur.get("denoise_spp")
+        lines += [text, f"  (FLIP: the current recipe's frame at {dn} spp, OIDN-denoised with albedo and normal "
+                        "guides / raw, against its reference; '-': flip-evaluator not installed)" if dn else ""]
+    for path in result["images"]:
+        lines.append(f"images: {path} (rows: previous, current, Cycles; columns: ladder's 2nd rung, raw, "
+                     "denoised, reference)")
+    lines.append(f"wall {result['wall_s']:.0f} s")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    """``facerender bench convergence [--full] [--qualities preview,final] [--no-cycles]
+    [--cycles-python PATH] [--images DIR] [--texture-resolution R] [--json]``."""
+    parser = argparse.ArgumentParser(prog="facerender bench convergence", description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    parser.add_argument("--shot", default=str(DEFAULT_SHOT), help="the shot (default scenes/default.usda)")
+    parser.add_argument("--full", action="store_true",
+                        help="1024-spp references, ladders to 256 (preview) / 64 (final), denoised at 64 spp")
+    parser.add_argument("--qualities", default="preview,final", help="comma-separated presets")
+    parser.add_argument("--no-cycles", action="store_true", help="leave Cycles out")
+    parser.add_argument("--cycles-python", help=f"the Python that has bpy (default ${BPY_PYTHON_ENV} or "
+                                                f"{DEFAULT_BPY_PYTHON})")
+    parser.add_argument("--images", metavar="DIR", help="write PNGs of the frames compared into DIR")
+    parser.add_argument("--texture-resolution", type=int, metavar="TEXELS",
+                        help="texels per side of the skin maps (default: the material's)")
+    parser.add_argument("--size", type=int, default=SIZE, help=f"image width and height (default {SIZE})")
+    args = parser.parse_args(argv)
+    from pipeline.shot.data import QUALITY_LEVELS, ShotError
+
+    qualities = [q.strip() for q in args.qualities.split(",") if q.strip()]
+    try:
+        bad = [q for q in qualities if q not in QUALITY_LEVELS]
+        if bad or not qualities:
+            raise ValueError(f"--qualities {args.qualities}: choose from {', '.join(QUALITY_LEVELS)}")
+        if args.size < 8:
+            raise ValueError(f"--size {args.size}: at least 8")
+        run(args.shot, qualities, full=args.full, cycles=not args.no_cycles, cycles_python=args.cycles_python,
+            images=args.images, texture_resolution=args.texture_resolution, size=args.size, as_json=args.json)
+    except (FileNotFoundError, ValueError, ShotError) as err:
+        print(f"facerender bench convergence: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
