@@ -383,9 +383,11 @@ class SceneHandle:
         sensor = self.scene.sensors()[0]
         w, h = (int(v) for v in sensor.film().crop_size())
         n = w * h * spp
-        if self._crypto_sampler is None:
-            self._crypto_sampler = mi.load_dict({"type": "independent"})
+        if self._crypto_sampler is None:  # the beauty's kind (a stratified one draws by sample index)
+            self._crypto_sampler = sensor.sampler().clone()
         sampler = self._crypto_sampler
+        sampler.set_sample_count(spp)
+        sampler.set_samples_per_wavefront(spp)
         sampler.seed(dr.opaque(mi.UInt32, seed), n)  # opaque: no recompilation per frame
         idx = dr.arange(mi.UInt32, n)
         pixel = idx // spp
