@@ -381,9 +381,11 @@ def run(shot=DEFAULT_SHOT, qualities=("preview", "final"), *, full: bool = False
         for recipe in (PREVIOUS, CURRENT):
             figures, mask, handle = measure_facerender(shot, q, recipe, plan, size, texture_resolution, mask)
             rows.append(figures)
+            _progress(q, figures)
         if python is not None:
             rows.append(measure_cycles(handle, q, plan, mask, python, threads=dr.thread_count()))
             result["cycles"] = "measured"
+            _progress(q, rows[-1])
         if images:
             result["images"] += _save_images(Path(images), q, rows)
         for row in rows:
@@ -393,6 +395,13 @@ def run(shot=DEFAULT_SHOT, qualities=("preview", "final"), *, full: bool = False
     result["machine"] = machine()
     print(json.dumps(result) if as_json else format_table(result), file=sys.stdout if out is None else out)
     return result
+
+
+def _progress(quality: str, row: dict) -> None:
+    """One line on stderr as each row is measured (a full run takes a while)."""
+    print(f"{quality} {row['renderer']}: noise {row['noise_at_1spp']:.3f} at 1 spp, exponent {row['exponent']:.2f}, "
+          f"{row['ns_per_sample_per_pixel']:.0f} ns/spp/px, {row['seconds_to_goal']:.1f} s to 2 %", file=sys.stderr,
+          flush=True)
 
 
 def _ratio(a: float, b: float) -> str:
