@@ -232,13 +232,12 @@ def refine_for_render(mesh, level: int):
 def _subject(rigs, shot: Shot) -> np.ndarray:
     """(3,) world point the light samples are aimed at: the centre of the characters' rest
     bounds (the props' without characters; the origin with neither)."""
-    points = [_render_mesh(cage, 0)[2] for cage, *_ in mesh_sources(rigs, shot) if len(cage.rest_points)]
-    if not points:
+    sources = [(cage, owner) for cage, owner, *_ in mesh_sources(rigs, shot) if len(cage.rest_points)]
+    cages = [cage for cage, owner in sources if owner is not None] or [cage for cage, _ in sources]
+    if not cages:
         return np.zeros(3)
-    if rigs:
-        points = points[:sum(len(r.meshes) for r in rigs)] or points
-    allp = np.concatenate(points)
-    return 0.5 * (allp.min(axis=0) + allp.max(axis=0))
+    points = np.concatenate([_render_mesh(cage, 0)[2] for cage in cages])
+    return 0.5 * (points.min(axis=0) + points.max(axis=0))
 
 
 def _scene_dict(shot: Shot, recipe: Sampling, subject) -> dict:
