@@ -5,7 +5,8 @@ one Mitsuba mesh per (USD mesh, material subset) of the characters and of the sh
 props (:mod:`pipeline.shot.props`; point instances flattened, one mesh each), with its faces triangulated
 and its vertices split once where faceVarying UVs have seams; a skin group
 also gets its texture set (:mod:`shading.skin_shader`) and, at ``final``, its
-skin tone's volume (:mod:`shading.skin_volume`). The camera and lights come
+skin tone's volume (:mod:`shading.skin_volume`); a translucent shell (the teeth) its
+scattering volume (:mod:`shading.translucency`). The camera and lights come
 from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`. What
 changes per frame is written through the :class:`~pipeline.scene.handle.SceneHandle`
 it returns.
@@ -26,6 +27,7 @@ import numpy as np
 from rig import backend
 from pipeline.scene.dof_targets import blend_bsdf, blend_partners, render_rig
 from pipeline.scene.emitters import emitter_dicts, selection_weights
+from pipeline.scene.hair import hair_shapes
 from pipeline.scene.handle import (GUIDE_SPP, KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part,
                                    SceneHandle, Volume)
 from pipeline.scene.sampling import Sampling, sampler_dict, sampling
@@ -39,6 +41,7 @@ from shading.materials import skin_medium as skin_medium_homogeneous
 from shading.skin_shader import SkinTextureSet
 from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
 from shading.texture_files import load_inputs
+from shading.translucency import translucent_medium, translucent_surface
 from shading.uv_layout import face_corner_uvs, fan_triangles, mitsuba_texcoords
 
 
@@ -129,16 +132,20 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     media: dict = {}
     if shot.quality == "final":
         register_skin_volume()
-    meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01) if rigs else 0.01  # (skin only)
+    meters_per_unit = getattr(rigs[0].character, "meters_per_unit", 0.01) if rigs else 0.01  # (skin, translucent shells)
     emissive: dict[str, str] = {}  # emitting material -> the first mesh it is bound to
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
-    for mesh_index, (cage, owner, double_sided, static) in enumerate(mesh_sources(rigs, shot)):
+    hidden = {subset for curves in shot.curves for subset in curves.hides}  # lash cards the curves replace
+    sources = mesh_sources(rigs, shot)
+    for mesh_index, (cage, owner, double_sided, static) in enumerate(sources):
         n_points.append(len(cage.rest_points))
         mesh, refined, rest_world, has_normals = _render_mesh(cage, shot.subdivision_level)
         if refined is not None:
             refinements[mesh_index] = Refinement(refined)
         cage_groups = material_groups(cage)  # the skin maps are baked over the cage's UV layout
         for name, faces in material_groups(mesh).items():
+            if f"{cage.path}/{name}" in hidden:
+                continue
             point_ids, local, st = split_vertices(mesh, faces)
             if len(local) == 0:
                 continue
@@ -164,6 +171,10 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                                        maps["albedo"]))
             else:
                 bsdf = _plain_bsdf(shot, mesh, name, material, attributes, st, double_sided)
+                if shot.quality == "final" and material is not None and material.mean_free_path_mm is not None:
+                    bsdf = translucent_surface(bsdf)  # a closed shell around a scattering volume
+                    props["interior"] = mi.load_dict(translucent_medium(
+                        material.diffuse_color, material.mean_free_path_mm, meters_per_unit))
             if partner is not None:
                 bsdf = blend_bsdf(bsdf, _plain_bsdf(shot, mesh, name, partner, attributes, st, double_sided))
             props["bsdf"] = mi.load_dict(bsdf)
@@ -187,11 +198,19 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     if emissive:
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
+    curve_shapes, hair = hair_shapes(shot, [c.path for c, *_ in sources], [_world_rest(c) for c, *_ in sources])
+    scene_dict.update(curve_shapes)
     scene = mi.load_dict(scene_dict)
     dofs = tuple(driver.render_dofs) if driver is not None else ()
     controls = (driver.controls.file or str(shot.path), driver.controls.prim) if dofs else ("", "")
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements,
-                       render_dofs=dofs, controls=controls)
+                       render_dofs=dofs, controls=controls, hair=hair)
+
+
+def _world_rest(cage) -> np.ndarray:
+    """(N, 3) float64 world rest points of a mesh (what the strands bound to it are authored on)."""
+    world = cage.world_from_mesh
+    return cage.rest_points.astype(np.float64) @ world[:3, :3].T + world[:3, 3]
 
 
 def _render_mesh(cage, level: int):
@@ -236,7 +255,7 @@ def _subject(rigs, shot: Shot) -> np.ndarray:
     cages = [cage for cage, owner in sources if owner is not None] or [cage for cage, _ in sources]
     if not cages:
         return np.zeros(3)
-    points = np.concatenate([_render_mesh(cage, 0)[2] for cage in cages])
+    points = np.concatenate([_world_rest(cage) for cage in cages])
     return 0.5 * (points.min(axis=0) + points.max(axis=0))
 
 
@@ -298,7 +317,8 @@ def material_groups(mesh) -> dict[str, np.ndarray]:
 def _vertex_attributes(mesh, material, partner=None) -> dict:
     """{primvar: (N, C)} the mesh's vertex primvars that ``material`` (or the ``partner`` a
     blend DOF mixes it with) reads, a cut-out opacity thresholded per vertex."""
-    wanted = {p for m in (material, partner) if m is not None for p in (m.diffuse_primvar, m.opacity_primvar)}
+    wanted = {p for m in (material, partner) if m is not None
+              for p in (m.diffuse_primvar, m.opacity_primvar, m.roughness_primvar)}
     attributes = {k: v for k, v in mesh.vertex_primvars.items() if k in wanted}
     if material is not None and material.opacity_threshold > 0 and material.opacity_primvar in attributes:
         attributes[material.opacity_primvar] = opacity_cutout(attributes[material.opacity_primvar],
