@@ -22,6 +22,9 @@
     facerender bench maps [--json] [--resolutions 1024,2048]
     facerender bench render [--json] [--frames 2-5] [--qualities preview,final]
     facerender bench volume [--json] [--frame 16] [--width 256 --height 256 --spp 16]
+    facerender bench hair [--json] [--frames 2-4] [--exclude Vellus]
+    facerender bench transfer [--json]
+    facerender bench convergence [--json] [--full]
 
 Errors about input (a malformed USD, a bad frame range, a broken rig) print
 one line naming the file, the prim and the value, and exit with status 2; an
@@ -405,7 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("bench", add_help=False,
                    help="benchmarks printing the project's figures beside its peers': "
                         "'bench rig [--json] [--frames 1,240]', 'bench bake [--json]', 'bench farm [--json]', 'bench maps [--json]', "
-                        "'bench render [--json]', 'bench volume [--json]'")
+                        "'bench render [--json]', 'bench volume [--json]', 'bench hair [--json]', "
+                        "'bench transfer [--json]', 'bench convergence [--json] [--full]'")
     return p
 
 
@@ -417,7 +421,8 @@ BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "bake": ("pipeline.bench
            "farm": ("pipeline.bench.bench_farm", "main"),
            "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
            "volume": ("pipeline.bench.bench_volume", "main"), "hair": ("pipeline.bench.bench_hair", "main"),
-           "transfer": ("pipeline.bench.bench_transfer", "main")}
+           "transfer": ("pipeline.bench.bench_transfer", "main"),
+           "convergence": ("pipeline.bench.bench_convergence", "main")}
 
 
 def main(argv: list[str] | None = None) -> int:
