@@ -45,28 +45,17 @@ import numpy as np
 
 from rig.backend import Array3f, Float, TensorXf, UInt32, dr
 from shading.colour import WORKING_SPACE, colour
+from shading.skin_spectral import HB_G_PER_L, HB_G_PER_MOL, HBO2_EXTINCTION  # noqa: F401  (re-exported)
 from shading.uv_layout import EMPTY, UVLayout
 
 # --------------------------------------------------------------------------
 # Blush colour: haemoglobin absorption through colour-science
 # --------------------------------------------------------------------------
 
-#: Molar extinction coefficient of oxy-haemoglobin, cm⁻¹/M, 380–780 nm every
-#: 10 nm (S. Prahl, OMLC, compiled from W. B. Gratzer and N. Kollias).
-HBO2_EXTINCTION = {
-    380: 109564, 390: 167748, 400: 266232, 410: 466840, 420: 480360, 430: 246072,
-    440: 102580, 450: 62816, 460: 44480, 470: 33209.2, 480: 26629.2, 490: 23684.4,
-    500: 20932.8, 510: 20035.2, 520: 24202.4, 530: 39956.8, 540: 53236, 550: 43016,
-    560: 32613.2, 570: 44496, 580: 50104, 590: 14400.8, 600: 3200, 610: 1506,
-    620: 942, 630: 610, 640: 442, 650: 368, 660: 319.6, 670: 294, 680: 277.6,
-    690: 276, 700: 290, 710: 314, 720: 348, 730: 390, 740: 446, 750: 518,
-    760: 586, 770: 650, 780: 710,
-}
 BLUSH_REFERENCE_NM = 540  # the Q-band peak the optical density is quoted at
 DEFAULT_BLUSH_DENSITY = 0.1  # added optical density at 540 nm at mask 1 (a strong flush)
 
 
-HB_G_PER_L, HB_G_PER_MOL = 150.0, 64500.0  # whole blood: haemoglobin concentration, molar mass
 SKIN_BLOOD_FRACTION = 0.002  # baseline dermal blood volume fraction (Jacques 2008)
 
 
@@ -228,6 +217,66 @@ def blend_albedo(base_albedo: TensorXf, blush_mask: TensorXf, blush_tint) -> Ten
     return _to_tensor(dr.select(m > 0, out, b), shape)
 
 
+#: Vascular expression: blush mask m multiplies the dermal blood fraction by 1 + gain · m.
+#: Chosen so that joy's cheek blush (mask ≈ 0.3–0.45) moves the cheek's albedo by ΔE2000 ≈ 5–6
+#: and a full flush (anger, mask ≈ 1) by ≈ 9.5 (:mod:`shading.skin_spectral`'s model); in a
+#: lit render joy raises the cheek's a* by about 2 (tests/test_skin_appearance.py), what a
+#: viewer notices at normal viewing distance. Jimenez et al. 2010 measure the change as more
+#: haemoglobin, which is how it is applied; the gain is ours.
+FLUSH_BLOOD_GAIN = 4.0
+
+
+def _lut_device():
+    from shading.skin_spectral import appearance_lut
+
+    return Float(appearance_lut().ravel())
+
+
+_LUT: dict = {}
+
+
+def _lut_rgb(melanin: Float, blood: Float, active) -> Array3f:
+    """Bilinear lookup of :func:`shading.skin_spectral.appearance_lut` (clamped to its range)."""
+    from shading.skin_spectral import BLOOD_RANGE, LUT_BLOOD, LUT_MELANIN, MELANIN_RANGE
+
+    lut = _LUT.get("lut")
+    if lut is None:
+        lut = _LUT["lut"] = _lut_device()
+    # the table's axes are spaced by the square root of each fraction
+    x = dr.sqrt(dr.clip((melanin - MELANIN_RANGE[0]) * (1.0 / (MELANIN_RANGE[1] - MELANIN_RANGE[0])), 0.0, 1.0)) \
+        * (LUT_MELANIN - 1)
+    y = dr.sqrt(dr.clip((blood - BLOOD_RANGE[0]) * (1.0 / (BLOOD_RANGE[1] - BLOOD_RANGE[0])), 0.0, 1.0)) \
+        * (LUT_BLOOD - 1)
+    i = dr.minimum(UInt32(x), LUT_MELANIN - 2)
+    j = dr.minimum(UInt32(y), LUT_BLOOD - 2)
+    fx, fy = x - Float(i), y - Float(j)
+    k = i * LUT_BLOOD + j  # entry (i, j); Array3f gathers read 3 floats per index
+    c00 = dr.gather(Array3f, lut, k, active)
+    c10 = dr.gather(Array3f, lut, k + LUT_BLOOD, active)
+    c01 = dr.gather(Array3f, lut, k + 1, active)
+    c11 = dr.gather(Array3f, lut, k + LUT_BLOOD + 1, active)
+    return dr.lerp(dr.lerp(c00, c10, fx), dr.lerp(c01, c11, fx), fy)
+
+
+def blend_albedo_blood(base_albedo: TensorXf, shade: TensorXf, melanin: TensorXf, blood: TensorXf,
+                       blush_mask: TensorXf, gain: float = FLUSH_BLOOD_GAIN) -> TensorXf:
+    """Blush as haemoglobin: ``shade · table(Cm, Ch · (1 + gain · m))``, linear Rec.709.
+
+    base_albedo: (R, R, 3) the same at m = 0 (:class:`shading.skin_appearance.AppearanceMaps`
+    ``albedo()``); shade: (R, R, 3) gain; melanin, blood: (R, R) volume fractions; blush_mask:
+    (R, R) in [0, 1]. Texels with mask 0 are the base bit for bit (and skip the lookup)."""
+    shape = _texels(base_albedo, 3, "base_albedo")
+    _texels(shade, 3, "shade")
+    for name, t in (("melanin", melanin), ("blood", blood), ("blush_mask", blush_mask)):
+        if tuple(t.shape) != shape[:2]:
+            raise ValueError(f"{name}: expected {shape[:2]}, got {tuple(t.shape)}")
+    m = blush_mask.array
+    on = m > 0
+    rgb = _lut_rgb(melanin.array, blood.array * dr.fma(m, gain, 1.0), on)
+    out = _as_rgb(shade) * rgb
+    return _to_tensor(dr.select(on, out, _as_rgb(base_albedo)), shape)
+
+
 def _blend_normal_rgb(b: Array3f, w: Array3f, m: Float) -> Array3f:
     dz = dr.fma(m, w.z - 1.0, 1.0)  # lerp((0, 0, 1), w, m)
     n = Array3f(dr.fma(m, w.x, b.x), dr.fma(m, w.y, b.y), b.z * dz)  # whiteout
@@ -269,10 +318,14 @@ def blend_frame(layout: UVLayout, maps: dict, blush, wrinkle, tint) -> dict:
     ``albedo`` (R, R, 3), ``normal`` (R, R, 3), ``roughness`` (R, R) — evaluated."""
     blush_mask = bake_mask(layout, blush)
     wrinkle_mask = bake_mask(layout, wrinkle)
+    if "melanin" in maps:  # an appearance model (shading.skin_appearance): blush is more blood
+        albedo = blend_albedo_blood(maps["albedo"], maps["shade"], maps["melanin"], maps["blood"], blush_mask)
+    else:
+        albedo = blend_albedo(maps["albedo"], blush_mask, tint)
     out = {
         "blush_mask": blush_mask,
         "wrinkle_mask": wrinkle_mask,
-        "albedo": blend_albedo(maps["albedo"], blush_mask, tint),
+        "albedo": albedo,
         "normal": blend_normal(maps["normal"], maps["wrinkle_normal"], wrinkle_mask),
         "roughness": blend_roughness(maps["roughness"], wrinkle_mask, maps["wrinkle_roughness"]),
     }
@@ -310,6 +363,17 @@ def blend_albedo_np(base: np.ndarray, mask: np.ndarray, tint) -> np.ndarray:
     return np.where(m > 0, base * (np.float32(1) + m * k), base).astype(np.float32)
 
 
+def blend_albedo_blood_np(base: np.ndarray, shade: np.ndarray, melanin: np.ndarray, blood: np.ndarray,
+                          mask: np.ndarray, gain: float = FLUSH_BLOOD_GAIN) -> np.ndarray:
+    """NumPy :func:`blend_albedo_blood`."""
+    from shading.skin_spectral import lut_lookup_np
+
+    on = mask > 0
+    out = base.copy()
+    out[on] = shade[on] * lut_lookup_np(melanin[on], blood[on] * (np.float32(1) + np.float32(gain) * mask[on]))
+    return out.astype(np.float32)
+
+
 def blend_normal_np(base: np.ndarray, wrinkle: np.ndarray, mask: np.ndarray) -> np.ndarray:
     m = mask[..., None]
     d = np.concatenate([m * wrinkle[..., :2], np.float32(1) + m * (wrinkle[..., 2:] - np.float32(1))], axis=-1)
@@ -326,10 +390,14 @@ def blend_frame_np(layout: UVLayout, maps: dict, blush, wrinkle, tint) -> dict:
     """NumPy :func:`blend_frame`; maps: :class:`~shading.skin_textures.SkinMaps` arrays by name."""
     bm = bake_mask_np(layout, blush)
     wm = bake_mask_np(layout, wrinkle)
+    if "melanin" in maps:
+        albedo = blend_albedo_blood_np(maps["albedo"], maps["shade"], maps["melanin"], maps["blood"], bm)
+    else:
+        albedo = blend_albedo_np(maps["albedo"], bm, tint)
     return {
         "blush_mask": bm,
         "wrinkle_mask": wm,
-        "albedo": blend_albedo_np(maps["albedo"], bm, tint),
+        "albedo": albedo,
         "normal": blend_normal_np(maps["normal"], maps["wrinkle_normal"], wm),
         "roughness": blend_roughness_np(maps["roughness"], wm, maps["wrinkle_roughness"]),
     }
@@ -338,6 +406,7 @@ def blend_frame_np(layout: UVLayout, maps: dict, blush, wrinkle, tint) -> dict:
 __all__ = [
     "HBO2_EXTINCTION", "DEFAULT_BLUSH_DENSITY", "skin_penetration_depth_cm", "blush_transmittance_sd",
     "blush_tint",
+    "FLUSH_BLOOD_GAIN", "blend_albedo_blood", "blend_albedo_blood_np",
     "bake_mask", "blend_albedo", "blend_normal", "blend_roughness", "blend_frame",
     "bake_mask_np", "blend_albedo_np", "blend_normal_np", "blend_roughness_np", "blend_frame_np",
 ]

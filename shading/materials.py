@@ -364,7 +364,7 @@ def skin_final_surface(surface: dict) -> dict:
             "bsdf_0": {"type": "twosided", "material": surface}, "bsdf_1": skin_boundary()}
 
 
-def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "preview") -> dict:
+def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "preview", sharp_lobe=None) -> dict:
     """The BSDF of a skin group with per-frame maps (:mod:`shading.skin_shader`).
 
     ``preview``: ``principled`` with bitmap base colour (linear Rec.709) and
@@ -375,7 +375,9 @@ def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "pre
     is the shape's interior), :data:`SUBSURFACE_WEIGHT` of it.
     The tensors are (R, R, 3), (R, R, 1) and (R, R, 3) drjit TensorXf; the
     renderer replaces their data every frame (keys ending ``base_color.data``,
-    ``roughness.data``, ``normalmap.data``)."""
+    ``roughness.data``, ``normalmap.data``). sharp_lobe: (R, R, 1) TensorXf, the weight of
+    the sharp specular lobe by region (:mod:`shading.skin_specular`), or None: then the
+    constant clearcoat above at ``final`` and one lobe at ``preview``."""
     _check_quality(quality)
     principled = {
         "type": "principled",
@@ -385,7 +387,11 @@ def skin_bsdf(material: Material, albedo, roughness, normal, quality: str = "pre
         "metallic": float(min(max(material.metallic, 0.0), 1.0)),
         "eta": float(max(material.ior, 1.01)),
     }
-    if quality == "final":
+    if sharp_lobe is not None:  # two lobes at both qualities: the broad GGX and a sharp clearcoat
+        from shading.skin_specular import SHARP_GLOSS
+
+        principled.update(clearcoat={"type": "bitmap", "data": sharp_lobe, "raw": True}, clearcoat_gloss=SHARP_GLOSS)
+    elif quality == "final":
         principled.update(clearcoat=SKIN_CLEARCOAT, clearcoat_gloss=SKIN_CLEARCOAT_GLOSS)
     surface = {"type": "normalmap", "normalmap": {"type": "bitmap", "data": normal, "raw": True}, "bsdf": principled}
     return skin_final_surface(surface) if quality == "final" else surface

@@ -32,7 +32,8 @@ from rig.backend import Float, TensorXf, UInt32, dr
 from rig.character import MeshTopology
 from shading.maps import blend_frame, blush_tint
 from shading.materials import Material
-from shading.skin_textures import base_maps, skin_maps
+from shading.skin_appearance import face_maps, texel_size_cm, with_scanned_albedo
+from shading.skin_textures import base_maps
 from shading.texture_files import decode
 from shading.uv_layout import UVLayout, face_corner_uvs
 
@@ -68,8 +69,10 @@ class SkinTextureSet:
         self.tile = _subset_tile(mesh, faces)
         self.layout = UVLayout.build(mesh, R, faces=np.asarray(faces), tile=self.tile)
         tone = np.asarray(material.diffuse_color, np.float64)
+        look = None
         if spec.wrinkles:
-            maps = skin_maps(mesh, self.layout, seed=spec.seed, tone_linear=tone).arrays()
+            texture_set = face_maps(mesh, self.layout, seed=spec.seed, tone_linear=tone)
+            maps, look = texture_set.arrays(), texture_set.appearance
         else:
             albedo, roughness, normal = base_maps(R, spec.seed, tone_linear=tone)
             maps = {"albedo": albedo, "roughness": roughness, "normal": normal,
@@ -81,12 +84,19 @@ class SkinTextureSet:
             if tex is None:
                 continue
             img = decode(tex, usd_input == "diffuseColor", R)
-            if name == "roughness":
+            if name == "albedo" and look is not None:
+                # a scanned albedo: its low and mid frequencies, the model's fine detail and blood
+                look = with_scanned_albedo(look, img, texel_size_cm(mesh, self.layout), source=str(tex.path))
+                maps["shade"], img = look.shade, look.albedo()
+            elif name == "roughness":
                 img = img[..., 0]
             elif name == "normal":  # tangent space in [-1, 1] after scale/bias, renormalised
                 img = img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-8)
             maps[name] = img
             self.from_files.append(name)
+        # the sharp specular lobe's weight (shading.skin_specular): static, bound once
+        sharp = None if look is None else texture_set.sharp_lobe
+        self.sharp_lobe = None if sharp is None else TensorXf(np.array(sharp, np.float32)[..., None])
         self.maps = {k: TensorXf(np.array(v, np.float32)) for k, v in maps.items()}  # copies: no shared buffers
         self.tint = blush_tint()
         # (R·R·3,) interleaved per-texel gain, made once (not per frame)

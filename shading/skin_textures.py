@@ -246,8 +246,17 @@ class SkinMaps:
     wrinkle_roughness: np.ndarray
     wrinkle_height: dict[str, np.ndarray] = field(default_factory=dict)
     seed: int = DEFAULT_SEED
+    # the appearance model's chromophore maps (shading.skin_appearance), or None: then the
+    # blush is a tint of ``albedo`` (shading.maps.blend_albedo), else more blood
+    appearance: "AppearanceMaps | None" = None
+    # the sharp specular lobe's weight (R, R) (shading.skin_specular) and the microstructure's
+    # pore and fine-line heights (R, R), cm (shading.skin_microstructure), or None
+    sharp_lobe: np.ndarray | None = None
+    pores: np.ndarray | None = None
+    lines: np.ndarray | None = None
 
     MAP_NAMES = ("albedo", "roughness", "normal", "wrinkle_normal", "wrinkle_roughness")
+    APPEARANCE_NAMES = ("melanin", "blood", "shade")
 
     @property
     def resolution(self) -> int:
@@ -255,7 +264,10 @@ class SkinMaps:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The maps :func:`shading.maps.blend_frame_np` takes, by name."""
-        return {k: getattr(self, k) for k in self.MAP_NAMES}
+        out = {k: getattr(self, k) for k in self.MAP_NAMES}
+        if self.appearance is not None:
+            out.update({k: getattr(self.appearance, k) for k in self.APPEARANCE_NAMES})
+        return out
 
     def to_device(self) -> dict:
         """The same as drjit ``TensorXf`` (uploaded once; :func:`shading.maps.blend_frame`)."""
@@ -299,11 +311,23 @@ def base_maps(resolution: int, seed: int = DEFAULT_SEED,
     return albedo, np.clip(roughness, 0, 1).astype(np.float32), normal
 
 
+def texel_sizes(layout: UVLayout, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, R) float64 texel sizes on the rest surface along columns and rows, cm (|∂P/∂col|,
+    |∂P/∂row|), for slopes independent of UV stretch; 1 outside the layout.
+    pos: (R, R, 3) rest positions per texel (:meth:`UVLayout.interpolate_np`)."""
+    filled = layout.filled_np
+    size_col = np.linalg.norm(np.gradient(pos.astype(np.float64), axis=1), axis=-1)
+    size_row = np.linalg.norm(np.gradient(pos.astype(np.float64), axis=0), axis=-1)
+    floor = 1e-3 * 20.0 / layout.resolution
+    return np.where(filled, np.maximum(size_col, floor), 1.0), np.where(filled, np.maximum(size_row, floor), 1.0)
+
+
 def skin_maps(mesh: MeshTopology, layout: UVLayout, seed: int = DEFAULT_SEED,
               landmarks: Landmarks | None = None, face_subset: str = "M_Face", tone_linear=None) -> SkinMaps:
     """The face's texture set at ``layout.resolution``: base maps (``tone_linear``, see
     :func:`base_maps`) plus wrinkle detail placed from ``landmarks`` (default:
-    :meth:`Landmarks.from_mesh`)."""
+    :meth:`Landmarks.from_mesh`). Its albedo is :func:`base_maps`' (a tint blushes it);
+    :func:`shading.skin_appearance.face_maps` puts the appearance model's in."""
     albedo, roughness, normal = base_maps(layout.resolution, seed, tone_linear)
     lm = landmarks or Landmarks.from_mesh(mesh, face_subset)
     pos = layout.interpolate_np(mesh.rest_points)  # (R, R, 3) cm, 0 outside the layout
@@ -322,12 +346,7 @@ def skin_maps(mesh: MeshTopology, layout: UVLayout, seed: int = DEFAULT_SEED,
         full[near] = v
         heights[k] = full
     total = sum(heights.values())
-    # texel size on the rest surface (cm), for slopes independent of UV stretch
-    size_col = np.linalg.norm(np.gradient(pos.astype(np.float64), axis=1), axis=-1)
-    size_row = np.linalg.norm(np.gradient(pos.astype(np.float64), axis=0), axis=-1)
-    floor = 1e-3 * 20.0 / layout.resolution
-    size_col = np.where(filled, np.maximum(size_col, floor), 1.0)
-    size_row = np.where(filled, np.maximum(size_row, floor), 1.0)
+    size_col, size_row = texel_sizes(layout, pos)
     wrinkle_normal = height_to_normal(total, size_col, size_row)
     depth = -total / max(float(-total.min()), 1e-6)  # 0 … 1, 1 at the deepest crease
     return SkinMaps(albedo=albedo, roughness=roughness, normal=normal, wrinkle_normal=wrinkle_normal,
@@ -335,4 +354,4 @@ def skin_maps(mesh: MeshTopology, layout: UVLayout, seed: int = DEFAULT_SEED,
 
 
 __all__ = ["SkinMaps", "Landmarks", "WRINKLE_REGIONS", "DEFAULT_SEED", "base_maps", "skin_maps",
-           "wrinkle_heights", "value_noise", "gaussian_blur", "height_to_normal"]
+           "wrinkle_heights", "value_noise", "gaussian_blur", "height_to_normal", "texel_sizes"]

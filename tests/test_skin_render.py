@@ -115,10 +115,12 @@ def test_joy_blushes_the_cheeks_in_the_rendered_albedo(emotions_albedo):
     redness = lambda a: a[0] / a[1]  # noqa: E731  R/G rises as haemoglobin absorbs green
     print(f"cheek albedo neutral {a0.round(4)} joy {a1.round(4)}; R/G {redness(a0):.4f} -> {redness(a1):.4f}")
     assert redness(a1) > 1.03 * redness(a0)
-    assert a1[1] < 0.97 * a0[1] and a1[0] > 0.97 * a0[0]  # greener light absorbed, red kept
-    # the forehead barely changes (joy's blush is on the cheeks)
+    # more haemoglobin (shading.skin_spectral): green absorbed, red far less
+    assert a1[1] < 0.97 * a0[1] and 1 - a1[0] / a0[0] < 0.5 * (1 - a1[1] / a0[1])
+    # the forehead changes far less: joy's blush is on the cheeks; only the shot's fading
+    # whole-face flush (0.13 at frame 16, 0.6 of it on the forehead) reaches it
     b0, b1 = neutral["albedo"][f0].mean(axis=0), joy["albedo"][f1].mean(axis=0)
-    assert abs(redness(b1) / redness(b0) - 1.0) < 0.01
+    assert abs(redness(b1) / redness(b0) - 1.0) < 0.25 * (redness(a1) / redness(a0) - 1.0)
     # the screen-space blush layer agrees: on the cheeks in joy, nowhere in neutral
     assert neutral["blush"].max() == 0.0 and joy["blush"][..., 0][c1].mean() > 0.15
 
@@ -197,5 +199,5 @@ def test_joy_blushes_the_final_skin_volume():
     f0, f1 = albedo["forehead", NEUTRAL_FRAME], albedo["forehead", JOY_FRAME]
     print(f"volume albedo under the cheeks: neutral {c0.round(4)} joy {c1.round(4)}")
     assert len(regions["cheeks"]) > 50 and len(regions["forehead"]) > 50
-    assert c1[1] < c0[1] - 0.01 and abs(c1[0] - c0[0]) < 0.01  # green absorbed, red kept
+    assert c1[1] < c0[1] - 0.01 and abs(c1[0] - c0[0]) < 0.5 * abs(c1[1] - c0[1])  # green absorbed, red far less
     assert np.abs(f1 - f0).max() < 0.3 * (c0[1] - c1[1])  # the forehead changes far less

@@ -3,7 +3,8 @@
 The workload: the ICT face (``scenes/assets/ict_face/ict_face.usdc``), its
 ``M_Face`` UV tile rasterised once per resolution (:class:`shading.uv_layout.
 UVLayout`, 4 texels of padding) and its procedural texture set
-(:func:`shading.skin_textures.skin_maps`) — both built once, outside the
+(:func:`shading.skin_appearance.face_maps`: the appearance model's melanin and
+haemoglobin maps, whose blood the blush raises) — both built once, outside the
 timed loop, as the renderer will. Per frame each peer does the same work:
 two per-vertex attributes (blush, wrinkle; 26,719 values each, a different
 smooth field every frame) → two UV masks → blended albedo, normal and
@@ -97,7 +98,7 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
     """Measure; print a table (or one JSON object); return the figures."""
     from rig.rig import Rig
     from shading.maps import blush_tint
-    from shading.skin_textures import skin_maps
+    from shading.skin_appearance import face_maps
     from shading.uv_layout import UVLayout
 
     asset = Path(asset)
@@ -111,7 +112,7 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
         t0 = time.perf_counter()
         layout = UVLayout.build(mesh, R, faces=FACE_SUBSET)
         t1 = time.perf_counter()
-        maps = skin_maps(mesh, layout)
+        maps = face_maps(mesh, layout)
         t2 = time.perf_counter()
         device = maps.to_device()
         proj = _time_project(layout, device, values[:frames], tint)

@@ -135,7 +135,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
                 gain = final_albedo_gain(material.diffuse_color) if shot.quality == "final" else None
                 skin = SkinTextureSet(cage, cage_groups[name], material, texture_resolution, albedo_gain=gain)
                 maps = skin.frame(None, None)
-                bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality)
+                bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality,
+                                 sharp_lobe=skin.sharp_lobe)
                 if shot.quality == "final":
                     medium, groups = _skin_tone_medium(media, (owner, tuple(material.diffuse_color)),
                                                        skin_medium, meters_per_unit)
