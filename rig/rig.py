@@ -110,12 +110,13 @@ function; reverse-mode AD through the symbolic morph loop is not exercised yet.
 from __future__ import annotations
 
 import gc
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import animation as anim_mod
 from .attributes import AttributeLayout, blend_attributes, check_dof_values
+from .strain import StrainLayout, vertex_strain
 from .backend import Float, TensorXf, UInt32, dr, jit
 from .character import Character, MeshTopology, SkinnedMesh
 from .errors import RigError
@@ -232,6 +233,9 @@ class MeshFrames:
     normals: TensorXf | None
     space: str = "mesh"
     attributes: dict = field(default_factory=dict)
+    # TensorXf (F, N, 3) per-vertex (Cuu, Cuv, Cvv) against the rest shape (rig/strain.py),
+    # or None: only for meshes with UVs, when the rig's ``strain_outputs`` is set
+    strain: TensorXf | None = None
 
     def numpy(self) -> tuple[np.ndarray, np.ndarray | None]:
         """(points (F, N, 3) float32, normals (F, N, 3) float32 or None)."""
@@ -474,6 +478,10 @@ class Rig:
         self._opaque: dict[int, object] = {}  # int -> opaque UInt32 (no memset kernel per call)
         self._plans = tuple(_MeshPlan(m, skel, self._channel_index, skinning or m.skinning_method)
                             for m in character.meshes)
+        # Whether evaluate also returns each mesh's surface strain (MeshFrames.strain; set once,
+        # by whoever renders strain-driven skin detail); layouts built on first use.
+        self.strain_outputs = False
+        self._strain_layouts: dict = {}
 
     @classmethod
     def from_usd(cls, source, skel_root: str | None = None, skinning: str | None = None) -> "Rig":
@@ -663,7 +671,17 @@ class Rig:
             if xforms is not None and plan.per_frame[space]:
                 xf = _to_device(_space_rows(xforms[0], xforms[1][plan.path], plan.skinned, space))
             out.append(self._evaluate_mesh(plan, pose, host, F, S, B, Fb, space, dof_values, xf))
+        if self.strain_outputs and attributes:
+            for i, frames in enumerate(out):
+                layout = self._strain_layout(i)
+                if layout is not None:
+                    out[i] = replace(frames, strain=vertex_strain(layout, frames.points))
         return out
+
+    def _strain_layout(self, i: int):
+        if i not in self._strain_layouts:
+            self._strain_layouts[i] = StrainLayout.build(self.meshes[i])
+        return self._strain_layouts[i]
 
     def _host_tables(self, plan: _MeshPlan, host: dict, B: int, Fb: int, want_attrs: bool):
         """The numpy route's per-call kernel tables of one mesh: (rows, frame-blocked

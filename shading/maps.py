@@ -277,6 +277,64 @@ def blend_albedo_blood(base_albedo: TensorXf, shade: TensorXf, melanin: TensorXf
     return _to_tensor(dr.select(on, out, _as_rgb(base_albedo)), shape)
 
 
+# --------------------------------------------------------------------------
+# Strain-driven microstructure (Nagano et al. 2015)
+# --------------------------------------------------------------------------
+
+#: The microstructure's slopes scale by U^-p, U = √C the stretch in the tangent frame
+#: (rig/strain.py): p = 1 is the height field carried with the skin (stretch widens a pore,
+#: compression narrows it); p > 1 also flattens stretched furrows and deepens compressed
+#: ones, as Nagano et al. 2015 observe (they blur and sharpen the displacement map by
+#: convolution; this scales its slopes). The value is ours.
+STRAIN_DETAIL_POWER = 1.5
+
+
+def bake_strain(layout: UVLayout, strain: Float):
+    """Per-vertex ``(Cuu, Cuv, Cvv)`` ((3N,) Float, interleaved; :func:`rig.strain.vertex_strain`
+    one frame) → the three at every texel, (R²,) Floats each, unclamped; (1, 0, 1) at empty texels."""
+    i0, i1, i2, w1, w2 = layout.i0, layout.i1, layout.i2, layout.w1, layout.w2
+    active = i0 != int(EMPTY)
+    out = []
+    for c in range(3):
+        v0 = dr.gather(Float, strain, i0 * 3 + c, active)
+        v1 = dr.gather(Float, strain, i1 * 3 + c, active)
+        v2 = dr.gather(Float, strain, i2 * 3 + c, active)
+        out.append(dr.select(active, dr.fma(w1, v1 - v0, dr.fma(w2, v2 - v0, v0)), 1.0 if c != 1 else 0.0))
+    return tuple(out)
+
+
+def strain_normal(n: Array3f, c, power: float = STRAIN_DETAIL_POWER) -> Array3f:
+    """Tangent-space normals ``n`` of a height map, the skin stretched by ``c`` = (Cuu, Cuv, Cvv)
+    per texel: the height's gradient ``g = −(nx, ny) / nz`` becomes ``U^-p g`` (U = √C, p =
+    :data:`STRAIN_DETAIL_POWER`), renormalised. C = 1 leaves n as it is."""
+    cuu, cuv, cvv = (dr.maximum(c[0], 1e-4), c[1], dr.maximum(c[2], 1e-4))
+    mean = 0.5 * (cuu + cvv)
+    r = dr.sqrt(dr.maximum(dr.square(0.5 * (cuu - cvv)) + cuv * cuv, 0.0))
+    lam1, lam2 = dr.maximum(mean + r, 1e-4), dr.maximum(mean - r, 1e-4)  # eigenvalues of C
+    theta = 0.5 * dr.atan2(2.0 * cuv, cuu - cvv)  # the larger one's direction
+    co, si = dr.cos(theta), dr.sin(theta)
+    s1, s2 = dr.power(lam1, -0.5 * power), dr.power(lam2, -0.5 * power)
+    inv_z = dr.rcp(dr.maximum(n.z, 1e-4))
+    gx, gy = -n.x * inv_z, -n.y * inv_z
+    a = co * gx + si * gy  # along the first principal direction
+    b = -si * gx + co * gy
+    a, b = a * s1, b * s2
+    hx, hy = co * a - si * b, si * a + co * b
+    return dr.normalize(Array3f(-hx, -hy, 1.0))
+
+
+def strain_normal_np(n: np.ndarray, c: np.ndarray, power: float = STRAIN_DETAIL_POWER) -> np.ndarray:
+    """NumPy :func:`strain_normal`: n (..., 3), c (..., 3) → (..., 3) float32 (an eigen-solve, not
+    the closed form: an independent reference)."""
+    C = np.stack([np.stack([c[..., 0], c[..., 1]], -1), np.stack([c[..., 1], c[..., 2]], -1)], -2).astype(np.float64)
+    lam, vec = np.linalg.eigh(C)
+    U = vec @ (np.maximum(lam, 1e-4)[..., None] ** (-0.5 * power) * np.swapaxes(vec, -1, -2))
+    g = -n[..., :2] / np.maximum(n[..., 2:], 1e-4)
+    h = (U @ g[..., None])[..., 0]
+    out = np.concatenate([-h, np.ones(h.shape[:-1] + (1,))], axis=-1)
+    return (out / np.linalg.norm(out, axis=-1, keepdims=True)).astype(np.float32)
+
+
 def _blend_normal_rgb(b: Array3f, w: Array3f, m: Float) -> Array3f:
     dz = dr.fma(m, w.z - 1.0, 1.0)  # lerp((0, 0, 1), w, m)
     n = Array3f(dr.fma(m, w.x, b.x), dr.fma(m, w.y, b.y), b.z * dz)  # whiteout
@@ -307,13 +365,20 @@ def blend_roughness(base_roughness: TensorXf, mask: TensorXf, delta: TensorXf) -
     return TensorXf(out, shape=shape)
 
 
-def blend_frame(layout: UVLayout, maps: dict, blush, wrinkle, tint) -> dict:
+def _strained(layout: UVLayout, normal: TensorXf, strain) -> TensorXf:
+    shape = _texels(normal, 3, "base_normal")
+    return _to_tensor(strain_normal(_as_rgb(normal), bake_strain(layout, strain)), shape)
+
+
+def blend_frame(layout: UVLayout, maps: dict, blush, wrinkle, tint, strain=None) -> dict:
     """One frame: both masks and the three blended maps, evaluated together.
 
     layout: the face's :class:`UVLayout`; maps: device maps
     (:meth:`shading.skin_textures.SkinMaps.to_device`: ``albedo``,
     ``roughness``, ``normal``, ``wrinkle_normal``, ``wrinkle_roughness``);
-    blush, wrinkle: (N,) per-vertex values; tint: (3,) :func:`blush_tint`.
+    blush, wrinkle: (N,) per-vertex values; tint: (3,) :func:`blush_tint`; strain: (3N,)
+    Float per-vertex ``(Cuu, Cuv, Cvv)`` (:func:`rig.strain.vertex_strain`) deforming the pore
+    normals (:func:`strain_normal`), or None.
     Returns dict of TensorXf: ``blush_mask``, ``wrinkle_mask`` (R, R),
     ``albedo`` (R, R, 3), ``normal`` (R, R, 3), ``roughness`` (R, R) — evaluated."""
     blush_mask = bake_mask(layout, blush)
@@ -326,7 +391,8 @@ def blend_frame(layout: UVLayout, maps: dict, blush, wrinkle, tint) -> dict:
         "blush_mask": blush_mask,
         "wrinkle_mask": wrinkle_mask,
         "albedo": albedo,
-        "normal": blend_normal(maps["normal"], maps["wrinkle_normal"], wrinkle_mask),
+        "normal": blend_normal(maps["normal"] if strain is None else _strained(layout, maps["normal"], strain),
+                               maps["wrinkle_normal"], wrinkle_mask),
         "roughness": blend_roughness(maps["roughness"], wrinkle_mask, maps["wrinkle_roughness"]),
     }
     dr.eval(*out.values())
@@ -386,8 +452,22 @@ def blend_roughness_np(base: np.ndarray, mask: np.ndarray, delta: np.ndarray) ->
     return np.where(mask > 0, np.clip(base + mask * delta, 0, 1), base).astype(np.float32)
 
 
-def blend_frame_np(layout: UVLayout, maps: dict, blush, wrinkle, tint) -> dict:
-    """NumPy :func:`blend_frame`; maps: :class:`~shading.skin_textures.SkinMaps` arrays by name."""
+def _bake_strain_np(layout: UVLayout, strain: np.ndarray) -> np.ndarray:
+    v = np.asarray(strain, np.float32).reshape(-1, 3)
+    p = layout.points_np
+    ok = p[:, 0] != EMPTY
+    idx = np.where(ok[:, None], p, 0).astype(np.intp)
+    w1, w2 = layout.weights_np[:, :1], layout.weights_np[:, 1:]
+    v0 = v[idx[:, 0]]
+    out = v0 + w1 * (v[idx[:, 1]] - v0) + w2 * (v[idx[:, 2]] - v0)
+    out[~ok] = (1.0, 0.0, 1.0)
+    R = layout.resolution
+    return out.reshape(R, R, 3)
+
+
+def blend_frame_np(layout: UVLayout, maps: dict, blush, wrinkle, tint, strain=None) -> dict:
+    """NumPy :func:`blend_frame`; maps: :class:`~shading.skin_textures.SkinMaps` arrays by name;
+    strain: (N, 3) per-vertex ``(Cuu, Cuv, Cvv)`` or None."""
     bm = bake_mask_np(layout, blush)
     wm = bake_mask_np(layout, wrinkle)
     if "melanin" in maps:
@@ -398,7 +478,8 @@ def blend_frame_np(layout: UVLayout, maps: dict, blush, wrinkle, tint) -> dict:
         "blush_mask": bm,
         "wrinkle_mask": wm,
         "albedo": albedo,
-        "normal": blend_normal_np(maps["normal"], maps["wrinkle_normal"], wm),
+        "normal": blend_normal_np(maps["normal"] if strain is None else strain_normal_np(
+            maps["normal"], _bake_strain_np(layout, strain)), maps["wrinkle_normal"], wm),
         "roughness": blend_roughness_np(maps["roughness"], wm, maps["wrinkle_roughness"]),
     }
 
@@ -406,6 +487,7 @@ def blend_frame_np(layout: UVLayout, maps: dict, blush, wrinkle, tint) -> dict:
 __all__ = [
     "HBO2_EXTINCTION", "DEFAULT_BLUSH_DENSITY", "skin_penetration_depth_cm", "blush_transmittance_sd",
     "blush_tint",
+    "STRAIN_DETAIL_POWER", "bake_strain", "strain_normal", "strain_normal_np",
     "FLUSH_BLOOD_GAIN", "blend_albedo_blood", "blend_albedo_blood_np",
     "bake_mask", "blend_albedo", "blend_normal", "blend_roughness", "blend_frame",
     "bake_mask_np", "blend_albedo_np", "blend_normal_np", "blend_roughness_np", "blend_frame_np",

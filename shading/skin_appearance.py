@@ -56,7 +56,7 @@ REGIONS = ("lips", "cheeks", "nose_tip", "ears", "eyelids", "beard", "forehead")
 #: darker skin; forehead: a little more melanin (sun) and less blood; beard shadow:
 #: stubble below the surface, darker (shade) with slightly less red.
 REGION_CHROMOPHORES: dict[str, tuple[float, float, float]] = {
-    "lips": (0.55, 6.0, 1.0),
+    "lips": (0.8, 5.0, 1.0),
     "cheeks": (1.0, 2.0, 1.0),
     "nose_tip": (1.05, 1.8, 1.0),
     "ears": (0.95, 1.7, 1.0),

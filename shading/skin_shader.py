@@ -112,12 +112,19 @@ class SkinTextureSet:
     def __repr__(self) -> str:
         return f"SkinTextureSet({self.material.path}, {self.resolution}x{self.resolution}, tile={self.tile})"
 
-    def frame(self, blush: Float | None, wrinkle: Float | None) -> dict[str, TensorXf]:
+    @property
+    def wants_strain(self) -> bool:
+        """Whether the maps hold microstructure that the surface's strain deforms."""
+        return self.sharp_lobe is not None
+
+    def frame(self, blush: Float | None, wrinkle: Float | None, strain: Float | None = None) -> dict[str, TensorXf]:
         """The blended maps for per-point ``blush`` / ``wrinkle`` ((N,) Float in [0, 1];
-        None: 0 everywhere). Returns TensorXf: ``albedo``, ``normal`` (encoded),
+        None: 0 everywhere) and ``strain`` ((3N,) Float, :func:`rig.strain.vertex_strain`'s
+        frame; None: at rest). Returns TensorXf: ``albedo``, ``normal`` (encoded),
         ``roughness``, ``blush_mask``, ``wrinkle_mask`` (module docstring), evaluated."""
         out = blend_frame(self.layout, self.maps, self._zeros if blush is None else blush,
-                          self._zeros if wrinkle is None else wrinkle, self.tint)
+                          self._zeros if wrinkle is None else wrinkle, self.tint,
+                          strain=strain if self.wants_strain else None)
         encoded = TensorXf(dr.fma(out["normal"].array, 0.5, 0.5), out["normal"].shape)
         albedo = out["albedo"]
         if self._gain is not None:

@@ -503,6 +503,9 @@ class ShotRenderer:
         self.prepare(frames)
         if self._handle is None:
             self._handle = build_scene(self.shot, self._rigs, self.options.texture_resolution)
+            if any(part.skin is not None and part.skin.wants_strain for part in self._handle.parts):
+                for rig in self._rigs:  # the skin's microstructure follows the surface's strain
+                    getattr(rig, "rig", rig).strain_outputs = True
             self.build_seconds = time.perf_counter() - t0
 
     def render(self, frames: Iterable[int], out_dir: str | Path, *, attempts: dict[int, int] | None = None,

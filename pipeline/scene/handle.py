@@ -240,7 +240,10 @@ class SceneHandle:
                 t_maps = time.perf_counter()
                 layers = [_gained(frame_values(frames.attributes, layer, batch_index, n), layer_gains.get(layer))
                           for layer in ("blush", "wrinkle")]
-                maps = _scaled_maps(part.skin.frame(*layers), skin_gains.get(part.key, {}))
+                strain = None if getattr(frames, "strain", None) is None else dr.gather(  # the cage's, not the refined mesh's
+                    mi.Float, frames.strain.array,
+                    dr.arange(backend.UInt32, 3 * n) + dr.opaque(backend.UInt32, batch_index * n * 3))
+                maps = _scaled_maps(part.skin.frame(*layers, strain=strain), skin_gains.get(part.key, {}))
                 for name, key in part.map_keys.items():
                     self.params[key] = maps[name]
                 self.maps[part.key] = maps
