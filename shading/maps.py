@@ -306,20 +306,24 @@ def bake_strain(layout: UVLayout, strain: Float):
 def strain_normal(n: Array3f, c, power: float = STRAIN_DETAIL_POWER) -> Array3f:
     """Tangent-space normals ``n`` of a height map, the skin stretched by ``c`` = (Cuu, Cuv, Cvv)
     per texel: the height's gradient ``g = −(nx, ny) / nz`` becomes ``U^-p g`` (U = √C, p =
-    :data:`STRAIN_DETAIL_POWER`), renormalised. C = 1 leaves n as it is."""
+    :data:`STRAIN_DETAIL_POWER`), renormalised. C = 1 leaves n as it is.
+
+    No trigonometry: with C's eigenvalues λ₁ ≥ λ₂, ``U^-p = s₂ I + (s₁ − s₂) (C − λ₂ I) / (λ₁ − λ₂)``,
+    ``sᵢ = λᵢ^(−p/2)`` (the spectral projector; s₂ I where the two are equal)."""
     cuu, cuv, cvv = (dr.maximum(c[0], 1e-4), c[1], dr.maximum(c[2], 1e-4))
     mean = 0.5 * (cuu + cvv)
     r = dr.sqrt(dr.maximum(dr.square(0.5 * (cuu - cvv)) + cuv * cuv, 0.0))
-    lam1, lam2 = dr.maximum(mean + r, 1e-4), dr.maximum(mean - r, 1e-4)  # eigenvalues of C
-    theta = 0.5 * dr.atan2(2.0 * cuv, cuu - cvv)  # the larger one's direction
-    co, si = dr.cos(theta), dr.sin(theta)
-    s1, s2 = dr.power(lam1, -0.5 * power), dr.power(lam2, -0.5 * power)
+    lam1, lam2 = dr.maximum(mean + r, 1e-4), dr.maximum(mean - r, 1e-4)
+    if power == 1.5:  # λ^-0.75 = λ^-1/2 · λ^-1/4: two reciprocal roots, cheaper than a power
+        r1, r2 = dr.rsqrt(lam1), dr.rsqrt(lam2)
+        s1, s2 = r1 * dr.sqrt(r1), r2 * dr.sqrt(r2)
+    else:
+        s1, s2 = dr.power(lam1, -0.5 * power), dr.power(lam2, -0.5 * power)
+    k = dr.select(lam1 - lam2 > 1e-6, (s1 - s2) / (lam1 - lam2), 0.0)
+    m_uu, m_uv, m_vv = dr.fma(k, cuu - lam2, s2), k * cuv, dr.fma(k, cvv - lam2, s2)
     inv_z = dr.rcp(dr.maximum(n.z, 1e-4))
     gx, gy = -n.x * inv_z, -n.y * inv_z
-    a = co * gx + si * gy  # along the first principal direction
-    b = -si * gx + co * gy
-    a, b = a * s1, b * s2
-    hx, hy = co * a - si * b, si * a + co * b
+    hx, hy = dr.fma(m_uu, gx, m_uv * gy), dr.fma(m_uv, gx, m_vv * gy)
     return dr.normalize(Array3f(-hx, -hy, 1.0))
 
 
