@@ -119,6 +119,10 @@ def vertex_attribute(primvar: str) -> str:
 
 
 QUALITIES = ("preview", "final")
+# Texels per side of the face's skin maps (a SkinMapsSpec with wrinkles) at ``final`` when the
+# job does not say: pores (0.1–0.5 mm) need texels under 0.1 mm on the ICT face's 30 cm tile.
+# ``preview`` keeps the asset's own resolution (1024), where pores fade out (sub-texel).
+FINAL_FACE_TEXELS = 4096
 
 # --- final quality: skin as a random walk in a participating medium ------------------
 # Mitsuba 3 has no diffusion-SSS BSDF; its route is a boundary around a scattering

@@ -31,8 +31,8 @@ from pipeline.scene.sensor import sensor_dict
 from pipeline.shot.shutter import motion_timeline
 from pipeline.shot.data import Shot
 from rig.subdivision import SCHEMES, Refinement, SubdivisionError, refine
-from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, emitter_for, final_albedo_gain,
-                               opacity_cutout, skin_bsdf, vertex_attribute)
+from shading.materials import (FINAL_FACE_TEXELS, FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, emitter_for,
+                               final_albedo_gain, opacity_cutout, skin_bsdf, vertex_attribute)
 from shading.materials import skin_medium as skin_medium_homogeneous
 from shading.skin_shader import SkinTextureSet
 from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
@@ -133,7 +133,10 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             props = mi.Properties()
             if material is not None and material.skin_maps is not None and st is not None:
                 gain = final_albedo_gain(material.diffuse_color) if shot.quality == "final" else None
-                skin = SkinTextureSet(cage, cage_groups[name], material, texture_resolution, albedo_gain=gain)
+                texels = texture_resolution
+                if texels is None and shot.quality == "final" and material.skin_maps.wrinkles:
+                    texels = max(material.skin_maps.resolution, FINAL_FACE_TEXELS)
+                skin = SkinTextureSet(cage, cage_groups[name], material, texels, albedo_gain=gain)
                 maps = skin.frame(None, None)
                 bsdf = skin_bsdf(material, maps["albedo"], maps["roughness"], maps["normal"], shot.quality,
                                  sharp_lobe=skin.sharp_lobe)
