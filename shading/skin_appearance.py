@@ -183,7 +183,7 @@ class AppearanceMaps:
     base: tuple[float, float]
     regions: dict
 
-    def albedo(self, blush_blood_gain=None) -> np.ndarray:
+    def albedo(self) -> np.ndarray:
         """(R, R, 3) linear albedo at blush 0 (NumPy; the renderer's is :mod:`shading.maps`)."""
         return self.shade * lut_lookup_np(self.melanin, self.blood)
 

@@ -178,3 +178,22 @@ def test_blush_raises_the_cheeks_a_star_in_a_render_and_leaves_the_forehead(tmp_
           f"forehead {a_star['forehead', 0]:.2f} -> {a_star['forehead', 1]:.2f}")
     assert d_cheek > 2.0  # a flush, not a just-noticeable difference
     assert abs(d_forehead) < 0.2 * d_cheek
+
+
+def test_haemoglobin_blending_checks_its_maps_and_matches_numpy(mesh):
+    from rig.backend import TensorXf
+    from shading.maps import blend_albedo_blood, blend_albedo_blood_np
+
+    layout = UVLayout.build(mesh, 32, faces="M_Face")
+    look = appearance_maps(mesh, layout, TONE)
+    mask = np.linspace(0, 1, 32 * 32, dtype=np.float32).reshape(32, 32)
+    dev = [TensorXf(np.ascontiguousarray(a, np.float32)) for a in (look.albedo(), look.shade, look.melanin, look.blood)]
+    out = blend_albedo_blood(*dev, TensorXf(mask)).numpy()
+    np.testing.assert_allclose(out, blend_albedo_blood_np(look.albedo(), look.shade, look.melanin, look.blood, mask),
+                               atol=2e-6)
+    np.testing.assert_array_equal(out[mask == 0], look.albedo()[mask == 0])  # no blush: the base, bit for bit
+    assert (out[..., 1][mask > 0.5] < look.albedo()[..., 1][mask > 0.5]).all()  # more blood: less green
+    with pytest.raises(ValueError, match=r"blood: expected \(32, 32\), got \(16, 16\)"):
+        blend_albedo_blood(dev[0], dev[1], dev[2], TensorXf(np.zeros((16, 16), np.float32)), TensorXf(mask))
+    with pytest.raises(ValueError, match=r"shade: expected \(R, R, 3\), got \(32, 32, 4\)"):
+        blend_albedo_blood(dev[0], TensorXf(np.zeros((32, 32, 4), np.float32)), dev[2], dev[3], TensorXf(mask))
