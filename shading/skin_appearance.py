@@ -305,8 +305,7 @@ def face_maps(mesh: MeshTopology, layout: UVLayout, seed: int = DEFAULT_SEED, to
             else np.asarray(tone_linear, np.float64).reshape(3))
     maps = skin_maps(mesh, layout, seed=seed, face_subset=face_subset, tone_linear=tone)
     look = appearance_maps(mesh, layout, tone, seed, chromophores, face_subset)
-    pores, lines = microstructure_maps(mesh, layout, look.regions, seed, *texel_sizes(
-        layout, layout.interpolate_np(mesh.rest_points)))
+    pores, lines = microstructure_maps(mesh, layout, look.regions, seed, texel_size_cm(mesh, layout))
     normal = height_to_normal(pores + lines, *texel_sizes(layout, layout.interpolate_np(mesh.rest_points)))
     return replace(maps, albedo=look.albedo(), normal=normal, roughness=broad_roughness(look.regions, pores),
                    sharp_lobe=sharp_weight(look.regions, pores), appearance=look, pores=pores, lines=lines)

@@ -75,18 +75,19 @@ def microstructure_height(p, regions: dict, texel_cm, seed: int):
     return pores, lines
 
 
-def microstructure_maps(mesh, layout, regions: dict, seed: int, texel_col: np.ndarray, texel_row: np.ndarray):
+def microstructure_maps(mesh, layout, regions: dict, seed: int, texel_cm: float):
     """(pores (R, R), lines (R, R)) float32 height maps, cm, of a layout's texels.
 
     regions: (R, R) region weights by name (:class:`shading.skin_appearance.AppearanceMaps`
-    ``regions``); texel_col, texel_row: (R, R) texel sizes on the rest surface, cm (the
-    smaller one decides what can be drawn)."""
+    ``regions``); texel_cm: the layout's typical texel size on the rest surface, cm
+    (:func:`shading.skin_appearance.texel_size_cm`), which decides what can be drawn. One
+    figure for the map, not each texel's own: those change from triangle to triangle, and
+    fading by them drew the triangles as a patchwork of stronger and weaker lines."""
     R = layout.resolution
     pos = layout.interpolate_np(mesh.rest_points).reshape(-1, 3)
     p = Array3f(*[Float(np.ascontiguousarray(pos[:, k])) for k in range(3)])
     w = {k: Float(np.ascontiguousarray(regions[k], np.float32).ravel()) for k in ("lips", "cheeks", "nose_tip")}
-    texel = Float(np.ascontiguousarray(np.minimum(texel_col, texel_row), np.float32).ravel())
-    pores, lines = microstructure_height(p, w, texel, seed)
+    pores, lines = microstructure_height(p, w, float(texel_cm), seed)
     dr.eval(pores, lines)
     filled = layout.filled_np.ravel()
     out = [np.where(filled, a.numpy(), 0.0).astype(np.float32).reshape(R, R) for a in (pores, lines)]
