@@ -7,7 +7,8 @@ specular colour), a
 ``UsdPrimvarReader_*`` feeding one of them gives the primvar it reads, a
 ``UsdUVTexture`` the texture file (:class:`shading.materials.TextureFile`),
 and ``facerender:skinMaps*`` the procedural skin maps
-(:class:`shading.materials.SkinMapsSpec`). Anything else is warned about,
+(:class:`shading.materials.SkinMapsSpec`), ``facerender:eyeMap*`` a procedural
+eye map (:class:`shading.materials.EyeMapSpec`). Anything else is warned about,
 naming the prim and the input; nothing is dropped silently. Two inputs are
 read only to be warned about: ``occlusion`` (for real-time renderers; a path
 tracer computes occlusion itself) and ``displacement`` (Mitsuba 3 has none). Read once per shot (by
@@ -21,7 +22,8 @@ from pathlib import Path
 
 from pxr import Usd, UsdShade
 
-from shading.materials import CLEARCOAT_ROUGHEST, TEXTURE_INPUTS, Material, SkinMapsSpec, TextureFile
+from shading.materials import (CLEARCOAT_ROUGHEST, EYE_MAP_KINDS, TEXTURE_INPUTS, EyeMapSpec, Material, SkinMapsSpec,
+                               TextureFile)
 
 
 class MaterialError(ValueError):
@@ -115,6 +117,50 @@ def _skin_maps_spec(path: Path, prim) -> SkinMapsSpec | None:
     return SkinMapsSpec(**values)
 
 
+# facerender:eyeMap:<name> -> (EyeMapSpec field, what it must be)
+_EYE_MAP_VALUES = {"center": ("center", "a point3f"), "axis": ("axis", "a non-zero vector3f"),
+                   "limbusDeg": ("limbus_deg", "an angle in (0, 90) degrees"),
+                   "pupilDeg": ("pupil_deg", "an angle in (0, limbusDeg) degrees"),
+                   "resolution": ("resolution", "16..8192 texels"), "seed": ("seed", "an int")}
+
+
+def _eye_map_spec(path: Path, prim) -> EyeMapSpec | None:
+    """``facerender:eyeMap*`` on a Material prim (see :class:`shading.materials.EyeMapSpec`)."""
+    attr = prim.GetAttribute("facerender:eyeMap")
+    if not attr or attr.Get() is None:
+        return None
+    kind = str(attr.Get())
+    if kind not in EYE_MAP_KINDS:
+        raise _error(path, prim.GetPath(), f"facerender:eyeMap = {kind!r}; choose one of {', '.join(EYE_MAP_KINDS)}")
+    values = {}
+    for name, (field_name, what) in _EYE_MAP_VALUES.items():
+        a = prim.GetAttribute(f"facerender:eyeMap:{name}")
+        v = a.Get() if a else None
+        if v is None:
+            if name in ("center", "axis"):
+                raise _error(path, prim.GetPath(), f"facerender:eyeMap = {kind!r} needs facerender:eyeMap:{name}")
+            continue
+        try:
+            if name in ("center", "axis"):
+                v = tuple(float(c) for c in v)
+                ok = len(v) == 3 and all(abs(c) < 1e30 for c in v) and (name != "axis" or max(map(abs, v)) > 0)
+            elif name in ("resolution", "seed"):
+                ok = isinstance(v, int) and not isinstance(v, bool) and (name != "resolution" or 16 <= v <= 8192)
+            else:
+                v = float(v)
+                ok = 0.0 < v < 90.0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise _error(path, prim.GetPath(), f"facerender:eyeMap:{name} = {v!r} is not {what}")
+        values[field_name] = v
+    spec = EyeMapSpec(kind, **values)
+    if spec.pupil_deg >= spec.limbus_deg:
+        raise _error(path, prim.GetPath(), f"facerender:eyeMap:pupilDeg = {spec.pupil_deg:g} is not smaller "
+                     f"than facerender:eyeMap:limbusDeg = {spec.limbus_deg:g}")
+    return spec
+
+
 def _preview_surface(path: Path, prim, surface) -> Material:
     """The Material of one UsdPreviewSurface ``surface`` of Material prim ``prim``."""
     where = surface.GetPath()
@@ -180,6 +226,7 @@ def _preview_surface(path: Path, prim, surface) -> Material:
     kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
     kwargs["opacity_primvar"] = primvars.get("opacity")
     kwargs["skin_maps"] = _skin_maps_spec(path, prim)
+    kwargs["eye_map"] = _eye_map_spec(path, prim)
     kwargs["textures"] = textures
     return Material(str(prim.GetPath()), **kwargs)
 

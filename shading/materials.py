@@ -32,6 +32,35 @@ class SkinMapsSpec:
     wrinkles: bool = True
 
 
+#: The kinds of procedural eye map (:mod:`shading.eye_maps`).
+EYE_MAP_KINDS = ("iris", "sclera")
+
+
+@dataclass(frozen=True)
+class EyeMapSpec:
+    """A material's recipe for a procedural eye albedo map (:mod:`shading.eye_maps`), baked
+    once per scene build into the mesh's UV layout; it replaces ``diffuseColor`` (whose
+    value is the map's mean tone). Authored on the Material prim (by the ICT importer for
+    the iris and sclera groups)::
+
+        uniform token    facerender:eyeMap = "iris" | "sclera"
+        uniform point3f  facerender:eyeMap:center      (the eye's centre, mesh rest space, cm)
+        uniform vector3f facerender:eyeMap:axis        (its optical axis, towards the cornea)
+        uniform float    facerender:eyeMap:limbusDeg   (the iris's radius as an angle, default 20)
+        uniform float    facerender:eyeMap:pupilDeg    (the pupil's at rest, default 6)
+        uniform int      facerender:eyeMap:resolution  (texels per side, default 1024)
+        uniform int      facerender:eyeMap:seed        (default 0)
+    """
+
+    kind: str
+    center: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    limbus_deg: float = 20.0
+    pupil_deg: float = 6.0
+    resolution: int = 1024
+    seed: int = 0
+
+
 @dataclass(frozen=True)
 class TextureFile:
     """A ``UsdUVTexture`` that feeds one UsdPreviewSurface input (:mod:`shading.texture_files`).
@@ -104,6 +133,8 @@ class Material:
     opacity_primvar: str | None = None
     # A per-frame skin texture set (blush and wrinkle blended in), or None.
     skin_maps: SkinMapsSpec | None = None
+    # A procedural eye albedo map (iris or sclera) in place of diffuseColor, or None.
+    eye_map: EyeMapSpec | None = None
     # Inputs read from texture files: input name -> TextureFile (TEXTURE_INPUTS).
     textures: dict = field(default_factory=dict)
 
@@ -258,12 +289,12 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
 
     ``opacity_threshold`` > 0: a cut-out, rendered through a ``mask`` of 0s and 1s
     (:func:`opacity_cutout`) at either quality.
-    Otherwise opacity < 1 (or an opacity primvar): ``preview`` renders a see-through
-    ``mask`` layer. ``final`` follows UsdPreviewSurface's meaning of a
-    translucent surface with an ``ior``: where it is not opaque it is a
-    refractive ``dielectric`` (the ICT cornea, ior 1.376, and tear film); a
-    translucent material with ior 1 stays a mask (the eye-occlusion and
-    eye-blend layers and lash cards, which soften and shadow rather than refract)."""
+    Otherwise opacity < 1 (or an opacity primvar) with an ``ior`` > 1 follows
+    UsdPreviewSurface's meaning of a translucent surface: where it is not opaque it is a
+    clear interface (:func:`clear_interface`: the ICT cornea, ior 1.376, and tear film),
+    which reflects the lights at both qualities and at ``final`` refracts; a translucent
+    material with ior 1 is a see-through ``mask`` (the eye-occlusion and eye-blend layers
+    and lash cards, which soften and shadow rather than refract)."""
     _check_quality(quality)
     if material is None:
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.18, 0.18, 0.18]}}
@@ -315,14 +346,27 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
         bsdf = {"type": "normalmap", "normalmap": bitmap("normal"), "bsdf": bsdf}
     if opacity is None:
         return bsdf
-    if quality == "final" and material.ior > 1.01 and not cutout:
-        # weight 0 selects bsdf_0: the clear part refracts, the opaque part is the surface
-        return {"type": "blendbsdf", "weight": opacity,
-                "bsdf_0": {"type": "dielectric", "int_ior": float(material.ior), "ext_ior": 1.0},
+    if material.ior > 1.01 and not cutout:
+        # weight 0 selects bsdf_0, the clear part: a smooth interface whose Fresnel reflection
+        # shows the catch-lights; the opaque part is the surface
+        return {"type": "blendbsdf", "weight": opacity, "bsdf_0": clear_interface(material.ior, quality),
                 "bsdf_1": bsdf}
     if isinstance(opacity, float):
         opacity = {"type": "rgb", "value": [opacity] * 3}
     return {"type": "mask", "opacity": opacity, "material": {"type": "twosided", "material": bsdf}}
+
+
+def clear_interface(ior: float, quality: str) -> dict:
+    """The see-through part of a translucent material with an ior (a cornea, a tear film):
+    ``preview``, a ``thindielectric`` (Fresnel reflection of the lights, light passing
+    straight on); ``final``, the caustic-free cornea of :mod:`shading.cornea` (camera rays
+    refract, light reaches what lies behind as through an index-matched surface: Mitsuba's
+    shadow rays stop at a ``dielectric``)."""
+    if quality == "final":
+        from shading.cornea import cornea_dict
+
+        return cornea_dict(ior)
+    return {"type": "thindielectric", "int_ior": float(ior), "ext_ior": 1.0}
 
 
 def opacity_cutout(opacity, threshold: float):

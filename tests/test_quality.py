@@ -136,14 +136,15 @@ LASHES = Material("/lashes", diffuse_color=(0.03, 0.02, 0.015), opacity=0.5, ior
 OPAQUE = Material("/skin", diffuse_color=(0.5, 0.4, 0.3), ior=1.4)
 
 
-def test_translucent_material_with_an_ior_refracts_only_at_final():
+def test_translucent_material_with_an_ior_refracts_only_at_final_and_reflects_at_both():
     final = bsdf_for(CORNEA, (), "final")
     assert final["type"] == "blendbsdf" and final["weight"] == pytest.approx(0.1)
-    assert final["bsdf_0"] == {"type": "dielectric", "int_ior": pytest.approx(1.376), "ext_ior": 1.0}
+    assert final["bsdf_0"] == {"type": "facerender_caustic_free_cornea", "int_ior": pytest.approx(1.376)}
     assert final["bsdf_1"]["type"] == "principled"
-    preview = bsdf_for(CORNEA, (), "preview")
-    assert preview["type"] == "mask" and "dielectric" not in _types(preview)
-    assert preview["opacity"] == {"type": "rgb", "value": [pytest.approx(0.1)] * 3}
+    preview = bsdf_for(CORNEA, (), "preview")  # reflects (catch-lights) but does not bend rays
+    assert preview["type"] == "blendbsdf" and preview["weight"] == pytest.approx(0.1)
+    assert preview["bsdf_0"] == {"type": "thindielectric", "int_ior": pytest.approx(1.376), "ext_ior": 1.0}
+    assert "dielectric" not in _types(preview) and "facerender_caustic_free_cornea" not in _types(preview)
     # An opacity primvar at final: the blend weight reads it.
     driven = bsdf_for(Material("/tear", opacity_primvar="opacity", ior=1.336), ("opacity",), "final")
     assert driven["type"] == "blendbsdf" and driven["weight"] == {"type": "mesh_attribute",

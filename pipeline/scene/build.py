@@ -34,6 +34,7 @@ from rig.subdivision import SCHEMES, Refinement, SubdivisionError, refine
 from shading.materials import (FINAL_INTEGRATOR, FINAL_MAX_DEPTH, bsdf_for, emitter_for, final_albedo_gain,
                                opacity_cutout, skin_bsdf, vertex_attribute)
 from shading.materials import skin_medium as skin_medium_homogeneous
+from shading.eye_maps import bake_eye_map
 from shading.skin_shader import SkinTextureSet
 from shading.skin_volume import SkinVolumeGrid, register as register_skin_volume, skin_volume_dict
 from shading.texture_files import load_inputs
@@ -281,10 +282,22 @@ def _plain_bsdf(shot: Shot, mesh, name: str, material, attributes: dict, st, dou
     if material is not None and material.textures and st is None:
         warnings.warn(f"{mesh.path}: {name}: {material.path} reads texture files but the mesh has no "
                       "primvars:st; its textures are not used")
-    bsdf = bsdf_for(material, attributes, shot.quality, load_inputs(material) if st is not None else None)
+    textures = load_inputs(material) if st is not None else None
+    if material is not None and material.eye_map is not None and st is not None:
+        textures = dict(textures, diffuseColor=_eye_map_texture(mesh, name, material))
+    bsdf = bsdf_for(material, attributes, shot.quality, textures)
     if double_sided and bsdf["type"] not in ("twosided", "mask"):
         bsdf = {"type": "twosided", "material": bsdf}
     return bsdf
+
+
+def _eye_map_texture(mesh, name: str, material):
+    """The TensorXf (R, R, 3) linear albedo of ``material``'s procedural eye map over the
+    subset ``name`` of ``mesh`` (:func:`shading.eye_maps.bake_eye_map`), baked once here."""
+    from rig.backend import TensorXf
+
+    faces = material_groups(mesh)[name]
+    return TensorXf(bake_eye_map(mesh, faces, material.eye_map, material.diffuse_color))
 
 
 def mesh_sources(rigs, shot: Shot) -> list[tuple]:
