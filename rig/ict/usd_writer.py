@@ -24,7 +24,7 @@ from ..facs import author_facs
 from .blend_shapes import SparseShape
 from .blush_wrinkle import ATTRIBUTES
 from .facekit import JOINTS, SKIN_GROUPS, IctImportError
-from .look import EYE_PRIMVAR_MATERIALS, LOOK, SKIN_MAP_RESOLUTION, SKIN_MAP_SEED, vertex_shading
+from .look import EYE_PRIMVAR_MATERIALS, LOOK, SKIN_MAP_RESOLUTION, SKIN_MAP_SEED, eye_map_recipes, vertex_shading
 from .obj import ObjMesh
 from .rigging import DerivedRig
 
@@ -64,7 +64,7 @@ def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig,
     head = _define_head(stage, mesh, normals, rig, orientation, flush)
     _bind_skinning(head, skel, rig, shapes)
     _define_blend_shapes(stage, shapes)
-    _define_materials(stage, head, mesh, mtl, mtl_path)
+    _define_materials(stage, head, mesh, mtl, mtl_path, eye_map_recipes(mesh, rig))
 
     # FACS action units, emotions and gaze/head controls as DOFs + expressions (rig/facs.py)
     author_facs(stage, "/ICTFace", [s.name for s in shapes])
@@ -158,9 +158,10 @@ def _define_blend_shapes(stage, shapes: list[SparseShape]) -> None:
         bs.GetPrim().SetCustomData(data)
 
 
-def _define_materials(stage, head, mesh: ObjMesh, mtl: dict, mtl_path: Path) -> None:
+def _define_materials(stage, head, mesh: ObjMesh, mtl: dict, mtl_path: Path, eye_maps: dict) -> None:
     """/ICTFace/Looks/<M_Name>: one material per OBJ group, bound to the group's GeomSubset
-    of the head (a partition of its faces)."""
+    of the head (a partition of its faces); eye_maps: material name -> its procedural eye
+    map's values (rig.ict.look.eye_map_recipes)."""
     from pxr import UsdGeom, UsdShade, Vt
 
     UsdGeom.Scope.Define(stage, "/ICTFace/Looks")
@@ -170,6 +171,8 @@ def _define_materials(stage, head, mesh: ObjMesh, mtl: dict, mtl_path: Path) -> 
         if name not in mtl:
             raise IctImportError(f"{mtl_path}: material {name!r} (used by {mesh.path.name}) is not defined")
         mat = _define_material(stage, name, mtl[name])
+        if name in eye_maps:
+            _author_eye_map(mat.GetPrim(), eye_maps[name])
         subset = bind_api.CreateMaterialBindSubset(name, Vt.IntArray.FromNumpy(faces), UsdGeom.Tokens.face)
         UsdShade.MaterialBindingAPI.Apply(subset.GetPrim())
         UsdShade.MaterialBindingAPI(subset.GetPrim()).Bind(mat)
@@ -219,6 +222,21 @@ def _define_material(stage, name: str, m: dict):
                            variability=uniform).Set(name == "M_Face")
     mat.GetPrim().SetCustomData({"facerender:mtl": {k: Vt.FloatArray(v) for k, v in m.items()}})
     return mat
+
+
+def _author_eye_map(prim, recipe: dict) -> None:
+    """``facerender:eyeMap*`` on a Material prim (schema: shading.materials.EyeMapSpec)."""
+    from pxr import Gf, Sdf
+
+    uniform = Sdf.VariabilityUniform
+    types = {"kind": (Sdf.ValueTypeNames.Token, str), "center": (Sdf.ValueTypeNames.Point3f, lambda v: Gf.Vec3f(*v)),
+             "axis": (Sdf.ValueTypeNames.Vector3f, lambda v: Gf.Vec3f(*v)),
+             "limbusDeg": (Sdf.ValueTypeNames.Float, float), "pupilDeg": (Sdf.ValueTypeNames.Float, float),
+             "resolution": (Sdf.ValueTypeNames.Int, int), "seed": (Sdf.ValueTypeNames.Int, int)}
+    for key, value in recipe.items():
+        value_type, convert = types[key]
+        name = "facerender:eyeMap" if key == "kind" else f"facerender:eyeMap:{key}"
+        prim.CreateAttribute(name, value_type, variability=uniform).Set(convert(value))
 
 
 def _validate(stage, path: Path, npoints: int, nshapes: int) -> None:
