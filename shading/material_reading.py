@@ -213,6 +213,7 @@ def _preview_surface(path: Path, prim, surface) -> Material:
                                  ("opacityThreshold", "opacity_threshold")):
         kwargs[field_name] = number(usd_name)
     kwargs["use_specular_workflow"] = bool(int(values.get("useSpecularWorkflow", 0)))
+    kwargs["ior_authored"] = "ior" in values
     if kwargs["use_specular_workflow"]:
         spec = kwargs["specular_color"]
         if max(spec) - min(spec) > 1e-3 or "specularColor" in textures:

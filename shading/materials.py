@@ -119,6 +119,9 @@ class Material:
     metallic: float = 0.0
     opacity: float = 1.0
     ior: float = 1.5
+    # inputs:ior authored (not the spec's fallback): a translucent material then is a clear
+    # interface at preview too (bsdf_for)
+    ior_authored: bool = False
     emissive_color: tuple[float, float, float] = (0.0, 0.0, 0.0)
     clearcoat: float = 0.0
     clearcoat_roughness: float = 0.01
@@ -292,9 +295,12 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
     Otherwise opacity < 1 (or an opacity primvar) with an ``ior`` > 1 follows
     UsdPreviewSurface's meaning of a translucent surface: where it is not opaque it is a
     clear interface (:func:`clear_interface`: the ICT cornea, ior 1.376, and tear film),
-    which reflects the lights at both qualities and at ``final`` refracts; a translucent
-    material with ior 1 is a see-through ``mask`` (the eye-occlusion and eye-blend layers
-    and lash cards, which soften and shadow rather than refract)."""
+    which at ``final`` refracts and reflects the lights; at ``preview`` it is one (a thin
+    dielectric: the catch-lights) where the ior is authored (``ior_authored``), and a
+    see-through ``mask`` where it is the spec's fallback (cards with an opacity map keep
+    their clear alpha). A translucent material with ior 1 is a mask at both qualities
+    (the eye-occlusion and eye-blend layers and lash cards, which soften and shadow
+    rather than refract)."""
     _check_quality(quality)
     if material is None:
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.18, 0.18, 0.18]}}
@@ -346,7 +352,7 @@ def bsdf_for(material: Material | None, vertex_primvars=(), quality: str = "prev
         bsdf = {"type": "normalmap", "normalmap": bitmap("normal"), "bsdf": bsdf}
     if opacity is None:
         return bsdf
-    if material.ior > 1.01 and not cutout:
+    if material.ior > 1.01 and not cutout and (quality == "final" or material.ior_authored):
         # weight 0 selects bsdf_0, the clear part: a smooth interface whose Fresnel reflection
         # shows the catch-lights; the opaque part is the surface
         return {"type": "blendbsdf", "weight": opacity, "bsdf_0": clear_interface(material.ior, quality),

@@ -131,7 +131,8 @@ def _types(d) -> list[str]:
     return out
 
 
-CORNEA = Material("/cornea", diffuse_color=(0.9, 0.9, 0.9), opacity=0.1, ior=1.376)
+CORNEA = Material("/cornea", diffuse_color=(0.9, 0.9, 0.9), opacity=0.1, ior=1.376, ior_authored=True)
+CARD = Material("/card", opacity=0.3)  # translucent, the spec's fallback ior 1.5
 LASHES = Material("/lashes", diffuse_color=(0.03, 0.02, 0.015), opacity=0.5, ior=1.0)
 OPAQUE = Material("/skin", diffuse_color=(0.5, 0.4, 0.3), ior=1.4)
 
@@ -145,6 +146,9 @@ def test_translucent_material_with_an_ior_refracts_only_at_final_and_reflects_at
     assert preview["type"] == "blendbsdf" and preview["weight"] == pytest.approx(0.1)
     assert preview["bsdf_0"] == {"type": "thindielectric", "int_ior": pytest.approx(1.376), "ext_ior": 1.0}
     assert "dielectric" not in _types(preview) and "facerender_caustic_free_cornea" not in _types(preview)
+    # Without an authored ior: a see-through mask at preview (a card's clear alpha), refracting at final.
+    assert bsdf_for(CARD, (), "preview")["type"] == "mask"
+    assert bsdf_for(CARD, (), "final")["bsdf_0"]["type"] == "facerender_caustic_free_cornea"
     # An opacity primvar at final: the blend weight reads it.
     driven = bsdf_for(Material("/tear", opacity_primvar="opacity", ior=1.336), ("opacity",), "final")
     assert driven["type"] == "blendbsdf" and driven["weight"] == {"type": "mesh_attribute",
