@@ -11,6 +11,8 @@
     facerender status OUTDIR [--json]
     facerender bake IN.usd -o OUT.usd [--frames A-B]
     facerender import-ict DIR [-o OUT_DIR]
+    facerender fit-scan SCAN.obj -o OUT_DIR [--color MAP --specular MAP --normal MAP --displacement MAP]
+                        [--landmarks FILE] [--facekit DIR]
     facerender import-capture FILE.csv --character ASSET -o SHOT.usda [--fps 24] [--smooth SECONDS]
                               [--start FRAME] [--timecode-rate RATE]
     facerender info SHOT_OR_ASSET
@@ -377,6 +379,17 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("-o", "--output", type=Path, default=Path("scenes/assets/ict_face"))
     i.set_defaults(func=_cmd_import_ict)
 
+    f = sub.add_parser("fit-scan", help="fit the ICT rig to a head scan (OBJ with UVs) and write the character")
+    f.add_argument("scan", type=Path, metavar="SCAN.obj")
+    f.add_argument("-o", "--output", type=Path, required=True, metavar="OUT_DIR")
+    for name in ("color", "specular", "normal", "displacement"):
+        f.add_argument(f"--{name}", type=Path, metavar="MAP", help=f"the scan's {name} map (checked to decode)")
+    f.add_argument("--landmarks", type=Path, metavar="FILE",
+                   help="the scan's 68 landmark vertices (default: <scan stem>.landmarks.json beside the scan "
+                        "or in scenes/assets/lee_perry_smith)")
+    f.add_argument("--facekit", type=Path, help="the ICT FaceKit folder (default ../shared/assets/ict-facekit)")
+    f.set_defaults(func=_cmd_fit_scan)
+
     c = sub.add_parser("import-capture", help="a Live Link Face style CSV (ARKit coefficients, head and eye "
                                               "angles) as a shot keying a character's controls")
     c.add_argument("input", type=Path, metavar="FILE.csv")
@@ -417,6 +430,18 @@ BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "bake": ("pipeline.bench
            "farm": ("pipeline.bench.bench_farm", "main"),
            "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
            "volume": ("pipeline.bench.bench_volume", "main")}
+
+
+def _cmd_fit_scan(args) -> int:
+    from pipeline.scan_fit import DEFAULT_FACEKIT, fit_scan
+
+    maps = {n: getattr(args, n) for n in ("color", "specular", "normal", "displacement") if getattr(args, n)}
+    report = fit_scan(args.scan, args.output, maps=maps, landmarks=args.landmarks,
+                      facekit=args.facekit or DEFAULT_FACEKIT, progress=True)
+    e = report.fit.error_mm
+    print(f"{report.asset}: scan-to-fit distance over the face median {e['median']:.2f} mm, p95 {e['p95']:.2f} mm "
+          f"({e['count']} scan vertices); fit {report.seconds['fit']:.1f} s, total {report.seconds['total']:.1f} s")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

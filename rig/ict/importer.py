@@ -36,6 +36,7 @@ import math
 import os
 import re
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -83,7 +84,9 @@ def _write_temp(folder: Path, name: str, data: bytes) -> Path:
 
 
 def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_face", *,
-               epsilon: float = EPSILON_CM, progress: bool = True) -> Path:
+               epsilon: float = EPSILON_CM, progress: bool = True, reshape=None,
+               asset_name: str = ASSET_NAME, extra_files: tuple = (), extra_layer_data: dict | None = None,
+               attribution_note: str = "") -> Path:
     """Convert the ICT FaceKit folder into a UsdSkel character; returns the path of the .usdc written.
 
     source_dir: the ICT FaceKit ``FaceXModel`` folder (``generic_neutral_mesh.obj``, the 57
@@ -95,6 +98,13 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
         turns by more than ``NORMAL_EPSILON``). Default ``EPSILON_CM`` = 1e-3 cm (10 um):
         one shape at weight 1 then reproduces its OBJ to within ``epsilon``.
     progress: show a tqdm bar over the expressions.
+    reshape: ``reshape(name, points) -> points`` gives another identity of the same topology
+        (a fitted scan, :mod:`rig.scan`): called with ``"neutral"`` and the neutral's points,
+        then with each expression's name and ICT's points of it, (N, 3) cm in and out. The
+        joints, weights, blush and wrinkle values are then derived from the reshaped points.
+    asset_name, extra_files ((name, bytes) pairs), extra_layer_data, attribution_note: the
+        .usdc's name, more files written beside it, more customLayerData, and text appended
+        to ATTRIBUTION.md (a derived character's own credits).
 
     Raises IctImportError (a ValueError) naming the file and the value for a missing
     file, an expression whose vertex or face count differs from the neutral's, or an
@@ -104,25 +114,33 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
     out = Path(out_dir)
     license_path = _check_source(src, epsilon)
     mesh = read_neutral_obj(src / NEUTRAL_OBJ)
+    if reshape is not None:
+        mesh = replace(mesh, points=np.asarray(reshape("neutral", mesh.points), np.float64))
     mtl_path = src / (mesh.mtllib or MTL_NAME)
     mtl = read_mtl(mtl_path)
     normals_of = _normals_function(mesh)
     neutral_nrm = _neutral_normals(mesh, normals_of)
     jaw_open_path = src / "jawOpen.obj"
-    jaw_open = read_expression_points(jaw_open_path, mesh)
+    jaw_open = _reshaped(reshape, "jawOpen", read_expression_points(jaw_open_path, mesh))
     rig = derive_rig(mesh, jaw_open, jaw_open_path)
     orientation, neutral_nrm = _winding(mesh, rig, neutral_nrm)
     lid_layers = _lid_layers(mesh, rig)
     face_ctx = _face_context(mesh, rig)
     shapes, dropped_sum = _convert_expressions(src, mesh, rig, normals_of, neutral_nrm, orientation, lid_layers,
-                                               face_ctx, epsilon, progress, {"jawOpen": jaw_open})
-    stats = _layer_data(src, shapes, dropped_sum, epsilon)
-    attribution = attribution_markdown(mesh, rig, shapes, stats, orientation).encode()
+                                               face_ctx, epsilon, progress, {"jawOpen": jaw_open}, reshape)
+    stats = {**_layer_data(src, shapes, dropped_sum, epsilon), **(extra_layer_data or {})}
+    attribution = (attribution_markdown(mesh, rig, shapes, stats, orientation) + attribution_note).encode()
 
     def write_usd(tmp: Path) -> None:
         write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
 
-    return _write_outputs(out, write_usd, (("LICENSE", license_path.read_bytes()), ("ATTRIBUTION.md", attribution)))
+    files = (("LICENSE", license_path.read_bytes()), ("ATTRIBUTION.md", attribution), *extra_files)
+    return _write_outputs(out, write_usd, files, asset_name)
+
+
+def _reshaped(reshape, name: str, points: np.ndarray) -> np.ndarray:
+    """``points`` of shape ``name`` on the reshaped identity (import_ict's ``reshape``)."""
+    return points if reshape is None else np.asarray(reshape(name, points), np.float64)
 
 
 def _check_source(src: Path, epsilon: float) -> Path:
@@ -196,7 +214,7 @@ def _face_context(mesh: ObjMesh, rig: DerivedRig) -> FaceContext:
 def _convert_expressions(src: Path, mesh: ObjMesh, rig: DerivedRig, normals_of, neutral_nrm: np.ndarray,
                          orientation: str, lid_layers: dict[int, np.ndarray], face_ctx: FaceContext,
                          epsilon: float, progress: bool,
-                         shape_pts: dict[str, np.ndarray]) -> tuple[list[SparseShape], np.ndarray]:
+                         shape_pts: dict[str, np.ndarray], reshape=None) -> tuple[list[SparseShape], np.ndarray]:
     """Every expression OBJ as a sparse blend shape with its blush and wrinkle offsets, in
     EXPRESSIONS order (``shape_pts``: points already read, by name), and (N,) the sum over
     the shapes of the motion each dropped per vertex (cm)."""
@@ -208,7 +226,7 @@ def _convert_expressions(src: Path, mesh: ObjMesh, rig: DerivedRig, normals_of, 
     dropped_sum = np.zeros(len(mesh.points))
     for name in tqdm(EXPRESSIONS, desc="ICT expressions", unit="shape", disable=not progress):
         path = src / f"{name}.obj"
-        pts = shape_pts.pop(name) if name in shape_pts else read_expression_points(path, mesh)
+        pts = shape_pts.pop(name) if name in shape_pts else _reshaped(reshape, name, read_expression_points(path, mesh))
         # a vertex left without a normal by the shape (collapsed polygons) keeps the neutral's
         shape_nrm = sign * normals_of(pts, sign * neutral_nrm)
         shape, dropped = make_shape(name, path, pts, shape_nrm, mesh.points, neutral_nrm, rig,
@@ -234,11 +252,11 @@ def _layer_data(src: Path, shapes: list[SparseShape], dropped_sum: np.ndarray, e
     }
 
 
-def _write_outputs(out: Path, write_usd, files) -> Path:
+def _write_outputs(out: Path, write_usd, files, asset_name: str = ASSET_NAME) -> Path:
     """Write the .usdc (``write_usd(path)``) and ``files`` ((name, bytes) pairs) into ``out``:
     everything goes to temporary names first; renames happen only once all are written."""
     out.mkdir(parents=True, exist_ok=True)
-    final = out / ASSET_NAME
+    final = out / asset_name
     temps: list[tuple[Path, Path]] = []
     try:
         fd, tmp_name = tempfile.mkstemp(dir=out, prefix=".ict_face.", suffix=".usdc")

@@ -1,0 +1,170 @@
+"""``facerender fit-scan``: the ICT rig fitted to a head scan and written as a character.
+
+The steps: read the scan (:mod:`rig.scan.scan_mesh`) and check its texture files decode,
+before anything else; fit the ICT head to it (:func:`rig.scan.register.register`:
+similarity from the landmark file, identity coefficients, Laplacian-regularised
+closest-point refinement, rigid parts following); carry ICT's 57 expressions onto the
+fitted identity as ICT's own additive deltas (:func:`additive_expressions`, measured in
+``fit_report.json``); then convert it exactly as ``import-ict`` converts ICT's head
+(:func:`rig.ict.importer.import_ict` with the fitted points), so the joints, skin
+weights, blush and wrinkle values are re-derived the same way. A fit that diverges is
+reported (ScanFitError naming the scan) and nothing is written.
+
+Output folder ``OUT`` (written through temporary names, renamed at the end):
+``<OUT name>.usdc`` (defaultPrim ``/ICTFace``, the same contract as ``ict_face``),
+``LICENSE`` (ICT's MIT), ``LICENSE-scan.txt`` (the scan's licence, verbatim),
+``ATTRIBUTION.md`` (both credits), ``fit_report.json`` (the fit's figures).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rig.scan.errors import ScanFitError
+from rig.scan.ict_head import load_ict_head
+from rig.scan.landmarks import read_scan_landmarks
+from rig.scan.register import FitResult, FitSettings, register
+from rig.scan.scan_mesh import read_scan_obj
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_FACEKIT = REPO.parent / "shared" / "assets" / "ict-facekit"
+#: Where committed landmark files live when the scan's folder has none (``<scan stem>.landmarks.json``).
+LANDMARK_FOLDERS = (REPO / "scenes" / "assets" / "lee_perry_smith",)
+MAP_NAMES = ("color", "specular", "normal", "displacement")
+
+
+@dataclass(frozen=True)
+class ScanFitReport:
+    """What ``fit_scan`` wrote and measured. asset: the .usdc; seconds: wall time per step."""
+
+    asset: Path
+    fit: FitResult
+    seconds: dict
+
+
+def find_landmarks(scan: Path, landmarks: Path | None) -> Path:
+    """The landmark file: ``landmarks`` if given, else ``<stem>.landmarks.json`` beside the
+    scan or in :data:`LANDMARK_FOLDERS`; ScanFitError naming the places looked in."""
+    if landmarks is not None:
+        return Path(landmarks)
+    places = [scan.parent / f"{scan.stem}.landmarks.json"] + [d / f"{scan.stem}.landmarks.json" for d in LANDMARK_FOLDERS]
+    for p in places:
+        if p.is_file():
+            return p
+    raise ScanFitError("no landmark file for this scan (looked for " + ", ".join(map(str, places))
+                       + "); pass --landmarks", file=scan)
+
+
+def check_textures(maps: dict[str, Path]) -> dict[str, tuple[int, int, int]]:
+    """Each map must exist and decode: name -> (width, height, channels); ScanFitError naming the file."""
+    import OpenImageIO as oiio
+
+    out = {}
+    for name, path in maps.items():
+        path = Path(path)
+        if not path.is_file():
+            raise ScanFitError(f"--{name} texture not found", file=path)
+        inp = oiio.ImageInput.open(str(path))
+        if inp is None:
+            raise ScanFitError(f"--{name} texture does not decode: {oiio.geterror() or 'unknown format'}", file=path)
+        try:
+            spec = inp.spec()
+            pixels = inp.read_image(0, 0, 0, spec.nchannels, "uint8")
+            if pixels is None:
+                raise ScanFitError(f"--{name} texture does not decode: {inp.geterror()}", file=path)
+        finally:
+            inp.close()
+        out[name] = (spec.width, spec.height, spec.nchannels)
+    return out
+
+
+def additive_expressions(ict_neutral: np.ndarray, fitted_neutral: np.ndarray):
+    """``reshape(name, points)`` for :func:`rig.ict.importer.import_ict`: the fitted neutral,
+    and each expression as the fitted neutral plus ICT's delta for it (ICT's own model adds
+    expression deltas to any identity). (N, 3) cm in and out."""
+    def reshape(name: str, points: np.ndarray) -> np.ndarray:
+        return fitted_neutral if name == "neutral" else fitted_neutral + (points - ict_neutral)
+
+    return reshape
+
+
+def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | None = None,
+             landmarks: str | Path | None = None, facekit: str | Path = DEFAULT_FACEKIT,
+             settings: FitSettings = FitSettings(), progress: bool = False) -> ScanFitReport:
+    """Fit ICT's head to ``scan`` (OBJ with UVs) and write the character into ``out_dir``
+    (module docstring). ``maps``: name (``MAP_NAMES``) -> texture file, checked before the
+    fit. Raises ScanFitError naming the file for bad input or a diverged fit."""
+    from rig.ict.importer import import_ict
+
+    t0 = time.perf_counter()
+    scan = Path(scan)
+    out = Path(out_dir)
+    maps = {k: Path(v) for k, v in (maps or {}).items()}
+    mesh = read_scan_obj(scan)
+    texture_info = check_textures(maps)
+    lm_path = find_landmarks(scan, landmarks)
+    scan_lm = read_scan_landmarks(lm_path, len(mesh.points))
+    head, _ = load_ict_head(facekit)
+    licence = _scan_licence(scan)
+    t1 = time.perf_counter()
+    fit = register(head, mesh, scan_lm, settings)
+    t2 = time.perf_counter()
+    report = _report(scan, lm_path, fit, texture_info)
+    name = out.name or "scanfit"
+    extra = [("fit_report.json", (json.dumps(report, indent=1) + "\n").encode())]
+    if licence is not None:
+        extra.append(("LICENSE-scan.txt", licence.read_bytes()))
+    asset = import_ict(facekit, out, progress=progress, reshape=additive_expressions(head.neutral, fit.fitted_points),
+                       asset_name=f"{name}.usdc", extra_files=tuple(extra),
+                       extra_layer_data=_layer_data(scan, fit), attribution_note=_attribution(scan, licence, fit))
+    t3 = time.perf_counter()
+    seconds = {"read": t1 - t0, "fit": t2 - t1, "character": t3 - t2, "total": t3 - t0}
+    tmp = out / ".fit_report.json.tmp"
+    tmp.write_text(json.dumps({**report, "seconds": seconds}, indent=1) + "\n")
+    os.replace(tmp, out / "fit_report.json")  # the timings added, atomically
+    return ScanFitReport(asset, fit, seconds)
+
+
+def _scan_licence(scan: Path) -> Path | None:
+    """The scan's licence file beside it (``*License*.txt`` / ``LICENSE*``), if any."""
+    found = sorted(scan.parent.glob("*[Ll]icen[sc]e*"))
+    return found[0] if found else None
+
+
+def _report(scan: Path, lm_path: Path, fit: FitResult, textures: dict) -> dict:
+    s = fit.scan_to_ict
+    return {"scan": scan.name, "landmarks": lm_path.name,
+            "scan_to_ict": {"rotation": s.rotation.tolist(), "scale": s.scale, "translation": s.translation.tolist()},
+            "landmark_rms_cm": fit.landmark_rms_cm, "identity_coefficients": fit.coefficients.round(4).tolist(),
+            "fit_error_mm": fit.error_mm, "textures": textures, "log": fit.log}
+
+
+def _layer_data(scan: Path, fit: FitResult) -> dict:
+    return {"facerender:converter": "pipeline.scan_fit.fit_scan (rig.ict.import_ict on the fitted identity)",
+            "facerender:scan": scan.name,
+            "facerender:fitErrorMm": {k: float(v) for k, v in fit.error_mm.items()},
+            "facerender:identityCoefficients": json.dumps([round(float(c), 4) for c in fit.coefficients])}
+
+
+def _attribution(scan: Path, licence: Path | None, fit: FitResult) -> str:
+    text = licence.read_text(errors="replace").strip() if licence is not None else "(no licence file found beside the scan)"
+    e = fit.error_mm
+    return f"""
+## The scanned identity
+
+The head's shape is fitted to the scan `{scan.name}` (`facerender fit-scan`, pipeline/scan_fit.py):
+
+> {text}
+
+The scan's licence is copied verbatim to `LICENSE-scan.txt`; keep it, and this credit, with
+the asset and anything derived from it. Fit: similarity from 68 landmarks, {len(fit.coefficients)}
+ICT identity coefficients, Laplacian-regularised closest-point refinement; scan-to-fit
+distance over the face {e['median']:.2f} mm median, {e['p95']:.2f} mm p95 ({e['count']} scan vertices).
+ICT's 57 expressions are carried as ICT's additive deltas.
+"""
