@@ -4,8 +4,8 @@ The steps: read the scan (:mod:`rig.scan.scan_mesh`) and check its texture files
 before anything else; fit the ICT head to it (:func:`rig.scan.register.register`:
 similarity from the landmark file, identity coefficients, Laplacian-regularised
 closest-point refinement, rigid parts following); carry ICT's 57 expressions onto the
-fitted identity as ICT's own additive deltas (:func:`additive_expressions`, measured in
-``fit_report.json``); then convert it exactly as ``import-ict`` converts ICT's head
+fitted identity (:mod:`rig.scan.expression_transfer`: ICT's additive deltas on the skin,
+the rigid parts' motions conjugated; lid and lip closure measured in ``fit_report.json``); then convert it exactly as ``import-ict`` converts ICT's head
 (:func:`rig.ict.importer.import_ict` with the fitted points), so the joints, skin
 weights, blush and wrinkle values are re-derived the same way. A fit that diverges is
 reported (ScanFitError naming the scan) and nothing is written.
@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.scan.errors import ScanFitError
+from rig.scan.expression_transfer import transfer_expressions
 from rig.scan.ict_head import load_ict_head
 from rig.scan.landmarks import read_scan_landmarks
 from rig.scan.register import FitResult, FitSettings, register
@@ -84,14 +85,33 @@ def check_textures(maps: dict[str, Path]) -> dict[str, tuple[int, int, int]]:
     return out
 
 
-def additive_expressions(ict_neutral: np.ndarray, fitted_neutral: np.ndarray):
-    """``reshape(name, points)`` for :func:`rig.ict.importer.import_ict`: the fitted neutral,
-    and each expression as the fitted neutral plus ICT's delta for it (ICT's own model adds
-    expression deltas to any identity). (N, 3) cm in and out."""
-    def reshape(name: str, points: np.ndarray) -> np.ndarray:
-        return fitted_neutral if name == "neutral" else fitted_neutral + (points - ict_neutral)
+#: The extreme shapes the expression transfer is measured on: name -> shapes at weight 1.
+CLOSURE_POSES = {"eyeBlink_L": ("eyeBlink_L",), "eyeBlink_R": ("eyeBlink_R",), "jawOpen": ("jawOpen",),
+                 "jawOpen+mouthClose": ("jawOpen", "mouthClose"), "mouthFunnel": ("mouthFunnel",)}
 
-    return reshape
+
+def closure_report(facekit: Path, head, fitted: np.ndarray) -> dict:
+    """For each of CLOSURE_POSES, ICT's and the fitted character's (transferred) share
+    of the eye seen through the lids and of the mouth's centre line seen into
+    (:mod:`rig.scan.closure`; 0 = closed)."""
+    from rig.ict.obj import read_expression_points, read_neutral_obj
+    from rig.scan import ict_regions as R
+    from rig.scan.closure import eye_visible_fraction, mouth_see_through_fraction
+
+    mesh = read_neutral_obj(facekit / "generic_neutral_mesh.obj")
+    corners = (int(head.landmarks[48]), int(head.landmarks[54]))  # Multi-PIE mouth corners
+    reshape = transfer_expressions(head.neutral, fitted)
+    out = {}
+    for pose, names in CLOSURE_POSES.items():
+        shapes = [read_expression_points(facekit / f"{n}.obj", mesh) for n in names]
+        row = {}
+        for who, pts in (("ict", head.neutral + sum(p - head.neutral for p in shapes)),
+                         ("fitted", fitted + sum(reshape(n, p) - fitted for n, p in zip(names, shapes)))):
+            row[who] = {"eye_L_visible": eye_visible_fraction(pts, head.triangles, R.EYEBALL_L),
+                        "eye_R_visible": eye_visible_fraction(pts, head.triangles, R.EYEBALL_R),
+                        "mouth_see_through": mouth_see_through_fraction(pts, head.triangles, corners)}
+        out[pose] = row
+    return out
 
 
 def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | None = None,
@@ -116,11 +136,12 @@ def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | N
     fit = register(head, mesh, scan_lm, settings)
     t2 = time.perf_counter()
     report = _report(scan, lm_path, fit, texture_info)
+    report["closure"] = closure_report(Path(facekit), head, fit.fitted_points)
     name = out.name or "scanfit"
     extra = [("fit_report.json", (json.dumps(report, indent=1) + "\n").encode())]
     if licence is not None:
         extra.append(("LICENSE-scan.txt", licence.read_bytes()))
-    asset = import_ict(facekit, out, progress=progress, reshape=additive_expressions(head.neutral, fit.fitted_points),
+    asset = import_ict(facekit, out, progress=progress, reshape=transfer_expressions(head.neutral, fit.fitted_points),
                        asset_name=f"{name}.usdc", extra_files=tuple(extra),
                        extra_layer_data=_layer_data(scan, fit), attribution_note=_attribution(scan, licence, fit))
     t3 = time.perf_counter()
@@ -166,5 +187,6 @@ The scan's licence is copied verbatim to `LICENSE-scan.txt`; keep it, and this c
 the asset and anything derived from it. Fit: similarity from 68 landmarks, {len(fit.coefficients)}
 ICT identity coefficients, Laplacian-regularised closest-point refinement; scan-to-fit
 distance over the face {e['median']:.2f} mm median, {e['p95']:.2f} mm p95 ({e['count']} scan vertices).
-ICT's 57 expressions are carried as ICT's additive deltas.
+ICT's 57 expressions are carried as ICT's additive deltas on the skin and as conjugated rigid
+motions on the teeth and eyeballs (rig/scan/expression_transfer.py).
 """

@@ -16,7 +16,7 @@ from ..ict.fitting import kabsch
 from . import ict_regions as R
 from .closest_point import SurfaceQuery
 from .errors import ScanFitError
-from .identity_fit import fit_identity
+from .identity_fit import fit_identity_and_motion
 from .nonrigid import laplacian_step, uniform_laplacian
 from .scan_mesh import ScanMesh
 from .similarity import Similarity, umeyama
@@ -43,6 +43,7 @@ class FitSettings:
     max_median_mm: float = 2.0
     max_p95_mm: float = 10.0
     max_coefficient: float = 6.0
+    scan_unit_cm: float | None = None
 
 
 @dataclass
@@ -123,7 +124,7 @@ def register(head: IctHead, scan: ScanMesh, scan_landmarks: np.ndarray | None,
         settings = replace(settings, landmark_weight=0.0)
         scan_landmarks = np.zeros(len(head.landmarks), np.int64)
     else:
-        sim = umeyama(scan.points[scan_landmarks], head.neutral[head.landmarks])
+        sim = umeyama(scan.points[scan_landmarks], head.neutral[head.landmarks], scale=settings.scan_unit_cm)
         lm_rms = float(np.sqrt(((sim.apply(scan.points[scan_landmarks]) - head.neutral[head.landmarks]) ** 2)
                                .sum(1).mean()))
         log.append(f"similarity from {len(scan_landmarks)} landmarks: scale {sim.scale:.4g}, "
@@ -143,11 +144,25 @@ def register(head: IctHead, scan: ScanMesh, scan_landmarks: np.ndarray | None,
     return result
 
 
+#: Gauss-Newton steps on the landmarks alone before the closest-point rounds.
+LANDMARK_ROUNDS = 4
+
+
 def _fit_identity_and_pose(head: IctHead, scan: ScanMesh, scan_landmarks, sim, settings, log):
-    """Alternate identity coefficients and the scan's similarity (ICP with a head model)."""
+    """Identity coefficients and the scan's pose together, round by round with fresh
+    closest points (ICP with a head model, :func:`.identity_fit.fit_identity_and_motion`)."""
     data = R.span(R.DATA)
     lm_target_scan = scan.points[scan_landmarks]
     coeffs = np.zeros(len(head.basis))
+    if settings.landmark_weight > 0:
+        # exact correspondences first: a few Gauss-Newton steps on the landmarks alone settle
+        # the pose that closest points would only creep towards
+        for _ in range(LANDMARK_ROUNDS):
+            coeffs, rot_vec, dscale, shift, centre = fit_identity_and_motion(
+                head.neutral, head.basis, coeffs, head.landmarks, sim.apply(lm_target_scan),
+                np.ones(len(head.landmarks)), settings.identity_prior, free_scale=settings.scan_unit_cm is None)
+            sim = sim.then(_small_similarity(rot_vec, dscale, shift, centre).inverse())
+        log.append(f"landmark rounds: pose step {np.degrees(np.linalg.norm(rot_vec)):.4f} deg at the last")
     for rnd in range(settings.identity_rounds):
         target = _Scan(scan, sim)
         x = head.neutral + np.tensordot(coeffs, head.basis, 1)
@@ -158,15 +173,29 @@ def _fit_identity_and_pose(head: IctHead, scan: ScanMesh, scan_landmarks, sim, s
         verts = np.concatenate([data, head.landmarks])
         ys = np.concatenate([y, sim.apply(lm_target_scan)])
         ws = np.concatenate([w, np.full(len(head.landmarks), settings.landmark_weight)])
-        coeffs = fit_identity(head.neutral, head.basis, verts, ys, ws, settings.identity_prior)
-        x = head.neutral + np.tensordot(coeffs, head.basis, 1)
-        # move the scan onto the model: the similarity taking its matched points to the model's
-        step = umeyama(ys[ws > 0], x[verts][ws > 0], ws[ws > 0])
-        sim = sim.then(step)
+        coeffs, rot_vec, dscale, shift, centre = fit_identity_and_motion(
+            head.neutral, head.basis, coeffs, verts, ys, ws, settings.identity_prior,
+            free_scale=settings.scan_unit_cm is None)
+        # the model's small motion, undone on the scan instead: the head stays where ICT's sits
+        model_motion = _small_similarity(rot_vec, dscale, shift, centre)
+        sim = sim.then(model_motion.inverse())
         log.append(f"identity round {rnd + 1}: {int(w.sum())} of {len(data)} vertices matched, "
-                   f"|c| max {np.abs(coeffs).max():.2f}, scale step {step.scale:.4f}")
+                   f"|c| max {np.abs(coeffs).max():.2f}, pose step {np.degrees(np.linalg.norm(rot_vec)):.3f} deg, "
+                   f"{np.linalg.norm(shift) * 10:.2f} mm, scale {dscale:+.4f}")
     x_id = head.neutral + np.tensordot(coeffs, head.basis, 1)
     return coeffs, x_id, _Scan(scan, sim)
+
+
+def _small_similarity(rot_vec: np.ndarray, dscale: float, shift: np.ndarray, centre: np.ndarray) -> Similarity:
+    """x -> (1 + s) R(w) (x - centre) + centre + t, R(w) by Rodrigues' formula."""
+    angle = float(np.linalg.norm(rot_vec))
+    rot = np.eye(3)
+    if angle > 0:
+        k = rot_vec / angle
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        rot = np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+    s = 1.0 + dscale
+    return Similarity(rot, s, centre + shift - s * rot @ centre)
 
 
 def _data_mask(x_id: np.ndarray) -> np.ndarray:
@@ -229,15 +258,34 @@ def _onto_midplane(neutral: np.ndarray, fitted: np.ndarray, log) -> np.ndarray:
     return out
 
 
+#: Around each eye the lids follow the eye rigidly out to this far beyond the eyeball's
+#: radius, then blend into the refined skin over the next LID_BLEND_CM (cm).
+LID_RIGID_CM, LID_BLEND_CM = 0.6, 0.9
+
+
 def _follow_rigidly(x_id: np.ndarray, fitted: np.ndarray) -> np.ndarray:
     """Eyes (with lids' layers and lashes) and teeth, gums and tongue move by the rigid
-    motion (Kabsch) of the skin that holds them, from the identity fit to the refined skin."""
+    motion (Kabsch) of the skin that holds them, from the identity fit to the refined skin.
+
+    The lids go with their eye: ICT's blink deltas close the identity fit's lids onto its
+    eyeball, and keep doing so only while lids and eyeball keep that shape and place (a
+    refined lid that opened by a millimetre would no longer meet the other at eyeBlink = 1).
+    """
     out = fitted.copy()
-    for parts, anchors in R.RIGID_PARTS.values():
+    face = R.span(R.FACE)
+    for name, (parts, anchors) in R.RIGID_PARTS.items():
         a = np.concatenate([R.span(r) for r in anchors])
         rot, t, _ = kabsch(x_id[a], fitted[a])
         v = np.concatenate([R.span(r) for r in parts])
         out[v] = x_id[v] @ rot.T + t
+        if name.startswith("eye"):
+            ball = x_id[R.span(parts[0])]
+            centre = ball.mean(0)
+            radius = np.linalg.norm(ball - centre, axis=1).max()
+            d = np.linalg.norm(x_id[face] - centre, axis=1) - radius - LID_RIGID_CM
+            w = np.clip(1.0 - d / LID_BLEND_CM, 0.0, 1.0)[:, None]
+            w = w * w * (3 - 2 * w)  # smoothstep: no crease where the blend ends
+            out[face] = w * (x_id[face] @ rot.T + t) + (1 - w) * out[face]
     return out
 
 

@@ -24,14 +24,21 @@ class Similarity:
         """(N, 3) points -> (N, 3) transformed points."""
         return self.scale * p @ self.rotation.T + self.translation
 
+    def inverse(self) -> "Similarity":
+        """x -> p with self.apply(p) = x."""
+        rt = self.rotation.T
+        return Similarity(rt, 1.0 / self.scale, -(rt @ self.translation) / self.scale)
+
     def then(self, other: "Similarity") -> "Similarity":
         """``other`` after ``self``: x -> other(self(x))."""
         return Similarity(other.rotation @ self.rotation, other.scale * self.scale,
                           other.scale * other.rotation @ self.translation + other.translation)
 
 
-def umeyama(p: np.ndarray, q: np.ndarray, weights: np.ndarray | None = None) -> Similarity:
-    """Least-squares similarity with q ~ s R p + t (Umeyama 1991), optionally weighted.
+def umeyama(p: np.ndarray, q: np.ndarray, weights: np.ndarray | None = None,
+            scale: float | None = None) -> Similarity:
+    """Least-squares similarity with q ~ s R p + t (Umeyama 1991), optionally weighted;
+    with ``scale`` given, s is that and only R and t are fitted.
 
     p, q: (M, 3) float64, M >= 3 not collinear; weights: (M,) >= 0.
     """
@@ -46,5 +53,5 @@ def umeyama(p: np.ndarray, q: np.ndarray, weights: np.ndarray | None = None) -> 
         d[2] = -1.0
     r = u @ np.diag(d) @ vt
     var_p = float(w @ (dp * dp).sum(1))
-    s = float((sig * d).sum() / var_p)
+    s = float((sig * d).sum() / var_p) if scale is None else float(scale)
     return Similarity(r, s, qc - s * r @ pc)
