@@ -95,3 +95,143 @@ def test_known_identity_is_recovered_through_a_rigid_motion(ict_head, known_head
     err_mm = np.linalg.norm(fit.fitted_points[face] - truth[face], axis=1) * 10
     assert np.median(err_mm) < 0.5 and np.percentile(err_mm, 95) < 1.0, (np.median(err_mm), np.percentile(err_mm, 95))
     assert fit.error_mm["median"] < 0.05 and fit.error_mm["p95"] < 0.3, fit.error_mm
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def _tetra_scan(tmp_path: Path, uv: bool = True) -> Path:
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    return write_obj(tmp_path / "tetra.obj", pts, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]), uv=uv)
+
+
+def _fit_cli(args: list[str], capsys) -> tuple[int, str]:
+    from pipeline.cli import main
+
+    rc = main(["fit-scan", *map(str, args)])
+    return rc, capsys.readouterr().err
+
+
+def test_scan_without_uvs_is_refused_naming_the_file(tmp_path, capsys):
+    scan = _tetra_scan(tmp_path, uv=False)
+    out = tmp_path / "out"
+    rc, err = _fit_cli([scan, "-o", out], capsys)
+    assert rc == 2 and str(scan) in err and "no texture coordinates" in err
+    assert not out.exists()
+
+
+def test_missing_and_undecodable_textures_are_refused_naming_the_file(tmp_path, capsys):
+    scan = _tetra_scan(tmp_path)
+    out = tmp_path / "out"
+    missing = tmp_path / "nowhere.jpg"
+    rc, err = _fit_cli([scan, "-o", out, "--color", missing], capsys)
+    assert rc == 2 and str(missing) in err and "not found" in err
+    broken = tmp_path / "broken.jpg"
+    broken.write_bytes(b"\xff\xd8\xff\xe0 this is not a JPEG after all" * 4)
+    rc, err = _fit_cli([scan, "-o", out, "--specular", broken], capsys)
+    assert rc == 2 and str(broken) in err and "does not decode" in err
+    assert not out.exists()
+
+
+@needs_facekit
+def test_a_scan_far_from_a_head_diverges_and_writes_nothing(ict_head, tmp_path, capsys):
+    """A sphere is no head: its 'landmarks' cannot all sit where a face's do, and the fit
+    says so (naming the scan) before anything is written."""
+    rng = np.random.default_rng(1)
+    u, v = np.meshgrid(np.linspace(0.05, np.pi - 0.05, 40), np.linspace(0, 2 * np.pi, 60, endpoint=False))
+    pts = 0.1 * np.stack([np.sin(u) * np.cos(v), np.cos(u), np.sin(u) * np.sin(v)], -1).reshape(-1, 3)
+    grid = np.arange(len(pts)).reshape(60, 40)
+    a, b, c, d = grid[:, :-1], np.roll(grid, -1, 0)[:, :-1], np.roll(grid, -1, 0)[:, 1:], grid[:, 1:]
+    tris = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    scan = write_obj(tmp_path / "sphere.obj", pts, tris)
+    lm = tmp_path / "sphere.landmarks.json"
+    lm.write_text(json.dumps({"scan": "sphere.obj", "vertex_count": len(pts), "how": "random",
+                              "vertices": rng.choice(len(pts), 68, replace=False).tolist()}))
+    out = tmp_path / "out"
+    rc, err = _fit_cli([scan, "-o", out, "--facekit", FACEKIT], capsys)
+    assert rc == 2 and str(scan) in err and "fit diverged" in err, err
+    assert not out.exists()
+
+
+def test_a_landmark_file_for_another_scan_is_refused(tmp_path):
+    from rig.scan.landmarks import read_scan_landmarks
+
+    lm = tmp_path / "other.landmarks.json"
+    lm.write_text(json.dumps({"scan": "other.obj", "vertex_count": 100, "vertices": list(range(68))}))
+    with pytest.raises(ScanFitError, match=r"other\.landmarks\.json.*made for a scan of 100 vertices"):
+        read_scan_landmarks(lm, 8844)
+
+
+# --------------------------------------------------------------------------- the committed character
+
+
+@pytest.fixture(scope="module")
+def lps_stage():
+    from pxr import Usd
+
+    if not ASSET.is_file():
+        pytest.skip("scenes/assets/lee_perry_smith not committed")
+    return Usd.Stage.Open(str(ASSET))
+
+
+def _posed(stage, weights: dict[str, float]) -> np.ndarray:
+    """The head's rest points plus its blend shapes' offsets at ``weights``, read through
+    UsdSkel (the shapes as the character carries them, before skinning). (N, 3) cm."""
+    from pxr import UsdGeom, UsdSkel
+
+    head = stage.GetPrimAtPath("/ICTFace/Head")
+    pts = np.array(UsdGeom.Mesh(head).GetPointsAttr().Get(), np.float64)
+    binding = UsdSkel.BindingAPI(head)
+    names = list(binding.GetBlendShapesAttr().Get())
+    targets = binding.GetBlendShapeTargetsRel().GetTargets()
+    for name, w in weights.items():
+        shape = UsdSkel.BlendShape(stage.GetPrimAtPath(targets[names.index(name)]))
+        idx = np.array(shape.GetPointIndicesAttr().Get(), np.int64)
+        pts[idx] += w * np.array(shape.GetOffsetsAttr().Get(), np.float64)
+    return pts
+
+
+def _triangles(stage) -> np.ndarray:
+    from pxr import UsdGeom
+
+    from rig.ict.geometry import fan_triangles
+
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/ICTFace/Head"))
+    tris, _ = fan_triangles(np.array(mesh.GetFaceVertexCountsAttr().Get()),
+                            np.array(mesh.GetFaceVertexIndicesAttr().Get()))
+    return np.asarray(tris, np.int64)
+
+
+def test_the_scanned_character_still_closes_its_eyes_and_lips(lps_stage):
+    """eyeBlink_L = 1 hides the left eyeball behind the lids (rays cast at the face meet
+    skin first: at most 1% reach the eyeball, ICT's own blink leaves 1.7%) while the right
+    stays open; jawOpen + mouthClose at 1 seal the lips (no ray on the mouth's centre line
+    reaches the mouth's inside), and jawOpen alone does open the mouth."""
+    from rig.scan.closure import eye_visible_fraction, mouth_see_through_fraction
+
+    tris = _triangles(lps_stage)
+    lm = json.loads((FACEKIT / "vertex_indices.json").read_text())["idx_to_landmark_verts"] \
+        if (FACEKIT / "vertex_indices.json").is_file() else None
+    blink = _posed(lps_stage, {"eyeBlink_L": 1.0})
+    assert eye_visible_fraction(blink, tris, R.EYEBALL_L) <= 0.01
+    assert eye_visible_fraction(blink, tris, R.EYEBALL_R) > 0.2
+    if lm is None:
+        pytest.skip("the mouth corners come from ../shared/assets/ict-facekit/vertex_indices.json")
+    corners = (lm[48], lm[54])
+    assert mouth_see_through_fraction(_posed(lps_stage, {"jawOpen": 1.0, "mouthClose": 1.0}), tris, corners) == 0.0
+    assert mouth_see_through_fraction(_posed(lps_stage, {"jawOpen": 1.0}), tris, corners) > 0.9
+
+
+def test_the_scanned_character_carries_its_licences(lps_stage):
+    """The same contract as ict_face (UsdSkel root /ICTFace, its skeleton) plus the scan's
+    CC BY 3.0 licence verbatim and its credit in ATTRIBUTION.md."""
+    from pxr import UsdSkel
+
+    assert lps_stage.GetDefaultPrim().GetPath() == "/ICTFace"
+    assert lps_stage.GetDefaultPrim().IsA(UsdSkel.Root)
+    assert UsdSkel.Skeleton(lps_stage.GetPrimAtPath("/ICTFace/Skeleton"))
+    licence = (ASSET_DIR / "LICENSE-scan.txt").read_text()
+    assert "Creative Commons Attribution 3.0" in licence and "Lee Perry-Smith" in licence
+    attribution = (ASSET_DIR / "ATTRIBUTION.md").read_text()
+    assert "Lee Perry-Smith" in attribution and "triplegangers" in attribution.lower()
+    assert "MIT" in (ASSET_DIR / "LICENSE").read_text()
