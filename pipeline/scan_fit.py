@@ -33,6 +33,8 @@ from rig.scan.landmarks import read_scan_landmarks
 from rig.scan.register import FitResult, FitSettings, register
 from rig.scan.scan_mesh import read_scan_obj
 
+from pipeline.scan_textures import bind_textures, texture_files, transfer_scan_maps
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_FACEKIT = REPO.parent / "shared" / "assets" / "ict-facekit"
 #: Where committed landmark files live when the scan's folder has none (``<scan stem>.landmarks.json``).
@@ -116,10 +118,13 @@ def closure_report(facekit: Path, head, fitted: np.ndarray) -> dict:
 
 def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | None = None,
              landmarks: str | Path | None = None, facekit: str | Path = DEFAULT_FACEKIT,
-             settings: FitSettings = FitSettings(), progress: bool = False) -> ScanFitReport:
+             settings: FitSettings = FitSettings(), progress: bool = False,
+             texture_resolution: int = 2048) -> ScanFitReport:
     """Fit ICT's head to ``scan`` (OBJ with UVs) and write the character into ``out_dir``
     (module docstring). ``maps``: name (``MAP_NAMES``) -> texture file, checked before the
-    fit. Raises ScanFitError naming the file for bad input or a diverged fit."""
+    fit; ``color`` and ``normal`` are carried into the skin at ``texture_resolution``
+    (:mod:`pipeline.scan_textures`). Raises ScanFitError naming the file for bad input or a
+    diverged fit."""
     from rig.ict.importer import import_ict
 
     t0 = time.perf_counter()
@@ -130,7 +135,7 @@ def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | N
     texture_info = check_textures(maps)
     lm_path = find_landmarks(scan, landmarks)
     scan_lm = read_scan_landmarks(lm_path, len(mesh.points))
-    head, _ = load_ict_head(facekit)
+    head, ict_mesh = load_ict_head(facekit)
     licence = _scan_licence(scan)
     t1 = time.perf_counter()
     fit = register(head, mesh, scan_lm, settings)
@@ -138,16 +143,21 @@ def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | N
     report = _report(scan, lm_path, fit, texture_info)
     report["closure"] = closure_report(Path(facekit), head, fit.fitted_points)
     name = out.name or "scanfit"
-    extra = [("fit_report.json", (json.dumps(report, indent=1) + "\n").encode())]
+    skin_maps, report["texture_transfer"] = transfer_scan_maps(ict_mesh, fit.fitted_points, mesh, fit.scan_to_ict,
+                                                               maps, texture_resolution)
+    t_tex = time.perf_counter()
+    extra = [("fit_report.json", (json.dumps(report, indent=1, default=float) + "\n").encode()),
+             *texture_files(name, skin_maps)]
     if licence is not None:
         extra.append(("LICENSE-scan.txt", licence.read_bytes()))
     asset = import_ict(facekit, out, progress=progress, reshape=transfer_expressions(head.neutral, fit.fitted_points),
                        asset_name=f"{name}.usdc", extra_files=tuple(extra),
-                       extra_layer_data=_layer_data(scan, fit), attribution_note=_attribution(scan, licence, fit))
+                       extra_layer_data=_layer_data(scan, fit), attribution_note=_attribution(scan, licence, fit),
+                       edit_stage=(lambda path: bind_textures(path, name, skin_maps)) if skin_maps else None)
     t3 = time.perf_counter()
-    seconds = {"read": t1 - t0, "fit": t2 - t1, "character": t3 - t2, "total": t3 - t0}
+    seconds = {"read": t1 - t0, "fit": t2 - t1, "textures": t_tex - t2, "character": t3 - t_tex, "total": t3 - t0}
     tmp = out / ".fit_report.json.tmp"
-    tmp.write_text(json.dumps({**report, "seconds": seconds}, indent=1) + "\n")
+    tmp.write_text(json.dumps({**report, "seconds": seconds}, indent=1, default=float) + "\n")
     os.replace(tmp, out / "fit_report.json")  # the timings added, atomically
     return ScanFitReport(asset, fit, seconds)
 

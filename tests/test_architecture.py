@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("rig", "shading", "pipeline")  # bottom to top
 #: pipeline's sub-packages (and top-level modules) in the order a shot's data passes through them
 PIPELINE_STAGES = ("llvm_check", "shot", "scene", "output", "render", "farm", "review", "turntable", "lookdev",
-                   "capture_shot", "scan_fit", "bench", "cli")
+                   "capture_shot", "scan_textures", "scan_fit", "bench", "cli")
 
 
 def project_modules(root: Path, packages=LAYERS) -> dict[str, Path]:

@@ -235,3 +235,25 @@ def test_the_scanned_character_carries_its_licences(lps_stage):
     attribution = (ASSET_DIR / "ATTRIBUTION.md").read_text()
     assert "Lee Perry-Smith" in attribution and "triplegangers" in attribution.lower()
     assert "MIT" in (ASSET_DIR / "LICENSE").read_text()
+
+
+def test_the_scanned_skin_reads_its_maps_through_usduvtexture(lps_stage):
+    """M_Face's diffuseColor and normal come from image files beside the asset (relative
+    paths: a fresh clone renders it without ../shared), and the albedo is at 2048² and
+    not one flat colour."""
+    import OpenImageIO as oiio
+    from pxr import UsdShade
+
+    surface = UsdShade.Shader(lps_stage.GetPrimAtPath("/ICTFace/Looks/M_Face/PreviewSurface"))
+    files = {}
+    for name in ("diffuseColor", "normal"):
+        source = surface.GetInput(name).GetConnectedSources()[0][0].source
+        tex = UsdShade.Shader(source.GetPrim())
+        assert tex.GetIdAttr().Get() == "UsdUVTexture"
+        asset = tex.GetInput("file").Get()
+        assert asset.path.startswith("./")
+        files[name] = Path(asset.resolvedPath)
+        assert files[name].parent == ASSET_DIR
+    albedo = oiio.ImageBuf(str(files["diffuseColor"])).get_pixels(oiio.FLOAT)[..., :3]
+    assert albedo.shape[:2] == (2048, 2048)
+    assert albedo.std(axis=(0, 1)).min() > 0.02  # not one uniform colour

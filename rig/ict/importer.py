@@ -86,7 +86,7 @@ def _write_temp(folder: Path, name: str, data: bytes) -> Path:
 def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_face", *,
                epsilon: float = EPSILON_CM, progress: bool = True, reshape=None,
                asset_name: str = ASSET_NAME, extra_files: tuple = (), extra_layer_data: dict | None = None,
-               attribution_note: str = "") -> Path:
+               attribution_note: str = "", edit_stage=None) -> Path:
     """Convert the ICT FaceKit folder into a UsdSkel character; returns the path of the .usdc written.
 
     source_dir: the ICT FaceKit ``FaceXModel`` folder (``generic_neutral_mesh.obj``, the 57
@@ -104,7 +104,8 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
         joints, weights, blush and wrinkle values are then derived from the reshaped points.
     asset_name, extra_files ((name, bytes) pairs), extra_layer_data, attribution_note: the
         .usdc's name, more files written beside it, more customLayerData, and text appended
-        to ATTRIBUTION.md (a derived character's own credits).
+        to ATTRIBUTION.md (a derived character's own credits). edit_stage: ``edit_stage(path)``
+        edits the written .usdc at its temporary name, before the rename (textures bound).
 
     Raises IctImportError (a ValueError) naming the file and the value for a missing
     file, an expression whose vertex or face count differs from the neutral's, or an
@@ -133,6 +134,8 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
 
     def write_usd(tmp: Path) -> None:
         write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
+        if edit_stage is not None:
+            edit_stage(tmp)
 
     files = (("LICENSE", license_path.read_bytes()), ("ATTRIBUTION.md", attribution), *extra_files)
     return _write_outputs(out, write_usd, files, asset_name)
