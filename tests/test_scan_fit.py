@@ -71,6 +71,7 @@ def known_head(ict_head, tmp_path_factory):
     return coeffs, truth, rot, scan
 
 
+@pytest.mark.slow  # one full registration on ICT's 26,719 vertices: ~40-60 s on 2 shared cores
 @needs_facekit
 def test_known_identity_is_recovered_through_a_rigid_motion(ict_head, known_head):
     """A scan in known units (metres: scan_unit_cm = 100) is fitted by a rigid motion at
