@@ -98,6 +98,35 @@ def test_known_identity_is_recovered_through_a_rigid_motion(ict_head, known_head
     assert fit.error_mm["median"] < 0.05 and fit.error_mm["p95"] < 0.3, fit.error_mm
 
 
+def test_closest_points_match_a_dense_sampling_of_each_triangle():
+    """The exact point-triangle projection (rig/scan/closest_point.py) against 20,000
+    samples of each triangle: never farther than the best sample, and within the samples'
+    own spacing of it (a triangle of edge ~1 sampled at ~0.01)."""
+    from rig.scan.closest_point import SurfaceQuery, closest_on_triangles
+
+    rng = np.random.default_rng(5)
+    a, b, c = rng.normal(size=(3, 60, 3))
+    p = 2.0 * rng.normal(size=(60, 3))
+    pts, bary = closest_on_triangles(p, a, b, c)
+    np.testing.assert_allclose(bary.sum(1), 1.0)
+    assert (bary >= -1e-12).all()
+    uv = rng.random((20000, 2))
+    flip = uv.sum(1) > 1
+    uv[flip] = 1 - uv[flip]
+    for i in range(60):
+        samples = a[i] + uv[:, :1] * (b[i] - a[i]) + uv[:, 1:] * (c[i] - a[i])
+        best = np.linalg.norm(samples - p[i], axis=1).min()
+        exact = np.linalg.norm(pts[i] - p[i])
+        assert exact <= best + 1e-9 and best - exact < 0.05
+    # the mesh query finds the same nearest point as a brute force over every triangle
+    tris = np.arange(180).reshape(60, 3)
+    verts = np.concatenate([a, b, c], 1).reshape(180, 3)
+    got, dist, _, _ = SurfaceQuery(verts, tris, k=180).closest(p)
+    brute = np.stack([closest_on_triangles(np.repeat(q[None], 60, 0), a, b, c)[0] for q in p])
+    brute_d = np.linalg.norm(brute - p[:, None], axis=2).min(1)
+    np.testing.assert_allclose(dist, brute_d, atol=1e-12)
+
+
 # --------------------------------------------------------------------------- bad input
 
 

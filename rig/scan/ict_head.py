@@ -12,6 +12,7 @@ from ..ict.facekit import NEUTRAL_OBJ, IctImportError
 from ..ict.geometry import fan_triangles
 from ..ict.obj import ObjMesh, read_neutral_obj
 from .errors import ScanFitError
+from .ict_regions import VERTEX_COUNT
 from .identity_fit import load_identity_basis
 from .landmarks import read_ict_landmarks
 from .register import IctHead
@@ -27,6 +28,8 @@ def load_ict_head(facekit: str | Path) -> tuple[IctHead, ObjMesh]:
         mesh = read_neutral_obj(src / NEUTRAL_OBJ)
     except IctImportError as err:
         raise ScanFitError(str(err)) from None
+    if len(mesh.points) != VERTEX_COUNT:  # the fit's vertex ranges are ICT's (ict_regions.py)
+        raise ScanFitError(f"{len(mesh.points)} vertices, ICT FaceKit's neutral has {VERTEX_COUNT}", file=mesh.path)
     tris, _ = fan_triangles(mesh.face_counts, mesh.face_vertex_indices)
     edges = mesh_edges(mesh.face_counts, mesh.face_vertex_indices)
     basis = load_identity_basis(src / IDENTITY_BASIS, len(mesh.points))
