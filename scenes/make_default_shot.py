@@ -17,7 +17,9 @@ from pathlib import Path
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdSkel, Vt
 
 HERE = Path(__file__).resolve().parent
-ASSET = "./assets/ict_face/ict_face.usdc"
+# The most realistic character the project has: the ICT rig fitted to the Lee Perry-Smith scan
+# (facerender fit-scan; ./assets/ict_face/ict_face.usdc is the unfitted ICT head).
+ASSET = "./assets/lee_perry_smith/lee_perry_smith.usdc"
 FIRST, LAST = 1, 48
 
 # Blend-shape keys: name -> [(frame, weight)], linearly interpolated by USD.
@@ -89,7 +91,8 @@ def author(out_path: Path = HERE / "default.usda") -> Path:
     _author_lights(stage)
     _author_settings(stage, cam)
     stage.GetRootLayer().documentation = (
-        "facerender default shot: ICT FaceKit character (MIT, USC ICT), smile, blink, surprise, "
+        "facerender default shot: the ICT rig fitted to the Lee Perry-Smith scan (ICT-FaceKit, MIT, USC ICT; "
+        "scan CC BY 3.0, Lee Perry-Smith, triplegangers.com), smile, blink, surprise, "
         "with head and eye motion. Authored by scenes/make_default_shot.py")
     stage.Save()
     return out_path

@@ -91,8 +91,7 @@ def shot_variant(path: Path, *, seed: int | None = None, albedo_scale: float | N
     if seed is not None:
         stage.GetPrimAtPath(SETTINGS).GetAttribute("facerender:seed").Set(int(seed))
     if albedo_scale is not None:
-        attr = stage.GetPrimAtPath(FACE_SURFACE).GetAttribute("inputs:diffuseColor")
-        attr.Set(Gf.Vec3f(*(albedo_scale * c for c in attr.Get())))
+        _scale_albedo(stage, albedo_scale)
     if key_light_offset is not None:
         attr = stage.GetPrimAtPath(KEY_LIGHT).GetAttribute("xformOp:transform")
         m = Gf.Matrix4d(attr.Get())
@@ -100,6 +99,22 @@ def shot_variant(path: Path, *, seed: int | None = None, albedo_scale: float | N
         attr.Set(m)
     layer.Save()
     return path
+
+
+def _scale_albedo(stage, scale: float) -> None:
+    """The face's diffuseColor × ``scale``: its value, or, where a UsdUVTexture feeds it
+    (a scanned character's albedo map), that texture's ``inputs:scale``."""
+    from pxr import UsdShade
+
+    surface = UsdShade.Shader(stage.GetPrimAtPath(FACE_SURFACE))
+    sources = surface.GetInput("diffuseColor").GetConnectedSources()[0]
+    if not sources:
+        attr = surface.GetInput("diffuseColor").GetAttr()
+        attr.Set(Gf.Vec3f(*(scale * c for c in attr.Get())))
+        return
+    tex = UsdShade.Shader(sources[0].source.GetPrim())
+    old = tex.GetInput("scale").Get() if tex.GetInput("scale") else Gf.Vec4f(1, 1, 1, 1)
+    tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(scale * old[0], scale * old[1], scale * old[2], old[3]))
 
 
 def save_artifacts(result, renders: Path, artifacts: Path = ARTIFACTS) -> Path:
