@@ -48,9 +48,10 @@ emotions: $(STAMP)
 turntable: $(STAMP)
 	$(BIN)/facerender turntable scenes/assets/ict_face/ict_face_groomed.usda --expression joy -o renders/turntable
 
-# Regrow the character's procedural groom (brows, lashes, vellus) after re-importing it.
+# Regrow the characters' procedural grooms (brows, lashes, vellus) after re-importing or re-fitting them.
 groom: $(STAMP)
 	$(BIN)/python -m rig.ict.groom scenes/assets/ict_face/ict_face.usdc -o scenes/assets/ict_face/groom.usdc
+	$(BIN)/python -m rig.ict.groom scenes/assets/lee_perry_smith/lee_perry_smith.usdc -o scenes/assets/lee_perry_smith/groom.usdc
 
 # Re-author the shots after re-importing the character.
 shots: $(STAMP)

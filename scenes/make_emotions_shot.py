@@ -30,7 +30,9 @@ if str(REPO) not in sys.path:
 
 import make_default_shot  # noqa: E402  (camera, lights, render settings)
 
-ASSET = make_default_shot.ASSET
+# The ICT head itself (groomed): the emotions shot, and the eye, mouth and skin close-ups that
+# sublayer it, judge the importer's own look; the default shot wears the scanned character.
+ASSET = "./assets/ict_face/ict_face_groomed.usda"
 FIRST, LAST = 1, 48
 CONTROLS = "/Shot/Character/Controls"
 
