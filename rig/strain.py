@@ -51,13 +51,19 @@ class StrainLayout:
     num_points: N. tri: (3, T) UInt32 corner points. k: (4, T) Float, the 2×2 matrix
     ``M⁻¹ A0⁻¹`` per triangle (row-major; M the UV edge matrix), so that
     ``G = [Q1 − Q0, Q2 − Q0] · k``. weight: (T,) Float rest area / the vertex's total,
-    scattered to each corner; lonely: (N,) bool, points no triangle reaches (C = 1)."""
+    scattered to each corner; lonely: (N,) bool, points no triangle reaches (C = 1).
+    incident, incident_weight: the same weights seen from the vertices — slot s of each is an
+    (N,) array: the s-th (triangle, weight) touching the vertex, in a fixed order (weight 0
+    pads the vertices with fewer), so the per-vertex sum is a gather in that order and comes
+    out bit-identical whatever the thread count (an atomic scatter-add's order is not)."""
 
     num_points: int
     tri: list
     k: list
     weight: list
     lonely: np.ndarray
+    incident: list
+    incident_weight: list
 
     @classmethod
     def build(cls, mesh: MeshTopology, faces=None) -> "StrainLayout | None":
@@ -95,21 +101,45 @@ class StrainLayout:
         total = np.zeros(mesh.num_points)
         for c in range(3):
             np.add.at(total, pts[:, c], area)
-        weight = [Float((area / np.maximum(total[pts[:, c]], 1e-30)).astype(np.float32)) for c in range(3)]
+        w = [(area / np.maximum(total[pts[:, c]], 1e-30)).astype(np.float32) for c in range(3)]
+        incident, incident_weight = _incidence(mesh.num_points, pts, w)
         return cls(num_points=mesh.num_points,
                    tri=[UInt32(pts[:, c].astype(np.uint32)) for c in range(3)],
                    k=[Float(K[:, r, c].astype(np.float32)) for r in range(2) for c in range(2)],
-                   weight=weight, lonely=total <= 0)
+                   weight=[Float(x) for x in w], lonely=total <= 0,
+                   incident=incident, incident_weight=incident_weight)
 
     @property
     def num_triangles(self) -> int:
         return dr.width(self.tri[0])
 
 
+def _incidence(num_points: int, pts: np.ndarray, weight: list) -> tuple[list, list]:
+    """Slots of (triangle, weight) per vertex (see :class:`StrainLayout`), sorted by triangle."""
+    T = len(pts)
+    vert = pts.T.reshape(-1)  # corner-major: (3 T,)
+    tri = np.tile(np.arange(T), 3)
+    w = np.concatenate(weight)
+    order = np.lexsort((tri, vert))
+    vert, tri, w = vert[order], tri[order], w[order]
+    first = np.searchsorted(vert, np.arange(num_points))
+    slot = np.arange(len(vert)) - first[vert]
+    slots = int(slot.max()) + 1 if len(vert) else 0
+    incident, incident_weight = [], []
+    for k in range(slots):
+        idx, wk = np.zeros(num_points, np.uint32), np.zeros(num_points, np.float32)
+        sel = slot == k
+        idx[vert[sel]], wk[vert[sel]] = tri[sel], w[sel]
+        incident.append(UInt32(idx))
+        incident_weight.append(Float(wk))
+    return incident, incident_weight
+
+
 def vertex_strain(layout: StrainLayout, points: TensorXf) -> TensorXf:
     """(F, N, 3) TensorXf ``(Cuu, Cuv, Cvv)`` per frame and vertex (module docstring) from
     deformed ``points`` (F, N, 3) TensorXf, the rest shape's space and units. One kernel
-    over F·T lanes, scattered (added) into the vertices; evaluated."""
+    over F·T lanes for the triangles' tensors, then one over F·N lanes gathering each
+    vertex's triangles in a fixed order (deterministic); evaluated."""
     from .backend import Array3f
 
     F, N = int(points.shape[0]), int(points.shape[1])
@@ -125,13 +155,18 @@ def vertex_strain(layout: StrainLayout, points: TensorXf) -> TensorXf:
     k00, k01, k10, k11 = (dr.gather(Float, a, t) for a in layout.k)
     g0 = e1 * k00 + e2 * k10  # where the rest frame's t goes
     g1 = e1 * k01 + e2 * k11  # and b
-    c = (dr.dot(g0, g0), dr.dot(g0, g1), dr.dot(g1, g1))
+    c = Array3f(dr.dot(g0, g0), dr.dot(g0, g1), dr.dot(g1, g1))
+    dr.eval(c)
+    vlane = dr.arange(UInt32, F * N)
+    vf = vlane // N
+    vp = vlane - vf * N
+    acc = Array3f(0.0)
+    for idx, weight in zip(layout.incident, layout.incident_weight):
+        w = dr.gather(Float, weight, vp)
+        acc += w * dr.gather(Array3f, c, dr.gather(UInt32, idx, vp) + vf * T, w > 0)
     out = dr.zeros(Float, F * N * 3)
-    for corner in range(3):
-        w = dr.gather(Float, layout.weight[corner], t)
-        v = (dr.gather(UInt32, layout.tri[corner], t) + base) * 3
-        for i in range(3):
-            dr.scatter_reduce(dr.ReduceOp.Add, out, w * c[i], v + i)
+    for i in range(3):
+        dr.scatter(out, acc[i], vlane * 3 + i)
     if layout.lonely.any():  # points without triangles: no strain (C = 1)
         lonely = np.flatnonzero(layout.lonely)
         idx = (np.arange(F)[:, None] * N + lonely[None, :]).ravel() * 3

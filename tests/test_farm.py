@@ -63,7 +63,9 @@ def faults(monkeypatch, tmp_path):
 def test_farm_frames_equal_in_process_frames(tmp_path):
     """Frames of the real default shot split over 2 workers (1 render thread
     each, chunks of 1) are bit-identical to this process's render (all cores)."""
-    opts = RenderOptions(frames="1,16,30", width=40, height=40, spp=4, preview=False, **QUIET)
+    # 256² skin maps: final's own 4096² would cost each of the three processes minutes and ~5 GB.
+    opts = RenderOptions(frames="1,16,30", width=40, height=40, spp=4, preview=False, texture_resolution=256,
+                         **QUIET)
     local = render_shot(DEFAULT_SHOT, tmp_path / "local", opts)
     farm = run_farm([ShotJob(DEFAULT_SHOT, tmp_path / "farm", opts)], FarmOptions(workers=2, chunk=1),
                     progress=False)
