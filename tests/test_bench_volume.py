@@ -11,7 +11,7 @@ EMOTIONS = Path(__file__).resolve().parents[1] / "scenes" / "emotions.usda"
 
 def test_bench_volume_compares_both_media(capsys):
     assert cli_main(["bench", "volume", "--shot", str(EMOTIONS), "--frame", "16", "--width", "16", "--height", "16",
-                     "--spp", "1", "--repeats", "1", "--json"]) == 0
+                     "--spp", "1", "--repeats", "1", "--texture-resolution", "256", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert set(r["render_ms"]) == {"maps", "homogeneous"} and min(r["render_ms"].values()) > 0
     assert abs(r["render_ratio_maps_to_homogeneous"] - r["render_ms"]["maps"] / r["render_ms"]["homogeneous"]) < 1e-9

@@ -34,8 +34,9 @@ DEFAULT_SHOT = REPO / "scenes" / "default.usda"
 
 
 def run(shot=DEFAULT_SHOT, frame: int = 16, width: int = 256, height: int = 256, spp: int = 16,
-        repeats: int = 3) -> dict:
-    """The figures (see the module docstring) as a dict."""
+        repeats: int = 3, texture_resolution: int | None = None) -> dict:
+    """The figures (see the module docstring) as a dict; ``texture_resolution``: the skin maps'
+    texels per side (None: the preset's, 4096² for the face at final)."""
     import mitsuba as mi
 
     from pipeline.bench.bench_render import machine
@@ -45,14 +46,14 @@ def run(shot=DEFAULT_SHOT, frame: int = 16, width: int = 256, height: int = 256,
     if repeats < 1 or spp < 1 or width < 1 or height < 1:
         raise ValueError("--repeats, --spp, --width and --height must be at least 1")
     renderer = ShotRenderer(shot, RenderOptions(width=width, height=height, spp=spp, quality="final",
-                                                progress=False))
+                                                texture_resolution=texture_resolution, progress=False))
     shot_ = renderer.shot
     if not shot_.frame_start <= frame <= shot_.frame_end:
         raise ValueError(f"--frame {frame} is outside the shot's range {shot_.frame_start}-{shot_.frame_end}")
     renderer._ensure_scene()  # the renderer's own scene: skin_medium="maps"
     rig_ = renderer._rig
     geometry = rig_.evaluate(np.array([frame], np.float64), space="world")
-    handles = {"maps": renderer._handle, "homogeneous": build_scene(shot_, rig_, skin_medium="homogeneous")}
+    handles = {"maps": renderer._handle, "homogeneous": build_scene(shot_, rig_, texture_resolution, skin_medium="homogeneous")}
     grid_ms = {}
     for kind, handle in handles.items():
         handle.set_frame(geometry, 0, frame - shot_.frame_start)
@@ -110,10 +111,13 @@ def main(argv=None) -> int:
     p.add_argument("--height", type=int, default=256)
     p.add_argument("--spp", type=int, default=16)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--texture-resolution", type=int, default=None,
+                   help="skin maps' texels per side (default: the preset's)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
     try:
-        result = run(Path(args.shot), args.frame, args.width, args.height, args.spp, args.repeats)
+        result = run(Path(args.shot), args.frame, args.width, args.height, args.spp, args.repeats,
+                     args.texture_resolution)
     except (ValueError, FileNotFoundError) as exc:
         print(f"facerender bench volume: {exc}", file=sys.stderr)
         return 2
