@@ -23,7 +23,6 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -45,73 +44,29 @@ SCAN_LANDMARK_PIXELS = {36: (400, 305), 39: (465, 303), 42: (555, 303), 45: (620
 
 
 def scan_point_at_pixel(mesh, col: int, row: int, size: int = 1024) -> np.ndarray:
-    """The scan's surface point (3,) whose UV is texel (col, row) of a ``size``² map (row 0 at v = 1)."""
+    """The scan's surface point (3,) whose UV is texel (col, row) of a ``size``² map (row 0 at v = 1);
+    ``mesh`` a :class:`rig.scan.scan_mesh.ScanMesh`."""
     uv = np.array([(col + 0.5) / size, 1.0 - (row + 0.5) / size])
-    counts = mesh.face_counts.astype(np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    for j in range(1, int(counts.max()) - 1):  # fan triangles (0, j, j + 1)
-        f = np.flatnonzero(counts >= j + 2)
-        k = np.stack([starts[f], starts[f] + j, starts[f] + j + 1], axis=1)
-        a, b, c = (mesh.uv[mesh.face_uv_indices[k[:, i]]] for i in range(3))
-        e1, e2, ep = b - a, c - a, uv - a
-        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        ok = np.abs(det) > 1e-14
-        det = np.where(ok, det, 1.0)
-        w1 = (ep[:, 0] * e2[:, 1] - ep[:, 1] * e2[:, 0]) / det
-        w2 = (e1[:, 0] * ep[:, 1] - e1[:, 1] * ep[:, 0]) / det
-        inside = np.flatnonzero(ok & (w1 >= 0) & (w2 >= 0) & (w1 + w2 <= 1))
-        if len(inside):
-            i = inside[0]
-            p = mesh.points[mesh.face_vertex_indices[k[i]]]
-            return p[0] + w1[i] * (p[1] - p[0]) + w2[i] * (p[2] - p[0])
-    raise ValueError(f"{mesh.path}: no face's UVs contain texel ({col}, {row})")
-
-
-@dataclass(frozen=True)
-class ScanObj:
-    """The scan OBJ's arrays (the bench's own small reader; ``fit-scan`` has the checked one).
-    points (N, 3); uv (M, 2); face_counts (F,); face_vertex_indices / face_uv_indices 0-based."""
-
-    path: Path
-    points: np.ndarray
-    uv: np.ndarray
-    face_counts: np.ndarray
-    face_vertex_indices: np.ndarray
-    face_uv_indices: np.ndarray
-
-
-def read_scan_obj(path: Path) -> ScanObj:
-    """``v``, ``vt`` and ``f v/vt …`` lines of an OBJ; everything else is skipped (ZBrush's file
-    ends in NUL bytes)."""
-    v, vt, counts, vi, ti = [], [], [], [], []
-    for line in path.read_bytes().splitlines():
-        key, _, rest = line.partition(b" ")
-        if key == b"v":
-            v.append(rest.split()[:3])
-        elif key == b"vt":
-            vt.append(rest.split()[:2])
-        elif key == b"f":
-            corners = [c.split(b"/") for c in rest.split()]
-            counts.append(len(corners))
-            vi.extend(int(c[0]) - 1 for c in corners)
-            ti.extend(int(c[1]) - 1 for c in corners)
-    return ScanObj(path, np.array(v, np.float64), np.array(vt, np.float64), np.array(counts, np.int64),
-                   np.array(vi, np.int64), np.array(ti, np.int64))
-
-
-def similarity(x: np.ndarray, y: np.ndarray):
-    """(s, R, t) minimising |s R x + t − y|² over the rows (Umeyama 1991)."""
-    mx, my = x.mean(axis=0), y.mean(axis=0)
-    u, sig, vt = np.linalg.svd((y - my).T @ (x - mx) / len(x))
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    rot = u @ d @ vt
-    s = float(np.trace(np.diag(sig) @ d) / (x - mx).var(axis=0).sum())
-    return s, rot, my - s * rot @ mx
+    a, b, c = (mesh.uv[mesh.triangle_uv[:, i]] for i in range(3))
+    e1, e2, ep = b - a, c - a, uv - a
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    ok = np.abs(det) > 1e-14
+    det = np.where(ok, det, 1.0)
+    w1 = (ep[:, 0] * e2[:, 1] - ep[:, 1] * e2[:, 0]) / det
+    w2 = (e1[:, 0] * ep[:, 1] - e1[:, 1] * ep[:, 0]) / det
+    inside = np.flatnonzero(ok & (w1 >= 0) & (w2 >= 0) & (w1 + w2 <= 1))
+    if not len(inside):
+        raise ValueError(f"{mesh.path}: no face's UVs contain texel ({col}, {row})")
+    i = inside[0]
+    p = mesh.points[mesh.triangles[i]]
+    return p[0] + w1[i] * (p[1] - p[0]) + w2[i] * (p[2] - p[0])
 
 
 def workload():
     """(target arrays, source arrays, source maps) of the bench (module docstring)."""
     from rig.ict.obj import read_neutral_obj
+    from rig.scan.scan_mesh import read_scan_obj
+    from rig.scan.similarity import umeyama
     from shading.texture_transfer import read_map
 
     for path in (SCAN_DIR / "LeePerrySmith.obj", ICT_DIR / "generic_neutral_mesh.obj"):
@@ -121,8 +76,7 @@ def workload():
     scan = read_scan_obj(SCAN_DIR / "LeePerrySmith.obj")
     landmarks = json.loads((ICT_DIR / "vertex_indices.json").read_text())["idx_to_landmark_verts"]
     picked = np.array([scan_point_at_pixel(scan, *px) for px in SCAN_LANDMARK_PIXELS.values()])
-    s, rot, t = similarity(picked, ict.points[[landmarks[k] for k in SCAN_LANDMARK_PIXELS]])
-    scan_cm = (s * (rot @ scan.points.T)).T + t
+    scan_cm = umeyama(picked, ict.points[[landmarks[k] for k in SCAN_LANDMARK_PIXELS]]).apply(scan.points)
     counts = ict.face_counts.astype(np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     faces = ict.groups["M_Face"]
@@ -130,8 +84,7 @@ def workload():
     if not (counts[faces] == 4).all():
         raise ValueError(f"{ict.path}: M_Face is expected to be quads")
     target = (ict.points, ict.face_vertex_indices[k], ict.uv, ict.face_uv_indices[k])
-    source = (scan_cm, (scan.face_counts, scan.face_vertex_indices), scan.uv,
-              (scan.face_counts, scan.face_uv_indices))
+    source = (scan_cm, scan.triangles, scan.uv, scan.triangle_uv)
     maps = {"albedo": read_map(SCAN_DIR / "Map-COL.jpg", "colour"),
             "specular": read_map(SCAN_DIR / "Map-SPEC.jpg", "raw"),
             "normal": read_map(SCAN_DIR / "Infinite-Level_02_Tangent_SmoothUV.jpg", "normal"),
