@@ -223,6 +223,14 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _frames_failed(command: str, exc, hint: str) -> int:
+    """Print each failed frame of ``exc`` (a FramesFailed) with its shot and error, then how to retry."""
+    for r in exc.failed:
+        print(f"facerender {command}: error: {r.shot} frame {r.frame}: {r.error}", file=sys.stderr)
+    print(f"facerender {command}: {hint}", file=sys.stderr)
+    return EXIT_FRAMES_FAILED
+
+
 def _cmd_turntable(args) -> int:
     from pipeline.render.frame_loop import FramesFailed
     from pipeline.turntable import TurntableOptions, parse_expression, parse_resolution, turntable
@@ -234,10 +242,7 @@ def _cmd_turntable(args) -> int:
     try:
         result = turntable(args.input, args.output, opts)
     except FramesFailed as exc:
-        for r in exc.failed:
-            print(f"facerender turntable: error: frame {r.frame}: {r.error}", file=sys.stderr)
-        print("facerender turntable: rerun the same command to retry only the failed frames", file=sys.stderr)
-        return EXIT_FRAMES_FAILED
+        return _frames_failed("turntable", exc, "rerun the same command to retry only the failed frames")
     print(f"facerender: {result.rendered} frame(s) rendered, {result.skipped} already complete, "
           f"in {result.shot.parent}")
     print(f"facerender: shot {result.shot.name}, contact sheet {result.contact_sheet.name}")
@@ -260,10 +265,7 @@ def _cmd_lookdev(args) -> int:
     try:
         result = lookdev(args.input, args.output, opts)
     except FramesFailed as exc:
-        for r in exc.failed:
-            print(f"facerender lookdev: error: {r.shot} frame {r.frame}: {r.error}", file=sys.stderr)
-        print("facerender lookdev: rerun the same command to retry; finished tiles are kept", file=sys.stderr)
-        return EXIT_FRAMES_FAILED
+        return _frames_failed("lookdev", exc, "rerun the same command to retry; finished tiles are kept")
     print(f"facerender: lookdev sheet {result.sheet} ({len(result.tiles)} tiles: {', '.join(result.tiles)}; "
           f"shots and frames in {result.shots[0].parent})")
     return 0
