@@ -27,6 +27,7 @@
     facerender bench hair [--json] [--frames 2-4] [--exclude Vellus]
     facerender bench transfer [--json]
     facerender bench convergence [--json] [--full]
+    facerender bench diff [--json] [--size 1920x1080]
 
 Errors about input (a malformed USD, a bad frame range, a broken rig) print
 one line naming the file, the prim and the value, and exit with status 2; an
@@ -424,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="benchmarks printing the project's figures beside its peers': "
                         "'bench rig [--json] [--frames 1,240]', 'bench bake [--json]', 'bench farm [--json]', 'bench maps [--json]', "
                         "'bench render [--json]', 'bench volume [--json]', 'bench hair [--json]', "
-                        "'bench transfer [--json]', 'bench convergence [--json] [--full]'")
+                        "'bench transfer [--json]', 'bench convergence [--json] [--full]', 'bench diff [--json]'")
     return p
 
 
@@ -437,7 +438,8 @@ BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "bake": ("pipeline.bench
            "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
            "volume": ("pipeline.bench.bench_volume", "main"), "hair": ("pipeline.bench.bench_hair", "main"),
            "transfer": ("pipeline.bench.bench_transfer", "main"),
-           "convergence": ("pipeline.bench.bench_convergence", "main")}
+           "convergence": ("pipeline.bench.bench_convergence", "main"),
+           "diff": ("pipeline.bench.bench_diff", "main")}
 
 
 def _cmd_fit_scan(args) -> int:

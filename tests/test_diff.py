@@ -1,6 +1,6 @@
 """``facerender diff`` / ``bless`` on synthetic images written with OpenImageIO:
 metrics against NumPy, the threshold rules, exit codes, sequences, config
-files, AOV layers, JSON, the HTML report, the bless manifest, and speed.
+files, AOV layers, JSON, the HTML report, the bless manifest, and the diff bench's pair.
 
 No renders here (tests/test_golden.py renders); the whole file runs in a few seconds.
 """
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -373,27 +372,34 @@ def test_bless_manifest_and_checks(tmp_path, capsys):
     assert not (refs / "shot.0002.exr").exists()
 
 
-# ----------------------------------------------------------------- speed
+# ----------------------------------------------------------------- the bench's pair
 
 
-def test_speed_1080p_rgba_half_pair(tmp_path):
-    """One 1920×1080 RGBA half pair, every metric but FLIP, read included.
-    The target is 0.5 s on the 2-core machine (measured 0.33 s, best of 3, on
-    random pixels, the worst case for ZIP); the assertion allows 2× for a
-    loaded CI box and still catches a per-pixel Python loop (~100×)."""
-    rng = np.random.default_rng(5)
-    a = rng.uniform(0, 1, (1080, 1920, 4)).astype(np.float32)
-    b = a + rng.normal(0, 0.01, a.shape).astype(np.float32)
-    pa, pb = write(tmp_path / "a.exr", a), write(tmp_path / "b.exr", b)
-    config = diff.ThresholdConfig()
-    best = math.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        fr = diff.compare_frame(1, pa, pb, config, flip=False)
-        best = min(best, time.perf_counter() - t0)
-    assert fr.sets[0].cells == 120 * 68
-    print(f"1920x1080 RGBA half pair, no FLIP: {best:.3f} s")
-    assert best < 1.0
+def test_bench_diff_pair_agrees_with_oiio_compare(tmp_path):
+    """``facerender bench diff`` times our frame comparison beside OIIO's ``compare`` (idiff's work)
+    on the same pair (the timing lives in the bench, not here): both must measure the same
+    differences, or the bench compares unlike work. Mean, RMS and maximum error of the RGBA set
+    agree with OIIO's to float rounding, and the per-cell table covers the frame."""
+    from pipeline.bench import bench_diff
+
+    pa, pb = bench_diff.write_pair(tmp_path, 320, 180)
+    _, ours = bench_diff.time_project(pa, pb)
+    _, peer = bench_diff.time_oiio(pa, pb)
+    (rgba,) = ours.sets
+    assert rgba.cells == 20 * 12  # 16-pixel cells
+    assert rgba.mean == pytest.approx(peer.meanerror, rel=1e-4)
+    assert rgba.rms == pytest.approx(peer.rms_error, rel=1e-4)
+    assert rgba.max_error == pytest.approx(peer.maxerror, rel=1e-4)
+    assert rgba.rms == pytest.approx(0.01, rel=0.05)  # the noise B carries (half rounding aside)
+
+
+def test_bench_diff_cli_prints_both_sides(capsys):
+    from pipeline.cli import main
+
+    assert main(["bench", "diff", "--size", "64x32", "--repeats", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["size"] == [64, 32] and out["project_s"] > 0 and out["oiio_s"] > 0
+    assert out["ratio"] == pytest.approx(out["project_s"] / out["oiio_s"])
 
 
 # ----------------------------------------------------------------- non-finite pixels

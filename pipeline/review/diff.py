@@ -363,13 +363,15 @@ class DiffResult:
 
 
 def read_image(path: Path) -> oiio.ImageBuf:
-    """Decode a whole image as float; a truncated or corrupt file raises UnreadableImage."""
+    """Decode a whole image in its own pixel format (OIIO's operations compute in float whatever
+    they read; a float copy of a half file would double the bytes every metric walks); a
+    truncated or corrupt file raises UnreadableImage."""
     buf = oiio.ImageBuf(str(path))
     if buf.has_error:
         raise UnreadableImage(f"{path}: cannot open image: {buf.geterror()}")
     if buf.spec().deep:
         raise UnreadableImage(f"{path}: deep images are not supported")
-    if not buf.read(0, 0, True, oiio.FLOAT) or buf.has_error:
+    if not buf.read(0, 0, True) or buf.has_error:
         raise UnreadableImage(f"{path}: incomplete or corrupt image: {buf.geterror() or oiio.geterror()}")
     return buf
 
