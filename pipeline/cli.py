@@ -48,7 +48,6 @@ from pathlib import Path
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 from rig.subdivision import MAX_LEVEL
-from pipeline.shot.settings import MAX_MOTION_SAMPLES
 
 EXIT_BAD_INPUT = 2
 EXIT_FRAMES_FAILED = 1
@@ -85,6 +84,18 @@ def whole(low: int, high: int = INT32_MAX):
         return value
     parse.__name__ = "whole number"
     return parse
+
+
+def motion_samples_arg(text: str) -> int:
+    """An argparse type: --motion-samples, a whole number in 1..MAX_MOTION_SAMPLES, whose
+    limit is imported only when the flag is given: pipeline.shot.settings loads
+    colour-science and scipy (seconds and ~120 MB that `facerender bake` does not need)."""
+    from pipeline.shot.settings import MAX_MOTION_SAMPLES
+
+    return whole(1, MAX_MOTION_SAMPLES)(text)
+
+
+motion_samples_arg.__name__ = "whole number"
 
 
 # --view of render and turntable (facerender diff has its own, pipeline/review/diff_cli.py).
@@ -296,7 +307,7 @@ def _add_render_parser(sub) -> None:
     r.add_argument("--subdivision-level", type=whole(0, MAX_LEVEL), metavar="N",
                    help="refine each mesh N times by its subdivisionScheme (catmullClark, loop, bilinear; "
                         "none stays the cage) (default: the shot's facerender:subdivisionLevel, else 0)")
-    r.add_argument("--motion-samples", type=whole(1, MAX_MOTION_SAMPLES), metavar="N",
+    r.add_argument("--motion-samples", type=motion_samples_arg, metavar="N",
                    help="sub-frame passes of a frame whose camera shutter is open (shutter:open < shutter:close), "
                         "the samples per pixel split across them (default: the shot's facerender:motionSamples, "
                         "else 8; a closed shutter renders one pass)")

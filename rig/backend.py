@@ -132,8 +132,57 @@ Array3f = jit.Array3f
 Array4f = jit.Array4f
 Matrix4f = jit.Matrix4f
 
+
+
+def _block_size_calls():
+    """(get, set) of drjit-core's ``jit_llvm_block_size`` / ``jit_llvm_set_block_size``
+    (C++ functions of libdrjit-core.so that drjit 1.5 does not bind in Python), or
+    None where the library or its symbols are not there (another drjit, CUDA)."""
+    import ctypes
+
+    if USE_CUDA:
+        return None
+    try:
+        lib = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+        get = lib._Z19jit_llvm_block_sizev
+        put = lib._Z23jit_llvm_set_block_sizej
+    except (OSError, AttributeError):
+        return None
+    get.restype, get.argtypes = ctypes.c_uint32, []
+    put.restype, put.argtypes = None, [ctypes.c_uint32]
+    return get, put
+
+
+_BLOCK_SIZE = _block_size_calls()
+
+
+class llvm_block_size:
+    """``with llvm_block_size(n):`` LLVM kernels launched inside run in blocks of ``n``
+    lanes (drjit's default 16,384), the previous size restored after; a no-op where
+    the size cannot be set (CUDA, another drjit). The pool hands blocks to its threads
+    and the calling thread: a kernel of 26,719 lanes is 2 default blocks, so on a busy
+    machine one late thread holds the whole call up; smaller blocks share the work out.
+    The block size changes only the schedule, never a lane's arithmetic."""
+
+    def __init__(self, size: int):
+        self.size = int(size)
+        self._saved = None
+
+    def __enter__(self):
+        if _BLOCK_SIZE is not None:
+            self._saved = _BLOCK_SIZE[0]()
+            _BLOCK_SIZE[1](self.size)
+        return self
+
+    def __exit__(self, *exc):
+        if self._saved is not None:
+            _BLOCK_SIZE[1](self._saved)
+            self._saved = None
+        return False
+
+
 __all__ = [
-    "LIBLLVM_PATH", "USE_CUDA", "MITSUBA_VARIANT", "jit", "dr",
+    "LIBLLVM_PATH", "llvm_block_size", "USE_CUDA", "MITSUBA_VARIANT", "jit", "dr",
     "Float", "UInt32", "Int32", "Bool", "TensorXf", "Array3f", "Array4f", "Matrix4f",
     "find_libllvm",
 ]

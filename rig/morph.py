@@ -363,10 +363,11 @@ class JaggedLayout:
         return rec.reshape(-1)
 
     def to_device(self) -> dict:
+        """The table on the device: the entries only as :meth:`packed_entries` records,
+        which both of :func:`accumulate_blocked`'s walks read (a second, per-field copy
+        of them was 10 MB more on the ICT head's 369,331 stored offsets)."""
         return {"order": UInt32(self.order), "length": UInt32(self.length), "col_ptr": UInt32(self.col_ptr),
-                "sub": UInt32(self.sub), "dpos": [Float(c) for c in self.dpos],
-                "dnrm": None if self.dnrm is None else [Float(c) for c in self.dnrm], "csr": self.csr,
-                "entries": Float(self.packed_entries()), "with_normals": self.dnrm is not None}
+                "csr": self.csr, "entries": Float(self.packed_entries()), "with_normals": self.dnrm is not None}
 
 
 def interleave_frames_np(subw: np.ndarray, num_sub: int, B: int, Fb: int) -> np.ndarray:
@@ -416,10 +417,9 @@ def accumulate_blocked(position, fb, Fb, B: int, jagged: dict, subw, P, Q=None, 
     """
     length = dr.gather(UInt32, jagged["length"], position)
     col_ptr = jagged["col_ptr"]
-    sub, dpos, dnrm = jagged.get("sub"), jagged.get("dpos"), jagged.get("dnrm")
     row_start = dr.gather(UInt32, col_ptr, position) if jagged["csr"] else None
     want_q = Q is not None and jagged["with_normals"]
-    entries = jagged["entries"] if interleaved else None
+    entries = jagged["entries"]
     records = 2 if jagged["with_normals"] else 1  # Array4f records per entry
 
     def weights_of(s, active):
@@ -436,22 +436,23 @@ def accumulate_blocked(position, fb, Fb, B: int, jagged: dict, subw, P, Q=None, 
                 idx = row_start + ku
             else:
                 idx = dr.gather(UInt32, col_ptr, ku, active) + position
-            if entries is not None:
+            if interleaved:
                 e = dr.gather(jit.Array4f, entries, idx * records, active)
                 s = UInt32(e[3])
                 d = jit.Array3f(e[0], e[1], e[2])
                 ws = _gather_frames(subw, s, fb, Fb, B, active)
-            else:
-                s = dr.gather(UInt32, sub, idx, active)
-                d = jit.Array3f(*[dr.gather(Float, c, idx, active) for c in dpos])
+            else:  # the same records, one gather per float
+                base = idx * (4 * records)
+                s = UInt32(dr.gather(Float, entries, base + 3, active))
+                d = jit.Array3f(*[dr.gather(Float, entries, base + c, active) for c in range(3)])
                 ws = weights_of(s, active)  # 0 where inactive
             P = [dr.fma(d, ws[i], P[i]) for i in range(B)]
             if want_q:
-                if entries is not None:
+                if interleaved:
                     en = dr.gather(jit.Array4f, entries, idx * records + 1, active)
                     dn = jit.Array3f(en[0], en[1], en[2])
                 else:
-                    dn = jit.Array3f(*[dr.gather(Float, c, idx, active) for c in dnrm])
+                    dn = jit.Array3f(*[dr.gather(Float, entries, base + 4 + c, active) for c in range(3)])
                 Q = [dr.fma(dn, ws[i], Q[i]) for i in range(B)]
         return k + UNROLL, P, Q
 

@@ -117,7 +117,7 @@ import numpy as np
 from . import animation as anim_mod
 from .attributes import AttributeLayout, blend_attributes, check_dof_values
 from .strain import StrainLayout, vertex_strain
-from .backend import Float, TensorXf, UInt32, dr, jit
+from .backend import Float, TensorXf, UInt32, dr, jit, llvm_block_size
 from .character import Character, MeshTopology, SkinnedMesh
 from .errors import RigError
 from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, drop_inactive,
@@ -138,6 +138,11 @@ FREEZE = True
 # False: 12 row arrays, frame-blocked weights, one gather per float (the same
 # sums, bit for bit; kept as the reference the tests compare against).
 PACKET_GATHERS = True
+# Lanes per block of the deformation kernel's launch (LLVM; drjit's default 16,384):
+# F = 1 on the ICT head is 26,719 lanes, 2 default blocks, so the call waits for
+# the later of two threads; on the shared 2-core machine (load 5-7) 4096 took
+# F = 1 from 5.5 to 3.8-4.5 ms/frame and left F = 240 level (bench_rig A/B, one process).
+BLOCK_SIZE = 4096
 
 
 # ----------------------------------------------------------------------------
@@ -761,21 +766,23 @@ class Rig:
                   "F": self._opaque_uint(F), "Fb": self._opaque_uint(Fb), "mesh": mesh}
         if xf is not None:  # (absent for a static character: its inputs, and kernel, as before)
             inputs["xf"] = xf
-        if host is None or not FREEZE:
-            p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved)
-        else:
-            # No garbage collection while a frozen function records or replays:
-            # the collector may free another Rig's frozen function then, which
-            # drjit 1.5 answers with an abort (seen in the test suite, where
-            # tracebacks keep Rigs in reference cycles).
-            gc_on = gc.isenabled()
-            gc.disable()
-            try:
-                p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space, interleaved)
-            finally:
-                if gc_on:
-                    gc.enable()
-        dr.eval(p_flat, n_flat)
+        with llvm_block_size(BLOCK_SIZE):
+            if host is None or not FREEZE:
+                p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved)
+            else:
+                # No garbage collection while a frozen function records or replays:
+                # the collector may free another Rig's frozen function then, which
+                # drjit 1.5 answers with an abort (seen in the test suite, where
+                # tracebacks keep Rigs in reference cycles).
+                gc_on = gc.isenabled()
+                gc.disable()
+                try:
+                    p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space,
+                                                                               interleaved)
+                finally:
+                    if gc_on:
+                        gc.enable()
+            dr.eval(p_flat, n_flat)
         N = plan.N
         points = TensorXf(p_flat, (F, N, 3))
         normals = None if n_flat is None else TensorXf(n_flat, (F, plan.num_normals, 3))
