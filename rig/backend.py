@@ -166,6 +166,10 @@ class llvm_block_size:
 
     def __init__(self, size: int):
         self.size = int(size)
+        # drjit-core throws (through ctypes: the process aborts) unless the size is a
+        # power of two above the SIMD packet (8 or 16 lanes).
+        if self.size < 32 or self.size & (self.size - 1):
+            raise ValueError(f"llvm_block_size({size}): a power of two >= 32, please")
         self._saved = None
 
     def __enter__(self):

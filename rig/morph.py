@@ -362,12 +362,15 @@ class JaggedLayout:
             rec[:, 4:7] = self.dnrm.T
         return rec.reshape(-1)
 
-    def to_device(self) -> dict:
-        """The table on the device: the entries only as :meth:`packed_entries` records,
-        which both of :func:`accumulate_blocked`'s walks read (a second, per-field copy
-        of them was 10 MB more on the ICT head's 369,331 stored offsets)."""
+    def to_device(self, records: np.ndarray | None = None) -> dict:
+        """The table on the device: the entries only as :meth:`packed_entries` records
+        (``records``, if the caller made them already), which both of
+        :func:`accumulate_blocked`'s walks read (a second, per-field copy of them was
+        10 MB more on the ICT head's 369,331 stored offsets)."""
+        if records is None:
+            records = self.packed_entries()
         return {"order": UInt32(self.order), "length": UInt32(self.length), "col_ptr": UInt32(self.col_ptr),
-                "csr": self.csr, "entries": Float(self.packed_entries()), "with_normals": self.dnrm is not None}
+                "csr": self.csr, "entries": Float(records), "with_normals": self.dnrm is not None}
 
 
 def interleave_frames_np(subw: np.ndarray, num_sub: int, B: int, Fb: int) -> np.ndarray:

@@ -325,7 +325,16 @@ class _MeshPlan:
             self.tables = self.tables_np.to_device()
             # CSR in point order: on the ICT head it beat jagged diagonals at
             # F = 240 (84 vs 111 ms kernel) and matched them at F = 1 and 16.
-            self.csr = JaggedLayout.build(self.layout, self.morph_normals, sort=False).to_device()
+            jagged = JaggedLayout.build(self.layout, self.morph_normals, sort=False)
+            records = jagged.packed_entries()
+            self.csr = jagged.to_device(records)  # (drjit maps ``records``: no copy)
+            # The host layout (kept for the restricted tables, table_for) reads its
+            # offsets from those records: same entries in the same order (a CSR in
+            # point order is the layout as built), one copy of them instead of two
+            # (8.9 MB on the ICT head).
+            rec = records.reshape(self.layout.nnz, -1)
+            self.layout = replace(self.layout, dpos=rec[:, 0:3],
+                                  dnrm=rec[:, 4:7] if rec.shape[1] == 8 else self.layout.dnrm)
         self._active_tables: dict = {}  # active sub-shape mask -> restricted CSR (device)
         self.attrs = AttributeLayout.build(mesh)
         if self.attrs is not None:

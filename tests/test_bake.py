@@ -250,3 +250,21 @@ def test_streamed_crate_output_equals_the_text_one(full_rig_file, tmp_path):
         assert stages["usdc"].GetPrimAtPath(prim.GetPath()).GetTypeName() == prim.GetTypeName()
     assert checked > 0
     assert oct(outs["usdc"].stat().st_mode & 0o777) == oct(outs["usda"].stat().st_mode & 0o777)
+
+
+def test_bake_command_does_not_load_the_render_stack(full_rig_file, tmp_path):
+    """`facerender bake` in a fresh process (what bench bake times and weighs) loads
+    neither colour-science, scipy nor Mitsuba: the CLI imports a command's modules
+    when that command runs (colour-science and scipy alone were ~1 s and ~110 MB of
+    the whole-process bake). The bake itself runs, so its imports are all there."""
+    import subprocess
+    import sys as _sys
+
+    out = tmp_path / "baked.usdc"
+    probe = ("import sys; from pipeline.cli import main; rc = main(['-q', 'bake', sys.argv[1], '-o', sys.argv[2]]); "
+             "print(sorted(m for m in ('colour', 'scipy', 'mitsuba', 'dask') if m in sys.modules)); sys.exit(rc)")
+    done = subprocess.run([_sys.executable, "-c", probe, str(full_rig_file), str(out)], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
+    assert out.is_file()

@@ -140,3 +140,59 @@ def test_evaluate_equals_evaluate_pose_of_sample_pose(full_rig):
         _assert_same(direct, posed)
         for key, value in full_rig._sample_pose_np(times).items():
             np.testing.assert_array_equal(value, full_rig.sample_pose(times).numpy()[key])
+
+
+def _evaluate_blocks(rig, times, sizes=(16384, 128)):
+    """rig.evaluate(times) (numpy) launched in blocks of each of ``sizes`` lanes."""
+    from rig.backend import _BLOCK_SIZE
+
+    saved = rig_mod.BLOCK_SIZE
+    before = None if _BLOCK_SIZE is None else _BLOCK_SIZE[0]()
+    out = []
+    try:
+        for size in sizes:
+            rig_mod.BLOCK_SIZE = size
+            out.append([m.numpy() for m in rig.evaluate(times)])
+            if _BLOCK_SIZE is not None:  # the launch's size is put back after it
+                assert _BLOCK_SIZE[0]() == before
+    finally:
+        rig_mod.BLOCK_SIZE = saved
+    return out
+
+
+def test_block_size_changes_no_bit(full_rig, ict_asset):
+    """The deformation kernel launched in drjit's default blocks of 16,384 lanes and in
+    blocks of 128 (many, the last one ragged): the same bits, on the synthetic rig (B = 1 and 16) and
+    the ICT head; the process's block size is restored after each call."""
+    from rig.backend import USE_CUDA, _BLOCK_SIZE, llvm_block_size
+    from test_rig_vs_usdskel import with_random_animation
+
+    if not USE_CUDA:
+        assert _BLOCK_SIZE is not None, "drjit-core's block size calls were not found"
+    with pytest.raises(ValueError, match="power of two"):
+        llvm_block_size(96)  # (drjit-core would abort the process)
+    for times in ([2.5], list(np.linspace(0.0, 11.0, 21))):
+        _assert_same(*_evaluate_blocks(full_rig, times))
+    stage = with_random_animation(ict_asset, times=(0.0, 1.0), seed=7)
+    head = Rig.from_usd(stage)
+    for times in ([0.4], list(np.linspace(0.0, 1.0, 17))):
+        _assert_same(*_evaluate_blocks(head, times))
+
+
+def test_host_layout_reads_the_device_records(full_rig):
+    """A plan's host blend-shape layout (kept for the restricted tables) holds the
+    offsets build_layout gives, bit for bit, in the memory of the records the device
+    table maps (one copy, not two)."""
+    for plan in full_rig._plans:
+        if not plan.K:
+            continue
+        fresh = morph.build_layout(plan.mesh.blend_shapes, plan.N)
+        np.testing.assert_array_equal(plan.layout.dpos, fresh.dpos)
+        np.testing.assert_array_equal(plan.layout.sub, fresh.sub)
+        np.testing.assert_array_equal(plan.layout.row_ptr, fresh.row_ptr)
+        assert (plan.layout.dnrm is None) == (fresh.dnrm is None)
+        if fresh.dnrm is not None:
+            np.testing.assert_array_equal(plan.layout.dnrm, fresh.dnrm)
+        records = np.asarray(plan.csr["entries"])
+        assert np.shares_memory(plan.layout.dpos, records)
+        assert set(plan.csr) == {"order", "length", "col_ptr", "csr", "entries", "with_normals"}
