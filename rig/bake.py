@@ -45,6 +45,11 @@ host cost: ``Vt.Vec3fArray.FromNumpy`` converts element by element (0.8 ms per
 array, 480 arrays), now one memcpy (:func:`vec3f_array`); numpy's ``min(axis=1)``
 for the extents (0.6 s, now 0.04 s, :func:`_extents`); a float32 copy of every chunk
 (now views). Memory: the samples (154 MB) no longer all wait in memory for the export.
+Issue 19's second round: ``facerender``'s CLI had come to import colour-science and
+scipy at start-up (through ``pipeline.shot.settings``, for one --help limit): ~110 MB
+and ~1 s of the bake; it no longer does. The device's blend-shape table is one copy of
+the offsets (packed records; 10 MB less) and the rig's host layout reads them in place
+(9 MB less).
 """
 
 from __future__ import annotations

@@ -296,8 +296,9 @@ class JaggedLayout:
     position -> point). The k-th entry of every point whose row is longer than
     k is stored at ``col_ptr[k] + position``: SIMD lanes of neighbouring
     positions read neighbouring memory at every step, and walk rows of
-    (almost) equal length together. Each field is its own array (SoA), so one
-    gather of 16 lanes touches one or two cache lines.
+    (almost) equal length together. On the host each field is its own array
+    (SoA); on the device (:meth:`to_device`) the entries are 4- or 8-float records
+    (:meth:`packed_entries`), read with one packet gather or one gather per float.
 
     order: (N,) uint32; length: (N,) uint32 row length per sorted position;
     col_ptr: (L,) uint32; sub: (nnz,) uint32 sub-shape index;

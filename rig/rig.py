@@ -91,6 +91,10 @@ On the numpy route (no derivatives) three things keep the work down:
   :meth:`Rig.evaluate` samples the pose straight into numpy (no Pose tensors to
   build and free on the device) and F, Fb are opaque arrays made once.
 
+The kernel is launched in blocks of :data:`BLOCK_SIZE` lanes (drjit's default is
+16,384): at F = 1 the ICT head's 26,719 lanes were two blocks, and on a busy
+machine the call waited for the later of two pool threads.
+
 Measured on the ICT head (bench: 12 of 57 shapes driven, 2 cores, Zen 4,
 kernel time): F = 240 81 → 40 ms (active set 81 → 67, influences 67 → 40);
 F = 1 2.8 → 0.34 ms, whole call ~3.8 → ~0.7 ms (freeze saves ~0.2 ms of it).
@@ -100,7 +104,14 @@ F = 1 1.48 → 1.19 ms; the weights and offset records on top of them 315 →
 194 ms and 0.70 → 0.48 ms.
 Tried and dropped: masked gathers for zero-weight influences (no gain),
 unrolling the B frames in Python instead of the local-memory loop (2× slower),
-frame-major lanes (1.7× slower), UNROLL 1 or 3 in the morph loop (no change).
+frame-major lanes (1.7× slower), UNROLL 1 or 3 in the morph loop (no change);
+issue 19's second round (load 5-14, A/B in one process): one lane per point looping
+over its Fb blocks, so that a SIMD packet's output stores are neighbouring points of
+one frame (same bits; 340 → 374 ms per 240-frame call, kernel 303 → 431 ms: slower);
+blocks of 1024-4096 lanes at F = 240 (level, within noise). Where F = 240's kernel
+time goes (kernel time, load 14, min of 7): all of it 314 ms, without the normals 220,
+without the blend shapes 284: the per-frame skinning, its transform records and the
+output stores are ~90 % of it, the blend-shape walk ~10 %.
 
 A Pose with AD enabled uses B = 1 (drjit local memory is not differentiable),
 the full CSR table, all E influences (no influence loop) and no frozen
