@@ -67,12 +67,13 @@ from rig.usd_import import check_composition, open_stage
 
 __all__ = ["bake_usd", "bake_times", "vec3f_array", "CHUNK_FRAMES"]
 
-# Frames evaluated per Rig.evaluate call: bounds memory (ICT face: 32 frames ×
-# 26,719 points × (points + normals) × 3 floats ≈ 20 MB of output per chunk; two chunks
+# Frames evaluated per Rig.evaluate call: bounds memory (ICT face: 16 frames ×
+# 26,719 points × (points + normals) × 3 floats ≈ 10 MB of output per chunk; two chunks
 # of output and one of VtArrays are alive at once, see _write_samples). Whole-process
-# bake of 240 frames here: 64 → 376 MB peak, 32 → 317 MB, 16 → 293 MB but ~25 % slower
-# (each Rig.evaluate call costs ~20 ms of pose sampling, DOFs and launch).
-CHUNK_FRAMES = 32
+# bake of 240 frames (issue 19, kernels cached, load ~22, 3 runs each): 32 → 271 MB peak,
+# 24 → 259 MB, 16 → 248 MB, wall level within the noise (median 21.9, 19.4, 20.5 s).
+# 16 keeps B = 16 frames per lane with no padding lanes (24 would pad to 32).
+CHUNK_FRAMES = 16
 _SUFFIXES = (".usd", ".usda", ".usdc")
 _EPS = 1e-9
 
