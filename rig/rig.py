@@ -91,6 +91,10 @@ On the numpy route (no derivatives) three things keep the work down:
   :meth:`Rig.evaluate` samples the pose straight into numpy (no Pose tensors to
   build and free on the device) and F, Fb are opaque arrays made once.
 
+The kernel is launched in blocks of :data:`BLOCK_SIZE` lanes (drjit's default is
+16,384): at F = 1 the ICT head's 26,719 lanes were two blocks, and on a busy
+machine the call waited for the later of two pool threads.
+
 Measured on the ICT head (bench: 12 of 57 shapes driven, 2 cores, Zen 4,
 kernel time): F = 240 81 → 40 ms (active set 81 → 67, influences 67 → 40);
 F = 1 2.8 → 0.34 ms, whole call ~3.8 → ~0.7 ms (freeze saves ~0.2 ms of it).
@@ -100,7 +104,14 @@ F = 1 1.48 → 1.19 ms; the weights and offset records on top of them 315 →
 194 ms and 0.70 → 0.48 ms.
 Tried and dropped: masked gathers for zero-weight influences (no gain),
 unrolling the B frames in Python instead of the local-memory loop (2× slower),
-frame-major lanes (1.7× slower), UNROLL 1 or 3 in the morph loop (no change).
+frame-major lanes (1.7× slower), UNROLL 1 or 3 in the morph loop (no change);
+issue 19's second round (load 5-14, A/B in one process): one lane per point looping
+over its Fb blocks, so that a SIMD packet's output stores are neighbouring points of
+one frame (same bits; 340 → 374 ms per 240-frame call, kernel 303 → 431 ms: slower);
+blocks of 1024-4096 lanes at F = 240 (level, within noise). Where F = 240's kernel
+time goes (kernel time, load 14, min of 7): all of it 314 ms, without the normals 220,
+without the blend shapes 284: the per-frame skinning, its transform records and the
+output stores are ~90 % of it, the blend-shape walk ~10 %.
 
 A Pose with AD enabled uses B = 1 (drjit local memory is not differentiable),
 the full CSR table, all E influences (no influence loop) and no frozen
@@ -117,7 +128,7 @@ import numpy as np
 from . import animation as anim_mod
 from .attributes import AttributeLayout, blend_attributes, check_dof_values
 from .strain import StrainLayout, vertex_strain
-from .backend import Float, TensorXf, UInt32, dr, jit
+from .backend import Float, TensorXf, UInt32, dr, jit, llvm_block_size
 from .character import Character, MeshTopology, SkinnedMesh
 from .errors import RigError
 from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, drop_inactive,
@@ -138,6 +149,11 @@ FREEZE = True
 # False: 12 row arrays, frame-blocked weights, one gather per float (the same
 # sums, bit for bit; kept as the reference the tests compare against).
 PACKET_GATHERS = True
+# Lanes per block of the deformation kernel's launch (LLVM; drjit's default 16,384):
+# F = 1 on the ICT head is 26,719 lanes, 2 default blocks, so the call waits for
+# the later of two threads; on the shared 2-core machine (load 5-7) 4096 took
+# F = 1 from 5.5 to 3.8-4.5 ms/frame and left F = 240 level (bench_rig A/B, one process).
+BLOCK_SIZE = 4096
 
 
 # ----------------------------------------------------------------------------
@@ -320,7 +336,16 @@ class _MeshPlan:
             self.tables = self.tables_np.to_device()
             # CSR in point order: on the ICT head it beat jagged diagonals at
             # F = 240 (84 vs 111 ms kernel) and matched them at F = 1 and 16.
-            self.csr = JaggedLayout.build(self.layout, self.morph_normals, sort=False).to_device()
+            jagged = JaggedLayout.build(self.layout, self.morph_normals, sort=False)
+            records = jagged.packed_entries()
+            self.csr = jagged.to_device(records)  # (drjit maps ``records``: no copy)
+            # The host layout (kept for the restricted tables, table_for) reads its
+            # offsets from those records: same entries in the same order (a CSR in
+            # point order is the layout as built), one copy of them instead of two
+            # (8.9 MB on the ICT head).
+            rec = records.reshape(self.layout.nnz, -1)
+            self.layout = replace(self.layout, dpos=rec[:, 0:3],
+                                  dnrm=rec[:, 4:7] if rec.shape[1] == 8 else self.layout.dnrm)
         self._active_tables: dict = {}  # active sub-shape mask -> restricted CSR (device)
         self.attrs = AttributeLayout.build(mesh)
         if self.attrs is not None:
@@ -761,21 +786,23 @@ class Rig:
                   "F": self._opaque_uint(F), "Fb": self._opaque_uint(Fb), "mesh": mesh}
         if xf is not None:  # (absent for a static character: its inputs, and kernel, as before)
             inputs["xf"] = xf
-        if host is None or not FREEZE:
-            p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved)
-        else:
-            # No garbage collection while a frozen function records or replays:
-            # the collector may free another Rig's frozen function then, which
-            # drjit 1.5 answers with an abort (seen in the test suite, where
-            # tracebacks keep Rigs in reference cycles).
-            gc_on = gc.isenabled()
-            gc.disable()
-            try:
-                p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space, interleaved)
-            finally:
-                if gc_on:
-                    gc.enable()
-        dr.eval(p_flat, n_flat)
+        with llvm_block_size(BLOCK_SIZE):
+            if host is None or not FREEZE:
+                p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved)
+            else:
+                # No garbage collection while a frozen function records or replays:
+                # the collector may free another Rig's frozen function then, which
+                # drjit 1.5 answers with an abort (seen in the test suite, where
+                # tracebacks keep Rigs in reference cycles).
+                gc_on = gc.isenabled()
+                gc.disable()
+                try:
+                    p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space,
+                                                                               interleaved)
+                finally:
+                    if gc_on:
+                        gc.enable()
+            dr.eval(p_flat, n_flat)
         N = plan.N
         points = TensorXf(p_flat, (F, N, 3))
         normals = None if n_flat is None else TensorXf(n_flat, (F, plan.num_normals, 3))
