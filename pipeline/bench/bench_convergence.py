@@ -262,8 +262,10 @@ def _part_material(handle, part, key: str, out: dict) -> None:
 
 def export_scene(handle, path: Path) -> Path:
     """Write the Mitsuba scene as it stands (the frame set) for :mod:`pipeline.bench.cycles_render`:
-    world-space triangles of every part, materials, the camera, rect lights and the dome.
-    Lights of other kinds are left out (the default shot has none)."""
+    world-space triangles of every part, materials, the curves (:mod:`pipeline.bench.cycles_curves`),
+    the camera, rect lights and the dome. Lights of other kinds are left out (the default shot
+    has none)."""
+    from pipeline.bench.cycles_curves import export_curves
     from pipeline.scene.emitters import emitted_rgb, mitsuba_form, placement
 
     shot, params = handle.shot, handle.params
@@ -279,6 +281,7 @@ def export_scene(handle, path: Path) -> Path:
                 values = np.array(params[f"{part.key}.{param}"], np.float32)
                 out[key + name] = values.reshape(-1, 3 if name == "normals" else 2)
         _part_material(handle, part, key, out)
+    export_curves(handle, out)
     index = FRAME - shot.frame_start
     cam = shot.camera
     out.update(camera_world=np.asarray(cam.world_from_camera[index]),

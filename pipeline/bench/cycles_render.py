@@ -7,7 +7,8 @@ module, never the project's own environment)::
 
 SCENE.npz is what :func:`pipeline.bench.bench_convergence.export_scene` wrote from the
 Mitsuba scene of the frame: every mesh part's world-space triangles, normals, UVs and
-material inputs (a skin group's albedo and roughness maps), the camera and the lights.
+material inputs (a skin group's albedo and roughness maps), the curves (points on each
+strand, radii and the hair BSDF's parameters), the camera and the lights.
 The world stays in the shot's coordinates (Y up): Blender is only handed matrices, so
 nothing is turned, except the dome's lookup, which maps Mitsuba's latlong onto Cycles'.
 For each ``SPP:SEED`` it renders one image, ``OUT_DIR/cycles_<spp>_<seed>.exr`` (linear
@@ -40,6 +41,10 @@ CYCLES_FROM_MITSUBA_LATLONG = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 
 # Skin's mean free paths, R, G, B, in cm (the shot's units): Jensen et al. 2001, as ours
 # (shading.materials.SKIN_MEAN_FREE_PATH_CM; not imported: this runs in Blender's Python).
 SKIN_MEAN_FREE_PATH = (0.367, 0.137, 0.068)
+# The per-vertex attributes' names: not "color", which Cycles' Attribute node read as black
+# (the dark eyes of the first export: sclera and iris take their colour per vertex).
+VERTEX_COLOUR = "fr_base_colour"
+VERTEX_OPACITY = "fr_opacity"
 
 
 def _clear(bpy) -> None:
@@ -81,7 +86,7 @@ def _material(bpy, data, i: int):
         links.new(rough.outputs["Color"], bsdf.inputs["Roughness"])
     elif key + "color_attr" in data:
         attr = nodes.new("ShaderNodeAttribute")
-        attr.attribute_name = "color"
+        attr.attribute_name = VERTEX_COLOUR
         links.new(attr.outputs["Color"], bsdf.inputs["Base Color"])
     if float(data.get(key + "subsurface", 0.0)) > 0:  # final: a random walk under the skin
         bsdf.subsurface_method = "RANDOM_WALK"
@@ -91,7 +96,7 @@ def _material(bpy, data, i: int):
     opacity = None
     if key + "opacity_attr" in data:
         attr = nodes.new("ShaderNodeAttribute")
-        attr.attribute_name = "opacity"
+        attr.attribute_name = VERTEX_OPACITY
         opacity = attr.outputs["Fac"]
     if key + "refract" in data:  # final: the clear part refracts (glass), the rest is the surface
         glass = nodes.new("ShaderNodeBsdfGlass")
@@ -135,16 +140,55 @@ def _mesh(bpy, data, i: int):
         layer = mesh.uv_layers.new(name="UVMap")
         layer.data.foreach_set("uv", uv[faces.ravel()].ravel())
     if key + "color_attr" in data:
-        attr = mesh.attributes.new("color", "FLOAT_COLOR", "POINT")
+        attr = mesh.attributes.new(VERTEX_COLOUR, "FLOAT_COLOR", "POINT")
         rgba = np.ones((len(points), 4), np.float32)
         rgba[:, :3] = data[key + "color_attr"]
         attr.data.foreach_set("color", rgba.ravel())
     if key + "opacity_attr" in data:
-        attr = mesh.attributes.new("opacity", "FLOAT", "POINT")
+        attr = mesh.attributes.new(VERTEX_OPACITY, "FLOAT", "POINT")
         attr.data.foreach_set("value", data[key + "opacity_attr"].astype(np.float32).ravel())
     mesh.materials.append(_material(bpy, data, i))
     obj = bpy.data.objects.new(f"part{i}", mesh)
     bpy.context.scene.collection.objects.link(obj)
+
+
+def _fibre_material(bpy, data, key: str):
+    """Principled Hair BSDF, Chiang's model, with Mitsuba's absorption, roughnesses, tilt and η
+    (:mod:`pipeline.bench.cycles_curves`); a bound material's colour as a Principled BSDF."""
+    mat = bpy.data.materials.new(key + "fibre")
+    mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    if key + "colour" in data:
+        nodes["Principled BSDF"].inputs["Base Color"].default_value = (*data[key + "colour"].tolist(), 1.0)
+        return mat
+    nodes.remove(nodes["Principled BSDF"])
+    hair = nodes.new("ShaderNodeBsdfHairPrincipled")
+    hair.model, hair.parametrization = "CHIANG", "ABSORPTION"
+    hair.inputs["Absorption Coefficient"].default_value = tuple(float(v) for v in data[key + "sigma_a"])
+    hair.inputs["Roughness"].default_value = float(data[key + "beta_m"])
+    hair.inputs["Radial Roughness"].default_value = float(data[key + "beta_n"])
+    hair.inputs["Offset"].default_value = float(np.radians(data[key + "tilt_degrees"]))  # radians in Cycles
+    hair.inputs["IOR"].default_value = float(data[key + "eta"])
+    for socket in hair.inputs:  # no coat, no per-strand randomness (ours has neither)
+        if socket.name in ("Coat", "Random Roughness", "Random Color", "Random"):
+            socket.default_value = 0.0
+    links.new(hair.outputs["BSDF"], nodes["Material Output"].inputs["Surface"])
+    return mat
+
+
+def _curves(bpy, data) -> None:
+    """Each curve shape as a Curves object (Catmull-Rom through the points, Cycles' round
+    "thick" curves, the points' radius)."""
+    for j in range(int(data.get("curve_count", 0))):
+        key = f"c{j}_"
+        curves = bpy.data.hair_curves.new(f"curves{j}")
+        curves.add_curves(data[key + "counts"].astype(int).tolist())
+        curves.points.foreach_set("position", data[key + "points"].astype(np.float32).ravel())
+        curves.points.foreach_set("radius", data[key + "radius"].astype(np.float32).ravel())
+        curves.materials.append(_fibre_material(bpy, data, key))
+        obj = bpy.data.objects.new(f"curves{j}", curves)
+        bpy.context.scene.collection.objects.link(obj)
+    bpy.context.scene.cycles_curves.shape = "THICK"  # round fibres, as Mitsuba's curves
 
 
 def _matrix(m):
@@ -252,6 +296,7 @@ def main(argv) -> int:
     _clear(bpy)
     for i in range(int(data["part_count"])):
         _mesh(bpy, data, i)
+    _curves(bpy, data)
     _camera(bpy, data)
     _lights(bpy, data)
     _settings(bpy, data, threads)
