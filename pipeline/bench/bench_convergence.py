@@ -25,7 +25,8 @@ Per renderer and preset:
   measured (and said so) without the package (``pip install '.[bench]'``).
 
 The default run is short (a few minutes on an idle 2-core machine); ``--full`` renders the
-references at 1024 spp, the ladders up to 256 / 64 and the denoised frames at 64 spp. On a
+references at 1152 spp (two halves of 576; the previous recipe's at 2 × 256 / 2 × 64), the ladders
+up to 256 / 64 and the denoised frames at 64 spp. On a
 shared machine timings move with the load: compare ratios from one run (the load is printed).
 
     facerender bench convergence [--full] [--qualities preview,final] [--no-cycles]
@@ -57,8 +58,12 @@ SEEDS_PER_RUNG = 2
 PLANS = {
     "short": {"ladder": {"preview": (1, 4, 16), "final": (1, 4)},
               "reference": {"preview": 64, "final": 16}, "denoise": {"preview": 16, "final": 16}},
+    # full: each reference half 576 spp (24², a count multijitter keeps), so the reference (their
+    # mean) holds 1152; the previous recipe, only compared by its noise, gets a cheaper
+    # reference (its own noise is taken out all the same)
     "full": {"ladder": {"preview": (1, 4, 16, 64, 256), "final": (1, 4, 16, 64)},
-             "reference": {"preview": 1024, "final": 1024}, "denoise": {"preview": 64, "final": 64}},
+             "reference": {"preview": 576, "final": 576}, "denoise": {"preview": 64, "final": 64},
+             "reference_previous": {"preview": 256, "final": 64}},
 }
 BPY_PYTHON_ENV = "FACERENDER_BPY_PYTHON"
 DEFAULT_BPY_PYTHON = "/tmp/bpy-venv/bin/python"
@@ -382,7 +387,9 @@ def run(shot=DEFAULT_SHOT, qualities=("preview", "final"), *, full: bool = False
     for q in qualities:
         rows, mask = [], None
         for recipe in (PREVIOUS, CURRENT):
-            figures, mask, handle = measure_facerender(shot, q, recipe, plan, size, texture_resolution, mask)
+            recipe_plan = dict(plan, reference=plan.get("reference_previous", plan["reference"])) \
+                if recipe == PREVIOUS else plan
+            figures, mask, handle = measure_facerender(shot, q, recipe, recipe_plan, size, texture_resolution, mask)
             rows.append(figures)
             _progress(q, figures)
         if python is not None:
@@ -455,7 +462,8 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object")
     parser.add_argument("--shot", default=str(DEFAULT_SHOT), help="the shot (default scenes/default.usda)")
     parser.add_argument("--full", action="store_true",
-                        help="1024-spp references, ladders to 256 (preview) / 64 (final), denoised at 64 spp")
+                        help="1152-spp references (two halves of 576), ladders to 256 (preview) / 64 (final), "
+                             "denoised at 64 spp")
     parser.add_argument("--qualities", default="preview,final", help="comma-separated presets")
     parser.add_argument("--no-cycles", action="store_true", help="leave Cycles out")
     parser.add_argument("--cycles-python", help=f"the Python that has bpy (default ${BPY_PYTHON_ENV} or "

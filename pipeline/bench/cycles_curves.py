@@ -72,10 +72,11 @@ def curve_degree(points: int, segments: np.ndarray) -> int:
     return degree
 
 
-def fibre_parameters(params, key: str, fallback_colour) -> dict:
-    """The ``hair`` BSDF's parameters of shape ``key`` ({sigma_a (3,), beta_m, beta_n,
-    tilt_degrees, eta}), or {colour} when the shape has another BSDF (a bound material)."""
-    bsdf = f"{key}.bsdf."
+def fibre_parameters(params, prefix: str, fallback_colour) -> dict:
+    """The ``hair`` BSDF's parameters of the shape whose parameters are ``prefix``… in ``params``
+    ({sigma_a (3,), beta_m, beta_n, tilt_degrees, eta}), or {colour} when the shape has another
+    BSDF (a bound material)."""
+    bsdf = f"{prefix}bsdf."
     if bsdf + "longitudinal_roughness" not in params.keys():
         return {"colour": np.asarray(fallback_colour, np.float64)}
     if _scalar(params[bsdf + "use_pigmentation"]) > 0.5:
@@ -92,17 +93,29 @@ def _scalar(value) -> float:
     return float(np.asarray(value, np.float64).reshape(-1)[0])
 
 
+def _shape_parameters(handle, key: str):
+    """(parameters, prefix) of curve shape ``key``: the handle's (per frame) or, for static curves,
+    whose parameters the handle leaves out, the shape's own."""
+    if f"{key}.control_points" in handle.params.keys():
+        return handle.params, f"{key}."
+    import mitsuba as mi
+
+    shape = next(s for s in handle.scene.shapes() if s.id() == key)
+    return mi.traverse(shape), ""
+
+
 def export_curves(handle, out: dict) -> None:
     """Every curve shape of ``handle`` (its current frame) into ``out``: ``curve_count``, and
     per shape j ``c{j}_points`` (P, 3), ``c{j}_radius`` (P,), ``c{j}_counts`` (curves,) and
     its fibre (``c{j}_sigma_a``, ``_beta_m``, ``_beta_n``, ``_tilt_degrees``, ``_eta``, or
     ``c{j}_colour`` for a bound material)."""
-    params, shot = handle.params, handle.shot
+    shot = handle.shot
     hair = list(getattr(handle, "hair", ()))
     out["curve_count"] = np.int64(len(hair))
     for j, part in enumerate(hair):
-        control = np.array(params[f"{part.key}.control_points"], np.float64).reshape(-1, 4)
-        segments = np.array(params[f"{part.key}.segment_indices"], np.int64).reshape(-1)
+        shape_params, prefix = _shape_parameters(handle, part.key)
+        control = np.array(shape_params[prefix + "control_points"], np.float64).reshape(-1, 4)
+        segments = np.array(shape_params[prefix + "segment_indices"], np.int64).reshape(-1)
         degree = curve_degree(len(control), segments)
         points, counts = (bspline_points if degree == 3 else polyline_points)(control, segments)
         key = f"c{j}_"
@@ -111,7 +124,7 @@ def export_curves(handle, out: dict) -> None:
         out[key + "counts"] = counts
         curves = next((c for c in shot.curves if c.path == part.curves_path), None)
         material = shot.materials.get(curves.material) if curves is not None and curves.material else None
-        fibre = fibre_parameters(params, part.key, material.diffuse_color if material else (0.18, 0.18, 0.18))
+        fibre = fibre_parameters(shape_params, prefix, material.diffuse_color if material else (0.18, 0.18, 0.18))
         for name, value in fibre.items():
             out[key + name] = np.asarray(value, np.float64)
 

@@ -132,9 +132,9 @@ def _mesh(bpy, data, i: int):
     mesh.update()
     mesh.validate()
     mesh.polygons.foreach_set("use_smooth", np.ones(len(faces), bool))
-    if key + "normals" in data:
+    if len(data.get(key + "normals", ())):  # (an empty array: none authored)
         mesh.normals_split_custom_set_from_vertices(data[key + "normals"].astype(np.float32).tolist())
-    if key + "uv" in data:
+    if len(data.get(key + "uv", ())):
         uv = data[key + "uv"].astype(np.float32).copy()
         uv[:, 1] = 1.0 - uv[:, 1]  # Mitsuba's v runs down the image, Blender's up
         layer = mesh.uv_layers.new(name="UVMap")
