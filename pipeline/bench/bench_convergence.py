@@ -19,14 +19,16 @@ Per renderer and preset:
 - **ns per sample per pixel**: the slope of render seconds against spp over every timed
   render (the fixed cost of a render call is left out; Cycles' too), per pixel;
 - **spp and seconds to 2 %**: (k / 0.02)^(1/b) samples, times the cost of a sample;
+- **fireflies**: the share of a rung's squared error in its brightest 0.1 % of pixels (even
+  noise: about 0.001; fireflies: near 1), per rung;
 - **FLIP** (NVIDIA's ``flip-evaluator`` package, LDR-FLIP of Andersson et al. 2020 through
   the sRGB display view, averaged over the character) of the frame at ``denoise spp``
   denoised by OIDN with its albedo and normal guides, and raw, against the reference; not
   measured (and said so) without the package (``pip install '.[bench]'``).
 
 The default run is short (a few minutes on an idle 2-core machine); ``--full`` renders the
-references at 1152 spp (two halves of 576; the previous recipe's at 2 × 256 / 2 × 64), the ladders
-up to 256 / 64 and the denoised frames at 64 spp. On a
+current recipe's references at 1152 spp (two halves of 576; the previous recipe's at 2 × 256 /
+2 × 16, Cycles' at 2 × 256), the ladders up to 256 / 16 and the denoised frames at 64 spp. On a
 shared machine timings move with the load: compare ratios from one run (the load is printed).
 
     facerender bench convergence [--full] [--qualities preview,final] [--no-cycles]
@@ -54,16 +56,17 @@ SIZE = 256
 NOISE_GOAL = 0.02  # relative RMSE at which time-to-noise is read off
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec.709
 SEEDS_PER_RUNG = 2
+BRIGHT_FRACTION = 0.001  # fireflies: the error's share in the brightest 0.1 % of the pixels
 # Counts the multijitter sampler keeps exactly (pipeline.scene.sampling.keeps_count).
 PLANS = {
     "short": {"ladder": {"preview": (1, 4, 16), "final": (1, 4)},
               "reference": {"preview": 64, "final": 16}, "denoise": {"preview": 16, "final": 16}},
     # full: each reference half 576 spp (24², a count multijitter keeps), so the reference (their
-    # mean) holds 1152; the previous recipe, only compared by its noise, gets a cheaper
-    # reference (its own noise is taken out all the same)
-    "full": {"ladder": {"preview": (1, 4, 16, 64, 256), "final": (1, 4, 16, 64)},
+    # mean) holds 1152, for FLIP; the previous recipe and Cycles, only compared by their noise,
+    # get cheaper references (a reference's own noise is taken out all the same)
+    "full": {"ladder": {"preview": (1, 4, 16, 64, 256), "final": (1, 4, 16)},
              "reference": {"preview": 576, "final": 576}, "denoise": {"preview": 64, "final": 64},
-             "reference_previous": {"preview": 256, "final": 64}},
+             "reference_previous": {"preview": 256, "final": 16}, "reference_cycles": {"preview": 256, "final": 256}},
 }
 BPY_PYTHON_ENV = "FACERENDER_BPY_PYTHON"
 DEFAULT_BPY_PYTHON = "/tmp/bpy-venv/bin/python"
@@ -102,6 +105,19 @@ class Reference:
         squared error against the reference, less the reference's variance."""
         mse = np.mean([np.mean((luminance(img) - self.lum)[self.mask] ** 2) for img in images])
         return float(np.sqrt(max(mse - self.variance, 0.0))) / self.mean
+
+
+    def bright_share(self, images, fraction: float = BRIGHT_FRACTION) -> float:
+        """The share of the squared error (luminance, against the reference) that the brightest
+        ``fraction`` of each render's character pixels carry, averaged over ``images``: about
+        ``fraction`` for even noise, near 1 where fireflies make the error."""
+        shares = []
+        for img in images:
+            lum = luminance(img)[self.mask]
+            err = (lum - self.lum[self.mask]) ** 2
+            top = np.argsort(lum)[-max(1, int(round(fraction * lum.size))):]
+            shares.append(float(err[top].sum() / max(err.sum(), 1e-30)))
+        return float(np.mean(shares))
 
 
 def fit_power_law(spp, noise) -> tuple[float, float]:
@@ -148,12 +164,13 @@ def summarise(name: str, ref: Reference, rungs: dict, timings: list, pixels: int
     rungs: spp -> [images]; timings: [(spp, seconds)]; denoised: {raw, denoised, spp} or None."""
     spp = sorted(rungs)
     noise = [ref.noise_of(rungs[n]) for n in spp]
+    bright = [ref.bright_share(rungs[n]) for n in spp]
     k, b = fit_power_law(spp, noise)
     per_sample = sample_cost(*zip(*timings))
     spp_goal = (k / NOISE_GOAL) ** (1.0 / b) if np.isfinite(k) and b > 0 else float("nan")
     out = {"renderer": name, "ladder": spp, "noise": noise, "noise_at_1spp": k, "exponent": b,
            "ns_per_sample_per_pixel": 1e9 * per_sample / pixels, "spp_to_goal": spp_goal,
-           "seconds_to_goal": spp_goal * per_sample, "reference_noise": ref.noise,
+           "seconds_to_goal": spp_goal * per_sample, "reference_noise": ref.noise, "bright_share": bright,
            "timings": [list(t) for t in timings]}
     if denoised is not None:
         out.update(denoise_spp=denoised["spp"], flip_denoised=flip_error(ref.image, denoised["denoised"], ref.mask),
@@ -319,7 +336,7 @@ def measure_cycles(handle, quality: str, plan: dict, mask: np.ndarray, python: P
     """Cycles' figures for the frame ``handle`` holds (see the module docstring)."""
     from pipeline.output.image_io import read_image
 
-    ladder, ref_spp = plan["ladder"][quality], plan["reference"][quality]
+    ladder, ref_spp = plan["ladder"][quality], plan.get("reference_cycles", plan["reference"])[quality]
     jobs = [(n, 1000 * n + s) for n in ladder for s in range(SEEDS_PER_RUNG)]
     jobs += [(ref_spp, 10 ** 7 + 1), (ref_spp, 10 ** 7 + 2)]
     with tempfile.TemporaryDirectory(prefix="facerender-bench-cycles-") as tmp:
@@ -427,7 +444,7 @@ def format_table(result: dict) -> str:
              f"machine: {m['cpu_model']}, {m['cores']} cores, drjit threads {m['drjit_threads']}, "
              f"load {m['load_1min']} at the end; Cycles: {result['cycles']}", ""]
     head = (f"{'quality':<8} {'renderer':<30} {'ns/spp/px':>9} {'noise@1':>8} {'exp':>5} {'spp@2%':>8} "
-            f"{'s@2%':>8} {'ref':>6} {'FLIP dn':>8} {'FLIP raw':>8}  noise by spp")
+            f"{'s@2%':>8} {'ref':>6} {'FLIP dn':>8} {'FLIP raw':>8} {'bright':>6}  noise by spp")
     lines += [head, "-" * len(head)]
     for q, block in result["qualities"].items():
         for r in block["rows"]:
@@ -436,7 +453,7 @@ def format_table(result: dict) -> str:
             lines.append(f"{q:<8} {r['renderer'][:30]:<30} {r['ns_per_sample_per_pixel']:>9.0f} "
                          f"{r['noise_at_1spp']:>8.3f} {r['exponent']:>5.2f} {r['spp_to_goal']:>8.0f} "
                          f"{r['seconds_to_goal']:>8.1f} {r['reference_noise']:>6.3f} {flip('flip_denoised'):>8} "
-                         f"{flip('flip_raw'):>8}  {ladder}")
+                         f"{flip('flip_raw'):>8} {r.get('bright_share', [float('nan')])[-1]:>6.3f}  {ladder}")
         rows = block["rows"]
         prev, cur = rows[0], rows[1]
         text = (f"  {q}: time to 2 %: current / previous = {_ratio(cur['seconds_to_goal'], prev['seconds_to_goal'])}")
@@ -447,7 +464,8 @@ def format_table(result: dict) -> str:
                      f"Cycles = {_ratio(cur['noise_at_1spp'], cyc['noise_at_1spp'])}")
         dn = cur.get("denoise_spp")
         lines += [text, f"  (FLIP: the current recipe's frame at {dn} spp, OIDN-denoised with albedo and normal "
-                        "guides / raw, against its reference; '-': flip-evaluator not installed)" if dn else ""]
+                        "guides / raw, against its reference; '-': flip-evaluator not installed; bright: the "
+                        "top rung's error share in its brightest 0.1 % of pixels)" if dn else ""]
     for path in result["images"]:
         lines.append(f"images: {path} (rows: previous, current, Cycles; columns: ladder's 2nd rung, raw, "
                      "denoised, reference)")
@@ -462,7 +480,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object")
     parser.add_argument("--shot", default=str(DEFAULT_SHOT), help="the shot (default scenes/default.usda)")
     parser.add_argument("--full", action="store_true",
-                        help="1152-spp references (two halves of 576), ladders to 256 (preview) / 64 (final), "
+                        help="1152-spp references (two halves of 576), ladders to 256 (preview) / 16 (final), "
                              "denoised at 64 spp")
     parser.add_argument("--qualities", default="preview,final", help="comma-separated presets")
     parser.add_argument("--no-cycles", action="store_true", help="leave Cycles out")
