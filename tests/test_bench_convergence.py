@@ -32,6 +32,20 @@ def test_the_reference_noise_is_taken_out():
     assert ref.noise_of([truth]) == pytest.approx(0.0, abs=0.02)
 
 
+def test_the_bright_share_tells_fireflies_from_even_noise():
+    """Gaussian noise leaves about 1 % of the squared error in the brightest 0.1 % of pixels
+    (their errors are the largest positive ones); a few bright outliers carry most of it."""
+    rng = np.random.default_rng(3)
+    truth = np.full((100, 100, 3), 0.5)
+    mask = np.ones((100, 100), bool)
+    ref = bc.Reference(truth, truth, mask)
+    even = truth + rng.normal(0.0, 0.05, truth.shape[:2])[..., None]
+    assert ref.bright_share([even]) < 0.05
+    fireflies = even.copy()
+    fireflies.reshape(-1, 3)[rng.choice(10000, 10, replace=False)] = 20.0  # 0.1 % of the pixels
+    assert ref.bright_share([fireflies]) > 0.9
+
+
 def test_the_fit_finds_a_power_law_and_the_cost_leaves_the_fixed_part_out():
     spp = np.array([1, 4, 16, 64])
     k, b = bc.fit_power_law(spp, 0.8 * spp ** -0.62)
