@@ -218,7 +218,7 @@ def measure_facerender(shot_path: Path, quality: str, recipe: str, plan: dict, s
 
     _, handle = _frame_scene(shot_path, quality, recipe, size, texture_resolution)
     sampler = str(handle.scene.sensors()[0].sampler()).split("[")[0].strip()
-    counts = (*plan["ladder"][quality], plan["reference"][quality], plan["denoise"][quality])
+    counts = (*plan["ladder"][quality], plan["reference"][quality], plan["denoise"].get(quality) or 1)
     if not all(keeps_count(sampling(recipe).sampler, n) for n in counts):
         raise ValueError(f"{counts}: a count the recipe's sampler would round")
     mask = character_mask(handle) if mask is None else mask
@@ -235,15 +235,17 @@ def measure_facerender(shot_path: Path, quality: str, recipe: str, plan: dict, s
         halves.append(img)
         timings.append((plan["reference"][quality], seconds))
     ref = Reference(*halves, mask)
-    n = plan["denoise"][quality]
-    raw = handle.render_beauty(99, n)
-    guides = handle.render_guides(99, min(n, 16), ("albedo", "N"))
-    clean = denoise(np.maximum(raw[..., :3], 0.0), guides["albedo"], guides["N"])
-    figures = summarise(f"facerender {recipe}", ref, rungs, timings, size * size,
-                        {"spp": n, "raw": raw, "denoised": clean})
-    figures.update(sampler=sampler, integrator=str(handle.scene.integrator()).split("[")[0].strip(),
-                   images={"reference": ref.image, "low": rungs[plan["ladder"][quality][1]][0],
-                           "denoised": clean, "raw": raw})
+    images = {"reference": ref.image, "low": rungs[plan["ladder"][quality][1]][0]}
+    denoised = None
+    if plan["denoise"].get(quality):  # (a plan without it: the noise figures only)
+        n = plan["denoise"][quality]
+        raw = handle.render_beauty(99, n)
+        guides = handle.render_guides(99, min(n, 16), ("albedo", "N"))
+        clean = denoise(np.maximum(raw[..., :3], 0.0), guides["albedo"], guides["N"])
+        denoised = {"spp": n, "raw": raw, "denoised": clean}
+        images.update(denoised=clean, raw=raw)
+    figures = summarise(f"facerender {recipe}", ref, rungs, timings, size * size, denoised)
+    figures.update(sampler=sampler, integrator=str(handle.scene.integrator()).split("[")[0].strip(), images=images)
     return figures, mask, handle
 
 
@@ -404,8 +406,9 @@ def run(shot=DEFAULT_SHOT, qualities=("preview", "final"), *, full: bool = False
     for q in qualities:
         rows, mask = [], None
         for recipe in (PREVIOUS, CURRENT):
-            recipe_plan = dict(plan, reference=plan.get("reference_previous", plan["reference"])) \
-                if recipe == PREVIOUS else plan
+            # the previous recipe is compared by its noise: no denoised frame (FLIP is the current's)
+            recipe_plan = dict(plan, reference=plan.get("reference_previous", plan["reference"]), denoise={}) \
+                if recipe == PREVIOUS and full else plan
             figures, mask, handle = measure_facerender(shot, q, recipe, recipe_plan, size, texture_resolution, mask)
             rows.append(figures)
             _progress(q, figures)
