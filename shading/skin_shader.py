@@ -9,8 +9,8 @@ all uploaded to the device once. Where the material reads ``diffuseColor``,
 resampled to the layout's resolution, is the base map instead of the
 procedural one; blush and wrinkle blend into it the same way. Per frame, :meth:`SkinTextureSet.frame`
 takes the mesh's per-point blush and wrinkle values ((N,) drjit ``Float``)
-and returns the maps the renderer binds, evaluated in one go
-(:func:`shading.maps.blend_frame`).
+and returns the maps the renderer binds, evaluated in one combine kernel
+(:class:`shading.fused_maps.FusedMaps`; :func:`shading.maps.blend_frame` is the reference).
 
 Colour spaces of what it hands out (also what the renderer expects):
 
@@ -18,7 +18,7 @@ Colour spaces of what it hands out (also what the renderer expects):
 * ``normal``: (R, R, 3) tangent-space normal **encoded** as ``0.5 · n + 0.5``
   (x along +u, y along +v, z out; Mitsuba's ``normalmap`` decodes ``2 v − 1``);
 * ``roughness``: (R, R, 1) linear, ``principled`` roughness (one channel, as a bitmap holds it);
-* ``blush_mask`` / ``wrinkle_mask``: (R, R) in [0, 1].
+* ``blush_mask`` / ``wrinkle_mask``: (L, L) in [0, 1], on :attr:`SkinTextureSet.mask_layout`.
 
 Image order is :mod:`shading.uv_layout`'s (row 0 at the top, v = 1); the
 renderer gives Mitsuba texcoords through :func:`shading.uv_layout.mitsuba_texcoords`.
@@ -30,7 +30,8 @@ import numpy as np
 
 from rig.backend import Float, TensorXf, UInt32, dr
 from rig.character import MeshTopology
-from shading.maps import blend_frame, blush_tint
+from shading.fused_maps import FusedMaps
+from shading.maps import blush_tint
 from shading.materials import Material
 from shading.skin_appearance import face_maps, texel_size_cm, with_scanned_albedo
 from shading.skin_textures import base_maps
@@ -97,11 +98,9 @@ class SkinTextureSet:
         # the sharp specular lobe's weight (shading.skin_specular): static, bound once
         sharp = None if look is None else texture_set.sharp_lobe
         self.sharp_lobe = None if sharp is None else TensorXf(np.array(sharp, np.float32)[..., None])
-        self.maps = {k: TensorXf(np.array(v, np.float32)) for k, v in maps.items()}  # copies: no shared buffers
         self.tint = blush_tint()
-        # (R·R·3,) interleaved per-texel gain, made once (not per frame)
-        self._gain = None if albedo_gain is None else \
-            dr.tile(Float([float(g) for g in np.asarray(albedo_gain).reshape(3)]), R * R)
+        # the per-frame path: static texels once, blush / wrinkle / strain coarse (shading.fused_maps)
+        self.fused = FusedMaps.build(mesh, self.layout, maps, tint=self.tint, gain=albedo_gain)
         self.num_points = mesh.num_points
         self._zeros = dr.zeros(Float, mesh.num_points)
 
@@ -117,22 +116,20 @@ class SkinTextureSet:
         """Whether the maps hold microstructure that the surface's strain deforms."""
         return self.sharp_lobe is not None
 
+    @property
+    def mask_layout(self) -> UVLayout:
+        """The layout of the ``blush_mask`` / ``wrinkle_mask`` handed out (coarser than the maps at
+        film resolution: :func:`shading.fused_maps.mask_resolution`)."""
+        return self.fused.mask_layout
+
     def frame(self, blush: Float | None, wrinkle: Float | None, strain: Float | None = None) -> dict[str, TensorXf]:
         """The blended maps for per-point ``blush`` / ``wrinkle`` ((N,) Float in [0, 1];
         None: 0 everywhere) and ``strain`` ((3N,) Float, :func:`rig.strain.vertex_strain`'s
         frame; None: at rest). Returns TensorXf: ``albedo``, ``normal`` (encoded),
-        ``roughness``, ``blush_mask``, ``wrinkle_mask`` (module docstring), evaluated."""
-        out = blend_frame(self.layout, self.maps, self._zeros if blush is None else blush,
-                          self._zeros if wrinkle is None else wrinkle, self.tint,
-                          strain=strain if self.wants_strain else None)
-        encoded = TensorXf(dr.fma(out["normal"].array, 0.5, 0.5), out["normal"].shape)
-        albedo = out["albedo"]
-        if self._gain is not None:
-            albedo = TensorXf(albedo.array * self._gain, albedo.shape)
-        dr.eval(encoded, albedo)  # one kernel for both
-        R = self.resolution
-        return {"albedo": albedo, "normal": encoded, "roughness": TensorXf(out["roughness"].array, (R, R, 1)),
-                "blush_mask": out["blush_mask"], "wrinkle_mask": out["wrinkle_mask"]}
+        ``roughness`` (R, R, 1), ``blush_mask`` / ``wrinkle_mask`` (on :attr:`mask_layout`),
+        evaluated (:meth:`shading.fused_maps.FusedMaps.frame`: two kernels)."""
+        return self.fused.frame(self._zeros if blush is None else blush, self._zeros if wrinkle is None else wrinkle,
+                                strain=strain if self.wants_strain else None)
 
 
 def frame_values(attributes: dict, name: str, frame: int, num_points: int) -> Float | None:

@@ -429,7 +429,9 @@ def test_blush_layer_dof_raises_the_cheeks_blush_and_redness(skin_renders):
     moderate = (m0 > 0.02) & (m0 < 0.3)
     assert moderate.sum() > 100
     assert abs(np.median(m[moderate] / m0[moderate]) - 2.0) < 1e-3 and m.max() <= 1.0
-    np.testing.assert_array_equal(maps["albedo"][m0 == 0], plain_maps["albedo"][m0 == 0])
+    k = maps["albedo"].shape[0] // m0.shape[0]  # the masks are coarser than the maps at film size
+    zero = np.repeat(np.repeat(m0 == 0, k, axis=0), k, axis=1)
+    np.testing.assert_array_equal(maps["albedo"][zero], plain_maps["albedo"][zero])
     cheeks = (plain_layers["blush"][..., 0] > 0.15) & (layers["materialId"][..., 0] == 1)
     assert cheeks.sum() > 20
     redness = lambda lay: lay["albedo"][cheeks, 0].mean() / lay["albedo"][cheeks, 1].mean()  # noqa: E731

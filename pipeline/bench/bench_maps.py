@@ -1,28 +1,39 @@
-"""``facerender bench maps``: ms per frame of mask baking + map blending, Dr.Jit against NumPy.
+"""``facerender bench maps``: ms per frame of the skin maps' per-frame work, Dr.Jit against NumPy.
 
 The workload: the ICT face (``scenes/assets/ict_face/ict_face.usdc``), its
 ``M_Face`` UV tile rasterised once per resolution (:class:`shading.uv_layout.
 UVLayout`, 4 texels of padding) and its procedural texture set
 (:func:`shading.skin_appearance.face_maps`: the appearance model's melanin and
 haemoglobin maps, whose blood the blush raises) — both built once, outside the
-timed loop, as the renderer will. Per frame each peer does the same work:
+timed loop, as the renderer will, and so are the per-texel static inputs of
+:class:`shading.fused_maps.FusedMaps` (its ``build``; the NumPy peer's
+:func:`shading.fused_maps.static_arrays`). Per frame each peer does the same work:
 the surface strain of the frame's deformed points against the rest shape
 (:func:`rig.strain.vertex_strain`; the points a smooth, different stretch
 every frame), two per-vertex attributes (blush, wrinkle; 26,719 values each,
-a different smooth field every frame) → two UV masks → blended albedo (the
-blush as more haemoglobin, a table lookup per texel), the pore normals
-deformed by the strain and blended with the wrinkles, and roughness, all
-R × R (:func:`shading.maps.blend_frame`):
+a different smooth field every frame) and the strain rasterised on the coarse
+mask layout (:func:`shading.fused_maps.mask_resolution`: 1024² for 4096² maps)
+with the strain's slope matrix formed there, then, per texel of the R × R maps,
+the blended albedo (the blush as more haemoglobin, a table lookup), the pore
+normals deformed by the strain and blended with the wrinkles (encoded for
+Mitsuba's normalmap), and roughness:
 
-- ``project``: drjit on the CPU (LLVM) or GPU, values uploaded, one
-  evaluation, synchronised (``dr.sync_thread``) before the clock stops; two
-  warm-up frames first so JIT compilation is excluded.
-- ``numpy``: :func:`shading.maps.blend_frame_np`, the same formulas in float32.
+- ``project``: :meth:`shading.fused_maps.FusedMaps.frame`, drjit on the CPU (LLVM) or
+  GPU, values uploaded, two kernels (coarse fields, one combine), synchronised
+  (``dr.sync_thread``) before the clock stops; two warm-up frames first so JIT
+  compilation is excluded (the table reports kernels compiled after them: 0).
+- ``numpy``: :func:`shading.fused_maps.frame_np`, the same work in float32 (the same
+  coarse rasterisation and the same per-texel combine, so the ratio compares
+  like with like; until this bench's restructuring both peers rasterised every texel,
+  :func:`shading.maps.blend_frame` / ``blend_frame_np``).
 
-Both from the same run; the median over frames is reported, in ms per frame.
-Goals (issue 4, on the 2-core development machine): project ≤ 20 ms at
-1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms at 4096² with the strain
-(``--resolutions 4096``). ``--json`` prints one object:
+Both from the same run; the median over frames is reported, in ms per frame, and
+two errors of the project's first frame: against the NumPy peer (packing and
+float16 rounding) and against the full per-texel computation
+(:func:`shading.maps.blend_frame`, the reference: albedo, the decoded normal, roughness
+over the face's texels). Goals (issue 4, on the 2-core development machine):
+project ≤ 20 ms at 1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms at 4096² with the
+strain (``--resolutions 4096``). ``--json`` prints one object:
 ``{"1024": {"project": ms, "numpy": ms}, "2048": {...}}``.
 """
 
@@ -30,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -76,49 +88,64 @@ def frame_points(mesh, num_frames: int, seed: int = 11) -> np.ndarray:
     return out
 
 
-def _project_frame(layout, strain_layout, device_maps, values, points, tint):
+def _project_frame(fused, strain_layout, values, points):
     from rig.backend import TensorXf
     from rig.strain import vertex_strain
-    from shading.maps import blend_frame
 
     strain = vertex_strain(strain_layout, TensorXf(points[None])).array
-    return blend_frame(layout, device_maps, Float(values[0]), Float(values[1]), tint, strain=strain)
+    return fused.frame(Float(values[0]), Float(values[1]), strain=strain)
 
 
-def _numpy_frame(layout, strain_layout, arrays, values, points, tint):
+def _numpy_frame(fused, strain_layout, static, values, points):
     from rig.strain import strain_np
-    from shading.maps import blend_frame_np
+    from shading.fused_maps import frame_np
 
-    return blend_frame_np(layout, arrays, values[0], values[1], tint, strain=strain_np(strain_layout, points))
+    return frame_np(fused, static, values[0], values[1], strain=strain_np(strain_layout, points))
 
 
-def _time_project(layout, strain_layout, device_maps, values, points, tint, warmup=2) -> list[float]:
+def _time_project(fused, strain_layout, values, points, warmup=2) -> tuple[list[float], int]:
+    """ms per frame, and the kernels compiled after the warm-up (not a memory-cache hit)."""
     for f in range(min(warmup, len(values))):
-        _project_frame(layout, strain_layout, device_maps, values[f], points[f], tint)
+        _project_frame(fused, strain_layout, values[f], points[f])
     dr.sync_thread()
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    dr.kernel_history()  # drain
     times = []
     for f in range(len(values)):
         t0 = time.perf_counter()
-        _project_frame(layout, strain_layout, device_maps, values[f], points[f], tint)
+        _project_frame(fused, strain_layout, values[f], points[f])
         dr.sync_thread()
         times.append((time.perf_counter() - t0) * 1e3)
-    return times
+    compiled = sum(not e.get("cache_hit", True) for e in dr.kernel_history([dr.KernelType.JIT]))
+    dr.set_flag(dr.JitFlag.KernelHistory, False)
+    return times, compiled
 
 
-def _time_numpy(layout, strain_layout, arrays, values, points, tint) -> list[float]:
+def _time_numpy(fused, strain_layout, static, values, points) -> list[float]:
     times = []
     for f in range(len(values)):
         t0 = time.perf_counter()
-        _numpy_frame(layout, strain_layout, arrays, values[f], points[f], tint)
+        _numpy_frame(fused, strain_layout, static, values[f], points[f])
         times.append((time.perf_counter() - t0) * 1e3)
     return times
 
 
-def agreement(layout, strain_layout, maps, values, points, tint) -> float:
-    """Largest |project − numpy| over all outputs of one frame (float32 rounding only)."""
-    a = _project_frame(layout, strain_layout, maps.to_device(), values, points, tint)
-    b = _numpy_frame(layout, strain_layout, maps.arrays(), values, points, tint)
-    return max(float(np.abs(a[k].numpy() - b[k]).max()) for k in b)
+def agreement(fused, strain_layout, static, maps, values, points) -> tuple[float, float]:
+    """(largest |project − numpy| over the outputs of one frame; largest |project − reference|
+    over the face's texels of the albedo, the decoded normal and roughness, the reference
+    :func:`shading.maps.blend_frame` rasterising every texel)."""
+    from rig.backend import TensorXf
+    from rig.strain import vertex_strain
+    from shading.maps import blend_frame, blush_tint
+
+    a = _project_frame(fused, strain_layout, values, points)
+    b = _numpy_frame(fused, strain_layout, static, values, points)
+    peer = max(float(np.abs(a[k].numpy() - b[k]).max()) for k in b)
+    strain = vertex_strain(strain_layout, TensorXf(points[None])).array
+    ref = blend_frame(fused.layout, maps.to_device(), Float(values[0]), Float(values[1]), blush_tint(), strain=strain)
+    face = fused.layout.covered_np
+    got = {"albedo": a["albedo"].numpy(), "normal": a["normal"].numpy() * 2 - 1, "roughness": a["roughness"].numpy()[..., 0]}
+    return peer, max(float(np.abs(got[k] - ref[k].numpy())[face].max()) for k in got)
 
 
 def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3, as_json: bool = False,
@@ -126,6 +153,7 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
     """Measure; print a table (or one JSON object); return the figures."""
     from rig.rig import Rig
     from rig.strain import StrainLayout
+    from shading.fused_maps import FusedMaps, static_arrays
     from shading.maps import blush_tint
     from shading.skin_appearance import face_maps
     from shading.uv_layout import UVLayout
@@ -145,26 +173,31 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
         t1 = time.perf_counter()
         maps = face_maps(mesh, layout)
         t2 = time.perf_counter()
-        device = maps.to_device()
-        proj = _time_project(layout, strain_layout, device, values[:frames], points, tint)
-        nump = _time_numpy(layout, strain_layout, maps.arrays(), values[:numpy_frames], points, tint)
+        fused = FusedMaps.build(mesh, layout, maps.arrays(), tint=tint)
+        static = static_arrays(maps.arrays())
+        proj, compiled = _time_project(fused, strain_layout, values[:frames], points)
+        nump = _time_numpy(fused, strain_layout, static, values[:numpy_frames], points)
         result[str(R)] = {"project": float(statistics.median(proj)), "numpy": float(statistics.median(nump))}
-        notes[R] = {"layout_s": t1 - t0, "maps_s": t2 - t1, "agree": agreement(layout, strain_layout, maps, values[0], points[0], tint)}
-        del device
+        peer, ref = agreement(fused, strain_layout, static, maps, values[0], points[0])
+        notes[R] = {"layout_s": t1 - t0, "maps_s": t2 - t1, "agree": peer, "ref": ref, "compiled": compiled,
+                    "coarse": fused.mask_layout.resolution}
+        del fused, static
     if as_json:
         print(json.dumps(result), file=out)
         return result
-    print(f"facerender bench maps — {asset.name} {FACE_SUBSET}, surface strain + mask baking (blush + wrinkle) + "
-          f"albedo (haemoglobin) / strained normal / roughness blending, ms per frame (median; project {frames} frames, numpy {numpy_frames})", file=out)
+    print(f"facerender bench maps — {asset.name} {FACE_SUBSET}, surface strain + coarse blush / wrinkle / strain + "
+          f"albedo (haemoglobin) / strained normal / roughness per texel, ms per frame (median; project {frames} frames, "
+          f"numpy {numpy_frames}; load {os.getloadavg()[0]:.1f})", file=out)
     print(f"backend: {rig.backend.MITSUBA_VARIANT}", file=out)
-    print(f"{'R':>6} {'project':>9} {'numpy':>9} {'numpy/project':>14} {'goal':>6} {'max|diff|':>10} "
-          f"{'layout s':>9} {'maps s':>7}", file=out)
+    print(f"{'R':>6} {'coarse':>6} {'project':>9} {'numpy':>9} {'numpy/project':>14} {'goal':>6} {'max|diff|':>10} "
+          f"{'max|ref|':>9} {'compiled':>8} {'layout s':>9} {'maps s':>7}", file=out)
     for R in resolutions:
         r, n = result[str(R)], notes[R]
         goal = GOALS_MS.get(R)
         goal_s = f"{goal:.0f}" if goal else "-"
-        print(f"{R:>6} {r['project']:>9.2f} {r['numpy']:>9.1f} {r['numpy'] / r['project']:>13.1f}x {goal_s:>6} "
-              f"{n['agree']:>10.1e} {n['layout_s']:>9.2f} {n['maps_s']:>7.2f}", file=out)
+        print(f"{R:>6} {n['coarse']:>6} {r['project']:>9.2f} {r['numpy']:>9.1f} {r['numpy'] / r['project']:>13.1f}x "
+              f"{goal_s:>6} {n['agree']:>10.1e} {n['ref']:>9.1e} {n['compiled']:>8} {n['layout_s']:>9.2f} "
+              f"{n['maps_s']:>7.2f}", file=out)
     return result
 
 

@@ -479,7 +479,7 @@ class SceneHandle:
                 tex = np.array(maps[f"{mask}_mask"]) if maps else None
                 if tex is None:
                     continue
-                rc = part.skin.layout.texel_of_uv(uv_usd[sel])
+                rc = part.skin.mask_layout.texel_of_uv(uv_usd[sel])
                 m[sel] = tex[rc[:, 0], rc[:, 1]]
             out[mask] = m[..., None]
         return out

@@ -1,0 +1,354 @@
+"""The per-frame skin maps at film resolution in one pass: static texels once, dynamic fields coarse.
+
+:func:`shading.maps.blend_frame` (the reference) rasterises blush, wrinkle and strain at
+every texel and then blends map by map, each map a gather of interleaved base maps and a
+scatter of its result: some 45 gathers and scatters per texel, which on the LLVM backend
+are one memory access per lane each. Here the frame is split by what changes:
+
+* **static, built once** (:meth:`FusedMaps.build`; :func:`static_arrays`): planar
+  ``Float16`` arrays, one per quantity, read with contiguous loads — the albedo's
+  per-channel ``shade``, its appearance-table row (the melanin's nearest) and base blood
+  column ``y0`` (:mod:`shading.skin_spectral`), the base (pore) normal's height gradient
+  ``g = −n.xy / n.z``, the wrinkle normal's ``xy``, the base roughness and its wrinkle
+  delta: 11 × 2 bytes a texel;
+* **dynamic, per frame, coarse** (:meth:`FusedMaps.coarse_fields`): the per-vertex blush,
+  wrinkle and strain are smooth over each triangle, so they are rasterised on a
+  :attr:`FusedMaps.mask_layout` of ``L × L`` texels (:func:`mask_resolution`: 1024² for
+  4096² maps; the same faces and tile), and the strain's slope matrix ``U^-p``
+  (:func:`shading.maps.strain_normal`) is formed there; the five fields packed into one
+  UInt64 per coarse texel (12 bits each);
+* **one combine kernel** over the R² texels: the nearest coarse word (one gather), the
+  table row (one gather of a packed pair of entries), the normal strained and
+  whiteout-blended in closed form, written in the layout Mitsuba's bitmaps hold (albedo
+  times an optional gain, the normal encoded ``0.5 n + 0.5``, roughness (R, R, 1)).
+
+The albedo with blush m is ``base · T(i*, y0 √(1 + gain m)) / T(i*, y0)`` with ``base`` the
+texture set's own albedo and ``i*`` the melanin's nearest table row, so ``m = 0`` gives the
+base and the blush's relative change is the table's at that row (the reference
+interpolates the two rows: ≤ 1.5e-3 apart over the skin's range at full blush).
+
+Departures from the reference, held to bounds by ``tests/test_fused_maps.py``: the fields
+are the nearest coarse texel's (their change over half a coarse texel; along the charts'
+borders, a coarse texel outside the chart holds its padding); the packing (12-bit fields,
+11/11/10-bit table) and the float16 statics; a texel with mask 0 is the base to float16
+rounding, not bit for bit. The masks handed out are the coarse ones (``L × L``; the AOVs
+look them up through :attr:`FusedMaps.mask_layout`).
+
+:func:`frame_np` is the same work in NumPy (``facerender bench maps``' peer).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig.backend import Array3f, Float, TensorXf, UInt32, dr
+from rig.backend import jit
+
+Float16, UInt64 = jit.Float16, jit.UInt64
+from shading.maps import FLUSH_BLOOD_GAIN, STRAIN_DETAIL_POWER, _check_values, _interpolate, strain_normal_np
+from shading.uv_layout import EMPTY, UVLayout
+
+#: fixed-point fields of the packed coarse word (a UInt64: five 12-bit fields, value =
+#: lo + q / 4095 · (hi − lo)), in bit order
+BLUSH_RANGE = (-1.0, 1.0)  # signed: room for a pallor (negative blush)
+WRINKLE_RANGE = (0.0, 1.0)
+SLOPE_SCALE_RANGE = (0.0, 8.0)  # the diagonal of U^-p (8: a compression to 1/16 of the area)
+SLOPE_SHEAR_RANGE = (-4.0, 4.0)  # its off-diagonal
+FIELD_BITS = 12
+_Q = float((1 << FIELD_BITS) - 1)
+#: the appearance table packed per entry in 32 bits (R, G: 11 bits, B: 10 bits, albedo in
+#: [0, 1]); each UInt64 holds entries (i, j) and (i, j + 1), so a bilinear lookup is two gathers
+TABLE_BITS = (11, 11, 10)
+COARSE_FACTOR = 4  # fine texels per coarse texel and side, at film resolution
+MIN_MASK_RESOLUTION = 512  # below this the fields are rasterised at the maps' own resolution
+
+
+def mask_resolution(resolution: int) -> int:
+    """Coarse side L for maps of side R: R / :data:`COARSE_FACTOR`, but not below
+    :data:`MIN_MASK_RESOLUTION`; R itself where that does not divide R."""
+    R = int(resolution)
+    L = min(R, max(MIN_MASK_RESOLUTION, R // COARSE_FACTOR))
+    return L if R % L == 0 else R
+
+
+def _quantise(v, lo: float, hi: float):
+    return UInt64(UInt32(dr.round(dr.clip((v - lo) * (_Q / (hi - lo)), 0.0, _Q))))
+
+
+def _field(word, k: int, lo: float, hi: float):
+    """Field k of a packed coarse word, dequantised (Float)."""
+    return dr.fma(Float(UInt32((word >> (k * FIELD_BITS)) & int(_Q))), (hi - lo) / _Q, lo)
+
+
+_FIELDS = (BLUSH_RANGE, WRINKLE_RANGE, SLOPE_SCALE_RANGE, SLOPE_SHEAR_RANGE, SLOPE_SCALE_RANGE)
+
+
+def slope_matrix(cuu, cuv, cvv, power: float = STRAIN_DETAIL_POWER):
+    """``U^-p`` (m_uu, m_uv, m_vv) of the right Cauchy–Green tensor C = (Cuu, Cuv, Cvv)
+    (drjit Floats), by the spectral projector of :func:`shading.maps.strain_normal`."""
+    cuu, cvv = dr.maximum(cuu, 1e-4), dr.maximum(cvv, 1e-4)
+    mean = 0.5 * (cuu + cvv)
+    r = dr.sqrt(dr.maximum(dr.square(0.5 * (cuu - cvv)) + cuv * cuv, 0.0))
+    lam1, lam2 = dr.maximum(mean + r, 1e-4), dr.maximum(mean - r, 1e-4)
+    s1, s2 = dr.power(lam1, -0.5 * power), dr.power(lam2, -0.5 * power)
+    k = dr.select(lam1 - lam2 > 1e-6, (s1 - s2) / (lam1 - lam2), 0.0)
+    return dr.fma(k, cuu - lam2, s2), k * cuv, dr.fma(k, cvv - lam2, s2)
+
+
+@dataclass(frozen=True, eq=False)
+class FusedMaps:
+    """One skin group's per-frame maps (module docstring); build once, call :meth:`frame`.
+
+    layout: the maps' :class:`UVLayout` (R × R); mask_layout: the coarse one (L × L);
+    static: planar device ``Float16`` arrays (R²,) by name (:func:`static_arrays`); mode:
+    ``"blood"`` (appearance model: blush raises the blood) or ``"tint"`` (blush multiplies
+    the albedo by ``tint``); gain: (3,) factor on the albedo handed out; encode_normal:
+    hand out ``0.5 n + 0.5`` (Mitsuba's normalmap) instead of n."""
+
+    layout: UVLayout
+    mask_layout: UVLayout
+    static: dict
+    mode: str
+    tint: tuple
+    gain: tuple
+    encode_normal: bool
+    flush_gain: float = FLUSH_BLOOD_GAIN
+
+    @classmethod
+    def build(cls, mesh, layout: UVLayout, maps: dict, tint=(1.0, 1.0, 1.0), gain=None,
+              encode_normal: bool = True, mask_res: int | None = None) -> "FusedMaps":
+        """From the NumPy base maps by name (:meth:`shading.skin_textures.SkinMaps.arrays`:
+        ``albedo``, ``normal``, ``wrinkle_normal``, ``roughness``, ``wrinkle_roughness``, and
+        ``melanin``, ``blood``, ``shade`` with the appearance model) of ``layout`` on ``mesh``;
+        mask_res: the coarse side L (default :func:`mask_resolution`)."""
+        R = layout.resolution
+        L = mask_resolution(R) if mask_res is None else int(mask_res)
+        if L < 1 or R % L:
+            raise ValueError(f"{layout.source}: the coarse resolution {L} must divide the maps' {R}")
+        # the coarse padding reaches past the fine one by a coarse texel (the bilinear footprint)
+        pad = max(2, -(-layout.pad_texels * L // R) + 1)
+        coarse = layout if L == R else UVLayout.build(mesh, L, faces=layout.faces, tile=layout.tile, pad_texels=pad)
+        arrays = static_arrays(maps)
+        static = {k: Float16(Float(np.ascontiguousarray(v, np.float32).ravel())) for k, v in arrays.items()}
+        dr.eval(*static.values())
+        mode = "blood" if "lut_row" in arrays else "tint"
+        return cls(layout=layout, mask_layout=coarse, static=static, mode=mode,
+                   tint=tuple(float(c) for c in np.asarray(tint, np.float64).reshape(3)),
+                   gain=tuple(float(c) for c in (np.ones(3) if gain is None else np.asarray(gain).reshape(3))),
+                   encode_normal=encode_normal)
+
+    @property
+    def resolution(self) -> int:
+        return self.layout.resolution
+
+    def coarse_fields(self, blush, wrinkle, strain=None):
+        """One frame's coarse fields: (blush_mask, wrinkle_mask, word), (L²,) each: the masks
+        (Float, [0, 1]) and the packed UInt64 (blush, wrinkle, m_uu, m_uv, m_vv) per coarse
+        texel (module docstring). blush, wrinkle: (N,) per-vertex values; strain: (3N,) Float
+        ``(Cuu, Cuv, Cvv)`` per vertex (:func:`rig.strain.vertex_strain`) or None (at rest)."""
+        from shading.maps import bake_strain
+
+        lay = self.mask_layout
+        mb = _interpolate(lay, _check_values(blush, lay.num_points, "blush")[0], 0)
+        mw = _interpolate(lay, _check_values(wrinkle, lay.num_points, "wrinkle")[0], 0)
+        m = (Float(1.0), Float(0.0), Float(1.0)) if strain is None else slope_matrix(*bake_strain(lay, strain))
+        word = UInt64(0)
+        for k, (v, rng) in enumerate(zip((mb, mw, *m), _FIELDS)):
+            word |= _quantise(v, *rng) << (k * FIELD_BITS)
+        return mb, mw, word + dr.zeros(UInt64, dr.width(mb))
+
+    def frame(self, blush, wrinkle, strain=None) -> dict:
+        """One frame's maps (module docstring), evaluated: ``albedo`` (R, R, 3), ``normal``
+        (R, R, 3), ``roughness`` (R, R, 1), ``blush_mask``, ``wrinkle_mask`` (L, L)."""
+        L, R = self.mask_layout.resolution, self.resolution
+        mb, mw, word = self.coarse_fields(blush, wrinkle, strain)
+        dr.eval(mb, mw, word)  # the coarse pass: L² lanes
+        f = _nearest(word, L, R)
+        s = {name: Float(v) for name, v in self.static.items()}
+        normal = _normal(s, *f[1:])
+        albedo = self._albedo(s, f[0])
+        idx = dr.arange(UInt32, R * R)
+        out_a, out_n = dr.empty(Float, 3 * R * R), dr.empty(Float, 3 * R * R)
+        dr.scatter(out_a, albedo, idx)
+        dr.scatter(out_n, dr.fma(normal, 0.5, 0.5) if self.encode_normal else normal, idx)
+        rough = dr.clip(dr.fma(f[1], s["wrinkle_roughness"], s["roughness"]), 0.0, 1.0)
+        out = {"albedo": TensorXf(out_a, (R, R, 3)), "normal": TensorXf(out_n, (R, R, 3)),
+               "roughness": TensorXf(rough, (R, R, 1)),
+               "blush_mask": TensorXf(mb, (L, L)), "wrinkle_mask": TensorXf(mw, (L, L))}
+        dr.eval(out["albedo"], out["normal"], out["roughness"])  # the combine: one kernel, R² lanes
+        return out
+
+    def _albedo(self, s: dict, blush) -> Array3f:
+        shade = Array3f(s["shade_r"] * self.gain[0], s["shade_g"] * self.gain[1], s["shade_b"] * self.gain[2])
+        if self.mode == "tint":
+            k = [c - 1.0 for c in self.tint]
+            m = dr.clip(blush, 0.0, 1.0)
+            return shade * Array3f(dr.fma(m, k[0], 1.0), dr.fma(m, k[1], 1.0), dr.fma(m, k[2], 1.0))
+        y = s["lut_y0"] * dr.sqrt(dr.maximum(dr.fma(blush, self.flush_gain, 1.0), 0.0))
+        return shade * _table_row(s["lut_row"], y)
+
+
+def _nearest(word, L: int, R: int):
+    """The coarse word's fields at each of the R² fine texels from the coarse texel that
+    contains its centre (R a multiple of L): (blush, wrinkle, m_uu, m_uv, m_vv) Floats."""
+    idx = dr.arange(UInt32, R * R)
+    row = idx // R
+    col = idx - row * R
+    k = R // L
+    q = dr.gather(UInt64, word, (row // k) * L + col // k)
+    return tuple(_field(q, i, *rng) for i, rng in enumerate(_FIELDS))
+
+
+_TABLE: dict = {}
+
+
+def packed_table() -> np.ndarray:
+    """(LUT_MELANIN · LUT_BLOOD,) uint64: the appearance table's entries (i, j) and (i, j + 1)
+    (the last column repeated), each 32 bits of fixed-point RGB (:data:`TABLE_BITS`)."""
+    from shading.skin_spectral import appearance_lut
+
+    lut = np.clip(appearance_lut().astype(np.float64), 0.0, 1.0)
+    q = [np.round(lut[..., c] * ((1 << b) - 1)).astype(np.uint64) for c, b in enumerate(TABLE_BITS)]
+    entry = q[0] | (q[1] << np.uint64(TABLE_BITS[0])) | (q[2] << np.uint64(TABLE_BITS[0] + TABLE_BITS[1]))
+    nxt = np.concatenate([entry[:, 1:], entry[:, -1:]], axis=1)
+    return (entry | (nxt << np.uint64(32))).ravel()
+
+
+def unpacked_table() -> np.ndarray:
+    """(LUT_MELANIN, LUT_BLOOD, 3) float64: the table as :func:`packed_table` holds it."""
+    from shading.skin_spectral import LUT_BLOOD, LUT_MELANIN
+
+    e = packed_table() & np.uint64(0xFFFFFFFF)
+    b0, b1, b2 = TABLE_BITS
+    rgb = [(e & np.uint64((1 << b0) - 1)) / ((1 << b0) - 1), ((e >> np.uint64(b0)) & np.uint64((1 << b1) - 1)) / ((1 << b1) - 1),
+           (e >> np.uint64(b0 + b1)) / ((1 << b2) - 1)]
+    return np.stack(rgb, -1).astype(np.float64).reshape(LUT_MELANIN, LUT_BLOOD, 3)
+
+
+def table_row_np(row: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """NumPy :func:`_table_row`: (...) rows and columns → (..., 3) float32."""
+    from shading.skin_spectral import LUT_BLOOD
+
+    t = unpacked_table()
+    i = np.asarray(row).astype(np.int64)
+    y = np.minimum(np.asarray(y, np.float32), np.float32(LUT_BLOOD - 1))
+    j = np.minimum(y.astype(np.int64), LUT_BLOOD - 2)
+    f = (y - j.astype(np.float32))[..., None]
+    return (t[i, j] * (1 - f) + t[i, j + 1] * f).astype(np.float32)
+
+
+def _unpack_entry(e) -> Array3f:
+    b0, b1, b2 = TABLE_BITS
+    return Array3f(Float(e & ((1 << b0) - 1)) * (1.0 / ((1 << b0) - 1)),
+                   Float((e >> b0) & ((1 << b1) - 1)) * (1.0 / ((1 << b1) - 1)),
+                   Float(e >> (b0 + b1)) * (1.0 / ((1 << b2) - 1)))
+
+
+def _table_row(row, y) -> Array3f:
+    """Row ``row`` (a Float holding an integer) of the packed appearance table, linearly at
+    the continuous column ``y``: one gather."""
+    from shading.skin_spectral import LUT_BLOOD
+
+    table = _TABLE.get("table")
+    if table is None:
+        table = _TABLE["table"] = UInt64(packed_table())
+    y = dr.minimum(y, LUT_BLOOD - 1.0)
+    j = dr.minimum(UInt32(y), LUT_BLOOD - 2)
+    q = dr.gather(UInt64, table, UInt32(row) * LUT_BLOOD + j)
+    return dr.lerp(_unpack_entry(UInt32(q & 0xFFFFFFFF)), _unpack_entry(UInt32(q >> 32)), y - Float(j))
+
+
+def _normal(s: dict, wrinkle, muu, muv, mvv) -> Array3f:
+    """Strained pore normal, whiteout-blended with the wrinkle normal (:func:`shading.maps.
+    strain_normal` then :func:`shading.maps.blend_normal`, in closed form): the slope
+    ``h = U^-p g``, the strained normal ``(−h, 1) / ℓ``, ``ℓ = √(1 + |h|²)``, and
+    ``normalize(−h / ℓ + m w.xy, (1 + m (w.z − 1)) / ℓ)``."""
+    gx, gy, wx, wy = s["slope_x"], s["slope_y"], s["wrinkle_x"], s["wrinkle_y"]
+    hx, hy = dr.fma(muu, gx, muv * gy), dr.fma(muv, gx, mvv * gy)
+    inv_l = dr.rsqrt(dr.fma(hx, hx, dr.fma(hy, hy, 1.0)))
+    wz = dr.sqrt(dr.maximum(1.0 - dr.fma(wx, wx, wy * wy), 0.0))
+    n = Array3f(dr.fma(wrinkle, wx, -hx * inv_l), dr.fma(wrinkle, wy, -hy * inv_l),
+                dr.fma(wrinkle, wz - 1.0, 1.0) * inv_l)
+    return dr.normalize(n)
+
+
+def static_arrays(maps: dict) -> dict:
+    """The per-texel static inputs (module docstring), (R, R) float32 each, from the base maps."""
+    from shading.skin_spectral import BLOOD_RANGE, LUT_BLOOD, LUT_MELANIN, MELANIN_RANGE
+
+    f32 = np.float32
+    n = np.asarray(maps["normal"], f32)
+    w = np.asarray(maps["wrinkle_normal"], f32)
+    w = w / np.maximum(np.linalg.norm(w, axis=-1, keepdims=True), f32(1e-8))
+    inv_z = f32(1) / np.maximum(n[..., 2], f32(1e-4))
+    out = {"slope_x": -n[..., 0] * inv_z, "slope_y": -n[..., 1] * inv_z, "wrinkle_x": w[..., 0], "wrinkle_y": w[..., 1],
+           "roughness": np.asarray(maps["roughness"], f32).reshape(n.shape[:2]),
+           "wrinkle_roughness": np.asarray(maps["wrinkle_roughness"], f32).reshape(n.shape[:2])}
+    albedo = np.asarray(maps["albedo"], f32)
+    if "melanin" in maps:  # albedo(m) = base · T(i*, y0 √(1 + gain m)) / T(i*, y0), i* the nearest row
+        x = np.sqrt(np.clip((maps["melanin"] - f32(MELANIN_RANGE[0])) * f32(1 / (MELANIN_RANGE[1] - MELANIN_RANGE[0])),
+                            0, 1)) * f32(LUT_MELANIN - 1)
+        y0 = np.sqrt(np.clip((maps["blood"] - f32(BLOOD_RANGE[0])) * f32(1 / (BLOOD_RANGE[1] - BLOOD_RANGE[0])),
+                             0, 1)) * f32(LUT_BLOOD - 1)
+        assert BLOOD_RANGE[0] == 0.0  # y = y0 · √(1 + gain · m) relies on it
+        out["lut_row"] = np.clip(np.round(x), 0, LUT_MELANIN - 1).astype(f32)
+        out["lut_y0"] = np.float16(y0).astype(f32)  # as the kernel will read it
+        shade = albedo / np.maximum(table_row_np(out["lut_row"], out["lut_y0"]), 1e-4).astype(f32)
+    else:
+        shade = albedo
+    out["shade_r"], out["shade_g"], out["shade_b"] = shade[..., 0], shade[..., 1], shade[..., 2]
+    return out
+
+
+# --------------------------------------------------------------------------
+# NumPy: the same work (``facerender bench maps``' peer), float32, no packing
+# --------------------------------------------------------------------------
+
+def slope_matrix_np(c: np.ndarray, power: float = STRAIN_DETAIL_POWER) -> np.ndarray:
+    """NumPy :func:`slope_matrix`: (..., 3) C → (..., 3) (m_uu, m_uv, m_vv) float32."""
+    cuu, cuv, cvv = np.maximum(c[..., 0], 1e-4), c[..., 1], np.maximum(c[..., 2], 1e-4)
+    mean = 0.5 * (cuu + cvv)
+    r = np.sqrt(np.maximum((0.5 * (cuu - cvv)) ** 2 + cuv * cuv, 0.0))
+    lam1, lam2 = np.maximum(mean + r, 1e-4), np.maximum(mean - r, 1e-4)
+    s1, s2 = lam1 ** (-0.5 * power), lam2 ** (-0.5 * power)
+    gap = lam1 - lam2
+    k = np.where(gap > 1e-6, (s1 - s2) / np.where(gap > 1e-6, gap, 1.0), 0.0)
+    return np.stack([k * (cuu - lam2) + s2, k * cuv, k * (cvv - lam2) + s2], -1).astype(np.float32)
+
+
+def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None) -> dict:
+    """NumPy :meth:`FusedMaps.frame`: static: :func:`static_arrays` of the same maps;
+    strain: (N, 3) per-vertex C or None. Returns the same names as NumPy arrays."""
+    from shading.maps import _bake_strain_np, bake_mask_np
+
+    lay, R = fused.mask_layout, fused.resolution
+    L = lay.resolution
+    k = R // L
+    mb, mw = bake_mask_np(lay, blush), bake_mask_np(lay, wrinkle)
+    m = np.broadcast_to(np.float32([1, 0, 1]), (L, L, 3)) if strain is None else slope_matrix_np(
+        _bake_strain_np(lay, strain))
+    coarse = np.concatenate([mb[..., None], mw[..., None], m], -1)
+    f = np.repeat(np.repeat(coarse, k, axis=0), k, axis=1)  # the nearest coarse texel
+    b, w, muu, muv, mvv = (f[..., i] for i in range(5))
+    s = static
+    shade = np.stack([s["shade_r"], s["shade_g"], s["shade_b"]], -1) * np.float32(fused.gain)
+    if fused.mode == "tint":
+        albedo = shade * (1 + np.clip(b, 0, 1)[..., None] * (np.float32(fused.tint) - 1))
+    else:
+        y = s["lut_y0"] * np.sqrt(np.maximum(1 + np.float32(fused.flush_gain) * b, 0))
+        albedo = shade * table_row_np(s["lut_row"], y)
+    hx = muu * s["slope_x"] + muv * s["slope_y"]
+    hy = muv * s["slope_x"] + mvv * s["slope_y"]
+    inv_l = 1 / np.sqrt(1 + hx * hx + hy * hy)
+    wz = np.sqrt(np.maximum(1 - s["wrinkle_x"] ** 2 - s["wrinkle_y"] ** 2, 0))
+    n = np.stack([w * s["wrinkle_x"] - hx * inv_l, w * s["wrinkle_y"] - hy * inv_l, (1 + w * (wz - 1)) * inv_l], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    rough = np.clip(s["roughness"] + w * s["wrinkle_roughness"], 0, 1)
+    return {"albedo": albedo.astype(np.float32), "normal": (0.5 * n + 0.5 if fused.encode_normal else n).astype(np.float32),
+            "roughness": rough[..., None].astype(np.float32), "blush_mask": mb, "wrinkle_mask": mw}
+
+
+__all__ = ["FusedMaps", "mask_resolution", "static_arrays", "frame_np", "slope_matrix", "slope_matrix_np",
+           "packed_table", "unpacked_table", "table_row_np", "COARSE_FACTOR", "MIN_MASK_RESOLUTION"]

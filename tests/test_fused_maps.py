@@ -1,0 +1,159 @@
+"""The fused per-frame skin maps (shading.fused_maps) against the per-texel reference.
+
+The reference is :func:`shading.maps.blend_frame` (every texel rasterised, map by map), on
+the real ICT face and its procedural texture set (:func:`shading.skin_appearance.face_maps`),
+small maps. Bounds, and why:
+
+* at ``L = R`` (coarse = fine) the only departures are the packing (12-bit masks: 2/4095 of
+  blush; the table's 11/11/10-bit RGB), the float16 static inputs (2⁻¹¹ relative) and the
+  table's nearest melanin row for the blush's ratio (≤ 1.5e-3 over the skin's range at
+  full blush): albedo ≤ 1/255, the decoded normal ≤ 2e-3, roughness ≤ 1e-3;
+* with coarser fields each fine texel takes the nearest coarse texel's: the error is the
+  field's change over half a coarse texel (and, along the charts' borders, over the
+  padding a coarse texel outside the chart holds). At R = 256, L = 128 (a coarse texel
+  ~2.3 mm on the cheek, 8 × film's 1024² for 4096²) 99.9 % of the face's texels stay within
+  1/255 in albedo (measured 0.002), the largest 0.008; ``facerender bench maps`` reports
+  the same at film resolution (under 3e-3 at 1024²).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.backend import Float, TensorXf, dr
+from shading import fused_maps
+from shading.maps import blend_frame, blush_tint
+
+R = 256
+
+
+@pytest.fixture(scope="module")
+def head(ict_asset):
+    from rig.rig import Rig
+
+    return Rig.from_usd(str(ict_asset)).meshes[0]
+
+
+@pytest.fixture(scope="module")
+def face(head):
+    from shading.skin_appearance import face_maps
+    from shading.uv_layout import UVLayout
+
+    layout = UVLayout.build(head, R, faces="M_Face")
+    return layout, face_maps(head, layout)
+
+
+@pytest.fixture(scope="module")
+def frame_inputs(head):
+    """A frame's blush, wrinkle (smooth fields) and strain (a smooth stretch of up to ~15 %)."""
+    from pipeline.bench.bench_maps import frame_points, frame_values
+    from rig.strain import StrainLayout, vertex_strain
+
+    values, points = frame_values(head, 2), frame_points(head, 2)
+    layout = StrainLayout.build(head)
+    strain = [vertex_strain(layout, TensorXf(points[f][None])).array for f in range(2)]
+    return values, strain
+
+
+def _reference(layout, maps, values, strain):
+    out = blend_frame(layout, maps.to_device(), Float(values[0]), Float(values[1]), blush_tint(), strain=strain)
+    return {k: out[k].numpy() for k in ("albedo", "normal", "roughness")}
+
+
+def _errors(fast, ref, texels):
+    got = {"albedo": fast["albedo"].numpy(), "normal": fast["normal"].numpy() * 2 - 1,
+           "roughness": fast["roughness"].numpy()[..., 0]}
+    return {k: np.abs(got[k] - ref[k]).reshape(R * R, -1).max(axis=1)[texels.ravel()] for k in got}
+
+
+def test_fused_equals_the_reference_when_the_fields_are_not_coarser(head, face, frame_inputs):
+    layout, maps = face
+    values, strain = frame_inputs
+    fused = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=R)
+    assert fused.mask_layout is layout
+    err = _errors(fused.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0]),
+                  _reference(layout, maps, values[0], strain[0]), layout.filled_np)
+    assert err["albedo"].max() <= 1 / 255, err["albedo"].max()
+    assert err["normal"].max() <= 2e-3, err["normal"].max()
+    assert err["roughness"].max() <= 1e-3, err["roughness"].max()
+    # the frame moves the maps far more than that (the bound is not vacuous)
+    rest = fused.frame(Float(np.zeros_like(values[0, 0])), Float(np.zeros_like(values[0, 1])))
+    assert np.abs(rest["albedo"].numpy() - _reference(layout, maps, values[0], strain[0])["albedo"]).max() > 0.03
+
+
+def test_coarse_fields_stay_within_a_level_of_the_reference(head, face, frame_inputs):
+    layout, maps = face
+    values, strain = frame_inputs
+    fused = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=R // 2)
+    assert fused.mask_layout.resolution == R // 2
+    out = fused.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0])
+    assert tuple(out["albedo"].shape) == (R, R, 3) and tuple(out["blush_mask"].shape) == (R // 2, R // 2)
+    err = _errors(out, _reference(layout, maps, values[0], strain[0]), layout.covered_np)
+    q = {k: float(np.quantile(v, 0.999)) for k, v in err.items()}
+    assert q["albedo"] <= 1 / 255 and q["normal"] <= 0.01 and q["roughness"] <= 1 / 255, q
+    assert err["albedo"].max() <= 0.015 and err["normal"].max() <= 0.02 and err["roughness"].max() <= 0.01
+
+
+def test_the_numpy_peer_does_the_same_work(head, face, frame_inputs):
+    from rig.strain import StrainLayout, strain_np
+
+    from pipeline.bench.bench_maps import frame_points
+
+    layout, maps = face
+    values, strain = frame_inputs
+    fused = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=R // 4)
+    got = fused.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0])
+    ref = fused_maps.frame_np(fused, fused_maps.static_arrays(maps.arrays()), values[0, 0], values[0, 1],
+                              strain=strain_np(StrainLayout.build(head), frame_points(head, 1)[0]))
+    for name, value in ref.items():
+        assert tuple(got[name].shape) == value.shape, name
+        assert np.abs(got[name].numpy() - value).max() <= 2e-3, name
+
+
+def test_no_kernel_is_compiled_after_the_first_frame(head, face, frame_inputs):
+    layout, maps = face
+    values, strain = frame_inputs
+    fused = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=R // 4)
+    fused.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0])
+    dr.sync_thread()
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        fused.frame(Float(values[1, 0]), Float(values[1, 1]), strain[1])
+        dr.sync_thread()
+        kernels = dr.kernel_history([dr.KernelType.JIT])
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert len(kernels) >= 2  # the coarse pass and the combine
+    assert all(k.get("cache_hit", False) for k in kernels), [k.get("operation_count") for k in kernels]
+
+
+def test_bad_input_is_rejected(head, face):
+    layout, maps = face
+    with pytest.raises(ValueError, match="must divide"):
+        fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=100)
+    fused = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=R // 4)
+    bad = np.zeros(head.num_points, np.float32)
+    bad[7] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        fused.frame(bad, np.zeros_like(bad))
+    with pytest.raises(ValueError, match="per-vertex values"):
+        fused.frame(np.zeros(5, np.float32), np.zeros(5, np.float32))
+
+
+def test_mask_resolution_divides_and_coarsens_only_film_maps():
+    assert fused_maps.mask_resolution(4096) == 1024
+    assert fused_maps.mask_resolution(2048) == 512
+    assert fused_maps.mask_resolution(1024) == 512
+    assert fused_maps.mask_resolution(256) == 256
+    assert fused_maps.mask_resolution(3000) == 750
+    assert fused_maps.mask_resolution(1000) == 1000  # 512 does not divide 1000
+
+
+def test_packed_table_is_the_table_to_its_bits():
+    from shading.skin_spectral import appearance_lut
+
+    lut = np.clip(appearance_lut(), 0, 1)
+    err = np.abs(fused_maps.unpacked_table() - lut)
+    assert err[..., :2].max() <= 0.5 / 2047 + 1e-7 and err[..., 2].max() <= 0.5 / 1023 + 1e-7
