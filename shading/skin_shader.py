@@ -33,7 +33,8 @@ from rig.character import MeshTopology
 from shading.fused_maps import FusedMaps
 from shading.maps import blush_tint
 from shading.materials import Material
-from shading.skin_appearance import face_maps, texel_size_cm, with_scanned_albedo
+from shading.map_cache import cached_face_maps
+from shading.skin_appearance import texel_size_cm, with_scanned_albedo
 from shading.skin_textures import base_maps
 from shading.texture_files import decode
 from shading.uv_layout import UVLayout, face_corner_uvs
@@ -72,7 +73,7 @@ class SkinTextureSet:
         tone = np.asarray(material.diffuse_color, np.float64)
         look = None
         if spec.wrinkles:
-            texture_set = face_maps(mesh, self.layout, seed=spec.seed, tone_linear=tone)
+            texture_set = cached_face_maps(mesh, self.layout, spec.seed, tone)  # on disk at film size
             maps, look = texture_set.arrays(), texture_set.appearance
         else:
             albedo, roughness, normal = base_maps(R, spec.seed, tone_linear=tone)

@@ -157,3 +157,53 @@ def test_packed_table_is_the_table_to_its_bits():
     lut = np.clip(appearance_lut(), 0, 1)
     err = np.abs(fused_maps.unpacked_table() - lut)
     assert err[..., :2].max() <= 0.5 / 2047 + 1e-7 and err[..., 2].max() <= 0.5 / 1023 + 1e-7
+
+
+# --------------------------------------------------------------------------
+# The face maps' disk cache (shading.map_cache)
+# --------------------------------------------------------------------------
+
+def test_face_maps_cache_is_reused_and_invalidated(head, tmp_path, monkeypatch):
+    import dataclasses
+
+    from shading import map_cache
+    from shading.uv_layout import UVLayout
+
+    monkeypatch.setenv("FACERENDER_CACHE_DIR", str(tmp_path))
+    layout = UVLayout.build(head, 64, faces="M_Face")
+    tone = (0.45, 0.3, 0.25)
+    built = map_cache.cached_face_maps(head, layout, 7, tone, min_resolution=64)
+    (entry,) = tmp_path.iterdir()
+    assert entry.name.startswith("face_maps-64-") and not list(tmp_path.glob("*.tmp"))
+    loaded = map_cache.cached_face_maps(head, layout, 7, tone, min_resolution=64)
+    for name in ("albedo", "normal", "wrinkle_normal", "roughness", "wrinkle_roughness", "sharp_lobe"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(built, name))
+    np.testing.assert_array_equal(loaded.arrays()["blood"], built.arrays()["blood"])
+    # the second call read the entry: what is on disk is what comes back
+    np.save(entry / "albedo.npy", built.albedo * np.float32(0.5))
+    np.testing.assert_array_equal(map_cache.cached_face_maps(head, layout, 7, tone, min_resolution=64).albedo,
+                                  built.albedo * np.float32(0.5))
+    # another seed is another entry; so is another tone, rest shape, layout or region factor
+    map_cache.cached_face_maps(head, layout, 8, tone, min_resolution=64)
+    assert len(list(tmp_path.iterdir())) == 2
+    key = map_cache.cache_key(head, layout, 7, tone, None, "M_Face")
+    moved = dataclasses.replace(head, rest_points=head.rest_points * np.float32(1.01))
+    others = [map_cache.cache_key(head, layout, 7, (0.5, 0.3, 0.25), None, "M_Face"),
+              map_cache.cache_key(moved, layout, 7, tone, None, "M_Face"),
+              map_cache.cache_key(head, UVLayout.build(head, 64, faces="M_Face", pad_texels=2), 7, tone, None, "M_Face"),
+              map_cache.cache_key(head, layout, 7, tone, {"lips": (0.8, 4.0, 1.0)}, "M_Face")]
+    assert key not in others and len(set(others)) == 4
+    # a truncated entry is rebuilt and replaced
+    (entry / "normal.npy").write_bytes(b"\x93NUMPY")
+    again = map_cache.cached_face_maps(head, layout, 7, tone, min_resolution=64)
+    np.testing.assert_array_equal(again.normal, built.normal)
+    assert np.load(entry / "normal.npy").shape == (64, 64, 3)
+
+
+def test_small_maps_are_not_cached(head, tmp_path, monkeypatch):
+    from shading import map_cache
+    from shading.uv_layout import UVLayout
+
+    monkeypatch.setenv("FACERENDER_CACHE_DIR", str(tmp_path))
+    map_cache.cached_face_maps(head, UVLayout.build(head, 64, faces="M_Face"), 7, (0.45, 0.3, 0.25))
+    assert not tmp_path.exists() or not list(tmp_path.iterdir())

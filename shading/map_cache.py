@@ -1,0 +1,138 @@
+"""The face's procedural texture set at film resolution, cached on disk between processes.
+
+:func:`shading.skin_appearance.face_maps` at 4096² (``final``) takes minutes and several
+GB; its result depends only on the mesh, the UV layout, the seed, the tone, the region
+factors and the code that makes it. :func:`cached_face_maps` keys it by a SHA-256 of all
+of these — the mesh's rest points, topology and UVs, the layout's resolution, faces, tile
+and padding, the seed, tone and factors, and the source text of the modules that build the
+maps (:data:`SOURCES`), so editing any of them invalidates every entry — and keeps the
+arrays the renderer reads (:data:`ARRAYS`) as ``.npy`` files in a folder under
+:func:`cache_dir` (``$FACERENDER_CACHE_DIR``, else ``$XDG_CACHE_HOME/facerender``, else
+``~/.cache/facerender``), named ``face_maps-<R>-<key>``.
+
+Written atomically: into a temporary folder beside it, renamed into place when complete
+(a reader never sees half an entry; two writers race harmlessly, the first rename wins).
+An entry that cannot be read (truncated, wrong shape) is rebuilt and replaced. Maps below
+:data:`MIN_CACHED_RESOLUTION` are not cached (they build in seconds).
+
+A cached texture set carries what :class:`shading.skin_shader.SkinTextureSet` uses: the
+maps of :meth:`shading.skin_textures.SkinMaps.arrays`, the sharp lobe and the appearance
+model's maps and base; not the per-region wrinkle heights, region weights or pore and line
+heights (empty / None), which only the tests and the build itself read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+MIN_CACHED_RESOLUTION = 2048
+#: the modules whose code makes the texture set (their text is part of the key)
+SOURCES = ("skin_textures.py", "skin_appearance.py", "skin_microstructure.py", "skin_specular.py",
+           "skin_spectral.py", "solid_noise.py", "uv_layout.py", "colour.py", "map_cache.py")
+ARRAYS = ("albedo", "roughness", "normal", "wrinkle_normal", "wrinkle_roughness", "sharp_lobe",
+          "melanin", "blood", "shade")
+
+
+def cache_dir() -> Path:
+    """Where entries live (module docstring)."""
+    if os.environ.get("FACERENDER_CACHE_DIR"):
+        return Path(os.environ["FACERENDER_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "facerender"
+
+
+def _source_digest() -> str:
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in SOURCES:
+        h.update(name.encode())
+        h.update((here / name).read_bytes())
+    return h.hexdigest()
+
+
+def cache_key(mesh, layout, seed: int, tone, chromophores, face_subset: str) -> str:
+    """SHA-256 (hex) of everything the texture set depends on (module docstring)."""
+    h = hashlib.sha256()
+    for a in (mesh.rest_points, mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.st, mesh.st_indices,
+              layout.faces):
+        arr = np.ascontiguousarray(np.asarray(a)) if a is not None else np.zeros(0)
+        h.update(str((arr.dtype.str, arr.shape)).encode())
+        h.update(arr.tobytes())
+    meta = {"st": str(mesh.st_interpolation), "R": layout.resolution, "tile": list(layout.tile),
+            "pad": layout.pad_texels, "seed": int(seed), "tone": [float(c) for c in np.asarray(tone).reshape(3)],
+            "regions": sorted((k, list(v)) for k, v in (chromophores or {}).items()), "subset": face_subset,
+            "code": _source_digest()}
+    h.update(json.dumps(meta, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def _entry(mesh, layout, seed, tone, chromophores, face_subset) -> Path:
+    key = cache_key(mesh, layout, seed, tone, chromophores, face_subset)
+    return cache_dir() / f"face_maps-{layout.resolution}-{key[:32]}"
+
+
+def _load(folder: Path, R: int):
+    from shading.skin_appearance import AppearanceMaps
+    from shading.skin_textures import SkinMaps
+
+    meta = json.loads((folder / "meta.json").read_text())
+    a = {name: np.load(folder / f"{name}.npy") for name in ARRAYS}
+    for name, v in a.items():
+        if v.shape[:2] != (R, R) or v.dtype != np.float32:
+            raise ValueError(f"{folder}: {name} is {v.shape} {v.dtype}")
+    look = AppearanceMaps(melanin=a["melanin"], blood=a["blood"], shade=a["shade"], base=tuple(meta["base"]), regions={})
+    return SkinMaps(albedo=a["albedo"], roughness=a["roughness"], normal=a["normal"],
+                    wrinkle_normal=a["wrinkle_normal"], wrinkle_roughness=a["wrinkle_roughness"],
+                    seed=int(meta["seed"]), appearance=look, sharp_lobe=a["sharp_lobe"])
+
+
+def _store(folder: Path, maps) -> None:
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", suffix=".tmp", dir=folder.parent))
+    try:
+        look = maps.appearance
+        arrays = {"albedo": maps.albedo, "roughness": maps.roughness, "normal": maps.normal,
+                  "wrinkle_normal": maps.wrinkle_normal, "wrinkle_roughness": maps.wrinkle_roughness,
+                  "sharp_lobe": maps.sharp_lobe, "melanin": look.melanin, "blood": look.blood, "shade": look.shade}
+        for name, v in arrays.items():
+            np.save(tmp / f"{name}.npy", np.ascontiguousarray(v, np.float32))
+        (tmp / "meta.json").write_text(json.dumps({"base": list(look.base), "seed": int(maps.seed)}))
+        if folder.exists():  # an unreadable entry being replaced
+            shutil.rmtree(folder, ignore_errors=True)
+        os.replace(tmp, folder)
+    except OSError:
+        pass  # a full or read-only cache, or another writer's entry already in place: not stored
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def cached_face_maps(mesh, layout, seed: int, tone_linear, chromophores=None, face_subset: str = "M_Face",
+                     min_resolution: int = MIN_CACHED_RESOLUTION):
+    """:func:`shading.skin_appearance.face_maps` (seed, tone, region factors as there), from the
+    disk cache when an entry for these inputs exists, else built and stored (maps of
+    ``min_resolution`` and up; smaller ones are built every time)."""
+    from shading.skin_appearance import face_maps
+
+    if layout.resolution < min_resolution:
+        return face_maps(mesh, layout, seed=seed, tone_linear=tone_linear, chromophores=chromophores,
+                         face_subset=face_subset)
+    folder = _entry(mesh, layout, seed, tone_linear, chromophores, face_subset)
+    if folder.is_dir():
+        try:
+            return _load(folder, layout.resolution)
+        except (OSError, ValueError, KeyError):
+            pass  # unreadable: rebuild and replace
+    maps = face_maps(mesh, layout, seed=seed, tone_linear=tone_linear, chromophores=chromophores,
+                     face_subset=face_subset)
+    _store(folder, maps)
+    return maps
+
+
+__all__ = ["cached_face_maps", "cache_dir", "cache_key", "MIN_CACHED_RESOLUTION"]
