@@ -4,8 +4,9 @@ The workload: the ICT face (``scenes/assets/ict_face/ict_face.usdc``), its
 ``M_Face`` UV tile rasterised once per resolution (:class:`shading.uv_layout.
 UVLayout`, 4 texels of padding) and its procedural texture set
 (:func:`shading.skin_appearance.face_maps`: the appearance model's melanin and
-haemoglobin maps, whose blood the blush raises) — both built once, outside the
-timed loop, as the renderer will, and so are the per-texel static inputs of
+haemoglobin maps, whose blood the blush raises; from the disk cache at 2048² and up,
+:mod:`shading.map_cache`, as the renderer reads them: the table's ``maps s``) — both
+built once, outside the timed loop, as the renderer will, and so are the per-texel static inputs of
 :class:`shading.fused_maps.FusedMaps` (its ``build``; the NumPy peer's
 :func:`shading.fused_maps.static_arrays`). Per frame each peer does the same work:
 the surface strain of the frame's deformed points against the rest shape
@@ -155,7 +156,10 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
     from rig.strain import StrainLayout
     from shading.fused_maps import FusedMaps, static_arrays
     from shading.maps import blush_tint
-    from shading.skin_appearance import face_maps
+    from shading.colour import display_to_linear
+    from shading.map_cache import cached_face_maps
+    from shading.skin_appearance import DEFAULT_SEED
+    from shading.skin_textures import SKIN_TONE_SRGB
     from shading.uv_layout import UVLayout
 
     asset = Path(asset)
@@ -171,7 +175,7 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
         t0 = time.perf_counter()
         layout = UVLayout.build(mesh, R, faces=FACE_SUBSET)
         t1 = time.perf_counter()
-        maps = face_maps(mesh, layout)
+        maps = cached_face_maps(mesh, layout, DEFAULT_SEED, display_to_linear(np.asarray(SKIN_TONE_SRGB, np.float64)))
         t2 = time.perf_counter()
         fused = FusedMaps.build(mesh, layout, maps.arrays(), tint=tint)
         static = static_arrays(maps.arrays())
