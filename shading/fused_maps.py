@@ -47,8 +47,8 @@ from rig.backend import Array3f, Float, TensorXf, UInt32, dr
 from rig.backend import jit
 
 Float16, UInt64 = jit.Float16, jit.UInt64
-from shading.maps import FLUSH_BLOOD_GAIN, STRAIN_DETAIL_POWER, _check_values, _interpolate, strain_normal_np
-from shading.uv_layout import EMPTY, UVLayout
+from shading.maps import FLUSH_BLOOD_GAIN, STRAIN_DETAIL_POWER, _check_values, _interpolate
+from shading.uv_layout import UVLayout
 
 #: fixed-point fields of the packed coarse word (a UInt64: five 12-bit fields, value =
 #: lo + q / 4095 · (hi − lo)), in bit order
@@ -222,7 +222,8 @@ def unpacked_table() -> np.ndarray:
 
     e = packed_table() & np.uint64(0xFFFFFFFF)
     b0, b1, b2 = TABLE_BITS
-    rgb = [(e & np.uint64((1 << b0) - 1)) / ((1 << b0) - 1), ((e >> np.uint64(b0)) & np.uint64((1 << b1) - 1)) / ((1 << b1) - 1),
+    rgb = [(e & np.uint64((1 << b0) - 1)) / ((1 << b0) - 1),
+           ((e >> np.uint64(b0)) & np.uint64((1 << b1) - 1)) / ((1 << b1) - 1),
            (e >> np.uint64(b0 + b1)) / ((1 << b2) - 1)]
     return np.stack(rgb, -1).astype(np.float64).reshape(LUT_MELANIN, LUT_BLOOD, 3)
 
@@ -346,7 +347,8 @@ def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None) -> dic
     n = np.stack([w * s["wrinkle_x"] - hx * inv_l, w * s["wrinkle_y"] - hy * inv_l, (1 + w * (wz - 1)) * inv_l], -1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     rough = np.clip(s["roughness"] + w * s["wrinkle_roughness"], 0, 1)
-    return {"albedo": albedo.astype(np.float32), "normal": (0.5 * n + 0.5 if fused.encode_normal else n).astype(np.float32),
+    normal = 0.5 * n + 0.5 if fused.encode_normal else n
+    return {"albedo": albedo.astype(np.float32), "normal": normal.astype(np.float32),
             "roughness": rough[..., None].astype(np.float32), "blush_mask": mb, "wrinkle_mask": mw}
 
 
