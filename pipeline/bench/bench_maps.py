@@ -35,7 +35,8 @@ float16 rounding) and against the full per-texel computation
 over the face's texels). Goals (issue 4, on the 2-core development machine):
 project ≤ 20 ms at 1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms at 4096² with the
 strain (``--resolutions 4096``). ``--json`` prints one object:
-``{"1024": {"project": ms, "numpy": ms}, "2048": {...}}``.
+``{"1024": {"project": ms, "numpy": ms}, "2048": {...}}`` (and ``"reference": ms`` with
+``--reference-frames N``: the per-texel path this one replaced, timed in the same run).
 """
 
 from __future__ import annotations
@@ -149,8 +150,31 @@ def agreement(fused, strain_layout, static, maps, values, points) -> tuple[float
     return peer, max(float(np.abs(got[k] - ref[k].numpy())[face].max()) for k in got)
 
 
+def _time_reference(layout, device_maps, strain_layout, values, points, tint) -> list[float]:
+    """ms per frame of the per-texel path the fused one replaced (:func:`shading.maps.blend_frame`
+    with the strain, then the normal's encoding and the roughness's (R, R, 1) view), after a warm-up."""
+    from rig.backend import TensorXf
+    from rig.strain import vertex_strain
+    from shading.maps import blend_frame
+
+    def frame(f):
+        strain = vertex_strain(strain_layout, TensorXf(points[f][None])).array
+        out = blend_frame(layout, device_maps, Float(values[f][0]), Float(values[f][1]), tint, strain=strain)
+        dr.eval(dr.fma(out["normal"].array, 0.5, 0.5))
+
+    frame(0)
+    dr.sync_thread()
+    times = []
+    for f in range(len(values)):
+        t0 = time.perf_counter()
+        frame(f)
+        dr.sync_thread()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
 def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3, as_json: bool = False,
-        asset=ICT_ASSET, out=sys.stdout) -> dict:
+        asset=ICT_ASSET, out=sys.stdout, reference_frames: int = 0) -> dict:
     """Measure; print a table (or one JSON object); return the figures."""
     from rig.rig import Rig
     from rig.strain import StrainLayout
@@ -182,6 +206,9 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
         proj, compiled = _time_project(fused, strain_layout, values[:frames], points)
         nump = _time_numpy(fused, strain_layout, static, values[:numpy_frames], points)
         result[str(R)] = {"project": float(statistics.median(proj)), "numpy": float(statistics.median(nump))}
+        if reference_frames:
+            result[str(R)]["reference"] = float(statistics.median(_time_reference(
+                layout, maps.to_device(), strain_layout, values[:reference_frames], points, tint)))
         peer, ref = agreement(fused, strain_layout, static, maps, values[0], points[0])
         notes[R] = {"layout_s": t1 - t0, "maps_s": t2 - t1, "agree": peer, "ref": ref, "compiled": compiled,
                     "coarse": fused.mask_layout.resolution}
@@ -202,6 +229,9 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
         print(f"{R:>6} {n['coarse']:>6} {r['project']:>9.2f} {r['numpy']:>9.1f} {r['numpy'] / r['project']:>13.1f}x "
               f"{goal_s:>6} {n['agree']:>10.1e} {n['ref']:>9.1e} {n['compiled']:>8} {n['layout_s']:>9.2f} "
               f"{n['maps_s']:>7.2f}", file=out)
+        if "reference" in r:
+            print(f"{'':>6} the per-texel path it replaced (shading.maps.blend_frame, {reference_frames} frames): "
+                  f"{r['reference']:.2f} ms ({r['reference'] / r['project']:.1f}x the project's)", file=out)
     return result
 
 
@@ -213,12 +243,15 @@ def main(argv=None) -> int:
                         help="comma-separated map resolutions R (default 1024,2048)")
     parser.add_argument("--frames", type=int, default=20, help="timed frames of the project (median)")
     parser.add_argument("--numpy-frames", type=int, default=3, help="timed frames of the NumPy peer")
+    parser.add_argument("--reference-frames", type=int, default=0,
+                        help="also time the per-texel path the fused one replaced over this many frames")
     parser.add_argument("--asset", default=str(ICT_ASSET), help="the character asset")
     args = parser.parse_args(argv)
     if args.frames < 1 or args.numpy_frames < 1:
         parser.error("--frames and --numpy-frames must be >= 1")
     try:
-        run(args.resolutions, args.frames, args.numpy_frames, args.json, args.asset)
+        run(args.resolutions, args.frames, args.numpy_frames, args.json, args.asset,
+            reference_frames=max(args.reference_frames, 0))
     except FileNotFoundError as err:
         print(f"facerender bench maps: {err}", file=sys.stderr)
         return 2
