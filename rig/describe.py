@@ -71,7 +71,7 @@ def describe_rig(rig) -> str:
             k = kinds[t]
             key = {"blendShape": "shapes", "rotate": "joints", "translate": "joints",
                    "attribute": "attributes", "light": "renderer", "material": "renderer",
-                   "skinLayer": "renderer"}.get(k, "via")
+                   "skinLayer": "renderer", "hair": "renderer"}.get(k, "via")
             groups[key].append(t)
         parts = [f"{g}: {', '.join(v)}" for g, v in groups.items() if v]
         lines.append(f"    {n} -> " + "; ".join(parts))
@@ -83,7 +83,7 @@ def describe_rig(rig) -> str:
 
 
 def _render_target_lines(rig) -> list[str]:
-    """The lights, materials and skin layers the rig's render DOFs drive, and how."""
+    """The lights, materials, skin layers and hair the rig's render DOFs drive, and how."""
     dofs = rig.render_dofs
     if not dofs:
         return []
@@ -94,7 +94,9 @@ def _render_target_lines(rig) -> list[str]:
             how += " (" + " -> ".join("(" + ", ".join(f"{c:g}" for c in rgb) + ")" for rgb in d.colors) + ")"
         if d.blend_with:
             how += f" with {d.blend_with}"
-        lines.append(f"    {d.kind} {d.target}: {how} <- {d.name}")
+        where = d.target if d.kind == "skinLayer" or d.target.startswith("/") else \
+            f"{d.target} (under {rig.character.skel_root})"  # a relative path: this character's own prim
+        lines.append(f"    {d.kind} {where}: {how} <- {d.name}")
     return lines
 
 

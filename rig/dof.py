@@ -23,9 +23,12 @@ kind            effect on the pose                                     value uni
                 a parameter of its BSDF, by ``parameter``
 ``skinLayer``   skin layer ``target`` (``blush`` or ``wrinkle``: a      gain
                 shading attribute a mesh declares): its mask × value
+``hair``        UsdGeom.BasisCurves ``target`` (prim path in the       see below
+                shot): its fibres' pigment or roughness, or its
+                strands' lift, by ``parameter``
 ==============  =====================================================  ==============
 
-The last three (:data:`RENDER_KINDS`) drive the renderer, not the pose: their
+The last four (:data:`RENDER_KINDS`) drive the renderer, not the pose: their
 per-frame values travel with the rig's output (:class:`rig.controls.RigFrames`)
 and :meth:`pipeline.scene.handle.SceneHandle.set_frame` writes them through
 ``mi.traverse`` parameters. ``parameter`` says what the value does:
@@ -43,13 +46,24 @@ material    blend        lerp(material, ``blendWith``, value): Mitsuba's  0
 skinLayer   (none)       the layer's per-point mask × value, clamped to  1
                          [0, 1] (after the blend shapes and attribute
                          DOFs; the maps, the volume and the AOV follow)
+hair        melanin      eumelanin and pheomelanin × value               1
+hair        eumelanin    eumelanin × value (Mitsuba's concentration)     1
+hair        pheomelanin  pheomelanin × value                             1
+hair        tint         fibre colour × lerp(colorAt0, colorAt1, value)  0
+                         (a displayColor hair's σ_a follows; a bound
+                         UsdPreviewSurface's base colour)
+hair        longitudinalRoughness  β_m × value, clamped to [0, 1]        1
+hair        azimuthalRoughness     β_n × value, clamped to [0, 1]        1
+hair        lift         each bound strand turns about its root toward   0
+                         the root's normal by value × its rest angle to
+                         it (0: as groomed, 1: straight out), in [0, 1]
 ==========  ===========  ==============================================  =======
 
 ``colorAt0`` / ``colorAt1`` (linear RGB multipliers, default white) are the
 ``color`` and ``tint`` colours at value 0 and 1. Several DOFs on one light or
 material multiply. An unauthored ``default`` is the parameter's neutral value
-(the look as authored), not 0. Hair has no parameters yet: facerender has no
-hair, so no DOF can drive it.
+(the look as authored), not 0. A ``hair`` DOF drives every pigment group of its
+curves prim (:mod:`pipeline.scene.dof_targets`).
 
 A full joint rotation is three ``rotate`` DOFs on one joint (axes x, y, z):
 rotations on one joint compose in the rig's DOF order,
@@ -78,15 +92,17 @@ import numpy as np
 from .errors import RigError
 from .reserved_names import CONSTANTS, FUNCTIONS, KEYWORDS
 
-KINDS = ("rotate", "translate", "blendShape", "attribute", "control", "light", "material", "skinLayer")
+KINDS = ("rotate", "translate", "blendShape", "attribute", "control", "light", "material", "skinLayer", "hair")
 #: Kinds that need a ``target`` (joint path, blend-shape channel, attribute name, prim path, layer).
-TARGETED_KINDS = ("rotate", "translate", "blendShape", "attribute", "light", "material", "skinLayer")
-#: Kinds whose value drives the renderer (lights, materials, skin layers), not the pose.
-RENDER_KINDS = ("light", "material", "skinLayer")
+TARGETED_KINDS = ("rotate", "translate", "blendShape", "attribute", "light", "material", "skinLayer", "hair")
+#: Kinds whose value drives the renderer (lights, materials, skin layers, hair), not the pose.
+RENDER_KINDS = ("light", "material", "skinLayer", "hair")
 #: kind -> parameter -> its neutral value (the default when none is authored).
 PARAMETERS = {"light": {"intensity": 1.0, "exposure": 0.0, "color": 0.0},
               "material": {"tint": 0.0, "roughness": 1.0, "blend": 0.0},
-              "skinLayer": {"gain": 1.0}}
+              "skinLayer": {"gain": 1.0},
+              "hair": {"melanin": 1.0, "eumelanin": 1.0, "pheomelanin": 1.0, "tint": 0.0,
+                       "longitudinalRoughness": 1.0, "azimuthalRoughness": 1.0, "lift": 0.0}}
 #: The skin layers a ``skinLayer`` DOF may scale (shading attributes the skin maps read).
 SKIN_LAYERS = ("blush", "wrinkle")
 #: Kinds that need an ``axis``.
@@ -119,7 +135,7 @@ class Dof:
     ±inf when ``clamp`` is False). clamp: clamp pushed and computed values to
     the range. target: joint path (``rotate``/``translate``), blend-shape
     channel (``blendShape``), attribute name (``attribute``); None for
-    ``control``; a light or material prim path (``light``/``material``), a layer
+    ``control``; a light, material or curves prim path (``light``/``material``/``hair``), a layer
     of :data:`SKIN_LAYERS` (``skinLayer``). axis: unit (3,) tuple for
     ``rotate``/``translate`` (normalised on construction), None otherwise. doc:
     one line for ``facerender info``. parameter: what a render DOF drives (a key
@@ -189,7 +205,7 @@ class Dof:
             extra = [k for k in ("parameter", "colors", "blend_with") if getattr(self, k) is not None]
             if extra:
                 raise RigError(f"{where}: kind {self.kind!r} takes no {extra[0]} (only light, material, "
-                               f"skinLayer DOFs do)")
+                               f"skinLayer, hair DOFs do)")
             return
         params = PARAMETERS[self.kind]
         if self.kind == "skinLayer":

@@ -199,19 +199,3 @@ def test_bake_bakes_both_characters_like_usdskel(shot, tmp_path):
     for root in CHARACTERS:
         assert baked.GetPrimAtPath(f"{root}/Geo").GetAttribute("points").GetNumTimeSamples() == len(
             range(FRAMES[0], FRAMES[1] + 1))
-
-
-def test_render_dofs_in_a_shot_of_two_characters_are_an_error_naming_the_controls(shot, tmp_path):
-    """A light DOF on one of two characters: ShotError before any frame (module dof_targets)."""
-    from rig.controls import RigSpec, write_controls
-    from rig.dof import Dof, DofTable
-
-    driven = tmp_path / "driven.usda"
-    Usd.Stage.Open(str(shot)).GetRootLayer().Export(str(driven))
-    stage = Usd.Stage.Open(str(driven))
-    table = DofTable([Dof("sunGain", "light", default=1.0, target="/Sun", parameter="intensity")])
-    write_controls(stage, "/Shot/Left", table, [RigSpec("main", table.names, {})])
-    stage.Save()
-    with pytest.raises(ShotError, match=r"/Shot/Left/Controls: render DOFs .*sunGain.* 2 characters"):
-        render_shot(driven, tmp_path / "out", RenderOptions(frames="1", progress=False))
-    assert not any((tmp_path / "out").glob("*.exr"))

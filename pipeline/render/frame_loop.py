@@ -63,7 +63,7 @@ from pipeline.render.jobs import fault_hook_from_env, new_job_id, remove_stale_t
 from pipeline.scene import cryptomatte
 from pipeline.scene.denoise import denoise
 from pipeline.scene.build import build_scene
-from pipeline.scene.dof_targets import check_targets, render_rig
+from pipeline.scene.dof_targets import check_targets, render_drivers
 from pipeline.scene.prop_frames import prop_frames
 from pipeline.scene.handle import AOV_NAMES, aov_layers
 from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
@@ -435,9 +435,7 @@ class ShotRenderer:
         Raises an input error (:data:`INPUT_ERRORS`); frames already checked are not again."""
         if not self._rigs:
             rigs = [load_rig(self.shot.stage, skel_root=root) for root in self.shot.characters]
-            driver = render_rig(self.shot, rigs)
-            if driver is not None:
-                check_targets(self.shot, driver)  # the lights and materials its render DOFs name
+            check_targets(self.shot, render_drivers(self.shot, rigs))  # what each character's render DOFs name
             self._rigs = rigs
         todo = sorted({int(f) for f in frames} - self._checked)
         for start in range(0, len(todo), 1024):  # (F, J) numbers per chunk: bounded memory on long shots
@@ -459,12 +457,13 @@ class ShotRenderer:
         times = [self.sample_times(f) for f in frames]
         codes = np.concatenate(times)
         geometry = RigFrames()
-        for rig in self._rigs:
+        for owner, rig in enumerate(self._rigs):
             meshes = rig.evaluate(codes, space="world")
             if check:
                 check_geometry(meshes, codes / self.shot.time_codes_per_frame, rig.character.source)
             geometry += meshes
-            geometry.render_values.update(getattr(meshes, "render_values", {}))  # (one rig at most has any)
+            # keyed (character, DOF): two characters' DOFs of one name stay apart
+            geometry.render_values.update({(owner, n): v for n, v in getattr(meshes, "render_values", {}).items()})
         if self.shot.props:
             index = [f - self.shot.frame_start for f, t in zip(frames, times) for _ in t]
             geometry += prop_frames(self.shot.props, index)

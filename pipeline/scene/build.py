@@ -25,7 +25,7 @@ import warnings
 import numpy as np
 
 from rig import backend
-from pipeline.scene.dof_targets import blend_bsdf, blend_partners, render_rig
+from pipeline.scene.dof_targets import blend_bsdf, blend_partners, render_drivers
 from pipeline.scene.emitters import emitter_dicts, selection_weights
 from pipeline.scene.hair import hair_shapes
 from pipeline.scene.handle import (GUIDE_SPP, KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part,
@@ -123,8 +123,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
 
     mi.set_variant(backend.MITSUBA_VARIANT)
     rigs = list(rig) if isinstance(rig, (list, tuple)) else [rig]
-    driver = render_rig(shot, rigs)  # the rig whose render DOFs the scene writes (ShotError if ambiguous)
-    blends = blend_partners(shot, driver) if driver is not None else {}  # material -> its blend partner
+    drivers = render_drivers(shot, rigs)  # each character's render DOFs, their targets resolved
+    blends = blend_partners(shot, drivers)  # material -> its blend partner
     recipe = sampling(sampling_name)
     scene_dict = _scene_dict(shot, recipe, _subject(rigs, shot))
     parts: list[Part] = []
@@ -199,7 +199,7 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
             gather3 = (3 * point_ids[:, None] + np.arange(3)).ravel().astype(np.uint32)
             parts.append(Part(key, mesh_index, point_ids, backend.UInt32(gather3), has_normals, skin=skin,
                               name=name, tile=tile, material=material_path, mesh_path=mesh.path,
-                              blended=partner is not None, static=static))
+                              blended=partner is not None, static=static, owner=owner))
     if emissive:
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
@@ -211,10 +211,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     # floor(u · count), so a swapped order is another noise pattern (README, Known problems).
     # Without them the scene's children keep this dict's order: the shot's lights in order.
     scene = mi.load_dict(scene_dict, optimize=False)
-    dofs = tuple(driver.render_dofs) if driver is not None else ()
-    controls = (driver.controls.file or str(shot.path), driver.controls.prim) if dofs else ("", "")
     return SceneHandle(scene, mi.traverse(scene), parts, shot, n_points, volumes, refinements,
-                       render_dofs=dofs, controls=controls, hair=hair)
+                       drivers=tuple(drivers), hair=hair)
 
 
 def _world_rest(cage) -> np.ndarray:

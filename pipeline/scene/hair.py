@@ -49,7 +49,9 @@ class HairPart:
     rig skins them (their own joint influences), None for static curves; binding: the
     group's :class:`StrandBinding` (None when skinned or static); taps: [(UInt32 index into
     the group's points (or the skinned prim's), Float weight)] the basis stencil's K taps;
-    radius: (M,) Float per control point; num_points: the skinned prim's points (N)."""
+    radius: (M,) Float per control point; num_points: the skinned prim's points (N);
+    colour: (3,) the group's mean displayColor when that is its pigment (a ``tint`` DOF
+    scales it), else None; material: the bound material's path, or None."""
 
     key: str
     curves_path: str
@@ -59,16 +61,19 @@ class HairPart:
     taps: tuple = ()
     radius: object = None
     num_points: int = 0
+    colour: np.ndarray | None = None
+    material: str | None = None
 
     @property
     def static(self) -> bool:
         return self.mesh_index is None
 
-    def control_points(self, points, frame) -> object:
+    def control_points(self, points, frame, lift=None) -> object:
         """Flat Float (4M,) control points at frame ``frame`` (an opaque UInt32) of the world
-        ``points`` (the rig's flat (F, N, 3) Float of the bound mesh, or of the skinned curves)."""
+        ``points`` (the rig's flat (F, N, 3) Float of the bound mesh, or of the skinned curves);
+        ``lift``: None or an opaque Float, a bound group's lift (:meth:`StrandBinding.carry`)."""
         if self.binding is not None:
-            source, base = dr.ravel(self.binding.carry(points, frame)), 0
+            source, base = dr.ravel(self.binding.carry(points, frame, lift)), 0
         else:
             source, base = points, frame * self.num_points
         out = None
@@ -132,8 +137,11 @@ def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, skinne
         binding = StrandBinding.at_rest(rest, b.corners[strands], b.barycentric[strands], world, counts)
     taps = tuple((backend.UInt32(index[:, k].astype(np.uint32)), backend.Float(st.weight[:, k].astype(np.float32)))
                  for k in range(st.index.shape[1]))
+    colour, material = None, curves.material if curves.material in shot.materials else None
+    if material is None and curves.eumelanin is None and curves.pheomelanin is None and curves.colour is not None:
+        colour = np.mean(curves.colour[strands], axis=0).astype(np.float64)
     part = HairPart(key, curves.path, len(strands), mesh_index, binding, taps,
-                    backend.Float(radius.astype(np.float32)), len(curves.points))
+                    backend.Float(radius.astype(np.float32)), len(curves.points), colour, material)
     return part, {"type": st.shape, "filename": str(file), "bsdf": _bsdf(shot, curves, strands)}
 
 

@@ -4,7 +4,7 @@ Per frame, :meth:`SceneHandle.set_frame` gathers each mesh part's vertices out
 of the rig's world-space output, blends the skin maps from the rig's blush and
 wrinkle values (at ``final`` also the skin volume's albedo grid from those maps,
 :mod:`shading.skin_volume`), applies the render DOFs that travel with the rig's output
-(lights, materials, skin layers: :mod:`pipeline.scene.dof_targets`), writes them (and the camera's and lights' per-frame values
+(lights, materials, skin layers, hair: :mod:`pipeline.scene.dof_targets`), writes them (and the camera's and lights' per-frame values
 from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`) through ``mi.traverse``
 parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
 renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
@@ -25,7 +25,7 @@ import numpy as np
 from rig import backend
 from rig.backend import dr
 from pipeline.scene import cryptomatte
-from pipeline.scene.dof_targets import BLENDED, DofTargets, scaled_channels
+from pipeline.scene.dof_targets import BLENDED, DofTargets, Driver, scaled_channels
 from pipeline.scene.emitters import light_updates
 from pipeline.scene.hair import KEY_CONTROL_POINTS
 from pipeline.scene.sensor import camera_updates
@@ -82,6 +82,7 @@ class Part:
     mesh_path: str = ""
     blended: bool = False  # its BSDF is a blend DOF's blendbsdf (the second material under bsdf.bsdf_1)
     static: bool = False  # a static prop: never written after the build
+    owner: int | None = None  # its character (index into the shot's characters), None for a prop
 
 
 @dataclass
@@ -134,10 +135,10 @@ class SceneHandle:
     """The Mitsuba scene plus everything needed to move it to another frame."""
 
     def __init__(self, scene, params, parts: list[Part], shot: Shot, n_points: list[int],
-                 volumes: list[Volume] = (), refinements: dict | None = None, render_dofs=(),
-                 controls: tuple[str, str] = ("", ""), hair=()):
-        """render_dofs: the rig's light / material / skinLayer DOFs; controls: (file, prim)
-        of its Controls prim, for the errors that name them (:class:`DofTargets`); hair: the
+                 volumes: list[Volume] = (), refinements: dict | None = None, drivers: tuple[Driver, ...] = (),
+                 hair=()):
+        """drivers: the characters' render DOFs (light / material / skinLayer / hair,
+        :func:`pipeline.scene.dof_targets.render_drivers`, :class:`DofTargets`); hair: the
         curve shapes (:class:`pipeline.scene.hair.HairPart`), those bound to a mesh moved with it."""
         import mitsuba as mi
 
@@ -163,8 +164,10 @@ class SceneHandle:
         # A static prop's parameters are never written: out of the map, so that update(),
         # which schedules every parameter it holds, costs nothing per static prop.
         self.hair = list(hair)
+        self.targets = DofTargets(shot, params, parts, drivers, self.hair)
         static = tuple(f"{p.key}." for p in [*parts, *self.hair] if p.static)
-        for key in [k for k in params.keys() if k.startswith(static)] if static else ():
+        kept = self.targets.keys  # (a static shape's parameters a DOF writes)
+        for key in [k for k in params.keys() if k.startswith(static) and k not in kept] if static else ():
             del params[key]
         self._integrators: dict = {}
         # Registry id of each part's Mitsuba shape (what the shape_index AOV holds).
@@ -193,7 +196,6 @@ class SceneHandle:
         self.timings = {"maps": 0.0, "update": 0.0}
         # Camera/light values the scene holds now (it is built at frame 0).
         self._written = {**camera_updates(self._timeline, 0), **light_updates(self._timeline, 0)}
-        self.targets = DofTargets(shot, params, parts, render_dofs, controls)
 
     def __repr__(self) -> str:
         verts = sum(len(p.point_ids) for p in self.parts)
@@ -218,8 +220,8 @@ class SceneHandle:
         maps_seconds = 0.0
         t_start = time.perf_counter()
         values = getattr(geometry, "render_values", None)
-        writes, skin_gains, layer_gains = self.targets.frame(values, batch_index) if self.targets and values \
-            else ({}, {}, {})
+        writes, skin_gains, layer_gains, lifts = self.targets.frame(values, batch_index) \
+            if self.targets and values else ({}, {}, {}, {})
         positions = []
         refined = self._refined_frame(geometry, batch_index)
         for part in self.parts:
@@ -241,8 +243,8 @@ class SceneHandle:
                 self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, normals, idx)
             if part.skin is not None and (frames.attributes or part.key in skin_gains):
                 t_maps = time.perf_counter()
-                layers = [_gained(frame_values(frames.attributes, layer, batch_index, n), layer_gains.get(layer))
-                          for layer in ("blush", "wrinkle")]
+                layers = [_gained(frame_values(frames.attributes, layer, batch_index, n),
+                                  layer_gains.get((part.owner or 0, layer))) for layer in ("blush", "wrinkle")]
                 strain = None if getattr(frames, "strain", None) is None else dr.gather(  # the cage's, not the refined mesh's
                     mi.Float, frames.strain.array,
                     dr.arange(backend.UInt32, 3 * n) + dr.opaque(backend.UInt32, batch_index * n * 3))
@@ -256,7 +258,9 @@ class SceneHandle:
             frames = None if hair.static else geometry[hair.mesh_index]
             if frames is not None:
                 frame = dr.opaque(backend.UInt32, batch_index)  # (opaque: one kernel for every frame)
-                self.params[f"{hair.key}.{KEY_CONTROL_POINTS}"] = hair.control_points(frames.points.array, frame)
+                lift = dr.opaque(backend.Float, lifts[hair.key]) if hair.key in lifts else None
+                points = hair.control_points(frames.points.array, frame, lift)
+                self.params[f"{hair.key}.{KEY_CONTROL_POINTS}"] = points
         for volume in self.volumes:  # the skin's scattering albedo follows the maps and the vertices
             t_maps = time.perf_counter()
             albedo = [self.maps[self.parts[i].key]["albedo"] if self.parts[i].key in self.maps else rest
