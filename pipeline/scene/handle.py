@@ -7,7 +7,9 @@ wrinkle values (at ``final`` also the skin volume's albedo grid from those maps,
 (lights, materials, skin layers, hair: :mod:`pipeline.scene.dof_targets`), writes them (and the camera's and lights' per-frame values
 from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`) through ``mi.traverse``
 parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
-renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
+renders the beauty and its AOV layers; the id layers and Cryptomatte name the curve
+shapes too (an object per curves prim; its bound material, or ``<curves path>:hair`` for
+the hair BSDF), so strands read as themselves in every data layer. Mitsuba's mesh parameter key names
 live only in this module, the sensor's and emitters' in those two (they change
 between releases). The scene itself is built by :func:`pipeline.scene.build.build_scene`.
 
@@ -172,18 +174,24 @@ class SceneHandle:
         self._integrators: dict = {}
         # Registry id of each part's Mitsuba shape (what the shape_index AOV holds).
         self._shape_ids = {s.id(): int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in scene.shapes()}
-        # Ids for the objectId / materialId layers: 1.. in order of first appearance, 0 = nothing.
-        meshes = list(dict.fromkeys(p.mesh_index for p in parts))
-        materials = list(dict.fromkeys(p.material or f"<none>:{p.key}" for p in parts))
-        self.object_id_of = {p.key: meshes.index(p.mesh_index) + 1 for p in parts}
-        self.material_id_of = {p.key: materials.index(p.material or f"<none>:{p.key}") + 1 for p in parts}
-        mesh_paths = {p.mesh_index: p.mesh_path for p in parts}
-        self.object_names = {i + 1: mesh_paths[m] for i, m in enumerate(meshes)}
+        # Ids for the objectId / materialId layers: 1.. in order of first appearance, 0 = nothing;
+        # the meshes' parts, then the curve shapes (an object per curves prim).
+        self._id_shapes = [*parts, *self.hair]
+        objects = [(p.mesh_index, p.mesh_path) for p in parts] + [((None, h.curves_path), h.curves_path)
+                                                                   for h in self.hair]
+        looks = [p.material or f"<none>:{p.key}" for p in parts] + [h.material or f"{h.curves_path}:hair"
+                                                                    for h in self.hair]
+        object_keys = list(dict.fromkeys(k for k, _ in objects))
+        materials = list(dict.fromkeys(looks))
+        self.object_id_of = {s.key: object_keys.index(k) + 1 for s, (k, _) in zip(self._id_shapes, objects)}
+        self.material_id_of = {s.key: materials.index(m) + 1 for s, m in zip(self._id_shapes, looks)}
+        object_paths = dict(objects)
+        self.object_names = {i + 1: object_paths[k] for i, k in enumerate(object_keys)}
         self.material_names = {i + 1: n for i, n in enumerate(materials)}
-        # Cryptomatte names of each part, by type: the same names as the id layers'.
+        # Cryptomatte names of each shape (parts, then curves), by type: the same names as the id layers'.
         self.crypto_names = {
-            "CryptoObject": [self.object_names[self.object_id_of[p.key]] for p in parts],
-            "CryptoMaterial": [self.material_names[self.material_id_of[p.key]] for p in parts],
+            "CryptoObject": [self.object_names[self.object_id_of[p.key]] for p in self._id_shapes],
+            "CryptoMaterial": [self.material_names[self.material_id_of[p.key]] for p in self._id_shapes],
         }
         self._crypto_sampler = None
         # The camera and lights by frame, then by sub-frame (pipeline.shot.shutter.timeline_index);
@@ -377,14 +385,16 @@ class SceneHandle:
         return cryptomatte.header(typename, self.crypto_names[typename])
 
     def _part_table(self) -> np.ndarray:
-        """Part index (into :attr:`parts`) by shape registry id, -1 for other ids."""
+        """Shape index (into :attr:`parts`, then :attr:`hair` past them) by shape registry id,
+        -1 for other ids."""
         part_of = np.full(max(self._shape_ids.values(), default=0) + 1, -1, np.int64)
-        for i, part in enumerate(self.parts):
+        for i, part in enumerate(self._id_shapes):
             part_of[self._shape_ids[part.key]] = i
         return part_of
 
     def crypto_samples(self, seed: int, spp: int) -> np.ndarray:
-        """(H, W, spp) int32: the part each of a pixel's ``spp`` camera rays hits first, -1 for none.
+        """(H, W, spp) int32: the shape (part, then curve shape) each of a pixel's ``spp`` camera
+        rays hits first, -1 for none.
 
         One wavefront of H × W × spp rays, sampled as the beauty's are (box
         filter: uniform over the pixel; a lens sample for depth of field; the
@@ -463,13 +473,15 @@ class SceneHandle:
             if sel.any() and part.tile is not None:
                 m = ch["uv"][sel]
                 uv_usd[sel] = np.column_stack([m[:, 0] + part.tile[0], 1.0 - m[:, 1] + part.tile[1]])
+        strands = hit >= len(self.parts)  # a curve's own: u along it (Mitsuba's v), v around it (its u)
+        uv_usd[strands] = ch["uv"][strands][:, ::-1]
         if "uv" in wanted:
             out["uv"] = uv_usd
         if "objectId" in wanted:
-            ids = np.array([self.object_id_of[p.key] for p in self.parts], np.float32)
+            ids = np.array([self.object_id_of[p.key] for p in self._id_shapes], np.float32)
             out["objectId"] = np.where(hit >= 0, ids[np.maximum(hit, 0)], 0.0)[..., None].astype(np.float32)
         if "materialId" in wanted:
-            ids = np.array([self.material_id_of[p.key] for p in self.parts], np.float32)
+            ids = np.array([self.material_id_of[p.key] for p in self._id_shapes], np.float32)
             out["materialId"] = np.where(hit >= 0, ids[np.maximum(hit, 0)], 0.0)[..., None].astype(np.float32)
         for mask in ("blush", "wrinkle"):
             if mask not in wanted:
