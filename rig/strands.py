@@ -68,15 +68,19 @@ class StrandBinding:
 
     @classmethod
     def at_rest(cls, rest_points: np.ndarray, corners: np.ndarray, barycentric: np.ndarray,
-                strand_points: np.ndarray, counts: np.ndarray) -> StrandBinding:
+                strand_points: np.ndarray, counts: np.ndarray, root_offsets=None) -> StrandBinding:
         """The binding of strands ``counts`` (C,) points each, ``strand_points`` (P, 3) at the
         rest pose, rooted at ``barycentric`` (C, 2) of the triangles ``corners`` (C, 3) of a
-        mesh whose rest points are ``rest_points`` (N, 3), all in one space."""
+        mesh whose rest points are ``rest_points`` (N, 3), all in one space. root_offsets:
+        None, or (C,) distances (stage units) each strand is moved along its root normal, so
+        that it stands on a surface off the mesh (the subdivided one it renders as)."""
         corners = np.asarray(corners, np.int64)
         frames = tangent_frames(*(rest_points[corners[:, i]].astype(np.float64) for i in range(3)))
         roots = root_points(rest_points, corners, np.asarray(barycentric, np.float64))
         strand = np.repeat(np.arange(len(counts)), counts)
         local = np.einsum("pij,pj->pi", frames[strand], strand_points.astype(np.float64) - roots[strand])
+        if root_offsets is not None:
+            local[:, 2] += np.asarray(root_offsets, np.float64)[strand]
         per_point = corners[strand]
         bary = np.asarray(barycentric, np.float64)[strand]
         axis, angle = lift_axes(local, np.asarray(counts, np.int64))

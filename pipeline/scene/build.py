@@ -27,7 +27,7 @@ import numpy as np
 from rig import backend
 from pipeline.scene.dof_targets import blend_bsdf, blend_partners, render_drivers
 from pipeline.scene.emitters import emitter_dicts, selection_weights
-from pipeline.scene.hair import hair_shapes
+from pipeline.scene.hair import hair_shapes, refined_surface
 from pipeline.scene.handle import (GUIDE_SPP, KEY_FACES, KEY_NORMALS, KEY_POSITIONS, KEY_TEXCOORDS, Part,
                                    SceneHandle, Volume)
 from pipeline.scene.sampling import Sampling, sampler_dict, sampling
@@ -138,9 +138,13 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     refinements: dict[int, Refinement] = {}  # mesh index -> its per-frame subdivision
     hidden = {subset for curves in shot.curves for subset in curves.hides}  # lash cards the curves replace
     sources = mesh_sources(rigs, shot)
+    surfaces = []  # per mesh: its refined rest surface, which bound strands stand on, or None
+    bound = {c.binding.mesh for c in shot.curves if c.binding is not None}
     for mesh_index, (cage, owner, double_sided, static) in enumerate(sources):
         n_points.append(len(cage.rest_points))
         mesh, refined, rest_world, has_normals = _render_mesh(cage, shot.subdivision_level)
+        surfaces.append(refined_surface(cage, mesh, refined.face_parent, rest_world)
+                        if refined is not None and cage.path in bound else None)
         if refined is not None:
             refinements[mesh_index] = Refinement(refined)
         cage_groups = material_groups(cage)  # the skin maps are baked over the cage's UV layout
@@ -203,7 +207,8 @@ def build_scene(shot: Shot, rig, texture_resolution: int | None = None, skin_med
     if emissive:
         _show_emissive_surfaces(shot, scene_dict, emissive)
     volumes = _skin_volumes(media)
-    curve_shapes, hair = hair_shapes(shot, [c.path for c, *_ in sources], [_world_rest(c) for c, *_ in sources])
+    curve_shapes, hair = hair_shapes(shot, [c.path for c, *_ in sources], [_world_rest(c) for c, *_ in sources],
+                                     surfaces)
     scene_dict.update(curve_shapes)
     # optimize=False: Mitsuba 3.9.1's load optimisations (merging top-level geometry) return
     # the shapes it instantiates from dicts (the lights) in an order that varies from one

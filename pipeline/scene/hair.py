@@ -10,6 +10,11 @@ with its UsdPreviewSurface), its control points converted to B-splines by
 "x y z radius" line per control point, a blank line between curves): written to a
 temporary folder, loaded, deleted.
 
+A mesh rendered subdivided (:mod:`rig.subdivision`) is not where its cage is: each bound
+strand is moved along its root normal onto the refined rest surface (:func:`root_offsets`:
+the refined triangles of its root's cage face, hit by the normal line through the root),
+and carried by the cage's triangle from there.
+
 Per frame (:meth:`HairPart.control_points`): a strand bound to a character's mesh is
 carried by it (:class:`rig.strands.StrandBinding` over the rig's world points), then
 the basis stencil makes Mitsuba's control points; the handle writes them through
@@ -31,7 +36,7 @@ import numpy as np
 from pipeline.scene.curve_basis import Stencil, stencil
 from rig import backend
 from rig.backend import dr
-from rig.strands import StrandBinding
+from rig.strands import StrandBinding, root_points, tangent_frames
 from shading.hair import hair_bsdf
 from shading.materials import bsdf_for
 
@@ -83,12 +88,16 @@ class HairPart:
         return dr.ravel(backend.Array4f(out.x, out.y, out.z, self.radius))
 
 
-def hair_shapes(shot, mesh_paths: list[str], rest_points: list[np.ndarray]) -> tuple[dict, list[HairPart]]:
+def hair_shapes(shot, mesh_paths: list[str], rest_points: list[np.ndarray],
+                surfaces=None) -> tuple[dict, list[HairPart]]:
     """({scene key: loaded Mitsuba shape}, [HairPart]) for every curves prim of ``shot``.
 
     mesh_paths / rest_points: the scene's meshes in mesh-index order and their world rest
     points (N, 3), for strands bound to one; a binding to a mesh the scene does not hold
-    (a prop or an unrendered mesh) is warned about and the curves render unbound."""
+    (a prop or an unrendered mesh) is warned about and the curves render unbound.
+    surfaces: per mesh index None (rendered as its cage) or its refined rest surface
+    (points (M, 3) world, triangles (T, 3), each triangle's cage face (T,)), which the
+    strands' roots are moved onto (:func:`root_offsets`)."""
     import mitsuba as mi
 
     shapes, parts = {}, []
@@ -108,19 +117,30 @@ def hair_shapes(shot, mesh_paths: list[str], rest_points: list[np.ndarray]) -> t
                                   "mesh in this shot; rendered where authored, not moved with it")
             for g, strands in enumerate(_pigment_groups(curves)):
                 key = re.sub(r"[^A-Za-z0-9_]", "_", f"{curves.path}_hair{g}").strip("_")
+                surface = None if mesh_index is None or surfaces is None else surfaces[mesh_index]
                 part, shape = _group_shape(shot, curves, strands, key, mesh_index, skinned,
-                                           None if mesh_index is None else rest_points[mesh_index], Path(folder))
+                                           None if mesh_index is None else rest_points[mesh_index], Path(folder),
+                                           surface)
                 shapes[key] = mi.load_dict(shape)
                 parts.append(part)
     return shapes, parts
 
 
-def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, skinned: bool, rest, folder: Path):
-    """(HairPart, Mitsuba shape dict) of the strands ``strands`` (indices) of ``curves``."""
+def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, skinned: bool, rest, folder: Path,
+                 surface=None):
+    """(HairPart, Mitsuba shape dict) of the strands ``strands`` (indices) of ``curves``;
+    ``surface``: the bound mesh's refined rest surface (:func:`hair_shapes`) or None."""
     starts = np.concatenate([[0], np.cumsum(curves.counts)[:-1]])
     counts = curves.counts[strands]
     ids = np.concatenate([np.arange(starts[s], starts[s] + curves.counts[s]) for s in strands])
     world = curves.world_points[ids]
+    if mesh_index is not None and not skinned and surface is not None:  # onto the rendered surface
+        b = curves.binding
+        offsets = root_offsets(rest, b.corners[strands], b.barycentric[strands], b.face[strands], *surface)
+        frames = tangent_frames(*(rest[b.corners[strands][:, i]].astype(np.float64) for i in range(3)))
+        world = world + np.repeat(offsets[:, None] * frames[:, 2], counts, axis=0)
+    else:
+        offsets = None
     st: Stencil = stencil(counts, curves.curve_type, curves.basis, curves.wrap)
     radius = np.maximum(st.apply(curves.widths[ids].astype(np.float64) / 2), MIN_RADIUS)
     control = np.column_stack([st.apply(world), radius])
@@ -134,7 +154,8 @@ def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, skinne
     index = ids[st.index] if skinned else st.index  # skinned: into the prim's own points, as the rig outputs them
     if mesh_index is not None and not skinned:
         b = curves.binding
-        binding = StrandBinding.at_rest(rest, b.corners[strands], b.barycentric[strands], world, counts)
+        binding = StrandBinding.at_rest(rest, b.corners[strands], b.barycentric[strands], curves.world_points[ids],
+                                        counts, offsets)
     taps = tuple((backend.UInt32(index[:, k].astype(np.uint32)), backend.Float(st.weight[:, k].astype(np.float32)))
                  for k in range(st.index.shape[1]))
     colour, material = None, curves.material if curves.material in shot.materials else None
@@ -143,6 +164,74 @@ def _group_shape(shot, curves, strands: np.ndarray, key: str, mesh_index, skinne
     part = HairPart(key, curves.path, len(strands), mesh_index, binding, taps,
                     backend.Float(radius.astype(np.float32)), len(curves.points), colour, material)
     return part, {"type": st.shape, "filename": str(file), "bsdf": _bsdf(shot, curves, strands)}
+
+
+def refined_surface(cage, topology, face_parent: np.ndarray, rest_world: np.ndarray) -> tuple:
+    """(points (M, 3) world, triangles (T, 3) point indices, cage face (T,), per cage face the
+    cage faces sharing a point with it) of a refined mesh (``cage``: its cage's MeshTopology,
+    ``topology``: the refined one, ``face_parent`` its faces' cage faces, ``rest_world`` (M, 3)
+    its world rest points), for :func:`root_offsets`: faces fanned as the renderer fans them."""
+    from shading.uv_layout import fan_triangles
+
+    faces = np.arange(len(topology.face_vertex_counts))
+    corners = fan_triangles(topology, faces)
+    fvi = np.asarray(topology.face_vertex_indices, np.int64)
+    face_of = np.repeat(faces, np.maximum(np.asarray(topology.face_vertex_counts, np.int64) - 2, 0))
+    counts = np.asarray(cage.face_vertex_counts, np.int64)
+    owner = np.repeat(np.arange(len(counts)), counts)  # cage face of each face-vertex
+    points = np.asarray(cage.face_vertex_indices, np.int64)
+    by_point = np.argsort(points, kind="stable")
+    first = np.searchsorted(points[by_point], np.arange(int(points.max()) + 2 if len(points) else 1))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    neighbours = [np.unique(np.concatenate([owner[by_point[first[p]:first[p + 1]]] for p in points[s:s + n]]))
+                  for s, n in zip(starts, counts)]
+    return rest_world, fvi[corners], np.asarray(face_parent, np.int64)[face_of], neighbours
+
+
+def root_offsets(rest: np.ndarray, corners: np.ndarray, barycentric: np.ndarray, faces: np.ndarray,
+                 points: np.ndarray, triangles: np.ndarray, parents: np.ndarray, neighbours) -> np.ndarray:
+    """(C,) float64 signed distances along each root's cage-triangle normal (stage units) from
+    the root on the cage (``rest`` (N, 3) points; ``corners`` (C, 3), ``barycentric`` (C, 2),
+    cage ``faces`` (C,)) to the refined surface (``points`` (M, 3), ``triangles`` (T, 3), their
+    cage faces ``parents`` (T,), ``neighbours`` per cage face: :func:`refined_surface`): the
+    nearest hit of the normal line on the refined triangles of the root's face and the faces
+    around it; where it hits none, the nearest of those triangles' corners, along the normal."""
+    frames = tangent_frames(*(rest[corners[:, i]].astype(np.float64) for i in range(3)))
+    roots, normals = root_points(rest, corners, barycentric), frames[:, 2]
+    out = np.zeros(len(roots))
+    order = np.argsort(parents, kind="stable")
+    first = np.searchsorted(parents[order], np.arange(len(neighbours) + 1))
+    for f in np.unique(faces):  # the roots of one cage face against its neighbourhood's triangles
+        mine = np.flatnonzero(faces == f)
+        tri = triangles[np.concatenate([order[first[g]:first[g + 1]] for g in neighbours[f]])]
+        if len(tri) == 0:
+            continue
+        a, b, d = (points[tri[:, i]].astype(np.float64)[None] for i in range(3))
+        t = _line_hits(roots[mine, None], normals[mine, None], a, b - a, d - a)  # (R, T)
+        nearest = np.take_along_axis(t, np.argmin(np.abs(t), axis=1)[:, None], axis=1)[:, 0]
+        corners_off = points[np.unique(tri)].astype(np.float64)[None] - roots[mine, None]  # (R, K, 3)
+        closest = np.argmin(np.linalg.norm(corners_off, axis=2), axis=1)
+        along = np.einsum("rj,rj->r", corners_off[np.arange(len(mine)), closest], normals[mine])
+        out[mine] = np.where(np.isfinite(nearest), nearest, along)
+    return out
+
+
+def _line_hits(origin, direction, v0, e1, e2) -> np.ndarray:
+    """(R, T) the parameter t of the lines origin + t · direction ((R, 1, 3) each) where they cross
+    each triangle (v0, v0 + e1, v0 + e2) ((1, T, 3) each), inf where they miss (Möller–Trumbore,
+    both sides of the triangle)."""
+    p = np.cross(direction, e2)
+    det = np.sum(e1 * p, axis=-1)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = origin - v0
+    u = np.sum(s * p, axis=-1) * inv
+    q = np.cross(s, e1)
+    v = np.sum(q * direction, axis=-1) * inv
+    t = np.sum(e2 * q, axis=-1) * inv
+    eps = 1e-9
+    hit = ok & (u >= -eps) & (v >= -eps) & (u + v <= 1 + eps)
+    return np.where(hit, t, np.inf)
 
 
 def _pigment_groups(curves) -> list[np.ndarray]:
@@ -175,4 +264,4 @@ def _bsdf(shot, curves, strands: np.ndarray) -> dict:
     return hair_bsdf(mean(curves.eumelanin), mean(curves.pheomelanin), colour)
 
 
-__all__ = ["HairPart", "hair_shapes", "KEY_CONTROL_POINTS", "PIGMENT_LEVELS"]
+__all__ = ["HairPart", "hair_shapes", "refined_surface", "root_offsets", "KEY_CONTROL_POINTS", "PIGMENT_LEVELS"]
