@@ -115,3 +115,12 @@ def test_a_relative_target_the_character_lacks_names_its_resolved_path(tmp_path)
     with pytest.raises(ShotError, match=r"/Shot/Left/Controls.*DOF 'skinTint' names material "
                                         r"'/Shot/Left/Looks/Skn'.*did you mean '/Shot/Left/Looks/Skin'"):
         ShotRenderer(driven_pair(tmp_path, {}, dofs=dofs), RenderOptions(progress=False)).prepare([1])
+
+
+def test_no_kernel_compiles_after_the_first_frame_with_both_characters_driving(tmp_path):
+    from pipeline.bench import bench_render
+
+    keys = {"/Shot/Left": {"sunGain": [(1, 1.0), (3, 0.4)]}, "/Shot/Right": {"skinTint": [(1, 0.0), (3, 1.0)]}}
+    r = bench_render.measure(driven_pair(tmp_path, keys), "1-3", "preview", width=32, height=24, spp=1)
+    assert r["kernels_compiled_after_first"] == 0, r["new_kernels"]
+    assert r["kernels_new_after_first"] == 0, r["new_kernels"]
