@@ -5,15 +5,18 @@ called ``Controls``; it is the child that has ``facerender:dofs``)::
 
     uniform token[] facerender:dofs = [...]          the character's DOFs (definition order)
     uniform token   facerender:dof:<n>:kind          rotate | translate | blendShape | attribute | control
-                                                     | light | material | skinLayer (rig/dof.py)
+                                                     | light | material | skinLayer | hair (rig/dof.py)
     uniform double  facerender:dof:<n>:default       (0 when absent; a render DOF's neutral value)
     uniform double  facerender:dof:<n>:min / :max    (0 / 1 when absent)
     uniform bool    facerender:dof:<n>:clamp         (true when absent)
     uniform string  facerender:dof:<n>:target        joint path, blend-shape channel or attribute name;
-                                                     light / material prim path; skin layer (blush, wrinkle)
+                                                     light / material / curves prim path (relative: under
+                                                     the character's SkelRoot); skin layer (blush, wrinkle)
     uniform double3 facerender:dof:<n>:axis          rotate / translate
     uniform token   facerender:dof:<n>:parameter     light: intensity | exposure | color;
-                                                     material: tint | roughness | blend
+                                                     material: tint | roughness | blend; hair: melanin |
+                                                     eumelanin | pheomelanin | tint | longitudinalRoughness |
+                                                     azimuthalRoughness | lift
     uniform color3f facerender:dof:<n>:colorAt0 / :colorAt1   color / tint at value 0 and 1 (white)
     uniform string  facerender:dof:<n>:blendWith     blend: the second material's path
     uniform string  facerender:dof:<n>:doc           one line for `facerender info`
