@@ -177,14 +177,14 @@ def refined_surface(cage, topology, face_parent: np.ndarray, rest_world: np.ndar
     corners = fan_triangles(topology, faces)
     fvi = np.asarray(topology.face_vertex_indices, np.int64)
     face_of = np.repeat(faces, np.maximum(np.asarray(topology.face_vertex_counts, np.int64) - 2, 0))
+    from scipy import sparse
+
     counts = np.asarray(cage.face_vertex_counts, np.int64)
-    owner = np.repeat(np.arange(len(counts)), counts)  # cage face of each face-vertex
     points = np.asarray(cage.face_vertex_indices, np.int64)
-    by_point = np.argsort(points, kind="stable")
-    first = np.searchsorted(points[by_point], np.arange(int(points.max()) + 2 if len(points) else 1))
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    neighbours = [np.unique(np.concatenate([owner[by_point[first[p]:first[p + 1]]] for p in points[s:s + n]]))
-                  for s, n in zip(starts, counts)]
+    incidence = sparse.csr_matrix((np.ones(len(points)), (np.repeat(np.arange(len(counts)), counts), points)),
+                                  shape=(len(counts), int(points.max()) + 1 if len(points) else 0))
+    adjacency = (incidence @ incidence.T).tocsr()  # faces sharing a point
+    neighbours = [adjacency.indices[adjacency.indptr[f]:adjacency.indptr[f + 1]] for f in range(len(counts))]
     return rest_world, fvi[corners], np.asarray(face_parent, np.int64)[face_of], neighbours
 
 
