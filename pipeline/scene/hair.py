@@ -12,8 +12,8 @@ temporary folder, loaded, deleted.
 
 A mesh rendered subdivided (:mod:`rig.subdivision`) is not where its cage is: each bound
 strand is moved along its root normal onto the refined rest surface (:func:`root_offsets`:
-the refined triangles of its root's cage face, hit by the normal line through the root),
-and carried by the cage's triangle from there.
+the nearest hit of the normal line through the root on the refined triangles of its cage
+face and the faces around it), and carried by the cage's triangle from there.
 
 Per frame (:meth:`HairPart.control_points`): a strand bound to a character's mesh is
 carried by it (:class:`rig.strands.StrandBinding` over the rig's world points), then
@@ -96,8 +96,7 @@ def hair_shapes(shot, mesh_paths: list[str], rest_points: list[np.ndarray],
     points (N, 3), for strands bound to one; a binding to a mesh the scene does not hold
     (a prop or an unrendered mesh) is warned about and the curves render unbound.
     surfaces: per mesh index None (rendered as its cage) or its refined rest surface
-    (points (M, 3) world, triangles (T, 3), each triangle's cage face (T,)), which the
-    strands' roots are moved onto (:func:`root_offsets`)."""
+    (:func:`refined_surface`), which the strands' roots are moved onto (:func:`root_offsets`)."""
     import mitsuba as mi
 
     shapes, parts = {}, []
@@ -171,14 +170,14 @@ def refined_surface(cage, topology, face_parent: np.ndarray, rest_world: np.ndar
     cage faces sharing a point with it) of a refined mesh (``cage``: its cage's MeshTopology,
     ``topology``: the refined one, ``face_parent`` its faces' cage faces, ``rest_world`` (M, 3)
     its world rest points), for :func:`root_offsets`: faces fanned as the renderer fans them."""
+    from scipy import sparse
+
     from shading.uv_layout import fan_triangles
 
     faces = np.arange(len(topology.face_vertex_counts))
     corners = fan_triangles(topology, faces)
     fvi = np.asarray(topology.face_vertex_indices, np.int64)
     face_of = np.repeat(faces, np.maximum(np.asarray(topology.face_vertex_counts, np.int64) - 2, 0))
-    from scipy import sparse
-
     counts = np.asarray(cage.face_vertex_counts, np.int64)
     points = np.asarray(cage.face_vertex_indices, np.int64)
     incidence = sparse.csr_matrix((np.ones(len(points)), (np.repeat(np.arange(len(counts)), counts), points)),
