@@ -4,10 +4,12 @@ Per frame, :meth:`SceneHandle.set_frame` gathers each mesh part's vertices out
 of the rig's world-space output, blends the skin maps from the rig's blush and
 wrinkle values (at ``final`` also the skin volume's albedo grid from those maps,
 :mod:`shading.skin_volume`), applies the render DOFs that travel with the rig's output
-(lights, materials, skin layers: :mod:`pipeline.scene.dof_targets`), writes them (and the camera's and lights' per-frame values
+(lights, materials, skin layers, hair: :mod:`pipeline.scene.dof_targets`), writes them (and the camera's and lights' per-frame values
 from :mod:`pipeline.scene.sensor` / :mod:`pipeline.scene.emitters`) through ``mi.traverse``
 parameters and calls ``update()`` once; :meth:`SceneHandle.render_layers`
-renders the beauty and its AOV layers. Mitsuba's mesh parameter key names
+renders the beauty and its AOV layers; the id layers and Cryptomatte name the curve
+shapes too (an object per curves prim; its bound material, or ``<curves path>:hair`` for
+the hair BSDF), so strands read as themselves in every data layer. Mitsuba's mesh parameter key names
 live only in this module, the sensor's and emitters' in those two (they change
 between releases). The scene itself is built by :func:`pipeline.scene.build.build_scene`.
 
@@ -25,7 +27,7 @@ import numpy as np
 from rig import backend
 from rig.backend import dr
 from pipeline.scene import cryptomatte
-from pipeline.scene.dof_targets import BLENDED, DofTargets, scaled_channels
+from pipeline.scene.dof_targets import BLENDED, DofTargets, Driver, scaled_channels
 from pipeline.scene.emitters import light_updates
 from pipeline.scene.hair import KEY_CONTROL_POINTS
 from pipeline.scene.sensor import camera_updates
@@ -82,6 +84,7 @@ class Part:
     mesh_path: str = ""
     blended: bool = False  # its BSDF is a blend DOF's blendbsdf (the second material under bsdf.bsdf_1)
     static: bool = False  # a static prop: never written after the build
+    owner: int | None = None  # its character (index into the shot's characters), None for a prop
 
 
 @dataclass
@@ -134,10 +137,10 @@ class SceneHandle:
     """The Mitsuba scene plus everything needed to move it to another frame."""
 
     def __init__(self, scene, params, parts: list[Part], shot: Shot, n_points: list[int],
-                 volumes: list[Volume] = (), refinements: dict | None = None, render_dofs=(),
-                 controls: tuple[str, str] = ("", ""), hair=()):
-        """render_dofs: the rig's light / material / skinLayer DOFs; controls: (file, prim)
-        of its Controls prim, for the errors that name them (:class:`DofTargets`); hair: the
+                 volumes: list[Volume] = (), refinements: dict | None = None, drivers: tuple[Driver, ...] = (),
+                 hair=()):
+        """drivers: the characters' render DOFs (light / material / skinLayer / hair,
+        :func:`pipeline.scene.dof_targets.render_drivers`, :class:`DofTargets`); hair: the
         curve shapes (:class:`pipeline.scene.hair.HairPart`), those bound to a mesh moved with it."""
         import mitsuba as mi
 
@@ -163,24 +166,32 @@ class SceneHandle:
         # A static prop's parameters are never written: out of the map, so that update(),
         # which schedules every parameter it holds, costs nothing per static prop.
         self.hair = list(hair)
+        self.targets = DofTargets(shot, params, parts, drivers, self.hair)
         static = tuple(f"{p.key}." for p in [*parts, *self.hair] if p.static)
-        for key in [k for k in params.keys() if k.startswith(static)] if static else ():
+        kept = self.targets.keys  # (a static shape's parameters a DOF writes)
+        for key in [k for k in params.keys() if k.startswith(static) and k not in kept] if static else ():
             del params[key]
         self._integrators: dict = {}
         # Registry id of each part's Mitsuba shape (what the shape_index AOV holds).
         self._shape_ids = {s.id(): int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in scene.shapes()}
-        # Ids for the objectId / materialId layers: 1.. in order of first appearance, 0 = nothing.
-        meshes = list(dict.fromkeys(p.mesh_index for p in parts))
-        materials = list(dict.fromkeys(p.material or f"<none>:{p.key}" for p in parts))
-        self.object_id_of = {p.key: meshes.index(p.mesh_index) + 1 for p in parts}
-        self.material_id_of = {p.key: materials.index(p.material or f"<none>:{p.key}") + 1 for p in parts}
-        mesh_paths = {p.mesh_index: p.mesh_path for p in parts}
-        self.object_names = {i + 1: mesh_paths[m] for i, m in enumerate(meshes)}
+        # Ids for the objectId / materialId layers: 1.. in order of first appearance, 0 = nothing;
+        # the meshes' parts, then the curve shapes (an object per curves prim).
+        self._id_shapes = [*parts, *self.hair]
+        objects = [(p.mesh_index, p.mesh_path) for p in parts] + [((None, h.curves_path), h.curves_path)
+                                                                   for h in self.hair]
+        looks = [p.material or f"<none>:{p.key}" for p in parts] + [h.material or f"{h.curves_path}:hair"
+                                                                    for h in self.hair]
+        object_keys = list(dict.fromkeys(k for k, _ in objects))
+        materials = list(dict.fromkeys(looks))
+        self.object_id_of = {s.key: object_keys.index(k) + 1 for s, (k, _) in zip(self._id_shapes, objects)}
+        self.material_id_of = {s.key: materials.index(m) + 1 for s, m in zip(self._id_shapes, looks)}
+        object_paths = dict(objects)
+        self.object_names = {i + 1: object_paths[k] for i, k in enumerate(object_keys)}
         self.material_names = {i + 1: n for i, n in enumerate(materials)}
-        # Cryptomatte names of each part, by type: the same names as the id layers'.
+        # Cryptomatte names of each shape (parts, then curves), by type: the same names as the id layers'.
         self.crypto_names = {
-            "CryptoObject": [self.object_names[self.object_id_of[p.key]] for p in parts],
-            "CryptoMaterial": [self.material_names[self.material_id_of[p.key]] for p in parts],
+            "CryptoObject": [self.object_names[self.object_id_of[p.key]] for p in self._id_shapes],
+            "CryptoMaterial": [self.material_names[self.material_id_of[p.key]] for p in self._id_shapes],
         }
         self._crypto_sampler = None
         # The camera and lights by frame, then by sub-frame (pipeline.shot.shutter.timeline_index);
@@ -193,7 +204,6 @@ class SceneHandle:
         self.timings = {"maps": 0.0, "update": 0.0}
         # Camera/light values the scene holds now (it is built at frame 0).
         self._written = {**camera_updates(self._timeline, 0), **light_updates(self._timeline, 0)}
-        self.targets = DofTargets(shot, params, parts, render_dofs, controls)
 
     def __repr__(self) -> str:
         verts = sum(len(p.point_ids) for p in self.parts)
@@ -218,8 +228,8 @@ class SceneHandle:
         maps_seconds = 0.0
         t_start = time.perf_counter()
         values = getattr(geometry, "render_values", None)
-        writes, skin_gains, layer_gains = self.targets.frame(values, batch_index) if self.targets and values \
-            else ({}, {}, {})
+        writes, skin_gains, layer_gains, lifts = self.targets.frame(values, batch_index) \
+            if self.targets and values else ({}, {}, {}, {})
         positions = []
         refined = self._refined_frame(geometry, batch_index)
         for part in self.parts:
@@ -241,8 +251,8 @@ class SceneHandle:
                 self.params[f"{part.key}.{KEY_NORMALS}"] = dr.gather(mi.Float, normals, idx)
             if part.skin is not None and (frames.attributes or part.key in skin_gains):
                 t_maps = time.perf_counter()
-                layers = [_gained(frame_values(frames.attributes, layer, batch_index, n), layer_gains.get(layer))
-                          for layer in ("blush", "wrinkle")]
+                layers = [_gained(frame_values(frames.attributes, layer, batch_index, n),
+                                  layer_gains.get((part.owner or 0, layer))) for layer in ("blush", "wrinkle")]
                 strain = None if getattr(frames, "strain", None) is None else dr.gather(  # the cage's, not the refined mesh's
                     mi.Float, frames.strain.array,
                     dr.arange(backend.UInt32, 3 * n) + dr.opaque(backend.UInt32, batch_index * n * 3))
@@ -256,7 +266,9 @@ class SceneHandle:
             frames = None if hair.static else geometry[hair.mesh_index]
             if frames is not None:
                 frame = dr.opaque(backend.UInt32, batch_index)  # (opaque: one kernel for every frame)
-                self.params[f"{hair.key}.{KEY_CONTROL_POINTS}"] = hair.control_points(frames.points.array, frame)
+                lift = dr.opaque(backend.Float, lifts[hair.key]) if hair.key in lifts else None
+                points = hair.control_points(frames.points.array, frame, lift)
+                self.params[f"{hair.key}.{KEY_CONTROL_POINTS}"] = points
         for volume in self.volumes:  # the skin's scattering albedo follows the maps and the vertices
             t_maps = time.perf_counter()
             albedo = [self.maps[self.parts[i].key]["albedo"] if self.parts[i].key in self.maps else rest
@@ -373,14 +385,16 @@ class SceneHandle:
         return cryptomatte.header(typename, self.crypto_names[typename])
 
     def _part_table(self) -> np.ndarray:
-        """Part index (into :attr:`parts`) by shape registry id, -1 for other ids."""
+        """Shape index (into :attr:`parts`, then :attr:`hair` past them) by shape registry id,
+        -1 for other ids."""
         part_of = np.full(max(self._shape_ids.values(), default=0) + 1, -1, np.int64)
-        for i, part in enumerate(self.parts):
+        for i, part in enumerate(self._id_shapes):
             part_of[self._shape_ids[part.key]] = i
         return part_of
 
     def crypto_samples(self, seed: int, spp: int) -> np.ndarray:
-        """(H, W, spp) int32: the part each of a pixel's ``spp`` camera rays hits first, -1 for none.
+        """(H, W, spp) int32: the shape (part, then curve shape) each of a pixel's ``spp`` camera
+        rays hits first, -1 for none.
 
         One wavefront of H × W × spp rays, sampled as the beauty's are (box
         filter: uniform over the pixel; a lens sample for depth of field; the
@@ -459,13 +473,15 @@ class SceneHandle:
             if sel.any() and part.tile is not None:
                 m = ch["uv"][sel]
                 uv_usd[sel] = np.column_stack([m[:, 0] + part.tile[0], 1.0 - m[:, 1] + part.tile[1]])
+        strands = hit >= len(self.parts)  # a curve's own: u along it (Mitsuba's v), v around it (its u)
+        uv_usd[strands] = ch["uv"][strands][:, ::-1]
         if "uv" in wanted:
             out["uv"] = uv_usd
         if "objectId" in wanted:
-            ids = np.array([self.object_id_of[p.key] for p in self.parts], np.float32)
+            ids = np.array([self.object_id_of[p.key] for p in self._id_shapes], np.float32)
             out["objectId"] = np.where(hit >= 0, ids[np.maximum(hit, 0)], 0.0)[..., None].astype(np.float32)
         if "materialId" in wanted:
-            ids = np.array([self.material_id_of[p.key] for p in self.parts], np.float32)
+            ids = np.array([self.material_id_of[p.key] for p in self._id_shapes], np.float32)
             out["materialId"] = np.where(hit >= 0, ids[np.maximum(hit, 0)], 0.0)[..., None].astype(np.float32)
         for mask in ("blush", "wrinkle"):
             if mask not in wanted:
