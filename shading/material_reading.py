@@ -214,7 +214,12 @@ def _preview_surface(path: Path, prim, surface) -> Material:
                               "its own value is used")
         if value is not None:
             values[name] = value
+    skin_spec = _skin_maps_spec(path, prim)
     for name, why in _NOT_RENDERED.items():
+        if name == "displacement" and skin_spec is not None and name in textures:
+            continue  # a skin's microstructure height (shading.skin_shader)
+        if name == "displacement":
+            textures.pop(name, None)
         if name in connected or (name in values and float(values[name]) != _PREVIEW_INPUTS[name]):
             warnings.warn(f"{path}: {where}: inputs:{name} {why}")
 
@@ -246,7 +251,7 @@ def _preview_surface(path: Path, prim, surface) -> Material:
     kwargs["diffuse_primvar"] = primvars.get("diffuseColor")
     kwargs["opacity_primvar"] = primvars.get("opacity")
     kwargs["roughness_primvar"] = primvars.get("roughness")
-    kwargs["skin_maps"] = _skin_maps_spec(path, prim)
+    kwargs["skin_maps"] = skin_spec
     kwargs["mean_free_path_mm"] = _mean_free_path(path, prim)
     if kwargs["mean_free_path_mm"] is not None and kwargs["skin_maps"] is not None:
         warnings.warn(f"{path}: {prim.GetPath()}: {TRANSLUCENCY_ATTRIBUTE} is not used on a material with "

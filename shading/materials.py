@@ -80,9 +80,11 @@ class TextureFile:
 
 
 #: UsdPreviewSurface inputs a texture may feed, and whether they are colours
-#: (decoded from sRGB under ``auto``) or data.
+#: (decoded from sRGB under ``auto``) or data. ``displacement`` is read on skin materials only
+#: (a microstructure height, :mod:`shading.skin_shader`); elsewhere it is warned about.
 TEXTURE_INPUTS = {"diffuseColor": True, "emissiveColor": True, "roughness": False, "metallic": False,
-                  "clearcoat": False, "clearcoatRoughness": False, "opacity": False, "normal": False}
+                  "clearcoat": False, "clearcoatRoughness": False, "opacity": False, "normal": False,
+                  "displacement": False}
 
 # Mitsuba's principled clearcoat lobe has roughness α = lerp(0.1, 0.001, clearcoat_gloss)
 # (Burley's GTR1 coat); UsdPreviewSurface's α is clearcoatRoughness² (the spec's GGX

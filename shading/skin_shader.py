@@ -26,6 +26,8 @@ renderer gives Mitsuba texcoords through :func:`shading.uv_layout.mitsuba_texcoo
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from rig.backend import Float, TensorXf, UInt32, dr
@@ -79,6 +81,12 @@ class SkinTextureSet:
                     "wrinkle_normal": np.broadcast_to(np.float32([0, 0, 1]), normal.shape).copy(),
                     "wrinkle_roughness": np.zeros_like(roughness)}
         self.from_files = []
+        if look is not None:
+            scanned = _scanned_detail(mesh, self.layout, material, texture_set, R)
+            maps.update(scanned)
+            self.from_files += [k for k in ("sharp_lobe", "height") if k in scanned]
+            texture_set = replace(texture_set, sharp_lobe=scanned.pop("sharp_lobe", texture_set.sharp_lobe))
+            scanned.pop("height", None)
         for name, usd_input in (("albedo", "diffuseColor"), ("roughness", "roughness"), ("normal", "normal")):
             tex = material.textures.get(usd_input)
             if tex is None:
@@ -92,9 +100,11 @@ class SkinTextureSet:
                 img = img[..., 0]
             elif name == "normal":  # tangent space in [-1, 1] after scale/bias, renormalised
                 img = img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-8)
+                if look is not None:  # the scan's detail under the microstructure's (whiteout)
+                    img = whiteout(img, maps["normal"])
             maps[name] = img
             self.from_files.append(name)
-        # the sharp specular lobe's weight (shading.skin_specular): static, bound once
+        # the sharp specular lobe's weight (shading.skin_specular, the scan's where it has one): static
         sharp = None if look is None else texture_set.sharp_lobe
         self.sharp_lobe = None if sharp is None else TensorXf(np.array(sharp, np.float32)[..., None])
         self.maps = {k: TensorXf(np.array(v, np.float32)) for k, v in maps.items()}  # copies: no shared buffers
@@ -117,14 +127,16 @@ class SkinTextureSet:
         """Whether the maps hold microstructure that the surface's strain deforms."""
         return self.sharp_lobe is not None
 
-    def frame(self, blush: Float | None, wrinkle: Float | None, strain: Float | None = None) -> dict[str, TensorXf]:
+    def frame(self, blush: Float | None, wrinkle: Float | None, strain: Float | None = None,
+              pallor: Float | None = None) -> dict[str, TensorXf]:
         """The blended maps for per-point ``blush`` / ``wrinkle`` ((N,) Float in [0, 1];
         None: 0 everywhere) and ``strain`` ((3N,) Float, :func:`rig.strain.vertex_strain`'s
-        frame; None: at rest). Returns TensorXf: ``albedo``, ``normal`` (encoded),
+        frame; None: at rest) and ``pallor`` ((N,) Float, fear's; None: none). Returns TensorXf:
+        ``albedo``, ``normal`` (encoded),
         ``roughness``, ``blush_mask``, ``wrinkle_mask`` (module docstring), evaluated."""
         out = blend_frame(self.layout, self.maps, self._zeros if blush is None else blush,
                           self._zeros if wrinkle is None else wrinkle, self.tint,
-                          strain=strain if self.wants_strain else None)
+                          strain=strain if self.wants_strain else None, pallor=pallor)
         encoded = TensorXf(dr.fma(out["normal"].array, 0.5, 0.5), out["normal"].shape)
         albedo = out["albedo"]
         if self._gain is not None:
@@ -133,6 +145,39 @@ class SkinTextureSet:
         R = self.resolution
         return {"albedo": albedo, "normal": encoded, "roughness": TensorXf(out["roughness"].array, (R, R, 1)),
                 "blush_mask": out["blush_mask"], "wrinkle_mask": out["wrinkle_mask"]}
+
+
+def whiteout(base: np.ndarray, detail: np.ndarray) -> np.ndarray:
+    """(R, R, 3) unit tangent normals: ``detail`` laid over ``base`` (whiteout blending, as
+    :mod:`shading.maps` lays wrinkles over pores)."""
+    n = np.concatenate([base[..., :2] + detail[..., :2], base[..., 2:] * detail[..., 2:]], axis=2)
+    return (n / np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-12)).astype(np.float32)
+
+
+def _scanned_detail(mesh: MeshTopology, layout: UVLayout, material: Material, texture_set, R: int) -> dict:
+    """A scanned character's specular and displacement files (``pipeline/scan_textures.py``)
+    folded into the model's static maps: ``clearcoat`` (grey: the sharp lobe's weight, alpha:
+    the scan's coverage) → ``sharp_lobe`` and ``roughness`` (:func:`shading.skin_specular.
+    with_scanned_specular`); ``displacement`` (cm) added to the pores and fine lines before
+    they become the pore normal map (``normal``) and the strain's detail. {} without them."""
+    from shading.skin_specular import with_scanned_specular
+    from shading.skin_textures import height_to_normal, texel_sizes
+
+    out = {}
+    regions, pores = texture_set.appearance.regions, texture_set.pores
+    spec = material.textures.get("clearcoat")
+    if spec is not None:
+        weight = decode(spec, False, R)[..., 0]
+        coverage = decode(replace(spec, channels="a"), False, R)[..., 0]
+        out["sharp_lobe"], out["roughness"] = with_scanned_specular(
+            texture_set.sharp_lobe, texture_set.roughness, regions, pores, weight, coverage)
+    disp = material.textures.get("displacement")
+    if disp is not None:
+        height = decode(disp, False, R)[..., 0] * layout.filled_np
+        sizes = texel_sizes(layout, layout.interpolate_np(mesh.rest_points))
+        out["normal"] = height_to_normal(pores + texture_set.lines + height, *sizes)
+        out["height"] = height
+    return out
 
 
 def frame_values(attributes: dict, name: str, frame: int, num_points: int) -> Float | None:

@@ -52,4 +52,30 @@ def sharp_weight(regions: dict, pores: np.ndarray) -> np.ndarray:
     return np.clip(w * (1.0 - 0.8 * _pore_cavity(pores)), 0.0, 1.0).astype(np.float32)
 
 
-__all__ = ["SHARP_GLOSS", "broad_roughness", "sharp_weight", "t_zone"]
+
+
+#: Broad-lobe roughness per doubling of the scan's specular intensity over the region model's
+#: (ours: the scan's map gives intensity, not width; shinier skin is taken as also smoother)
+SCAN_ROUGHNESS_PER_DOUBLING = 0.06
+
+
+def with_scanned_specular(sharp: np.ndarray, rough: np.ndarray, regions: dict, pores: np.ndarray,
+                          scan_sharp: np.ndarray, coverage: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sharp weight, broad roughness) (R, R) float32 with a scanned specular map where the
+    scan has data: ``scan_sharp`` (R, R) the sharp lobe's weight the scan implies
+    (:data:`SHARP_WEIGHT` × its intensity over its median, ``pipeline/scan_textures.py``),
+    ``coverage`` (R, R) in [0, 1] the feathered weight of the scan's data. The scan replaces
+    the region factors of the sharp lobe (its own T-zone and lips are in it; the pores still
+    occlude it), and where it is shinier or duller than the region model the broad lobe is
+    smoother or rougher by :data:`SCAN_ROUGHNESS_PER_DOUBLING` per doubling."""
+    c = np.clip(coverage, 0.0, 1.0)
+    cavity = _pore_cavity(pores)
+    region_factor = 1.0 + T_ZONE_SHARP * t_zone(regions) + LIPS_SHARP * regions["lips"]
+    scan_factor = np.clip(scan_sharp / SHARP_WEIGHT, 0.125, 8.0)
+    sharp_scan = np.clip(scan_sharp * (1.0 - 0.8 * cavity), 0.0, 1.0)
+    rough_scan = rough - SCAN_ROUGHNESS_PER_DOUBLING * np.log2(scan_factor / region_factor)
+    return ((sharp + c * (sharp_scan - sharp)).astype(np.float32),
+            np.clip(rough + c * (rough_scan - rough), 0.05, 1.0).astype(np.float32))
+
+
+__all__ = ["SHARP_GLOSS", "SHARP_WEIGHT", "broad_roughness", "sharp_weight", "t_zone", "with_scanned_specular"]
