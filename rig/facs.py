@@ -182,6 +182,9 @@ NEUTRAL_ANGLE = 300.0
 #: come with the blend shapes themselves (rig/ict/blush_wrinkle.py).
 ATTRIBUTES: dict[str, str] = {
     "blush": "flush + 0.6 * angerMix",
+    # fear blanches (primvars:facerender:pallor:region, rig/ict/blush_wrinkle.py): its share,
+    # not its AUs, which surprise and anger share; ``pale`` adds on top
+    "pallor": "pale + fearMix",
 }
 
 
@@ -259,6 +262,7 @@ def facs_dofs(shape_names) -> DofTable:
     dofs.append(Dof("valence", minimum=-1.0, maximum=1.0, doc="emotion axis: happy (+1) to sad (-1)"))
     dofs.append(Dof("arousal", minimum=-1.0, maximum=1.0, doc="emotion axis: excited (+1) to relaxed (-1)"))
     dofs.append(Dof("flush", doc="blush on top of the emotions'"))
+    dofs.append(Dof("pale", doc="pallor on top of fear's"))
     for au in ACTION_UNITS:
         dofs.append(Dof(au.control, doc=f"AU{au.number} {au.name}" + (" (both sides)" if au.sided else "")))
         if au.sided:

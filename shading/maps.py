@@ -258,21 +258,37 @@ def _lut_rgb(melanin: Float, blood: Float, active) -> Array3f:
     return dr.lerp(dr.lerp(c00, c10, fx), dr.lerp(c01, c11, fx), fy)
 
 
-def blend_albedo_blood(base_albedo: TensorXf, shade: TensorXf, melanin: TensorXf, blood: TensorXf,
-                       blush_mask: TensorXf, gain: float = FLUSH_BLOOD_GAIN) -> TensorXf:
-    """Blush as haemoglobin: ``shade · table(Cm, Ch · (1 + gain · m))``, linear Rec.709.
+#: Fear's pallor: pallor mask p multiplies the dermal blood fraction by 1 − loss · p (< 1, so the
+#: blood never goes below (1 − loss) of its own). Pallor is the sympathetic vasoconstriction of
+#: fear (Ekman, Levenson & Friesen 1983, Science 221: finger temperature rises in anger, not in
+#: fear; the face's blanching is our reading of the same response); the figure is ours, set so
+#: that fear at full share (p ≈ 1 on the cheeks) lowers the cheek's a* about as much as joy raises it.
+PALLOR_BLOOD_LOSS = 0.7
 
-    base_albedo: (R, R, 3) the same at m = 0 (:class:`shading.skin_appearance.AppearanceMaps`
-    ``albedo()``); shade: (R, R, 3) gain; melanin, blood: (R, R) volume fractions; blush_mask:
-    (R, R) in [0, 1]. Texels with mask 0 are the base bit for bit (and skip the lookup)."""
+
+def blend_albedo_blood(base_albedo: TensorXf, shade: TensorXf, melanin: TensorXf, blood: TensorXf,
+                       blush_mask: TensorXf, gain: float = FLUSH_BLOOD_GAIN,
+                       pallor_mask: TensorXf | None = None) -> TensorXf:
+    """Blush as haemoglobin: ``shade · table(Cm, Ch · (1 + gain · m) · (1 − loss · p))``, linear Rec.709.
+
+    base_albedo: (R, R, 3) the same at m = p = 0 (:class:`shading.skin_appearance.AppearanceMaps`
+    ``albedo()``); shade: (R, R, 3) gain; melanin, blood: (R, R) volume fractions; blush_mask,
+    pallor_mask: (R, R) in [0, 1] (pallor: :data:`PALLOR_BLOOD_LOSS`; None: none). Texels with
+    both masks 0 are the base bit for bit (and skip the lookup)."""
     shape = _texels(base_albedo, 3, "base_albedo")
     _texels(shade, 3, "shade")
-    for name, t in (("melanin", melanin), ("blood", blood), ("blush_mask", blush_mask)):
+    masks = (("blush_mask", blush_mask),) + ((("pallor_mask", pallor_mask),) if pallor_mask is not None else ())
+    for name, t in (("melanin", melanin), ("blood", blood)) + masks:
         if tuple(t.shape) != shape[:2]:
             raise ValueError(f"{name}: expected {shape[:2]}, got {tuple(t.shape)}")
     m = blush_mask.array
     on = m > 0
-    rgb = _lut_rgb(melanin.array, blood.array * dr.fma(m, gain, 1.0), on)
+    factor = dr.fma(m, gain, 1.0)
+    if pallor_mask is not None:
+        pm = pallor_mask.array
+        on |= pm > 0
+        factor *= dr.fma(pm, -PALLOR_BLOOD_LOSS, 1.0)
+    rgb = _lut_rgb(melanin.array, blood.array * factor, on)
     out = _as_rgb(shade) * rgb
     return _to_tensor(dr.select(on, out, _as_rgb(base_albedo)), shape)
 
@@ -374,7 +390,7 @@ def _strained(layout: UVLayout, normal: TensorXf, strain) -> TensorXf:
     return _to_tensor(strain_normal(_as_rgb(normal), bake_strain(layout, strain)), shape)
 
 
-def blend_frame(layout: UVLayout, maps: dict, blush, wrinkle, tint, strain=None) -> dict:
+def blend_frame(layout: UVLayout, maps: dict, blush, wrinkle, tint, strain=None, pallor=None) -> dict:
     """One frame: both masks and the three blended maps, evaluated together.
 
     layout: the face's :class:`UVLayout`; maps: device maps
@@ -382,13 +398,14 @@ def blend_frame(layout: UVLayout, maps: dict, blush, wrinkle, tint, strain=None)
     ``roughness``, ``normal``, ``wrinkle_normal``, ``wrinkle_roughness``);
     blush, wrinkle: (N,) per-vertex values; tint: (3,) :func:`blush_tint`; strain: (3N,)
     Float per-vertex ``(Cuu, Cuv, Cvv)`` (:func:`rig.strain.vertex_strain`) deforming the pore
-    normals (:func:`strain_normal`), or None.
+    normals (:func:`strain_normal`), or None; pallor: (N,) per-vertex pallor (fear), or None.
     Returns dict of TensorXf: ``blush_mask``, ``wrinkle_mask`` (R, R),
     ``albedo`` (R, R, 3), ``normal`` (R, R, 3), ``roughness`` (R, R) — evaluated."""
     blush_mask = bake_mask(layout, blush)
     wrinkle_mask = bake_mask(layout, wrinkle)
     if "melanin" in maps:  # an appearance model (shading.skin_appearance): blush is more blood
-        albedo = blend_albedo_blood(maps["albedo"], maps["shade"], maps["melanin"], maps["blood"], blush_mask)
+        albedo = blend_albedo_blood(maps["albedo"], maps["shade"], maps["melanin"], maps["blood"], blush_mask,
+                                    pallor_mask=None if pallor is None else bake_mask(layout, pallor))
     else:
         albedo = blend_albedo(maps["albedo"], blush_mask, tint)
     out = {
@@ -434,13 +451,16 @@ def blend_albedo_np(base: np.ndarray, mask: np.ndarray, tint) -> np.ndarray:
 
 
 def blend_albedo_blood_np(base: np.ndarray, shade: np.ndarray, melanin: np.ndarray, blood: np.ndarray,
-                          mask: np.ndarray, gain: float = FLUSH_BLOOD_GAIN) -> np.ndarray:
+                          mask: np.ndarray, gain: float = FLUSH_BLOOD_GAIN, pallor: np.ndarray | None = None
+                          ) -> np.ndarray:
     """NumPy :func:`blend_albedo_blood`."""
     from shading.skin_spectral import lut_lookup_np
 
-    on = mask > 0
+    p = np.zeros_like(mask) if pallor is None else pallor
+    on = (mask > 0) | (p > 0)
     out = base.copy()
-    out[on] = shade[on] * lut_lookup_np(melanin[on], blood[on] * (np.float32(1) + np.float32(gain) * mask[on]))
+    factor = (np.float32(1) + np.float32(gain) * mask[on]) * (np.float32(1) - np.float32(PALLOR_BLOOD_LOSS) * p[on])
+    out[on] = shade[on] * lut_lookup_np(melanin[on], blood[on] * factor)
     return out.astype(np.float32)
 
 

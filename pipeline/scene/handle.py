@@ -246,7 +246,9 @@ class SceneHandle:
                 strain = None if getattr(frames, "strain", None) is None else dr.gather(  # the cage's, not the refined mesh's
                     mi.Float, frames.strain.array,
                     dr.arange(backend.UInt32, 3 * n) + dr.opaque(backend.UInt32, batch_index * n * 3))
-                maps = _scaled_maps(part.skin.frame(*layers, strain=strain), skin_gains.get(part.key, {}))
+                pallor = frame_values(frames.attributes, "pallor", batch_index, n)
+                maps = _scaled_maps(part.skin.frame(*layers, strain=strain, pallor=pallor),
+                                    skin_gains.get(part.key, {}))
                 for name, key in part.map_keys.items():
                     self.params[key] = maps[name]
                 self.maps[part.key] = maps

@@ -20,6 +20,12 @@ cheek raise (joy), brows and glabella for the brow lowerer (anger), around the
 nose for the sneer (disgust). The whole-face flush of anger or embarrassment
 is not a shape's: the ``blush`` DOF (``rig/facs.py``) adds its value times
 :func:`flush_region` (stored as ``primvars:facerender:blush:region``).
+
+**Pallor** — fear takes blood away (vasoconstriction: the face blanches, most visibly the
+cheeks). No shape carries it (fear's AUs 1, 2, 4, 5, 20, 26 also make surprise and
+anger, which do not pale): the ``pallor`` DOF (``rig/facs.py``: fear's share) scales
+:func:`pallor_region` (``primvars:facerender:pallor:region``), and the skin lowers the dermal
+blood by it (:mod:`shading.maps`).
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ATTRIBUTES = ("blush", "wrinkle")
+ATTRIBUTES = ("blush", "wrinkle", "pallor")
 
 WRINKLE_SMOOTHING = 4
 #: Smoothed compression below the first value shows no wrinkle, above the second a full one.
@@ -173,7 +179,21 @@ class FaceContext:
 def shape_attributes(ctx: FaceContext, name: str, posed: np.ndarray) -> dict[str, np.ndarray]:
     """Dense (N,) float32 blush and wrinkle offsets of expression ``name`` posed at ``posed`` (N, 3)."""
     return {"blush": blush_values(name, ctx.rest, ctx.landmarks, ctx.skin, ctx.front),
-            "wrinkle": wrinkle_values(ctx.rest, posed, ctx.edges, ctx.skin)}
+            "wrinkle": wrinkle_values(ctx.rest, posed, ctx.edges, ctx.skin),
+            "pallor": np.zeros(len(ctx.rest), np.float32)}  # no shape pales (module docstring)
+
+
+def pallor_region(ctx: "FaceContext") -> np.ndarray:
+    """Where fear's pallor shows, (N,) float32 in [0, 1]: the cheeks and around the nose most;
+    the brows and forehead by 0.6 (fear's AU4 brings the brow lowerer's blush, rig/ict's
+    ``browDown`` offsets, which in fear should not read as anger's flush); a little over the
+    rest of the front of the face; none off the skin."""
+    p, lm = ctx.rest, ctx.landmarks
+    cheeks = region_weights(p, lm, "cheek", "both")
+    nose = region_weights(p, lm, "nose", "both")
+    forehead = np.maximum(region_weights(p, lm, "forehead", "both"), region_weights(p, lm, "brow", "both"))
+    w = np.maximum.reduce([cheeks, nose, 0.6 * forehead, np.full(len(p), 0.35)])
+    return np.where(ctx.skin, w * ctx.front, 0.0).astype(np.float32)
 
 
 def front_facing(points: np.ndarray, landmarks: dict) -> np.ndarray:
@@ -185,4 +205,4 @@ def front_facing(points: np.ndarray, landmarks: dict) -> np.ndarray:
 
 
 __all__ = ["ATTRIBUTES", "BLUSH_BY_SHAPE", "REGIONS", "FaceContext", "shape_attributes", "wrinkle_values", "blush_values",
-           "flush_region", "region_weights", "mesh_edges", "smooth", "front_facing"]
+           "flush_region", "pallor_region", "region_weights", "mesh_edges", "smooth", "front_facing"]

@@ -43,7 +43,7 @@ import numpy as np
 
 from .attribution import attribution_markdown
 from .blend_shapes import EPSILON_CM, NORMAL_EPSILON, SparseShape, make_shape, with_attributes
-from .blush_wrinkle import FaceContext, flush_region, shape_attributes
+from .blush_wrinkle import FaceContext, flush_region, pallor_region, shape_attributes
 from .facekit import (ASSET_NAME, EXPRESSIONS, J_EYE_L, J_EYE_R, LID_LAYERS, MTL_NAME, NEUTRAL_OBJ, SCLERA, SKIN_GROUPS,
                       UPSTREAM, IctImportError)
 from .geometry import fan_triangles, polygon_vertex_normals
@@ -133,7 +133,8 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
     attribution = (attribution_markdown(mesh, rig, shapes, stats, orientation) + attribution_note).encode()
 
     def write_usd(tmp: Path) -> None:
-        write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
+        write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx),
+                    regions={"pallor": pallor_region(face_ctx)})
         if edit_stage is not None:
             edit_stage(tmp)
 

@@ -43,7 +43,8 @@ def _roughness_from_ns(ns: float) -> float:
 
 
 def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig, shapes: list[SparseShape],
-                mtl: dict, mtl_path: Path, layer_data: dict, orientation: str, flush: np.ndarray) -> None:
+                mtl: dict, mtl_path: Path, layer_data: dict, orientation: str, flush: np.ndarray,
+                regions: dict | None = None) -> None:
     """Write the character to the new file ``path`` (crate) and check it with UsdSkel.
 
     normals: (N, 3) float64 unit vertex normals of the neutral, skin space. mtl: the MTL's
@@ -63,7 +64,7 @@ def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig,
     Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
 
     skel = _define_skeleton(stage, rig)
-    head = _define_head(stage, mesh, normals, rig, orientation, flush)
+    head = _define_head(stage, mesh, normals, rig, orientation, flush, regions or {})
     _bind_skinning(head, skel, rig, shapes)
     _define_blend_shapes(stage, shapes)
     _define_materials(stage, head, mesh, mtl, mtl_path, eye_map_recipes(mesh, rig))
@@ -91,7 +92,8 @@ def _define_skeleton(stage, rig: DerivedRig):
     return skel
 
 
-def _define_head(stage, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig, orientation: str, flush: np.ndarray):
+def _define_head(stage, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig, orientation: str, flush: np.ndarray,
+                 regions: dict):
     """/ICTFace/Head: the neutral mesh with its normals, UVs, display colours and the shading
     attributes the rig blends."""
     from pxr import Gf, Sdf, UsdGeom, Vt
@@ -120,6 +122,9 @@ def _define_head(stage, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig, ori
                                    variability=Sdf.VariabilityUniform).Set(list(ATTRIBUTES))
     UsdGeom.PrimvarsAPI(head).CreatePrimvar("facerender:blush:region", Sdf.ValueTypeNames.FloatArray,
                                             UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(flush))
+    for name, region in regions.items():  # other attributes' DOF regions (pallor)
+        UsdGeom.PrimvarsAPI(head).CreatePrimvar(f"facerender:{name}:region", Sdf.ValueTypeNames.FloatArray,
+                                                UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(region))
     return head
 
 
