@@ -289,6 +289,30 @@ def texel_size_cm(mesh: MeshTopology, layout: UVLayout) -> float:
     return float(np.sqrt(area / max(int(layout.covered_np.sum()), 1)))
 
 
+#: How much darker the bottom of the deepest pore is (a cavity map). A pore reads as a small
+#: dark dot: its pit shadows itself and traps light, which a normal map on the surface layer
+#: alone cannot show at ``final`` (the volume's entry is not normal-mapped, so most of the
+#: light leaving the skin ignores the pits). Ours, chosen by looking at the macro.
+PORE_CAVITY_DARKENING = 0.3
+
+
+def with_pore_cavities(maps: AppearanceMaps, pores: np.ndarray, filled: np.ndarray,
+                       darkening: float = PORE_CAVITY_DARKENING) -> AppearanceMaps:
+    """The maps with the pores darkened in ``shade`` (static; the blush's blood still changes
+    them per frame): × (1 − darkening · c²), c the pit's depth over the deepest one's, then
+    renormalised so that the face's mean albedo (over ``filled`` (R, R)) is what it was.
+    pores: (R, R) heights, cm (≤ 0)."""
+    from shading.skin_specular import pore_cavity
+
+    from dataclasses import replace
+
+    c = pore_cavity(pores)
+    shade = maps.shade * (1.0 - darkening * c * c)[..., None]
+    before = maps.albedo()[filled].mean(axis=0) if filled.any() else np.ones(3)
+    after = replace(maps, shade=shade).albedo()[filled].mean(axis=0) if filled.any() else np.ones(3)
+    return replace(maps, shade=(shade * (before / np.maximum(after, 1e-6))).astype(np.float32))
+
+
 def face_maps(mesh: MeshTopology, layout: UVLayout, seed: int = DEFAULT_SEED, tone_linear=None,
               chromophores=None, face_subset: str = "M_Face"):
     """The face's full texture set: :func:`shading.skin_textures.skin_maps` (normals,
@@ -306,10 +330,11 @@ def face_maps(mesh: MeshTopology, layout: UVLayout, seed: int = DEFAULT_SEED, to
     maps = skin_maps(mesh, layout, seed=seed, face_subset=face_subset, tone_linear=tone)
     look = appearance_maps(mesh, layout, tone, seed, chromophores, face_subset)
     pores, lines = microstructure_maps(mesh, layout, look.regions, seed, texel_size_cm(mesh, layout))
+    look = with_pore_cavities(look, pores, layout.filled_np)
     normal = height_to_normal(pores + lines, *texel_sizes(layout, layout.interpolate_np(mesh.rest_points)))
     return replace(maps, albedo=look.albedo(), normal=normal, roughness=broad_roughness(look.regions, pores),
                    sharp_lobe=sharp_weight(look.regions, pores), appearance=look, pores=pores, lines=lines)
 
 
-__all__ = ["REGIONS", "face_maps", "texel_size_cm", "REGION_CHROMOPHORES", "AppearanceMaps", "appearance_maps", "ear_centres",
+__all__ = ["REGIONS", "PORE_CAVITY_DARKENING", "with_pore_cavities", "face_maps", "texel_size_cm", "REGION_CHROMOPHORES", "AppearanceMaps", "appearance_maps", "ear_centres",
            "read_region_file", "region_weights", "with_scanned_albedo"]

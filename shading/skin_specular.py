@@ -29,7 +29,7 @@ T_ZONE_SHARP, LIPS_SHARP = 1.0, 2.0  # relative increases
 SHARP_GLOSS = 0.6  # principled clearcoat_gloss: the sharp lobe's width
 
 
-def _pore_cavity(pores: np.ndarray) -> np.ndarray:
+def pore_cavity(pores: np.ndarray) -> np.ndarray:
     """0 on the skin, 1 at the bottom of the deepest pits (pores: heights ≤ 0, cm)."""
     deepest = float(-pores.min()) if pores.size and pores.min() < 0 else 1.0
     return np.clip(-pores / max(deepest, 1e-9), 0.0, 1.0)
@@ -42,14 +42,14 @@ def t_zone(regions: dict) -> np.ndarray:
 def broad_roughness(regions: dict, pores: np.ndarray) -> np.ndarray:
     """(R, R) float32 principled roughness in [0.05, 1]: regions (R, R) by name, pores (R, R) cm."""
     r = BROAD_ROUGHNESS + T_ZONE_ROUGHNESS * t_zone(regions) + LIPS_ROUGHNESS * regions["lips"] \
-        + CHEEK_ROUGHNESS * regions["cheeks"] + PORE_ROUGHNESS * _pore_cavity(pores)
+        + CHEEK_ROUGHNESS * regions["cheeks"] + PORE_ROUGHNESS * pore_cavity(pores)
     return np.clip(r, 0.05, 1.0).astype(np.float32)
 
 
 def sharp_weight(regions: dict, pores: np.ndarray) -> np.ndarray:
     """(R, R) float32 clearcoat weight in [0, 1] (the sharp lobe), occluded in pores."""
     w = SHARP_WEIGHT * (1.0 + T_ZONE_SHARP * t_zone(regions) + LIPS_SHARP * regions["lips"])
-    return np.clip(w * (1.0 - 0.8 * _pore_cavity(pores)), 0.0, 1.0).astype(np.float32)
+    return np.clip(w * (1.0 - 0.8 * pore_cavity(pores)), 0.0, 1.0).astype(np.float32)
 
 
 
@@ -69,7 +69,7 @@ def with_scanned_specular(sharp: np.ndarray, rough: np.ndarray, regions: dict, p
     occlude it), and where it is shinier or duller than the region model the broad lobe is
     smoother or rougher by :data:`SCAN_ROUGHNESS_PER_DOUBLING` per doubling."""
     c = np.clip(coverage, 0.0, 1.0)
-    cavity = _pore_cavity(pores)
+    cavity = pore_cavity(pores)
     region_factor = 1.0 + T_ZONE_SHARP * t_zone(regions) + LIPS_SHARP * regions["lips"]
     scan_factor = np.clip(scan_sharp / SHARP_WEIGHT, 0.125, 8.0)
     sharp_scan = np.clip(scan_sharp * (1.0 - 0.8 * cavity), 0.0, 1.0)
@@ -78,4 +78,5 @@ def with_scanned_specular(sharp: np.ndarray, rough: np.ndarray, regions: dict, p
             np.clip(rough + c * (rough_scan - rough), 0.05, 1.0).astype(np.float32))
 
 
-__all__ = ["SHARP_GLOSS", "SHARP_WEIGHT", "broad_roughness", "sharp_weight", "t_zone", "with_scanned_specular"]
+__all__ = ["SHARP_GLOSS", "SHARP_WEIGHT", "broad_roughness", "pore_cavity", "sharp_weight", "t_zone",
+           "with_scanned_specular"]
