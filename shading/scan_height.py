@@ -26,7 +26,7 @@ import numpy as np
 
 MID_GREY = 127.0 / 255.0  # the displacement map's zero: its gutter and most common value
 HEIGHT_HIGHPASS_CM = 0.1  # the band above the 1k normal map's texels (≈ 0.5 mm) is carried
-_BAND_SIGMAS = (1.0, 6.0)  # texels of the 1k grid: the band the calibration compares
+_BAND_SIGMAS = (3.0, 20.0)  # texels of the normal map: the band compared (finer: JPEG noise, 1–2 texel SmoothUV offsets)
 
 
 def skin_mask(height: np.ndarray) -> np.ndarray:
@@ -71,18 +71,27 @@ def calibrate_height_scale(height: np.ndarray, normal: np.ndarray, texel_cm_at_n
     k = height.shape[0] // h_res
     if k < 1 or height.shape[0] != k * h_res or height.shape[1] != k * normal.shape[1]:
         raise ValueError(f"the displacement ({height.shape}) is not a multiple of the normal map ({normal.shape})")
-    mask_full = skin_mask(height)
+    from scipy.ndimage import binary_dilation, binary_erosion
+
     coarse = height.reshape(h_res, k, -1, k).mean(axis=(1, 3))
-    mask = mask_full.reshape(h_res, k, -1, k).all(axis=(1, 3))
+    # skin in both maps (the normal map's gutter: patches of flat normals), less a texel where
+    # the central differences would reach into a gutter's step
+    flat = np.linalg.norm(normal[..., :2], axis=-1) < 0.01
+    mask = skin_mask(height).reshape(h_res, k, -1, k).all(axis=(1, 3)) & \
+        ~binary_dilation(binary_erosion(flat, iterations=2), iterations=2)
+    mask = binary_erosion(mask, iterations=2)
     band = lambda img: _blur_masked(img, mask, _BAND_SIGMAS[0]) - _blur_masked(img, mask, _BAND_SIGMAS[1])  # noqa: E731
     slope_u = -normal[..., 0] / np.maximum(normal[..., 2], 1e-3)
     slope_v = -normal[..., 1] / np.maximum(normal[..., 2], 1e-3)
     grad_u = np.gradient(coarse, axis=1) / texel_cm_at_normal
     grad_v = -np.gradient(coarse, axis=0) / texel_cm_at_normal  # +v is up: rows decrease
-    from scipy.ndimage import binary_erosion
-
-    inner = binary_erosion(mask, iterations=int(3 * _BAND_SIGMAS[1]))
+    inner = binary_erosion(mask, iterations=int(2 * _BAND_SIGMAS[0]))  # the band-pass is normalised: a margin
     gu, gv, su, sv = (band(a)[inner] for a in (grad_u, grad_v, slope_u, slope_v))
+    # robust: the texels where either map has an outlier (seams the other map does not share,
+    # the normal map's painted fixes) are left out, 2 % each
+    keep = [(np.abs(a) <= np.percentile(np.abs(a), 98)) & (np.abs(b) <= np.percentile(np.abs(b), 98))
+            for a, b in ((gu, su), (gv, sv))]
+    gu, su, gv, sv = gu[keep[0]], su[keep[0]], gv[keep[1]], sv[keep[1]]
     g, s = np.concatenate([gu, gv]), np.concatenate([su, sv])
     cu, cv = float(np.corrcoef(gu, su)[0, 1]), float(np.corrcoef(gv, sv)[0, 1])
     if min(cu, cv) < 0.1:

@@ -83,10 +83,10 @@ class SkinTextureSet:
         self.from_files = []
         if look is not None:
             scanned = _scanned_detail(mesh, self.layout, material, texture_set, R)
-            maps.update(scanned)
             self.from_files += [k for k in ("sharp_lobe", "height") if k in scanned]
             texture_set = replace(texture_set, sharp_lobe=scanned.pop("sharp_lobe", texture_set.sharp_lobe))
             scanned.pop("height", None)
+            maps.update(scanned)  # roughness, normal
         for name, usd_input in (("albedo", "diffuseColor"), ("roughness", "roughness"), ("normal", "normal")):
             tex = material.textures.get(usd_input)
             if tex is None:

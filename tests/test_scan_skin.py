@@ -23,7 +23,7 @@ LPS = REPO / "scenes" / "assets" / "lee_perry_smith" / "lee_perry_smith.usdc"
 def _sculpt(n: int, seed: int = 3) -> np.ndarray:
     """(n, n) smooth random relief in [0, 1] around mid grey, with a gutter of exact mid grey."""
     rng = np.random.default_rng(seed)
-    h = gaussian_blur(rng.normal(size=(n, n)).astype(np.float32), n / 96.0)
+    h = gaussian_blur(rng.normal(size=(n, n)).astype(np.float32), n / 128.0)
     h = MID_GREY + 0.25 * h / np.abs(h).max()
     h[: n // 16] = MID_GREY  # a gutter band, as the scan's map has
     return h.astype(np.float32)
@@ -34,8 +34,8 @@ def test_the_displacement_scale_is_recovered_from_a_normal_map_of_known_slope():
     0.05 cm texels: the calibration finds the scale within 5 % (the band-pass and the 4×4
     averaging are the only differences between the two). The same normal map transposed
     (another layout) is refused."""
-    h = _sculpt(1024)
-    coarse = h.reshape(256, 4, 256, 4).mean(axis=(1, 3))
+    h = _sculpt(2048)
+    coarse = h.reshape(512, 4, 512, 4).mean(axis=(1, 3))
     scale, texel = 0.3, 0.05
     normal = height_to_normal((coarse - MID_GREY) * scale, texel, texel)
     cal = calibrate_height_scale(h, normal, texel)
