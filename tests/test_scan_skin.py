@@ -85,6 +85,7 @@ def test_the_specular_factor_is_one_at_the_skin_median_ignoring_the_gutter():
     assert f[32, 32, 0] == pytest.approx(s[32, 32] / median, rel=1e-5)
 
 
+@pytest.mark.slow  # loads the 12 MB character and builds its skin: ~20 s quiet, 100 s at load 20
 @pytest.mark.skipif(not LPS.is_file(), reason="the scanned character is not committed")
 def test_the_scanned_character_reads_its_specular_and_displacement_through_usd():
     """The committed asset's M_Face reads clearcoat and displacement from UsdUVTexture files
