@@ -25,7 +25,9 @@ are one memory access per lane each. Here the frame is split by what changes:
 The albedo with blush m is ``base · T(i*, y0 √(1 + gain m)) / T(i*, y0)`` with ``base`` the
 texture set's own albedo and ``i*`` the melanin's nearest table row, so ``m = 0`` gives the
 base and the blush's relative change is the table's at that row (the reference
-interpolates the two rows: ≤ 1.5e-3 apart over the skin's range at full blush).
+interpolates the two rows: ≤ 1.5e-3 apart over the skin's range at full blush). Fear's
+pallor p lowers the same blood: the packed field holds the signed blush m' with
+``1 + gain · m' = (1 + gain · m)(1 − loss · p)`` (:func:`blood_blush`).
 
 Departures from the reference, held to bounds by ``tests/test_fused_maps.py``: the fields
 are the nearest coarse texel's (their change over half a coarse texel; along the charts'
@@ -47,7 +49,7 @@ from rig.backend import Array3f, Float, TensorXf, UInt32, dr
 from rig.backend import jit
 
 Float16, UInt64 = jit.Float16, jit.UInt64
-from shading.maps import FLUSH_BLOOD_GAIN, STRAIN_DETAIL_POWER, _check_values, _interpolate
+from shading.maps import FLUSH_BLOOD_GAIN, PALLOR_BLOOD_LOSS, STRAIN_DETAIL_POWER, _check_values, _interpolate
 from shading.uv_layout import UVLayout
 
 #: fixed-point fields of the packed coarse word (a UInt64: five 12-bit fields, value =
@@ -143,27 +145,33 @@ class FusedMaps:
     def resolution(self) -> int:
         return self.layout.resolution
 
-    def coarse_fields(self, blush, wrinkle, strain=None):
+    def coarse_fields(self, blush, wrinkle, strain=None, pallor=None):
         """One frame's coarse fields: (blush_mask, wrinkle_mask, word), (L²,) each: the masks
-        (Float, [0, 1]) and the packed UInt64 (blush, wrinkle, m_uu, m_uv, m_vv) per coarse
+        (Float, [0, 1]) and the packed UInt64 (blood, wrinkle, m_uu, m_uv, m_vv) per coarse
         texel (module docstring). blush, wrinkle: (N,) per-vertex values; strain: (3N,) Float
-        ``(Cuu, Cuv, Cvv)`` per vertex (:func:`rig.strain.vertex_strain`) or None (at rest)."""
+        ``(Cuu, Cuv, Cvv)`` per vertex (:func:`rig.strain.vertex_strain`) or None (at rest);
+        pallor: (N,) per-vertex values or None. The first field is the blush that gives the
+        blood of blush and pallor together (:func:`blood_blush`), signed."""
         from shading.maps import bake_strain
 
         lay = self.mask_layout
         mb = _interpolate(lay, _check_values(blush, lay.num_points, "blush")[0], 0)
         mw = _interpolate(lay, _check_values(wrinkle, lay.num_points, "wrinkle")[0], 0)
         m = (Float(1.0), Float(0.0), Float(1.0)) if strain is None else slope_matrix(*bake_strain(lay, strain))
+        blood = mb
+        if pallor is not None and self.mode == "blood":  # a tint (no appearance model) has no pallor
+            mp = _interpolate(lay, _check_values(pallor, lay.num_points, "pallor")[0], 0)
+            blood = blood_blush(mb, mp, self.flush_gain)
         word = UInt64(0)
-        for k, (v, rng) in enumerate(zip((mb, mw, *m), _FIELDS)):
+        for k, (v, rng) in enumerate(zip((blood, mw, *m), _FIELDS)):
             word |= _quantise(v, *rng) << (k * FIELD_BITS)
         return mb, mw, word + dr.zeros(UInt64, dr.width(mb))
 
-    def frame(self, blush, wrinkle, strain=None) -> dict:
+    def frame(self, blush, wrinkle, strain=None, pallor=None) -> dict:
         """One frame's maps (module docstring), evaluated: ``albedo`` (R, R, 3), ``normal``
         (R, R, 3), ``roughness`` (R, R, 1), ``blush_mask``, ``wrinkle_mask`` (L, L)."""
         L, R = self.mask_layout.resolution, self.resolution
-        mb, mw, word = self.coarse_fields(blush, wrinkle, strain)
+        mb, mw, word = self.coarse_fields(blush, wrinkle, strain, pallor)
         dr.eval(mb, mw, word)  # the coarse pass: L² lanes
         f = _nearest(word, L, R)
         s = {name: Float(v) for name, v in self.static.items()}
@@ -188,6 +196,13 @@ class FusedMaps:
             return shade * Array3f(dr.fma(m, k[0], 1.0), dr.fma(m, k[1], 1.0), dr.fma(m, k[2], 1.0))
         y = s["lut_y0"] * dr.sqrt(dr.maximum(dr.fma(blush, self.flush_gain, 1.0), 0.0))
         return shade * _table_row(s["lut_row"], y)
+
+
+def blood_blush(blush, pallor, gain: float):
+    """The signed blush m' whose blood ``1 + gain · m'`` is blush's and pallor's together,
+    ``(1 + gain · m)(1 − loss · p)`` (:func:`shading.maps.blend_albedo_blood`): in
+    [−loss/gain, 1] for m, p in [0, 1], inside :data:`BLUSH_RANGE`. Dr.Jit or NumPy arrays."""
+    return ((1.0 + gain * blush) * (1.0 - PALLOR_BLOOD_LOSS * pallor) - 1.0) / gain
 
 
 def _nearest(word, L: int, R: int):
@@ -319,9 +334,9 @@ def slope_matrix_np(c: np.ndarray, power: float = STRAIN_DETAIL_POWER) -> np.nda
     return np.stack([k * (cuu - lam2) + s2, k * cuv, k * (cvv - lam2) + s2], -1).astype(np.float32)
 
 
-def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None) -> dict:
+def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None, pallor=None) -> dict:
     """NumPy :meth:`FusedMaps.frame`: static: :func:`static_arrays` of the same maps;
-    strain: (N, 3) per-vertex C or None. Returns the same names as NumPy arrays."""
+    strain: (N, 3) per-vertex C or None; pallor: (N,) or None. Returns the same names as NumPy arrays."""
     from shading.maps import _bake_strain_np, bake_mask_np
 
     lay, R = fused.mask_layout, fused.resolution
@@ -330,7 +345,9 @@ def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None) -> dic
     mb, mw = bake_mask_np(lay, blush), bake_mask_np(lay, wrinkle)
     m = np.broadcast_to(np.float32([1, 0, 1]), (L, L, 3)) if strain is None else slope_matrix_np(
         _bake_strain_np(lay, strain))
-    coarse = np.concatenate([mb[..., None], mw[..., None], m], -1)
+    blood = mb if pallor is None or fused.mode != "blood" else \
+        blood_blush(mb, bake_mask_np(lay, pallor), np.float32(fused.flush_gain)).astype(np.float32)
+    coarse = np.concatenate([blood[..., None], mw[..., None], m], -1)
     f = np.repeat(np.repeat(coarse, k, axis=0), k, axis=1)  # the nearest coarse texel
     b, w, muu, muv, mvv = (f[..., i] for i in range(5))
     s = static
@@ -352,5 +369,5 @@ def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None) -> dic
             "roughness": rough[..., None].astype(np.float32), "blush_mask": mb, "wrinkle_mask": mw}
 
 
-__all__ = ["FusedMaps", "mask_resolution", "static_arrays", "frame_np", "slope_matrix", "slope_matrix_np",
+__all__ = ["FusedMaps", "blood_blush", "mask_resolution", "static_arrays", "frame_np", "slope_matrix", "slope_matrix_np",
            "packed_table", "unpacked_table", "table_row_np", "COARSE_FACTOR", "MIN_MASK_RESOLUTION"]

@@ -17,8 +17,9 @@ An entry that cannot be read (truncated, wrong shape) is rebuilt and replaced. M
 
 A cached texture set carries what :class:`shading.skin_shader.SkinTextureSet` uses: the
 maps of :meth:`shading.skin_textures.SkinMaps.arrays`, the sharp lobe and the appearance
-model's maps and base; not the per-region wrinkle heights, region weights or pore and line
-heights (empty / None), which only the tests and the build itself read.
+model's maps and base, and (float16) the pore and line heights and the four region weights
+a scanned character's specular and displacement are folded in with; not the per-region
+wrinkle heights or the other regions, which only the tests and the build itself read.
 """
 
 from __future__ import annotations
@@ -38,6 +39,11 @@ SOURCES = ("skin_textures.py", "skin_appearance.py", "skin_microstructure.py", "
            "skin_spectral.py", "solid_noise.py", "uv_layout.py", "colour.py", "map_cache.py")
 ARRAYS = ("albedo", "roughness", "normal", "wrinkle_normal", "wrinkle_roughness", "sharp_lobe",
           "melanin", "blood", "shade")
+#: kept as float16 (heights in cm and weights in [0, 1]: float16's 1e-3 is far below what they
+#: change): the pore and line heights and the regions a scanned character's specular and
+#: displacement are folded in with (shading.skin_shader._scanned_detail)
+DETAIL_ARRAYS = ("pores", "lines")
+DETAIL_REGIONS = ("forehead", "nose_tip", "lips", "cheeks")
 
 
 def cache_dir() -> Path:
@@ -84,13 +90,18 @@ def _load(folder: Path, R: int):
 
     meta = json.loads((folder / "meta.json").read_text())
     a = {name: np.load(folder / f"{name}.npy") for name in ARRAYS}
-    for name, v in a.items():
-        if v.shape[:2] != (R, R) or v.dtype != np.float32:
+    d = {name: np.load(folder / f"{name}.npy") for name in DETAIL_ARRAYS + DETAIL_REGIONS}
+    for name, v in list(a.items()) + list(d.items()):
+        want = np.float32 if name in a else np.float16
+        if v.shape[:2] != (R, R) or v.dtype != want:
             raise ValueError(f"{folder}: {name} is {v.shape} {v.dtype}")
-    look = AppearanceMaps(melanin=a["melanin"], blood=a["blood"], shade=a["shade"], base=tuple(meta["base"]), regions={})
+    d = {name: v.astype(np.float32) for name, v in d.items()}
+    look = AppearanceMaps(melanin=a["melanin"], blood=a["blood"], shade=a["shade"], base=tuple(meta["base"]),
+                          regions={name: d[name] for name in DETAIL_REGIONS})
     return SkinMaps(albedo=a["albedo"], roughness=a["roughness"], normal=a["normal"],
                     wrinkle_normal=a["wrinkle_normal"], wrinkle_roughness=a["wrinkle_roughness"],
-                    seed=int(meta["seed"]), appearance=look, sharp_lobe=a["sharp_lobe"])
+                    seed=int(meta["seed"]), appearance=look, sharp_lobe=a["sharp_lobe"],
+                    pores=d["pores"], lines=d["lines"])
 
 
 def _store(folder: Path, maps) -> None:
@@ -103,6 +114,9 @@ def _store(folder: Path, maps) -> None:
                   "sharp_lobe": maps.sharp_lobe, "melanin": look.melanin, "blood": look.blood, "shade": look.shade}
         for name, v in arrays.items():
             np.save(tmp / f"{name}.npy", np.ascontiguousarray(v, np.float32))
+        detail = {"pores": maps.pores, "lines": maps.lines} | {k: look.regions[k] for k in DETAIL_REGIONS}
+        for name, v in detail.items():
+            np.save(tmp / f"{name}.npy", np.ascontiguousarray(v, np.float16))
         (tmp / "meta.json").write_text(json.dumps({"base": list(look.base), "seed": int(maps.seed)}))
         if folder.exists():  # an unreadable entry being replaced
             shutil.rmtree(folder, ignore_errors=True)
