@@ -82,6 +82,28 @@ def test_fused_equals_the_reference_when_the_fields_are_not_coarser(head, face, 
     assert np.abs(rest["albedo"].numpy() - _reference(layout, maps, values[0], strain[0])["albedo"]).max() > 0.03
 
 
+def test_pallor_follows_the_reference_blood(head, face, frame_inputs):
+    """Fear's pallor lowers the blood the fused path packs with the blush: with a pallor
+    field beside the blush the maps equal the reference's (blush and pallor blood together,
+    :func:`shading.maps.blend_albedo_blood`) to the same bounds, and the pale texels are
+    lighter and less red than without it (the bound is not vacuous)."""
+    layout, maps = face
+    values, strain = frame_inputs
+    pallor = np.clip(1.0 - values[0, 0], 0.0, 1.0).astype(np.float32)  # pale where the blush is low
+    fused = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=R)
+    got = fused.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0], pallor=Float(pallor))
+    out = blend_frame(layout, maps.to_device(), Float(values[0, 0]), Float(values[0, 1]), blush_tint(),
+                      strain=strain[0], pallor=Float(pallor))
+    ref = {k: out[k].numpy() for k in ("albedo", "normal", "roughness")}
+    err = _errors(got, ref, layout.filled_np)
+    assert err["albedo"].max() <= 1 / 255, err["albedo"].max()
+    flushed = fused.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0])["albedo"].numpy()
+    pale = got["albedo"].numpy()
+    face_texels = layout.filled_np & (pallor.max() > 0)
+    redness = (pale[..., 0] - pale[..., 1]) - (flushed[..., 0] - flushed[..., 1])
+    assert np.median(redness[face_texels]) < 0 and np.median((pale - flushed).sum(-1)[face_texels]) > 0
+
+
 def test_coarse_fields_stay_within_a_level_of_the_reference(head, face, frame_inputs):
     layout, maps = face
     values, strain = frame_inputs
