@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.facerender-installed
 
-.PHONY: render test bench golden emotions turntable shots groom setup clean-venv
+.PHONY: render test bench golden emotions turntable shots groom morph setup clean-venv
 
 setup: $(STAMP)
 
@@ -53,10 +53,16 @@ groom: $(STAMP)
 	$(BIN)/python -m rig.ict.groom scenes/assets/ict_face/ict_face.usdc -o scenes/assets/ict_face/groom.usdc
 	$(BIN)/python -m rig.ict.groom scenes/assets/lee_perry_smith/lee_perry_smith.usdc -o scenes/assets/lee_perry_smith/groom.usdc
 
+# The ICT head with a characterMorph DOF into the scanned character (rig/character_morph.py):
+# rewrite it after re-importing or re-fitting either character.
+morph: $(STAMP)
+	$(BIN)/python -m rig.character_morph scenes/assets/ict_face/ict_face.usdc scenes/assets/lee_perry_smith/lee_perry_smith.usdc -o scenes/assets/morph/ict_to_lps.usdc
+
 # Re-author the shots after re-importing the character.
 shots: $(STAMP)
 	$(BIN)/python scenes/make_default_shot.py
 	$(BIN)/python scenes/make_emotions_shot.py
+	$(BIN)/python scenes/make_morph_shot.py
 
 clean-venv:
 	rm -rf $(VENV)

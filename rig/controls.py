@@ -475,6 +475,9 @@ class ControlledRig:
                                f"{', '.join(controls.rigs)}", **where)
             spec = controls.rigs[spec]
         self.spec = spec
+        from .morph_dof import check_morph_keys  # a morph key beyond its two characters
+
+        check_morph_keys(controls)
         missing = [n for n in spec.dofs if n not in controls.table]
         if missing:
             raise RigError(f"rig {spec.name!r} needs DOF {missing[0]!r}, which this character does not define"

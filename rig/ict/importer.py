@@ -47,6 +47,7 @@ from .blush_wrinkle import FaceContext, flush_region, shape_attributes
 from .facekit import (ASSET_NAME, EXPRESSIONS, J_EYE_L, J_EYE_R, LID_LAYERS, MTL_NAME, NEUTRAL_OBJ, SCLERA, SKIN_GROUPS,
                       UPSTREAM, IctImportError)
 from .geometry import fan_triangles, polygon_vertex_normals
+from .identity_shapes import IDENTITY_COUNT, identity_shapes
 from .obj import ObjMesh, group_vertices, read_expression_points, read_mtl, read_neutral_obj
 from .rigging import DerivedRig, derive_rig
 from .usd_writer import write_stage
@@ -86,7 +87,7 @@ def _write_temp(folder: Path, name: str, data: bytes) -> Path:
 def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_face", *,
                epsilon: float = EPSILON_CM, progress: bool = True, reshape=None,
                asset_name: str = ASSET_NAME, extra_files: tuple = (), extra_layer_data: dict | None = None,
-               attribution_note: str = "", edit_stage=None) -> Path:
+               attribution_note: str = "", edit_stage=None, identities: int = IDENTITY_COUNT) -> Path:
     """Convert the ICT FaceKit folder into a UsdSkel character; returns the path of the .usdc written.
 
     source_dir: the ICT FaceKit ``FaceXModel`` folder (``generic_neutral_mesh.obj``, the 57
@@ -106,6 +107,9 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
         .usdc's name, more files written beside it, more customLayerData, and text appended
         to ATTRIBUTION.md (a derived character's own credits). edit_stage: ``edit_stage(path)``
         edits the written .usdc at its temporary name, before the rename (textures bound).
+    identities: how many of ICT's identity shapes (``identities_000-049.npz`` in ``source_dir``,
+        :mod:`rig.ict.identity_shapes`) become blend shapes and DOFs ``identity000`` …; none
+        when the file is absent.
 
     Raises IctImportError (a ValueError) naming the file and the value for a missing
     file, an expression whose vertex or face count differs from the neutral's, or an
@@ -129,11 +133,16 @@ def import_ict(source_dir: str | Path, out_dir: str | Path = "scenes/assets/ict_
     face_ctx = _face_context(mesh, rig)
     shapes, dropped_sum = _convert_expressions(src, mesh, rig, normals_of, neutral_nrm, orientation, lid_layers,
                                                face_ctx, epsilon, progress, {"jawOpen": jaw_open}, reshape)
+    all_eyeballs = np.concatenate([rig.eye_vertices[J_EYE_L], rig.eye_vertices[J_EYE_R]])
+    ids = identity_shapes(src, mesh.points, neutral_nrm, normals_of, 1.0 if orientation == "rightHanded" else -1.0,
+                          rig, epsilon, all_eyeballs, lid_layers, identities)
     stats = {**_layer_data(src, shapes, dropped_sum, epsilon), **(extra_layer_data or {})}
+    if ids:
+        stats["facerender:identityShapes"] = len(ids)
     attribution = (attribution_markdown(mesh, rig, shapes, stats, orientation) + attribution_note).encode()
 
     def write_usd(tmp: Path) -> None:
-        write_stage(tmp, mesh, neutral_nrm, rig, shapes, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
+        write_stage(tmp, mesh, neutral_nrm, rig, shapes + ids, mtl, mtl_path, stats, orientation, flush_region(face_ctx))
         if edit_stage is not None:
             edit_stage(tmp)
 

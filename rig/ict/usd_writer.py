@@ -24,6 +24,7 @@ from ..facs import author_facs
 from .blend_shapes import SparseShape
 from .blush_wrinkle import ATTRIBUTES
 from .facekit import JOINTS, SKIN_GROUPS, IctImportError
+from .identity_shapes import add_identity_dofs, is_identity
 from .look import LOOK, PRIMVAR_MATERIALS, SKIN_MAP_RESOLUTION, SKIN_MAP_SEED, eye_map_recipes, vertex_shading
 from .mouth_look import (MTL_SOURCE, ROUGHNESS_PRIMVAR, ROUGHNESS_PRIMVAR_MATERIALS, TRANSLUCENCY_ATTRIBUTE,
                          TRANSLUCENT, binding_groups, mouth_roughness)
@@ -69,7 +70,8 @@ def write_stage(path: Path, mesh: ObjMesh, normals: np.ndarray, rig: DerivedRig,
     _define_materials(stage, head, mesh, mtl, mtl_path, eye_map_recipes(mesh, rig))
 
     # FACS action units, emotions and gaze/head controls as DOFs + expressions (rig/facs.py)
-    author_facs(stage, "/ICTFace", [s.name for s in shapes])
+    author_facs(stage, "/ICTFace", [s.name for s in shapes if not is_identity(s.name)])
+    add_identity_dofs(stage, "/ICTFace", [s.name for s in shapes if is_identity(s.name)])  # rig/ict/identity_shapes.py
 
     _validate(stage, path, len(mesh.points), len(shapes))
     stage.GetRootLayer().Save()
@@ -152,8 +154,11 @@ def _define_blend_shapes(stage, shapes: list[SparseShape]) -> None:
             if np.any(values):
                 bs.GetPrim().CreateAttribute(f"facerender:offsets:{attr_name}", Sdf.ValueTypeNames.FloatArray
                                              ).Set(Vt.FloatArray.FromNumpy(values))
-        data = {"facerender:source": f"{s.name}.obj", "facerender:maxDroppedOffsetCm": s.max_dropped_cm}
+        source = s.custom.get("facerender:identityBasis", f"{s.name}.obj")
+        data = {"facerender:source": source, "facerender:maxDroppedOffsetCm": s.max_dropped_cm}
         for k, v in s.custom.items():
+            if k == "facerender:identityBasis":
+                continue
             if k.endswith("Rotation"):
                 v = Gf.Quatf(v[0], Gf.Vec3f(v[1], v[2], v[3]))
             elif k.endswith("TranslationCm"):
