@@ -27,12 +27,19 @@ the base's. At any pose without joint rotations (every expression: no DOF turns 
 that is exact at both ends; under a head or eye turn the points where the two characters'
 weights differ (the scanned character's are re-derived on its own shape) move as the base's
 weights say. Blush/wrinkle regions stay the base's; the expression shapes' blush and wrinkle
-offsets interpolate with them.
+offsets interpolate with them. The identity shapes (``identity000`` …) get no difference
+shape: they are ICT's additive basis on either head.
+
+Texture maps: the face's material blends (Mitsuba ``blendbsdf``, the ``blend`` material DOF of
+:mod:`rig.dof`) from the base's ``M_Face`` into a copy of the other's (``M_Face_morphTarget``,
+its image files read from the other asset's folder). Material DOFs name shot paths, so the
+morph character renders where the project's shots put a character (``/Shot/Character``).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -41,6 +48,7 @@ import numpy as np
 from .errors import RigError
 from .morph_dof import MORPH_DOF
 
+_IDENTITY = re.compile(r"identity\d{3}\Z")  # rig/ict/identity_shapes.py's channels
 STORE_ABOVE = 1e-3  # blush/wrinkle offsets below this are dropped (as rig.ict.blush_wrinkle.STORE_ABOVE)
 
 REST_CHANNEL = "characterMorphRest"
@@ -206,8 +214,8 @@ def _difference_shapes(stage, a: _Character, b: _Character, root: str) -> tuple[
     differ (sparse); returns (channels written, channel -> points stored)."""
     written, sizes = [], {}
     for c in a.channels:
-        if c not in b.channels:
-            continue
+        if c not in b.channels or _IDENTITY.match(c):
+            continue  # identity shapes: ICT's additive basis on either head, kept as the base's
         oa, na, aa = a.dense_shape(c)
         ob, nb, ab = b.dense_shape(c)
         d, dn = ob - oa, nb - na

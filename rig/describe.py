@@ -15,6 +15,8 @@ that can key them, and each member's gain and curve.
 
 from __future__ import annotations
 
+import re
+
 
 def _skel_roots(stage) -> list[str]:
     from pxr import Usd, UsdSkel
@@ -35,7 +37,8 @@ def describe_rig(rig) -> str:
     base = rig.rig
     lines.append(repr(base))
     lines.append(f"  joints ({base.num_joints}): " + ", ".join(base.joint_names))
-    lines.append(f"  blend shapes ({len(base.blend_shape_names)}): " + ", ".join(base.blend_shape_names))
+    lines.append(f"  blend shapes ({len(base.blend_shape_names)}): " + ", ".join(
+        _family_label(run) if len(run) > 1 else run[0] for run in _families(base.blend_shape_names)))
     c = rig.controls
     others = [r for r in c.rigs if r != rig.spec.name]
     lines.append(f"controls {c.prim}: rig {rig.spec.name!r}"
@@ -47,15 +50,33 @@ def describe_rig(rig) -> str:
     lines.append(f"  DOFs ({len(rig.dofs)}, Φ column = DOF[i]; {len(graph)} computed by expressions, "
                  f"{len(keyed & set(rig.dofs.names))} keyed):")
     width = max(len(n) for n in rig.dofs.names)
-    for i, d in enumerate(rig.dofs):
+    i = 0
+    for run in _families(rig.dofs.names):
+        d = rig.dofs[run[0]]
         role = "= expression" if d.name in graph.by_target else ("keyed" if d.name in keyed else "input")
+        if len(run) > 1:  # a family (identity000…009, morph_*): one line
+            exprs = {graph.by_target[n].text.replace(n[len(MORPH_SHAPE_PREFIX):], "<shape>")
+                     for n in run if n in graph.by_target}
+            how = f"  = {exprs.pop()}" if len(exprs) == 1 else ""
+            lines.append(f"    [{i:3d}–{i + len(run) - 1}] {_family_label(run)}  {len(run)} {d.kind} DOFs  "
+                         f"{d.describe_range()}  default {d.default:g}  {role}{how}")
+            i += len(run)
+            continue
         tgt = f" -> {d.target}" if d.target else ""
         axis = f" axis ({', '.join(f'{a:g}' for a in d.axis)})" if d.axis else ""
         lines.append(f"    [{i:3d}] {d.name:<{width}}  {d.kind}{tgt}{axis}  {d.describe_range()}  "
                      f"default {d.default:g}  {role}")
+        i += 1
     lines.append(f"  expressions in evaluation order ({len(graph)}):")
-    for k, e in enumerate(graph.order):
-        lines.append(f"    {k + 1:3d}. {e.target} = {e.text}")
+    k = 0
+    for run in _families([e.target for e in graph.order]):
+        e = graph.by_target[run[0]]
+        if len(run) > 1:
+            lines.append(f"    {k + 1:3d}–{k + len(run)}. {_family_label(run)} = "
+                         + e.text.replace(run[0][len(MORPH_SHAPE_PREFIX):], "<shape>"))
+        else:
+            lines.append(f"    {k + 1:3d}. {e.target} = {e.text}")
+        k += len(run)
     lines.append("  high-level controls and what they drive (transitively):")
     kinds = {d.name: d.kind for d in rig.dofs}
     any_control = False
@@ -73,13 +94,51 @@ def describe_rig(rig) -> str:
                    "attribute": "attributes", "light": "renderer", "material": "renderer",
                    "skinLayer": "renderer"}.get(k, "via")
             groups[key].append(t)
-        parts = [f"{g}: {', '.join(v)}" for g, v in groups.items() if v]
+        parts = [f"{g}: {', '.join(_family_label(r) if len(r) > 1 else r[0] for r in _families(v))}"
+                 for g, v in groups.items() if v]
         lines.append(f"    {n} -> " + "; ".join(parts))
     if not any_control:
         lines.append("    (none: every DOF is keyed directly)")
     lines += _render_target_lines(rig)
     lines += describe_groups(rig)
     return "\n".join(lines)
+
+
+#: The character morph's per-shape DOFs and channels (rig/character_morph.py SHAPE_PREFIX).
+MORPH_SHAPE_PREFIX = "morph_"
+_NUMBERED = re.compile(r"([A-Za-z_]+?)(\d{3})\Z")
+
+
+def _family(name: str):
+    """The family a DOF or channel name belongs to for the listing (None: it stands alone):
+    numbered names (``identity007``: ``identity``) and the morph's ``morph_<shape>``."""
+    if name.startswith(MORPH_SHAPE_PREFIX):
+        return MORPH_SHAPE_PREFIX
+    m = _NUMBERED.match(name)
+    return m.group(1) if m else None
+
+
+def _families(names, at_least: int = 4) -> list[list[str]]:
+    """``names`` in order, runs of at least ``at_least`` consecutive names of one family grouped."""
+    runs: list[list[str]] = []
+    for n in names:
+        if runs and _family(n) is not None and _family(n) == _family(runs[-1][-1]):
+            runs[-1].append(n)
+        else:
+            runs.append([n])
+    out = []
+    for run in runs:
+        out += [run] if len(run) >= at_least else [[n] for n in run]
+    return out
+
+
+def _family_label(run: list[str]) -> str:
+    """``identity000…009`` (a numbered run) or ``morph_browDown_L…morph_PupilDilate_R (57)``."""
+    fam = _family(run[0])
+    if fam != MORPH_SHAPE_PREFIX:
+        return f"{run[0]}…{run[-1][len(fam):]}"
+    p = len(MORPH_SHAPE_PREFIX)
+    return f"{MORPH_SHAPE_PREFIX}<shape> for {len(run)} shapes ({run[0][p:]} … {run[-1][p:]})"
 
 
 def _render_target_lines(rig) -> list[str]:

@@ -16,6 +16,7 @@ import pytest
 from pxr import Gf, Usd, UsdGeom, UsdShade, UsdSkel, UsdValidation, Vt
 
 from rig.ict import EPSILON_CM, EXPRESSIONS, IctImportError, import_ict
+from rig.ict.identity_shapes import IDENTITY_COUNT
 
 REPO = Path(__file__).resolve().parents[1]
 ASSET_DIR = REPO / "scenes" / "assets" / "ict_face"
@@ -275,10 +276,11 @@ def test_blend_shapes_structure(stage):
     prim = stage.GetPrimAtPath("/ICTFace/Head")
     binding = UsdSkel.BindingAPI(prim)
     query = UsdSkel.BlendShapeQuery(binding)
-    assert query.GetNumBlendShapes() == 57
-    assert list(binding.GetBlendShapesAttr().Get()) == list(EXPRESSIONS)
+    identities = [f"identity{i:03d}" for i in range(IDENTITY_COUNT)]  # rig/ict/identity_shapes.py
+    assert query.GetNumBlendShapes() == 57 + IDENTITY_COUNT
+    assert list(binding.GetBlendShapesAttr().Get()) == list(EXPRESSIONS) + identities
     targets = binding.GetBlendShapeTargetsRel().GetTargets()
-    assert [t.name for t in targets] == list(EXPRESSIONS)
+    assert [t.name for t in targets] == list(EXPRESSIONS) + identities
     normals = np.asarray(UsdGeom.Mesh(prim).GetNormalsAttr().Get(), dtype=np.float64)
     sizes = []
     for t in targets:
@@ -292,7 +294,7 @@ def test_blend_shapes_structure(stage):
         assert (np.diff(idx) > 0).all() and idx.max() < N_POINTS
         assert UsdSkel.BlendShape.ValidatePointIndices(bs.GetPointIndicesAttr().Get(), N_POINTS)[0]
         sizes.append(len(idx))
-    assert max(sizes) < 0.7 * N_POINTS, "blend shapes must be sparse"
+    assert max(sizes[:len(EXPRESSIONS)]) < 0.7 * N_POINTS, "expression shapes must be sparse (the identity basis is dense)"
     # gaze lives in the eye joints: no eyeball vertex in an eyeLook* shape
     eyeballs = np.arange(21451, 24591)
     for name in EXPRESSIONS:

@@ -201,7 +201,7 @@ def test_matches_bake_skinning_on_ict_face(ict_asset):
     (ours,) = nr.evaluate(rig, pose)
     oracle = baked_by_usdskel(stage, times, "/ICTFace/Head")
     _assert_matches(ours, oracle, "ICT")
-    assert len(rig.meshes[0].shapes) == 57
+    assert len(rig.meshes[0].shapes) == 57 + 10  # the expressions and the identity basis's first 10
     assert np.abs(ours[0][-1] - rig.meshes[0].rest_points).max() > 0.5  # cm: it moved
 
 
