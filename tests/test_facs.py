@@ -11,6 +11,7 @@ from conftest import REPO
 from rig.controls import ControlledRig, load_rig, read_controls
 from rig.facs import (ACTION_UNITS, EMOTION_ANGLES, EMOTION_AUS, EMOTIONS, JOINT_DOFS, emotion_au_values,
                       facs_dofs, facs_rigs)
+from rig.ict.identity_shapes import is_identity, with_identity_dofs
 from rig.rig import Rig
 
 REQUIRED_AUS = (1, 2, 4, 5, 6, 7, 9, 10, 12, 14, 15, 16, 17, 20, 23, 24, 25, 26, 27, 28, 43, 45, 61, 62, 63, 64)
@@ -38,9 +39,10 @@ def test_the_asset_carries_what_author_facs_writes(ict, ict_asset):
     """The committed asset is up to date with rig/facs.py (else: facerender import-ict)."""
     stage = Usd.Stage.Open(str(ict_asset))
     c = read_controls(stage, "/ICTFace", str(ict_asset))
-    shapes = ict.blend_shape_names
-    assert c.table == facs_dofs(shapes)
-    facs, raw = facs_rigs(shapes)
+    shapes = [s for s in ict.blend_shape_names if not is_identity(s)]
+    identities = [s for s in ict.blend_shape_names if is_identity(s)]  # rig/ict/identity_shapes.py
+    table, (facs, raw) = with_identity_dofs(facs_dofs(shapes), facs_rigs(shapes), identities)
+    assert c.table == table
     assert list(c.rigs) == ["facs", "shapes"] and c.rigs["facs"] == facs and c.rigs["shapes"] == raw
     assert c.animation == {}  # the asset keys nothing
 

@@ -80,19 +80,26 @@ def identity_shapes(src: Path, neutral_pts: np.ndarray, neutral_nrm: np.ndarray,
     return shapes
 
 
-def add_identity_dofs(stage, skel_root: str, names) -> None:
-    """Append a ``blendShape`` DOF per identity channel ``names`` (range ±IDENTITY_RANGE, clamped)
-    to the character's DOF table and to every rig on ``<skel_root>/Controls`` (rewritten in the
-    stage's edit target)."""
-    from ..controls import RigSpec, read_controls, write_controls
+def with_identity_dofs(table, rigs, names):
+    """(table, rigs) with a ``blendShape`` DOF per identity channel ``names`` (range
+    ±IDENTITY_RANGE, clamped) appended to the DOF table and to every rig (RigSpecs)."""
+    from ..controls import RigSpec
     from ..dof import Dof, DofTable
+
+    names = list(names)
+    extra = [Dof(n, "blendShape", 0.0, -IDENTITY_RANGE, IDENTITY_RANGE, True, target=n,
+                 doc=f"ICT identity basis shape {n} (PCA coefficient; the fit's prior is N(0, 1))") for n in names]
+    return (DofTable(tuple(table) + tuple(extra)),
+            [RigSpec(r.name, r.dofs + tuple(names), r.expressions, r.doc) for r in rigs])
+
+
+def add_identity_dofs(stage, skel_root: str, names) -> None:
+    """:func:`with_identity_dofs` on ``<skel_root>/Controls`` (rewritten in the stage's edit target)."""
+    from ..controls import read_controls, write_controls
 
     names = list(names)
     if not names:
         return
     controls = read_controls(stage, skel_root)
-    extra = [Dof(n, "blendShape", 0.0, -IDENTITY_RANGE, IDENTITY_RANGE, True, target=n,
-                 doc=f"ICT identity basis shape {n} (PCA coefficient; the fit's prior is N(0, 1))") for n in names]
-    table = DofTable(tuple(controls.table) + tuple(extra))
-    rigs = [RigSpec(r.name, r.dofs + tuple(names), r.expressions, r.doc) for r in controls.rigs.values()]
+    table, rigs = with_identity_dofs(controls.table, controls.rigs.values(), names)
     write_controls(stage, skel_root, table, rigs, groups=list(controls.groups.values()))
