@@ -151,7 +151,7 @@ def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | N
     if licence is not None:
         extra.append(("LICENSE-scan.txt", licence.read_bytes()))
     asset = import_ict(facekit, out, progress=progress, reshape=transfer_expressions(head.neutral, fit.fitted_points),
-                       asset_name=f"{name}.usdc", extra_files=tuple(extra),
+                       asset_name=f"{name}.usdc", extra_files=tuple(extra), identities=0,  # one identity
                        extra_layer_data=_layer_data(scan, fit), attribution_note=_attribution(scan, licence, fit),
                        edit_stage=(lambda path: bind_textures(path, name, skin_maps)) if skin_maps else None)
     t3 = time.perf_counter()

@@ -70,16 +70,25 @@ def decode(tex: TextureFile, colour: bool, resolution: int | None = None) -> np.
 
 
 @lru_cache(maxsize=64)
-def _decoded(tex: TextureFile, colour: bool, normal: bool):
-    from rig.backend import TensorXf
-
+def _decoded_pixels(tex: TextureFile, colour: bool, normal: bool) -> np.ndarray:
     img = decode(tex, colour)
     if normal:
         if img.shape[2] != 3:
             raise TextureError(f"{tex.path}: a normal map needs the rgb output, not {tex.channels!r}")
         n = img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-8)
         img = (0.5 * n + 0.5).astype(np.float32)
-    return TensorXf(np.array(img, np.float32))  # a copy: drjit must not share NumPy's buffer
+    img = np.array(img, np.float32)
+    img.setflags(write=False)
+    return img
+
+
+def _decoded(tex: TextureFile, colour: bool, normal: bool):
+    """A new TensorXf of the (cached) decoded pixels per call: a Mitsuba ``bitmap`` built from
+    a tensor takes it over, so a tensor shared between two scene builds came back empty
+    ("Bitmap raw tensor has dimension 0") the second time."""
+    from rig.backend import TensorXf
+
+    return TensorXf(np.array(_decoded_pixels(tex, colour, normal)))  # a copy: drjit must not share NumPy's buffer
 
 
 def load_inputs(material: Material | None) -> dict:

@@ -201,3 +201,14 @@ def test_info_lists_the_identity_family_and_the_morph(rigs):
     assert "characterMorph -> shapes: characterMorphRest" in text
     assert "blend with /Shot/Character/Looks/M_Face_morphTarget <- characterMorphMaps" in text
     assert "identity004 " not in text  # not listed one by one
+
+
+def test_no_kernel_compiled_after_the_first_frame_while_morphing(rigs):
+    """bench render's counter over frames 24-26 of the shot (the morph, its shapes, joints and
+    the maps' blend weight change every frame): the first frame's kernels serve the rest."""
+    from pipeline.bench import bench_render
+
+    r = bench_render.measure(SHOT, "24-26", "preview", width=48, height=48, spp=1, texture_resolution=64)
+    assert r["kernels_launched_after_first"] > 0
+    assert r["kernels_compiled_after_first"] == 0, r["new_kernels"]
+    assert r["kernels_new_after_first"] == 0, r["new_kernels"]
