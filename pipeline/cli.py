@@ -391,6 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the scan's 68 landmark vertices (default: <scan stem>.landmarks.json beside the scan "
                         "or in scenes/assets/lee_perry_smith)")
     f.add_argument("--facekit", type=Path, help="the ICT FaceKit folder (default ../shared/assets/ict-facekit)")
+    f.add_argument("--expressions", choices=("additive", "transfer", "mixed"), default="mixed",
+                   help="how ICT's 57 shapes reach the fitted skin: additive deltas, deformation transfer, or "
+                        "mixed (deformation transfer, the lids held at the additive deltas; default)")
     f.set_defaults(func=_cmd_fit_scan)
 
     c = sub.add_parser("import-capture", help="a Live Link Face style CSV (ARKit coefficients, head and eye "
@@ -422,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="benchmarks printing the project's figures beside its peers': "
                         "'bench rig [--json] [--frames 1,240]', 'bench bake [--json]', 'bench farm [--json]', 'bench maps [--json]', "
                         "'bench render [--json]', 'bench volume [--json]', 'bench hair [--json]', "
-                        "'bench transfer [--json]', 'bench convergence [--json] [--full]'")
+                        "'bench transfer [--json]', 'bench expressions [--json]', 'bench convergence [--json] [--full]'")
     return p
 
 
@@ -435,6 +438,7 @@ BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "bake": ("pipeline.bench
            "maps": ("pipeline.bench.bench_maps", "main"), "render": ("pipeline.bench.bench_render", "main"),
            "volume": ("pipeline.bench.bench_volume", "main"), "hair": ("pipeline.bench.bench_hair", "main"),
            "transfer": ("pipeline.bench.bench_transfer", "main"),
+           "expressions": ("pipeline.bench.bench_expressions", "main"),
            "convergence": ("pipeline.bench.bench_convergence", "main")}
 
 
@@ -443,7 +447,7 @@ def _cmd_fit_scan(args) -> int:
 
     maps = {n: getattr(args, n) for n in ("color", "specular", "normal", "displacement") if getattr(args, n)}
     report = fit_scan(args.scan, args.output, maps=maps, landmarks=args.landmarks,
-                      facekit=args.facekit or DEFAULT_FACEKIT, progress=True)
+                      facekit=args.facekit or DEFAULT_FACEKIT, progress=True, expressions=args.expressions)
     e = report.fit.error_mm
     print(f"{report.asset}: scan-to-fit distance over the face median {e['median']:.2f} mm, p95 {e['p95']:.2f} mm "
           f"({e['count']} scan vertices); fit {report.seconds['fit']:.1f} s, total {report.seconds['total']:.1f} s")

@@ -4,8 +4,8 @@ The steps: read the scan (:mod:`rig.scan.scan_mesh`) and check its texture files
 before anything else; fit the ICT head to it (:func:`rig.scan.register.register`:
 similarity from the landmark file, identity coefficients, Laplacian-regularised
 closest-point refinement, rigid parts following); carry ICT's 57 expressions onto the
-fitted identity (:mod:`rig.scan.expression_transfer`: ICT's additive deltas on the skin,
-the rigid parts' motions conjugated; lid and lip closure measured in ``fit_report.json``); then convert it exactly as ``import-ict`` converts ICT's head
+fitted identity (:mod:`rig.scan.expression_transfer`: deformation transfer or ICT's additive deltas on
+the skin, the rigid parts' motions conjugated; lid and lip closure measured in ``fit_report.json``); then convert it exactly as ``import-ict`` converts ICT's head
 (:func:`rig.ict.importer.import_ict` with the fitted points), so the joints, skin
 weights, blush and wrinkle values are re-derived the same way. A fit that diverges is
 reported (ScanFitError naming the scan) and nothing is written.
@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from rig.scan.errors import ScanFitError
-from rig.scan.expression_transfer import transfer_expressions
+from rig.scan.expression_compare import expression_reshape
+from rig.scan.expression_transfer import METHOD_TEXT, transfer_expressions
 from rig.scan.ict_head import load_ict_head
 from rig.scan.landmarks import read_scan_landmarks
 from rig.scan.register import FitResult, FitSettings, register
@@ -92,17 +93,17 @@ CLOSURE_POSES = {"eyeBlink_L": ("eyeBlink_L",), "eyeBlink_R": ("eyeBlink_R",), "
                  "jawOpen+mouthClose": ("jawOpen", "mouthClose"), "mouthFunnel": ("mouthFunnel",)}
 
 
-def closure_report(facekit: Path, head, fitted: np.ndarray) -> dict:
-    """For each of CLOSURE_POSES, ICT's and the fitted character's (transferred) share
-    of the eye seen through the lids and of the mouth's centre line seen into
-    (:mod:`rig.scan.closure`; 0 = closed)."""
+def closure_report(facekit: Path, head, fitted: np.ndarray, reshape=None) -> dict:
+    """For each of CLOSURE_POSES, ICT's and the fitted character's (transferred by
+    ``reshape``, default additive) share of the eye seen through the lids and of the
+    mouth's centre line seen into (:mod:`rig.scan.closure`; 0 = closed)."""
     from rig.ict.obj import read_expression_points, read_neutral_obj
     from rig.scan import ict_regions as R
     from rig.scan.closure import eye_visible_fraction, mouth_see_through_fraction
 
     mesh = read_neutral_obj(facekit / "generic_neutral_mesh.obj")
     corners = (int(head.landmarks[48]), int(head.landmarks[54]))  # Multi-PIE mouth corners
-    reshape = transfer_expressions(head.neutral, fitted)
+    reshape = reshape or transfer_expressions(head.neutral, fitted)
     out = {}
     for pose, names in CLOSURE_POSES.items():
         shapes = [read_expression_points(facekit / f"{n}.obj", mesh) for n in names]
@@ -116,14 +117,20 @@ def closure_report(facekit: Path, head, fitted: np.ndarray) -> dict:
     return out
 
 
+#: How the 57 shapes are carried by default (rig/scan/expression_transfer.py): deformation
+#: transfer, the lids held at ICT's additive deltas (transfer alone leaves a blink 6-7 % open).
+DEFAULT_EXPRESSIONS = "mixed"
+
+
 def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | None = None,
              landmarks: str | Path | None = None, facekit: str | Path = DEFAULT_FACEKIT,
              settings: FitSettings = FitSettings(), progress: bool = False,
-             texture_resolution: int = 2048) -> ScanFitReport:
+             texture_resolution: int = 2048, expressions: str = DEFAULT_EXPRESSIONS) -> ScanFitReport:
     """Fit ICT's head to ``scan`` (OBJ with UVs) and write the character into ``out_dir``
     (module docstring). ``maps``: name (``MAP_NAMES``) -> texture file, checked before the
     fit; ``color`` and ``normal`` are carried into the skin at ``texture_resolution``
-    (:mod:`pipeline.scan_textures`). Raises ScanFitError naming the file for bad input or a
+    (:mod:`pipeline.scan_textures`). ``expressions``: how the 57 shapes are carried
+    (:data:`rig.scan.expression_transfer.EXPRESSION_METHODS`). Raises ScanFitError naming the file for bad input or a
     diverged fit."""
     from rig.ict.importer import import_ict
 
@@ -141,7 +148,8 @@ def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | N
     fit = register(head, mesh, scan_lm, settings)
     t2 = time.perf_counter()
     report = _report(scan, lm_path, fit, texture_info)
-    report["closure"] = closure_report(Path(facekit), head, fit.fitted_points)
+    reshape, report["expressions"] = expression_reshape(Path(facekit), head, ict_mesh, fit.fitted_points, expressions)
+    report["closure"] = closure_report(Path(facekit), head, fit.fitted_points, reshape)
     name = out.name or "scanfit"
     skin_maps, report["texture_transfer"] = transfer_scan_maps(ict_mesh, fit.fitted_points, mesh, fit.scan_to_ict,
                                                                maps, texture_resolution)
@@ -150,9 +158,9 @@ def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | N
              *texture_files(name, skin_maps)]
     if licence is not None:
         extra.append(("LICENSE-scan.txt", licence.read_bytes()))
-    asset = import_ict(facekit, out, progress=progress, reshape=transfer_expressions(head.neutral, fit.fitted_points),
+    asset = import_ict(facekit, out, progress=progress, reshape=reshape,
                        asset_name=f"{name}.usdc", extra_files=tuple(extra),
-                       extra_layer_data=_layer_data(scan, fit), attribution_note=_attribution(scan, licence, fit),
+                       extra_layer_data=_layer_data(scan, fit), attribution_note=_attribution(scan, licence, fit, expressions),
                        edit_stage=(lambda path: bind_textures(path, name, skin_maps)) if skin_maps else None)
     t3 = time.perf_counter()
     seconds = {"read": t1 - t0, "fit": t2 - t1, "textures": t_tex - t2, "character": t3 - t_tex, "total": t3 - t0}
@@ -183,7 +191,7 @@ def _layer_data(scan: Path, fit: FitResult) -> dict:
             "facerender:identityCoefficients": json.dumps([round(float(c), 4) for c in fit.coefficients])}
 
 
-def _attribution(scan: Path, licence: Path | None, fit: FitResult) -> str:
+def _attribution(scan: Path, licence: Path | None, fit: FitResult, method: str = DEFAULT_EXPRESSIONS) -> str:
     text = licence.read_text(errors="replace").strip() if licence is not None else "(no licence file found beside the scan)"
     e = fit.error_mm
     return f"""
@@ -197,6 +205,6 @@ The scan's licence is copied verbatim to `LICENSE-scan.txt`; keep it, and this c
 the asset and anything derived from it. Fit: similarity from 68 landmarks, {len(fit.coefficients)}
 ICT identity coefficients, Laplacian-regularised closest-point refinement; scan-to-fit
 distance over the face {e['median']:.2f} mm median, {e['p95']:.2f} mm p95 ({e['count']} scan vertices).
-ICT's 57 expressions are carried as ICT's additive deltas on the skin and as conjugated rigid
+ICT's 57 expressions are carried onto the skin by {METHOD_TEXT[method]} and as conjugated rigid
 motions on the teeth and eyeballs (rig/scan/expression_transfer.py).
 """

@@ -1,6 +1,6 @@
-"""ICT's 57 expressions carried onto a fitted identity.
+"""ICT's 57 expressions carried onto a fitted identity, by one of :data:`EXPRESSION_METHODS`.
 
-Skin: ICT's own additive deltas, ``fitted + (expression - ICT neutral)``: ICT's model
+``additive`` (skin): ICT's own additive deltas, ``fitted + (expression - ICT neutral)``: ICT's model
 builds every identity's expressions that way, and the fit keeps lids and lips in ICT's
 shape where the deltas must close them (rig/scan/register.py), so eyeBlink still shuts
 the eye and mouthClose still seals the lips (measured in the asset's fit_report.json).
@@ -11,6 +11,14 @@ teeth came out 0.7 mm from rigid in jawOpen, and the importer refuses that). The
 part's rigid motion in ICT's shape is carried instead, conjugated by the part's own
 placement: ``A M A^-1`` with ``M`` ICT's motion of the part (Kabsch) and ``A`` the
 part's placement from ICT's neutral onto the fitted one.
+
+``transfer`` (skin): deformation transfer (:mod:`.deformation_transfer`, Sumner & Popovic
+2004) from ICT's neutral and expression onto the fitted neutral, anchored where no ICT
+expression moves the skin. ``mixed``: the same, with the lids (the skin within the
+eyeball's radius plus ``LID_RIGID_CM`` of its centre, where the fit kept ICT's identity
+lids rigid with the eye) also anchored, at their additive places: deformation transfer
+alone leaves 6-7 % of the eyeball seen through a blink, additive 0-0.2 % (measured on the
+Lee Perry-Smith fit, README). The rigid parts are carried as above in every method.
 """
 
 from __future__ import annotations
@@ -19,6 +27,17 @@ import numpy as np
 
 from ..ict.fitting import kabsch
 from . import ict_regions as R
+from .deformation_transfer import DeformationTransfer
+from .register import LID_RIGID_CM
+
+#: How the skin's expressions are carried (module docstring).
+EXPRESSION_METHODS = ("additive", "transfer", "mixed")
+#: Each method in words (the asset's attribution and the CLI's help).
+METHOD_TEXT = {"additive": "ICT's additive deltas",
+               "transfer": "deformation transfer (Sumner & Popovic 2004)",
+               "mixed": "deformation transfer (Sumner & Popovic 2004), the lids held at ICT's additive deltas"}
+#: A skin vertex no ICT expression moves by more than this (cm) anchors the transfer.
+STILL_CM = 1e-4
 
 #: Parts that may move rigidly in an expression: the jaw's teeth, the upper teeth, the eyeballs.
 RIGID_IN_EXPRESSIONS = ((19247, 21450), (17039, 19246), R.EYEBALL_L, R.EYEBALL_R)
@@ -29,9 +48,67 @@ RIGID_RESIDUAL_CM = 0.03
 MOVES_CM = 1e-4
 
 
-def transfer_expressions(ict_neutral: np.ndarray, fitted_neutral: np.ndarray):
+def still_skin_vertices(ict_neutral: np.ndarray, expressions) -> np.ndarray:
+    """(K,) the skin vertices (:data:`.ict_regions.SKIN`) that none of ``expressions``
+    (an iterable of (N, 3) cm ICT shapes) moves by more than STILL_CM."""
+    skin = R.span(R.SKIN)
+    moved = np.zeros(len(skin), bool)
+    for points in expressions:
+        moved |= np.abs(points[skin] - ict_neutral[skin]).max(1) > STILL_CM
+    return skin[~moved]
+
+
+def lid_vertices(fitted_neutral: np.ndarray) -> np.ndarray:
+    """(K,) the skin vertices within each eyeball's radius plus LID_RIGID_CM of its centre
+    (on ``fitted_neutral``, cm): the lids the fit keeps rigid with the eye."""
+    skin = R.span(R.SKIN)
+    near = np.zeros(len(skin), bool)
+    for eye in (R.EYEBALL_L, R.EYEBALL_R):
+        ball = fitted_neutral[R.span(eye)]
+        centre = ball.mean(0)
+        radius = np.linalg.norm(ball - centre, axis=1).max()
+        near |= np.linalg.norm(fitted_neutral[skin] - centre, axis=1) < radius + LID_RIGID_CM
+    return skin[near]
+
+
+def transfer_expressions(ict_neutral: np.ndarray, fitted_neutral: np.ndarray, method: str = "additive",
+                         triangles: np.ndarray | None = None, still: np.ndarray | None = None):
     """``reshape(name, points)`` for :func:`rig.ict.importer.import_ict`: the fitted neutral
-    for ``"neutral"``, each expression carried as the module docstring says. (N, 3) cm."""
+    for ``"neutral"``, each expression carried as the module docstring says. (N, 3) cm.
+
+    ``transfer`` and ``mixed`` need the head's ``triangles`` (T, 3) and the ``still`` skin
+    vertices (:func:`still_skin_vertices`); the system is factorised once, here (~1 s),
+    and each shape costs one back-solve (~0.1 s).
+    """
+    if method not in EXPRESSION_METHODS:
+        raise ValueError(f"expression method {method!r}: expected one of {', '.join(EXPRESSION_METHODS)}")
+    additive = _additive(ict_neutral, fitted_neutral)
+    if method == "additive":
+        return additive
+    if triangles is None or still is None or not len(still):
+        raise ValueError(f"expression method {method!r} needs the head's triangles and its still skin vertices")
+    hi = R.SKIN[1] + 1
+    skin_tris = triangles[(triangles < hi).all(1)]
+    anchors = still if method == "transfer" else np.union1d(still, lid_vertices(fitted_neutral))
+    solver = DeformationTransfer(fitted_neutral[:hi], skin_tris, anchors)
+
+    solved: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # name -> (ICT points, result): fit-scan asks twice
+
+    def reshape(name: str, points: np.ndarray) -> np.ndarray:
+        if name in solved and np.array_equal(solved[name][0], points):
+            return solved[name][1]
+        out = additive(name, points)
+        if name != "neutral":
+            out = out.copy()
+            out[:hi] = solver.transfer(ict_neutral[:hi], points[:hi], out[solver.anchors], guess=out[:hi])
+        solved[name] = (points, out)
+        return out
+
+    return reshape
+
+
+def _additive(ict_neutral: np.ndarray, fitted_neutral: np.ndarray):
+    """The ``additive`` method's reshape (skin deltas added, rigid parts conjugated)."""
     placements = {}
     for part in RIGID_IN_EXPRESSIONS:
         v = R.span(part)
