@@ -59,14 +59,14 @@ def test_a_similarity_of_the_source_transfers_exactly(patches, scale, axis, degr
     np.testing.assert_allclose(deformation_gradients(source, source @ m.T + shift, tris),
                                np.broadcast_to(m, (len(tris), 3, 3)), atol=1e-12)
     anchors = np.array([0, 55])
-    solver = DeformationTransfer(target, tris, anchors)
-    out = solver.transfer(source, source @ m.T + shift, target[anchors] @ m.T + shift)
+    solver = DeformationTransfer(target, tris)
+    out = solver.transfer(source, source @ m.T + shift, anchors, target[anchors] @ m.T + shift)
     np.testing.assert_allclose(out, target @ m.T + shift, atol=1e-4)
 
 
 def test_the_identity_leaves_the_target_unchanged(patches):
     source, target, tris = patches
-    out = DeformationTransfer(target, tris, [3]).transfer(source, source, target[[3]])
+    out = DeformationTransfer(target, tris).transfer(source, source, [3], target[[3]])
     np.testing.assert_allclose(out, target, atol=1e-9)
 
 
@@ -77,7 +77,7 @@ def test_a_local_bend_moves_the_target_where_the_source_moved(patches):
     bump = np.exp(-((source[:, 0] - 4.5) ** 2 + (source[:, 1] - 4.5) ** 2) / 2.0)
     deformed = source + np.c_[np.zeros((len(source), 2)), bump]
     rim = np.flatnonzero((source[:, 0] == 0) | (source[:, 0] == 9) | (source[:, 1] == 0) | (source[:, 1] == 9))
-    out = DeformationTransfer(target, tris, rim).transfer(source, deformed, target[rim])
+    out = DeformationTransfer(target, tris).transfer(source, deformed, rim, target[rim])
     rise = out[:, 2] - target[:, 2]
     assert rise[44] > 0.5 and np.abs(rise[rim]).max() == 0.0
 
@@ -91,9 +91,9 @@ def test_a_degenerate_triangle_gives_no_nan(patches):
     target[c] = (target[a] + target[b]) / 2
     source[c] = (source[a] + source[b]) / 2
     m = 1.2 * rotation((0, 1, 0), 20.0)
-    solver = DeformationTransfer(target, tris, [0])
+    solver = DeformationTransfer(target, tris)
     assert not solver.used[40] and solver.used.sum() >= len(tris) - 6
-    out = solver.transfer(source, source @ m.T, target[[0]] @ m.T)
+    out = solver.transfer(source, source @ m.T, [0], target[[0]] @ m.T)
     assert np.isfinite(out).all()
     far = np.linalg.norm(target - target[c], axis=1) > 3.0
     np.testing.assert_allclose(out[far], (target @ m.T)[far], atol=1e-3)
@@ -110,19 +110,17 @@ def lps():
     """ICT's head, the committed fit's neutral points (ICT's vertex order, cm) and the reshapes."""
     from pxr import Usd, UsdGeom
 
-    from rig.ict.facekit import EXPRESSIONS
     from rig.ict.obj import read_expression_points
-    from rig.scan.expression_transfer import still_skin_vertices, transfer_expressions
+    from rig.scan.expression_transfer import transfer_expressions
     from rig.scan.ict_head import load_ict_head
 
     head, mesh = load_ict_head(FACEKIT)
     stage = Usd.Stage.Open(str(ASSET))
     fitted = np.array(UsdGeom.Mesh(stage.GetPrimAtPath("/ICTFace/Head")).GetPointsAttr().Get(), np.float64)
-    shapes = {n: read_expression_points(FACEKIT / f"{n}.obj", mesh) for n in EXPRESSIONS}
-    still = still_skin_vertices(head.neutral, shapes.values())
+    shapes = {n: read_expression_points(FACEKIT / f"{n}.obj", mesh) for n in ("eyeBlink_L", "eyeBlink_R", "jawOpen")}
     from pipeline.scan_fit import DEFAULT_EXPRESSIONS
 
-    reshapes = {m: transfer_expressions(head.neutral, fitted, m, head.triangles, still)
+    reshapes = {m: transfer_expressions(head.neutral, fitted, m, head.triangles)
                 for m in ("additive", DEFAULT_EXPRESSIONS)}
     return head, fitted, shapes, reshapes, DEFAULT_EXPRESSIONS
 

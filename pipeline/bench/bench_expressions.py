@@ -30,7 +30,7 @@ def run() -> dict:
     from rig.ict.facekit import EXPRESSIONS
     from rig.ict.obj import read_expression_points
     from rig.scan.expression_compare import EXTREME_SHAPES, compare_shape, summarise
-    from rig.scan.expression_transfer import EXPRESSION_METHODS, still_skin_vertices, transfer_expressions
+    from rig.scan.expression_transfer import EXPRESSION_METHODS, transfer_expressions
     from rig.scan.ict_head import load_ict_head
     from rig.scan.landmarks import read_scan_landmarks
     from rig.scan.register import register
@@ -40,11 +40,10 @@ def run() -> dict:
     scan = read_scan_obj(SCAN)
     fitted = register(head, scan, read_scan_landmarks(LANDMARKS, len(scan.points))).fitted_points
     shapes = {n: read_expression_points(FACEKIT / f"{n}.obj", mesh) for n in EXPRESSIONS}
-    still = still_skin_vertices(head.neutral, shapes.values())
     seconds, reshapes = {}, {}
     for method in EXPRESSION_METHODS:
         t0 = time.perf_counter()
-        reshapes[method] = transfer_expressions(head.neutral, fitted, method, head.triangles, still)
+        reshapes[method] = transfer_expressions(head.neutral, fitted, method, head.triangles)
         t1 = time.perf_counter()
         for name, points in shapes.items():
             reshapes[method](name, points)  # cached inside the reshape for the measures below
@@ -52,7 +51,7 @@ def run() -> dict:
     corners = (int(head.landmarks[48]), int(head.landmarks[54]))
     rows = {n: compare_shape(n, head.neutral, p, fitted, head.triangles, reshapes, corners) for n, p in shapes.items()}
     return {"rows": rows, "summary": summarise(rows, reshapes), "seconds": seconds,
-            "extreme_shapes": list(EXTREME_SHAPES), "still_vertices": int(len(still))}
+            "extreme_shapes": list(EXTREME_SHAPES)}
 
 
 def print_table(result: dict) -> None:

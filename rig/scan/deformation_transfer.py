@@ -13,8 +13,10 @@ The energy, per coordinate, is ``sum_j a_j |T_j(x) - S_j|_F^2`` with ``a_j`` the
 triangle's rest area (the paper weights triangles equally; the area weight makes the sum a
 surface integral, so dense and sparse parts of the mesh count by their size) and ``S_j``
 the source's gradient. Anchored vertices are held at given points: that removes the
-translation the gradients cannot see. The normal equations are factorised once for the
-target rest shape and back-solved for every shape (3 right-hand sides each).
+translation the gradients cannot see, and the caller anchors what must not drift (a
+deformation-gradient fit alone spreads a shape's motion, in small amounts, far beyond the
+region the source moved). The normal equations of the free part are factorised per anchor
+set and back-solved (3 right-hand sides).
 
 Degenerate triangles (rest area at or below :data:`DEGENERATE_AREA_RATIO` times the
 median) are left out of the energy, and a tiny pull (:data:`REGULARISE`) towards a
@@ -43,77 +45,114 @@ def triangle_frames(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarr
     return np.stack([e1, e2, e3], axis=2), 0.5 * length
 
 
-def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, triangles: np.ndarray,
+                          rest_inverse: np.ndarray | None = None) -> np.ndarray:
     """(T, 3, 3) per-triangle gradients ``Q = V~ V^-1`` taking ``rest`` onto ``deformed``;
-    the identity where the rest triangle is degenerate (no direction to measure)."""
-    v, area = triangle_frames(rest, triangles)
+    the identity where the rest triangle is degenerate (no direction to measure).
+    rest_inverse: :func:`rest_inverses` of ``rest``, when the caller keeps it."""
+    inv = rest_inverses(rest, triangles) if rest_inverse is None else rest_inverse
     v_def, _ = triangle_frames(deformed, triangles)
-    ok = area > DEGENERATE_AREA_RATIO * max(np.median(area), 1e-300)
-    out = np.broadcast_to(np.eye(3), v.shape).copy()
-    out[ok] = v_def[ok] @ np.linalg.inv(v[ok])
+    out = v_def @ inv
+    degenerate = ~inv.any(axis=(1, 2))
+    out[degenerate] = np.eye(3)
     return out
 
 
-class DeformationTransfer:
-    """The target's factorised least-squares system (module docstring).
+def rest_inverses(rest: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) inverse frames ``V^-1`` of ``rest``; zero for a degenerate triangle."""
+    v, area = triangle_frames(rest, triangles)
+    ok = area > DEGENERATE_AREA_RATIO * max(np.median(area), 1e-300)
+    inv = np.zeros_like(v)
+    inv[ok] = np.linalg.inv(v[ok])
+    return inv
 
-    target_rest: (N, 3); triangles: (T, 3) int into it; anchors: (K,) int vertex indices
-    held at given points (K >= 1 for a definite system). Building it factorises once;
-    :meth:`transfer` then costs one back-solve per shape.
+
+class DeformationTransfer:
+    """The target's least-squares system (module docstring) for one target rest shape.
+
+    target_rest: (N, 3); triangles: (T, 3) int into it. :meth:`transfer` takes the anchored
+    vertices per call; only the triangles touching a free vertex enter the solve (a shape
+    that moves a small region solves a small system), and the factorisation is kept for
+    the last anchor set, so shapes sharing anchors cost one back-solve each.
     """
 
-    def __init__(self, target_rest: np.ndarray, triangles: np.ndarray, anchors: np.ndarray):
+    def __init__(self, target_rest: np.ndarray, triangles: np.ndarray):
         import scipy.sparse as sp
-        from scipy.sparse.linalg import splu
 
         self.points = np.asarray(target_rest, np.float64)
         self.triangles = np.asarray(triangles, np.int64)
         n, t = len(self.points), len(self.triangles)
-        self.anchors = np.unique(np.asarray(anchors, np.int64))
-        if not len(self.anchors):
-            raise ValueError("deformation transfer needs at least one anchored vertex")
         frames, area = triangle_frames(self.points, self.triangles)
         self.used = area > DEGENERATE_AREA_RATIO * max(np.median(area), 1e-300)
         inv = np.zeros_like(frames)
         inv[self.used] = np.linalg.inv(frames[self.used])
-        weight = np.sqrt(np.where(self.used, area, 0.0))
+        self._weight = np.sqrt(np.where(self.used, area, 0.0))
         # row (j, k) of T_j: sum_m E[:, m] inv[m, k], E's columns x2-x1, x3-x1, x4-x1
         cols = np.concatenate([self.triangles, n + np.arange(t)[:, None]], axis=1)  # (T, 4)
         coef = np.empty((t, 3, 4))                                               # (T, k, vertex)
         coef[:, :, 1:] = np.transpose(inv, (0, 2, 1))
         coef[:, :, 0] = -inv.sum(1)
-        coef *= weight[:, None, None]
+        coef *= self._weight[:, None, None]
         rows = np.repeat(np.arange(3 * t), 4)
-        a = sp.csr_matrix((coef.ravel(), (rows, np.repeat(cols, 3, axis=0).ravel())), shape=(3 * t, n + t))
-        free = np.ones(n + t, bool)
-        free[self.anchors] = False
-        self._free = np.flatnonzero(free)
-        self._a_free, self._a_fixed = a[:, self._free].tocsc(), a[:, self.anchors].tocsc()
-        self._weight = weight
+        self._a = sp.csr_matrix((coef.ravel(), (rows, np.repeat(cols, 3, axis=0).ravel())), shape=(3 * t, n + t))
         self._mu = REGULARISE * float(np.median(area))
-        lhs = (self._a_free.T @ self._a_free + self._mu * sp.identity(len(self._free))).tocsc()
-        self._lu = splu(lhs)
+        self._system = None  # (anchor key, rows, free, A_free, A_fixed, LU) of the last anchor set
+        self._source = None  # (source rest, its inverse frames) of the last call
 
-    def transfer(self, source_rest: np.ndarray, source_deformed: np.ndarray, anchor_points: np.ndarray,
-                 guess: np.ndarray | None = None) -> np.ndarray:
+    def _factorised(self, anchors: np.ndarray):
+        """The system for ``anchors`` (sorted unique (K,) int): built and factorised unless
+        it is the last one's."""
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
+
+        key = anchors.tobytes()
+        if self._system is not None and self._system[0] == key:
+            return self._system
+        n, t = len(self.points), len(self.triangles)
+        fixed = np.zeros(n, bool)
+        fixed[anchors] = True
+        tris = np.flatnonzero(~fixed[self.triangles].all(1))                      # touching a free vertex
+        rows = (3 * tris[:, None] + np.arange(3)).ravel()
+        free = np.concatenate([np.flatnonzero(~fixed), n + tris])
+        a_rows = self._a[rows]
+        a_free, a_fixed = a_rows[:, free].tocsc(), a_rows[:, anchors].tocsc()
+        lhs = (a_free.T @ a_free + self._mu * sp.identity(len(free))).tocsc()
+        # the normal matrix is symmetric: a minimum-degree order on A^T + A fills in ~3x less than COLAMD
+        lu = splu(lhs, permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True}) if len(free) else None
+        self._system = (key, rows, free, a_free, a_fixed, lu)
+        return self._system
+
+    def transfer(self, source_rest: np.ndarray, source_deformed: np.ndarray, anchors: np.ndarray,
+                 anchor_points: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
         """The target's deformed points (N, 3) for one source shape.
 
         source_rest, source_deformed: (N, 3), the source's rest and deformed shapes;
-        anchor_points: (K, 3), where the anchors go; guess: (N, 3) that the regularisation
-        leans to (default: the target's rest plus the source's displacement, the additive
-        delta). One back-solve per shape: SuperLU solves 3 columns in ~0.05 s, but many
-        shapes' columns at once run ~5x slower per column, so shapes go one by one.
+        anchors: (K,) vertex indices held at anchor_points (K, 3) (K >= 1: the gradients
+        cannot see a translation); guess: (N, 3) that the regularisation leans to (default:
+        the target's rest plus the source's displacement, the additive delta).
         """
         n, t = len(self.points), len(self.triangles)
-        s = deformation_gradients(source_rest, source_deformed, self.triangles)   # (T, coord, k)
-        rhs = (np.transpose(s, (0, 2, 1)) * self._weight[:, None, None]).reshape(3 * t, 3)
-        rhs = rhs - self._a_fixed @ anchor_points
-        if guess is None:
-            guess = self.points + (source_deformed - source_rest)
-        prior = np.concatenate([guess, self._fourth_vertices(guess)])[self._free]
+        anchors = np.asarray(anchors, np.int64)
+        if not len(anchors):
+            raise ValueError("deformation transfer needs at least one anchored vertex")
+        order = np.argsort(anchors, kind="stable")
+        anchors, anchor_points = anchors[order], np.asarray(anchor_points, np.float64)[order]
+        if len(np.unique(anchors)) != len(anchors):
+            raise ValueError("deformation transfer: an anchored vertex is listed twice")
+        _, rows, free, a_free, a_fixed, lu = self._factorised(anchors)
         x = np.empty((n + t, 3))
-        x[self._free] = self._lu.solve(np.asfortranarray(self._a_free.T @ rhs + self._mu * prior))
-        x[self.anchors] = anchor_points
+        x[anchors] = anchor_points
+        if lu is not None:
+            if self._source is None or not np.array_equal(self._source[0], source_rest):
+                self._source = (np.array(source_rest), rest_inverses(source_rest, self.triangles))
+            s = deformation_gradients(source_rest, source_deformed, self.triangles, self._source[1])  # (T, coord, k)
+            rhs = (np.transpose(s, (0, 2, 1)) * self._weight[:, None, None]).reshape(3 * t, 3)[rows]
+            rhs = rhs - a_fixed @ anchor_points
+            if guess is None:
+                guess = self.points + (source_deformed - source_rest)
+            prior = np.concatenate([guess, self._fourth_vertices(guess)])[free]
+            # one shape at a time: SuperLU solves 3 columns in ~0.05 s, many shapes' at once slower per column
+            x[free] = lu.solve(np.asfortranarray(a_free.T @ rhs + self._mu * prior))
         return x[:n]
 
     def _fourth_vertices(self, points: np.ndarray) -> np.ndarray:

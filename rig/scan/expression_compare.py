@@ -21,7 +21,7 @@ from . import ict_regions as R
 from .closure import eye_visible_fraction, mouth_see_through_fraction
 from .deformation_transfer import flipped_triangles, gradient_error
 from .errors import ScanFitError
-from .expression_transfer import EXPRESSION_METHODS, still_skin_vertices, transfer_expressions
+from .expression_transfer import EXPRESSION_METHODS, transfer_expressions
 
 #: The extreme shapes the methods are judged on (ICT's names; left side where paired).
 EXTREME_SHAPES = ("jawOpen", "mouthFunnel", "mouthPucker", "eyeBlink_L", "eyeBlink_R", "eyeSquint_L",
@@ -86,8 +86,7 @@ def expression_reshape(facekit: Path, head, mesh, fitted: np.ndarray, method: st
         raise ScanFitError(f"expression method {method!r}: expected one of {', '.join(EXPRESSION_METHODS)}")
     shapes = {n: read_expression_points(facekit / f"{n}.obj", mesh) for n in EXPRESSIONS}
     t0 = time.perf_counter()
-    reshape = transfer_expressions(head.neutral, fitted, method, head.triangles,
-                                   still_skin_vertices(head.neutral, shapes.values()))
+    reshape = transfer_expressions(head.neutral, fitted, method, head.triangles)
     reshapes = {"additive": transfer_expressions(head.neutral, fitted), **({method: reshape} if method != "additive" else {})}
     corners = (int(head.landmarks[48]), int(head.landmarks[54]))
     rows = {n: compare_shape(n, head.neutral, p, fitted, head.triangles, reshapes, corners, n in EXTREME_SHAPES)

@@ -13,8 +13,10 @@ placement: ``A M A^-1`` with ``M`` ICT's motion of the part (Kabsch) and ``A`` t
 part's placement from ICT's neutral onto the fitted one.
 
 ``transfer`` (skin): deformation transfer (:mod:`.deformation_transfer`, Sumner & Popovic
-2004) from ICT's neutral and expression onto the fitted neutral, anchored where no ICT
-expression moves the skin. ``mixed``: the same, with the lids (the skin within the
+2004) from ICT's neutral and expression onto the fitted neutral, the skin that the ICT
+shape leaves still (STILL_CM) held in place: anchored only at the back of the head, the
+gradient fit let a smile shift the untouched forehead by 0.7 mm and jawOpen the brows by
+1.7 mm. ``mixed``: the same, with the lids (the skin within the
 eyeball's radius plus ``LID_RIGID_CM`` of its centre, where the fit kept ICT's identity
 lids rigid with the eye) also anchored, at their additive places: deformation transfer
 alone leaves 6-7 % of the eyeball seen through a blink, additive 0-0.2 % (measured on the
@@ -36,7 +38,7 @@ EXPRESSION_METHODS = ("additive", "transfer", "mixed")
 METHOD_TEXT = {"additive": "ICT's additive deltas",
                "transfer": "deformation transfer (Sumner & Popovic 2004)",
                "mixed": "deformation transfer (Sumner & Popovic 2004), the lids held at ICT's additive deltas"}
-#: A skin vertex no ICT expression moves by more than this (cm) anchors the transfer.
+#: A skin vertex the ICT shape moves by no more than this (cm) is held where it is.
 STILL_CM = 1e-4
 
 #: Parts that may move rigidly in an expression: the jaw's teeth, the upper teeth, the eyeballs.
@@ -46,16 +48,6 @@ RIGID_IN_EXPRESSIONS = ((19247, 21450), (17039, 19246), R.EYEBALL_L, R.EYEBALL_R
 RIGID_RESIDUAL_CM = 0.03
 #: ... and as moving at all when some vertex moves more than this (cm).
 MOVES_CM = 1e-4
-
-
-def still_skin_vertices(ict_neutral: np.ndarray, expressions) -> np.ndarray:
-    """(K,) the skin vertices (:data:`.ict_regions.SKIN`) that none of ``expressions``
-    (an iterable of (N, 3) cm ICT shapes) moves by more than STILL_CM."""
-    skin = R.span(R.SKIN)
-    moved = np.zeros(len(skin), bool)
-    for points in expressions:
-        moved |= np.abs(points[skin] - ict_neutral[skin]).max(1) > STILL_CM
-    return skin[~moved]
 
 
 def lid_vertices(fitted_neutral: np.ndarray) -> np.ndarray:
@@ -72,26 +64,23 @@ def lid_vertices(fitted_neutral: np.ndarray) -> np.ndarray:
 
 
 def transfer_expressions(ict_neutral: np.ndarray, fitted_neutral: np.ndarray, method: str = "additive",
-                         triangles: np.ndarray | None = None, still: np.ndarray | None = None):
+                         triangles: np.ndarray | None = None):
     """``reshape(name, points)`` for :func:`rig.ict.importer.import_ict`: the fitted neutral
     for ``"neutral"``, each expression carried as the module docstring says. (N, 3) cm.
 
-    ``transfer`` and ``mixed`` need the head's ``triangles`` (T, 3) and the ``still`` skin
-    vertices (:func:`still_skin_vertices`); the system is factorised once, here (~1 s),
-    and each shape costs one back-solve (~0.1 s).
+    ``transfer`` and ``mixed`` need the head's ``triangles`` (T, 3); each shape solves the
+    region it moves (~0.1-1 s), and a shape asked for again is not solved again.
     """
     if method not in EXPRESSION_METHODS:
         raise ValueError(f"expression method {method!r}: expected one of {', '.join(EXPRESSION_METHODS)}")
     additive = _additive(ict_neutral, fitted_neutral)
     if method == "additive":
         return additive
-    if triangles is None or still is None or not len(still):
-        raise ValueError(f"expression method {method!r} needs the head's triangles and its still skin vertices")
-    hi = R.SKIN[1] + 1
-    skin_tris = triangles[(triangles < hi).all(1)]
-    anchors = still if method == "transfer" else np.union1d(still, lid_vertices(fitted_neutral))
-    solver = DeformationTransfer(fitted_neutral[:hi], skin_tris, anchors)
-
+    if triangles is None:
+        raise ValueError(f"expression method {method!r} needs the head's triangles")
+    skin = R.span(R.SKIN)
+    solver = DeformationTransfer(fitted_neutral[skin], triangles[(triangles <= skin[-1]).all(1)])
+    held = lid_vertices(fitted_neutral) if method == "mixed" else np.zeros(0, np.int64)
     solved: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # name -> (ICT points, result): fit-scan asks twice
 
     def reshape(name: str, points: np.ndarray) -> np.ndarray:
@@ -99,8 +88,13 @@ def transfer_expressions(ict_neutral: np.ndarray, fitted_neutral: np.ndarray, me
             return solved[name][1]
         out = additive(name, points)
         if name != "neutral":
-            out = out.copy()
-            out[:hi] = solver.transfer(ict_neutral[:hi], points[:hi], out[solver.anchors], guess=out[:hi])
+            still = skin[np.abs(points[skin] - ict_neutral[skin]).max(1) <= STILL_CM]
+            anchors = np.union1d(still, held)
+            if not len(anchors):  # a shape moving all the skin: hold its least-moved vertex
+                anchors = skin[[np.argmin(np.abs(points[skin] - ict_neutral[skin]).max(1))]]
+            if len(anchors) < len(skin):
+                out = out.copy()
+                out[skin] = solver.transfer(ict_neutral[skin], points[skin], anchors, out[anchors], guess=out[skin])
         solved[name] = (points, out)
         return out
 
