@@ -28,7 +28,7 @@ import numpy as np
 
 from rig.scan.errors import ScanFitError
 from rig.scan.expression_compare import expression_reshape
-from rig.scan.expression_transfer import METHOD_TEXT, transfer_expressions
+from rig.scan.expression_transfer import EXPRESSION_METHODS, METHOD_TEXT, transfer_expressions
 from rig.scan.ict_head import load_ict_head
 from rig.scan.landmarks import read_scan_landmarks
 from rig.scan.register import FitResult, FitSettings, register
@@ -137,6 +137,8 @@ def fit_scan(scan: str | Path, out_dir: str | Path, *, maps: dict[str, Path] | N
     t0 = time.perf_counter()
     scan = Path(scan)
     out = Path(out_dir)
+    if expressions not in EXPRESSION_METHODS:
+        raise ScanFitError(f"expressions {expressions!r}: expected one of {', '.join(EXPRESSION_METHODS)}", file=scan)
     maps = {k: Path(v) for k, v in (maps or {}).items()}
     mesh = read_scan_obj(scan)
     texture_info = check_textures(maps)

@@ -159,3 +159,15 @@ def test_the_chosen_method_carries_the_jaw_more_faithfully_than_the_deltas(lps):
     assert flipped_triangles(fitted, ours, face_tris).sum() < flipped_triangles(fitted, add, face_tris).sum()
     corners = (int(head.landmarks[48]), int(head.landmarks[54]))
     assert mouth_see_through_fraction(ours, head.triangles, corners) > 0.9
+
+
+def test_an_unknown_expression_method_is_refused_before_anything(tmp_path):
+    """fit-scan's ``expressions`` is checked first: ScanFitError naming the scan and the
+    value, and nothing written."""
+    from pipeline.scan_fit import fit_scan
+    from rig.scan.errors import ScanFitError
+
+    scan, out = tmp_path / "head.obj", tmp_path / "out"
+    with pytest.raises(ScanFitError, match="'warp'") as err:
+        fit_scan(scan, out, expressions="warp")
+    assert str(scan) in str(err.value) and not out.exists()
