@@ -15,7 +15,7 @@ part's placement from ICT's neutral onto the fitted one.
 ``transfer`` (skin): deformation transfer (:mod:`.deformation_transfer`, Sumner & Popovic
 2004) from ICT's neutral and expression onto the fitted neutral, the skin that the ICT
 shape leaves still (STILL_CM) held in place: anchored only at the back of the head, the
-gradient fit let a smile shift the untouched forehead by 0.7 mm and jawOpen the brows by
+gradient fit let mouthSmile_L move skin ICT leaves untouched by up to 0.7 mm, jawOpen by
 1.7 mm. ``mixed``: the same, with the lids (the skin within the
 eyeball's radius plus ``LID_RIGID_CM`` of its centre, where the fit kept ICT's identity
 lids rigid with the eye) also anchored, at their additive places: deformation transfer
