@@ -56,17 +56,22 @@ KEYS = {
 }
 
 
-def author(out_path: Path = HERE / "emotions.usda") -> Path:
+def keyed_shot(out_path: Path, asset: str, keys: dict, first: int, last: int, documentation: str):
+    """A new shot at ``out_path`` (not yet saved; the caller saves it): ``asset``'s ``/ICTFace``
+    referenced at ``/Shot/Character``, its Controls keyed with ``keys`` (DOF -> [(frame,
+    value)]) over ``first``..``last``, and the default shot's camera, lights and render settings
+    copied in (module docstring). Exits naming the asset when it lacks a keyed DOF."""
     from rig.controls import key_dofs
 
-    asset_stage = Usd.Stage.Open(str(HERE / ASSET))
+    asset_stage = Usd.Stage.Open(str(HERE / asset))
     defined = asset_stage.GetPrimAtPath("/ICTFace/Controls").GetAttribute("facerender:dofs").Get()
-    missing = sorted(set(KEYS) - set(defined or ()))
+    missing = sorted(set(keys) - set(defined or ()))
     if missing:
-        raise SystemExit(f"{HERE / ASSET}: the character's controls have no DOFs {missing} (re-import it)")
+        raise SystemExit(f"{HERE / asset}: the character's controls have no DOFs {missing} (re-import or "
+                         "regenerate it)")
 
     # beside the real shots, so the default shot's relative asset path resolves
-    fd, tmp_name = tempfile.mkstemp(dir=HERE, prefix=".emotions_base.", suffix=".usda")
+    fd, tmp_name = tempfile.mkstemp(dir=HERE, prefix=".keyed_base.", suffix=".usda")
     os.close(fd)
     ref_path = Path(tmp_name)
     ref_path.unlink()  # Usd.Stage.CreateNew wants to create it
@@ -75,8 +80,8 @@ def author(out_path: Path = HERE / "emotions.usda") -> Path:
         src = Sdf.Layer.FindOrOpen(str(ref_path))
 
         stage = Usd.Stage.CreateNew(str(out_path))
-        stage.SetStartTimeCode(FIRST)
-        stage.SetEndTimeCode(LAST)
+        stage.SetStartTimeCode(first)
+        stage.SetEndTimeCode(last)
         stage.SetFramesPerSecond(src.framesPerSecond)
         stage.SetTimeCodesPerSecond(src.timeCodesPerSecond)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -84,8 +89,8 @@ def author(out_path: Path = HERE / "emotions.usda") -> Path:
         shot = UsdGeom.Xform.Define(stage, "/Shot")
         stage.SetDefaultPrim(shot.GetPrim())
         char = stage.DefinePrim("/Shot/Character")
-        char.GetReferences().AddReference(ASSET, "/ICTFace")
-        key_dofs(stage, CONTROLS, {name: [(f, v) for f, v in keys] for name, keys in KEYS.items()})
+        char.GetReferences().AddReference(asset, "/ICTFace")
+        key_dofs(stage, CONTROLS, {name: [(f, v) for f, v in k] for name, k in keys.items()})
 
         dst = stage.GetRootLayer()
         for path in ("/Shot/Camera", "/Shot/Lights", "/Render"):
@@ -97,9 +102,14 @@ def author(out_path: Path = HERE / "emotions.usda") -> Path:
         stage.SetMetadata("renderSettingsPrimPath", src.pseudoRoot.GetInfo("renderSettingsPrimPath"))
     finally:
         ref_path.unlink(missing_ok=True)
-    stage.GetRootLayer().documentation = (
+    stage.GetRootLayer().documentation = documentation
+    return stage
+
+
+def author(out_path: Path = HERE / "emotions.usda") -> Path:
+    stage = keyed_shot(out_path, ASSET, KEYS, FIRST, LAST, (
         "facerender emotions shot: ICT FaceKit character (MIT, USC ICT) keyed only through its controls "
-        "(joy, surprise, the valence/arousal axes, a few AUs). Authored by scenes/make_emotions_shot.py")
+        "(joy, surprise, the valence/arousal axes, a few AUs). Authored by scenes/make_emotions_shot.py"))
     stage.Save()
     return out_path
 

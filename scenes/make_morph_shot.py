@@ -13,23 +13,20 @@ repository root after ``make morph``:
 
 from __future__ import annotations
 
-import os
 import sys
-import tempfile
 from pathlib import Path
 
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Gf
 
 HERE = Path(__file__).resolve().parent
 for p in (HERE, HERE.parent):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-import make_default_shot  # noqa: E402  (camera, lights, render settings)
+from make_emotions_shot import keyed_shot  # noqa: E402  (the default shot's camera, lights, settings)
 
 ASSET = "./assets/morph/ict_to_lps.usdc"
 FIRST, LAST = 1, 48
-CONTROLS = "/Shot/Character/Controls"
 # the smile ramps in over the first frames and holds; the morph runs 0 -> 1 while smiling
 KEYS = {
     "joy": [(1, 0), (10, 1), (48, 1)],
@@ -41,47 +38,13 @@ CLOSEUP_ROTATE_X = -3.0
 
 
 def author(out_path: Path = HERE / "morph_smile.usda") -> Path:
-    from rig.controls import key_dofs
-
-    asset_stage = Usd.Stage.Open(str(HERE / ASSET))
-    defined = asset_stage.GetPrimAtPath("/ICTFace/Controls").GetAttribute("facerender:dofs").Get()
-    missing = sorted(set(KEYS) - set(defined or ()))
-    if missing:
-        raise SystemExit(f"{HERE / ASSET}: the character has no DOFs {missing} (make morph)")
-    fd, tmp_name = tempfile.mkstemp(dir=HERE, prefix=".morph_base.", suffix=".usda")
-    os.close(fd)
-    ref_path = Path(tmp_name)
-    ref_path.unlink()
-    try:
-        make_default_shot.author(ref_path)
-        src = Sdf.Layer.FindOrOpen(str(ref_path))
-        stage = Usd.Stage.CreateNew(str(out_path))
-        stage.SetStartTimeCode(FIRST)
-        stage.SetEndTimeCode(LAST)
-        stage.SetFramesPerSecond(src.framesPerSecond)
-        stage.SetTimeCodesPerSecond(src.timeCodesPerSecond)
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, 0.01)
-        shot = UsdGeom.Xform.Define(stage, "/Shot")
-        stage.SetDefaultPrim(shot.GetPrim())
-        char = stage.DefinePrim("/Shot/Character")
-        char.GetReferences().AddReference(ASSET, "/ICTFace")
-        key_dofs(stage, CONTROLS, KEYS)
-        dst = stage.GetRootLayer()
-        for path in ("/Shot/Camera", "/Shot/Lights", "/Render"):
-            Sdf.CreatePrimInLayer(dst, path)
-            if not Sdf.CopySpec(src, path, dst, path):
-                raise SystemExit(f"could not copy {path} from the default shot")
-        stage.SetMetadata("renderSettingsPrimPath", src.pseudoRoot.GetInfo("renderSettingsPrimPath"))
-    finally:
-        ref_path.unlink(missing_ok=True)
+    stage = keyed_shot(out_path, ASSET, KEYS, FIRST, LAST, (
+        "facerender morph shot: the ICT FaceKit head (MIT, USC ICT) smiles and morphs into the ICT rig fitted "
+        "to the Lee Perry-Smith scan (CC BY 3.0, Lee Perry-Smith, triplegangers.com) through its characterMorph "
+        "DOF (shape, joints, maps). Authored by scenes/make_morph_shot.py"))
     cam = stage.GetPrimAtPath("/Shot/Camera")
     cam.GetAttribute("xformOp:translate").Set(Gf.Vec3d(*CLOSEUP_TRANSLATE))
     cam.GetAttribute("xformOp:rotateX").Set(CLOSEUP_ROTATE_X)
-    stage.GetRootLayer().documentation = (
-        "facerender morph shot: the ICT FaceKit head (MIT, USC ICT) smiles and morphs into the ICT rig fitted "
-        "to the Lee Perry-Smith scan (CC BY 3.0, Lee Perry-Smith, triplegangers.com) through its characterMorph "
-        "DOF (shape, joints, maps). Authored by scenes/make_morph_shot.py")
     stage.Save()
     return out_path
 
