@@ -10,7 +10,7 @@
                        [--width W --height H] [--spp N] [--quality preview|final] [--view VIEW]
     facerender status OUTDIR [--json]
     facerender bake IN.usd -o OUT.usd [--frames A-B]
-    facerender import-ict DIR [-o OUT_DIR]
+    facerender import-ict DIR [-o OUT_DIR] [--identities N]
     facerender fit-scan SCAN.obj -o OUT_DIR [--color MAP --specular MAP --normal MAP --displacement MAP]
                         [--landmarks FILE] [--facekit DIR]
     facerender import-capture FILE.csv --character ASSET -o SHOT.usda [--fps 24] [--smooth SECONDS]
@@ -213,7 +213,13 @@ def _cmd_bake(args) -> int:
 def _cmd_import_ict(args) -> int:
     from rig.ict import import_ict
 
-    out = import_ict(args.source, args.output, progress=not args.quiet)
+    from rig.ict.identity_shapes import IDENTITY_COUNT
+
+    identities = IDENTITY_COUNT if args.identities is None else args.identities
+    if identities < 0:
+        print(f"facerender import-ict: error: --identities wants a count >= 0, got {identities}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    out = import_ict(args.source, args.output, progress=not args.quiet, identities=identities)
     print(f"facerender: wrote {out}")
     return 0
 
@@ -394,6 +400,10 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("import-ict", help="convert an ICT FaceKit folder into a UsdSkel character")
     i.add_argument("source", type=Path)
     i.add_argument("-o", "--output", type=Path, default=Path("scenes/assets/ict_face"))
+    i.add_argument("--identities", type=int, default=None, metavar="N",
+                   help="how many of ICT's identity shapes (identities_000-049.npz) become blend shapes and "
+                        "DOFs identity000… (default 10, rig.ict.identity_shapes.IDENTITY_COUNT; ~0.64 MB each; "
+                        "at most the 50 there)")
     i.set_defaults(func=_cmd_import_ict)
 
     f = sub.add_parser("fit-scan", help="fit the ICT rig to a head scan (OBJ with UVs) and write the character")

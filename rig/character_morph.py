@@ -32,8 +32,8 @@ shape: they are ICT's additive basis on either head.
 
 Texture maps: the face's material blends (Mitsuba ``blendbsdf``, the ``blend`` material DOF of
 :mod:`rig.dof`) from the base's ``M_Face`` into a copy of the other's (``M_Face_morphTarget``,
-its image files read from the other asset's folder). Material DOFs name shot paths, so the
-morph character renders where the project's shots put a character (``/Shot/Character``).
+its image files read from the other asset's folder). The DOF names both materials relative to
+the character's SkelRoot (``Looks/M_Face``), so the morph renders wherever a shot references it.
 """
 
 from __future__ import annotations
@@ -62,8 +62,6 @@ OFFSET_EPSILON_CM = 1e-5
 #: ... or whose normal offset differs by more than this (0.57 deg; the shapes' normal offsets
 #: differ by a little everywhere, as the two faces' normals do: 1e-3 would store 2x the points).
 NORMAL_EPSILON = 1e-2
-#: Where the project's shots put their character (scenes/make_*.py): material DOFs name shot paths.
-SHOT_CHARACTER = "/Shot/Character"
 
 
 def _head(stage, file):
@@ -166,7 +164,7 @@ def _fmt(x: float) -> str:
     return f"{x:.9g}"
 
 
-def _morph_dofs(a: _Character, b: _Character, controls, shape_channels: list[str], shot_character: str):
+def _morph_dofs(a: _Character, b: _Character, controls, shape_channels: list[str]):
     """(new Dofs, expressions) of the morph (module docstring)."""
     from .dof import Dof
 
@@ -190,8 +188,8 @@ def _morph_dofs(a: _Character, b: _Character, controls, shape_channels: list[str
         dofs.append(Dof(SHAPE_PREFIX + c, "blendShape", 0.0, lo, hi, True, target=SHAPE_PREFIX + c,
                         doc=f"{c} of {b.path.stem} less {a.path.stem}'s, weighted {c} · {MORPH_DOF}"))
         exprs[SHAPE_PREFIX + c] = f"{c} * {MORPH_DOF}"
-    dofs.append(Dof(MAPS_DOF, "material", 0.0, 0.0, 1.0, True, target=f"{shot_character}/Looks/{SKIN_MATERIAL}",
-                    parameter="blend", blend_with=f"{shot_character}/Looks/{SKIN_MATERIAL}{TARGET_SUFFIX}",
+    dofs.append(Dof(MAPS_DOF, "material", 0.0, 0.0, 1.0, True, target=f"Looks/{SKIN_MATERIAL}",
+                    parameter="blend", blend_with=f"Looks/{SKIN_MATERIAL}{TARGET_SUFFIX}",  # under the SkelRoot
                     doc=f"{MORPH_DOF}'s blend of the face material into {b.path.stem}'s maps"))
     exprs[MAPS_DOF] = MORPH_DOF
     return dofs, exprs
@@ -259,13 +257,10 @@ def _copy_target_material(layer, b: _Character, out_dir: Path, root: str) -> Non
                     prop.connectionPathList.explicitItems = [p.ReplacePrefix(src_path, dst) for p in conns]
 
 
-def write_character_morph(base: str | Path, other: str | Path, out: str | Path, *,
-                          shot_character: str = SHOT_CHARACTER) -> dict:
+def write_character_morph(base: str | Path, other: str | Path, out: str | Path) -> dict:
     """Write ``out`` (a .usdc sublayering ``base``, relative path): ``base`` (a character
     asset) with the ``characterMorph`` DOF into ``other`` (same topology and joints). Returns
-    figures for the report: rest offset sizes, difference shapes and their points.
-    ``shot_character``: the prim where shots reference the character (the maps' blend DOF
-    names shot material paths). Written to a temporary name and renamed: nothing
+    figures for the report: rest offset sizes, difference shapes and their points. Written to a temporary name and renamed: nothing
     half-written. RigError naming the file for characters that cannot morph."""
     from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
@@ -300,7 +295,7 @@ def write_character_morph(base: str | Path, other: str | Path, out: str | Path, 
         binding.CreateBlendShapeTargetsRel().SetTargets(
             [Sdf.Path(t) for t in a.targets] + [Sdf.Path(f"{root}/BlendShapes/{n}") for n in names[len(a.channels):]])
         _copy_target_material(layer, b, out.parent, root)
-        dofs, exprs = _morph_dofs(a, b, controls, channels, shot_character)
+        dofs, exprs = _morph_dofs(a, b, controls, channels)
         table = DofTable(tuple(controls.table) + tuple(dofs))
         rigs = []
         for spec in controls.rigs.values():

@@ -171,7 +171,11 @@ def _scanned_detail(mesh: MeshTopology, layout: UVLayout, material: Material, te
     disp = material.textures.get("displacement")
     if disp is not None:
         height = decode(disp, False, R)[..., 0] * layout.filled_np
-        sizes = texel_sizes(layout, layout.interpolate_np(mesh.rest_points))
+        # a floor of a quarter of the typical texel: in the layout's padding the rest positions
+        # repeat (size ~0) while the scan's own gutter does not, and the slopes there blew up
+        # (|∂h/∂u| up to ~450 in 0.1 % of the texels: normals in the tangent plane, fireflies)
+        floor = 0.25 * texel_size_cm(mesh, layout)
+        sizes = tuple(np.maximum(t, floor) for t in texel_sizes(layout, layout.interpolate_np(mesh.rest_points)))
         out["normal"] = height_to_normal(pores + texture_set.lines + height, *sizes)
         out["height"] = height
     return out

@@ -199,7 +199,7 @@ def test_info_lists_the_identity_family_and_the_morph(rigs):
     assert "identity000…009  10 blendShape DOFs  [-3, 3]" in text
     assert "morph_<shape> for 57 shapes" in text
     assert "characterMorph -> shapes: characterMorphRest" in text
-    assert "blend with /Shot/Character/Looks/M_Face_morphTarget <- characterMorphMaps" in text
+    assert "material Looks/M_Face (under /ICTFace): blend with Looks/M_Face_morphTarget <- characterMorphMaps" in text
     assert "identity004 " not in text  # not listed one by one
 
 

@@ -135,3 +135,12 @@ def test_a_warning_is_one_line_naming_the_command(tmp_path):
     lines = [line for line in proc.stderr.splitlines() if "Prop" in line]
     assert lines and all(line.startswith("facerender render: warning: ") for line in lines), proc.stderr
     assert "warnings.warn" not in proc.stderr and "UserWarning" not in proc.stderr, proc.stderr
+
+
+def test_import_ict_refuses_a_negative_identity_count(tmp_path, capsys):
+    """``--identities`` counts ICT's identity shapes to write: a negative count is exit 2 naming the
+    option, before anything is read or written."""
+    out = tmp_path / "ict"
+    assert main(["import-ict", str(tmp_path), "-o", str(out), "--identities", "-1"]) == EXIT_BAD_INPUT
+    assert "--identities" in capsys.readouterr().err
+    assert not out.exists()

@@ -136,9 +136,13 @@ def test_denoise_brings_a_noisy_frame_closer_to_many_samples(tmp_path):
     before, after = _rmse(noisy[..., :3], reference[..., :3], face), _rmse(denoised[..., :3], reference[..., :3], face)
     print(f"face RMSE vs 64 spp: 4 spp {before:.5f}, denoised {after:.5f}, gain {before / after:.2f}x")
     assert before > MIN_DENOISE_GAIN * after
-    # No shift of the face's level (a bias the RMSE could hide): within 3 % of the reference.
-    np.testing.assert_allclose(denoised[..., :3][face].mean(axis=0), reference[..., :3][face].mean(axis=0),
-                               rtol=0.03)
+    # No shift of the face's level (a bias the RMSE could hide): the denoiser keeps its input's
+    # mean over the face within 2 % (against the noisy frame it was given, not the 64-spp one:
+    # at 4 spp the face's mean itself carries ~2-3 % of sample noise, which is not the denoiser's).
+    print("face mean: noisy", noisy[..., :3][face].mean(axis=0), "denoised", denoised[..., :3][face].mean(axis=0),
+          "64 spp", reference[..., :3][face].mean(axis=0))
+    np.testing.assert_allclose(denoised[..., :3][face].mean(axis=0), noisy[..., :3][face].mean(axis=0),
+                               rtol=0.02)
 
 
 # --- determinism across thread counts -----------------------------------------------------------

@@ -118,5 +118,6 @@ def test_the_scanned_character_reads_its_specular_and_displacement_through_usd()
     # the relief is in the pore normals: their x follows the height's downhill slope along +u
     height = decode(face.textures["displacement"], False, R)[..., 0]
     slope = -np.gradient(height, axis=1)
-    n = np.asarray(skin.maps["normal"])
-    assert np.corrcoef(n[..., 0][covered], slope[covered])[0, 1] > 0.3
+    # (the fused per-frame maps keep the pore normal as its height gradient, -n.x / n.z along +u)
+    nx = -np.asarray(skin.fused.static["slope_x"], np.float32).reshape(R, R)
+    assert np.corrcoef(nx[covered], slope[covered])[0, 1] > 0.3

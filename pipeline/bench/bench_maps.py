@@ -174,8 +174,10 @@ def _time_reference(layout, device_maps, strain_layout, values, points, tint) ->
 
 
 def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3, as_json: bool = False,
-        asset=ICT_ASSET, out=sys.stdout, reference_frames: int = 0) -> dict:
-    """Measure; print a table (or one JSON object); return the figures."""
+        asset=ICT_ASSET, out=None, reference_frames: int = 0) -> dict:
+    """Measure; print a table (or one JSON object) to ``out`` (None: the current ``sys.stdout``);
+    return the figures."""
+    out = sys.stdout if out is None else out
     from rig.rig import Rig
     from rig.strain import StrainLayout
     from shading.fused_maps import FusedMaps, static_arrays

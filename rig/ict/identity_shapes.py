@@ -53,6 +53,10 @@ def read_identity_deltas(src: Path, num_points: int, count: int = IDENTITY_COUNT
     if deltas.ndim != 3 or deltas.shape[1:] != (num_points, 3) or len(names) != len(deltas):
         raise IctImportError(f"{path}: deltas have shape {deltas.shape} ({len(names)} names); "
                              f"want (K, {num_points}, 3) for the neutral's {num_points} points")
+    if count > len(deltas):
+        import warnings
+
+        warnings.warn(f"{path}: {count} identity shapes asked for, the file has {len(deltas)}: writing those")
     count = min(count, len(deltas))
     for n in names[:count]:
         if not is_identity(n):
