@@ -9,14 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shading.colour import colour
+from face_regions import region_lab
 
 REPO = Path(__file__).resolve().parents[1]
 ICT = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
-
-
-def _lab(rgb):
-    return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(np.clip(rgb, 0, None), apply_cctf_decoding=False))
 
 
 def test_pallor_blending_lowers_the_blood_and_matches_numpy():
@@ -90,34 +86,7 @@ def test_fear_pales_the_cheeks_where_joy_flushes_them_and_the_forehead_stays(tmp
     """Preview, 96², the beauty pass: the cheeks' a* rises with joy (its smile's blush) and falls
     with fear (its pallor), by a visible amount; fear also lightens them (L* up); the forehead
     does not redden (fear's AU4 carries the brow lowerer's blush, which the pallor offsets)."""
-    from pipeline.render.frame_loop import RenderOptions, ShotRenderer
-
-    renderer = ShotRenderer(_shot(tmp_path), RenderOptions(width=96, height=96, spp=16, texture_resolution=256,
-                                                           denoise=False))
-    renderer._ensure_scene()
-    handle, rig = renderer._handle, renderer._rig
-    geometry = rig.evaluate(np.array([1, 2, 3], np.float64), space="world")
-    mesh_from_world = np.linalg.inv(rig.meshes[0].world_from_mesh)
-    frames = []
-    for i, frame in enumerate((1, 2, 3)):
-        handle.set_frame(geometry, i, frame - renderer.shot.frame_start)
-        beauty, layers = handle.render_layers(seed=3, aovs=("P", "materialId"))
-        frames.append((np.asarray(beauty)[..., :3], layers))
-
-    def region(layers, box):
-        P = layers["P"] @ mesh_from_world[:3, :3].T + mesh_from_world[:3, 3]
-        (xa, xb), (ya, yb), (za, zb) = box
-        x, y, z = P[..., 0], P[..., 1], P[..., 2]
-        return (layers["materialId"][..., 0] == 1) & (np.abs(x) > xa) & (np.abs(x) < xb) & (y > ya) & (y < yb) \
-            & (z > za) & (z < zb)
-
-    cheeks, forehead = ((2.0, 6.0), (-1.5, 2.5), (7.0, 20.0)), ((0.0, 3.0), (6.5, 11.0), (6.0, 20.0))
-    lab = {}
-    for name, box in (("cheeks", cheeks), ("forehead", forehead)):
-        for k, (beauty, layers) in enumerate(frames):
-            m = region(layers, box)
-            assert m.sum() > 40, f"{name}: too few pixels at frame {k + 1}"
-            lab[name, k] = _lab(beauty[m].mean(axis=0))
+    lab = region_lab(_shot(tmp_path), (1, 2, 3))
     joy = lab["cheeks", 1][1] - lab["cheeks", 0][1]
     fear = lab["cheeks", 2][1] - lab["cheeks", 0][1]
     fear_forehead = lab["forehead", 2][1] - lab["forehead", 0][1]

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 from rig.usd_import import load_character
-from shading.colour import colour
 from shading.skin_appearance import (REGION_CHROMOPHORES, appearance_maps, read_region_file, region_weights,
                                      ear_centres, with_scanned_albedo)
 from shading.skin_spectral import appearance_lut, fit_chromophores, lut_lookup_np, skin_rgb
 from shading.skin_textures import Landmarks
 from shading.uv_layout import UVLayout
+
+from face_regions import region_lab
 
 REPO = Path(__file__).resolve().parents[1]
 ICT = REPO / "scenes" / "assets" / "ict_face" / "ict_face.usdc"
@@ -120,18 +121,12 @@ def test_region_files_override_and_name_what_is_wrong(tmp_path):
             read_region_file(bad)
 
 
-def _lab(rgb):
-    return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(np.clip(rgb, 0, None), apply_cctf_decoding=False))
-
-
 def test_blush_raises_the_cheeks_a_star_in_a_render_and_leaves_the_forehead(tmp_path):
     """The emotions shot at frame 16 (joy) with its whole-face ``flush`` keyed to 0, so only
     the smile's and the cheek raiser's blush remain: in the rendered image (preview, 96²,
     the beauty pass, not an AOV), the cheeks' CIELAB a* rises by a visible amount and the
     forehead's stays within the noise of a re-render."""
     from pxr import Usd
-
-    from pipeline.render.frame_loop import RenderOptions, ShotRenderer
 
     src = REPO / "scenes" / "emotions.usda"
     shot = tmp_path / "joy_no_flush.usda"
@@ -147,31 +142,8 @@ def test_blush_raises_the_cheeks_a_star_in_a_render_and_leaves_the_forehead(tmp_
     flush.Set(0.0)
     stage.GetRootLayer().Save()
 
-    renderer = ShotRenderer(shot, RenderOptions(width=96, height=96, spp=16, texture_resolution=256, denoise=False))
-    renderer._ensure_scene()
-    handle, rig = renderer._handle, renderer._rig
-    geometry = rig.evaluate(np.array([1, 16], np.float64), space="world")
-    mesh_from_world = np.linalg.inv(rig.meshes[0].world_from_mesh)
-    frames = []
-    for i, frame in enumerate((1, 16)):
-        handle.set_frame(geometry, i, frame - renderer.shot.frame_start)
-        beauty, layers = handle.render_layers(seed=3, aovs=("P", "materialId"))
-        frames.append((np.asarray(beauty)[..., :3], layers))
-
-    def region(layers, box):
-        P = layers["P"] @ mesh_from_world[:3, :3].T + mesh_from_world[:3, 3]
-        (xa, xb), (ya, yb), (za, zb) = box
-        x, y, z = P[..., 0], P[..., 1], P[..., 2]
-        return (layers["materialId"][..., 0] == 1) & (np.abs(x) > xa) & (np.abs(x) < xb) & (y > ya) & (y < yb) \
-            & (z > za) & (z < zb)
-
-    cheeks, forehead = ((2.0, 6.0), (-1.5, 2.5), (7.0, 20.0)), ((0.0, 3.0), (6.5, 11.0), (6.0, 20.0))
-    a_star = {}
-    for name, box in (("cheeks", cheeks), ("forehead", forehead)):
-        for k, (beauty, layers) in enumerate(frames):
-            m = region(layers, box)
-            assert m.sum() > 40, f"{name}: too few pixels"
-            a_star[name, k] = float(_lab(beauty[m].mean(axis=0))[1])
+    lab = region_lab(shot, (1, 16))
+    a_star = {key: float(v[1]) for key, v in lab.items()}
     d_cheek = a_star["cheeks", 1] - a_star["cheeks", 0]
     d_forehead = a_star["forehead", 1] - a_star["forehead", 0]
     print(f"a*: cheeks {a_star['cheeks', 0]:.2f} -> {a_star['cheeks', 1]:.2f}, "
