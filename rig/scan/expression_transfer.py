@@ -56,9 +56,7 @@ def lid_vertices(fitted_neutral: np.ndarray) -> np.ndarray:
     skin = R.span(R.SKIN)
     near = np.zeros(len(skin), bool)
     for eye in (R.EYEBALL_L, R.EYEBALL_R):
-        ball = fitted_neutral[R.span(eye)]
-        centre = ball.mean(0)
-        radius = np.linalg.norm(ball - centre, axis=1).max()
+        centre, radius = R.eyeball_sphere(fitted_neutral, eye)
         near |= np.linalg.norm(fitted_neutral[skin] - centre, axis=1) < radius + LID_RIGID_CM
     return skin[near]
 

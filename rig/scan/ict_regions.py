@@ -30,6 +30,14 @@ def span(r: tuple[int, int]) -> np.ndarray:
     return np.arange(r[0], r[1] + 1)
 
 
+def eyeball_sphere(points: np.ndarray, ball: tuple[int, int]) -> tuple[np.ndarray, float]:
+    """(centre (3,), radius) of the eyeball ``ball`` (a range, e.g. :data:`EYEBALL_L`) in
+    ``points`` (N, 3): its vertices' mean and their largest distance from it."""
+    v = points[span(ball)]
+    centre = v.mean(0)
+    return centre, float(np.linalg.norm(v - centre, axis=1).max())
+
+
 #: Parts that follow the skin rigidly: name -> (ranges of the part, ranges of the skin anchoring it).
 RIGID_PARTS: dict[str, tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...]]] = {
     "eye_L": ((EYEBALL_L, LACRIMAL_L, EYE_BLEND_L, OCCLUSION_L, LASHES_L), (EYE_SOCKET_L,)),

@@ -205,9 +205,7 @@ def _data_mask(x_id: np.ndarray) -> np.ndarray:
     data = R.span(R.DATA)
     keep = np.ones(len(data), bool)
     for eye in (R.EYEBALL_L, R.EYEBALL_R):
-        ball = x_id[R.span(eye)]
-        centre = ball.mean(0)
-        radius = np.linalg.norm(ball - centre, axis=1).max()
+        centre, radius = R.eyeball_sphere(x_id, eye)
         keep &= np.linalg.norm(x_id[data] - centre, axis=1) > radius + 0.25
     from scipy.spatial import cKDTree
 
@@ -279,9 +277,7 @@ def _follow_rigidly(x_id: np.ndarray, fitted: np.ndarray) -> np.ndarray:
         v = np.concatenate([R.span(r) for r in parts])
         out[v] = x_id[v] @ rot.T + t
         if name.startswith("eye"):
-            ball = x_id[R.span(parts[0])]
-            centre = ball.mean(0)
-            radius = np.linalg.norm(ball - centre, axis=1).max()
+            centre, radius = R.eyeball_sphere(x_id, parts[0])
             d = np.linalg.norm(x_id[face] - centre, axis=1) - radius - LID_RIGID_CM
             w = np.clip(1.0 - d / LID_BLEND_CM, 0.0, 1.0)[:, None]
             w = w * w * (3 - 2 * w)  # smoothstep: no crease where the blend ends
