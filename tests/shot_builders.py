@@ -259,3 +259,20 @@ def two_character_shot(path: Path, frames: tuple[int, int] = (1, 3)) -> Path:
     settings.GetPrim().CreateAttribute("facerender:samplesPerPixel", Sdf.ValueTypeNames.Int).Set(4)
     stage.Save()
     return path
+
+
+def render_through_handle(path, frames, options, render):
+    """(scene handle, [render(handle) per frame]): ``path`` loaded once by a ShotRenderer with
+    ``options``, its rig evaluated for ``frames``, each frame set on the handle and drawn by
+    ``render`` (e.g. ``lambda h: h.render_beauty(seed, spp)``), as the frame loop does."""
+    from pipeline.render.frame_loop import ShotRenderer
+
+    renderer = ShotRenderer(path, options)
+    renderer._ensure_scene(frames)
+    handle = renderer._handle
+    geometry = renderer.evaluate(list(frames))
+    out = []
+    for i, frame in enumerate(frames):
+        handle.set_frame(geometry, i, frame - renderer.shot.frame_start)
+        out.append(render(handle))
+    return handle, out

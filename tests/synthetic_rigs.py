@@ -581,3 +581,11 @@ def assert_matches_usdskel(rig, oracle, times, skel_root):
         if wn is not None:
             assert np.abs(gn - wn).max() <= 2e-5, path
     return got
+
+
+def rotation(axis, degrees: float) -> np.ndarray:
+    """(3, 3) rotation by ``degrees`` about ``axis`` (Rodrigues), for synthetic motions."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    t = np.radians(degrees)
+    return np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * k @ k

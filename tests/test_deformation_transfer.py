@@ -12,6 +12,7 @@ import pytest
 
 from rig.scan import ict_regions as R
 from rig.scan.deformation_transfer import DeformationTransfer, deformation_gradients, gradient_error
+from synthetic_rigs import rotation
 
 REPO = Path(__file__).resolve().parents[1]
 FACEKIT = REPO.parent / "shared" / "assets" / "ict-facekit"
@@ -25,13 +26,6 @@ def grid_patch(m: int = 10) -> tuple[np.ndarray, np.ndarray]:
     a = (np.arange(m - 1)[:, None] * m + np.arange(m - 1)[None, :]).ravel()
     tris = np.concatenate([np.c_[a, a + 1, a + m + 1], np.c_[a, a + m + 1, a + m]])
     return points, tris
-
-
-def rotation(axis, degrees: float) -> np.ndarray:
-    a = np.asarray(axis, float) / np.linalg.norm(axis)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    t = np.radians(degrees)
-    return np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * k @ k
 
 
 @pytest.fixture(scope="module")

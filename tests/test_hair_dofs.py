@@ -19,7 +19,7 @@ from pipeline.shot.data import ShotError
 from rig.controls import RigSpec, key_dofs, write_controls
 from rig.dof import Dof, DofTable
 from rig.errors import RigError
-from shot_builders import tiny_shot
+from shot_builders import render_through_handle, tiny_shot
 
 SEED = 3
 SIZE = dict(width=48, height=48, spp=8)
@@ -69,15 +69,8 @@ def free_hair_shot(path, dofs, keys, *, eumelanin=EU, pheomelanin=PHEO, colour=N
 
 def render(path, frames):
     """[(rgba (H, W, 4), layers)] of ``frames`` through the scene handle, all with SEED."""
-    renderer = ShotRenderer(path, RenderOptions(**SIZE, progress=False))
-    renderer._ensure_scene(frames)
-    handle = renderer._handle
-    geometry = renderer.evaluate(list(frames))
-    out = []
-    for i, frame in enumerate(frames):
-        handle.set_frame(geometry, i, frame - renderer.shot.frame_start)
-        out.append(handle.render_beauty(SEED, SIZE["spp"]))
-    return out
+    return render_through_handle(path, frames, RenderOptions(**SIZE, progress=False),
+                                 lambda handle: handle.render_beauty(SEED, SIZE["spp"]))[1]
 
 
 MELANIN = Dof("hairDark", "hair", default=1.0, target=HAIR, parameter="melanin")

@@ -8,7 +8,6 @@ The ICT data come from ../shared/assets/ict-facekit; tests that need them skip w
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from rig.scan import ict_regions as R
 from rig.scan.errors import ScanFitError
 from rig.scan.register import FitSettings, register
 from rig.scan.scan_mesh import read_scan_obj
+from synthetic_rigs import rotation
 
 REPO = Path(__file__).resolve().parents[1]
 FACEKIT = REPO.parent / "shared" / "assets" / "ict-facekit"
@@ -46,13 +46,6 @@ def write_obj(path: Path, points: np.ndarray, triangles: np.ndarray, uv: bool = 
         lines += [f"f {a} {b} {c}" for a, b, c in triangles + 1]
     path.write_text("\n".join(lines) + "\n")
     return path
-
-
-def rotation(axis, degrees: float) -> np.ndarray:
-    a = np.asarray(axis, float) / np.linalg.norm(axis)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    t = math.radians(degrees)
-    return np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * k @ k
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from pipeline.render.frame_loop import RenderOptions, ShotRenderer, render_shot
 from pipeline.shot.data import ShotError
 from rig.controls import RigSpec, key_dofs, write_controls
 from rig.dof import Dof, DofTable
-from shot_builders import two_character_shot
+from shot_builders import render_through_handle, two_character_shot
 
 CHARACTERS = ("/Shot/Left", "/Shot/Right")
 TINT = (0.3, 1.0, 0.6)
@@ -53,14 +53,8 @@ def driven_pair(folder, keys: dict, dofs=DOFS, shot_materials=(), colour=(0.6, 0
 def render_pair(path, frames):
     """(handle, [rgba per frame]) rendered through the scene handle with SEED; the objectId masks of
     the characters (at frame 1: nothing moves)."""
-    renderer = ShotRenderer(path, RenderOptions(progress=False))
-    renderer._ensure_scene(frames)
-    handle = renderer._handle
-    geometry = renderer.evaluate(list(frames))
-    out = []
-    for i, f in enumerate(frames):
-        handle.set_frame(geometry, i, f - renderer.shot.frame_start)
-        out.append(handle.render_layers(SEED, ("objectId",)))
+    handle, out = render_through_handle(path, frames, RenderOptions(progress=False),
+                                        lambda h: h.render_layers(SEED, ("objectId",)))
     ids = {name: i for i, name in handle.object_names.items()}
     layers = out[0][1]
     masks = {c: (layers["objectId"][..., 0] == ids[f"{c}/Geo"]) & (out[0][0][..., 3] == 1) for c in CHARACTERS}
