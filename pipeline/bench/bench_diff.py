@@ -30,8 +30,8 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"--size wants WxH, e.g. 1920x1080, got {text!r}") from None
-    if w < 16 or h < 16:
-        raise argparse.ArgumentTypeError(f"--size wants at least 16x16, got {text!r}")
+    if w < 16 or h < 16 or w > 16384 or h > 16384:  # two float32 RGBA frames of 16k² are 8 GB
+        raise argparse.ArgumentTypeError(f"--size wants 16x16 to 16384x16384, got {text!r}")
     return w, h
 
 
