@@ -16,6 +16,7 @@
     facerender import-capture FILE.csv --character ASSET -o SHOT.usda [--fps 24] [--smooth SECONDS]
                               [--start FRAME] [--timecode-rate RATE]
     facerender info SHOT_OR_ASSET
+    facerender cache [list|prune|clear] [--json]
     facerender diff REFERENCE TEST [...]      (pipeline/review/diff_cli.py)
     facerender bless RENDERS REFERENCES [...] (pipeline/review/bless.py)
     facerender bench rig [--json] [--frames 1,240]
@@ -207,6 +208,38 @@ def _cmd_bake(args) -> int:
     frames = parse_frame_range(args.frames) if args.frames else None
     out = bake_usd(args.input, args.output, frames, progress=not args.quiet, shot_frames=True)
     print(f"facerender: baked {args.input} -> {out}")
+    return 0
+
+
+def _cmd_cache(args) -> int:
+    import json
+    import time
+
+    from shading import map_cache
+
+    limit = map_cache.max_bytes()
+    if args.action == "clear":
+        gone = map_cache.entries()
+        for e in gone:
+            map_cache.remove(e.path)
+        map_cache.prune(None)
+    else:
+        gone = map_cache.prune(limit) if args.action == "prune" else []
+    left = map_cache.entries()
+    if args.json:
+        print(json.dumps({"dir": str(map_cache.cache_dir()), "limit_bytes": limit,
+                          "removed": [{"name": e.path.name, "bytes": e.size} for e in gone],
+                          "entries": [{"name": e.path.name, "bytes": e.size, "last_used": e.last_used}
+                                      for e in left]}, indent=1))
+        return 0
+    gb = lambda n: f"{n / 1e9:.2f} GB"  # noqa: E731
+    count = lambda n: f"{n} {'entry' if n == 1 else 'entries'}"  # noqa: E731
+    if gone:
+        print(f"removed {count(len(gone))} ({gb(sum(e.size for e in gone))})")
+    print(f"{map_cache.cache_dir()}: {count(len(left))}, {gb(sum(e.size for e in left))} "
+          f"(limit {'none' if limit is None else gb(limit)}; $FACERENDER_CACHE_MAX_GB)")
+    for e in reversed(left):
+        print(f"  {e.path.name}  {gb(e.size)}  last used {time.strftime('%Y-%m-%d %H:%M', time.localtime(e.last_used))}")
     return 0
 
 
@@ -442,6 +475,12 @@ def build_parser() -> argparse.ArgumentParser:
                                     "expressions in evaluation order, what each control drives")
     n.add_argument("path", type=Path)
     n.set_defaults(func=_cmd_info)
+
+    ca = sub.add_parser("cache", help="list, prune (to $FACERENDER_CACHE_MAX_GB) or clear the film-resolution "
+                                      "face maps cached under ~/.cache/facerender")
+    ca.add_argument("action", nargs="?", choices=("list", "prune", "clear"), default="list")
+    ca.add_argument("--json", action="store_true", help="print the entries as JSON")
+    ca.set_defaults(func=_cmd_cache)
 
     _add_preview_parsers(sub)
 

@@ -15,6 +15,13 @@ Written atomically: into a temporary folder beside it, renamed into place when c
 An entry that cannot be read (truncated, wrong shape) is rebuilt and replaced. Maps below
 :data:`MIN_CACHED_RESOLUTION` are not cached (they build in seconds).
 
+The cache has a size limit (:func:`max_bytes`: ``$FACERENDER_CACHE_MAX_GB``, default
+:data:`DEFAULT_MAX_GB`; 0 means none): each new entry is followed by :func:`prune`, which
+removes the least recently used entries (an entry's use is its ``meta.json``'s mtime,
+touched on every read) until the rest fit, never the one just written, and the temporary
+folders of writers that died. An entry is moved aside before it is deleted, so a reader
+sees it whole or not at all. ``facerender cache list|prune|clear`` shows and trims it.
+
 A cached texture set carries what :class:`shading.skin_shader.SkinTextureSet` uses: the
 maps of :meth:`shading.skin_textures.SkinMaps.arrays`, the sharp lobe and the appearance
 model's maps and base, and (float16) the pore and line heights and the four region weights
@@ -26,14 +33,23 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 MIN_CACHED_RESOLUTION = 2048
+#: the size limit without ``$FACERENDER_CACHE_MAX_GB``: six 4096² entries of ~1.3 GB (the
+#: ICT face, the scanned character, their morph, and a few older code versions)
+DEFAULT_MAX_GB = 8.0
+#: a temporary folder this old belongs to a writer that died (saving an entry takes seconds)
+STALE_TMP_SECONDS = 3600
+ENTRY_PREFIX = "face_maps-"
 #: the modules whose code makes the texture set (their text is part of the key)
 SOURCES = ("skin_textures.py", "skin_appearance.py", "skin_microstructure.py", "skin_specular.py",
            "skin_spectral.py", "solid_noise.py", "uv_layout.py", "colour.py", "map_cache.py")
@@ -52,6 +68,90 @@ def cache_dir() -> Path:
         return Path(os.environ["FACERENDER_CACHE_DIR"])
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "facerender"
+
+
+def max_bytes() -> int | None:
+    """The cache's size limit in bytes (module docstring), or None for no limit; a value
+    that is not a size is an error naming the variable."""
+    raw = os.environ.get("FACERENDER_CACHE_MAX_GB", "").strip()
+    if not raw:
+        return int(DEFAULT_MAX_GB * 1e9)
+    try:
+        gb = float(raw)
+    except ValueError:
+        gb = math.nan
+    if not math.isfinite(gb) or gb < 0:
+        raise ValueError(f"$FACERENDER_CACHE_MAX_GB={raw!r}: expected a size in GB >= 0 (0: no limit)")
+    return None if gb == 0 else int(gb * 1e9)
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    """One complete entry: its folder, its size in bytes, and when it was last written or
+    read (POSIX seconds)."""
+
+    path: Path
+    size: int
+    last_used: float
+
+
+def entries() -> list[CacheEntry]:
+    """The complete entries under :func:`cache_dir`, least recently used first."""
+    root = cache_dir()
+    found = []
+    for folder in root.iterdir() if root.is_dir() else ():
+        if folder.name.startswith(ENTRY_PREFIX) and not folder.name.endswith(".tmp") and folder.is_dir():
+            try:
+                size = sum(f.stat().st_size for f in folder.iterdir())
+                found.append(CacheEntry(folder, size, (folder / "meta.json").stat().st_mtime))
+            except OSError:
+                continue  # being removed by another process, or incomplete
+    return sorted(found, key=lambda e: e.last_used)
+
+
+def remove(folder: Path) -> None:
+    """Delete one entry: renamed aside first (a reader never sees it half deleted)."""
+    aside = Path(tempfile.mkdtemp(prefix=folder.name + ".", suffix=".tmp", dir=folder.parent))
+    try:
+        os.replace(folder, aside / folder.name)
+    except OSError:
+        pass  # already gone
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def prune(limit: int | None, keep=()) -> list[CacheEntry]:
+    """Remove the least recently used entries until the others total at most ``limit``
+    bytes (None: no limit), never a folder in ``keep``, and temporary folders older than
+    :data:`STALE_TMP_SECONDS`. Returns the entries removed."""
+    root = cache_dir()
+    now = time.time()
+    for tmp in root.glob(ENTRY_PREFIX + "*.tmp") if root.is_dir() else ():
+        try:
+            if now - tmp.stat().st_mtime > STALE_TMP_SECONDS:
+                shutil.rmtree(tmp, ignore_errors=True)
+        except OSError:
+            continue
+    if limit is None:
+        return []
+    keep = {Path(k) for k in keep}
+    current = entries()
+    total = sum(e.size for e in current)
+    removed = []
+    for e in current:
+        if total <= limit:
+            break
+        if e.path not in keep:
+            remove(e.path)
+            total -= e.size
+            removed.append(e)
+    return removed
+
+
+def _mark_used(folder: Path) -> None:
+    try:
+        os.utime(folder / "meta.json")
+    except OSError:
+        pass  # a read-only cache: the entry is still usable
 
 
 def _source_digest() -> str:
@@ -81,7 +181,7 @@ def cache_key(mesh, layout, seed: int, tone, chromophores, face_subset: str) -> 
 
 def _entry(mesh, layout, seed, tone, chromophores, face_subset) -> Path:
     key = cache_key(mesh, layout, seed, tone, chromophores, face_subset)
-    return cache_dir() / f"face_maps-{layout.resolution}-{key[:32]}"
+    return cache_dir() / f"{ENTRY_PREFIX}{layout.resolution}-{key[:32]}"
 
 
 def _load(folder: Path, R: int):
@@ -137,16 +237,20 @@ def cached_face_maps(mesh, layout, seed: int, tone_linear, chromophores=None, fa
     if layout.resolution < min_resolution:
         return face_maps(mesh, layout, seed=seed, tone_linear=tone_linear, chromophores=chromophores,
                          face_subset=face_subset)
+    limit = max_bytes()  # a bad $FACERENDER_CACHE_MAX_GB fails here, before minutes of work
     folder = _entry(mesh, layout, seed, tone_linear, chromophores, face_subset)
     if folder.is_dir():
         try:
+            _mark_used(folder)
             return _load(folder, layout.resolution)
         except (OSError, ValueError, KeyError):
             pass  # unreadable: rebuild and replace
     maps = face_maps(mesh, layout, seed=seed, tone_linear=tone_linear, chromophores=chromophores,
                      face_subset=face_subset)
     _store(folder, maps)
+    prune(limit, keep=(folder,))
     return maps
 
 
-__all__ = ["cached_face_maps", "cache_dir", "cache_key", "MIN_CACHED_RESOLUTION"]
+__all__ = ["cached_face_maps", "cache_dir", "cache_key", "entries", "max_bytes", "prune", "remove",
+           "CacheEntry", "MIN_CACHED_RESOLUTION", "DEFAULT_MAX_GB"]
