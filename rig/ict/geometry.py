@@ -84,21 +84,27 @@ def boundary_loops(face_counts: np.ndarray, face_vertex_indices: np.ndarray, fac
     edges = np.sort(np.stack([a, b], 1), axis=1)
     uniq, cnt = np.unique(edges, axis=0, return_counts=True)
     bd = uniq[cnt == 1]
-    # connected components of the boundary edges (union-find)
+    groups = linked_groups((int(u), int(v)) for u, v in bd)
+    return [np.array(sorted(c)) for c in groups.values()]
+
+
+def linked_groups(links) -> dict[int, list[int]]:
+    """Connected components of the integers named in ``links`` (pairs (a, b) joining a
+    and b), by union-find: {representative: members in order of first appearance}."""
     parent: dict[int, int] = {}
 
     def find(x: int) -> int:
         while parent.setdefault(x, x) != x:
-            parent[x] = parent[parent[x]]
+            parent[x] = parent[parent[x]]  # path halving
             x = parent[x]
         return x
 
-    for u, v in bd:
-        parent[find(int(u))] = find(int(v))
-    comps: dict[int, list[int]] = {}
+    for a, b in links:
+        parent[find(a)] = find(b)
+    groups: dict[int, list[int]] = {}
     for x in list(parent):
-        comps.setdefault(find(x), []).append(x)
-    return [np.array(sorted(c)) for c in comps.values()]
+        groups.setdefault(find(x), []).append(x)
+    return groups
 
 
 def ramp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:

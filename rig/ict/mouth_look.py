@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from .facekit import IctImportError
-from .geometry import ramp
+from .geometry import linked_groups, ramp
 from .obj import ObjMesh, group_vertices
 
 TEETH, GUMS_TONGUE, SKIN_BACK = "M_Teeth", "M_GumsTongue", "M_BackHead"
@@ -115,21 +115,12 @@ def _components(mesh: ObjMesh, faces: np.ndarray, indices: np.ndarray) -> list[n
     """Face sets of ``faces`` connected through shared entries of ``indices`` (the
     face-vertex or face-UV index array), largest first."""
     starts = _face_starts(mesh)
-    parent: dict[int, int] = {}
-
-    def find(x: int) -> int:
-        while parent.setdefault(x, x) != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for f in faces:
-        ring = indices[starts[f]:starts[f] + mesh.face_counts[f]]
-        for k in ring[1:]:
-            parent[find(int(ring[0]))] = find(int(k))
+    first = {int(f): int(indices[starts[f]]) for f in faces}  # a face stands for its first entry
+    links = [(first[int(f)], int(k)) for f in faces for k in indices[starts[f]:starts[f] + mesh.face_counts[f]]]
+    of_entry = {x: root for root, members in linked_groups(links).items() for x in members}
     comps: dict[int, list[int]] = {}
     for f in faces:
-        comps.setdefault(find(int(indices[starts[f]])), []).append(int(f))
+        comps.setdefault(of_entry[first[int(f)]], []).append(int(f))
     return sorted((np.array(c, np.int64) for c in comps.values()), key=len, reverse=True)
 
 
