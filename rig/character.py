@@ -259,7 +259,9 @@ class Character:
 
     source: the file it came from (or "<in-memory stage>").
     skel_root: the SkelRoot prim path. animation: None when not animated.
-    meters_per_unit / time_codes_per_second: from the stage.
+    meters_per_unit / time_codes_per_second / frames_per_second: from the stage (frame f
+    is at time code f · time_codes_per_second / frames_per_second, as ``facerender render``
+    numbers frames; :meth:`frame_of` the other way, for errors).
     animated_transforms: the prims (the Skeleton, the meshes or an ancestor of
     theirs) whose transform might be time-varying; () for a static character,
     whose ``world_from_*`` fields are then all there is.
@@ -274,10 +276,20 @@ class Character:
     animation: Animation | None
     meters_per_unit: float = 0.01
     time_codes_per_second: float = 24.0
+    frames_per_second: float = 24.0
     extra: dict = field(default_factory=dict)
     animated_transforms: tuple[str, ...] = ()
     sample_transforms: Callable[[np.ndarray], WorldTransforms] | None = field(default=None, repr=False,
                                                                               compare=False)
+    def frames_of(self, times) -> np.ndarray:
+        """(F,) float64 shot frames of stage time codes ``times`` (the class docstring)."""
+        return np.asarray(times, np.float64) * (self.frames_per_second / self.time_codes_per_second)
+
+    def frame_of(self, t: float) -> str:
+        """How an error names time code ``t``: "frame 12", with "(time code 24)" after it
+        where the stage's time codes are not its frames."""
+        frame = float(self.frames_of(t))
+        return f"frame {frame:g}" if frame == float(t) else f"frame {frame:g} (time code {float(t):g})"
 
 
 __all__ = [

@@ -321,6 +321,16 @@ def _read_dof_animation(attrs: _ControlsAttributes, names: list[str]) -> dict:
     return _read_animation(attrs, [f"{NS}:dof:{n}" for n in names], names)
 
 
+def _first_non_finite(track: Track, stage) -> str:
+    """The first NaN/inf of a DOF's keys and where: "nan at frame 2 (time code 4)"."""
+    i = int(np.flatnonzero(~np.isfinite(track.values))[0])
+    if not len(track.times):
+        return f"its default value is {track.values[i]}"
+    t = float(track.times[i])
+    frame = t * stage.GetFramesPerSecond() / stage.GetTimeCodesPerSecond()
+    return f"{track.values[i]} at frame {frame:g}" + ("" if frame == t else f" (time code {t:g})")
+
+
 def _read_animation(attrs: _ControlsAttributes, attr_names: list[str], keys: list[str]) -> dict:
     """key -> Track of the float attributes ``attr_names`` (one per entry of ``keys``) that
     are keyed or hold one authored value; a non-finite or non-number key is an error."""
@@ -344,7 +354,8 @@ def _read_animation(attrs: _ControlsAttributes, attr_names: list[str], keys: lis
         if tr.values.ndim != 1:
             raise RigError(f"{attr_name} must hold float keys, got a {a.GetTypeName()}", **attrs.where)
         if not np.all(np.isfinite(tr.values)):
-            raise RigError(f"{attr_name} has a non-finite key", **attrs.where)
+            raise RigError(f"{attr_name} has a non-finite key: {_first_non_finite(tr, a.GetPrim().GetStage())}",
+                           **attrs.where)
         animation[n] = tr
     return animation
 
@@ -659,7 +670,7 @@ class ControlledRig:
         if cols and not np.isfinite(a[:, cols]).all():
             row, k = np.argwhere(~np.isfinite(a[:, cols]))[0]
             name = self._free[k][0]
-            at = f"frame {np.atleast_1d(times)[row]:g}" if times is not None else f"row {row}"
+            at = self.character.frame_of(np.atleast_1d(times)[row]) if times is not None else f"row {row}"
             raise RigError(f"DOF {name!r} is {a[row, cols[k]]} at {at} of Φ (DOF values must be finite)",
                            file=self.controls.file, prim=self.controls.prim)
         flat = Float(np.ascontiguousarray(a.T).reshape(-1))  # column-major: column i at [i·F, (i+1)·F)
@@ -671,7 +682,8 @@ class ControlledRig:
             if name in self._clamp:
                 v = dr.clip(v, *self._clamp[name])
             env[name] = v
-        return self.expressions.run_drjit(env, self._clamp, check=True, times=times)
+        frames = None if times is None else self.character.frames_of(np.atleast_1d(times))
+        return self.expressions.run_drjit(env, self._clamp, check=True, frames=frames)
 
     def _output_values(self, phi, times=None) -> np.ndarray:
         """(F, K) float32: the values of the pose-acting DOFs (``self._outputs`` order);

@@ -874,11 +874,11 @@ class ExpressionGraph:
     def targets(self) -> tuple[str, ...]:
         return tuple(e.target for e in self.order)
 
-    def run_drjit(self, env: dict, clamp: dict | None = None, *, check: bool = False, times=None) -> dict:
+    def run_drjit(self, env: dict, clamp: dict | None = None, *, check: bool = False, frames=None) -> dict:
         """The expressions over ``env`` (see the class docstring).
 
         check: refuse a value that is NaN or ±inf at any frame with a RigError naming the DOF,
-        the frame (``times[i]``, (F,) time codes, when given; else the lane i) and the
+        the frame (``frames[i]``, (F,) shot frames, when given; else the lane i) and the
         expression, the first in evaluation order (a NaN spreads to the DOFs computed from it).
         The value is checked before its clamp, which would turn ±inf into a bound. Cost: one
         reduction over the batch for all expressions together; the values stay unevaluated.
@@ -897,10 +897,10 @@ class ExpressionGraph:
                 v = dr.clip(v, lo, hi)
             env[target] = v
         if finite is not None and not dr.all(finite):
-            self._refuse_non_finite(computed, times)
+            self._refuse_non_finite(computed, frames)
         return env
 
-    def _refuse_non_finite(self, computed, times):
+    def _refuse_non_finite(self, computed, frames):
         """The RigError (one line) for the first of ``computed`` ((target, Float)) that is not
         finite somewhere. Only runs when the check failed, so it may copy to the host."""
         for target, v in computed:
@@ -910,8 +910,8 @@ class ExpressionGraph:
                 continue
             i = int(bad[0])
             what = {math.inf: "inf", -math.inf: "-inf"}.get(float(values[i]), "NaN")
-            label = "frame" if times is not None else "row"
-            keys = np.atleast_1d(np.asarray(times, np.float64)) if times is not None else None
+            label = "frame" if frames is not None else "row"
+            keys = np.atleast_1d(np.asarray(frames, np.float64)) if frames is not None else None
             if values.size == 1 and keys is not None and keys.size > 1:  # a value that is the same every frame
                 at = f"every frame ({keys[0]:g} to {keys[-1]:g})"
             elif values.size == 1:

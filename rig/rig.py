@@ -1012,7 +1012,7 @@ def check_frames(rig, times) -> None:
         if bad.any():
             f, k = (int(i) for i in np.argwhere(bad)[0])
             prim = anim.path if anim is not None else character.skeleton.path
-            raise RigError(f"the pose's {name} is {values.reshape(values.shape[0], -1)[f, k]} at frame {t[f]:g} "
+            raise RigError(f"the pose's {name} is {values.reshape(values.shape[0], -1)[f, k]} at {character.frame_of(t[f])} "
                            "(a NaN or inf pose would break the geometry)", file=character.source, prim=prim)
     prepare = getattr(rig, "prepare_transforms", None)
     if prepare is not None:

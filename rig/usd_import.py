@@ -950,7 +950,7 @@ def load_character(source, skel_root: str | None = None) -> Character:
     character = Character(source=file, skel_root=root_path, skeleton=skeleton, meshes=tuple(meshes),
                           animation=animation, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
                           time_codes_per_second=float(stage.GetTimeCodesPerSecond()),
-                          animated_transforms=animated)
+                          frames_per_second=float(stage.GetFramesPerSecond()), animated_transforms=animated)
     if animated:
         # A static character has no hook (and keeps no reference to the stage).
         paths = (skeleton.path, tuple(m.path for m in meshes))

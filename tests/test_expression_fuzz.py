@@ -144,7 +144,7 @@ def outcome(text: str) -> str:
         return "refused"
     env = {n: Float(v) for n, v in zip(("a", "b", "c"), INPUTS)}
     try:
-        out = g.run_drjit(env, {}, check=True, times=FRAMES)
+        out = g.run_drjit(env, {}, check=True, frames=FRAMES)
     except RigError as err:
         msg = str(err)
         assert msg.startswith(f"{FILE}: <{PRIM}>: DOF 'out' is "), msg

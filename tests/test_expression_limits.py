@@ -194,7 +194,7 @@ def test_finite_frames_still_render_and_a_clamp_does_not_hide_inf(tmp_path):
     clamped = DofTable((DOFS[0], Dof("c", minimum=0, maximum=1), DOFS[1]))
     g = ExpressionGraph(clamped, {"c": "log(t - 1)", "lift": "c"}, file="f", prim="/P")
     with pytest.raises(RigError, match="DOF 'c' is -inf at frame 1"):
-        g.run_drjit({"t": Float([1.0, 2.0])}, {"c": (0.0, 1.0)}, check=True, times=[1, 2])
+        g.run_drjit({"t": Float([1.0, 2.0])}, {"c": (0.0, 1.0)}, check=True, frames=[1, 2])
     out = g.run_drjit({"t": Float([1.0, 2.0])}, {"c": (0.0, 1.0)})  # unchecked: IEEE, then clamped
     np.testing.assert_allclose(np.array(out["c"]), [0.0, 0.0])
 

@@ -117,3 +117,33 @@ def test_bake_frames_option_counts_shot_frames(pair, tmp_path):
     out = bake_usd(pair[1], tmp_path / "part.usda", (2, 3), progress=False, shot_frames=True)
     stage = Usd.Stage.Open(str(out))
     assert UsdGeom.Mesh(stage.GetPrimAtPath("/Char/Quad")).GetPointsAttr().GetTimeSamples() == [4.0, 6.0]
+
+
+def _with_lift(stage, expression: str, keys) -> None:
+    """Controls on the tiny shot: a DOF ``t`` keyed ``keys`` ((time code, value)) driving the
+    joint's lift through ``expression``."""
+    from rig.controls import RigSpec, key_dofs, write_controls
+    from rig.dof import Dof, DofTable
+
+    table = DofTable((Dof("t", minimum=-100, maximum=100, clamp=False),
+                      Dof("lift", "translate", minimum=-10, maximum=10, clamp=False, target="j", axis=(0, 1, 0))))
+    prim = write_controls(stage, "/Char", table, [RigSpec("main", table.names, {"lift": "t"})])
+    key_dofs(stage, "/Char/Controls", {"t": keys})
+    prim.GetAttribute("facerender:rig:main:expr:lift").Set(expression)
+    stage.GetRootLayer().Save()
+
+
+@pytest.mark.parametrize("expression, keys, words", [
+    # frame 3 is time code 6: the expression's NaN is named by the frame
+    ("sqrt(2.5 - t)", [(2, 1.0), (4, 2.0), (6, 3.0)], "DOF 'lift' is NaN at frame 3: expression"),
+    # a keyed NaN at time code 4 is frame 2 (found when the keys are read, before any frame)
+    ("t", [(2, 1.0), (4, float("nan")), (6, 3.0)], "facerender:dof:t has a non-finite key: nan at frame 2 (time code 4)"),
+])
+def test_errors_name_the_shot_frame_not_the_time_code(tmp_path, capsys, expression, keys, words):
+    from pipeline.cli import EXIT_BAD_INPUT, main
+
+    shot = tiny_shot(tmp_path / "at48.usda", time_codes_per_second=48)
+    _with_lift(Usd.Stage.Open(str(shot)), expression, keys)
+    code = main(["-q", "render", str(shot), "-o", str(tmp_path / "out"), "--spp", "1"])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT and words in err, err
