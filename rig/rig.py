@@ -91,6 +91,13 @@ On the numpy route (no derivatives) three things keep the work down:
   :meth:`Rig.evaluate` samples the pose straight into numpy (no Pose tensors to
   build and free on the device) and F, Fb are opaque arrays made once.
 
+* Paired output stores (:data:`PAIRED_STORES`, :func:`_scatter_vec3`): the CPU has
+  AVX2 and no AVX-512, so LLVM writes every scatter lane by lane, and the 6 scalar
+  stores per point and frame were 54 % of the F = 240 kernel's CPU time (117 → 54 ms
+  without them, the compute kept: an ablation, load 5). Where F·N is even, each
+  point's 3 floats are one 2-float packet store and one scalar store: same bits,
+  F = 240 0.514 → 0.440 ms/frame of CPU time (bench stage, A/B in one process, load 5).
+
 The kernel is launched in blocks of :data:`BLOCK_SIZE` lanes (drjit's default is
 16,384): at F = 1 the ICT head's 26,719 lanes were two blocks, and on a busy
 machine the call waited for the later of two pool threads.
@@ -154,6 +161,12 @@ PACKET_GATHERS = True
 # the later of two threads; on the shared 2-core machine (load 5-7) 4096 took
 # F = 1 from 5.5 to 3.8-4.5 ms/frame and left F = 240 level (bench_rig A/B, one process).
 BLOCK_SIZE = 4096
+# The numpy route writes each output point / normal as one 2-float packet store and one
+# scalar store (:func:`_scatter_vec3`) where the flat output's size is even (F·N even),
+# instead of three scalar stores: AVX2 has no vector scatter, so LLVM writes a scatter
+# lane by lane, and those stores were half of the F = 240 kernel's CPU time.
+# False: three scalar stores (the same bits; the reference the tests compare against).
+PAIRED_STORES = True
 
 
 # ----------------------------------------------------------------------------
@@ -429,6 +442,22 @@ def _gather_space(xf, f):
     base = f * 21
     v = [dr.gather(Float, xf, base + k) for k in range(21)]
     return [v[0:4], v[4:8], v[8:12]], [v[12:15], v[15:18], v[18:21]]
+
+
+def _scatter_vec3(out, v, item, active, paired: bool):
+    """Inside a kernel: floats ``3·item … 3·item + 2`` of the flat Float ``out`` = the
+    Array3f ``v`` (masked by ``active``). paired (``out``'s size even): the two of them
+    that start at an even float as one 2-float packet store (drjit's packet scatter:
+    a SIMD packet's pairs are transposed and written 8 bytes a lane) and the third as a
+    scalar store, instead of three scalar stores; the same floats land in the same place."""
+    if not paired:
+        dr.scatter(out, v, item, active)
+        return
+    odd = (item & 1) == 1  # 3·item odd: x alone, then (y, z) from an even float
+    first = 3 * item
+    pair = jit.Array2f(dr.select(odd, v[1], v[0]), dr.select(odd, v[2], v[1]))
+    dr.scatter(out, pair, (first + 1) >> 1, active)
+    dr.scatter(out, dr.select(odd, v[0], v[2]), dr.select(odd, first, first + 2), active)
 
 
 def _apply_affine(m, p):
@@ -787,8 +816,10 @@ class Rig:
         if xf is not None:  # (absent for a static character: its inputs, and kernel, as before)
             inputs["xf"] = xf
         with llvm_block_size(BLOCK_SIZE):
+            # (not on the AD route: a packet scatter of differentiable values is not exercised)
+            paired = PAIRED_STORES and host is not None
             if host is None or not FREEZE:
-                p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved)
+                p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved, paired)
             else:
                 # No garbage collection while a frozen function records or replays:
                 # the collector may free another Rig's frozen function then, which
@@ -798,7 +829,7 @@ class Rig:
                 gc.disable()
                 try:
                     p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space,
-                                                                               interleaved)
+                                                                               interleaved, paired)
                 finally:
                     if gc_on:
                         gc.enable()
@@ -831,19 +862,22 @@ class Rig:
             # Closes over plan and the skinning kernel, not over self: no
             # reference cycle through the frozen function (freed with the Rig).
             deform, skin = Rig._deform, plan.skin
-            fn = dr.freeze(lambda inputs, F, B, Fb, space, inter: deform(plan, skin, inputs, F, B, Fb, space, inter),
+            fn = dr.freeze(lambda inputs, F, B, Fb, space, inter, paired:
+                           deform(plan, skin, inputs, F, B, Fb, space, inter, paired),
                            limit=16, warn_after=32)
             self._frozen[key] = fn
         return fn
 
     @staticmethod
-    def _deform(plan: _MeshPlan, skin, inputs: dict, F, B, Fb, space, interleaved: bool = False):
+    def _deform(plan: _MeshPlan, skin, inputs: dict, F, B, Fb, space, interleaved: bool = False,
+                paired: bool = False):
         """The fused morph + skin + output kernel of one mesh: flat (F·N·3)
         points and normals (or None). inputs: rows (12 Float, or one Float of
         16-float records) or None, subw Float (frame-blocked, or with
         ``interleaved`` :func:`rig.morph.interleave_frames_np`'s layout) or None, table (CSR dict) or None, lanes ({count: (element, fb)}),
         F and Fb opaque UInt32, mesh (:meth:`_MeshPlan.arrays`), optionally xf (F·21
-        Float, :func:`_space_rows`: the per-frame output space). Every drjit
+        Float, :func:`_space_rows`: the per-frame output space). paired: write the outputs
+        with :func:`_scatter_vec3`'s paired stores where their size is even. Every drjit
         array it reads comes through ``inputs`` (what a frozen function needs)."""
         rows, subw, table = inputs["rows"], inputs["subw"], inputs["table"]
         F_op, Fb_op = inputs["F"], inputs["Fb"]
@@ -897,13 +931,14 @@ class Rig:
                     infl += (dr.gather(UInt32, mesh["pivot"], point),)
             out_p = dr.empty(Float, F * count * 3) if with_p else None
             out_n = dr.empty(Float, F * count * 3) if with_n else None
+            pair = paired and (F * count) % 2 == 0  # (a packet store needs an even size)
             if B == 1:
                 f = fb
                 p, n = finish(point, f, P[0] if with_p else None, Q[0] if Q is not None else n0, infl)
                 if with_p:
-                    dr.scatter(out_p, p, f * count + slot)
+                    _scatter_vec3(out_p, p, f * count + slot, True, pair)
                 if with_n:
-                    dr.scatter(out_n, n, f * count + slot)
+                    _scatter_vec3(out_n, n, f * count + slot, True, pair)
                 return out_p, out_n
             # B frames per lane: park the accumulators in local memory and loop
             # over them, so the output is written by a single scatter site.
@@ -923,9 +958,9 @@ class Rig:
                 n = (lq[i] if lq is not None else n0) if with_n else None
                 p, n = finish(point, f_safe, p, n, infl)
                 if with_p:
-                    dr.scatter(out_p, p, f * count + slot, active)
+                    _scatter_vec3(out_p, p, f * count + slot, active, pair)
                 if with_n:
-                    dr.scatter(out_n, n, f * count + slot, active)
+                    _scatter_vec3(out_n, n, f * count + slot, active, pair)
                 return (i + 1,)
 
             dr.while_loop((UInt32(0),), lambda i: i < B, body, labels=("i",), label="frames")

@@ -196,3 +196,49 @@ def test_host_layout_reads_the_device_records(full_rig):
         records = np.asarray(plan.csr["entries"])
         assert np.shares_memory(plan.layout.dpos, records)
         assert set(plan.csr) == {"order", "length", "col_ptr", "csr", "entries", "with_normals"}
+
+
+def test_scatter_vec3_paired_writes_what_three_scalar_stores_write():
+    """_scatter_vec3's pair + scalar stores put every item's x, y, z where three scalar
+    stores put them, for items at odd and even floats, masked lanes left untouched."""
+    n = 41  # items; the flat output (3·42 floats, one spare item) has an even size
+    items = UInt32(RNG.permutation(n).astype(np.uint32))
+    v = jit.Array3f(*[Float(RNG.normal(size=n).astype(np.float32)) for _ in range(3)])
+    active = jit.Bool(RNG.uniform(size=n) < 0.8)
+    out = []
+    for paired in (False, True):
+        target = Float(np.full(3 * (n + 1), -7.0, np.float32))
+        rig_mod._scatter_vec3(target, v, items, active, paired)
+        out.append(np.array(target))
+    np.testing.assert_array_equal(out[1], out[0])
+    assert (out[0] != -7.0).sum() == 3 * int(np.count_nonzero(np.array(active)))
+
+
+def _evaluate_stores(rig, times):
+    """(paired, scalar) output stores: rig.evaluate(times) as numpy, each way."""
+    saved = rig_mod.PAIRED_STORES
+    out = []
+    try:
+        for flag in (True, False):
+            rig_mod.PAIRED_STORES = flag
+            out.append([m.numpy() for m in rig.evaluate(times)])
+    finally:
+        rig_mod.PAIRED_STORES = saved
+    return out
+
+
+def test_paired_stores_bit_for_bit(full_rig, ict_asset):
+    """The deformation kernel's paired output stores give the bits of three scalar stores
+    per point: on the synthetic rig (odd and even point counts, faceVarying normals, every
+    frame blocking; an odd F·N keeps the scalar stores) and the ICT head (26,719 points)."""
+    from test_rig_vs_usdskel import with_random_animation
+
+    for times in ([2.5], [0.0, 2.5], [0.0, 4.0, 10.5, 11.0, 3.0], list(np.linspace(0.0, 11.0, 21)),
+                  list(np.linspace(0.0, 11.0, 32))):
+        _assert_same(*_evaluate_stores(full_rig, times))
+    stage = with_random_animation(ict_asset, times=(0.0, 1.0), seed=11)
+    head = Rig.from_usd(stage)
+    for times in ([0.6], list(np.linspace(0.0, 1.0, 18))):
+        paired, scalar = _evaluate_stores(head, times)
+        _assert_same(paired, scalar)
+    assert np.abs(paired[0][0][-1] - paired[0][0][0]).max() > 1e-4  # the head did move
