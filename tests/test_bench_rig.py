@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import statistics
+import time
 
+import numpy as np
 import pytest
 
 from pipeline.bench import bench_rig
@@ -22,12 +25,15 @@ def test_bench_json_shape_and_agreement(ict_asset, capsys):
         assert all(isinstance(v, float) and v > 0 for v in result[f].values())
         assert result["cold_ms"][f] > 0
         assert result["write_floor"][f] > 0  # the same outputs written by NumPy alone
+        assert set(result["cpu_ms"][f]) == {"project", "usdskel", "numpy"}
+        assert all(v > 0 for v in result["cpu_ms"][f].values())
         for pair in ("project_vs_usdskel", "numpy_vs_usdskel"):
             a = result["agreement"][f][pair]
             # points: 1e-5 × bbox diagonal (float32); normals are unit vectors
             assert a["points"] <= 1e-5 * a["bbox_diagonal"], (f, pair, a)
             assert a["normals"] <= 1e-5, (f, pair, a)
     assert result["repeats"] == 1 and result["machine"]["cpus"] >= 1
+    assert len(result["load"]) == 3
     if result["machine"]["backend"] == "llvm":  # F = 1 with one thread each
         assert set(result["one_thread"]) == {"project", "usdskel"} and min(result["one_thread"].values()) > 0
     assert dr.thread_count() == threads  # the pool is given back its size
@@ -55,3 +61,34 @@ def test_bench_reports_the_expression_overhead(ict_asset, capsys):
     assert ex["expressions"] >= 100 and ex["dofs"] > ex["expressions"]
     table = bench_rig.format_table(result, (3,))
     assert "expressions (F=3" in table and "overhead" in table and "goal <= 10 %" in table
+
+
+class _SleepingPeer:
+    """A peer whose evaluate takes a known wall time (sleeping: no CPU) and logs its calls."""
+
+    def __init__(self, name, seconds, log):
+        self.name, self.seconds, self.log = name, seconds, log
+
+    def evaluate(self, times):
+        self.log.append((self.name, float(times[0])))
+        time.sleep(self.seconds)
+
+
+def test_interleaved_samples_alternate_the_peers_and_time_them():
+    """The bench's timing loop takes one sample of each peer in turn (the first one
+    rotating), each after one untimed call of that peer, the same number of samples each,
+    and measures what a call costs: 8 ms against 2 ms per call of sleep (ratio 4), no CPU."""
+    log = []
+    peers = {"slow": _SleepingPeer("slow", 0.008, log), "fast": _SleepingPeer("fast", 0.002, log)}
+    wall, cpu = bench_rig.interleaved_samples(peers, repeats=4, calls=3, f_count=2,
+                                             times_for=lambda i: np.array([float(i)]), pause=0.0)
+    assert [len(v) for v in wall.values()] == [4, 4] and [len(v) for v in cpu.values()] == [4, 4]
+    order = [name for name, _ in log]
+    # per sample: one untimed call, then 3 timed ones; the first peer alternates
+    assert order == ["slow"] * 4 + ["fast"] * 4 + ["fast"] * 4 + ["slow"] * 4 + \
+        ["slow"] * 4 + ["fast"] * 4 + ["fast"] * 4 + ["slow"] * 4
+    assert [t for name, t in log[:4]] == [3.0, 0.0, 1.0, 2.0]  # untimed call on other frames
+    ratio = statistics.median(wall["slow"]) / statistics.median(wall["fast"])
+    assert 2.5 < ratio < 4.5, ratio  # ms per frame: 8/2 and 2/2 over F = 2
+    assert 3.9 < statistics.median(wall["slow"]) < 8.0
+    assert max(max(v) for v in cpu.values()) < 1.0  # sleeping costs (almost) no CPU time

@@ -22,7 +22,11 @@ project evaluates with ``attributes=False``.
 - ``numpy``: :mod:`rig.numpy_reference`, pose sampled with pxr then NumPy
   deformation, batched over the F frames.
 
-The median of ``repeats`` runs is reported, in ms per frame. Both sides end
+The median of ``repeats`` samples is reported, in ms per frame, the peers' samples
+interleaved (one of each in turn, the first peer rotating), each after a pause and
+one untimed call of that peer; beside it each peer's process CPU time per frame
+(``cpu_ms``: on a machine shared with other jobs, wall time is mostly waiting for a
+core, and CPU time says what the work costs). Both sides end
 with the points and normals of all F frames in host memory: UsdSkel's in
 NumPy arrays, the project's in drjit arrays (on the LLVM backend these are
 host memory; ``MeshFrames.numpy()`` would add one copy, which the renderer
@@ -442,6 +446,35 @@ def measure_one_thread(project: ProjectPeer, usdskel: UsdSkelPeer, num_frames: i
     return {k: statistics.median(v) for k, v in samples.items()}
 
 
+PAUSE_S = 0.2  # before each sample: the previous peer's thread pools stop spinning
+
+
+def interleaved_samples(peers: dict, repeats: int, calls: int, f_count: int, times_for,
+                        pause: float = PAUSE_S):
+    """Time ``peers`` (name -> object with ``evaluate(times)``) sample by sample in turn,
+    the first peer rotating, so that a change in the machine's load falls on all of them
+    alike. Before each sample a pause of ``pause`` s (the thread pools of the previous
+    peer -- OpenBLAS, TBB, drjit's -- spin for a while after their last job and would
+    steal a core) and one untimed call of that peer (its own pool awake when the timed
+    calls start); a sample is ``calls`` calls on the frames ``times_for(i)`` gives.
+    Returns ({name: [wall ms per frame, one per sample]}, {name: [process CPU ms per
+    frame]}), ``repeats`` samples each."""
+    wall = {name: [] for name in peers}
+    cpu = {name: [] for name in peers}
+    names = list(peers)
+    for r in range(repeats):
+        for name in names[r % len(names):] + names[:r % len(names)]:
+            peer = peers[name]
+            time.sleep(pause)
+            peer.evaluate(times_for(r * calls + calls))
+            c0, t0 = time.process_time(), time.perf_counter()
+            for c in range(calls):
+                peer.evaluate(times_for(r * calls + c))
+            wall[name].append((time.perf_counter() - t0) * 1e3 / (calls * f_count))
+            cpu[name].append((time.process_time() - c0) * 1e3 / (calls * f_count))
+    return wall, cpu
+
+
 def write_floor(shapes, repeats: int) -> float:
     """ms to write output arrays of ``shapes`` ((F, N, 3) each, float32) once, median
     of ``repeats``: NumPy ``fill`` of buffers already in memory (pages faulted in, as
@@ -479,8 +512,10 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     same outputs), ``"repeats"``, ``"machine"``, ``"expressions"`` (:func:`measure_expressions` at the
     largest F: controlled vs direct ms per frame and their ``"overhead"`` ratio),
     ``"groups"`` (:func:`pipeline.bench.bench_rig_groups.measure_groups` at the largest F:
-    keyed groups vs their members keyed directly).
-    Each of the ``repeats`` samples times
+    keyed groups vs their members keyed directly), ``"cpu_ms"`` (``"<F>"`` → per peer,
+    median process CPU time per frame of the same samples), ``"load"`` (the load average
+    at the start).
+    Each of the ``repeats`` samples (the peers interleaved) times
     max(1, 16 // F) consecutive calls on different frames; the agreement check
     runs on one extra call per peer. ``as_json`` prints exactly one JSON object;
     otherwise a table with the ratios usdskel/project and numpy/project.
@@ -491,6 +526,7 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     num_frames = max(DEFAULT_FRAMES, max(frame_counts))
+    load = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     stage = build_bench_stage(asset, num_frames)
 
     resolve_ms = {}
@@ -499,7 +535,7 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     resolve_ms["numpy"], numpy_peer = _timed(NumpyPeer, stage)
 
     result: dict = {}
-    cold, agreement, floor = {}, {}, {}
+    cold, agreement, floor, cpu_ms = {}, {}, {}, {}
     peers = {"project": project, "usdskel": usdskel, "numpy": numpy_peer}
     for f_count in frame_counts:
         def times_for(r):  # a different window each call (all frames when F = len)
@@ -517,18 +553,9 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
         # Short calls are timed several in a row (each on other frames) so that
         # one sample is not a fraction of a millisecond of timer noise.
         calls = max(1, INNER_FRAMES // f_count)
-        # One peer at a time, after a pause: thread pools of the previous peer
-        # (OpenBLAS, TBB, drjit's) spin for a while after their last job and
-        # would steal one of the cores from the next peer.
-        samples = {p: [] for p in PEERS}
-        for name, peer in peers.items():
-            time.sleep(0.2)
-            for r in range(repeats):
-                t0 = time.perf_counter()
-                for c in range(calls):
-                    peer.evaluate(times_for(r * calls + c))
-                samples[name].append((time.perf_counter() - t0) * 1e3 / (calls * f_count))
+        samples, cpu = interleaved_samples(peers, repeats, calls, f_count, times_for)
         result[str(f_count)] = {p: statistics.median(v) for p, v in samples.items()}
+        cpu_ms[str(f_count)] = {p: statistics.median(v) for p, v in cpu.items()}
         shapes = [a.shape for m in outputs["usdskel"] for a in m if a is not None]
         floor[str(f_count)] = write_floor(shapes, max(repeats, 3)) / f_count
 
@@ -538,6 +565,8 @@ def run(frame_counts=(1, DEFAULT_FRAMES), repeats: int = 5, as_json: bool = Fals
     result["one_thread"] = measure_one_thread(project, usdskel, num_frames, repeats)
     result["cold_ms"] = cold
     result["write_floor"] = floor
+    result["cpu_ms"] = cpu_ms
+    result["load"] = load
     result["agreement"] = agreement
     result["resolve_ms"] = resolve_ms
     result["repeats"] = repeats
@@ -560,9 +589,18 @@ def format_table(result: dict, frame_counts) -> str:
     for f in frame_counts:
         r = result[str(f)]
         lines.append(f"{f:>5} {r['project']:>10.3f} {r['usdskel']:>10.3f} {r['numpy']:>10.3f} "
-                     f"{r['usdskel'] / r['project']:>16.1f} {r['numpy'] / r['project']:>14.1f} "
+                     f"{r['usdskel'] / r['project']:>16.2f} {r['numpy'] / r['project']:>14.1f} "
                      f"{result['cold_ms'][str(f)]:>13.1f} {result['write_floor'][str(f)]:>12.3f} "
                      f"{r['usdskel'] / result['write_floor'][str(f)]:>14.1f}")
+    cpu = result.get("cpu_ms") or {}
+    for f in frame_counts:
+        c = cpu.get(str(f))
+        if c:
+            lines.append(f"  F={f} process CPU ms per frame: project {c['project']:.3f}, usdskel "
+                         f"{c['usdskel']:.3f} (usdskel/project {c['usdskel'] / c['project']:.2f}), "
+                         f"numpy {c['numpy']:.3f}")
+    if result.get("load"):
+        lines.append("  load average (1, 5, 15 min) at start: " + ", ".join(f"{x:.1f}" for x in result["load"]))
     lines += ["", "agreement with usdskel (max abs diff; points in stage units):"]
     for f in frame_counts:
         a = result["agreement"][str(f)]
