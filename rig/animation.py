@@ -25,11 +25,13 @@ def _bracket(times: np.ndarray, t: np.ndarray, held: bool):
     if T == 1:
         z = np.zeros(t.shape, np.int64)
         return z, z, np.zeros(t.shape)
+    # (np.minimum/np.maximum rather than np.clip: the same values, a fraction of
+    # np.clip's per-call cost, which is all of it for the one time of a frame)
     hi = np.searchsorted(times, t, side="right")  # first sample > t
-    hi = np.clip(hi, 1, T - 1)
+    hi = np.minimum(np.maximum(hi, 1), T - 1)
     lo = hi - 1
-    span = times[hi] - times[lo]
-    alpha = np.clip((t - times[lo]) / span, 0.0, 1.0)
+    t_lo = times[lo]
+    alpha = np.minimum(np.maximum((t - t_lo) / (times[hi] - t_lo), 0.0), 1.0)
     # Exactly on / past the last sample: take the upper one whole.
     if held:
         at_or_past_hi = t >= times[hi]

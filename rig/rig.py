@@ -529,6 +529,9 @@ class Rig:
         self._chains = ChainTable.from_parents(skel.parents)
         self._chains_dev = self._chains.to_device()
         self._anim_index = self._animation_index()
+        joints = self._anim_index[0]
+        self._anim_drives_all_joints = joints is not None and all(
+            np.array_equal(ix, np.arange(len(self.joint_names))) for ix in joints)
         self._opaque: dict[int, object] = {}  # int -> opaque UInt32 (no memset kernel per call)
         self._plans = tuple(_MeshPlan(m, skel, self._channel_index, skinning or m.skinning_method)
                             for m in character.meshes)
@@ -609,17 +612,23 @@ class Rig:
             raise RigError(f"sample_pose: times must be a finite (F,) array, got {times!r}",
                            file=self.character.source)
         F, S = t.size, len(self.blend_shape_names)
-        tr = np.repeat(self._rest_t[None], F, axis=0)
-        ro = np.repeat(self._rest_q[None], F, axis=0)
-        sc = np.repeat(self._rest_s[None], F, axis=0)
-        w = np.zeros((F, S), np.float32)
         anim = self.character.animation
         joints, channels = self._anim_index
-        if joints is not None:
+        if joints is not None and self._anim_drives_all_joints:
+            # Every skeleton joint, in its order: the samples are the pose (no rest
+            # copies to overwrite; sample_track returns fresh float32 arrays).
+            tr, ro, sc = (anim_mod.sample_track(track, t, kind, anim.held) for track, kind in
+                          ((anim.translations, "linear"), (anim.rotations, "quat"), (anim.scales, "half")))
+        else:
+            tr = np.repeat(self._rest_t[None], F, axis=0)
+            ro = np.repeat(self._rest_q[None], F, axis=0)
+            sc = np.repeat(self._rest_s[None], F, axis=0)
+        if joints is not None and not self._anim_drives_all_joints:
             a_idx, s_idx = joints
             tr[:, s_idx] = anim_mod.sample_track(anim.translations, t, "linear", anim.held)[:, a_idx]
             ro[:, s_idx] = anim_mod.sample_track(anim.rotations, t, "quat", anim.held)[:, a_idx]
             sc[:, s_idx] = anim_mod.sample_track(anim.scales, t, "half", anim.held)[:, a_idx]
+        w = np.zeros((F, S), np.float32)
         if channels is not None:
             columns, rig_channels = channels
             w[:, rig_channels] = anim_mod.sample_track(anim.blend_shape_weights, t, "linear", anim.held)[:, columns]

@@ -67,26 +67,30 @@ def to_usd_matrix(m: np.ndarray, gf: bool = True):
 # numpy kernels
 # ----------------------------------------------------------------------------
 
+# quat_to_matrix's entries as sums of two doubled products 2·q_a·q_b of (w, x, y, z):
+# entry k = P[_ROT_A[k]] + _ROT_SIGN[k] · P[_ROT_B[k]] (P flat, a·4 + b), the diagonal 1 − that.
+_ROT_A = np.array([10, 6, 13, 6, 15, 11, 13, 11, 10])    # yy xy zx | xy zz yz | zx yz yy
+_ROT_B = np.array([15, 12, 8, 12, 5, 4, 8, 4, 5])        # zz zw yw | zw xx xw | yw xw xx
+_ROT_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_ROT_DIAGONAL = [0, 4, 8]
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices from quaternions.
 
     q: (..., 4) (real, i, j, k); used as given (not normalised), as
     ``GfMatrix3d::SetRotate(GfQuatd)`` does. Returns (..., 3, 3) float64,
-    column-vector (``v' = R · v``).
+    column-vector (``v' = R · v``): ``r00 = 1 − 2(y² + z²)``, ``r01 = 2(xy − zw)``, …
     """
     q = np.asarray(q, dtype=np.float64)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    r = np.empty(q.shape[:-1] + (3, 3), dtype=np.float64)
-    r[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    r[..., 0, 1] = 2.0 * (x * y - z * w)
-    r[..., 0, 2] = 2.0 * (z * x + y * w)
-    r[..., 1, 0] = 2.0 * (x * y + z * w)
-    r[..., 1, 1] = 1.0 - 2.0 * (z * z + x * x)
-    r[..., 1, 2] = 2.0 * (y * z - x * w)
-    r[..., 2, 0] = 2.0 * (z * x - y * w)
-    r[..., 2, 1] = 2.0 * (y * z + x * w)
-    r[..., 2, 2] = 1.0 - 2.0 * (y * y + x * x)
-    return r
+    # One outer product and two gathers instead of ~40 small ufunc calls (the pose of a
+    # one-frame call is a few joints: numpy's per-call overhead is all of its cost). The
+    # doubling is exact, so 2a ± 2b rounds as 2(a ± b): the same bits as the formulas.
+    prod = q[..., :, None] * q[..., None, :]
+    prod = (prod + prod).reshape(q.shape[:-1] + (16,))
+    r = prod[..., _ROT_A] + _ROT_SIGN * prod[..., _ROT_B]
+    r[..., _ROT_DIAGONAL] = 1.0 - r[..., _ROT_DIAGONAL]
+    return r.reshape(q.shape[:-1] + (3, 3))
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -52,6 +52,25 @@ def test_quaternion_matrix_agrees_with_gf_and_round_trips():
     np.testing.assert_allclose(transforms.quat_to_matrix([1, 0, 0, 0]), np.eye(3))
 
 
+def test_quaternion_matrix_is_the_formulas_bit_for_bit():
+    """quat_to_matrix (an outer product and two gathers) gives the bits of the written-out
+    formulas r00 = 1 - 2(y² + z²), r01 = 2(xy - zw), … (zero signs included), for float32
+    and float64 input, unnormalised quaternions, any batch shape."""
+    def formulas(q):
+        w, x, y, z = (np.asarray(q, np.float64)[..., k] for k in range(4))
+        return np.stack([np.stack([1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (z * x + y * w)], -1),
+                         np.stack([2.0 * (x * y + z * w), 1.0 - 2.0 * (z * z + x * x), 2.0 * (y * z - x * w)], -1),
+                         np.stack([2.0 * (z * x - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (y * y + x * x)], -1)],
+                        -2)
+    cases = [RNG.normal(size=(240, 6, 4)).astype(np.float32), 3.0 * RNG.normal(size=(7, 4)), RNG.normal(size=4),
+             np.array([[1.0, 0, 0, 0], [0, -0.0, 1, 0], [0.5, -0.5, 0.5, -0.5], [0, 0, 0, 0]])]
+    for q in cases:
+        ours, ref = transforms.quat_to_matrix(q), formulas(q)
+        assert ours.shape == ref.shape == np.shape(q)[:-1] + (3, 3)
+        np.testing.assert_array_equal(ours, ref)
+        np.testing.assert_array_equal(np.signbit(ours), np.signbit(ref))
+
+
 def test_compose_trs_matches_usdskel_and_drjit():
     t = RNG.normal(size=(5, 3)).astype(np.float32)
     q = _unit_quats(5).astype(np.float32)
