@@ -76,8 +76,10 @@ class _SleepingPeer:
 
 def test_interleaved_samples_alternate_the_peers_and_time_them():
     """The bench's timing loop takes one sample of each peer in turn (the first one
-    rotating), each after one untimed call of that peer, the same number of samples each,
-    and measures what a call costs: 8 ms against 2 ms per call of sleep (ratio 4), no CPU."""
+    rotating), each (of several calls) after one untimed call of that peer, the same number
+    of samples each,
+    and measures what a call costs: 8 ms against 2 ms per call of sleep (ratio 4), no CPU;
+    a sample of a single call has no untimed call before it."""
     log = []
     peers = {"slow": _SleepingPeer("slow", 0.008, log), "fast": _SleepingPeer("fast", 0.002, log)}
     wall, cpu = bench_rig.interleaved_samples(peers, repeats=4, calls=3, f_count=2,
@@ -92,3 +94,7 @@ def test_interleaved_samples_alternate_the_peers_and_time_them():
     assert 2.5 < ratio < 4.5, ratio  # ms per frame: 8/2 and 2/2 over F = 2
     assert 3.9 < statistics.median(wall["slow"]) < 8.0
     assert max(max(v) for v in cpu.values()) < 1.0  # sleeping costs (almost) no CPU time
+    log.clear()  # a sample of one (long) call: no untimed call before it
+    bench_rig.interleaved_samples(peers, repeats=2, calls=1, f_count=1, times_for=lambda i: np.array([float(i)]),
+                                  pause=0.0)
+    assert log == [("slow", 0.0), ("fast", 0.0), ("fast", 1.0), ("slow", 1.0)]

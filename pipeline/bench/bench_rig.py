@@ -1,9 +1,10 @@
 """``facerender bench rig``: ms per frame of the Dr.Jit rig against UsdSkel's C++ and NumPy.
 
 The workload: the ICT face (``scenes/assets/ict_face/ict_face.usdc``,
-26,719 points, 57 sparse blend shapes, 6 joints, 4 influences per point),
-referenced into an in-memory stage with a 240-frame SkelAnimation authored
-here (head turn and nod, jaw, both eyes, a dozen blend-shape weights). Each
+26,719 points, 67 blend shapes -- 57 sparse expressions and 10 dense identity
+shapes -- 6 joints, 2 influences per point), referenced into an in-memory stage
+with a 240-frame SkelAnimation authored here (head turn and nod, jaw, both eyes,
+the first 12 shapes' weights: 80,269 of the 636,521 stored offsets). Each
 peer does the same work: time codes in, skinned points *and* normals out,
 in mesh space (what ``UsdSkel.BakeSkinning`` writes). The shading attributes
 (blush, wrinkle) are not part of the workload — UsdSkel has none — so the
@@ -23,8 +24,8 @@ project evaluates with ``attributes=False``.
   deformation, batched over the F frames.
 
 The median of ``repeats`` samples is reported, in ms per frame, the peers' samples
-interleaved (one of each in turn, the first peer rotating), each after a pause and
-one untimed call of that peer; beside it each peer's process CPU time per frame
+interleaved (one of each in turn, the first peer rotating), each after a pause (and
+one untimed call of that peer where a sample is several short calls); beside it each peer's process CPU time per frame
 (``cpu_ms``: on a machine shared with other jobs, wall time is mostly waiting for a
 core, and CPU time says what the work costs). Both sides end
 with the points and normals of all F frames in host memory: UsdSkel's in
@@ -455,8 +456,10 @@ def interleaved_samples(peers: dict, repeats: int, calls: int, f_count: int, tim
     the first peer rotating, so that a change in the machine's load falls on all of them
     alike. Before each sample a pause of ``pause`` s (the thread pools of the previous
     peer -- OpenBLAS, TBB, drjit's -- spin for a while after their last job and would
-    steal a core) and one untimed call of that peer (its own pool awake when the timed
-    calls start); a sample is ``calls`` calls on the frames ``times_for(i)`` gives.
+    steal a core) and, when a sample is several short calls, one untimed call of that
+    peer (its own pool awake when the timed calls start; a single long call pays the
+    wake-up once, a negligible part of it); a sample is ``calls`` calls on the frames
+    ``times_for(i)`` gives.
     Returns ({name: [wall ms per frame, one per sample]}, {name: [process CPU ms per
     frame]}), ``repeats`` samples each."""
     wall = {name: [] for name in peers}
@@ -466,7 +469,8 @@ def interleaved_samples(peers: dict, repeats: int, calls: int, f_count: int, tim
         for name in names[r % len(names):] + names[:r % len(names)]:
             peer = peers[name]
             time.sleep(pause)
-            peer.evaluate(times_for(r * calls + calls))
+            if calls > 1:
+                peer.evaluate(times_for(r * calls + calls))
             c0, t0 = time.process_time(), time.perf_counter()
             for c in range(calls):
                 peer.evaluate(times_for(r * calls + c))
