@@ -98,3 +98,23 @@ def test_interleaved_samples_alternate_the_peers_and_time_them():
     bench_rig.interleaved_samples(peers, repeats=2, calls=1, f_count=1, times_for=lambda i: np.array([float(i)]),
                                   pause=0.0)
     assert log == [("slow", 0.0), ("fast", 0.0), ("fast", 1.0), ("slow", 1.0)]
+
+
+def test_switch_ab_reports_both_settings_and_their_bits(ict_asset, capsys):
+    """bench_rig_switch: a rig.rig fast path off and on with UsdSkel beside, interleaved in one
+    process; the paired stores give the same bits (F = 2: an even F·N); an unknown switch is
+    refused naming the known ones."""
+    from pipeline.bench import bench_rig_switch
+
+    import rig.rig as rig_mod
+
+    before = rig_mod.PAIRED_STORES
+    assert bench_rig_switch.main(["PAIRED_STORES", "--frames", "2", "--repeats", "1", "--json",
+                                  "--asset", str(ict_asset)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert rig_mod.PAIRED_STORES == before  # put back after every call
+    assert result["switch"] == "PAIRED_STORES" and result["same_bits"] == {"2": True}
+    assert set(result["2"]) == set(result["cpu_ms"]["2"]) == {"off", "on", "usdskel"}
+    assert all(v > 0 for v in result["2"].values())
+    assert bench_rig_switch.main(["PAIRED_STORE", "--asset", str(ict_asset)]) == 2
+    assert "known: PAIRED_STORES" in capsys.readouterr().err
