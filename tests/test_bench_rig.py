@@ -115,6 +115,6 @@ def test_switch_ab_reports_both_settings_and_their_bits(ict_asset, capsys):
     assert rig_mod.PAIRED_STORES == before  # put back after every call
     assert result["switch"] == "PAIRED_STORES" and result["same_bits"] == {"2": True}
     assert set(result["2"]) == set(result["cpu_ms"]["2"]) == {"off", "on", "usdskel"}
-    assert all(v > 0 for v in result["2"].values())
+    assert all(v > 0 for v in result["2"].values()) and min(result["kernel_ms"]["2"].values()) > 0
     assert bench_rig_switch.main(["PAIRED_STORE", "--asset", str(ict_asset)]) == 2
     assert "known: PAIRED_STORES" in capsys.readouterr().err

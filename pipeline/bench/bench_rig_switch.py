@@ -8,6 +8,7 @@ UsdSkel's C++ beside them, their samples interleaved (:func:`interleaved_samples
 that all three see the same machine: on a shared machine single runs swing by tens
 of per cent and only ratios from one run say what a change did. It reports, per F,
 median wall and process CPU ms per frame of each, on / off, UsdSkel / each, and
+the JIT kernels' own run time per frame of each setting (drjit's kernel history), and
 whether both settings give the same bits (points and normals).
 """
 
@@ -28,32 +29,43 @@ SWITCHES = ("PAIRED_STORES", "PACKET_GATHERS", "FREEZE")
 
 
 class _Switched:
-    """A peer: the project's rig with ``rig.rig.<switch>`` set to ``value`` for each call."""
+    """A peer: the project's rig with ``rig.rig.<switch>`` set to ``value`` for each call;
+    ``kernel_ms`` collects each call's JIT kernel time (drjit's kernel history: the
+    kernels' own run time, without the host work and the waits around them)."""
 
     def __init__(self, project, switch: str, value: bool):
         self.project, self.switch, self.value = project, switch, value
+        self.kernel_ms: list[float] = []
 
     def evaluate(self, times):
         import rig.rig as rig_mod
+        from rig.backend import dr
 
         saved = getattr(rig_mod, self.switch)
         setattr(rig_mod, self.switch, self.value)
+        dr.kernel_history()  # (clears it)
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
         try:
             return self.project.evaluate(times)
         finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
             setattr(rig_mod, self.switch, saved)
+            self.kernel_ms.append(sum(k.get("execution_time", 0.0) for k in dr.kernel_history()
+                                      if str(k["type"]).endswith("JIT")))
 
 
 def measure_switch(switch: str, frame_counts, repeats: int, asset) -> dict:
     """``{"switch", "load", "repeats", "<F>": {"off", "on", "usdskel"} (wall ms per frame,
-    medians), "cpu_ms": {"<F>": the same in process CPU time}, "same_bits": {"<F>": bool}}``.
+    medians), "cpu_ms": {"<F>": the same in process CPU time}, "kernel_ms": {"<F>": {"off", "on"}
+    (the JIT kernels' run time per frame, median over the timed and untimed calls)},
+    "same_bits": {"<F>": bool}}``.
     Raises ValueError for a switch not in :data:`SWITCHES`."""
     if switch not in SWITCHES:
         raise ValueError(f"unknown switch {switch!r}; known: {', '.join(SWITCHES)}")
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     num_frames = max(bench_rig.DEFAULT_FRAMES, max(frame_counts))
-    result = {"switch": switch, "repeats": repeats, "cpu_ms": {}, "same_bits": {},
+    result = {"switch": switch, "repeats": repeats, "cpu_ms": {}, "kernel_ms": {}, "same_bits": {},
               "load": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
     stage = bench_rig.build_bench_stage(asset, num_frames)
     project = bench_rig.ProjectPeer(stage)
@@ -69,9 +81,13 @@ def measure_switch(switch: str, frame_counts, repeats: int, asset) -> dict:
             (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
             for mesh_off, mesh_on in zip(*outputs) for a, b in zip(mesh_off, mesh_on))
         calls = max(1, bench_rig.INNER_FRAMES // f_count)
+        for k in ("off", "on"):
+            peers[k].kernel_ms.clear()
         wall, cpu = bench_rig.interleaved_samples(peers, repeats, calls, f_count, times_for)
         result[str(f_count)] = {k: statistics.median(v) for k, v in wall.items()}
         result["cpu_ms"][str(f_count)] = {k: statistics.median(v) for k, v in cpu.items()}
+        result["kernel_ms"][str(f_count)] = {k: statistics.median(peers[k].kernel_ms) / f_count
+                                             for k in ("off", "on")}
     return result
 
 
@@ -85,7 +101,8 @@ def format_switch(result: dict, frame_counts) -> str:
         lines.append(f"F={f}: off {w['off']:.3f} / {c['off']:.3f}, on {w['on']:.3f} / {c['on']:.3f}, "
                      f"usdskel {w['usdskel']:.3f} / {c['usdskel']:.3f}; on/off {w['on'] / w['off']:.2f} "
                      f"(CPU {c['on'] / c['off']:.2f}); usdskel/off {w['usdskel'] / w['off']:.2f}, "
-                     f"usdskel/on {w['usdskel'] / w['on']:.2f}; same bits: {result['same_bits'][str(f)]}")
+                     f"usdskel/on {w['usdskel'] / w['on']:.2f}; kernel {result['kernel_ms'][str(f)]['off']:.3f} -> "
+                     f"{result['kernel_ms'][str(f)]['on']:.3f} ms/frame; same bits: {result['same_bits'][str(f)]}")
     return "\n".join(lines)
 
 
