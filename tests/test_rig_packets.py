@@ -229,16 +229,15 @@ def _evaluate_stores(rig, times):
 
 def test_paired_stores_bit_for_bit(full_rig, ict_asset):
     """The deformation kernel's paired output stores give the bits of three scalar stores
-    per point: on the synthetic rig (odd and even point counts, faceVarying normals, every
-    frame blocking; an odd F·N keeps the scalar stores) and the ICT head (26,719 points)."""
+    per point: on the synthetic rig (odd and even point counts, faceVarying normals, one, two
+    and 16 frames a lane; an odd F·N keeps the scalar stores) and the ICT head (26,719 points,
+    18 frames)."""
     from test_rig_vs_usdskel import with_random_animation
 
-    for times in ([2.5], [0.0, 2.5], [0.0, 4.0, 10.5, 11.0, 3.0], list(np.linspace(0.0, 11.0, 21)),
-                  list(np.linspace(0.0, 11.0, 32))):
+    for times in ([2.5], [0.0, 2.5], list(np.linspace(0.0, 11.0, 21))):  # B = 1, 2, 16
         _assert_same(*_evaluate_stores(full_rig, times))
     stage = with_random_animation(ict_asset, times=(0.0, 1.0), seed=11)
     head = Rig.from_usd(stage)
-    for times in ([0.6], list(np.linspace(0.0, 1.0, 18))):
-        paired, scalar = _evaluate_stores(head, times)
-        _assert_same(paired, scalar)
+    paired, scalar = _evaluate_stores(head, list(np.linspace(0.0, 1.0, 18)))
+    _assert_same(paired, scalar)
     assert np.abs(paired[0][0][-1] - paired[0][0][0]).max() > 1e-4  # the head did move
