@@ -96,7 +96,10 @@ On the numpy route (no derivatives) three things keep the work down:
   stores per point and frame were 54 % of the F = 240 kernel's CPU time (117 → 54 ms
   without them, the compute kept: an ablation, load 5). Where F·N is even, each
   point's 3 floats are one 2-float packet store and one scalar store: same bits,
-  F = 240 0.514 → 0.440 ms/frame of CPU time (bench stage, A/B in one process, load 5).
+  F = 240 0.514 → 0.440 ms/frame of CPU time (bench stage, A/B in one process, load 5);
+  ``python -m pipeline.bench.bench_rig_switch PAIRED_STORES`` (load 3-6, 21 samples):
+  kernel time 2.012 → 1.938 ms/frame at F = 240, 1.824 → 1.438 at F = 16, wall 0.96×
+  and 0.99×: a gain smaller than this shared machine's noise in single runs.
 
 The kernel is launched in blocks of :data:`BLOCK_SIZE` lanes (drjit's default is
 16,384): at F = 1 the ICT head's 26,719 lanes were two blocks, and on a busy
