@@ -91,6 +91,16 @@ On the numpy route (no derivatives) three things keep the work down:
   :meth:`Rig.evaluate` samples the pose straight into numpy (no Pose tensors to
   build and free on the device) and F, Fb are opaque arrays made once.
 
+* Paired output stores (:data:`PAIRED_STORES`, :func:`_scatter_vec3`): the CPU has
+  AVX2 and no AVX-512, so LLVM writes every scatter lane by lane, and the 6 scalar
+  stores per point and frame were 54 % of the F = 240 kernel's CPU time (117 → 54 ms
+  without them, the compute kept: an ablation, load 5). Where F·N is even, each
+  point's 3 floats are one 2-float packet store and one scalar store: same bits,
+  F = 240 0.514 → 0.440 ms/frame of CPU time (bench stage, A/B in one process, load 5);
+  ``python -m pipeline.bench.bench_rig_switch PAIRED_STORES`` (load 3-6, 21 samples):
+  kernel time 2.012 → 1.938 ms/frame at F = 240, 1.824 → 1.438 at F = 16, wall 0.96×
+  and 0.99×: a gain smaller than this shared machine's noise in single runs.
+
 The kernel is launched in blocks of :data:`BLOCK_SIZE` lanes (drjit's default is
 16,384): at F = 1 the ICT head's 26,719 lanes were two blocks, and on a busy
 machine the call waited for the later of two pool threads.
@@ -154,6 +164,12 @@ PACKET_GATHERS = True
 # the later of two threads; on the shared 2-core machine (load 5-7) 4096 took
 # F = 1 from 5.5 to 3.8-4.5 ms/frame and left F = 240 level (bench_rig A/B, one process).
 BLOCK_SIZE = 4096
+# The numpy route writes each output point / normal as one 2-float packet store and one
+# scalar store (:func:`_scatter_vec3`) where the flat output's size is even (F·N even),
+# instead of three scalar stores: AVX2 has no vector scatter, so LLVM writes a scatter
+# lane by lane, and those stores were half of the F = 240 kernel's CPU time.
+# False: three scalar stores (the same bits; the reference the tests compare against).
+PAIRED_STORES = True
 
 
 # ----------------------------------------------------------------------------
@@ -431,6 +447,22 @@ def _gather_space(xf, f):
     return [v[0:4], v[4:8], v[8:12]], [v[12:15], v[15:18], v[18:21]]
 
 
+def _scatter_vec3(out, v, item, active, paired: bool):
+    """Inside a kernel: floats ``3·item … 3·item + 2`` of the flat Float ``out`` = the
+    Array3f ``v`` (masked by ``active``). paired (``out``'s size even): the two of them
+    that start at an even float as one 2-float packet store (drjit's packet scatter:
+    a SIMD packet's pairs are transposed and written 8 bytes a lane) and the third as a
+    scalar store, instead of three scalar stores; the same floats land in the same place."""
+    if not paired:
+        dr.scatter(out, v, item, active)
+        return
+    odd = (item & 1) == 1  # 3·item odd: x alone, then (y, z) from an even float
+    first = 3 * item
+    pair = jit.Array2f(dr.select(odd, v[1], v[0]), dr.select(odd, v[2], v[1]))
+    dr.scatter(out, pair, (first + 1) >> 1, active)
+    dr.scatter(out, dr.select(odd, v[0], v[2]), dr.select(odd, first, first + 2), active)
+
+
 def _apply_affine(m, p):
     return jit.Array3f(
         dr.fma(m[0][0], p[0], dr.fma(m[0][1], p[1], dr.fma(m[0][2], p[2], m[0][3]))),
@@ -500,6 +532,9 @@ class Rig:
         self._chains = ChainTable.from_parents(skel.parents)
         self._chains_dev = self._chains.to_device()
         self._anim_index = self._animation_index()
+        joints = self._anim_index[0]
+        self._anim_drives_all_joints = joints is not None and all(
+            np.array_equal(ix, np.arange(len(self.joint_names))) for ix in joints)
         self._opaque: dict[int, object] = {}  # int -> opaque UInt32 (no memset kernel per call)
         self._plans = tuple(_MeshPlan(m, skel, self._channel_index, skinning or m.skinning_method)
                             for m in character.meshes)
@@ -580,17 +615,23 @@ class Rig:
             raise RigError(f"sample_pose: times must be a finite (F,) array, got {times!r}",
                            file=self.character.source)
         F, S = t.size, len(self.blend_shape_names)
-        tr = np.repeat(self._rest_t[None], F, axis=0)
-        ro = np.repeat(self._rest_q[None], F, axis=0)
-        sc = np.repeat(self._rest_s[None], F, axis=0)
-        w = np.zeros((F, S), np.float32)
         anim = self.character.animation
         joints, channels = self._anim_index
-        if joints is not None:
+        if joints is not None and self._anim_drives_all_joints:
+            # Every skeleton joint, in its order: the samples are the pose (no rest
+            # copies to overwrite; sample_track returns fresh float32 arrays).
+            tr, ro, sc = (anim_mod.sample_track(track, t, kind, anim.held) for track, kind in
+                          ((anim.translations, "linear"), (anim.rotations, "quat"), (anim.scales, "half")))
+        else:
+            tr = np.repeat(self._rest_t[None], F, axis=0)
+            ro = np.repeat(self._rest_q[None], F, axis=0)
+            sc = np.repeat(self._rest_s[None], F, axis=0)
+        if joints is not None and not self._anim_drives_all_joints:
             a_idx, s_idx = joints
             tr[:, s_idx] = anim_mod.sample_track(anim.translations, t, "linear", anim.held)[:, a_idx]
             ro[:, s_idx] = anim_mod.sample_track(anim.rotations, t, "quat", anim.held)[:, a_idx]
             sc[:, s_idx] = anim_mod.sample_track(anim.scales, t, "half", anim.held)[:, a_idx]
+        w = np.zeros((F, S), np.float32)
         if channels is not None:
             columns, rig_channels = channels
             w[:, rig_channels] = anim_mod.sample_track(anim.blend_shape_weights, t, "linear", anim.held)[:, columns]
@@ -787,8 +828,10 @@ class Rig:
         if xf is not None:  # (absent for a static character: its inputs, and kernel, as before)
             inputs["xf"] = xf
         with llvm_block_size(BLOCK_SIZE):
+            # (not on the AD route: a packet scatter of differentiable values is not exercised)
+            paired = PAIRED_STORES and host is not None
             if host is None or not FREEZE:
-                p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved)
+                p_flat, n_flat = self._deform(plan, plan.skin, inputs, F, B, Fb, space, interleaved, paired)
             else:
                 # No garbage collection while a frozen function records or replays:
                 # the collector may free another Rig's frozen function then, which
@@ -798,7 +841,7 @@ class Rig:
                 gc.disable()
                 try:
                     p_flat, n_flat = self._frozen_deform(plan, xf is not None)(inputs, F, B, Fb, space,
-                                                                               interleaved)
+                                                                               interleaved, paired)
                 finally:
                     if gc_on:
                         gc.enable()
@@ -831,19 +874,22 @@ class Rig:
             # Closes over plan and the skinning kernel, not over self: no
             # reference cycle through the frozen function (freed with the Rig).
             deform, skin = Rig._deform, plan.skin
-            fn = dr.freeze(lambda inputs, F, B, Fb, space, inter: deform(plan, skin, inputs, F, B, Fb, space, inter),
+            fn = dr.freeze(lambda inputs, F, B, Fb, space, inter, paired:
+                           deform(plan, skin, inputs, F, B, Fb, space, inter, paired),
                            limit=16, warn_after=32)
             self._frozen[key] = fn
         return fn
 
     @staticmethod
-    def _deform(plan: _MeshPlan, skin, inputs: dict, F, B, Fb, space, interleaved: bool = False):
+    def _deform(plan: _MeshPlan, skin, inputs: dict, F, B, Fb, space, interleaved: bool = False,
+                paired: bool = False):
         """The fused morph + skin + output kernel of one mesh: flat (F·N·3)
         points and normals (or None). inputs: rows (12 Float, or one Float of
         16-float records) or None, subw Float (frame-blocked, or with
         ``interleaved`` :func:`rig.morph.interleave_frames_np`'s layout) or None, table (CSR dict) or None, lanes ({count: (element, fb)}),
         F and Fb opaque UInt32, mesh (:meth:`_MeshPlan.arrays`), optionally xf (F·21
-        Float, :func:`_space_rows`: the per-frame output space). Every drjit
+        Float, :func:`_space_rows`: the per-frame output space). paired: write the outputs
+        with :func:`_scatter_vec3`'s paired stores where their size is even. Every drjit
         array it reads comes through ``inputs`` (what a frozen function needs)."""
         rows, subw, table = inputs["rows"], inputs["subw"], inputs["table"]
         F_op, Fb_op = inputs["F"], inputs["Fb"]
@@ -897,13 +943,14 @@ class Rig:
                     infl += (dr.gather(UInt32, mesh["pivot"], point),)
             out_p = dr.empty(Float, F * count * 3) if with_p else None
             out_n = dr.empty(Float, F * count * 3) if with_n else None
+            pair = paired and (F * count) % 2 == 0  # (a packet store needs an even size)
             if B == 1:
                 f = fb
                 p, n = finish(point, f, P[0] if with_p else None, Q[0] if Q is not None else n0, infl)
                 if with_p:
-                    dr.scatter(out_p, p, f * count + slot)
+                    _scatter_vec3(out_p, p, f * count + slot, True, pair)
                 if with_n:
-                    dr.scatter(out_n, n, f * count + slot)
+                    _scatter_vec3(out_n, n, f * count + slot, True, pair)
                 return out_p, out_n
             # B frames per lane: park the accumulators in local memory and loop
             # over them, so the output is written by a single scatter site.
@@ -923,9 +970,9 @@ class Rig:
                 n = (lq[i] if lq is not None else n0) if with_n else None
                 p, n = finish(point, f_safe, p, n, infl)
                 if with_p:
-                    dr.scatter(out_p, p, f * count + slot, active)
+                    _scatter_vec3(out_p, p, f * count + slot, active, pair)
                 if with_n:
-                    dr.scatter(out_n, n, f * count + slot, active)
+                    _scatter_vec3(out_n, n, f * count + slot, active, pair)
                 return (i + 1,)
 
             dr.while_loop((UInt32(0),), lambda i: i < B, body, labels=("i",), label="frames")
