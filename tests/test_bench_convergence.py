@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -76,19 +77,63 @@ def test_a_small_run_measures_both_recipes_and_says_why_cycles_is_missing(capsys
     assert "current / previous" in bc.format_table(r)
 
 
+def test_interleaved_timing_takes_turns_and_gives_a_ratio_per_round():
+    """Two stand-in workloads of known cost per sample (sleeps: 2 and 6 ms a sample, 1 ms a
+    call, so that the test holds under any load): each round runs both at spp and at 1 in
+    turns, the first of a round last in the next; the cost leaves the fixed part out, the
+    ratio is per round and its median is the figure."""
+    calls = []
+
+    def worker(name, ms_per_sample):
+        def render(spp, seed):
+            calls.append((name, spp))
+            t0 = time.perf_counter()
+            time.sleep(1e-3 * (1 + ms_per_sample * spp))
+            return time.perf_counter() - t0
+        return render
+
+    timing = bc.interleaved_costs({"ours": worker("ours", 2), "peer": worker("peer", 6)}, spp=8, rounds=3, pixels=100)
+    assert calls[:4] == [("ours", 8), ("peer", 8), ("ours", 1), ("peer", 1)]
+    assert calls[4:8] == [("peer", 8), ("ours", 8), ("peer", 1), ("ours", 1)]  # turns swap each round
+    assert len(timing["rounds"]) == 3 and timing["order"] == ["ours", "peer"]
+    for r in timing["rounds"]:
+        assert r["ratio"] == pytest.approx(r["ours"] / r["peer"])
+        assert r["ours"] == pytest.approx(1e9 * (r["seconds"]["ours"][0] - r["seconds"]["ours"][1]) / 7 / 100)
+        assert r["load_1min"] >= 0
+    assert timing["ratio"] == pytest.approx(np.median([r["ratio"] for r in timing["rounds"]]))
+    assert 0.2 < timing["ratio"] < 0.5  # a third of the peer's cost per sample
+    rows = {"ours": {"spp_to_goal": 500.0}, "peer": {"spp_to_goal": 1000.0}}
+    ratios = bc.apply_interleaved(rows, timing, pixels=100)
+    assert ratios["time_ratio"] == pytest.approx(0.5 * timing["ratio"])
+    assert len(ratios["time_ratio_by_round"]) == 3
+    assert rows["ours"]["seconds_to_goal_interleaved"] == pytest.approx(
+        500 * timing["ns_per_sample_per_pixel"]["ours"] * 100 * 1e-9)
+    with pytest.raises(ValueError, match="spp >= 2"):
+        bc.interleaved_costs({"ours": worker("ours", 2)}, spp=1, rounds=1, pixels=1)
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(bc.bpy_python() is None, reason="no Python with bpy (see facerender bench convergence)")
-def test_cycles_renders_the_same_frame():
-    """The exported frame in Cycles: the same pixels are covered, its noise falls with spp."""
-    plan = {"ladder": {"preview": (1, 4)}, "reference": {"preview": 16}, "denoise": {"preview": 4}}
+def test_cycles_renders_the_same_frame_and_is_timed_in_turns_with_ours():
+    """The exported frame in Cycles: the same pixels are covered, its noise falls with spp;
+    then both renderers' per-sample costs timed in turns, each round with its own ratio."""
+    plan = {"ladder": {"preview": (1, 4)}, "reference": {"preview": 16}, "denoise": {"preview": 4},
+            "interleave": {"spp": {"preview": 64}, "rounds": 2}}  # 64: well above a call's fixed cost
     figures, mask, handle = bc.measure_facerender(DEFAULT_SHOT, "preview", bc_current(), plan, size=32)
-    cycles = bc.measure_cycles(handle, "preview", plan, mask, bc.bpy_python(), threads=2)
+    with bc.CyclesSession(handle, bc.bpy_python(), threads=2) as session:
+        cycles = bc.measure_cycles(session, "preview", plan, mask, 32 * 32)
+        timing = bc._interleave(handle, session, figures, cycles, plan, "preview", 32)
     covered = cycles["images"]["reference"][..., 3] > 0.5
     assert (covered == mask).mean() > 0.95  # the same camera and geometry
     assert cycles["noise"][1] < cycles["noise"][0]
     ours = figures["images"]["reference"][..., :3][mask].mean()
     theirs = cycles["images"]["reference"][..., :3][mask].mean()
     assert 0.5 < theirs / ours < 2.0  # the same lights, within what the two shaders differ by
+    assert len(timing["rounds"]) == 2 and all(r["ratio"] > 0 for r in timing["rounds"])
+    for row in (figures, cycles):
+        assert row["interleaved_ns_per_sample_per_pixel"] > 0
+        assert row["seconds_to_goal_interleaved"] > 0 and row["seconds_to_goal"] > 0  # the ladder's figure stays
+    assert timing["time_ratio"] == pytest.approx(timing["spp_ratio"] * timing["ratio"])
 
 
 def bc_current() -> str:

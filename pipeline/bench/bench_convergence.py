@@ -19,6 +19,13 @@ Per renderer and preset:
 - **ns per sample per pixel**: the slope of render seconds against spp over every timed
   render (the fixed cost of a render call is left out; Cycles' too), per pixel;
 - **spp and seconds to 2 %**: (k / 0.02)^(1/b) samples, times the cost of a sample;
+- **interleaved cost** (with Cycles): the ladder's renders are minutes apart, and on a
+  shared machine the load moves between them, so the time ratio to Cycles is read from
+  short renders of the current recipe and Cycles taken in turns (ours, Cycles, ours,
+  Cycles, … at the same spp and size, several rounds; :func:`interleaved_costs`): the
+  median of each renderer's per-round cost and the median of the per-round ratios; time to
+  2 % = spp to 2 % × that cost (``seconds_to_goal_interleaved``; the ladder's own figures
+  stay in the JSON);
 - **fireflies**: the share of a rung's squared error in its brightest 0.1 % of pixels (even
   noise: about 0.001; fireflies: near 1), per rung;
 - **FLIP** (NVIDIA's ``flip-evaluator`` package, LDR-FLIP of Andersson et al. 2020 through
@@ -60,13 +67,15 @@ BRIGHT_FRACTION = 0.001  # fireflies: the error's share in the brightest 0.1 % o
 # Counts the multijitter sampler keeps exactly (pipeline.scene.sampling.keeps_count).
 PLANS = {
     "short": {"ladder": {"preview": (1, 4, 16), "final": (1, 4)},
-              "reference": {"preview": 64, "final": 16}, "denoise": {"preview": 16, "final": 16}},
+              "reference": {"preview": 64, "final": 16}, "denoise": {"preview": 16, "final": 16},
+              "interleave": {"spp": {"preview": 16, "final": 4}, "rounds": 3}},
     # full: each reference half 576 spp (24², a count multijitter keeps), so the reference (their
     # mean) holds 1152, for FLIP; the previous recipe and Cycles, only compared by their noise,
     # get cheaper references (a reference's own noise is taken out all the same)
     "full": {"ladder": {"preview": (1, 4, 16, 64, 256), "final": (1, 4, 16)},
              "reference": {"preview": 576, "final": 576}, "denoise": {"preview": 64, "final": 64},
-             "reference_previous": {"preview": 256, "final": 16}, "reference_cycles": {"preview": 256, "final": 256}},
+             "reference_previous": {"preview": 256, "final": 16}, "reference_cycles": {"preview": 256, "final": 256},
+             "interleave": {"spp": {"preview": 64, "final": 16}, "rounds": 7}},
 }
 BPY_PYTHON_ENV = "FACERENDER_BPY_PYTHON"
 DEFAULT_BPY_PYTHON = "/tmp/bpy-venv/bin/python"
@@ -334,29 +343,120 @@ def bpy_python(explicit: str | None = None) -> Path | None:
     return path if path.is_file() else None
 
 
-def measure_cycles(handle, quality: str, plan: dict, mask: np.ndarray, python: Path, threads: int) -> dict:
-    """Cycles' figures for the frame ``handle`` holds (see the module docstring)."""
-    from pipeline.output.image_io import read_image
+class CyclesSession:
+    """One Cycles process (:mod:`pipeline.bench.cycles_render` with ``--serve``) holding the
+    frame ``handle`` holds, exported once; :meth:`render` renders one job and waits for it.
+    Used as a context manager: the process ends (stdin closed) on leaving it."""
 
+    def __init__(self, handle, python: Path, threads: int):
+        self._tmp = tempfile.TemporaryDirectory(prefix="facerender-bench-cycles-")
+        tmp = Path(self._tmp.name)
+        scene = export_scene(handle, tmp / "scene.npz")
+        self._stderr = open(tmp / "stderr.txt", "w+")  # a file, not a pipe: Blender's chatter cannot block it
+        self._proc = subprocess.Popen([str(python), str(CYCLES_SCRIPT), str(scene), str(tmp), "--threads", str(threads),
+                                       "--serve"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=self._stderr, text=True, bufsize=1)
+        self.python = python
+        self.version = self._answer("blender")["blender"]
+        self._answer("serving")
+
+    def _answer(self, key: str) -> dict:
+        """The next JSON line on the process' stdout that has ``key`` (Blender prints other lines too)."""
+        for line in self._proc.stdout:
+            if line.startswith("{") and key in (record := json.loads(line)):
+                return record
+        self._proc.wait()
+        self._stderr.seek(0)
+        raise RuntimeError(f"Cycles ({self.python}) failed, exit {self._proc.returncode}: {self._stderr.read()[-2000:]}")
+
+    def render(self, spp: int, seed: int) -> dict:
+        """{"spp", "seed", "seconds" (the render call's), "image" (H, W, 4) linear RGBA}."""
+        from pipeline.output.image_io import read_image
+
+        self._proc.stdin.write(f"{spp}:{seed}\n")
+        self._proc.stdin.flush()
+        record = self._answer("spp")
+        record["image"] = read_image(record.pop("path"))[0]
+        return record
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._proc.poll() is None:
+            self._proc.stdin.close()
+            self._proc.wait(timeout=60)
+        self._stderr.close()
+        self._tmp.cleanup()
+
+
+def measure_cycles(session: CyclesSession, quality: str, plan: dict, mask: np.ndarray, pixels: int) -> dict:
+    """Cycles' figures for the frame ``session`` holds (see the module docstring)."""
     ladder, ref_spp = plan["ladder"][quality], plan.get("reference_cycles", plan["reference"])[quality]
     jobs = [(n, 1000 * n + s) for n in ladder for s in range(SEEDS_PER_RUNG)]
     jobs += [(ref_spp, 10 ** 7 + 1), (ref_spp, 10 ** 7 + 2)]
-    with tempfile.TemporaryDirectory(prefix="facerender-bench-cycles-") as tmp:
-        scene = export_scene(handle, Path(tmp) / "scene.npz")
-        cmd = [str(python), str(CYCLES_SCRIPT), str(scene), tmp, "--threads", str(threads),
-               *[f"{n}:{s}" for n, s in jobs]]
-        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if done.returncode != 0:
-            raise RuntimeError(f"Cycles ({python}) failed, exit {done.returncode}: {done.stderr[-2000:]}")
-        runs = [r for r in (json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")) if "spp" in r]
-        images = {(r["spp"], r["seed"]): read_image(r["path"])[0] for r in runs}
+    runs = [session.render(n, seed) for n, seed in jobs]
+    images = {(r["spp"], r["seed"]): r["image"] for r in runs}
     rungs = {n: [images[(n, s)] for m, s in jobs if m == n] for n in ladder}
     ref = Reference(images[(ref_spp, 10 ** 7 + 1)], images[(ref_spp, 10 ** 7 + 2)], mask)
     timings = [(r["spp"], r["seconds"]) for r in runs]
-    version = next((json.loads(line)["blender"] for line in done.stdout.splitlines() if '"blender"' in line), "?")
-    figures = summarise(f"Cycles {version}", ref, rungs, timings, handle.shot.width * handle.shot.height)
+    figures = summarise(f"Cycles {session.version}", ref, rungs, timings, pixels)
     figures["images"] = {"reference": ref.image, "low": rungs[ladder[1] if len(ladder) > 1 else ladder[0]][0]}
     return figures
+
+
+# --------------------------------------------------------------------------
+# Interleaved timing
+# --------------------------------------------------------------------------
+
+def interleaved_costs(renderers: dict, spp: int, rounds: int, pixels: int) -> dict:
+    """Each renderer's cost of a sample, timed in turns so that the machine's load falls on
+    them alike: per round every renderer renders ``spp`` and then 1 sample per pixel, the
+    renderers taking turns (the first of a round goes last in the next), and a round's cost
+    is (t(spp) − t(1)) / (spp − 1) (the fixed cost of a render call left out, as
+    :func:`sample_cost` does).
+
+    renderers: name -> callable(spp, seed) returning the render's seconds; the first is the
+    one the ratios are of (ours), the second the one they are to (the peer).
+    Returns {"spp", "rounds": [{name: ns per sample per pixel, "ratio": first / second,
+    "load_1min"}], "ns_per_sample_per_pixel": {name: median over the rounds}, "ratio": the
+    median of the rounds' ratios, "ratio_range": [min, max]}."""
+    if spp < 2 or rounds < 1:
+        raise ValueError(f"interleaved timing needs spp >= 2 and a round (spp {spp}, rounds {rounds})")
+    names = list(renderers)
+    out_rounds = []
+    for r in range(rounds):
+        order = names if r % 2 == 0 else names[::-1]
+        seconds = {name: {} for name in names}
+        for n in (spp, 1):
+            for name in order:
+                seconds[name][n] = renderers[name](n, 2 * 10 ** 7 + 10 * r + (n == 1))
+        record = {name: 1e9 * max(seconds[name][spp] - seconds[name][1], 0.0) / (spp - 1) / pixels for name in names}
+        record["seconds"] = {name: [seconds[name][spp], seconds[name][1]] for name in names}
+        record["ratio"] = record[names[0]] / record[names[1]] if len(names) > 1 and record[names[1]] > 0 else None
+        record["load_1min"] = round(os.getloadavg()[0], 2)
+        out_rounds.append(record)
+    ratios = [r["ratio"] for r in out_rounds if r["ratio"] is not None]
+    return {"spp": spp, "order": names, "rounds": out_rounds,
+            "ns_per_sample_per_pixel": {name: float(np.median([r[name] for r in out_rounds])) for name in names},
+            "ratio": float(np.median(ratios)) if ratios else None,
+            "ratio_range": [float(min(ratios)), float(max(ratios))] if ratios else None}
+
+
+def apply_interleaved(rows: dict, timing: dict, pixels: int) -> dict:
+    """Each row of ``rows`` (name -> figures) given its interleaved cost: ``interleaved_ns_per_sample_per_pixel``
+    and ``seconds_to_goal_interleaved`` (its spp to 2 % times that cost); the ladder's own
+    (absolute) figures stay. Returns the time-to-2 % ratio of the first row to the second by
+    the interleaved costs: the median over the rounds and their range."""
+    for name, row in rows.items():
+        ns = timing["ns_per_sample_per_pixel"][name]
+        row["interleaved_ns_per_sample_per_pixel"] = ns
+        row["seconds_to_goal_interleaved"] = row["spp_to_goal"] * ns * pixels * 1e-9
+    ours, theirs = list(rows.values())[:2]
+    spp_ratio = ours["spp_to_goal"] / theirs["spp_to_goal"]
+    per_round = [spp_ratio * r["ratio"] for r in timing["rounds"] if r["ratio"] is not None]
+    return {"spp_ratio": spp_ratio, "time_ratio": spp_ratio * timing["ratio"],
+            "time_ratio_by_round": per_round, "time_ratio_range": [min(per_round), max(per_round)]}
 
 
 # --------------------------------------------------------------------------
@@ -379,6 +479,16 @@ def _save_images(images_dir: Path, quality: str, rows: list) -> list[str]:
     path = images_dir / f"convergence_{quality}.png"
     write_png(path, linear_to_display(np.concatenate(strips, axis=0).astype(np.float32)))
     return [str(path)]
+
+
+def _save_frames(images_dir: Path, quality: str, row: dict, mask: np.ndarray, texture_resolution) -> str:
+    """The current recipe's reference (float, linear RGBA) and the character mask, for studies
+    that compare other frames of the same scene with it: ``convergence_<quality>_frames.npz``."""
+    path = images_dir / f"convergence_{quality}_frames.npz"
+    np.savez_compressed(path, reference=row["images"]["reference"].astype(np.float32), mask=mask,
+                        quality=np.array(quality), texture_resolution=np.int64(texture_resolution or 0),
+                        reference_noise=np.float64(row["reference_noise"]))
+    return str(path)
 
 
 def run(shot=DEFAULT_SHOT, qualities=("preview", "final"), *, full: bool = False, cycles: bool = True,
@@ -412,19 +522,39 @@ def run(shot=DEFAULT_SHOT, qualities=("preview", "final"), *, full: bool = False
             figures, mask, handle = measure_facerender(shot, q, recipe, recipe_plan, size, texture_resolution, mask)
             rows.append(figures)
             _progress(q, figures)
+        block = {}
         if python is not None:
-            rows.append(measure_cycles(handle, q, plan, mask, python, threads=dr.thread_count()))
-            result["cycles"] = "measured"
-            _progress(q, rows[-1])
+            with CyclesSession(handle, python, threads=dr.thread_count()) as session:
+                rows.append(measure_cycles(session, q, plan, mask, size * size))
+                result["cycles"] = "measured"
+                _progress(q, rows[-1])
+                block["interleaved"] = _interleave(handle, session, rows[1], rows[2], plan, q, size)
         if images:
             result["images"] += _save_images(Path(images), q, rows)
+            result["images"].append(_save_frames(Path(images), q, rows[1], mask, texture_resolution))
         for row in rows:
             row.pop("images", None)
-        result["qualities"][q] = {"rows": rows, "mask_pixels": int(mask.sum())}
+        result["qualities"][q] = {"rows": rows, "mask_pixels": int(mask.sum()), **block}
     result["wall_s"] = time.perf_counter() - t0
     result["machine"] = machine()
     print(json.dumps(result) if as_json else format_table(result), file=sys.stdout if out is None else out)
     return result
+
+
+def _interleave(handle, session: CyclesSession, ours: dict, cycles: dict, plan: dict, quality: str,
+                size: int) -> dict:
+    """The current recipe's and Cycles' per-sample costs timed in turns (:func:`interleaved_costs`),
+    put on both rows (:func:`apply_interleaved`); the timing and the time-to-2 % ratio."""
+    spp, rounds = plan["interleave"]["spp"][quality], plan["interleave"]["rounds"]
+    renderers = {"facerender": lambda n, seed: _timed(handle.render_beauty, seed, n)[1],
+                 "cycles": lambda n, seed: session.render(n, seed)["seconds"]}
+    timing = interleaved_costs(renderers, spp, rounds, size * size)
+    timing.update(apply_interleaved({"facerender": ours, "cycles": cycles}, timing, size * size))
+    print(f"{quality} interleaved, {rounds} rounds at {spp} spp: ns/spp/px facerender "
+          f"{timing['ns_per_sample_per_pixel']['facerender']:.0f}, Cycles {timing['ns_per_sample_per_pixel']['cycles']:.0f}"
+          f" (ratio {timing['ratio']:.2f}, rounds {timing['ratio_range'][0]:.2f}-{timing['ratio_range'][1]:.2f}); "
+          f"time to 2 % current / Cycles {timing['time_ratio']:.2f}x", file=sys.stderr, flush=True)
+    return timing
 
 
 def _progress(quality: str, row: dict) -> None:
@@ -465,13 +595,23 @@ def format_table(result: dict) -> str:
             text += (f"; current / Cycles = {_ratio(cur['seconds_to_goal'], cyc['seconds_to_goal'])}; previous / "
                      f"Cycles = {_ratio(prev['seconds_to_goal'], cyc['seconds_to_goal'])}; noise at 1 spp current / "
                      f"Cycles = {_ratio(cur['noise_at_1spp'], cyc['noise_at_1spp'])}")
+        if block.get("interleaved"):
+            t = block["interleaved"]
+            ns = t["ns_per_sample_per_pixel"]
+            lines.append(f"  {q}: interleaved ({len(t['rounds'])} rounds at {t['spp']} spp, load "
+                         f"{min(r['load_1min'] for r in t['rounds'])}-{max(r['load_1min'] for r in t['rounds'])}): "
+                         f"ns/spp/px current {ns['facerender']:.0f}, Cycles {ns['cycles']:.0f}, ratio {t['ratio']:.2f} "
+                         f"(rounds {t['ratio_range'][0]:.2f}-{t['ratio_range'][1]:.2f}); time to 2 % current / Cycles "
+                         f"= spp {t['spp_ratio']:.2f}x * cost {t['ratio']:.2f}x = {t['time_ratio']:.2f}x (rounds "
+                         f"{t['time_ratio_range'][0]:.2f}-{t['time_ratio_range'][1]:.2f}x)")
         dn = cur.get("denoise_spp")
         lines += [text, f"  (FLIP: the current recipe's frame at {dn} spp, OIDN-denoised with albedo and normal "
                         "guides / raw, against its reference; '-': flip-evaluator not installed; bright: the "
                         "top rung's error share in its brightest 0.1 % of pixels)" if dn else ""]
     for path in result["images"]:
         lines.append(f"images: {path} (rows: previous, current, Cycles; columns: ladder's 2nd rung, raw, "
-                     "denoised, reference)")
+                     "denoised, reference)" if path.endswith(".png") else f"frames: {path} (the current "
+                     "recipe's reference and the character mask)")
     lines.append(f"wall {result['wall_s']:.0f} s")
     return "\n".join(lines)
 

@@ -3,7 +3,7 @@
 Run by the bench as a subprocess of a virtualenv that has ``bpy`` (Blender 4.5 as a
 module, never the project's own environment)::
 
-    /tmp/bpy-venv/bin/python pipeline/bench/cycles_render.py SCENE.npz OUT_DIR SPP:SEED...
+    /tmp/bpy-venv/bin/python pipeline/bench/cycles_render.py SCENE.npz OUT_DIR [--threads N] [--serve] SPP:SEED...
 
 SCENE.npz is what :func:`pipeline.bench.bench_convergence.export_scene` wrote from the
 Mitsuba scene of the frame: every mesh part's world-space triangles, normals, UVs and
@@ -15,6 +15,9 @@ For each ``SPP:SEED`` it renders one image, ``OUT_DIR/cycles_<spp>_<seed>.exr`` 
 Rec.709 RGBA, float), and prints one JSON line: ``{"spp", "seed", "seconds", "path"}``;
 seconds are the render call's (the scene is synchronised once, before the first, by a
 1-sample warm-up; persistent data keeps it between renders, as our scene is built once).
+With ``--serve`` it then prints ``{"serving": true}`` and renders one ``SPP:SEED`` a line
+from stdin, answering each with its JSON line, until stdin closes: the bench's interleaved
+timing (ours, Cycles, ours, Cycles, …) renders through it.
 
 Settings: CPU, a fixed thread count (``--threads``), no denoiser, no adaptive sampling,
 no clamping and no glossy filter (both bias: ours has neither), a box pixel filter one
@@ -283,10 +286,24 @@ def _settings(bpy, data, threads: int) -> None:
     c.use_animated_seed = False
 
 
+def _render(scene, out: Path, job: str) -> dict:
+    """Render one ``SPP:SEED`` job: {"spp", "seed", "seconds", "path"} (seconds: the render call's)."""
+    import bpy
+
+    spp, seed = (int(v) for v in job.split(":"))
+    scene.cycles.samples = spp
+    scene.cycles.seed = seed
+    scene.render.filepath = str(out / f"cycles_{spp}_{seed}.exr")
+    t0 = time.perf_counter()
+    bpy.ops.render.render(write_still=True)
+    return {"spp": spp, "seed": seed, "seconds": time.perf_counter() - t0, "path": scene.render.filepath}
+
+
 def main(argv) -> int:
     import bpy
 
-    threads = 2
+    threads, serve = 2, "--serve" in argv
+    argv = [a for a in argv if a != "--serve"]
     if "--threads" in argv:
         k = argv.index("--threads")
         threads = int(argv[k + 1])
@@ -303,17 +320,14 @@ def main(argv) -> int:
     out = Path(out_dir)
     scene = bpy.context.scene
     print(json.dumps({"blender": bpy.app.version_string}), flush=True)
-    for n, job in enumerate(["1:0", *jobs]):  # the first: warm-up (synchronises the scene)
-        spp, seed = (int(v) for v in job.split(":"))
-        scene.cycles.samples = spp
-        scene.cycles.seed = seed
-        scene.render.filepath = str(out / f"cycles_{spp}_{seed}.exr")
-        t0 = time.perf_counter()
-        bpy.ops.render.render(write_still=True)
-        seconds = time.perf_counter() - t0
-        if n:
-            print(json.dumps({"spp": spp, "seed": seed, "seconds": seconds, "path": scene.render.filepath}),
-                  flush=True)
+    _render(scene, out, "1:0")  # warm-up: synchronises the scene
+    for job in jobs:
+        print(json.dumps(_render(scene, out, job)), flush=True)
+    if serve:  # then one job a line from stdin, answered as it is done, until stdin closes
+        print(json.dumps({"serving": True}), flush=True)
+        for line in sys.stdin:
+            if line.strip():
+                print(json.dumps(_render(scene, out, line.strip())), flush=True)
     return 0
 
 
