@@ -27,6 +27,7 @@
     facerender bench hair [--json] [--frames 2-4] [--exclude Vellus]
     facerender bench transfer [--json]
     facerender bench convergence [--json] [--full]
+    facerender bench denoise [--json] [--frames NPZ]
     facerender bench diff [--json] [--size 1920x1080]
 
 Errors about input (a malformed USD, a bad frame range, a broken rig) print
@@ -450,7 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "'bench rig [--json] [--frames 1,240]', 'bench bake [--json]', 'bench farm [--json]', 'bench maps [--json]', "
                         "'bench render [--json]', 'bench volume [--json]', 'bench hair [--json]', "
                         "'bench transfer [--json]', 'bench expressions [--json]', 'bench convergence [--json] [--full]', "
-                        "'bench diff [--json]'")
+                        "'bench denoise [--json]', 'bench diff [--json]'")
     return p
 
 
@@ -465,6 +466,7 @@ BENCHES = {"rig": ("pipeline.bench.bench_rig", "main"), "bake": ("pipeline.bench
            "transfer": ("pipeline.bench.bench_transfer", "main"),
            "expressions": ("pipeline.bench.bench_expressions", "main"),
            "convergence": ("pipeline.bench.bench_convergence", "main"),
+           "denoise": ("pipeline.bench.bench_denoise", "main"), "textures": ("pipeline.bench.bench_textures", "main"),
            "diff": ("pipeline.bench.bench_diff", "main")}
 
 

@@ -11,7 +11,7 @@ import pytest
 
 # Not skipped when mitsuba-oidn is missing: it is pinned in requirements.txt,
 # so its absence is a broken install, and denoise() then says what to install.
-from pipeline.scene.denoise import DenoiserUnavailable, denoise
+from pipeline.scene.denoise import DenoiserUnavailable, denoise, prefilter_guides
 
 RES = 96  # at 64 px OIDN has too little context: its gain is closer to 2x and seed-dependent
 NOISY_SPP, REFERENCE_SPP = 4, 1024
@@ -50,13 +50,14 @@ def _scene():
 
 @pytest.fixture(scope="module")
 def renders():
-    """(beauty, albedo, normal) at 4 spp and the 1024 spp beauty, (RES, RES, 3) float32 each."""
+    """(beauty, albedo, normal) at 4 spp and (beauty, albedo, normal) at 1024 spp, (RES, RES, 3) float32 each."""
     import mitsuba as mi
 
     scene = _scene()
     noisy = np.array(mi.render(scene, spp=NOISY_SPP, seed=1))
-    reference = np.array(mi.render(scene, spp=REFERENCE_SPP, seed=0))[..., :3]
-    return noisy[..., 0:3].copy(), noisy[..., 3:6].copy(), noisy[..., 6:9].copy(), reference
+    reference = np.array(mi.render(scene, spp=REFERENCE_SPP, seed=0))
+    return noisy[..., 0:3].copy(), noisy[..., 3:6].copy(), noisy[..., 6:9].copy(), reference[..., :3].copy(), \
+        reference[..., 3:6].copy(), reference[..., 6:9].copy()
 
 
 def _rmse(a, b):
@@ -65,7 +66,7 @@ def _rmse(a, b):
 
 @pytest.mark.parametrize("guides", ["none", "albedo+normal"])
 def test_denoising_brings_a_noisy_render_closer_to_the_reference(renders, guides):
-    beauty, albedo, normal, reference = renders
+    beauty, albedo, normal, reference, *_ = renders
     aux = (albedo, normal) if guides == "albedo+normal" else ()
     out = denoise(beauty, *aux)
     assert out.shape == beauty.shape and out.dtype == np.float32 and np.isfinite(out).all()
@@ -78,7 +79,7 @@ def test_denoising_brings_a_noisy_render_closer_to_the_reference(renders, guides
 
 
 def test_inputs_are_unchanged_and_not_shared(renders):
-    beauty, albedo, normal, _ = renders
+    beauty, albedo, normal, *_ = renders
     copies = [a.copy() for a in (beauty, albedo, normal)]
     out = denoise(beauty, albedo, normal)
     for given, copy in zip((beauty, albedo, normal), copies):
@@ -89,12 +90,40 @@ def test_inputs_are_unchanged_and_not_shared(renders):
 
 
 def test_same_input_gives_bit_identical_output(renders):
-    beauty, albedo, normal, _ = renders
+    beauty, albedo, normal, *_ = renders
     first = denoise(beauty, albedo, normal)
     denoise(beauty[::2, ::2], albedo[::2, ::2], normal[::2, ::2])  # another size in between (filter cache)
     denoise(beauty)
     again = denoise(beauty.copy(), albedo.copy(), normal.copy())
     assert first.tobytes() == again.tobytes()
+
+
+def test_prefiltered_guides_are_closer_to_clean_ones_and_denoise_with_clean_aux(renders):
+    """OIDN's two-pass mode: the 4-spp albedo and normal, filtered on their own, come closer to
+    the 1024-spp guides (edges and the floor's antialiasing are what the 4-spp guides miss);
+    denoising with them as clean guides still brings the beauty towards the reference."""
+    beauty, albedo, normal, reference, ref_albedo, ref_normal = renders
+    clean_albedo, clean_normal = prefilter_guides(albedo, normal)
+    assert clean_albedo.shape == albedo.shape and clean_albedo.dtype == np.float32
+    assert _rmse(clean_albedo, ref_albedo) < 0.8 * _rmse(albedo, ref_albedo)
+    assert _rmse(clean_normal, ref_normal) < 0.8 * _rmse(normal, ref_normal)
+    out = denoise(beauty, clean_albedo, clean_normal, clean_aux=True)
+    assert _rmse(beauty, reference) / _rmse(out, reference) >= MIN_GAIN
+    np.testing.assert_array_equal(prefilter_guides(albedo, normal)[0], clean_albedo)  # deterministic
+
+
+def test_ldr_mode_denoises_an_srgb_encoded_frame_and_refuses_hdr_values(renders):
+    """LDR, sRGB-encoded input (OIDN's ``srgb``): decoded back, the frame is closer to the
+    reference; values above 1 are refused in LDR mode (OIDN would clip them unsaid)."""
+    import colour
+
+    beauty, albedo, normal, reference, *_ = renders
+    encoded = colour.cctf_encoding(np.clip(beauty, 0, 1), function="sRGB").astype(np.float32)
+    out = denoise(encoded, albedo, normal, hdr=False, srgb=True)
+    decoded = colour.cctf_decoding(np.clip(out, 0, 1), function="sRGB")
+    assert _rmse(np.clip(beauty, 0, 1), reference) / _rmse(decoded, reference) >= MIN_GAIN
+    with pytest.raises(ValueError, match=r"LDR mode .* values in \[0, 1\]; beauty has \d+ above 1"):
+        denoise(np.full((8, 8, 3), 1.5, np.float32), hdr=False)
 
 
 def test_bad_inputs_are_refused_with_a_reason():

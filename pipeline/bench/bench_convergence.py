@@ -75,7 +75,8 @@ PLANS = {
     "full": {"ladder": {"preview": (1, 4, 16, 64, 256), "final": (1, 4, 16)},
              "reference": {"preview": 576, "final": 576}, "denoise": {"preview": 64, "final": 64},
              "reference_previous": {"preview": 256, "final": 16}, "reference_cycles": {"preview": 256, "final": 256},
-             "interleave": {"spp": {"preview": 64, "final": 16}, "rounds": 7}},
+             # final: 64, as a final render call's fixed cost (~3.5 s at 96²) is ~40 % of a 16-spp one
+             "interleave": {"spp": {"preview": 64, "final": 64}, "rounds": 7}},
 }
 BPY_PYTHON_ENV = "FACERENDER_BPY_PYTHON"
 DEFAULT_BPY_PYTHON = "/tmp/bpy-venv/bin/python"
@@ -414,7 +415,8 @@ def interleaved_costs(renderers: dict, spp: int, rounds: int, pixels: int) -> di
     them alike: per round every renderer renders ``spp`` and then 1 sample per pixel, the
     renderers taking turns (the first of a round goes last in the next), and a round's cost
     is (t(spp) − t(1)) / (spp − 1) (the fixed cost of a render call left out, as
-    :func:`sample_cost` does).
+    :func:`sample_cost` does; a round where t(spp) ≤ t(1), i.e. another process held the
+    machine through the 1-sample render, gives no figure: None, left out of the medians).
 
     renderers: name -> callable(spp, seed) returning the render's seconds; the first is the
     one the ratios are of (ours), the second the one they are to (the peer).
@@ -431,14 +433,18 @@ def interleaved_costs(renderers: dict, spp: int, rounds: int, pixels: int) -> di
         for n in (spp, 1):
             for name in order:
                 seconds[name][n] = renderers[name](n, 2 * 10 ** 7 + 10 * r + (n == 1))
-        record = {name: 1e9 * max(seconds[name][spp] - seconds[name][1], 0.0) / (spp - 1) / pixels for name in names}
+        # a render of spp no slower than one of 1: something else held the machine; no figure
+        record = {name: 1e9 * (seconds[name][spp] - seconds[name][1]) / (spp - 1) / pixels
+                  if seconds[name][spp] > seconds[name][1] else None for name in names}
         record["seconds"] = {name: [seconds[name][spp], seconds[name][1]] for name in names}
-        record["ratio"] = record[names[0]] / record[names[1]] if len(names) > 1 and record[names[1]] > 0 else None
+        record["ratio"] = record[names[0]] / record[names[1]] \
+            if len(names) > 1 and None not in (record[names[0]], record[names[1]]) else None
         record["load_1min"] = round(os.getloadavg()[0], 2)
         out_rounds.append(record)
     ratios = [r["ratio"] for r in out_rounds if r["ratio"] is not None]
-    return {"spp": spp, "order": names, "rounds": out_rounds,
-            "ns_per_sample_per_pixel": {name: float(np.median([r[name] for r in out_rounds])) for name in names},
+    costs = {name: [r[name] for r in out_rounds if r[name] is not None] for name in names}
+    return {"spp": spp, "order": names, "rounds": out_rounds, "valid_rounds": len(ratios),
+            "ns_per_sample_per_pixel": {name: float(np.median(c)) if c else None for name, c in costs.items()},
             "ratio": float(np.median(ratios)) if ratios else None,
             "ratio_range": [float(min(ratios)), float(max(ratios))] if ratios else None}
 
@@ -451,9 +457,11 @@ def apply_interleaved(rows: dict, timing: dict, pixels: int) -> dict:
     for name, row in rows.items():
         ns = timing["ns_per_sample_per_pixel"][name]
         row["interleaved_ns_per_sample_per_pixel"] = ns
-        row["seconds_to_goal_interleaved"] = row["spp_to_goal"] * ns * pixels * 1e-9
+        row["seconds_to_goal_interleaved"] = row["spp_to_goal"] * ns * pixels * 1e-9 if ns is not None else None
     ours, theirs = list(rows.values())[:2]
     spp_ratio = ours["spp_to_goal"] / theirs["spp_to_goal"]
+    if timing["ratio"] is None:
+        return {"spp_ratio": spp_ratio, "time_ratio": None, "time_ratio_by_round": [], "time_ratio_range": None}
     per_round = [spp_ratio * r["ratio"] for r in timing["rounds"] if r["ratio"] is not None]
     return {"spp_ratio": spp_ratio, "time_ratio": spp_ratio * timing["ratio"],
             "time_ratio_by_round": per_round, "time_ratio_range": [min(per_round), max(per_round)]}
@@ -550,6 +558,9 @@ def _interleave(handle, session: CyclesSession, ours: dict, cycles: dict, plan: 
                  "cycles": lambda n, seed: session.render(n, seed)["seconds"]}
     timing = interleaved_costs(renderers, spp, rounds, size * size)
     timing.update(apply_interleaved({"facerender": ours, "cycles": cycles}, timing, size * size))
+    if timing["ratio"] is None:
+        print(f"{quality} interleaved: no valid round of {rounds}", file=sys.stderr, flush=True)
+        return timing
     print(f"{quality} interleaved, {rounds} rounds at {spp} spp: ns/spp/px facerender "
           f"{timing['ns_per_sample_per_pixel']['facerender']:.0f}, Cycles {timing['ns_per_sample_per_pixel']['cycles']:.0f}"
           f" (ratio {timing['ratio']:.2f}, rounds {timing['ratio_range'][0]:.2f}-{timing['ratio_range'][1]:.2f}); "
@@ -595,7 +606,7 @@ def format_table(result: dict) -> str:
             text += (f"; current / Cycles = {_ratio(cur['seconds_to_goal'], cyc['seconds_to_goal'])}; previous / "
                      f"Cycles = {_ratio(prev['seconds_to_goal'], cyc['seconds_to_goal'])}; noise at 1 spp current / "
                      f"Cycles = {_ratio(cur['noise_at_1spp'], cyc['noise_at_1spp'])}")
-        if block.get("interleaved"):
+        if block.get("interleaved") and block["interleaved"]["ratio"] is not None:
             t = block["interleaved"]
             ns = t["ns_per_sample_per_pixel"]
             lines.append(f"  {q}: interleaved ({len(t['rounds'])} rounds at {t['spp']} spp, load "

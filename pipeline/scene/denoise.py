@@ -65,7 +65,7 @@ def _image(name: str, image, shape: tuple[int, ...] | None) -> np.ndarray:
 
 
 def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np.ndarray | None = None, *,
-            clean_aux: bool = False) -> np.ndarray:
+            clean_aux: bool = False, hdr: bool = True, srgb: bool = False) -> np.ndarray:
     """Denoise a linear HDR render with OIDN's RT filter on the CPU.
 
     beauty_rgb: (H, W, 3) float, linear working space, radiance >= 0.
@@ -73,7 +73,10 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
     normal: optional (H, W, 3) float in [-1, 1], first-hit shading normal,
         world space (camera space works too); needs ``albedo``.
     clean_aux: True when albedo and normal are noise-free (e.g. rendered at
-        high spp separately); False for AOVs from the same noisy render.
+        high spp separately, or prefiltered: :func:`prefilter_guides`); False for
+        AOVs from a noisy render.
+    hdr, srgb: OIDN's modes; the default is linear HDR. ``hdr=False`` wants
+        values in [0, 1], sRGB-encoded with ``srgb=True`` (bench denoise compares).
     Returns a new (H, W, 3) float32 array, linear working space; the inputs
     are never modified. The same inputs give a bit-identical result.
     Raises ValueError on bad shapes or values, DenoiserUnavailable when
@@ -83,6 +86,9 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
     if (color < 0).any():
         raise ValueError(f"denoise: beauty has {int((color < 0).sum())} negative values; OIDN's HDR mode "
                          "expects radiance >= 0 (clamp a filter's negative lobes first)")
+    if not hdr and (color > 1.0).any():
+        raise ValueError(f"denoise: OIDN's LDR mode takes values in [0, 1]; beauty has {int((color > 1.0).sum())} "
+                         "above 1 (denoise linear radiance with hdr=True)")
     if normal is not None and albedo is None:
         raise ValueError("denoise: OIDN uses a normal image only together with an albedo image; pass both")
     aux_albedo = _image("albedo", albedo, color.shape) if albedo is not None else None
@@ -91,9 +97,29 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
     # Pin the CPU device: the binding would otherwise pick the fastest device,
     # a GPU where one is present, and frames would denoise differently per host.
     device = _cpu_device(oidn)
-    out = oidn.denoise(color, aux_albedo, aux_normal, hdr=True, clean_aux=clean_aux, device=device)
+    out = oidn.denoise(color, aux_albedo, aux_normal, hdr=hdr, srgb=srgb and not hdr, clean_aux=clean_aux,
+                       device=device)
     # A copy that owns its memory, not a view of the binding's output buffer.
     return np.array(out, dtype=np.float32, copy=True)
+
+
+def prefilter_guides(albedo: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(albedo, normal), each (H, W, 3) float32, denoised by OIDN's RT filter on its own:
+    OIDN's two-pass mode (prefilter the auxiliary images, then denoise the beauty with
+    ``clean_aux=True``), for guides that still carry noise. Inputs as :func:`denoise`'s."""
+    aux_albedo = _image("albedo", albedo, None)
+    aux_normal = _image("normal", normal, aux_albedo.shape)
+    device = _cpu_device(_oidn())
+    out = []
+    for name, image in (("albedo", aux_albedo), ("normal", aux_normal)):
+        flt = device.new_filter("RT")
+        flt.set_image(name, image)
+        result = np.empty_like(image)
+        flt.set_image("output", result)
+        flt.commit()
+        flt.execute()
+        out.append(result)
+    return out[0], out[1]
 
 
 _CPU_DEVICE = None
