@@ -20,6 +20,9 @@ raw frame's, all from one run:
 - no guides;
 - a higher base spp.
 
+``--seeds N`` renders every variant N times with seeds of their own and gives the means
+(and each seed's figures in the JSON): the differences between variants are small.
+
 ``--crops DIR`` writes side-by-side crops (reference, raw, each variant) of the forehead,
 a cheek, the eyes and the brows, enlarged, for judging by eye.
 
@@ -137,13 +140,14 @@ def _ldr_denoise(beauty, albedo, normal, clean_aux=False):
     return colour.cctf_decoding(np.clip(out, 0.0, 1.0), function="sRGB").astype(np.float32)
 
 
-def variants(handle, spp: int, base_spp: int) -> dict:
-    """name -> (H, W, 3) linear frame: the raw frames and each denoised variant (module docstring)."""
+def variants(handle, spp: int, base_spp: int, seed: int = DENOISE_SEED) -> dict:
+    """name -> (H, W, 3) linear frame: the raw frames and each denoised variant (module docstring),
+    all rendered with ``seed``."""
     from pipeline.scene.denoise import denoise, prefilter_guides
 
-    raw = np.maximum(handle.render_beauty(DENOISE_SEED, spp)[..., :3], 0.0)
-    guides = {n: handle.render_guides(DENOISE_SEED, n, ("albedo", "N")) for n in (16, 64, 256)}
-    through = {n: look_through_guides(handle, DENOISE_SEED, n) for n in (16, 64)}
+    raw = np.maximum(handle.render_beauty(seed, spp)[..., :3], 0.0)
+    guides = {n: handle.render_guides(seed, n, ("albedo", "N")) for n in (16, 64, 256)}
+    through = {n: look_through_guides(handle, seed, n) for n in (16, 64)}
     pre = prefilter_guides(guides[16]["albedo"], guides[16]["N"])
     out = {f"raw {spp} spp": raw,
            "OIDN, no guides": denoise(raw),
@@ -159,7 +163,7 @@ def variants(handle, spp: int, base_spp: int) -> dict:
                                                                  clean_aux=True),
            "OIDN LDR (sRGB), guides 16 spp": _ldr_denoise(raw, guides[16]["albedo"], guides[16]["N"])}
     if base_spp:
-        base = np.maximum(handle.render_beauty(DENOISE_SEED, base_spp)[..., :3], 0.0)
+        base = np.maximum(handle.render_beauty(seed, base_spp)[..., :3], 0.0)
         out[f"raw {base_spp} spp"] = base
         out[f"OIDN at {base_spp} spp, guides 16 spp"] = denoise(base, guides[16]["albedo"], guides[16]["N"])
     return out, {"guides 16": guides[16], "look-through 16": through[16]}
@@ -213,9 +217,14 @@ def write_crops(path: Path, reference: np.ndarray, frames: dict, zoom: int = 4, 
     return str(path)
 
 
+def _mean(values):
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
 def run(frames_path: str | None, quality: str = "final", size: int = 96, texture_resolution=None, spp: int = 64,
         base_spp: int = 144, reference_spp: int = 576, crops: str | None = None, as_json: bool = False,
-        shot=DEFAULT_SHOT) -> dict:
+        shot=DEFAULT_SHOT, seeds: int = 1) -> dict:
     """Render, denoise each way, compare with the reference; print a table or one JSON object."""
     from pipeline.scene.sampling import CURRENT
 
@@ -232,10 +241,18 @@ def run(frames_path: str | None, quality: str = "final", size: int = 96, texture
         ref = Reference(handle.render_beauty(10 ** 7 + 1, reference_spp), handle.render_beauty(10 ** 7 + 2,
                                                                                                 reference_spp), mask)
         reference, reference_noise = ref.image, ref.noise
-    frames, guides = variants(handle, spp, base_spp)
-    rows = [{"variant": name, "flip": flip_error(reference, img, mask),
-             "rel_rmse": relative_rmse(reference, img, mask, reference_noise)} for name, img in frames.items()]
-    result = {"quality": quality, "size": size, "texture_resolution": texture_resolution, "spp": spp,
+    per_seed = {}
+    for k in range(seeds):  # the first seed is bench convergence's denoised frame's
+        frames, g = variants(handle, spp, base_spp, DENOISE_SEED + k)
+        guides = g if k == 0 else guides
+        crop_frames = frames if k == 0 else crop_frames
+        for name, img in frames.items():
+            per_seed.setdefault(name, []).append((flip_error(reference, img, mask),
+                                                  relative_rmse(reference, img, mask, reference_noise)))
+    frames = crop_frames
+    rows = [{"variant": name, "flip": _mean([f for f, _ in v]), "rel_rmse": _mean([e for _, e in v]),
+             "flip_by_seed": [f for f, _ in v], "rel_rmse_by_seed": [e for _, e in v]} for name, v in per_seed.items()]
+    result = {"quality": quality, "size": size, "texture_resolution": texture_resolution, "spp": spp, "seeds": seeds,
               "reference": frames_path or f"2 x {reference_spp} spp", "reference_noise": reference_noise, "rows": rows,
               "wall_s": time.perf_counter() - t0, "crops": []}
     if crops:
@@ -249,7 +266,8 @@ def run(frames_path: str | None, quality: str = "final", size: int = 96, texture
     if as_json:
         print(json.dumps(result))
     else:
-        print(f"facerender bench denoise: {quality} {size}x{size}, reference {result['reference']}")
+        print(f"facerender bench denoise: {quality} {size}x{size}, reference {result['reference']}, "
+              f"means over {seeds} seed(s)")
         for r in rows:
             flip = f"{r['flip']:.4f}" if r["flip"] is not None else "-"
             print(f"  {r['variant']:<48} FLIP {flip}  rel. RMSE {r['rel_rmse']:.4f}")
@@ -268,12 +286,13 @@ def main(argv=None) -> int:
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--base-spp", type=int, default=144, help="the higher base spp (0: none)")
     parser.add_argument("--reference-spp", type=int, default=576, help="each half, without --frames")
+    parser.add_argument("--seeds", type=int, default=1, help="frames per variant, each with its own seed (means)")
     parser.add_argument("--crops", metavar="DIR")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
         run(args.frames, args.quality, args.size, args.texture_resolution, args.spp, args.base_spp,
-            args.reference_spp, args.crops, args.json)
+            args.reference_spp, args.crops, args.json, seeds=args.seeds)
     except (FileNotFoundError, ValueError) as err:
         print(f"facerender bench denoise: {err}", file=sys.stderr)
         return 2
