@@ -3,7 +3,8 @@
 The workload: the default shot's frame 1 at 256², ``preview`` and ``final``, each with the
 current sampling recipe and the previous one (:mod:`pipeline.scene.sampling`), and the same
 frame in Cycles (Blender 4.5 as the ``bpy`` module, in its own virtualenv, run as a
-subprocess: :mod:`pipeline.bench.cycles_render`), all in one run, one after the other.
+subprocess: :mod:`pipeline.bench.cycles_render`), all in one run, one after the other,
+then the current recipe and Cycles once more in turns, for the time ratio (below).
 
 Per renderer and preset:
 
