@@ -110,6 +110,9 @@ def test_prefiltered_guides_are_closer_to_clean_ones_and_denoise_with_clean_aux(
     out = denoise(beauty, clean_albedo, clean_normal, clean_aux=True)
     assert _rmse(beauty, reference) / _rmse(out, reference) >= MIN_GAIN
     np.testing.assert_array_equal(prefilter_guides(albedo, normal)[0], clean_albedo)  # deterministic
+    # prefilter=True (the frame loop's way) is exactly that two-pass mode
+    assert denoise(beauty, albedo, normal, prefilter=True).tobytes() == out.tobytes()
+    assert prefilter_guides(albedo, None)[1] is None
 
 
 def test_ldr_mode_denoises_an_srgb_encoded_frame_and_refuses_hdr_values(renders):

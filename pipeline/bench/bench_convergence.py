@@ -252,7 +252,7 @@ def measure_facerender(shot_path: Path, quality: str, recipe: str, plan: dict, s
         n = plan["denoise"][quality]
         raw = handle.render_beauty(99, n)
         guides = handle.render_guides(99, min(n, 16), ("albedo", "N"))
-        clean = denoise(np.maximum(raw[..., :3], 0.0), guides["albedo"], guides["N"])
+        clean = denoise(np.maximum(raw[..., :3], 0.0), guides["albedo"], guides["N"], prefilter=True)  # as the frame loop
         denoised = {"spp": n, "raw": raw, "denoised": clean}
         images.update(denoised=clean, raw=raw)
     figures = summarise(f"facerender {recipe}", ref, rungs, timings, size * size, denoised)

@@ -151,11 +151,11 @@ def variants(handle, spp: int, base_spp: int, seed: int = DENOISE_SEED) -> dict:
     pre = prefilter_guides(guides[16]["albedo"], guides[16]["N"])
     out = {f"raw {spp} spp": raw,
            "OIDN, no guides": denoise(raw),
-           "OIDN, guides 16 spp (pipeline)": denoise(raw, guides[16]["albedo"], guides[16]["N"]),
+           "OIDN, guides 16 spp": denoise(raw, guides[16]["albedo"], guides[16]["N"]),
            "OIDN, guides 64 spp": denoise(raw, guides[64]["albedo"], guides[64]["N"]),
            "OIDN, guides 256 spp": denoise(raw, guides[256]["albedo"], guides[256]["N"]),
            "OIDN, guides 256 spp, cleanAux": denoise(raw, guides[256]["albedo"], guides[256]["N"], clean_aux=True),
-           "OIDN, guides 16 spp prefiltered, cleanAux": denoise(raw, *pre, clean_aux=True),
+           "OIDN, guides 16 spp prefiltered, cleanAux (pipeline)": denoise(raw, *pre, clean_aux=True),
            "OIDN, look-through guides 16 spp": denoise(raw, through[16]["albedo"], through[16]["N"]),
            "OIDN, look-through guides 64 spp": denoise(raw, through[64]["albedo"], through[64]["N"]),
            "OIDN, look-through 16 prefiltered, cleanAux": denoise(raw, *prefilter_guides(through[16]["albedo"],
@@ -165,14 +165,16 @@ def variants(handle, spp: int, base_spp: int, seed: int = DENOISE_SEED) -> dict:
     if base_spp:
         base = np.maximum(handle.render_beauty(seed, base_spp)[..., :3], 0.0)
         out[f"raw {base_spp} spp"] = base
-        out[f"OIDN at {base_spp} spp, guides 16 spp"] = denoise(base, guides[16]["albedo"], guides[16]["N"])
+        out[f"OIDN at {base_spp} spp, guides 16 spp prefiltered"] = denoise(base, guides[16]["albedo"], guides[16]["N"],
+                                                                             prefilter=True)
     return out, {"guides 16": guides[16], "look-through 16": through[16]}
 
 
 def CROP_PICK(spp: int, base_spp: int) -> list[str]:  # noqa: N802  (the columns of denoise_main.png)
-    picks = [f"raw {spp} spp", "OIDN, guides 16 spp (pipeline)", "OIDN, guides 256 spp, cleanAux",
+    picks = [f"raw {spp} spp", "OIDN, guides 16 spp", "OIDN, guides 16 spp prefiltered, cleanAux (pipeline)",
+             "OIDN, guides 256 spp, cleanAux",
              "OIDN, look-through 16 prefiltered, cleanAux", "OIDN LDR (sRGB), guides 16 spp"]
-    return picks + ([f"raw {base_spp} spp", f"OIDN at {base_spp} spp, guides 16 spp"] if base_spp else [])
+    return picks + ([f"raw {base_spp} spp", f"OIDN at {base_spp} spp, guides 16 spp prefiltered"] if base_spp else [])
 
 
 # --------------------------------------------------------------------------

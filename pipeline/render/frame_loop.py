@@ -376,7 +376,7 @@ def finish_layers(shot: Shot, handle, rgba: np.ndarray, layers: dict) -> tuple[n
     keep = {name for aov in shot.aovs for name in aov_layers(aov)}
     out = {k: v for k, v in layers.items() if k in keep}
     if shot.denoise:
-        rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"])
+        rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"], prefilter=True)
         out["noisy"] = rgba
         rgba = np.concatenate([rgb, rgba[..., 3:]], axis=-1)
     header = {"facerender:objectIds": handle.object_names if "objectId" in out else None,

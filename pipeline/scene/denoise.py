@@ -17,9 +17,12 @@ normal    first-hit shading normal in [-1, 1] (Mitsuba's ``sh_normal`` AOV,
 ========  =====================================================================
 
 The auxiliary images help the filter keep texture and geometric edges. OIDN
-accepts a normal only together with an albedo. They are treated as noisy
-(OIDN's ``cleanAux`` off), which is right for AOVs rendered at the same low
-spp as the beauty, where edges and depth of field are still sampled.
+accepts a normal only together with an albedo. Guides rendered at a few spp
+still carry noise: either OIDN is told so (``cleanAux`` off), or, with
+``prefilter=True`` (what the frame loop does), OIDN filters them first and
+the beauty is denoised with them as clean ones (``cleanAux`` on), OIDN's
+recommended mode for noisy guides and the better one measured here
+(``facerender bench denoise``).
 """
 
 from __future__ import annotations
@@ -65,7 +68,7 @@ def _image(name: str, image, shape: tuple[int, ...] | None) -> np.ndarray:
 
 
 def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np.ndarray | None = None, *,
-            clean_aux: bool = False, hdr: bool = True, srgb: bool = False) -> np.ndarray:
+            clean_aux: bool = False, prefilter: bool = False, hdr: bool = True, srgb: bool = False) -> np.ndarray:
     """Denoise a linear HDR render with OIDN's RT filter on the CPU.
 
     beauty_rgb: (H, W, 3) float, linear working space, radiance >= 0.
@@ -75,6 +78,11 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
     clean_aux: True when albedo and normal are noise-free (e.g. rendered at
         high spp separately, or prefiltered: :func:`prefilter_guides`); False for
         AOVs from a noisy render.
+    prefilter: filter noisy guides with OIDN first (:func:`prefilter_guides`) and
+        then denoise with them as clean: OIDN's two-pass mode. At final, 96², 64 spp
+        with 16-spp guides (``facerender bench denoise --seeds 3``) it gave FLIP 0.0373
+        and RMSE 0.0556 against 0.0387 and 0.0586 for noisy guides, better on every seed
+        (the frame loop denoises this way).
     hdr, srgb: OIDN's modes; the default is linear HDR. ``hdr=False`` wants
         values in [0, 1], sRGB-encoded with ``srgb=True`` (bench denoise compares).
     Returns a new (H, W, 3) float32 array, linear working space; the inputs
@@ -93,6 +101,9 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
         raise ValueError("denoise: OIDN uses a normal image only together with an albedo image; pass both")
     aux_albedo = _image("albedo", albedo, color.shape) if albedo is not None else None
     aux_normal = _image("normal", normal, color.shape) if normal is not None else None
+    if prefilter and aux_albedo is not None:
+        aux_albedo, aux_normal = prefilter_guides(aux_albedo, aux_normal)
+        clean_aux = True
     oidn = _oidn()
     # Pin the CPU device: the binding would otherwise pick the fastest device,
     # a GPU where one is present, and frames would denoise differently per host.
@@ -103,22 +114,25 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
     return np.array(out, dtype=np.float32, copy=True)
 
 
-def prefilter_guides(albedo: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def prefilter_guides(albedo: np.ndarray, normal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
     """(albedo, normal), each (H, W, 3) float32, denoised by OIDN's RT filter on its own:
     OIDN's two-pass mode (prefilter the auxiliary images, then denoise the beauty with
-    ``clean_aux=True``), for guides that still carry noise. Inputs as :func:`denoise`'s."""
+    ``clean_aux=True``), for guides that still carry noise. Inputs as :func:`denoise`'s;
+    ``normal`` may be None (and stays None)."""
     aux_albedo = _image("albedo", albedo, None)
-    aux_normal = _image("normal", normal, aux_albedo.shape)
+    aux_normal = _image("normal", normal, aux_albedo.shape) if normal is not None else None
     device = _cpu_device(_oidn())
-    out = []
-    for name, image in (("albedo", aux_albedo), ("normal", aux_normal)):
+    out = [None, None]
+    for k, (name, image) in enumerate((("albedo", aux_albedo), ("normal", aux_normal))):
+        if image is None:
+            continue
         flt = device.new_filter("RT")
         flt.set_image(name, image)
         result = np.empty_like(image)
         flt.set_image("output", result)
         flt.commit()
         flt.execute()
-        out.append(result)
+        out[k] = result
     return out[0], out[1]
 
 
