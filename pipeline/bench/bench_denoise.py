@@ -170,7 +170,8 @@ def variants(handle, spp: int, base_spp: int, seed: int = DENOISE_SEED) -> dict:
     return out, {"guides 16": guides[16], "look-through 16": through[16]}
 
 
-def CROP_PICK(spp: int, base_spp: int) -> list[str]:  # noqa: N802  (the columns of denoise_main.png)
+def crop_pick(spp: int, base_spp: int) -> list[str]:
+    """The columns of denoise_main.png: the raw frames and the variants worth comparing by eye."""
     picks = [f"raw {spp} spp", "OIDN, guides 16 spp", "OIDN, guides 16 spp prefiltered, cleanAux (pipeline)",
              "OIDN, guides 256 spp, cleanAux",
              "OIDN, look-through 16 prefiltered, cleanAux", "OIDN LDR (sRGB), guides 16 spp"]
@@ -260,7 +261,7 @@ def run(frames_path: str | None, quality: str = "final", size: int = 96, texture
     if crops:
         crops = Path(crops)
         result["crops"] = [write_crops(crops / "denoise_all.png", reference, frames),
-                           write_crops(crops / "denoise_main.png", reference, frames, pick=CROP_PICK(spp, base_spp)),
+                           write_crops(crops / "denoise_main.png", reference, frames, pick=crop_pick(spp, base_spp)),
                            write_crops(crops / "denoise_guides.png", guides["guides 16"]["albedo"],
                                        {"look-through albedo": guides["look-through 16"]["albedo"],
                                         "N": 0.5 + 0.5 * guides["guides 16"]["N"],
