@@ -12,11 +12,16 @@ Mitsuba's ``normalmap`` re-encoded as ``0.5 n + 0.5``.
 Image order: row 0 is the top of the file (v = 1), as Mitsuba's ``bitmap``
 reads it with the texcoords of :func:`shading.uv_layout.mitsuba_texcoords`.
 Pixels are decoded once per (file, channels, colour space, scale, bias) in a
-process and shared by every material that uses them.
+process and shared by every material that uses them; a skin set's resampled
+files (:func:`decode` with a resolution) once per (file, colour space, scale,
+bias, resolution) while the file is unchanged on disk, so a process that builds
+a scene again (a job of several shots, a bench, the tests) does not resample
+its 2048² scans again (seconds each) and two channels of one file are one read.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -34,7 +39,21 @@ class TextureError(ValueError):
 
 def decode(tex: TextureFile, colour: bool, resolution: int | None = None) -> np.ndarray:
     """(H, W, C) float32 linear pixels of ``tex`` (C = 3 for ``rgb``, else 1), scale and bias applied;
-    with ``resolution`` R resampled to (R, R) after decoding (filtered in linear light)."""
+    with ``resolution`` R resampled to (R, R) after decoding (filtered in linear light).
+    A new array per call (the caller may write to it)."""
+    if resolution is None:
+        img = _decoded_rgba(tex, colour, None)
+    elif int(resolution) > MAX_CACHED_RESOLUTION:
+        img = _decoded_rgba(tex, colour, int(resolution))
+    else:  # the cache's key ignores ``channels``: every output of one file shares one entry
+        img = _resampled(_file_stamp(tex.path), replace(tex, channels="rgb"), bool(colour), int(resolution))
+    if tex.channels == "rgb":
+        return np.array(img[..., :3])
+    return np.array(img[..., _CHANNEL[tex.channels]][..., None])
+
+
+def _decoded_rgba(tex: TextureFile, colour: bool, resolution: int | None) -> np.ndarray:
+    """(H, W, 4) float32 linear RGBA of ``tex``'s file (its ``channels`` not yet taken)."""
     import OpenImageIO as oiio
 
     inp = oiio.ImageInput.open(tex.path)
@@ -64,9 +83,33 @@ def decode(tex: TextureFile, colour: bool, resolution: int | None = None) -> np.
         buf = oiio.ImageBuf(np.ascontiguousarray(img))
         buf = oiio.ImageBufAlgo.resize(buf, roi=oiio.ROI(0, resolution, 0, resolution, 0, 1, 0, 4))
         img = np.asarray(buf.get_pixels(oiio.FLOAT), np.float32).reshape(resolution, resolution, 4)
-    if tex.channels == "rgb":
-        return np.ascontiguousarray(img[..., :3])
-    return np.ascontiguousarray(img[..., _CHANNEL[tex.channels]][..., None])
+    return img
+
+
+#: Resampled files are cached up to this many texels per side (64 MB of RGBA float32 each, a
+#: preview's 1024² skin sets and the tests' 64² ones): a final face's 4096² (256 MB each) is
+#: decoded once per build and not kept for the life of the process.
+MAX_CACHED_RESOLUTION = 2048
+
+
+def _file_stamp(path: str) -> tuple | None:
+    """The file as it is on disk now (a file rewritten in place decodes anew); None where it
+    cannot be read (:func:`_decoded_rgba` then says why)."""
+    try:
+        st = Path(path).stat()
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+@lru_cache(maxsize=12)
+def _resampled(stamp: tuple | None, tex: TextureFile, colour: bool, resolution: int) -> np.ndarray:
+    """:func:`_decoded_rgba` at ``resolution``, read-only, cached per file ``stamp``
+    (:func:`_file_stamp`), ``tex`` (its path, colour space, scale and bias), ``colour`` and
+    ``resolution``."""
+    img = _decoded_rgba(tex, colour, resolution)
+    img.setflags(write=False)
+    return img
 
 
 @lru_cache(maxsize=64)

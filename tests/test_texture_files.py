@@ -114,3 +114,37 @@ def test_unknown_colour_space_is_an_error(tmp_path, halves):
     shot = _textured_shot(tmp_path, halves, space="linearRec2020")
     with pytest.raises(ShotError, match="sourceColorSpace 'linearRec2020'"):
         read_shot(shot)
+
+
+def test_resampled_pixels_are_decoded_once_until_the_file_changes(tmp_path):
+    """A skin set's resampled file (``decode`` with a resolution) is read once per file, colour
+    space, scale, bias and resolution: every call gets its own writable copy, each channel of the
+    file the same entry, and a file rewritten in place is read again."""
+    import os
+
+    from shading.materials import TextureFile
+    from shading.texture_files import _resampled, decode
+
+    rng = np.random.default_rng(7)
+    path = write_png(tmp_path / "scan.png", rng.integers(0, 256, (32, 32, 4), np.uint8))
+    tex = TextureFile(str(path), colour_space="raw")
+    before = _resampled.cache_info()
+    first = decode(tex, False, 16)
+    again = decode(tex, False, 16)
+    alpha = decode(TextureFile(str(path), channels="a", colour_space="raw"), False, 16)
+    after = _resampled.cache_info()
+    assert (after.misses - before.misses, after.hits - before.hits) == (1, 2)
+    assert first.shape == (16, 16, 3) and alpha.shape == (16, 16, 1)
+    np.testing.assert_array_equal(first, again)
+    first[:] = -1.0  # the caller's copy: the next call does not see it
+    np.testing.assert_array_equal(decode(tex, False, 16), again)
+    # another scale is another entry, and scales the same pixels
+    halved = decode(TextureFile(str(path), colour_space="raw", scale=(0.5,) * 4), False, 16)
+    np.testing.assert_allclose(halved, 0.5 * again, rtol=1e-6, atol=1e-7)
+
+    write_png(path, 255 - rng.integers(0, 256, (32, 32, 4), np.uint8))  # rewritten in place, saved later
+    stat = path.stat()
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
+    changed = decode(tex, False, 16)
+    assert not np.array_equal(changed, again)
+    np.testing.assert_array_equal(changed, decode(tex, False, 16))
