@@ -54,24 +54,24 @@ _STAGE_METADATA = ("startTimeCode", "endTimeCode", "framesPerSecond", "timeCodes
                    "metersPerUnit", "defaultPrim", "renderSettingsPrimPath")
 
 
-def render_options(frame: int):
+def render_options(frames):
     from pipeline.render.frame_loop import RenderOptions
 
     # The renderer's own beauty: no AOV layers (their one-sample data passes are not
     # noise-gated the same way) and no denoiser (the shot asks for one).
-    return RenderOptions(frames=(frame, frame), width=WIDTH, height=HEIGHT, spp=SPP,
+    return RenderOptions(frames=tuple(frames), width=WIDTH, height=HEIGHT, spp=SPP,
                          force=True, progress=False, preview=False, aovs=(), denoise=False)
 
 
 def render_frames(out_dir: Path, shot: Path = DEFAULT_SHOT, frames=tuple(CASES.values())) -> list[Path]:
-    """Render ``frames`` of ``shot`` at the golden settings into ``out_dir``; returns the EXR paths."""
+    """Render ``frames`` of ``shot`` at the golden settings into ``out_dir``; returns the EXR paths.
+    One job, so one scene build for all of them (each frame's pixels are the same as a job of
+    that frame alone: its own seed, the same scene)."""
     from pipeline.render.frame_loop import render_shot
 
-    paths = []
-    for frame in frames:
-        (result,) = render_shot(shot, out_dir, render_options(frame))
-        paths.append(result.path)
-    return paths
+    results = render_shot(shot, out_dir, render_options(frames))
+    assert [r.frame for r in results] == list(frames), [r.frame for r in results]
+    return [r.path for r in results]
 
 
 def shot_variant(path: Path, *, seed: int | None = None, albedo_scale: float | None = None,

@@ -141,9 +141,10 @@ def test_frames_outside_the_shot_are_rejected(tmp_path):
 def test_default_shot_renders_the_face(tmp_path):
     """Two tiny frames of the real default shot: the face covers the centre,
     the frames differ (the performance moves), the background is empty."""
-    opts = dict(width=48, height=48, spp=2, progress=False, preview=False)
-    (neutral,) = render_shot(DEFAULT_SHOT, tmp_path, RenderOptions(frames=(1, 1), **opts))
-    (smiling,) = render_shot(DEFAULT_SHOT, tmp_path, RenderOptions(frames=(16, 16), **opts))
+    # one job of both frames: one scene build, the second frame through the per-frame update
+    neutral, smiling = render_shot(DEFAULT_SHOT, tmp_path, RenderOptions(frames=(1, 16), width=48, height=48, spp=2,
+                                                                          progress=False, preview=False))
+    assert (neutral.frame, smiling.frame) == (1, 16)
     first, _, _ = image_io.read_exr_layers(neutral.path)
     last, _, _ = image_io.read_exr_layers(smiling.path)
     assert first[24, 24, 3] == 1.0 and first[0, 0, 3] == 0.0

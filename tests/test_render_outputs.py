@@ -5,7 +5,7 @@ process is killed mid-sequence.
 
 Renders are tiny (≤ 48×48, ≤ 64 spp, skin textures 64²); the file runs in 10-15
 s on two cores. Nothing is mocked: faults come from the documented
-FACERENDER_FAULT hook (pipeline/render/jobs.py), threads from fresh processes.
+FACERENDER_FAULT hook (pipeline/render/jobs.py), one thread count from a fresh process.
 """
 
 from __future__ import annotations
@@ -152,30 +152,48 @@ _THREADS_SCRIPT = textwrap.dedent("""
     import rig.backend
     from pipeline.render.frame_loop import RenderOptions, render_shot
     from rig.backend import dr
+    sys.path.insert(0, "tests")
+    from test_render_outputs import thread_options
     shot, out, threads = sys.argv[1], sys.argv[2], int(sys.argv[3])
     paths = {}
     for quality in ("preview", "final"):
-        (r,) = render_shot(shot, f"{out}/{quality}", RenderOptions(
-            frames=(16,), width=24, height=24, spp=4, texture_resolution=64, quality=quality, aovs=(),
-            threads=threads, progress=False, preview=False))
+        (r,) = render_shot(shot, f"{out}/{quality}", thread_options(quality, threads))
         paths[quality] = str(r.path)
     print(json.dumps({"threads": dr.thread_count(), "paths": paths}))
 """)
 
 
+def thread_options(quality: str, threads: int) -> RenderOptions:
+    """The thread-count test's frame: 16 of the default shot, 24², 4 spp, 64² skin maps."""
+    return RenderOptions(frames=(16,), width=24, height=24, spp=4, texture_resolution=64, quality=quality, aovs=(),
+                         threads=threads, progress=False, preview=False)
+
+
 @needs_default_shot
 def test_frames_are_bit_identical_whatever_the_thread_count(tmp_path):
-    """The same frame (box filter, the shot's seed) rendered in fresh processes with 1 and 2
-    Dr.Jit threads, at both presets: the beauty pixels are bit-identical."""
-    runs = {}
-    for threads in (1, 2):
-        proc = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT, str(DEFAULT_SHOT), str(tmp_path / f"t{threads}"),
-                               str(threads)], cwd=REPO, capture_output=True, text=True, timeout=240)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        runs[threads] = json.loads(proc.stdout.strip().splitlines()[-1])
-        assert runs[threads]["threads"] == threads, "RenderOptions(threads=...) did not size Dr.Jit's pool"
+    """The same frame (box filter, the shot's seed) rendered with 1 Dr.Jit thread in a fresh
+    process and with 2 in this one, at both presets: the beauty pixels are bit-identical.
+    (One fresh process: a second would only repeat the start-up and the scene builds; the farm
+    test compares 1-thread worker processes with this process's pool too.)"""
+    from rig.backend import dr
+
+    proc = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT, str(DEFAULT_SHOT), str(tmp_path / "t1"), "1"],
+                          cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    one_thread = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert one_thread["threads"] == 1, "RenderOptions(threads=1) did not size Dr.Jit's pool"
+    pool = dr.thread_count()
+    try:
+        two_threads = {}
+        for quality in ("preview", "final"):
+            (r,) = render_shot(DEFAULT_SHOT, tmp_path / "t2" / quality, thread_options(quality, 2))
+            assert dr.thread_count() == 2, "RenderOptions(threads=2) did not size Dr.Jit's pool"
+            two_threads[quality] = r.path
+    finally:
+        dr.set_thread_count(pool)  # the rest of the session keeps its own pool
     for quality in ("preview", "final"):
-        one, two = (image_io.read_exr_layers(runs[t]["paths"][quality])[0] for t in (1, 2))
+        one = image_io.read_exr_layers(one_thread["paths"][quality])[0]
+        two = image_io.read_exr_layers(two_threads[quality])[0]
         assert one[..., 3].mean() > 0.2, "the face should be in the frame"
         diff = np.abs(one - two).max()
         assert diff == 0.0, f"{quality}: 1 vs 2 threads differ by up to {diff}"
