@@ -16,7 +16,8 @@ process and shared by every material that uses them; a skin set's resampled
 files (:func:`decode` with a resolution) once per (file, colour space, scale,
 bias, resolution) while the file is unchanged on disk, so a process that builds
 a scene again (a job of several shots, a bench, the tests) does not resample
-its 2048² scans again (seconds each) and two channels of one file are one read.
+its 2048² scans again (seconds each) and two channels of one file are one read;
+another process reads them from the disk cache (:mod:`shading.texture_cache`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shading import texture_cache
 from shading.colour import srgb_to_linear
 from shading.materials import TEXTURE_INPUTS, Material, TextureFile
 
@@ -106,8 +108,12 @@ def _file_stamp(path: str) -> tuple | None:
 def _resampled(stamp: tuple | None, tex: TextureFile, colour: bool, resolution: int) -> np.ndarray:
     """:func:`_decoded_rgba` at ``resolution``, read-only, cached per file ``stamp``
     (:func:`_file_stamp`), ``tex`` (its path, colour space, scale and bias), ``colour`` and
-    ``resolution``."""
-    img = _decoded_rgba(tex, colour, resolution)
+    ``resolution``; in a new process from the disk cache (:mod:`shading.texture_cache`)."""
+    entry = texture_cache.entry_path(tex.path, tex.colour_space, tex.scale, tex.bias, colour, resolution)
+    img = texture_cache.load(entry, resolution)
+    if img is None:
+        img = _decoded_rgba(tex, colour, resolution)
+        texture_cache.store(entry, img)
     img.setflags(write=False)
     return img
 

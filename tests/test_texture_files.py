@@ -116,7 +116,7 @@ def test_unknown_colour_space_is_an_error(tmp_path, halves):
         read_shot(shot)
 
 
-def test_resampled_pixels_are_decoded_once_until_the_file_changes(tmp_path):
+def test_resampled_pixels_are_decoded_once_until_the_file_changes(tmp_path, monkeypatch):
     """A skin set's resampled file (``decode`` with a resolution) is read once per file, colour
     space, scale, bias and resolution: every call gets its own writable copy, each channel of the
     file the same entry, and a file rewritten in place is read again."""
@@ -125,6 +125,7 @@ def test_resampled_pixels_are_decoded_once_until_the_file_changes(tmp_path):
     from shading.materials import TextureFile
     from shading.texture_files import _resampled, decode
 
+    monkeypatch.setenv("FACERENDER_CACHE_DIR", str(tmp_path / "cache"))
     rng = np.random.default_rng(7)
     path = write_png(tmp_path / "scan.png", rng.integers(0, 256, (32, 32, 4), np.uint8))
     tex = TextureFile(str(path), colour_space="raw")
@@ -148,3 +149,36 @@ def test_resampled_pixels_are_decoded_once_until_the_file_changes(tmp_path):
     changed = decode(tex, False, 16)
     assert not np.array_equal(changed, again)
     np.testing.assert_array_equal(changed, decode(tex, False, 16))
+
+
+def test_resampled_pixels_are_shared_between_processes_through_the_disk_cache(tmp_path, monkeypatch):
+    """A process that finds the entry (here: this one with its memory cache emptied) reads the
+    pixels from it, exactly as decoded; an unreadable entry is decoded again and replaced."""
+    from shading import texture_cache
+    from shading.materials import TextureFile
+    from shading.texture_files import _resampled, decode
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("FACERENDER_CACHE_DIR", str(cache))
+    path = write_png(tmp_path / "scan.png", np.random.default_rng(3).integers(0, 256, (32, 32, 3), np.uint8))
+    tex = TextureFile(str(path), colour_space="sRGB")
+    decoded = decode(tex, True, 16)
+    (entry,) = cache.iterdir()
+    assert entry.name.startswith("texture-16-") and entry.suffix == ".npy"
+    assert entry == texture_cache.entry_path(str(path), "sRGB", tex.scale, tex.bias, True, 16)
+    np.testing.assert_array_equal(np.load(entry)[..., :3], decoded)
+    # what is on disk is what a new process gets
+    np.save(entry, np.load(entry) * np.float32(0.5))
+    _resampled.cache_clear()
+    np.testing.assert_array_equal(decode(tex, True, 16), decoded * np.float32(0.5))
+    # another resolution or colour space is another entry
+    decode(tex, True, 8)
+    decode(TextureFile(str(path), colour_space="raw"), True, 16)
+    assert len(list(cache.glob("texture-*.npy"))) == 3
+    # a truncated entry is decoded again and replaced; no temporary file is left
+    entry.write_bytes(b"\x93NUMPY")
+    _resampled.cache_clear()
+    np.testing.assert_array_equal(decode(tex, True, 16), np.load(entry)[..., :3])
+    assert np.load(entry).shape == (16, 16, 4) and not list(cache.glob("*.tmp"))
+    # (the half-value entry was replaced by a fresh decode: the original pixels again)
+    np.testing.assert_array_equal(np.load(entry)[..., :3], decoded)
