@@ -478,7 +478,7 @@ def build_parser() -> argparse.ArgumentParser:
     n.set_defaults(func=_cmd_info)
 
     ca = sub.add_parser("cache", help="list, prune (to $FACERENDER_CACHE_MAX_GB) or clear the film-resolution "
-                                      "face maps cached under ~/.cache/facerender")
+                                      "face maps and resampled textures cached under ~/.cache/facerender")
     ca.add_argument("action", nargs="?", choices=("list", "prune", "clear"), default="list")
     ca.add_argument("--json", action="store_true", help="print the entries as JSON")
     ca.set_defaults(func=_cmd_cache)

@@ -20,7 +20,9 @@ The cache has a size limit (:func:`max_bytes`: ``$FACERENDER_CACHE_MAX_GB``, def
 removes the least recently used entries (an entry's use is its ``meta.json``'s mtime,
 touched on every read) until the rest fit, never the one just written, and the temporary
 folders of writers that died. An entry is moved aside before it is deleted, so a reader
-sees it whole or not at all. ``facerender cache list|prune|clear`` shows and trims it.
+sees it whole or not at all. The limit counts the resampled texture files kept in the same
+folder too (:mod:`shading.texture_cache`: one ``texture-<R>-<key>.npy`` file an entry, its
+mtime its use). ``facerender cache list|prune|clear`` shows and trims it.
 
 A cached texture set carries what :class:`shading.skin_shader.SkinTextureSet` uses: the
 maps of :meth:`shading.skin_textures.SkinMaps.arrays`, the sharp lobe and the appearance
@@ -50,6 +52,9 @@ DEFAULT_MAX_GB = 8.0
 #: a temporary folder this old belongs to a writer that died (saving an entry takes seconds)
 STALE_TMP_SECONDS = 3600
 ENTRY_PREFIX = "face_maps-"
+#: every kind of entry the folder holds: face-map folders and resampled texture files
+#: (shading.texture_cache); all count against the limit
+ENTRY_PREFIXES = (ENTRY_PREFIX, "texture-")
 #: the modules whose code makes the texture set (their text is part of the key)
 SOURCES = ("skin_textures.py", "skin_appearance.py", "skin_microstructure.py", "skin_specular.py",
            "skin_spectral.py", "solid_noise.py", "uv_layout.py", "colour.py", "map_cache.py")
@@ -96,41 +101,60 @@ class CacheEntry:
 
 
 def entries() -> list[CacheEntry]:
-    """The complete entries under :func:`cache_dir`, least recently used first."""
+    """The complete entries under :func:`cache_dir` (face-map folders and texture files),
+    least recently used first."""
     root = cache_dir()
     found = []
-    for folder in root.iterdir() if root.is_dir() else ():
-        if folder.name.startswith(ENTRY_PREFIX) and not folder.name.endswith(".tmp") and folder.is_dir():
-            try:
-                size = sum(f.stat().st_size for f in folder.iterdir())
-                found.append(CacheEntry(folder, size, (folder / "meta.json").stat().st_mtime))
-            except OSError:
-                continue  # being removed by another process, or incomplete
+    for item in root.iterdir() if root.is_dir() else ():
+        if not item.name.startswith(ENTRY_PREFIXES) or item.name.endswith(".tmp"):
+            continue
+        try:
+            if item.is_dir():
+                size = sum(f.stat().st_size for f in item.iterdir())
+                found.append(CacheEntry(item, size, (item / "meta.json").stat().st_mtime))
+            else:
+                st = item.stat()
+                found.append(CacheEntry(item, st.st_size, st.st_mtime))
+        except OSError:
+            continue  # being removed by another process, or incomplete
     return sorted(found, key=lambda e: e.last_used)
 
 
-def remove(folder: Path) -> None:
-    """Delete one entry: renamed aside first (a reader never sees it half deleted)."""
-    aside = Path(tempfile.mkdtemp(prefix=folder.name + ".", suffix=".tmp", dir=folder.parent))
+def remove(entry: Path) -> None:
+    """Delete one entry: a file by one unlink, a folder renamed aside first (a reader never
+    sees it half deleted)."""
+    if not entry.is_dir():
+        entry.unlink(missing_ok=True)
+        return
+    aside = Path(tempfile.mkdtemp(prefix=entry.name + ".", suffix=".tmp", dir=entry.parent))
     try:
-        os.replace(folder, aside / folder.name)
+        os.replace(entry, aside / entry.name)
     except OSError:
         pass  # already gone
     shutil.rmtree(aside, ignore_errors=True)
 
 
+def _remove_stale_temporaries(root: Path) -> None:
+    """Temporary folders and files older than :data:`STALE_TMP_SECONDS`: writers that died."""
+    now = time.time()
+    for prefix in ENTRY_PREFIXES:
+        for tmp in root.glob(prefix + "*.tmp") if root.is_dir() else ():
+            try:
+                if now - tmp.stat().st_mtime <= STALE_TMP_SECONDS:
+                    continue
+                if tmp.is_dir():
+                    shutil.rmtree(tmp, ignore_errors=True)
+                else:
+                    tmp.unlink(missing_ok=True)
+            except OSError:
+                continue
+
+
 def prune(limit: int | None, keep=()) -> list[CacheEntry]:
     """Remove the least recently used entries until the others total at most ``limit``
-    bytes (None: no limit), never a folder in ``keep``, and temporary folders older than
-    :data:`STALE_TMP_SECONDS`. Returns the entries removed."""
-    root = cache_dir()
-    now = time.time()
-    for tmp in root.glob(ENTRY_PREFIX + "*.tmp") if root.is_dir() else ():
-        try:
-            if now - tmp.stat().st_mtime > STALE_TMP_SECONDS:
-                shutil.rmtree(tmp, ignore_errors=True)
-        except OSError:
-            continue
+    bytes (None: no limit), never one in ``keep``, and temporary folders and files older
+    than :data:`STALE_TMP_SECONDS`. Returns the entries removed."""
+    _remove_stale_temporaries(cache_dir())
     if limit is None:
         return []
     keep = {Path(k) for k in keep}
@@ -147,9 +171,10 @@ def prune(limit: int | None, keep=()) -> list[CacheEntry]:
     return removed
 
 
-def _mark_used(folder: Path) -> None:
+def mark_used(entry: Path) -> None:
+    """Record a read of ``entry`` (a face-map folder or a texture file) for :func:`prune`."""
     try:
-        os.utime(folder / "meta.json")
+        os.utime(entry / "meta.json" if entry.is_dir() else entry)
     except OSError:
         pass  # a read-only cache: the entry is still usable
 
@@ -241,7 +266,7 @@ def cached_face_maps(mesh, layout, seed: int, tone_linear, chromophores=None, fa
     folder = _entry(mesh, layout, seed, tone_linear, chromophores, face_subset)
     if folder.is_dir():
         try:
-            _mark_used(folder)
+            mark_used(folder)
             return _load(folder, layout.resolution)
         except (OSError, ValueError, KeyError):
             pass  # unreadable: rebuild and replace
@@ -252,5 +277,5 @@ def cached_face_maps(mesh, layout, seed: int, tone_linear, chromophores=None, fa
     return maps
 
 
-__all__ = ["cached_face_maps", "cache_dir", "cache_key", "entries", "max_bytes", "prune", "remove",
+__all__ = ["cached_face_maps", "cache_dir", "cache_key", "entries", "mark_used", "max_bytes", "prune", "remove",
            "CacheEntry", "MIN_CACHED_RESOLUTION", "DEFAULT_MAX_GB"]

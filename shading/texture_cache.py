@@ -13,7 +13,9 @@ Entries live beside the face maps' (:func:`shading.map_cache.cache_dir`), named
 
 Written atomically (a temporary file beside it, renamed into place: a reader never sees half
 an entry; two writers race harmlessly). An entry that cannot be read or has the wrong shape
-is decoded again and replaced; a cache that cannot be written is skipped.
+is decoded again and replaced; a cache that cannot be written is skipped. Entries count
+against the folder's size limit (:func:`shading.map_cache.prune`, after each write); a read
+marks an entry used.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shading.map_cache import cache_dir
+from shading.map_cache import cache_dir, mark_used, max_bytes, prune
 
 #: the modules whose code turns a file into the cached pixels (their text is part of the key)
 SOURCES = ("texture_files.py", "colour.py", "texture_cache.py")
@@ -68,6 +70,7 @@ def load(entry: Path | None, resolution: int) -> np.ndarray | None:
         return None
     if img.shape != (resolution, resolution, 4) or img.dtype != np.float32:
         return None
+    mark_used(entry)
     return img
 
 
@@ -75,6 +78,7 @@ def store(entry: Path | None, img: np.ndarray) -> None:
     """Write ``img`` as the entry (atomically); a full or read-only cache is skipped."""
     if entry is None:
         return
+    limit = max_bytes()
     tmp = None
     try:
         entry.parent.mkdir(parents=True, exist_ok=True)
@@ -83,6 +87,7 @@ def store(entry: Path | None, img: np.ndarray) -> None:
             np.save(fh, np.ascontiguousarray(img, np.float32))
         os.replace(tmp, entry)
         tmp = None
+        prune(limit, keep=(entry,))
     except OSError:
         pass
     finally:

@@ -126,3 +126,25 @@ def test_the_cache_command_lists_prunes_and_clears(head, layout, cache, monkeypa
     monkeypatch.setenv("FACERENDER_CACHE_MAX_GB", "lots")
     assert main(["cache"]) == 2
     assert "FACERENDER_CACHE_MAX_GB='lots'" in capsys.readouterr().err
+
+
+def test_resampled_texture_files_count_against_the_limit_too(head, layout, cache, monkeypatch):
+    """A texture entry (shading.texture_cache) is an entry: listed, marked used when read,
+    pruned least recently used first; a texture write prunes too."""
+    from shading import texture_cache
+
+    _build(head, layout, 1)
+    (maps,) = map_cache.entries()
+    img = np.zeros((64, 64, 4), np.float32)
+    tex = cache / "texture-64-0123.npy"
+    texture_cache.store(tex, img)
+    assert {e.path for e in map_cache.entries()} == {maps.path, tex}
+    _age(maps, 300)
+    os.utime(tex, (time.time() - 200,) * 2)
+    assert texture_cache.load(tex, 64) is not None  # a read: now the most recently used
+    assert [e.path for e in map_cache.entries()] == [maps.path, tex]
+    # room for the texture and a second one, not for the face maps: the next write removes them
+    monkeypatch.setenv("FACERENDER_CACHE_MAX_GB", str(2.5 * tex.stat().st_size / 1e9))
+    other = cache / "texture-64-4567.npy"
+    texture_cache.store(other, img)
+    assert {e.path for e in map_cache.entries()} == {tex, other}
