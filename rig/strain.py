@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .backend import Float, TensorXf, UInt32, dr
+from .backend import Bool, Float, TensorXf, UInt32, dr
 from .character import MeshTopology
 
 
@@ -51,7 +51,8 @@ class StrainLayout:
     num_points: N. tri: (3, T) UInt32 corner points. k: (4, T) Float, the 2×2 matrix
     ``M⁻¹ A0⁻¹`` per triangle (row-major; M the UV edge matrix), so that
     ``G = [Q1 − Q0, Q2 − Q0] · k``. weight: (T,) Float rest area / the vertex's total,
-    scattered to each corner; lonely: (N,) bool, points no triangle reaches (C = 1).
+    scattered to each corner; lonely: (N,) bool, points no triangle reaches (C = 1), and
+    lonely_mask the same on the device (Bool).
     incident, incident_weight: the same weights seen from the vertices — slot s of each is an
     (N,) array: the s-th (triangle, weight) touching the vertex, in a fixed order (weight 0
     pads the vertices with fewer), so the per-vertex sum is a gather in that order and comes
@@ -64,6 +65,7 @@ class StrainLayout:
     lonely: np.ndarray
     incident: list
     incident_weight: list
+    lonely_mask: object = None
 
     @classmethod
     def build(cls, mesh: MeshTopology, faces=None) -> "StrainLayout | None":
@@ -107,7 +109,7 @@ class StrainLayout:
                    tri=[UInt32(pts[:, c].astype(np.uint32)) for c in range(3)],
                    k=[Float(K[:, r, c].astype(np.float32)) for r in range(2) for c in range(2)],
                    weight=[Float(x) for x in w], lonely=total <= 0,
-                   incident=incident, incident_weight=incident_weight)
+                   incident=incident, incident_weight=incident_weight, lonely_mask=Bool(total <= 0))
 
     @property
     def num_triangles(self) -> int:
@@ -164,14 +166,12 @@ def vertex_strain(layout: StrainLayout, points: TensorXf) -> TensorXf:
     for idx, weight in zip(layout.incident, layout.incident_weight):
         w = dr.gather(Float, weight, vp)
         acc += w * dr.gather(Array3f, c, dr.gather(UInt32, idx, vp) + vf * T, w > 0)
-    out = dr.zeros(Float, F * N * 3)
-    for i in range(3):
-        dr.scatter(out, acc[i], vlane * 3 + i)
     if layout.lonely.any():  # points without triangles: no strain (C = 1)
-        lonely = np.flatnonzero(layout.lonely)
-        idx = (np.arange(F)[:, None] * N + lonely[None, :]).ravel() * 3
-        dr.scatter(out, Float(1.0), UInt32(idx.astype(np.uint32)))
-        dr.scatter(out, Float(1.0), UInt32((idx + 2).astype(np.uint32)))
+        acc = dr.select(dr.gather(Bool, layout.lonely_mask, vp), Array3f(1.0, 0.0, 1.0), acc)
+    # one scatter of all three (a second scatter into the same array would end the kernel,
+    # and each kernel would redo the sums)
+    out = dr.empty(Float, F * N * 3)
+    dr.scatter(out, acc, vlane)
     dr.eval(out)
     return TensorXf(out, (F, N, 3))
 

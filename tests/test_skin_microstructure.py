@@ -111,6 +111,25 @@ def test_strain_of_an_affine_patch_is_its_cauchy_green_tensor(deform):
                                    sorted([deform[0, 0], 1.0], reverse=True), atol=1e-4)
 
 
+def test_a_point_no_triangle_reaches_keeps_the_rest_tensor():
+    """A point outside every face reads C = 1 in every frame of a batch while the others take
+    the deformation's tensor (as the NumPy reference says)."""
+    import dataclasses
+
+    patch = _patch()
+    mesh = dataclasses.replace(patch, rest_points=np.vstack([patch.rest_points, [[5.0, 5.0, 0.0]]]).astype(np.float32),
+                               st=np.vstack([patch.st, [[0.5, 0.5]]]).astype(np.float32))
+    layout = StrainLayout.build(mesh)
+    assert layout.lonely.sum() == 1 and layout.lonely[-1]
+    deform = np.diag([1.3, 1.0, 1.0])
+    frames = np.stack([mesh.rest_points @ deform.T, mesh.rest_points @ (0.8 * deform).T + 2.0]).astype(np.float32)
+    c = vertex_strain(layout, TensorXf(frames)).numpy()
+    for f in range(2):
+        np.testing.assert_array_equal(c[f, -1], [1.0, 0.0, 1.0])
+        np.testing.assert_allclose(c[f], strain_np(layout, frames[f]), atol=1e-4)
+    assert np.abs(c[:, :-1] - np.float32([1, 0, 1])).max() > 0.3  # the others moved
+
+
 def test_stretch_flattens_the_detail_and_compression_sharpens_it():
     """A pore normal tilted along u and v: stretching along u lowers its slope along u and
     leaves v's; compressing along u raises it (Nagano et al. 2015's direction)."""
