@@ -17,10 +17,14 @@ are one memory access per lane each. Here the frame is split by what changes:
   4096² maps; the same faces and tile), and the strain's slope matrix ``U^-p``
   (:func:`shading.maps.strain_normal`) is formed there; the five fields packed into one
   UInt64 per coarse texel (12 bits each);
-* **one combine kernel** over the R² texels: the nearest coarse word (one gather), the
-  table row (one gather of a packed pair of entries), the normal strained and
+* **one combine kernel** over runs of :func:`run_length` texels (4 at film resolution): a
+  run is part of one row inside one coarse texel, so it takes the coarse word with one
+  gather and decodes the fields and the blush's blood factor once for all its texels; per
+  texel the table row (one gather of a packed pair of entries), the normal strained and
   whiteout-blended in closed form, written in the layout Mitsuba's bitmaps hold (albedo
-  times an optional gain, the normal encoded ``0.5 n + 0.5``, roughness (R, R, 1)).
+  times an optional gain, the normal encoded ``0.5 n + 0.5``, roughness (R, R, 1)). The
+  statics are stored run-major (texel ``B·l + j`` of a run of B at index l of its j-th
+  array), so every lane reads them with contiguous loads.
 
 The albedo with blush m is ``base · T(i*, y0 √(1 + gain m)) / T(i*, y0)`` with ``base`` the
 texture set's own albedo and ``i*`` the melanin's nearest table row, so ``m = 0`` gives the
@@ -45,10 +49,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.backend import Array3f, Float, TensorXf, UInt32, dr
+from rig.backend import Array3f, Float, Int32, TensorXf, UInt32, dr
 from rig.backend import jit
 
-Float16, UInt64 = jit.Float16, jit.UInt64
+ArrayXf, Float16, UInt64 = jit.ArrayXf, jit.Float16, jit.UInt64
 from shading.maps import FLUSH_BLOOD_GAIN, PALLOR_BLOOD_LOSS, STRAIN_DETAIL_POWER, _check_values, _interpolate
 from shading.uv_layout import UVLayout
 
@@ -65,6 +69,9 @@ _Q = float((1 << FIELD_BITS) - 1)
 TABLE_BITS = (11, 11, 10)
 COARSE_FACTOR = 4  # fine texels per coarse texel and side, at film resolution
 MIN_MASK_RESOLUTION = 512  # below this the fields are rasterised at the maps' own resolution
+#: fine texels per combine lane at most (module docstring): one gather of the coarse word per
+#: run instead of per texel; 4 = COARSE_FACTOR, a coarse texel's share of a row at film resolution
+MAX_RUN = 4
 
 
 def mask_resolution(resolution: int) -> int:
@@ -75,13 +82,22 @@ def mask_resolution(resolution: int) -> int:
     return L if R % L == 0 else R
 
 
+def run_length(resolution: int, mask_res: int, max_run: int = MAX_RUN) -> int:
+    """Texels per combine lane B for maps of side R over coarse fields of side L (L divides R):
+    the largest divisor of R / L up to ``max_run``, so a run never straddles coarse texels
+    (nor rows: B divides R)."""
+    k = int(resolution) // int(mask_res)
+    return max(b for b in range(1, max(int(max_run), 1) + 1) if k % b == 0)
+
+
 def _quantise(v, lo: float, hi: float):
     return UInt64(UInt32(dr.round(dr.clip((v - lo) * (_Q / (hi - lo)), 0.0, _Q))))
 
 
 def _field(word, k: int, lo: float, hi: float):
-    """Field k of a packed coarse word, dequantised (Float)."""
-    return dr.fma(Float(UInt32((word >> (k * FIELD_BITS)) & int(_Q))), (hi - lo) / _Q, lo)
+    """Field k of a packed coarse word, dequantised (Float). (Through Int32: AVX2 converts
+    signed integers to float in one instruction, unsigned ones in several.)"""
+    return dr.fma(Float(Int32(UInt32((word >> (k * FIELD_BITS)) & int(_Q)))), (hi - lo) / _Q, lo)
 
 
 _FIELDS = (BLUSH_RANGE, WRINKLE_RANGE, SLOPE_SCALE_RANGE, SLOPE_SHEAR_RANGE, SLOPE_SCALE_RANGE)
@@ -104,10 +120,12 @@ class FusedMaps:
     """One skin group's per-frame maps (module docstring); build once, call :meth:`frame`.
 
     layout: the maps' :class:`UVLayout` (R × R); mask_layout: the coarse one (L × L);
-    static: planar device ``Float16`` arrays (R²,) by name (:func:`static_arrays`); mode:
-    ``"blood"`` (appearance model: blush raises the blood) or ``"tint"`` (blush multiplies
-    the albedo by ``tint``); gain: (3,) factor on the albedo handed out; encode_normal:
-    hand out ``0.5 n + 0.5`` (Mitsuba's normalmap) instead of n."""
+    static: device ``Float16`` arrays by name (:func:`static_arrays`), each a tuple of
+    :attr:`run` arrays (R² / B,) in run-major order (module docstring; :meth:`static_map`
+    gives one back as an image); mode: ``"blood"`` (appearance model: blush raises the blood)
+    or ``"tint"`` (blush multiplies the albedo by ``tint``); gain: (3,) factor on the albedo
+    handed out (folded into the static ``shade``); encode_normal: hand out ``0.5 n + 0.5``
+    (Mitsuba's normalmap) instead of n."""
 
     layout: UVLayout
     mask_layout: UVLayout
@@ -120,11 +138,12 @@ class FusedMaps:
 
     @classmethod
     def build(cls, mesh, layout: UVLayout, maps: dict, tint=(1.0, 1.0, 1.0), gain=None,
-              encode_normal: bool = True, mask_res: int | None = None) -> "FusedMaps":
+              encode_normal: bool = True, mask_res: int | None = None, max_run: int = MAX_RUN) -> "FusedMaps":
         """From the NumPy base maps by name (:meth:`shading.skin_textures.SkinMaps.arrays`:
         ``albedo``, ``normal``, ``wrinkle_normal``, ``roughness``, ``wrinkle_roughness``, and
         ``melanin``, ``blood``, ``shade`` with the appearance model) of ``layout`` on ``mesh``;
-        mask_res: the coarse side L (default :func:`mask_resolution`)."""
+        mask_res: the coarse side L (default :func:`mask_resolution`); max_run: the most texels
+        a combine lane computes (:func:`run_length`; 1: one lane per texel, the same maps)."""
         R = layout.resolution
         L = mask_resolution(R) if mask_res is None else int(mask_res)
         if L < 1 or R % L:
@@ -132,18 +151,30 @@ class FusedMaps:
         # the coarse padding reaches past the fine one by a coarse texel (the bilinear footprint)
         pad = max(2, -(-layout.pad_texels * L // R) + 1)
         coarse = layout if L == R else UVLayout.build(mesh, L, faces=layout.faces, tile=layout.tile, pad_texels=pad)
-        arrays = static_arrays(maps)
-        static = {k: Float16(Float(np.ascontiguousarray(v, np.float32).ravel())) for k, v in arrays.items()}
-        dr.eval(*static.values())
+        gain = np.ones(3) if gain is None else np.asarray(gain, np.float64).reshape(3)
+        arrays = static_arrays(maps, gain)
+        B = run_length(R, L, max_run)
+        static = {k: tuple(Float16(Float(np.ascontiguousarray(np.asarray(v, np.float32).reshape(-1, B)[:, j])))
+                           for j in range(B)) for k, v in arrays.items()}
+        dr.eval(static)
         mode = "blood" if "lut_row" in arrays else "tint"
         return cls(layout=layout, mask_layout=coarse, static=static, mode=mode,
                    tint=tuple(float(c) for c in np.asarray(tint, np.float64).reshape(3)),
-                   gain=tuple(float(c) for c in (np.ones(3) if gain is None else np.asarray(gain).reshape(3))),
-                   encode_normal=encode_normal)
+                   gain=tuple(float(c) for c in gain), encode_normal=encode_normal)
 
     @property
     def resolution(self) -> int:
         return self.layout.resolution
+
+    @property
+    def run(self) -> int:
+        """B, the texels one combine lane computes (:func:`run_length`)."""
+        return len(next(iter(self.static.values())))
+
+    def static_map(self, name: str) -> np.ndarray:
+        """Static input ``name`` as the combine reads it (float16 values): (R, R) float32."""
+        runs = np.stack([np.asarray(Float(a), np.float32) for a in self.static[name]], axis=1)
+        return runs.reshape(self.resolution, self.resolution)
 
     def coarse_fields(self, blush, wrinkle, strain=None, pallor=None):
         """One frame's coarse fields: (blush_mask, wrinkle_mask, word), (L²,) each: the masks
@@ -170,32 +201,43 @@ class FusedMaps:
     def frame(self, blush, wrinkle, strain=None, pallor=None) -> dict:
         """One frame's maps (module docstring), evaluated: ``albedo`` (R, R, 3), ``normal``
         (R, R, 3), ``roughness`` (R, R, 1), ``blush_mask``, ``wrinkle_mask`` (L, L)."""
-        L, R = self.mask_layout.resolution, self.resolution
+        L, R, B = self.mask_layout.resolution, self.resolution, self.run
         mb, mw, word = self.coarse_fields(blush, wrinkle, strain, pallor)
         dr.eval(mb, mw, word)  # the coarse pass: L² lanes
-        f = _nearest(word, L, R)
-        s = {name: Float(v) for name, v in self.static.items()}
-        normal = _normal(s, *f[1:])
-        albedo = self._albedo(s, f[0])
-        idx = dr.arange(UInt32, R * R)
-        out_a, out_n = dr.empty(Float, 3 * R * R), dr.empty(Float, 3 * R * R)
-        dr.scatter(out_a, albedo, idx)
-        dr.scatter(out_n, dr.fma(normal, 0.5, 0.5) if self.encode_normal else normal, idx)
-        rough = dr.clip(dr.fma(f[1], s["wrinkle_roughness"], s["roughness"]), 0.0, 1.0)
+        lane = dr.arange(UInt32, R * R // B)
+        blush_f, wrinkle_f, *m = _nearest(word, lane * B, L, R)
+        factor = self._blush_factor(blush_f)  # one per run
+        albedo, normal, rough = [], [], []
+        for j in range(B):
+            s = {name: Float(runs[j]) for name, runs in self.static.items()}
+            n = _normal(s, wrinkle_f, *m)
+            albedo += list(self._albedo(s, factor))
+            normal += list(dr.fma(n, 0.5, 0.5) if self.encode_normal else n)
+            rough.append(dr.clip(dr.fma(wrinkle_f, s["wrinkle_roughness"], s["roughness"]), 0.0, 1.0))
+        # one scatter per map, the run's texels contiguous: lane l writes (3B or B) floats from
+        # l · 3B (l · B); a second scatter into the same map would end the kernel
+        out_a, out_n, out_r = dr.empty(Float, 3 * R * R), dr.empty(Float, 3 * R * R), dr.empty(Float, R * R)
+        for target, values in ((out_a, albedo), (out_n, normal), (out_r, rough)):
+            dr.scatter(target, ArrayXf(values), lane)
         out = {"albedo": TensorXf(out_a, (R, R, 3)), "normal": TensorXf(out_n, (R, R, 3)),
-               "roughness": TensorXf(rough, (R, R, 1)),
+               "roughness": TensorXf(out_r, (R, R, 1)),
                "blush_mask": TensorXf(mb, (L, L)), "wrinkle_mask": TensorXf(mw, (L, L))}
-        dr.eval(out["albedo"], out["normal"], out["roughness"])  # the combine: one kernel, R² lanes
+        dr.eval(out["albedo"], out["normal"], out["roughness"])  # the combine: one kernel, R² / B lanes
         return out
 
-    def _albedo(self, s: dict, blush) -> Array3f:
-        shade = Array3f(s["shade_r"] * self.gain[0], s["shade_g"] * self.gain[1], s["shade_b"] * self.gain[2])
+    def _blush_factor(self, blush):
+        """What the albedo needs of the coarse blush, once per run: the tint's per-channel
+        factor, or the blood column's ``√(1 + gain m)``."""
         if self.mode == "tint":
-            k = [c - 1.0 for c in self.tint]
             m = dr.clip(blush, 0.0, 1.0)
-            return shade * Array3f(dr.fma(m, k[0], 1.0), dr.fma(m, k[1], 1.0), dr.fma(m, k[2], 1.0))
-        y = s["lut_y0"] * dr.sqrt(dr.maximum(dr.fma(blush, self.flush_gain, 1.0), 0.0))
-        return shade * _table_row(s["lut_row"], y)
+            return Array3f(*(dr.fma(m, c - 1.0, 1.0) for c in self.tint))
+        return dr.sqrt(dr.maximum(dr.fma(blush, self.flush_gain, 1.0), 0.0))
+
+    def _albedo(self, s: dict, factor) -> Array3f:
+        shade = Array3f(s["shade_r"], s["shade_g"], s["shade_b"])
+        if self.mode == "tint":
+            return shade * factor
+        return shade * _table_row(s["lut_row"], s["lut_y0"] * factor)
 
 
 def blood_blush(blush, pallor, gain: float):
@@ -205,12 +247,11 @@ def blood_blush(blush, pallor, gain: float):
     return ((1.0 + gain * blush) * (1.0 - PALLOR_BLOOD_LOSS * pallor) - 1.0) / gain
 
 
-def _nearest(word, L: int, R: int):
-    """The coarse word's fields at each of the R² fine texels from the coarse texel that
-    contains its centre (R a multiple of L): (blush, wrinkle, m_uu, m_uv, m_vv) Floats."""
-    idx = dr.arange(UInt32, R * R)
-    row = idx // R
-    col = idx - row * R
+def _nearest(word, texel, L: int, R: int):
+    """The coarse word's fields at fine texels ``texel`` (UInt32) from the coarse texel that
+    contains each one's centre (R a multiple of L): (blush, wrinkle, m_uu, m_uv, m_vv) Floats."""
+    row = texel // R
+    col = texel - row * R
     k = R // L
     q = dr.gather(UInt64, word, (row // k) * L + col // k)
     return tuple(_field(q, i, *rng) for i, rng in enumerate(_FIELDS))
@@ -256,10 +297,12 @@ def table_row_np(row: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _unpack_entry(e) -> Array3f:
+    """A packed table entry (UInt32) as RGB; through Int32, as :func:`_field`."""
     b0, b1, b2 = TABLE_BITS
+    e = Int32(e)  # (32 bits of fields, the top one 10 bits wide: its sign bit masked off below)
     return Array3f(Float(e & ((1 << b0) - 1)) * (1.0 / ((1 << b0) - 1)),
                    Float((e >> b0) & ((1 << b1) - 1)) * (1.0 / ((1 << b1) - 1)),
-                   Float(e >> (b0 + b1)) * (1.0 / ((1 << b2) - 1)))
+                   Float((e >> (b0 + b1)) & ((1 << b2) - 1)) * (1.0 / ((1 << b2) - 1)))
 
 
 def _table_row(row, y) -> Array3f:
@@ -271,8 +314,8 @@ def _table_row(row, y) -> Array3f:
     if table is None:
         table = _TABLE["table"] = UInt64(packed_table())
     y = dr.minimum(y, LUT_BLOOD - 1.0)
-    j = dr.minimum(UInt32(y), LUT_BLOOD - 2)
-    q = dr.gather(UInt64, table, UInt32(row) * LUT_BLOOD + j)
+    j = dr.minimum(Int32(y), LUT_BLOOD - 2)  # (y >= 0: truncation as UInt32 would, one instruction)
+    q = dr.gather(UInt64, table, UInt32(Int32(row) * LUT_BLOOD + j))
     return dr.lerp(_unpack_entry(UInt32(q & 0xFFFFFFFF)), _unpack_entry(UInt32(q >> 32)), y - Float(j))
 
 
@@ -280,18 +323,18 @@ def _normal(s: dict, wrinkle, muu, muv, mvv) -> Array3f:
     """Strained pore normal, whiteout-blended with the wrinkle normal (:func:`shading.maps.
     strain_normal` then :func:`shading.maps.blend_normal`, in closed form): the slope
     ``h = U^-p g``, the strained normal ``(−h, 1) / ℓ``, ``ℓ = √(1 + |h|²)``, and
-    ``normalize(−h / ℓ + m w.xy, (1 + m (w.z − 1)) / ℓ)``."""
+    ``normalize(−h / ℓ + m w.xy, (1 + m (w.z − 1)) / ℓ)``, computed as the same direction
+    times ℓ, ``normalize(−h + m ℓ w.xy, 1 + m (w.z − 1))`` (one division fewer)."""
     gx, gy, wx, wy = s["slope_x"], s["slope_y"], s["wrinkle_x"], s["wrinkle_y"]
     hx, hy = dr.fma(muu, gx, muv * gy), dr.fma(muv, gx, mvv * gy)
-    inv_l = dr.rsqrt(dr.fma(hx, hx, dr.fma(hy, hy, 1.0)))
+    m_l = wrinkle * dr.sqrt(dr.fma(hx, hx, dr.fma(hy, hy, 1.0)))
     wz = dr.sqrt(dr.maximum(1.0 - dr.fma(wx, wx, wy * wy), 0.0))
-    n = Array3f(dr.fma(wrinkle, wx, -hx * inv_l), dr.fma(wrinkle, wy, -hy * inv_l),
-                dr.fma(wrinkle, wz - 1.0, 1.0) * inv_l)
-    return dr.normalize(n)
+    return dr.normalize(Array3f(dr.fma(m_l, wx, -hx), dr.fma(m_l, wy, -hy), dr.fma(wrinkle, wz - 1.0, 1.0)))
 
 
-def static_arrays(maps: dict) -> dict:
-    """The per-texel static inputs (module docstring), (R, R) float32 each, from the base maps."""
+def static_arrays(maps: dict, gain=None) -> dict:
+    """The per-texel static inputs (module docstring), (R, R) float32 each, from the base maps;
+    gain: (3,) factor on the albedo handed out (:class:`FusedMaps`), folded into ``shade``."""
     from shading.skin_spectral import BLOOD_RANGE, LUT_BLOOD, LUT_MELANIN, MELANIN_RANGE
 
     f32 = np.float32
@@ -314,6 +357,8 @@ def static_arrays(maps: dict) -> dict:
         shade = albedo / np.maximum(table_row_np(out["lut_row"], out["lut_y0"]), 1e-4).astype(f32)
     else:
         shade = albedo
+    if gain is not None:
+        shade = shade * np.asarray(gain, np.float32).reshape(3)
     out["shade_r"], out["shade_g"], out["shade_b"] = shade[..., 0], shade[..., 1], shade[..., 2]
     return out
 
@@ -335,7 +380,7 @@ def slope_matrix_np(c: np.ndarray, power: float = STRAIN_DETAIL_POWER) -> np.nda
 
 
 def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None, pallor=None) -> dict:
-    """NumPy :meth:`FusedMaps.frame`: static: :func:`static_arrays` of the same maps;
+    """NumPy :meth:`FusedMaps.frame`: static: :func:`static_arrays` of the same maps and gain;
     strain: (N, 3) per-vertex C or None; pallor: (N,) or None. Returns the same names as NumPy arrays."""
     from shading.maps import _bake_strain_np, bake_mask_np
 
@@ -351,7 +396,7 @@ def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None, pallor
     f = np.repeat(np.repeat(coarse, k, axis=0), k, axis=1)  # the nearest coarse texel
     b, w, muu, muv, mvv = (f[..., i] for i in range(5))
     s = static
-    shade = np.stack([s["shade_r"], s["shade_g"], s["shade_b"]], -1) * np.float32(fused.gain)
+    shade = np.stack([s["shade_r"], s["shade_g"], s["shade_b"]], -1)  # the gain folded in (static_arrays)
     if fused.mode == "tint":
         albedo = shade * (1 + np.clip(b, 0, 1)[..., None] * (np.float32(fused.tint) - 1))
     else:
@@ -369,5 +414,6 @@ def frame_np(fused: FusedMaps, static: dict, blush, wrinkle, strain=None, pallor
             "roughness": rough[..., None].astype(np.float32), "blush_mask": mb, "wrinkle_mask": mw}
 
 
-__all__ = ["FusedMaps", "blood_blush", "mask_resolution", "static_arrays", "frame_np", "slope_matrix", "slope_matrix_np",
-           "packed_table", "unpacked_table", "table_row_np", "COARSE_FACTOR", "MIN_MASK_RESOLUTION"]
+__all__ = ["FusedMaps", "blood_blush", "mask_resolution", "run_length", "static_arrays", "frame_np", "slope_matrix",
+           "slope_matrix_np",
+           "packed_table", "unpacked_table", "table_row_np", "COARSE_FACTOR", "MIN_MASK_RESOLUTION", "MAX_RUN"]

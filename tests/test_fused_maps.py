@@ -104,6 +104,24 @@ def test_pallor_follows_the_reference_blood(head, face, frame_inputs):
     assert np.median(redness[face_texels]) < 0 and np.median((pale - flushed).sum(-1)[face_texels]) > 0
 
 
+@pytest.mark.parametrize("coarse", [R // 4, R // 2])
+def test_runs_of_texels_give_the_maps_of_one_lane_per_texel(head, face, frame_inputs, coarse):
+    """The combine's lanes computing runs of texels (4 or 2 a lane, sharing one coarse word)
+    write the same bits as one lane per texel: the runs' statics, indices and scatters lose and
+    move no texel."""
+    layout, maps = face
+    values, strain = frame_inputs
+    runs = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=coarse)
+    single = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=coarse, max_run=1)
+    assert (runs.run, single.run) == (R // coarse, 1)
+    np.testing.assert_array_equal(runs.static_map("shade_g"), single.static_map("shade_g"))
+    a = runs.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0])
+    b = single.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0])
+    for name in ("albedo", "normal", "roughness", "blush_mask", "wrinkle_mask"):
+        np.testing.assert_array_equal(a[name].numpy(), b[name].numpy(), err_msg=name)
+    assert np.ptp(a["albedo"].numpy()[layout.filled_np], axis=0).min() > 0.05  # maps with detail, not a constant
+
+
 def test_coarse_fields_stay_within_a_level_of_the_reference(head, face, frame_inputs):
     layout, maps = face
     values, strain = frame_inputs
@@ -149,6 +167,8 @@ def test_no_kernel_is_compiled_after_the_first_frame(head, face, frame_inputs):
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert len(kernels) >= 2  # the coarse pass and the combine
     assert all(k.get("cache_hit", False) for k in kernels), [k.get("operation_count") for k in kernels]
+    # the combine is one kernel over runs of 4 texels (one scatter a map: a second would split it)
+    assert fused.run == 4 and [k["size"] for k in kernels].count(R * R // 4) == 1, [k["size"] for k in kernels]
 
 
 def test_bad_input_is_rejected(head, face):

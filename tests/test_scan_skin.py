@@ -119,5 +119,5 @@ def test_the_scanned_character_reads_its_specular_and_displacement_through_usd()
     height = decode(face.textures["displacement"], False, R)[..., 0]
     slope = -np.gradient(height, axis=1)
     # (the fused per-frame maps keep the pore normal as its height gradient, -n.x / n.z along +u)
-    nx = -np.asarray(skin.fused.static["slope_x"], np.float32).reshape(R, R)
+    nx = -skin.fused.static_map("slope_x")
     assert np.corrcoef(nx[covered], slope[covered])[0, 1] > 0.3
