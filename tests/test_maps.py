@@ -414,12 +414,38 @@ def test_bench_maps_json_and_table(ict_asset, capsys):
     assert printed.count("\n") == 1 and json.loads(printed) == result
     assert set(result) == {"64", "128"}
     for r in result.values():
-        assert set(r) == {"project", "numpy"} and all(isinstance(v, float) and v > 0 for v in r.values())
-    assert bench_maps.main(["--resolutions", "64", "--frames", "1", "--numpy-frames", "1",
+        assert set(r) == {"project", "project_cpu", "numpy", "numpy_cpu", "run"} and r["run"] == 1
+        assert all(isinstance(r[k], float) and r[k] > 0 for k in ("project", "project_cpu", "numpy", "numpy_cpu"))
+    assert bench_maps.main(["--resolutions", "64", "--frames", "2", "--numpy-frames", "1", "--mitsuba-update",
                             "--asset", str(ict_asset)]) == 0
     table = capsys.readouterr().out
-    assert "numpy/project" in table and "max|diff|" in table
+    assert "numpy/project" in table and "max|diff|" in table and "then into Mitsuba" in table
     with pytest.raises(SystemExit):
         bench_maps.main(["--resolutions", "0,x"])
     assert bench_maps.main(["--asset", str(ict_asset.parent / "missing.usdc")]) == 2
+    dr.sync_thread()
+
+
+def test_bench_maps_times_run_lengths_alternating(ict_asset):
+    """``--runs``: the combine with other run lengths timed in the same frames as the project's
+    (each frame both, the order turned), every frame a wall and a CPU time, nothing compiled
+    after the warm-up."""
+    from pipeline.bench import bench_maps
+    from rig.rig import Rig
+    from rig.strain import StrainLayout
+    from shading.fused_maps import FusedMaps
+    from shading.skin_appearance import face_maps
+    from shading.uv_layout import UVLayout
+
+    mesh = Rig.from_usd(str(ict_asset)).meshes[0]
+    layout = UVLayout.build(mesh, 128, faces="M_Face")
+    maps = face_maps(mesh, layout).arrays()
+    variants = {"project": FusedMaps.build(mesh, layout, maps, mask_res=32),
+                "run 1": FusedMaps.build(mesh, layout, maps, mask_res=32, max_run=1)}
+    assert (variants["project"].run, variants["run 1"].run) == (4, 1)
+    values, points = bench_maps.frame_values(mesh, 3), bench_maps.frame_points(mesh, 3)
+    times, compiled = bench_maps._time_project(variants, StrainLayout.build(mesh), values, points)
+    assert compiled == 0 and set(times) == set(variants)
+    for per_frame in times.values():
+        assert len(per_frame) == 3 and all(wall > 0 and cpu >= 0 for wall, cpu in per_frame)
     dr.sync_thread()

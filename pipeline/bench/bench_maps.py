@@ -20,23 +20,32 @@ normals deformed by the strain and blended with the wrinkles (encoded for
 Mitsuba's normalmap), and roughness:
 
 - ``project``: :meth:`shading.fused_maps.FusedMaps.frame`, drjit on the CPU (LLVM) or
-  GPU, values uploaded, two kernels (coarse fields, one combine), synchronised
-  (``dr.sync_thread``) before the clock stops; two warm-up frames first so JIT
-  compilation is excluded (the table reports kernels compiled after them: 0).
+  GPU, values uploaded, two kernels (coarse fields, one combine over runs of 4 texels at
+  4096²), synchronised (``dr.sync_thread``) before the clock stops; two warm-up frames first
+  so JIT compilation is excluded (the table reports kernels compiled after them: 0).
 - ``numpy``: :func:`shading.fused_maps.frame_np`, the same work in float32 (the same
   coarse rasterisation and the same per-texel combine, so the ratio compares
   like with like; until this bench's restructuring both peers rasterised every texel,
-  :func:`shading.maps.blend_frame` / ``blend_frame_np``).
+  :func:`shading.maps.blend_frame` / ``blend_frame_np``). The combine's runs change how our
+  lanes share the work, not the work: NumPy's repeats each coarse texel over its texels too.
 
-Both from the same run; the median over frames is reported, in ms per frame, and
-two errors of the project's first frame: against the NumPy peer (packing and
-float16 rounding) and against the full per-texel computation
-(:func:`shading.maps.blend_frame`, the reference: albedo, the decoded normal, roughness
-over the face's texels). Goals (issue 4, on the 2-core development machine):
+Both from the same run; the median over frames is reported, in ms per frame, as wall time
+and as the process's CPU time per frame (all threads: what the machine's other jobs
+inflate less, since they take cores away rather than cycles; on a quiet machine the wall
+time of our two threads is about half of it), and two errors of the project's first frame:
+against the NumPy peer (packing and float16 rounding) and against the full per-texel
+computation (:func:`shading.maps.blend_frame`, the reference: albedo, the decoded normal,
+roughness over the face's texels). Goals (issue 4, on the 2-core development machine):
 project ≤ 20 ms at 1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms at 4096² with the
-strain (``--resolutions 4096``). ``--json`` prints one object:
-``{"1024": {"project": ms, "numpy": ms}, "2048": {...}}`` (and ``"reference": ms`` with
-``--reference-frames N``: the per-texel path this one replaced, timed in the same run).
+strain (``--resolutions 4096``). ``--runs 1`` also times the combine with one lane per texel
+(the lanes as they were before runs; the same maps bit for bit), frames alternating with the project's:
+an A/B in one process. ``--mitsuba-update`` also times what a render adds per frame: the
+three maps written into the skin BSDF's bitmaps through ``mi.traverse`` and
+``params.update()`` (:func:`time_mitsuba_update`). ``--json`` prints one object:
+``{"1024": {"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu": ms, "run": B}, ...}``
+(and ``"reference": ms`` with ``--reference-frames N``: the per-texel path this one
+replaced, timed in the same run; ``"run_1"``, ``"run_1_cpu"`` with ``--runs 1``;
+``"mitsuba_update"``, ``"mitsuba_update_cpu"`` with ``--mitsuba-update``).
 """
 
 from __future__ import annotations
@@ -44,6 +53,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import sys
 import time
@@ -105,31 +115,75 @@ def _numpy_frame(fused, strain_layout, static, values, points):
     return frame_np(fused, static, values[0], values[1], strain=strain_np(strain_layout, points))
 
 
-def _time_project(fused, strain_layout, values, points, warmup=2) -> tuple[list[float], int]:
-    """ms per frame, and the kernels compiled after the warm-up (not a memory-cache hit)."""
-    for f in range(min(warmup, len(values))):
-        _project_frame(fused, strain_layout, values[f], points[f])
+def cpu_ms() -> float:
+    """This process's CPU time so far (all its threads, user + system), ms: a frame's work that
+    the machine's other jobs slow less than its wall time (they take cores away, not cycles)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return (usage.ru_utime + usage.ru_stime) * 1e3
+
+
+def _time_project(variants: dict, strain_layout, values, points, warmup=2) -> tuple[dict, int]:
+    """Per variant (name -> :class:`FusedMaps`) the (wall ms, CPU ms) of each frame, the variants
+    alternating frame by frame (the order turned every frame, so the load weighs on all), and
+    the kernels compiled after the warm-up (not a memory-cache hit)."""
+    for fused in variants.values():
+        for f in range(min(warmup, len(values))):
+            _project_frame(fused, strain_layout, values[f], points[f])
     dr.sync_thread()
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     dr.kernel_history()  # drain
-    times = []
+    times = {name: [] for name in variants}
+    names = list(variants)
     for f in range(len(values)):
-        t0 = time.perf_counter()
-        _project_frame(fused, strain_layout, values[f], points[f])
-        dr.sync_thread()
-        times.append((time.perf_counter() - t0) * 1e3)
+        for name in names if f % 2 == 0 else names[::-1]:
+            t0, c0 = time.perf_counter(), cpu_ms()
+            _project_frame(variants[name], strain_layout, values[f], points[f])
+            dr.sync_thread()
+            times[name].append(((time.perf_counter() - t0) * 1e3, cpu_ms() - c0))
     compiled = sum(not e.get("cache_hit", True) for e in dr.kernel_history([dr.KernelType.JIT]))
     dr.set_flag(dr.JitFlag.KernelHistory, False)
     return times, compiled
 
 
-def _time_numpy(fused, strain_layout, static, values, points) -> list[float]:
+def _time_numpy(fused, strain_layout, static, values, points) -> list[tuple[float, float]]:
     times = []
     for f in range(len(values)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_ms()
         _numpy_frame(fused, strain_layout, static, values[f], points[f])
-        times.append((time.perf_counter() - t0) * 1e3)
+        times.append(((time.perf_counter() - t0) * 1e3, cpu_ms() - c0))
     return times
+
+
+def _medians(times) -> tuple[float, float]:
+    return float(statistics.median(t[0] for t in times)), float(statistics.median(t[1] for t in times))
+
+
+def time_mitsuba_update(fused, strain_layout, values, points) -> list[tuple[float, float]]:
+    """(wall ms, CPU ms) per frame of what a render adds to the maps: the three maps written into
+    the skin BSDF's bitmaps (:func:`shading.materials.skin_bsdf`, preview) through ``mi.traverse``
+    and ``params.update()``, synchronised. (Mitsuba 3.9.1's bitmap repacks a 3-channel tensor to
+    4 channels and back and takes its mean on every update.)"""
+    import mitsuba as mi
+
+    from pipeline.scene.handle import KEY_MAP_SUFFIXES
+    from shading.materials import Material, skin_bsdf
+
+    mi.set_variant(rig.backend.MITSUBA_VARIANT)
+    maps = _project_frame(fused, strain_layout, values[0], points[0])
+    bsdf = skin_bsdf(Material(path="/bench/Skin"), maps["albedo"], maps["roughness"], maps["normal"])
+    params = mi.traverse(mi.load_dict({"type": "scene", "skin": {"type": "rectangle", "bsdf": bsdf}}))
+    keys = {name: next(k for k in params.keys() if k.endswith(suffix)) for name, suffix in KEY_MAP_SUFFIXES.items()}
+    times = []
+    for f in range(len(values)):
+        maps = _project_frame(fused, strain_layout, values[f], points[f])
+        for name, key in keys.items():
+            params[key] = maps[name]
+        dr.sync_thread()
+        t0, c0 = time.perf_counter(), cpu_ms()
+        params.update()
+        dr.sync_thread()
+        times.append(((time.perf_counter() - t0) * 1e3, cpu_ms() - c0))
+    return times[1:] if len(times) > 1 else times  # the first: the bitmaps' own first update
 
 
 def agreement(fused, strain_layout, static, maps, values, points) -> tuple[float, float]:
@@ -174,13 +228,15 @@ def _time_reference(layout, device_maps, strain_layout, values, points, tint) ->
 
 
 def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3, as_json: bool = False,
-        asset=ICT_ASSET, out=None, reference_frames: int = 0) -> dict:
+        asset=ICT_ASSET, out=None, reference_frames: int = 0, runs=(), mitsuba_update: bool = False) -> dict:
     """Measure; print a table (or one JSON object) to ``out`` (None: the current ``sys.stdout``);
-    return the figures."""
+    return the figures. runs: combine run lengths (:func:`shading.fused_maps.run_length`'s
+    ``max_run``) to time beside the default, alternating frame by frame; mitsuba_update: also
+    time the maps' way into Mitsuba's bitmaps (:func:`time_mitsuba_update`)."""
     out = sys.stdout if out is None else out
     from rig.rig import Rig
     from rig.strain import StrainLayout
-    from shading.fused_maps import FusedMaps, static_arrays
+    from shading.fused_maps import MAX_RUN, FusedMaps, static_arrays
     from shading.maps import blush_tint
     from shading.colour import display_to_linear
     from shading.map_cache import cached_face_maps
@@ -204,41 +260,70 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
         maps = cached_face_maps(mesh, layout, DEFAULT_SEED, display_to_linear(np.asarray(SKIN_TONE_SRGB, np.float64)))
         t2 = time.perf_counter()
         fused = FusedMaps.build(mesh, layout, maps.arrays(), tint=tint)
+        variants = {"project": fused}
+        for b in dict.fromkeys(runs):  # (the default's run length is the project itself)
+            other = FusedMaps.build(mesh, layout, maps.arrays(), tint=tint, mask_res=fused.mask_layout.resolution,
+                                    max_run=b) if b != MAX_RUN else None
+            if other is not None and other.run != fused.run:
+                variants[f"run {other.run}"] = other
+        proj, compiled = _time_project(variants, strain_layout, values[:frames], points)
         static = static_arrays(maps.arrays())
-        proj, compiled = _time_project(fused, strain_layout, values[:frames], points)
         nump = _time_numpy(fused, strain_layout, static, values[:numpy_frames], points)
-        result[str(R)] = {"project": float(statistics.median(proj)), "numpy": float(statistics.median(nump))}
+        r = result[str(R)] = {}
+        r["project"], r["project_cpu"] = _medians(proj["project"])
+        r["numpy"], r["numpy_cpu"] = _medians(nump)
+        r["run"] = fused.run
+        for name, times in proj.items():
+            if name != "project":
+                r[name.replace(" ", "_")], r[name.replace(" ", "_") + "_cpu"] = _medians(times)
         if reference_frames:
-            result[str(R)]["reference"] = float(statistics.median(_time_reference(
+            r["reference"] = float(statistics.median(_time_reference(
                 layout, maps.to_device(), strain_layout, values[:reference_frames], points, tint)))
+        if mitsuba_update:
+            r["mitsuba_update"], r["mitsuba_update_cpu"] = _medians(time_mitsuba_update(
+                fused, strain_layout, values[:max(frames, 2)], points))
         peer, ref = agreement(fused, strain_layout, static, maps, values[0], points[0])
         notes[R] = {"layout_s": t1 - t0, "maps_s": t2 - t1, "agree": peer, "ref": ref, "compiled": compiled,
-                    "coarse": fused.mask_layout.resolution}
-        del fused, static
+                    "coarse": fused.mask_layout.resolution, "variants": [n for n in variants if n != "project"]}
+        del fused, static, variants
     if as_json:
         print(json.dumps(result), file=out)
         return result
-    print(f"facerender bench maps — {asset.name} {FACE_SUBSET}, surface strain + coarse blush / wrinkle / strain + "
-          f"albedo (haemoglobin) / strained normal / roughness per texel, ms per frame (median; project {frames} frames, "
-          f"numpy {numpy_frames}; load {os.getloadavg()[0]:.1f})", file=out)
-    print(f"backend: {rig.backend.MITSUBA_VARIANT}", file=out)
-    print(f"{'R':>6} {'coarse':>6} {'project':>9} {'numpy':>9} {'numpy/project':>14} {'goal':>6} {'max|diff|':>10} "
-          f"{'max|ref|':>9} {'compiled':>8} {'layout s':>9} {'maps s':>7}", file=out)
-    for R in resolutions:
-        r, n = result[str(R)], notes[R]
-        goal = GOALS_MS.get(R)
-        goal_s = f"{goal:.0f}" if goal else "-"
-        print(f"{R:>6} {n['coarse']:>6} {r['project']:>9.2f} {r['numpy']:>9.1f} {r['numpy'] / r['project']:>13.1f}x "
-              f"{goal_s:>6} {n['agree']:>10.1e} {n['ref']:>9.1e} {n['compiled']:>8} {n['layout_s']:>9.2f} "
-              f"{n['maps_s']:>7.2f}", file=out)
-        if "reference" in r:
-            print(f"{'':>6} the per-texel path it replaced (shading.maps.blend_frame, {reference_frames} frames): "
-                  f"{r['reference']:.2f} ms ({r['reference'] / r['project']:.1f}x the project's)", file=out)
+    _print_table(result, notes, asset, frames, numpy_frames, reference_frames, out)
     return result
 
 
+def _print_table(result, notes, asset, frames, numpy_frames, reference_frames, out) -> None:
+    print(f"facerender bench maps — {asset.name} {FACE_SUBSET}, surface strain + coarse blush / wrinkle / strain + "
+          f"albedo (haemoglobin) / strained normal / roughness per texel, ms per frame (median; project {frames} frames, "
+          f"numpy {numpy_frames}; load {os.getloadavg()[0]:.1f}); cpu: the process's CPU time per frame (all threads)",
+          file=out)
+    print(f"backend: {rig.backend.MITSUBA_VARIANT}", file=out)
+    print(f"{'R':>6} {'coarse':>6} {'run':>3} {'project':>9} {'cpu':>7} {'numpy':>9} {'cpu':>8} {'numpy/project':>14} "
+          f"{'goal':>6} {'max|diff|':>10} {'max|ref|':>9} {'compiled':>8} {'layout s':>9} {'maps s':>7}", file=out)
+    for R, n in notes.items():
+        r = result[str(R)]
+        goal = GOALS_MS.get(R)
+        goal_s = f"{goal:.0f}" if goal else "-"
+        print(f"{R:>6} {n['coarse']:>6} {r['run']:>3} {r['project']:>9.2f} {r['project_cpu']:>7.1f} {r['numpy']:>9.1f} "
+              f"{r['numpy_cpu']:>8.1f} {r['numpy'] / r['project']:>13.1f}x {goal_s:>6} {n['agree']:>10.1e} "
+              f"{n['ref']:>9.1e} {n['compiled']:>8} {n['layout_s']:>9.2f} {n['maps_s']:>7.2f}", file=out)
+        for name in n["variants"]:
+            key = name.replace(" ", "_")
+            print(f"{'':>6} the combine in runs of {name[4:]} texel(s), frames alternating with the project's: "
+                  f"{r[key]:.2f} ms, cpu {r[key + '_cpu']:.1f} ms ({r[key] / r['project']:.2f}x the project's wall, "
+                  f"{r[key + '_cpu'] / r['project_cpu']:.2f}x its cpu)", file=out)
+        if "reference" in r:
+            print(f"{'':>6} the per-texel path it replaced (shading.maps.blend_frame, {reference_frames} frames): "
+                  f"{r['reference']:.2f} ms ({r['reference'] / r['project']:.1f}x the project's)", file=out)
+        if "mitsuba_update" in r:
+            print(f"{'':>6} then into Mitsuba (the three bitmaps through mi.traverse, params.update()): "
+                  f"{r['mitsuba_update']:.2f} ms, cpu {r['mitsuba_update_cpu']:.1f} ms", file=out)
+
+
 def main(argv=None) -> int:
-    """``facerender bench maps [--json] [--resolutions 1024,2048] [--frames N] [--asset PATH]``."""
+    """``facerender bench maps [--json] [--resolutions 1024,2048] [--frames N] [--runs 1] [--mitsuba-update]
+    [--asset PATH]``."""
     parser = argparse.ArgumentParser(prog="facerender bench maps", description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object")
     parser.add_argument("--resolutions", type=positive_int_list("--resolutions"), default=DEFAULT_RESOLUTIONS,
@@ -247,13 +332,18 @@ def main(argv=None) -> int:
     parser.add_argument("--numpy-frames", type=int, default=3, help="timed frames of the NumPy peer")
     parser.add_argument("--reference-frames", type=int, default=0,
                         help="also time the per-texel path the fused one replaced over this many frames")
+    parser.add_argument("--runs", type=positive_int_list("--runs"), default=(),
+                        help="also time the combine with at most these many texels a lane (1: one lane per "
+                             "texel, the same maps), frames alternating with the project's")
+    parser.add_argument("--mitsuba-update", action="store_true",
+                        help="also time writing the maps into Mitsuba's bitmaps (mi.traverse, params.update())")
     parser.add_argument("--asset", default=str(ICT_ASSET), help="the character asset")
     args = parser.parse_args(argv)
     if args.frames < 1 or args.numpy_frames < 1:
         parser.error("--frames and --numpy-frames must be >= 1")
     try:
         run(args.resolutions, args.frames, args.numpy_frames, args.json, args.asset,
-            reference_frames=max(args.reference_frames, 0))
+            reference_frames=max(args.reference_frames, 0), runs=args.runs, mitsuba_update=args.mitsuba_update)
     except FileNotFoundError as err:
         print(f"facerender bench maps: {err}", file=sys.stderr)
         return 2
