@@ -104,22 +104,35 @@ def test_pallor_follows_the_reference_blood(head, face, frame_inputs):
     assert np.median(redness[face_texels]) < 0 and np.median((pale - flushed).sum(-1)[face_texels]) > 0
 
 
-@pytest.mark.parametrize("coarse", [R // 4, R // 2])
-def test_runs_of_texels_give_the_maps_of_one_lane_per_texel(head, face, frame_inputs, coarse):
+@pytest.mark.parametrize("coarse, mode", [(R // 4, "blood"), (R // 2, "blood"), (R // 4, "tint")])
+def test_runs_of_texels_give_the_maps_of_one_lane_per_texel(head, face, frame_inputs, coarse, mode):
     """The combine's lanes computing runs of texels (4 or 2 a lane, sharing one coarse word)
     write the same bits as one lane per texel: the runs' statics, indices and scatters lose and
-    move no texel."""
+    move no texel (with pallor and an albedo gain; also without the appearance model, the
+    blush a tint, where the NumPy peer agrees too)."""
     layout, maps = face
     values, strain = frame_inputs
-    runs = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=coarse)
-    single = fused_maps.FusedMaps.build(head, layout, maps.arrays(), mask_res=coarse, max_run=1)
-    assert (runs.run, single.run) == (R // coarse, 1)
+    arrays = maps.arrays()
+    if mode == "tint":
+        arrays = {k: v for k, v in arrays.items() if k not in ("melanin", "blood", "shade")}
+    kw = dict(mask_res=coarse, tint=blush_tint(), gain=(0.9, 1.0, 1.1))
+    runs = fused_maps.FusedMaps.build(head, layout, arrays, **kw)
+    single = fused_maps.FusedMaps.build(head, layout, arrays, max_run=1, **kw)
+    assert (runs.run, single.run, runs.mode) == (R // coarse, 1, mode)
     np.testing.assert_array_equal(runs.static_map("shade_g"), single.static_map("shade_g"))
-    a = runs.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0])
-    b = single.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0])
+    pallor = Float(np.clip(1.0 - values[0, 0], 0.0, 1.0).astype(np.float32))
+    a = runs.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0], pallor=pallor)
+    b = single.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0], pallor=pallor)
     for name in ("albedo", "normal", "roughness", "blush_mask", "wrinkle_mask"):
         np.testing.assert_array_equal(a[name].numpy(), b[name].numpy(), err_msg=name)
     assert np.ptp(a["albedo"].numpy()[layout.filled_np], axis=0).min() > 0.05  # maps with detail, not a constant
+    if mode == "tint":
+        from pipeline.bench.bench_maps import frame_points
+        from rig.strain import StrainLayout, strain_np
+
+        ref = fused_maps.frame_np(runs, fused_maps.static_arrays(arrays, kw["gain"]), values[0, 0], values[0, 1],
+                                  strain=strain_np(StrainLayout.build(head), frame_points(head, 1)[0]))
+        assert np.abs(a["albedo"].numpy() - ref["albedo"]).max() <= 2e-3
 
 
 def test_coarse_fields_stay_within_a_level_of_the_reference(head, face, frame_inputs):
