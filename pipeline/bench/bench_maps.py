@@ -31,8 +31,8 @@ Mitsuba's normalmap), and roughness:
 
 Both from the same run; the median over frames is reported, in ms per frame, as wall time
 and as the process's CPU time per frame (all threads: what the machine's other jobs
-inflate less, since they take cores away rather than cycles; on a quiet machine the wall
-time of our two threads is about half of it), and two errors of the project's first frame:
+inflate less, since they take cores away rather than cycles (though they still slow its memory);
+on a quiet machine the wall time of our two threads would be about half of it), and two errors of the project's first frame:
 against the NumPy peer (packing and float16 rounding) and against the full per-texel
 computation (:func:`shading.maps.blend_frame`, the reference: albedo, the decoded normal,
 roughness over the face's texels). Goals (issue 4, on the 2-core development machine):
