@@ -30,22 +30,22 @@ Mitsuba's normalmap), and roughness:
   lanes share the work, not the work: NumPy's repeats each coarse texel over its texels too.
 
 Both from the same run; the median over frames is reported, in ms per frame, as wall time
-and as the process's CPU time per frame (all threads: what the machine's other jobs
-inflate less, since they take cores away rather than cycles (though they still slow its memory);
-on a quiet machine the wall time of our two threads would be about half of it), and two errors of the project's first frame:
-against the NumPy peer (packing and float16 rounding) and against the full per-texel
-computation (:func:`shading.maps.blend_frame`, the reference: albedo, the decoded normal,
-roughness over the face's texels). Goals (issue 4, on the 2-core development machine):
-project ≤ 20 ms at 1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms at 4096² with the
+and as the process's CPU time per frame (all threads: what the machine's other jobs inflate
+less, since they take cores away rather than cycles, though they still slow its memory; on a
+quiet machine the wall time of our two threads would be about half of it), and two errors of
+the project's first frame: against the NumPy peer (packing and float16 rounding) and against
+the full per-texel computation (:func:`shading.maps.blend_frame`, the reference: albedo, the
+decoded normal, roughness over the face's texels). Goals (issue 4, on the 2-core development
+machine): project ≤ 20 ms at 1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms at 4096² with the
 strain (``--resolutions 4096``). ``--runs 1`` also times the combine with one lane per texel
-(the lanes as they were before runs; the same maps bit for bit), frames alternating with the project's:
-an A/B in one process. ``--mitsuba-update`` also times what a render adds per frame: the
-three maps written into the skin BSDF's bitmaps through ``mi.traverse`` and
-``params.update()`` (:func:`time_mitsuba_update`). ``--json`` prints one object:
-``{"1024": {"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu": ms, "run": B}, ...}``
-(and ``"reference": ms`` with ``--reference-frames N``: the per-texel path this one
-replaced, timed in the same run; ``"run_1"``, ``"run_1_cpu"`` with ``--runs 1``;
-``"mitsuba_update"``, ``"mitsuba_update_cpu"`` with ``--mitsuba-update``).
+(the lanes as they were before runs; the same maps bit for bit), frames alternating with the
+project's: an A/B in one process. ``--mitsuba-update`` also times what a render adds per
+frame: the three maps written into the skin BSDF's bitmaps through ``mi.traverse`` and
+``params.update()`` (:func:`time_mitsuba_update`). ``--json`` prints one object: ``{"1024":
+{"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu": ms, "run": B}, ...}`` (and
+``"reference": ms`` with ``--reference-frames N``: the per-texel path this one replaced,
+timed in the same run; ``"run_1"``, ``"run_1_cpu"`` with ``--runs 1``; ``"mitsuba_update"``,
+``"mitsuba_update_cpu"`` with ``--mitsuba-update``).
 """
 
 from __future__ import annotations
