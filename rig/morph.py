@@ -59,6 +59,10 @@ class MorphLayout:
     dpos: (nnz, 3) float32 point offsets; dnrm: (nnz, 3) float32 normal
     offsets or None (no shape has normalOffsets). knots: per blend shape with
     in-betweens, (channel, [(knot weight, sub index or -1 for rest)…] sorted).
+    records: (nnz, 4) or, with normal offsets, (nnz, 8) float32 or None: the
+    entries as :meth:`JaggedLayout.packed_entries` records of the CSR in point
+    order, in whose memory ``dpos`` and ``dnrm`` are views (:func:`build_layout`
+    fills them in place: the device table maps them, one copy of the offsets).
     """
 
     num_points: int
@@ -69,38 +73,57 @@ class MorphLayout:
     dpos: np.ndarray
     dnrm: np.ndarray | None
     knots: tuple
+    records: np.ndarray | None = None
 
     @property
     def nnz(self) -> int:
         return int(self.sub.shape[0])
 
 
+def _stored_rows(off, noff) -> np.ndarray:
+    """(M',) int64 indices of one sub-shape's non-zero offset rows (point or normal
+    offsets), in stored order."""
+    # per component: numpy's any(axis=1) over rows of 3 runs an inner loop of 3 (slow)
+    nz = (off[:, 0] != 0) | (off[:, 1] != 0) | (off[:, 2] != 0)
+    if noff is not None:
+        nz |= (noff[:, 0] != 0) | (noff[:, 1] != 0) | (noff[:, 2] != 0)
+    return np.flatnonzero(nz)
+
+
+def _rank_among_equal(points: np.ndarray) -> np.ndarray:
+    """(M,) int64: how many earlier entries of ``points`` name the same point (0 for
+    the first): the stored order of a shape's repeated pointIndices."""
+    order = np.argsort(points, kind="stable")
+    sorted_p = points[order]
+    run_start = np.flatnonzero(np.r_[True, sorted_p[1:] != sorted_p[:-1]])
+    first = np.repeat(run_start, np.diff(np.r_[run_start, points.size]))
+    rank = np.empty(points.size, np.int64)
+    rank[order] = np.arange(points.size) - first
+    return rank
+
+
 def build_layout(blend_shapes, num_points: int) -> MorphLayout:
     """CSR layout from :class:`rig.character.BlendShape` records (mesh order).
 
     Offsets of a dense shape (no pointIndices) are stored for every point;
-    exact-zero offset rows are dropped (they contribute nothing)."""
+    exact-zero offset rows are dropped (they contribute nothing). A point's row
+    holds its entries by sub-shape, then (a point a shape lists twice) in stored
+    order: a fixed summation order.
+
+    Built in place, in two passes: the rows each sub-shape stores and their count
+    per point, then every entry written straight to its slot of ``records``.
+    Concatenating the shapes' pieces and sorting them took ~4 copies of every
+    offset at once (the whole-process bake's high-water, 30 MB on the ICT head's
+    636,521 stored offsets) and left the heap fragmented (28 MB more)."""
     N = num_points
-    rows_p, rows_s, rows_d, rows_n = [], [], [], []
-    sub_channel = []
-    knots = []
+    sub_channel, knots, subs = [], [], []  # subs: (point indices or None, offsets, normal offsets, rows)
     any_normals = any(bs.normal_offsets is not None or any(ib.normal_offsets is not None for ib in bs.inbetweens)
                       for bs in blend_shapes)
 
     def add(b, pidx, off, noff):
-        k = len(sub_channel)
         sub_channel.append(b)
-        idx = np.arange(N, dtype=np.int64) if pidx is None else pidx.astype(np.int64)
-        # per component: numpy's any(axis=1) over rows of 3 runs an inner loop of 3 (slow)
-        nz = (off[:, 0] != 0) | (off[:, 1] != 0) | (off[:, 2] != 0)
-        if noff is not None:
-            nz |= (noff[:, 0] != 0) | (noff[:, 1] != 0) | (noff[:, 2] != 0)
-        rows_p.append(idx[nz])
-        rows_s.append(np.full(int(nz.sum()), k, np.int64))
-        rows_d.append(off[nz])
-        if any_normals:
-            rows_n.append((noff if noff is not None else np.zeros_like(off))[nz])
-        return k
+        subs.append((pidx, off, noff, _stored_rows(off, noff)))
+        return len(sub_channel) - 1
 
     for b, bs in enumerate(blend_shapes):
         primary = add(b, bs.point_indices, bs.offsets, bs.normal_offsets)
@@ -111,22 +134,30 @@ def build_layout(blend_shapes, num_points: int) -> MorphLayout:
             ks.sort(key=lambda x: x[0])
             knots.append((b, tuple(ks)))
 
-    if rows_p:
-        p = np.concatenate(rows_p)
-        s = np.concatenate(rows_s)
-        d = np.concatenate(rows_d).astype(np.float32)
-        n = np.concatenate(rows_n).astype(np.float32) if any_normals else None
-    else:
-        p = np.zeros(0, np.int64); s = np.zeros(0, np.int64)
-        d = np.zeros((0, 3), np.float32); n = None
-    order = np.lexsort((s, p))  # by point, then sub-shape (deterministic sums)
-    p, s, d = p[order], s[order], d[order]
-    n = n[order] if n is not None else None
+    counts = np.zeros(N, np.int64)
+    repeats = []
+    for pidx, _off, _noff, rows in subs:
+        per_point = np.bincount(rows if pidx is None else pidx[rows], minlength=N)
+        counts += per_point
+        repeats.append(bool(per_point.max(initial=0) > 1))
     row_ptr = np.zeros(N + 1, np.uint32)
-    np.cumsum(np.bincount(p, minlength=N), out=row_ptr[1:])
+    np.cumsum(counts, out=row_ptr[1:])
+    nnz = int(counts.sum())
+    records = np.zeros((nnz, 8 if any_normals else 4), np.float32)
+    sub = np.empty(nnz, np.uint32)
+    cursor = row_ptr[:-1].astype(np.int64)  # the next free slot of each point's row
+    for k, ((pidx, off, noff, rows), repeated) in enumerate(zip(subs, repeats)):
+        points = rows if pidx is None else pidx[rows]
+        slot = cursor[points] + (_rank_among_equal(points) if repeated else 0)
+        cursor += np.bincount(points, minlength=N)
+        records[slot, 0:3] = off[rows]
+        records[slot, 3] = k
+        if noff is not None:
+            records[slot, 4:7] = noff[rows]
+        sub[slot] = k
     return MorphLayout(num_points=N, num_sub=len(sub_channel), sub_channel=np.asarray(sub_channel, np.int32),
-                       row_ptr=row_ptr, sub=s.astype(np.uint32), dpos=np.ascontiguousarray(d),
-                       dnrm=None if n is None else np.ascontiguousarray(n), knots=tuple(knots))
+                       row_ptr=row_ptr, sub=sub, dpos=records[:, 0:3],
+                       dnrm=records[:, 4:7] if any_normals else None, knots=tuple(knots), records=records)
 
 
 def restrict_layout(layout: MorphLayout, active: np.ndarray) -> MorphLayout:
@@ -322,14 +353,13 @@ class JaggedLayout:
         rows are contiguous and outputs are written in point order."""
         N = layout.num_points
         row_len = np.diff(layout.row_ptr.astype(np.int64))
-        if not sort:
+        if not sort:  # (transposed views, not copies: packed_entries reads them once)
             dnrm = None
             if with_normals:
-                src_n = layout.dnrm if layout.dnrm is not None else np.zeros_like(layout.dpos)
-                dnrm = np.ascontiguousarray(src_n.T)
+                dnrm = (layout.dnrm if layout.dnrm is not None else np.zeros_like(layout.dpos)).T
             return cls(order=np.arange(N, dtype=np.uint32), length=row_len.astype(np.uint32),
-                       col_ptr=layout.row_ptr.astype(np.uint32), sub=layout.sub.astype(np.uint32),
-                       dpos=np.ascontiguousarray(layout.dpos.T), dnrm=dnrm, csr=True)
+                       col_ptr=layout.row_ptr.astype(np.uint32, copy=False),
+                       sub=layout.sub.astype(np.uint32, copy=False), dpos=layout.dpos.T, dnrm=dnrm, csr=True)
         order = np.argsort(-row_len, kind="stable")
         length = row_len[order]
         L = int(length.max(initial=0))
@@ -372,6 +402,18 @@ class JaggedLayout:
             records = self.packed_entries()
         return {"order": UInt32(self.order), "length": UInt32(self.length), "col_ptr": UInt32(self.col_ptr),
                 "csr": self.csr, "entries": Float(records), "with_normals": self.dnrm is not None}
+
+
+def csr_table(layout: MorphLayout, with_normals: bool) -> dict:
+    """The device table of ``layout`` as a CSR in point order
+    (``JaggedLayout.build(layout, with_normals, sort=False).to_device()``), mapping the
+    layout's own :attr:`MorphLayout.records` where they are the records it would pack
+    (then the host layout and the device read one copy of the offsets)."""
+    jagged = JaggedLayout.build(layout, with_normals, sort=False)
+    rec = layout.records
+    if rec is None or rec.shape[1] != (8 if with_normals else 4):
+        return jagged.to_device()  # (normal offsets on a mesh without normals: 4-float records)
+    return jagged.to_device(rec.reshape(-1))
 
 
 def interleave_frames_np(subw: np.ndarray, num_sub: int, B: int, Fb: int) -> np.ndarray:
@@ -504,5 +546,5 @@ def apply_morph_np(rest: np.ndarray, layout: MorphLayout, subw: np.ndarray, norm
     return out.astype(np.float32)
 
 
-__all__ = ["MorphLayout", "SubShapeTables", "build_layout", "restrict_layout", "drop_inactive", "frame_blocking", "sub_shape_weights",
+__all__ = ["MorphLayout", "SubShapeTables", "build_layout", "csr_table", "restrict_layout", "drop_inactive", "frame_blocking", "sub_shape_weights",
            "sub_shape_weights_np", "sub_shape_weights_blocked_np", "JaggedLayout", "accumulate_blocked", "apply_morph_np", "EPS"]

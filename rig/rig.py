@@ -141,7 +141,7 @@ from .strain import StrainLayout, vertex_strain
 from .backend import Float, TensorXf, UInt32, dr, jit, llvm_block_size
 from .character import Character, MeshTopology, SkinnedMesh
 from .errors import RigError
-from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, drop_inactive,
+from .morph import (MorphLayout, SubShapeTables, accumulate_blocked, build_layout, csr_table, drop_inactive,
                     frame_blocking, interleave_frames_np, JaggedLayout, restrict_layout, sub_shape_weights,
                     sub_shape_weights_blocked_np)
 from .skeleton import (ChainTable, bind_table, skinning_rows, skinning_rows_np, skinning_rows_packed_np,
@@ -352,16 +352,7 @@ class _MeshPlan:
             self.tables = self.tables_np.to_device()
             # CSR in point order: on the ICT head it beat jagged diagonals at
             # F = 240 (84 vs 111 ms kernel) and matched them at F = 1 and 16.
-            jagged = JaggedLayout.build(self.layout, self.morph_normals, sort=False)
-            records = jagged.packed_entries()
-            self.csr = jagged.to_device(records)  # (drjit maps ``records``: no copy)
-            # The host layout (kept for the restricted tables, table_for) reads its
-            # offsets from those records: same entries in the same order (a CSR in
-            # point order is the layout as built), one copy of them instead of two
-            # (8.9 MB on the ICT head).
-            rec = records.reshape(self.layout.nnz, -1)
-            self.layout = replace(self.layout, dpos=rec[:, 0:3],
-                                  dnrm=rec[:, 4:7] if rec.shape[1] == 8 else self.layout.dnrm)
+            self.csr = csr_table(self.layout, self.morph_normals)
         self._active_tables: dict = {}  # active sub-shape mask -> restricted CSR (device)
         self.attrs = AttributeLayout.build(mesh)
         if self.attrs is not None:
