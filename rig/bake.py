@@ -160,16 +160,24 @@ class _MeshWriter:
     extent: object
     normals: object = None  # created on the first chunk that has normals
 
-    def write(self, layer, times, points, normals, extents) -> None:
-        """Samples for ``times`` ((C,)): points/normals (C, N, 3) float32 C-contiguous, mesh
-        space (views of the rig's output are fine: each sample is copied into a VtArray);
-        extents (C, 2, 3) (:func:`_extents`)."""
+    def write(self, layer, times, samples) -> None:
+        """Samples for ``times`` ((C,)): ``samples`` from :func:`_vt_samples` (points,
+        extents, normals or None: C VtArrays each), mesh space."""
+        points, extents, normals = samples
         for k, t in enumerate(times):
             t = float(t)
-            layer.SetTimeSample(self.points.path, t, vec3f_array(points[k]))
-            layer.SetTimeSample(self.extent.path, t, vec3f_array(extents[k]))
+            layer.SetTimeSample(self.points.path, t, points[k])
+            layer.SetTimeSample(self.extent.path, t, extents[k])
             if normals is not None:
-                layer.SetTimeSample(self.normals.path, t, vec3f_array(normals[k]))
+                layer.SetTimeSample(self.normals.path, t, normals[k])
+
+
+def _vt_samples(points: np.ndarray, normals: np.ndarray | None, extents: np.ndarray):
+    """(points, extents, normals or None): per frame, a ``Vt.Vec3fArray`` copy of
+    (C, N, 3) points and normals (float32 C-contiguous, views of the rig's output are
+    fine) and of (C, 2, 3) extents (:func:`_extents`)."""
+    return ([vec3f_array(p) for p in points], [vec3f_array(e) for e in extents],
+            None if normals is None else [vec3f_array(n) for n in normals])
 
 
 def vec3f_array(a: np.ndarray):
@@ -427,54 +435,71 @@ def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, i
     samples; a mesh's normals spec is made on the first chunk that has normals. ``save``:
     save the layer after each chunk (:func:`_open_output`: its samples go to the file).
 
-    Pipelined: the kernels of chunk k+1 are launched (drjit's LLVM backend runs them on
-    its thread pool) before chunk k is written into the layer, so the Sdf writing, which is
-    single-threaded Python, overlaps the evaluation; two chunks of output are alive at once."""
+    Pipelined: a chunk's samples are copied into VtArrays as soon as its kernels finish,
+    which lets go of the rig's output; then the next chunk's kernels are launched (drjit's
+    LLVM backend runs them on its thread pool) and the copied chunk is written into the
+    layer and saved while they run, so the Sdf writing, which is single-threaded Python,
+    overlaps the evaluation. One chunk of the rig's output and one of VtArrays are alive
+    at once (holding the last chunk's output until the next was launched, as before, was
+    one chunk more: 12 MB of the ICT head's peak)."""
     bar = None
     if progress:
         from tqdm import tqdm  # (not imported for a quiet bake: start-up counts in a whole-process bake)
 
         bar = tqdm(total=len(times) * len(rigs), desc=f"bake {in_path.name}", unit="frame")
-    ready = None  # (times, per rig: [(points, normals) views]) of the chunk evaluated last
+    ready = None  # (times, per writer: its samples as VtArrays) of the chunk evaluated last
     try:
         for chunk in _chunks(times, chunk_frames):
             launched = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
             if ready is not None:
-                _write_chunk(layer, writers, *ready, in_path, bar, save)
-            ready = (chunk, [_host_views(frames) for frames in launched])
+                _write_chunk(layer, writers, *ready, in_path, save)
+                if bar is not None:
+                    bar.update(len(ready[0]) * len(rigs))
+            ready = None  # (lets the written chunk's VtArrays go before the next chunk's are made)
+            ready = (chunk, _chunk_samples(writers, chunk, [_host_views(frames) for frames in launched],
+                                           in_path))
             del launched
         if ready is not None:
-            _write_chunk(layer, writers, *ready, in_path, bar, save)
+            _write_chunk(layer, writers, *ready, in_path, save)
+            if bar is not None:
+                bar.update(len(ready[0]) * len(rigs))
     finally:
         if bar is not None:
             bar.close()
 
 
-def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, views, in_path: Path, bar,
+def _chunk_samples(writers: list[_MeshWriter], chunk: np.ndarray, views, in_path: Path) -> list:
+    """Every mesh's samples of one chunk as VtArrays (:func:`_vt_samples`), from ``views``
+    (per rig: :func:`_host_views`); a frame with a non-finite point is a RigError (checked
+    on the chunk's extents, which are NaN/inf exactly where a point is)."""
+    out = []
+    for w in writers:
+        points, normals = views[w.rig][w.mesh]
+        extents = _extents(points)
+        bad = ~np.isfinite(extents.reshape(len(chunk), -1)).all(axis=1)
+        if bad.any():  # finite inputs can still overflow float32
+            f = int(np.flatnonzero(bad)[0])
+            raise RigError(f"the evaluated points are not finite at time {chunk[f]:g} (a value "
+                           "overflows float32 in skinning: check the scales, transforms and "
+                           "offsets)", file=in_path, prim=w.path)
+        out.append(_vt_samples(points, normals, extents))
+    return out
+
+
+def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, samples: list, in_path: Path,
                  save: bool) -> None:
-    """Every mesh's samples of one chunk (then the layer saved, if ``save``); a frame with a
-    non-finite point is a RigError (checked on the chunk's extents, which are NaN/inf
-    exactly where a point is)."""
+    """Every mesh's samples of one chunk (:func:`_chunk_samples`, in ``writers``' order) into
+    ``layer``, then the layer saved, if ``save``."""
     from pxr import Sdf
 
     with Sdf.ChangeBlock():
-        for w in writers:
-            points, normals = views[w.rig][w.mesh]
-            extents = _extents(points)
-            bad = ~np.isfinite(extents.reshape(len(chunk), -1)).all(axis=1)
-            if bad.any():  # finite inputs can still overflow float32
-                f = int(np.flatnonzero(bad)[0])
-                raise RigError(f"the evaluated points are not finite at time {chunk[f]:g} (a value "
-                               "overflows float32 in skinning: check the scales, transforms and "
-                               "offsets)", file=in_path, prim=w.path)
-            if normals is not None and w.normals is None:
+        for w, mesh_samples in zip(writers, samples):
+            if mesh_samples[2] is not None and w.normals is None:
                 w.normals = _attr_spec(layer, w.path, "normals", Sdf.ValueTypeNames.Normal3fArray,
                                        dict(file=in_path, prim=w.path))
-            w.write(layer, chunk, points, normals, extents)
+            w.write(layer, chunk, mesh_samples)
     if save and not layer.Save():
         raise RigError("USD could not write the baked samples", file=layer.realPath)
-    if bar is not None:
-        bar.update(len(chunk) * len(views))
 
 
 def _disable_skinning(layer, roots: list[str]) -> None:
