@@ -55,7 +55,8 @@ class MorphLayout:
     num_points N; num_sub K (sub-shapes: primaries and in-betweens, null
     shapes excluded). sub_channel: (K,) int32 index of the blend shape (the
     mesh's ``skel:blendShapes`` order) each sub-shape belongs to.
-    row_ptr: (N+1,) uint32; sub: (nnz,) uint32 sub-shape index per entry;
+    row_ptr: (N+1,) uint32; sub: (nnz,) uint32 sub-shape index per entry, or
+    None where ``records`` hold it (:meth:`sub_index`);
     dpos: (nnz, 3) float32 point offsets; dnrm: (nnz, 3) float32 normal
     offsets or None (no shape has normalOffsets). knots: per blend shape with
     in-betweens, (channel, [(knot weight, sub index or -1 for rest)…] sorted).
@@ -77,17 +78,22 @@ class MorphLayout:
 
     @property
     def nnz(self) -> int:
-        return int(self.sub.shape[0])
+        return int(self.dpos.shape[0])
+
+    def sub_index(self) -> np.ndarray:
+        """(nnz,) uint32 sub-shape index per entry: ``sub``, or read from the records
+        (stored there as a float, exact below 2**24 sub-shapes)."""
+        return self.sub if self.sub is not None else self.records[:, 3].astype(np.uint32)
 
 
 def _stored_rows(off, noff) -> np.ndarray:
-    """(M',) int64 indices of one sub-shape's non-zero offset rows (point or normal
-    offsets), in stored order."""
+    """(M',) int32 indices of one sub-shape's non-zero offset rows (point or normal
+    offsets), in stored order (int32: they are held for every sub-shape at once)."""
     # per component: numpy's any(axis=1) over rows of 3 runs an inner loop of 3 (slow)
     nz = (off[:, 0] != 0) | (off[:, 1] != 0) | (off[:, 2] != 0)
     if noff is not None:
         nz |= (noff[:, 0] != 0) | (noff[:, 1] != 0) | (noff[:, 2] != 0)
-    return np.flatnonzero(nz)
+    return np.flatnonzero(nz).astype(np.int32)
 
 
 def _rank_among_equal(points: np.ndarray) -> np.ndarray:
@@ -165,12 +171,13 @@ def restrict_layout(layout: MorphLayout, active: np.ndarray) -> MorphLayout:
     ((K,) bool) is set, in the same order (so sums over a point's row add the
     same terms in the same order, minus the dropped ones). Sub-shape indices
     are unchanged."""
-    keep = np.asarray(active, bool)[layout.sub]
+    sub = layout.sub_index()
+    keep = np.asarray(active, bool)[sub]
     point = np.repeat(np.arange(layout.num_points), np.diff(layout.row_ptr.astype(np.int64)))
     row_ptr = np.zeros(layout.num_points + 1, np.uint32)
     np.cumsum(np.bincount(point[keep], minlength=layout.num_points), out=row_ptr[1:])
     return MorphLayout(num_points=layout.num_points, num_sub=layout.num_sub, sub_channel=layout.sub_channel,
-                       row_ptr=row_ptr, sub=layout.sub[keep], dpos=np.ascontiguousarray(layout.dpos[keep]),
+                       row_ptr=row_ptr, sub=sub[keep], dpos=np.ascontiguousarray(layout.dpos[keep]),
                        dnrm=None if layout.dnrm is None else np.ascontiguousarray(layout.dnrm[keep]),
                        knots=layout.knots)
 
@@ -359,7 +366,7 @@ class JaggedLayout:
                 dnrm = (layout.dnrm if layout.dnrm is not None else np.zeros_like(layout.dpos)).T
             return cls(order=np.arange(N, dtype=np.uint32), length=row_len.astype(np.uint32),
                        col_ptr=layout.row_ptr.astype(np.uint32, copy=False),
-                       sub=layout.sub.astype(np.uint32, copy=False), dpos=layout.dpos.T, dnrm=dnrm, csr=True)
+                       sub=layout.sub_index().astype(np.uint32, copy=False), dpos=layout.dpos.T, dnrm=dnrm, csr=True)
         order = np.argsort(-row_len, kind="stable")
         length = row_len[order]
         L = int(length.max(initial=0))
@@ -379,7 +386,7 @@ class JaggedLayout:
             src_n = layout.dnrm if layout.dnrm is not None else np.zeros_like(layout.dpos)
             dnrm = np.ascontiguousarray(src_n[perm].T)
         return cls(order=order.astype(np.uint32), length=length.astype(np.uint32),
-                   col_ptr=col_ptr.astype(np.uint32), sub=layout.sub[perm].astype(np.uint32),
+                   col_ptr=col_ptr.astype(np.uint32), sub=layout.sub_index()[perm].astype(np.uint32),
                    dpos=np.ascontiguousarray(layout.dpos[perm].T), dnrm=dnrm)
 
     def packed_entries(self) -> np.ndarray:
@@ -540,7 +547,7 @@ def apply_morph_np(rest: np.ndarray, layout: MorphLayout, subw: np.ndarray, norm
     out = np.broadcast_to(rest.astype(np.float64), (F,) + rest.shape).copy()
     if delta is None or layout.nnz == 0:
         return out.astype(np.float32)
-    contrib = subw[:, layout.sub.astype(np.int64)][..., None] * delta[None].astype(np.float64)
+    contrib = subw[:, layout.sub_index().astype(np.int64)][..., None] * delta[None].astype(np.float64)
     for f in range(F):
         np.add.at(out[f], point, contrib[f])
     return out.astype(np.float32)

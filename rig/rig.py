@@ -353,6 +353,9 @@ class _MeshPlan:
             # CSR in point order: on the ICT head it beat jagged diagonals at
             # F = 240 (84 vs 111 ms kernel) and matched them at F = 1 and 16.
             self.csr = csr_table(self.layout, self.morph_normals)
+            # The host layout (kept for the restricted tables, table_for) reads its offsets
+            # and sub-shape indices from the records the device maps: one copy of them.
+            self.layout = replace(self.layout, sub=None)
         self._active_tables: dict = {}  # active sub-shape mask -> restricted CSR (device)
         self.attrs = AttributeLayout.build(mesh)
         if self.attrs is not None:

@@ -188,7 +188,8 @@ def test_host_layout_reads_the_device_records(full_rig):
             continue
         fresh = morph.build_layout(plan.mesh.blend_shapes, plan.N)
         np.testing.assert_array_equal(plan.layout.dpos, fresh.dpos)
-        np.testing.assert_array_equal(plan.layout.sub, fresh.sub)
+        np.testing.assert_array_equal(plan.layout.sub_index(), fresh.sub)
+        assert plan.layout.sub is None  # (read from the records: not a second copy)
         np.testing.assert_array_equal(plan.layout.row_ptr, fresh.row_ptr)
         assert (plan.layout.dnrm is None) == (fresh.dnrm is None)
         if fresh.dnrm is not None:
@@ -241,3 +242,36 @@ def test_paired_stores_bit_for_bit(full_rig, ict_asset):
     paired, scalar = _evaluate_stores(head, list(np.linspace(0.0, 1.0, 18)))
     _assert_same(paired, scalar)
     assert np.abs(paired[0][0][-1] - paired[0][0][0]).max() > 1e-4  # the head did move
+
+
+def test_ict_blend_shape_layout_holds_each_offset_once(ict_asset):
+    """The ICT head's blend-shape table (all 67 shapes, dense identity shapes included):
+    build_layout writes the entries straight into the packed records (its traced
+    high-water stays under 1.5x their bytes; concatenating and sorting the shapes' pieces
+    took 3.6x), and the plan's host layout and device table hold one copy of them."""
+    import tracemalloc
+
+    from rig.usd_import import load_character, open_stage
+
+    stage, _ = open_stage(ict_asset)
+    mesh = next(m for m in load_character(stage).meshes if m.blend_shapes)
+    assert not any(b.inbetweens for b in mesh.blend_shapes)
+    stored = sum(int(np.any(np.hstack([b.offsets, b.normal_offsets]) != 0, axis=1).sum())
+                 for b in mesh.blend_shapes)  # non-zero rows: the entries a table stores
+    tracemalloc.start()
+    try:
+        layout = morph.build_layout(mesh.blend_shapes, mesh.topology.num_points)
+        _kept, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert layout.nnz == stored > 600_000
+    assert layout.records.nbytes == 8 * 4 * stored
+    assert peak < 1.5 * layout.records.nbytes, f"build_layout peaked at {peak / layout.records.nbytes:.2f}x"
+    for a in (layout.dpos, layout.dnrm):
+        assert np.shares_memory(a, layout.records)
+
+    plan = Rig(load_character(stage))._plans[0]
+    assert plan.K == len(mesh.blend_shapes) and plan.layout.sub is None
+    entries = np.asarray(plan.csr["entries"])
+    assert entries.nbytes == layout.records.nbytes
+    assert np.shares_memory(plan.layout.dpos, entries) and np.shares_memory(plan.layout.dnrm, entries)
