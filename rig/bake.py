@@ -292,6 +292,7 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
         raise RigError(f"time codes {start:g}..{end:g} hold no whole frame (a frame every {step:g} time codes "
                        f"at {tcps:g} timeCodesPerSecond and {fps:g} framesPerSecond)", file=in_path)
     layer = _flattened_layer(stage, times, fps, tcps)
+    del stage  # (the rigs and the flattened layer hold what the bake needs of it: 0.7 MB)
 
     fd, tmp_name = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.stem}.",
                                     suffix=out_path.suffix)
