@@ -10,6 +10,13 @@ from pxr import Usd, UsdSkel
 from pipeline.bench import bench_bake
 
 
+def _asset_shapes(asset) -> int:
+    """How many blend shapes the asset's mesh binds."""
+    stage = Usd.Stage.Open(str(asset))
+    mesh = next(p for p in stage.Traverse() if UsdSkel.BindingAPI(p).GetBlendShapesAttr().HasAuthoredValue())
+    return len(UsdSkel.BindingAPI(mesh).GetBlendShapesAttr().Get())
+
+
 def test_bench_shot_animates_every_joint_and_shape(ict_asset, tmp_path):
     shot = bench_bake.write_bake_shot(tmp_path / "shot.usda", ict_asset, num_frames=3)
     stage = Usd.Stage.Open(str(shot))
@@ -31,6 +38,7 @@ def test_bench_json_shape_and_agreement(ict_asset, capsys):
         assert result["wall_s"][peer] > 0 and result["peak_rss_mb"][peer] > 0
         assert len(result["samples"][peer]) == 1
     assert result["ratio"]["wall"] == result["wall_s"]["project"] / result["wall_s"]["usdskel"]
+    assert result["shapes"] == _asset_shapes(ict_asset)  # all of them
     a = result["agreement"]
     assert a["meshes"] >= 1 and a["frames"] == 3
     # points: 1e-5 × bbox diagonal (float32); normals compared as unit directions
@@ -42,6 +50,7 @@ def test_bench_table_and_cli_arguments(ict_asset, capsys):
     assert bench_bake.main(["--frames", "2", "--repeats", "1", "--asset", str(ict_asset)]) == 0
     table = capsys.readouterr().out
     assert "project / usdskel: wall" in table and "peak RSS" in table
+    assert f"all joints and {_asset_shapes(ict_asset)} shapes animated" in table.splitlines()[0]
     assert bench_bake.main(["--asset", str(ict_asset.parent / "missing.usdc")]) == 2
 
 

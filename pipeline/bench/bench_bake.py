@@ -2,8 +2,8 @@
 
 The workload: a shot file (``bake_bench.usda``, written here) referencing the
 ICT face (``scenes/assets/ict_face/ict_face.usdc``: 26,719 points with
-normals, 57 blend shapes, 6 joints) with a 240-frame SkelAnimation driving
-every joint and all 57 blend shapes (:func:`pipeline.bench.bench_rig.build_bench_stage`
+normals, 67 blend shapes (57 expressions, 10 dense identity shapes), 6 joints) with a
+240-frame SkelAnimation driving every joint and every blend shape (:func:`pipeline.bench.bench_rig.build_bench_stage`
 with ``num_shapes=None``). Both peers read that file and write a ``.usdc``
 holding time-sampled points, normals and extents for every frame:
 
@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bench.bench_rig import DEFAULT_FRAMES, ICT_ASSET, build_bench_stage
+from pipeline.bench.bench_rig import ANIM_PATH, DEFAULT_FRAMES, ICT_ASSET, build_bench_stage
 
 PEERS = ("project", "usdskel")
 DEFAULT_REPEATS = 5
@@ -65,6 +65,15 @@ def write_bake_shot(path: str | Path, asset: str | Path = ICT_ASSET, num_frames:
     if not stage.GetRootLayer().Export(str(path)):
         raise OSError(f"{path}: USD could not write the bench shot")
     return path
+
+
+def animated_shapes(shot: Path) -> int:
+    """How many blend shapes the bench shot's SkelAnimation drives."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(shot))  # (held: a spec does not keep its layer alive)
+    attr = layer.GetAttributeAtPath(f"{ANIM_PATH}.blendShapes")
+    return len(attr.default) if attr is not None and attr.default is not None else 0
 
 
 def peer_commands(shot: Path, out_dir: Path) -> dict[str, tuple[list[str], Path]]:
@@ -132,7 +141,8 @@ def compare_outputs(ours: Path, theirs: Path) -> dict:
 def run(num_frames: int = DEFAULT_FRAMES, repeats: int = DEFAULT_REPEATS, as_json: bool = False,
         asset: str | Path = ICT_ASSET) -> dict:
     """Measure and print; returns the result dict: ``"wall_s"`` and ``"peak_rss_mb"``
-    (peer -> median), ``"samples"`` (peer -> [(wall s, MB)…] of the timed runs),
+    (peer -> median), ``"samples"`` (peer -> [(wall s, MB)…] of the timed runs), ``"shapes"``
+    (blend shapes the shot animates),
     ``"ratio"`` (project ÷ usdskel of both medians), ``"agreement"``
     (:func:`compare_outputs`), ``"frames"``, ``"repeats"``, ``"machine"``."""
     from pipeline.bench.bench_rig import _machine
@@ -142,6 +152,7 @@ def run(num_frames: int = DEFAULT_FRAMES, repeats: int = DEFAULT_REPEATS, as_jso
     with tempfile.TemporaryDirectory(prefix="facerender-bench-bake-") as tmp:
         tmp = Path(tmp)
         shot = write_bake_shot(tmp / "bake_bench.usda", asset, num_frames)
+        shapes = animated_shapes(shot)
         commands = peer_commands(shot, tmp)
         env = _child_env(tmp / "pycache")
         for argv, _out in commands.values():  # untimed: file cache, bytecode
@@ -157,7 +168,7 @@ def run(num_frames: int = DEFAULT_FRAMES, repeats: int = DEFAULT_REPEATS, as_jso
         agreement = compare_outputs(commands["project"][1], commands["usdskel"][1])
     wall = {p: statistics.median(s[0] for s in samples[p]) for p in PEERS}
     rss = {p: statistics.median(s[1] for s in samples[p]) for p in PEERS}
-    result = {"frames": num_frames, "repeats": repeats, "wall_s": wall, "peak_rss_mb": rss,
+    result = {"frames": num_frames, "shapes": shapes, "repeats": repeats, "wall_s": wall, "peak_rss_mb": rss,
               "ratio": {"wall": wall["project"] / wall["usdskel"],
                         "peak_rss": rss["project"] / rss["usdskel"]},
               "samples": samples, "agreement": agreement, "machine": _machine()}
@@ -169,7 +180,8 @@ def format_table(result: dict) -> str:
     """The human-readable report of a :func:`run` result."""
     w, m, r, a = result["wall_s"], result["peak_rss_mb"], result["ratio"], result["agreement"]
     lines = [f"facerender bench bake: whole-process bake of the ICT face, {result['frames']} frames, "
-             f"all joints and 57 shapes animated (median of {result['repeats']}, fresh process each)", "",
+             f"all joints and {result.get('shapes', '?')} shapes animated (median of {result['repeats']}, "
+             "fresh process each)", "",
              f"{'peer':>9} {'wall s':>8} {'peak RSS MB':>12}", "-" * 31,
              f"{'project':>9} {w['project']:>8.2f} {m['project']:>12.0f}",
              f"{'usdskel':>9} {w['usdskel']:>8.2f} {m['usdskel']:>12.0f}", "",
