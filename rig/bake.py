@@ -49,7 +49,13 @@ Issue 19's second round: ``facerender``'s CLI had come to import colour-science 
 scipy at start-up (through ``pipeline.shot.settings``, for one --help limit): ~110 MB
 and ~1 s of the bake; it no longer does. The device's blend-shape table is one copy of
 the offsets (packed records; 10 MB less) and the rig's host layout reads them in place
-(9 MB less).
+(9 MB less). Third round (the asset gained 10 dense identity shapes: 67 shapes, 636,521
+stored offsets; peak 321 MB against pxr's 288): ``rig.morph.build_layout`` concatenated
+and sorted the shapes' pieces, ~3.6x the records' 19 MB alive at once and a fragmented
+heap after; it now writes each entry into its slot of the records (1.45x, the rig 24 MB
+less anonymous memory), the host layout reads its sub-shape indices from them too
+(2.4 MB), and a chunk's samples become VtArrays before the next chunk is launched, so
+one chunk of the rig's output is alive instead of two (~12 MB): 288 MB, level with pxr.
 """
 
 from __future__ import annotations
@@ -68,8 +74,10 @@ from rig.usd_import import check_composition, open_stage
 __all__ = ["bake_usd", "bake_times", "vec3f_array", "CHUNK_FRAMES"]
 
 # Frames evaluated per Rig.evaluate call: bounds memory (ICT face: 16 frames ×
-# 26,719 points × (points + normals) × 3 floats ≈ 10 MB of output per chunk; two chunks
-# of output and one of VtArrays are alive at once, see _write_samples). Whole-process
+# 26,719 points × (points + normals) × 3 floats ≈ 10 MB of output per chunk; one chunk
+# of output and one of VtArrays are alive at once, see _write_samples). With 67 shapes,
+# fresh processes alternating (load ~3.5): 12 → 281 MB but 12 % slower (B = 8 frames per
+# lane, 4 padding lanes, 5 more saves), 16 → 288 MB. Whole-process
 # bake of 240 frames (issue 19, kernels cached, load ~22, 3 runs each): 32 → 271 MB peak,
 # 24 → 259 MB, 16 → 248 MB, wall level within the noise (median 21.9, 19.4, 20.5 s).
 # 16 keeps B = 16 frames per lane with no padding lanes (24 would pad to 32).
