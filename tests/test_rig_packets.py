@@ -264,7 +264,8 @@ def test_ict_blend_shape_layout_holds_each_offset_once(ict_asset):
         _kept, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert layout.nnz == stored > 600_000
+    assert any(len(b.offsets) == mesh.topology.num_points for b in mesh.blend_shapes)  # dense ones too
+    assert layout.nnz == stored
     assert layout.records.nbytes == 8 * 4 * stored
     assert peak < 1.5 * layout.records.nbytes, f"build_layout peaked at {peak / layout.records.nbytes:.2f}x"
     for a in (layout.dpos, layout.dnrm):
