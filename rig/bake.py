@@ -49,7 +49,13 @@ Issue 19's second round: ``facerender``'s CLI had come to import colour-science 
 scipy at start-up (through ``pipeline.shot.settings``, for one --help limit): ~110 MB
 and ~1 s of the bake; it no longer does. The device's blend-shape table is one copy of
 the offsets (packed records; 10 MB less) and the rig's host layout reads them in place
-(9 MB less).
+(9 MB less). Third round (the asset gained 10 dense identity shapes: 67 shapes, 636,521
+stored offsets; peak 321 MB against pxr's 288): ``rig.morph.build_layout`` concatenated
+and sorted the shapes' pieces, ~3.6x the records' 19 MB alive at once and a fragmented
+heap after; it now writes each entry into its slot of the records (1.45x, the rig 24 MB
+less anonymous memory), the host layout reads its sub-shape indices from them too
+(2.4 MB), and a chunk's samples become VtArrays before the next chunk is launched, so
+one chunk of the rig's output is alive instead of two (~12 MB): 288 MB, level with pxr.
 """
 
 from __future__ import annotations
@@ -68,8 +74,10 @@ from rig.usd_import import check_composition, open_stage
 __all__ = ["bake_usd", "bake_times", "vec3f_array", "CHUNK_FRAMES"]
 
 # Frames evaluated per Rig.evaluate call: bounds memory (ICT face: 16 frames ×
-# 26,719 points × (points + normals) × 3 floats ≈ 10 MB of output per chunk; two chunks
-# of output and one of VtArrays are alive at once, see _write_samples). Whole-process
+# 26,719 points × (points + normals) × 3 floats ≈ 10 MB of output per chunk; one chunk
+# of output and one of VtArrays are alive at once, see _write_samples). With 67 shapes,
+# fresh processes alternating (load ~3.5): 12 → 281 MB but 12 % slower (B = 8 frames per
+# lane, 4 padding lanes, 5 more saves), 16 → 288 MB. Whole-process
 # bake of 240 frames (issue 19, kernels cached, load ~22, 3 runs each): 32 → 271 MB peak,
 # 24 → 259 MB, 16 → 248 MB, wall level within the noise (median 21.9, 19.4, 20.5 s).
 # 16 keeps B = 16 frames per lane with no padding lanes (24 would pad to 32).
@@ -160,16 +168,24 @@ class _MeshWriter:
     extent: object
     normals: object = None  # created on the first chunk that has normals
 
-    def write(self, layer, times, points, normals, extents) -> None:
-        """Samples for ``times`` ((C,)): points/normals (C, N, 3) float32 C-contiguous, mesh
-        space (views of the rig's output are fine: each sample is copied into a VtArray);
-        extents (C, 2, 3) (:func:`_extents`)."""
+    def write(self, layer, times, samples) -> None:
+        """Samples for ``times`` ((C,)): ``samples`` from :func:`_vt_samples` (points,
+        extents, normals or None: C VtArrays each), mesh space."""
+        points, extents, normals = samples
         for k, t in enumerate(times):
             t = float(t)
-            layer.SetTimeSample(self.points.path, t, vec3f_array(points[k]))
-            layer.SetTimeSample(self.extent.path, t, vec3f_array(extents[k]))
+            layer.SetTimeSample(self.points.path, t, points[k])
+            layer.SetTimeSample(self.extent.path, t, extents[k])
             if normals is not None:
-                layer.SetTimeSample(self.normals.path, t, vec3f_array(normals[k]))
+                layer.SetTimeSample(self.normals.path, t, normals[k])
+
+
+def _vt_samples(points: np.ndarray, normals: np.ndarray | None, extents: np.ndarray):
+    """(points, extents, normals or None): per frame, a ``Vt.Vec3fArray`` copy of
+    (C, N, 3) points and normals (float32 C-contiguous, views of the rig's output are
+    fine) and of (C, 2, 3) extents (:func:`_extents`)."""
+    return ([vec3f_array(p) for p in points], [vec3f_array(e) for e in extents],
+            None if normals is None else [vec3f_array(n) for n in normals])
 
 
 def vec3f_array(a: np.ndarray):
@@ -284,6 +300,7 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
         raise RigError(f"time codes {start:g}..{end:g} hold no whole frame (a frame every {step:g} time codes "
                        f"at {tcps:g} timeCodesPerSecond and {fps:g} framesPerSecond)", file=in_path)
     layer = _flattened_layer(stage, times, fps, tcps)
+    del stage  # (the rigs and the flattened layer hold what the bake needs of it: 0.7 MB)
 
     fd, tmp_name = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.stem}.",
                                     suffix=out_path.suffix)
@@ -427,54 +444,71 @@ def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, i
     samples; a mesh's normals spec is made on the first chunk that has normals. ``save``:
     save the layer after each chunk (:func:`_open_output`: its samples go to the file).
 
-    Pipelined: the kernels of chunk k+1 are launched (drjit's LLVM backend runs them on
-    its thread pool) before chunk k is written into the layer, so the Sdf writing, which is
-    single-threaded Python, overlaps the evaluation; two chunks of output are alive at once."""
+    Pipelined: a chunk's samples are copied into VtArrays as soon as its kernels finish,
+    which lets go of the rig's output; then the next chunk's kernels are launched (drjit's
+    LLVM backend runs them on its thread pool) and the copied chunk is written into the
+    layer and saved while they run, so the Sdf writing, which is single-threaded Python,
+    overlaps the evaluation. One chunk of the rig's output and one of VtArrays are alive
+    at once (holding the last chunk's output until the next was launched, as before, was
+    one chunk more: 12 MB of the ICT head's peak)."""
     bar = None
     if progress:
         from tqdm import tqdm  # (not imported for a quiet bake: start-up counts in a whole-process bake)
 
         bar = tqdm(total=len(times) * len(rigs), desc=f"bake {in_path.name}", unit="frame")
-    ready = None  # (times, per rig: [(points, normals) views]) of the chunk evaluated last
+    ready = None  # (times, per writer: its samples as VtArrays) of the chunk evaluated last
     try:
         for chunk in _chunks(times, chunk_frames):
             launched = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
             if ready is not None:
-                _write_chunk(layer, writers, *ready, in_path, bar, save)
-            ready = (chunk, [_host_views(frames) for frames in launched])
+                _write_chunk(layer, writers, *ready, in_path, save)
+                if bar is not None:
+                    bar.update(len(ready[0]) * len(rigs))
+            ready = None  # (lets the written chunk's VtArrays go before the next chunk's are made)
+            ready = (chunk, _chunk_samples(writers, chunk, [_host_views(frames) for frames in launched],
+                                           in_path))
             del launched
         if ready is not None:
-            _write_chunk(layer, writers, *ready, in_path, bar, save)
+            _write_chunk(layer, writers, *ready, in_path, save)
+            if bar is not None:
+                bar.update(len(ready[0]) * len(rigs))
     finally:
         if bar is not None:
             bar.close()
 
 
-def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, views, in_path: Path, bar,
+def _chunk_samples(writers: list[_MeshWriter], chunk: np.ndarray, views, in_path: Path) -> list:
+    """Every mesh's samples of one chunk as VtArrays (:func:`_vt_samples`), from ``views``
+    (per rig: :func:`_host_views`); a frame with a non-finite point is a RigError (checked
+    on the chunk's extents, which are NaN/inf exactly where a point is)."""
+    out = []
+    for w in writers:
+        points, normals = views[w.rig][w.mesh]
+        extents = _extents(points)
+        bad = ~np.isfinite(extents.reshape(len(chunk), -1)).all(axis=1)
+        if bad.any():  # finite inputs can still overflow float32
+            f = int(np.flatnonzero(bad)[0])
+            raise RigError(f"the evaluated points are not finite at time {chunk[f]:g} (a value "
+                           "overflows float32 in skinning: check the scales, transforms and "
+                           "offsets)", file=in_path, prim=w.path)
+        out.append(_vt_samples(points, normals, extents))
+    return out
+
+
+def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, samples: list, in_path: Path,
                  save: bool) -> None:
-    """Every mesh's samples of one chunk (then the layer saved, if ``save``); a frame with a
-    non-finite point is a RigError (checked on the chunk's extents, which are NaN/inf
-    exactly where a point is)."""
+    """Every mesh's samples of one chunk (:func:`_chunk_samples`, in ``writers``' order) into
+    ``layer``, then the layer saved, if ``save``."""
     from pxr import Sdf
 
     with Sdf.ChangeBlock():
-        for w in writers:
-            points, normals = views[w.rig][w.mesh]
-            extents = _extents(points)
-            bad = ~np.isfinite(extents.reshape(len(chunk), -1)).all(axis=1)
-            if bad.any():  # finite inputs can still overflow float32
-                f = int(np.flatnonzero(bad)[0])
-                raise RigError(f"the evaluated points are not finite at time {chunk[f]:g} (a value "
-                               "overflows float32 in skinning: check the scales, transforms and "
-                               "offsets)", file=in_path, prim=w.path)
-            if normals is not None and w.normals is None:
+        for w, mesh_samples in zip(writers, samples):
+            if mesh_samples[2] is not None and w.normals is None:
                 w.normals = _attr_spec(layer, w.path, "normals", Sdf.ValueTypeNames.Normal3fArray,
                                        dict(file=in_path, prim=w.path))
-            w.write(layer, chunk, points, normals, extents)
+            w.write(layer, chunk, mesh_samples)
     if save and not layer.Save():
         raise RigError("USD could not write the baked samples", file=layer.realPath)
-    if bar is not None:
-        bar.update(len(chunk) * len(views))
 
 
 def _disable_skinning(layer, roots: list[str]) -> None:

@@ -55,10 +55,15 @@ class MorphLayout:
     num_points N; num_sub K (sub-shapes: primaries and in-betweens, null
     shapes excluded). sub_channel: (K,) int32 index of the blend shape (the
     mesh's ``skel:blendShapes`` order) each sub-shape belongs to.
-    row_ptr: (N+1,) uint32; sub: (nnz,) uint32 sub-shape index per entry;
+    row_ptr: (N+1,) uint32; sub: (nnz,) uint32 sub-shape index per entry, or
+    None where ``records`` hold it (:meth:`sub_index`);
     dpos: (nnz, 3) float32 point offsets; dnrm: (nnz, 3) float32 normal
     offsets or None (no shape has normalOffsets). knots: per blend shape with
     in-betweens, (channel, [(knot weight, sub index or -1 for rest)…] sorted).
+    records: (nnz, 4) or, with normal offsets, (nnz, 8) float32 or None: the
+    entries as :meth:`JaggedLayout.packed_entries` records of the CSR in point
+    order, in whose memory ``dpos`` and ``dnrm`` are views (:func:`build_layout`
+    fills them in place: the device table maps them, one copy of the offsets).
     """
 
     num_points: int
@@ -69,38 +74,62 @@ class MorphLayout:
     dpos: np.ndarray
     dnrm: np.ndarray | None
     knots: tuple
+    records: np.ndarray | None = None
 
     @property
     def nnz(self) -> int:
-        return int(self.sub.shape[0])
+        return int(self.dpos.shape[0])
+
+    def sub_index(self) -> np.ndarray:
+        """(nnz,) uint32 sub-shape index per entry: ``sub``, or read from the records
+        (stored there as a float, exact below 2**24 sub-shapes)."""
+        return self.sub if self.sub is not None else self.records[:, 3].astype(np.uint32)
+
+
+def _stored_rows(off, noff) -> np.ndarray:
+    """(M',) int32 indices of one sub-shape's non-zero offset rows (point or normal
+    offsets), in stored order (int32: they are held for every sub-shape at once)."""
+    # per component: numpy's any(axis=1) over rows of 3 runs an inner loop of 3 (slow)
+    nz = (off[:, 0] != 0) | (off[:, 1] != 0) | (off[:, 2] != 0)
+    if noff is not None:
+        nz |= (noff[:, 0] != 0) | (noff[:, 1] != 0) | (noff[:, 2] != 0)
+    return np.flatnonzero(nz).astype(np.int32)
+
+
+def _rank_among_equal(points: np.ndarray) -> np.ndarray:
+    """(M,) int64: how many earlier entries of ``points`` name the same point (0 for
+    the first): the stored order of a shape's repeated pointIndices."""
+    order = np.argsort(points, kind="stable")
+    sorted_p = points[order]
+    run_start = np.flatnonzero(np.r_[True, sorted_p[1:] != sorted_p[:-1]])
+    first = np.repeat(run_start, np.diff(np.r_[run_start, points.size]))
+    rank = np.empty(points.size, np.int64)
+    rank[order] = np.arange(points.size) - first
+    return rank
 
 
 def build_layout(blend_shapes, num_points: int) -> MorphLayout:
     """CSR layout from :class:`rig.character.BlendShape` records (mesh order).
 
     Offsets of a dense shape (no pointIndices) are stored for every point;
-    exact-zero offset rows are dropped (they contribute nothing)."""
+    exact-zero offset rows are dropped (they contribute nothing). A point's row
+    holds its entries by sub-shape, then (a point a shape lists twice) in stored
+    order: a fixed summation order.
+
+    Built in place, in two passes: the rows each sub-shape stores and their count
+    per point, then every entry written straight to its slot of ``records``.
+    Concatenating the shapes' pieces and sorting them took ~4 copies of every
+    offset at once (the whole-process bake's high-water, 30 MB on the ICT head's
+    636,521 stored offsets) and left the heap fragmented (28 MB more)."""
     N = num_points
-    rows_p, rows_s, rows_d, rows_n = [], [], [], []
-    sub_channel = []
-    knots = []
+    sub_channel, knots, subs = [], [], []  # subs: (point indices or None, offsets, normal offsets, rows)
     any_normals = any(bs.normal_offsets is not None or any(ib.normal_offsets is not None for ib in bs.inbetweens)
                       for bs in blend_shapes)
 
     def add(b, pidx, off, noff):
-        k = len(sub_channel)
         sub_channel.append(b)
-        idx = np.arange(N, dtype=np.int64) if pidx is None else pidx.astype(np.int64)
-        # per component: numpy's any(axis=1) over rows of 3 runs an inner loop of 3 (slow)
-        nz = (off[:, 0] != 0) | (off[:, 1] != 0) | (off[:, 2] != 0)
-        if noff is not None:
-            nz |= (noff[:, 0] != 0) | (noff[:, 1] != 0) | (noff[:, 2] != 0)
-        rows_p.append(idx[nz])
-        rows_s.append(np.full(int(nz.sum()), k, np.int64))
-        rows_d.append(off[nz])
-        if any_normals:
-            rows_n.append((noff if noff is not None else np.zeros_like(off))[nz])
-        return k
+        subs.append((pidx, off, noff, _stored_rows(off, noff)))
+        return len(sub_channel) - 1
 
     for b, bs in enumerate(blend_shapes):
         primary = add(b, bs.point_indices, bs.offsets, bs.normal_offsets)
@@ -111,22 +140,30 @@ def build_layout(blend_shapes, num_points: int) -> MorphLayout:
             ks.sort(key=lambda x: x[0])
             knots.append((b, tuple(ks)))
 
-    if rows_p:
-        p = np.concatenate(rows_p)
-        s = np.concatenate(rows_s)
-        d = np.concatenate(rows_d).astype(np.float32)
-        n = np.concatenate(rows_n).astype(np.float32) if any_normals else None
-    else:
-        p = np.zeros(0, np.int64); s = np.zeros(0, np.int64)
-        d = np.zeros((0, 3), np.float32); n = None
-    order = np.lexsort((s, p))  # by point, then sub-shape (deterministic sums)
-    p, s, d = p[order], s[order], d[order]
-    n = n[order] if n is not None else None
+    counts = np.zeros(N, np.int64)
+    repeats = []
+    for pidx, _off, _noff, rows in subs:
+        per_point = np.bincount(rows if pidx is None else pidx[rows], minlength=N)
+        counts += per_point
+        repeats.append(bool(per_point.max(initial=0) > 1))
     row_ptr = np.zeros(N + 1, np.uint32)
-    np.cumsum(np.bincount(p, minlength=N), out=row_ptr[1:])
+    np.cumsum(counts, out=row_ptr[1:])
+    nnz = int(counts.sum())
+    records = np.zeros((nnz, 8 if any_normals else 4), np.float32)
+    sub = np.empty(nnz, np.uint32)
+    cursor = row_ptr[:-1].astype(np.int64)  # the next free slot of each point's row
+    for k, ((pidx, off, noff, rows), repeated) in enumerate(zip(subs, repeats)):
+        points = rows if pidx is None else pidx[rows]
+        slot = cursor[points] + (_rank_among_equal(points) if repeated else 0)
+        cursor += np.bincount(points, minlength=N)
+        records[slot, 0:3] = off[rows]
+        records[slot, 3] = k
+        if noff is not None:
+            records[slot, 4:7] = noff[rows]
+        sub[slot] = k
     return MorphLayout(num_points=N, num_sub=len(sub_channel), sub_channel=np.asarray(sub_channel, np.int32),
-                       row_ptr=row_ptr, sub=s.astype(np.uint32), dpos=np.ascontiguousarray(d),
-                       dnrm=None if n is None else np.ascontiguousarray(n), knots=tuple(knots))
+                       row_ptr=row_ptr, sub=sub, dpos=records[:, 0:3],
+                       dnrm=records[:, 4:7] if any_normals else None, knots=tuple(knots), records=records)
 
 
 def restrict_layout(layout: MorphLayout, active: np.ndarray) -> MorphLayout:
@@ -134,12 +171,13 @@ def restrict_layout(layout: MorphLayout, active: np.ndarray) -> MorphLayout:
     ((K,) bool) is set, in the same order (so sums over a point's row add the
     same terms in the same order, minus the dropped ones). Sub-shape indices
     are unchanged."""
-    keep = np.asarray(active, bool)[layout.sub]
+    sub = layout.sub_index()
+    keep = np.asarray(active, bool)[sub]
     point = np.repeat(np.arange(layout.num_points), np.diff(layout.row_ptr.astype(np.int64)))
     row_ptr = np.zeros(layout.num_points + 1, np.uint32)
     np.cumsum(np.bincount(point[keep], minlength=layout.num_points), out=row_ptr[1:])
     return MorphLayout(num_points=layout.num_points, num_sub=layout.num_sub, sub_channel=layout.sub_channel,
-                       row_ptr=row_ptr, sub=layout.sub[keep], dpos=np.ascontiguousarray(layout.dpos[keep]),
+                       row_ptr=row_ptr, sub=sub[keep], dpos=np.ascontiguousarray(layout.dpos[keep]),
                        dnrm=None if layout.dnrm is None else np.ascontiguousarray(layout.dnrm[keep]),
                        knots=layout.knots)
 
@@ -322,14 +360,13 @@ class JaggedLayout:
         rows are contiguous and outputs are written in point order."""
         N = layout.num_points
         row_len = np.diff(layout.row_ptr.astype(np.int64))
-        if not sort:
+        if not sort:  # (transposed views, not copies: packed_entries reads them once)
             dnrm = None
             if with_normals:
-                src_n = layout.dnrm if layout.dnrm is not None else np.zeros_like(layout.dpos)
-                dnrm = np.ascontiguousarray(src_n.T)
+                dnrm = (layout.dnrm if layout.dnrm is not None else np.zeros_like(layout.dpos)).T
             return cls(order=np.arange(N, dtype=np.uint32), length=row_len.astype(np.uint32),
-                       col_ptr=layout.row_ptr.astype(np.uint32), sub=layout.sub.astype(np.uint32),
-                       dpos=np.ascontiguousarray(layout.dpos.T), dnrm=dnrm, csr=True)
+                       col_ptr=layout.row_ptr.astype(np.uint32, copy=False),
+                       sub=layout.sub_index().astype(np.uint32, copy=False), dpos=layout.dpos.T, dnrm=dnrm, csr=True)
         order = np.argsort(-row_len, kind="stable")
         length = row_len[order]
         L = int(length.max(initial=0))
@@ -349,7 +386,7 @@ class JaggedLayout:
             src_n = layout.dnrm if layout.dnrm is not None else np.zeros_like(layout.dpos)
             dnrm = np.ascontiguousarray(src_n[perm].T)
         return cls(order=order.astype(np.uint32), length=length.astype(np.uint32),
-                   col_ptr=col_ptr.astype(np.uint32), sub=layout.sub[perm].astype(np.uint32),
+                   col_ptr=col_ptr.astype(np.uint32), sub=layout.sub_index()[perm].astype(np.uint32),
                    dpos=np.ascontiguousarray(layout.dpos[perm].T), dnrm=dnrm)
 
     def packed_entries(self) -> np.ndarray:
@@ -372,6 +409,18 @@ class JaggedLayout:
             records = self.packed_entries()
         return {"order": UInt32(self.order), "length": UInt32(self.length), "col_ptr": UInt32(self.col_ptr),
                 "csr": self.csr, "entries": Float(records), "with_normals": self.dnrm is not None}
+
+
+def csr_table(layout: MorphLayout, with_normals: bool) -> dict:
+    """The device table of ``layout`` as a CSR in point order
+    (``JaggedLayout.build(layout, with_normals, sort=False).to_device()``), mapping the
+    layout's own :attr:`MorphLayout.records` where they are the records it would pack
+    (then the host layout and the device read one copy of the offsets)."""
+    jagged = JaggedLayout.build(layout, with_normals, sort=False)
+    rec = layout.records
+    if rec is None or rec.shape[1] != (8 if with_normals else 4):
+        return jagged.to_device()  # (normal offsets on a mesh without normals: 4-float records)
+    return jagged.to_device(rec.reshape(-1))
 
 
 def interleave_frames_np(subw: np.ndarray, num_sub: int, B: int, Fb: int) -> np.ndarray:
@@ -498,11 +547,11 @@ def apply_morph_np(rest: np.ndarray, layout: MorphLayout, subw: np.ndarray, norm
     out = np.broadcast_to(rest.astype(np.float64), (F,) + rest.shape).copy()
     if delta is None or layout.nnz == 0:
         return out.astype(np.float32)
-    contrib = subw[:, layout.sub.astype(np.int64)][..., None] * delta[None].astype(np.float64)
+    contrib = subw[:, layout.sub_index().astype(np.int64)][..., None] * delta[None].astype(np.float64)
     for f in range(F):
         np.add.at(out[f], point, contrib[f])
     return out.astype(np.float32)
 
 
-__all__ = ["MorphLayout", "SubShapeTables", "build_layout", "restrict_layout", "drop_inactive", "frame_blocking", "sub_shape_weights",
+__all__ = ["MorphLayout", "SubShapeTables", "build_layout", "csr_table", "restrict_layout", "drop_inactive", "frame_blocking", "sub_shape_weights",
            "sub_shape_weights_np", "sub_shape_weights_blocked_np", "JaggedLayout", "accumulate_blocked", "apply_morph_np", "EPS"]
