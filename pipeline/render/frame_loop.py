@@ -376,7 +376,11 @@ def finish_layers(shot: Shot, handle, rgba: np.ndarray, layers: dict) -> tuple[n
     keep = {name for aov in shot.aovs for name in aov_layers(aov)}
     out = {k: v for k, v in layers.items() if k in keep}
     if shot.denoise:
-        rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"], prefilter=True)
+        # Prefiltered guides (OIDN's two-pass mode) only at final: they lowered final's FLIP
+        # 0.0387 -> 0.0373 (bench denoise) but cost three slower filter passes, +3.8 s a
+        # 512² frame here, a fifth of a preview frame and a few % of a final one.
+        rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"],
+                      prefilter=shot.quality == "final")
         out["noisy"] = rgba
         rgba = np.concatenate([rgb, rgba[..., 3:]], axis=-1)
     header = {"facerender:objectIds": handle.object_names if "objectId" in out else None,
