@@ -17,7 +17,8 @@ are one memory access per lane each. Here the frame is split by what changes:
   4096² maps; the same faces and tile), and the strain's slope matrix ``U^-p``
   (:func:`shading.maps.strain_normal`) is formed there; the five fields packed into one
   UInt64 per coarse texel (12 bits each);
-* **one combine kernel** over runs of :func:`run_length` texels (4 at film resolution): a
+* **one combine kernel** over runs of :func:`run_length` texels (one by default,
+  :data:`MAX_RUN`; up to 4 at film resolution): a
   run is part of one row inside one coarse texel, so it takes the coarse word with one
   gather and decodes the fields and the blush's blood factor once for all its texels; per
   texel the table row (one gather of a packed pair of entries), the normal strained and
@@ -69,9 +70,11 @@ _Q = float((1 << FIELD_BITS) - 1)
 TABLE_BITS = (11, 11, 10)
 COARSE_FACTOR = 4  # fine texels per coarse texel and side, at film resolution
 MIN_MASK_RESOLUTION = 512  # below this the fields are rasterised at the maps' own resolution
-#: fine texels per combine lane at most (module docstring): one gather of the coarse word per
-#: run instead of per texel; 4 = COARSE_FACTOR, a coarse texel's share of a row at film resolution
-MAX_RUN = 4
+#: fine texels per combine lane at most (module docstring): runs share one gather of the coarse
+#: word, but read the statics in 4x the streams; on a quiet 2-core machine one texel a lane was
+#: faster at 4096² (`bench maps --runs 1`: 152 vs 194 and 172 vs 221 ms, load ~1), so 1; runs of
+#: 4 (COARSE_FACTOR) stay for machines with more memory streams
+MAX_RUN = 1
 
 
 def mask_resolution(resolution: int) -> int:

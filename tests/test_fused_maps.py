@@ -116,7 +116,7 @@ def test_runs_of_texels_give_the_maps_of_one_lane_per_texel(head, face, frame_in
     if mode == "tint":
         arrays = {k: v for k, v in arrays.items() if k not in ("melanin", "blood", "shade")}
     kw = dict(mask_res=coarse, tint=blush_tint(), gain=(0.9, 1.0, 1.1))
-    runs = fused_maps.FusedMaps.build(head, layout, arrays, **kw)
+    runs = fused_maps.FusedMaps.build(head, layout, arrays, max_run=4, **kw)
     single = fused_maps.FusedMaps.build(head, layout, arrays, max_run=1, **kw)
     assert (runs.run, single.run, runs.mode) == (R // coarse, 1, mode)
     np.testing.assert_array_equal(runs.static_map("shade_g"), single.static_map("shade_g"))
@@ -180,8 +180,8 @@ def test_no_kernel_is_compiled_after_the_first_frame(head, face, frame_inputs):
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert len(kernels) >= 2  # the coarse pass and the combine
     assert all(k.get("cache_hit", False) for k in kernels), [k.get("operation_count") for k in kernels]
-    # the combine is one kernel over runs of 4 texels (one scatter a map: a second would split it)
-    assert fused.run == 4 and [k["size"] for k in kernels].count(R * R // 4) == 1, [k["size"] for k in kernels]
+    # the combine is one kernel over the texels (one scatter a map: a second would split it)
+    assert [k["size"] for k in kernels].count(R * R // fused.run) == 1, [k["size"] for k in kernels]
 
 
 def test_bad_input_is_rejected(head, face):

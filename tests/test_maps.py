@@ -441,8 +441,8 @@ def test_bench_maps_times_run_lengths_alternating(ict_asset):
     layout = UVLayout.build(mesh, 128, faces="M_Face")
     maps = face_maps(mesh, layout).arrays()
     variants = {"project": FusedMaps.build(mesh, layout, maps, mask_res=32),
-                "run 1": FusedMaps.build(mesh, layout, maps, mask_res=32, max_run=1)}
-    assert (variants["project"].run, variants["run 1"].run) == (4, 1)
+                "run 4": FusedMaps.build(mesh, layout, maps, mask_res=32, max_run=4)}
+    assert (variants["project"].run, variants["run 4"].run) == (1, 4)
     values, points = bench_maps.frame_values(mesh, 3), bench_maps.frame_points(mesh, 3)
     times, compiled = bench_maps._time_project(variants, StrainLayout.build(mesh), values, points)
     assert compiled == 0 and set(times) == set(variants)

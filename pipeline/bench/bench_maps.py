@@ -37,14 +37,14 @@ the project's first frame: against the NumPy peer (packing and float16 rounding)
 the full per-texel computation (:func:`shading.maps.blend_frame`, the reference: albedo, the
 decoded normal, roughness over the face's texels). Goals (issue 4, on the 2-core development
 machine): project ≤ 20 ms at 1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms at 4096² with the
-strain (``--resolutions 4096``). ``--runs 1`` also times the combine with one lane per texel
-(the lanes as they were before runs; the same maps bit for bit), frames alternating with the
-project's: an A/B in one process. ``--mitsuba-update`` also times what a render adds per
+strain (``--resolutions 4096``). ``--runs 4`` also times the combine with runs of 4 texels a
+lane (the project's default is one lane per texel, :data:`shading.fused_maps.MAX_RUN`; the
+same maps bit for bit), frames alternating with the project's: an A/B in one process. ``--mitsuba-update`` also times what a render adds per
 frame: the three maps written into the skin BSDF's bitmaps through ``mi.traverse`` and
 ``params.update()`` (:func:`time_mitsuba_update`). ``--json`` prints one object: ``{"1024":
 {"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu": ms, "run": B}, ...}`` (and
 ``"reference": ms`` with ``--reference-frames N``: the per-texel path this one replaced,
-timed in the same run; ``"run_1"``, ``"run_1_cpu"`` with ``--runs 1``; ``"mitsuba_update"``,
+timed in the same run; ``"run_N"``, ``"run_N_cpu"`` with ``--runs N``; ``"mitsuba_update"``,
 ``"mitsuba_update_cpu"`` with ``--mitsuba-update``).
 """
 
