@@ -91,17 +91,22 @@ def test_interleaved_morph_bit_for_bit(normals):
             np.testing.assert_array_equal(np.array(b), np.array(a))
 
 
-def _evaluate_both(rig, times):
-    """(packet gathers, one gather per float) results of rig.evaluate(times), numpy."""
-    saved = rig_mod.PACKET_GATHERS
+def _evaluate_each_way(rig, times, switch: str):
+    """rig.evaluate(times) as numpy with rig.rig's fast-path ``switch`` on, then off."""
+    saved = getattr(rig_mod, switch)
     out = []
     try:
         for flag in (True, False):
-            rig_mod.PACKET_GATHERS = flag
+            setattr(rig_mod, switch, flag)
             out.append([m.numpy() for m in rig.evaluate(times)])
     finally:
-        rig_mod.PACKET_GATHERS = saved
+        setattr(rig_mod, switch, saved)
     return out
+
+
+def _evaluate_both(rig, times):
+    """(packet gathers, one gather per float) results of rig.evaluate(times), numpy."""
+    return _evaluate_each_way(rig, times, "PACKET_GATHERS")
 
 
 def _assert_same(a, b):
@@ -217,15 +222,7 @@ def test_scatter_vec3_paired_writes_what_three_scalar_stores_write():
 
 def _evaluate_stores(rig, times):
     """(paired, scalar) output stores: rig.evaluate(times) as numpy, each way."""
-    saved = rig_mod.PAIRED_STORES
-    out = []
-    try:
-        for flag in (True, False):
-            rig_mod.PAIRED_STORES = flag
-            out.append([m.numpy() for m in rig.evaluate(times)])
-    finally:
-        rig_mod.PAIRED_STORES = saved
-    return out
+    return _evaluate_each_way(rig, times, "PAIRED_STORES")
 
 
 def test_paired_stores_bit_for_bit(full_rig, ict_asset):
