@@ -23,8 +23,13 @@ $(STAMP): requirements.txt pyproject.toml
 render: $(STAMP)
 	$(BIN)/facerender render scenes/default.usda -o renders/default
 
+# The suite runs in TEST_JOBS worker processes (pytest-xdist): the cores, at most 4 (each
+# worker holds its own scenes, a few GB at most). A test module stays on one worker, so its
+# module fixtures (scenes, renders) are built once. `make test TEST_JOBS=1` runs in one process.
+TEST_JOBS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
+
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(if $(filter 1,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadscope)
 
 bench: $(STAMP)
 	$(BIN)/facerender bench rig
