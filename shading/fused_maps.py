@@ -17,15 +17,16 @@ are one memory access per lane each. Here the frame is split by what changes:
   4096² maps; the same faces and tile), and the strain's slope matrix ``U^-p``
   (:func:`shading.maps.strain_normal`) is formed there; the five fields packed into one
   UInt64 per coarse texel (12 bits each);
-* **one combine kernel** over runs of :func:`run_length` texels (one by default,
-  :data:`MAX_RUN`; up to 4 at film resolution): a
-  run is part of one row inside one coarse texel, so it takes the coarse word with one
-  gather and decodes the fields and the blush's blood factor once for all its texels; per
-  texel the table row (one gather of a packed pair of entries), the normal strained and
-  whiteout-blended in closed form, written in the layout Mitsuba's bitmaps hold (albedo
-  times an optional gain, the normal encoded ``0.5 n + 0.5``, roughness (R, R, 1)). The
-  statics are stored run-major (texel ``B·l + j`` of a run of B at index l of its j-th
-  array), so every lane reads them with contiguous loads.
+* **one combine kernel** over runs of :func:`run_length` texels (8 at film resolution,
+  :data:`MAX_RUN`): a run is part of one row, inside one coarse texel or spanning whole
+  ones, so it takes its coarse words with one (packet) gather and decodes the fields and the
+  blush's blood factor once per coarse texel; per texel the table row (one gather of a packed
+  pair of entries), the normal strained and whiteout-blended in closed form, written in the
+  layout Mitsuba's bitmaps hold (albedo times an optional gain, the normal encoded
+  ``0.5 n + 0.5``, roughness (R, R, 1)). The statics stay texel-major (one array a quantity);
+  a lane reads its run of each with one packet load, and writes each map's 3B (B) floats as
+  3 (1) packet stores of B floats, the same bits as one lane per texel. (AVX2 has no vector
+  scatter: one lane per texel wrote every float with a scalar store.)
 
 The albedo with blush m is ``base · T(i*, y0 √(1 + gain m)) / T(i*, y0)`` with ``base`` the
 texture set's own albedo and ``i*`` the melanin's nearest table row, so ``m = 0`` gives the
@@ -70,11 +71,12 @@ _Q = float((1 << FIELD_BITS) - 1)
 TABLE_BITS = (11, 11, 10)
 COARSE_FACTOR = 4  # fine texels per coarse texel and side, at film resolution
 MIN_MASK_RESOLUTION = 512  # below this the fields are rasterised at the maps' own resolution
-#: fine texels per combine lane at most (module docstring): runs share one gather of the coarse
-#: word, but read the statics in 4x the streams; on a quiet 2-core machine one texel a lane was
-#: faster at 4096² (`bench maps --runs 1`: 152 vs 194 and 172 vs 221 ms, load ~1), so 1; runs of
-#: 4 (COARSE_FACTOR) stay for machines with more memory streams
-MAX_RUN = 1
+#: fine texels per combine lane at most (module docstring): a lane's packet loads and stores
+#: hold up to 8 values (Dr.Jit's LLVM packet width). At 4096² on the 2-core machine, 8 a lane
+#: against one: `bench maps --runs 1` (figures in the README's Benchmarks)
+MAX_RUN = 8
+PACKET_MAX = 8
+NO_CONFLICTS = dr.ReduceMode.NoConflicts  # a run's stores touch disjoint floats: one kernel for all
 
 
 def mask_resolution(resolution: int) -> int:
@@ -87,10 +89,12 @@ def mask_resolution(resolution: int) -> int:
 
 def run_length(resolution: int, mask_res: int, max_run: int = MAX_RUN) -> int:
     """Texels per combine lane B for maps of side R over coarse fields of side L (L divides R):
-    the largest divisor of R / L up to ``max_run``, so a run never straddles coarse texels
-    (nor rows: B divides R)."""
-    k = int(resolution) // int(mask_res)
-    return max(b for b in range(1, max(int(max_run), 1) + 1) if k % b == 0)
+    the largest power of two up to ``max_run`` (and :data:`PACKET_MAX`) that divides R (a run
+    stays in its row) and divides, or is a multiple of, R / L (a run stays in one coarse texel
+    or covers whole ones)."""
+    R, k = int(resolution), int(resolution) // int(mask_res)
+    cap = min(max(int(max_run), 1), PACKET_MAX)
+    return max(b for b in (1, 2, 4, 8) if b <= cap and R % b == 0 and (k % b == 0 or b % k == 0))
 
 
 def _quantise(v, lo: float, hi: float):
@@ -123,9 +127,9 @@ class FusedMaps:
     """One skin group's per-frame maps (module docstring); build once, call :meth:`frame`.
 
     layout: the maps' :class:`UVLayout` (R × R); mask_layout: the coarse one (L × L);
-    static: device ``Float16`` arrays by name (:func:`static_arrays`), each a tuple of
-    :attr:`run` arrays (R² / B,) in run-major order (module docstring; :meth:`static_map`
-    gives one back as an image); mode: ``"blood"`` (appearance model: blush raises the blood)
+    static: device ``Float16`` arrays (R²,) by name (:func:`static_arrays`; :meth:`static_map`
+    gives one back as an image); run: B, the texels one combine lane computes
+    (:func:`run_length`); mode: ``"blood"`` (appearance model: blush raises the blood)
     or ``"tint"`` (blush multiplies the albedo by ``tint``); gain: (3,) factor on the albedo
     handed out (folded into the static ``shade``); encode_normal: hand out ``0.5 n + 0.5``
     (Mitsuba's normalmap) instead of n."""
@@ -137,6 +141,7 @@ class FusedMaps:
     tint: tuple
     gain: tuple
     encode_normal: bool
+    run: int = 1
     flush_gain: float = FLUSH_BLOOD_GAIN
 
     @classmethod
@@ -156,28 +161,21 @@ class FusedMaps:
         coarse = layout if L == R else UVLayout.build(mesh, L, faces=layout.faces, tile=layout.tile, pad_texels=pad)
         gain = np.ones(3) if gain is None else np.asarray(gain, np.float64).reshape(3)
         arrays = static_arrays(maps, gain)
-        B = run_length(R, L, max_run)
-        static = {k: tuple(Float16(Float(np.ascontiguousarray(np.asarray(v, np.float32).reshape(-1, B)[:, j])))
-                           for j in range(B)) for k, v in arrays.items()}
+        static = {k: Float16(Float(np.asarray(v, np.float32).ravel())) for k, v in arrays.items()}
         dr.eval(static)
         mode = "blood" if "lut_row" in arrays else "tint"
         return cls(layout=layout, mask_layout=coarse, static=static, mode=mode,
                    tint=tuple(float(c) for c in np.asarray(tint, np.float64).reshape(3)),
-                   gain=tuple(float(c) for c in gain), encode_normal=encode_normal)
+                   gain=tuple(float(c) for c in gain), encode_normal=encode_normal,
+                   run=run_length(R, L, max_run))
 
     @property
     def resolution(self) -> int:
         return self.layout.resolution
 
-    @property
-    def run(self) -> int:
-        """B, the texels one combine lane computes (:func:`run_length`)."""
-        return len(next(iter(self.static.values())))
-
     def static_map(self, name: str) -> np.ndarray:
         """Static input ``name`` as the combine reads it (float16 values): (R, R) float32."""
-        runs = np.stack([np.asarray(Float(a), np.float32) for a in self.static[name]], axis=1)
-        return runs.reshape(self.resolution, self.resolution)
+        return np.asarray(Float(self.static[name]), np.float32).reshape(self.resolution, self.resolution)
 
     def coarse_fields(self, blush, wrinkle, strain=None, pallor=None):
         """One frame's coarse fields: (blush_mask, wrinkle_mask, word), (L²,) each: the masks
@@ -208,20 +206,21 @@ class FusedMaps:
         mb, mw, word = self.coarse_fields(blush, wrinkle, strain, pallor)
         dr.eval(mb, mw, word)  # the coarse pass: L² lanes
         lane = dr.arange(UInt32, R * R // B)
-        blush_f, wrinkle_f, *m = _nearest(word, lane * B, L, R)
-        factor = self._blush_factor(blush_f)  # one per run
+        fields = _run_fields(word, lane * B, L, R, B)  # per coarse texel of the run
+        factors = [self._blush_factor(f[0]) for f in fields]
+        statics = _run_statics(self.static, lane, B)
         albedo, normal, rough = [], [], []
         for j in range(B):
-            s = {name: Float(runs[j]) for name, runs in self.static.items()}
+            c = j * len(fields) // B  # the run's coarse texel holding texel j
+            wrinkle_f, m = fields[c][1], fields[c][2:]
+            s = {name: values[j] for name, values in statics.items()}
             n = _normal(s, wrinkle_f, *m)
-            albedo += list(self._albedo(s, factor))
+            albedo += list(self._albedo(s, factors[c]))
             normal += list(dr.fma(n, 0.5, 0.5) if self.encode_normal else n)
             rough.append(dr.clip(dr.fma(wrinkle_f, s["wrinkle_roughness"], s["roughness"]), 0.0, 1.0))
-        # one scatter per map, the run's texels contiguous: lane l writes (3B or B) floats from
-        # l · 3B (l · B); a second scatter into the same map would end the kernel
         out_a, out_n, out_r = dr.empty(Float, 3 * R * R), dr.empty(Float, 3 * R * R), dr.empty(Float, R * R)
         for target, values in ((out_a, albedo), (out_n, normal), (out_r, rough)):
-            dr.scatter(target, ArrayXf(values), lane)
+            _store_run(target, values, lane, B)
         out = {"albedo": TensorXf(out_a, (R, R, 3)), "normal": TensorXf(out_n, (R, R, 3)),
                "roughness": TensorXf(out_r, (R, R, 1)),
                "blush_mask": TensorXf(mb, (L, L)), "wrinkle_mask": TensorXf(mw, (L, L))}
@@ -250,14 +249,43 @@ def blood_blush(blush, pallor, gain: float):
     return ((1.0 + gain * blush) * (1.0 - PALLOR_BLOOD_LOSS * pallor) - 1.0) / gain
 
 
-def _nearest(word, texel, L: int, R: int):
-    """The coarse word's fields at fine texels ``texel`` (UInt32) from the coarse texel that
-    contains each one's centre (R a multiple of L): (blush, wrinkle, m_uu, m_uv, m_vv) Floats."""
+def _run_fields(word, texel, L: int, R: int, B: int) -> list:
+    """The coarse words' fields for runs of B texels starting at fine texels ``texel`` (UInt32),
+    from the coarse texel containing each texel's centre (R a multiple of L; a run inside one
+    coarse texel or covering whole ones, :func:`run_length`): one (blush, wrinkle, m_uu, m_uv,
+    m_vv) tuple of Floats per coarse texel the run covers, read with one (packet) gather."""
     row = texel // R
     col = texel - row * R
     k = R // L
-    q = dr.gather(UInt64, word, (row // k) * L + col // k)
-    return tuple(_field(q, i, *rng) for i, rng in enumerate(_FIELDS))
+    first = (row // k) * L + col // k
+    count = max(B // k, 1)
+    if count == 1:
+        words = [dr.gather(UInt64, word, first)]
+    else:  # (first is a multiple of count: the run starts a row and a whole coarse texel)
+        words = list(dr.gather(jit.ArrayXu64, word, first // count, shape=(count, dr.width(texel))))
+    return [tuple(_field(q, i, *rng) for i, rng in enumerate(_FIELDS)) for q in words]
+
+
+def _run_statics(static: dict, lane, B: int) -> dict:
+    """Each static array's values at the B texels of every lane's run (lists of B Floats by
+    name): one packet load a lane (B contiguous float16s); with B = 1 the arrays themselves."""
+    if B == 1:
+        return {name: [Float(v)] for name, v in static.items()}
+    n = dr.width(lane)
+    return {name: [Float(x) for x in dr.gather(jit.ArrayXf16, v, lane, shape=(B, n))] for name, v in static.items()}
+
+
+def _store_run(target, values: list, lane, B: int) -> None:
+    """Write a map's values of every lane's run (channel-interleaved, texel by texel: C · B
+    Floats) into ``target``: lane l's floats go to [C·B·l, C·B·(l + 1)), as C packet stores of
+    B floats (one scatter of C with B = 1). Another scatter into a target with a pending one
+    would end the kernel there, unless told that the writes do not overlap."""
+    if B == 1:
+        dr.scatter(target, ArrayXf(values), lane)
+        return
+    C = len(values) // B
+    for p in range(C):
+        dr.scatter(target, ArrayXf(values[p * B:(p + 1) * B]), lane * C + p, mode=NO_CONFLICTS)
 
 
 _TABLE: dict = {}

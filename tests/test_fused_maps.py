@@ -104,21 +104,24 @@ def test_pallor_follows_the_reference_blood(head, face, frame_inputs):
     assert np.median(redness[face_texels]) < 0 and np.median((pale - flushed).sum(-1)[face_texels]) > 0
 
 
-@pytest.mark.parametrize("coarse, mode", [(R // 4, "blood"), (R // 2, "blood"), (R // 4, "tint")])
-def test_runs_of_texels_give_the_maps_of_one_lane_per_texel(head, face, frame_inputs, coarse, mode):
-    """The combine's lanes computing runs of texels (4 or 2 a lane, sharing one coarse word)
-    write the same bits as one lane per texel: the runs' statics, indices and scatters lose and
-    move no texel (with pallor and an albedo gain; also without the appearance model, the
-    blush a tint, where the NumPy peer agrees too)."""
+@pytest.mark.parametrize("coarse, max_run, run, mode", [(R // 4, 4, 4, "blood"), (R // 4, 8, 8, "blood"),
+                                                        (R // 2, 8, 8, "blood"), (R, 8, 8, "blood"),
+                                                        (R // 4, 2, 2, "tint"), (R // 4, 8, 8, "tint")])
+def test_runs_of_texels_give_the_maps_of_one_lane_per_texel(head, face, frame_inputs, coarse, max_run, run, mode):
+    """The combine's lanes computing runs of texels (2 to 8 a lane: inside one coarse texel,
+    or over 2 or 8 whole ones read with one packet gather; the statics read and the maps
+    written as packets) write the same bits as one lane per texel: the runs' loads, indices
+    and stores lose and move no texel (with pallor and an albedo gain; also without the
+    appearance model, the blush a tint, where the NumPy peer agrees too)."""
     layout, maps = face
     values, strain = frame_inputs
     arrays = maps.arrays()
     if mode == "tint":
         arrays = {k: v for k, v in arrays.items() if k not in ("melanin", "blood", "shade")}
     kw = dict(mask_res=coarse, tint=blush_tint(), gain=(0.9, 1.0, 1.1))
-    runs = fused_maps.FusedMaps.build(head, layout, arrays, max_run=4, **kw)
+    runs = fused_maps.FusedMaps.build(head, layout, arrays, max_run=max_run, **kw)
     single = fused_maps.FusedMaps.build(head, layout, arrays, max_run=1, **kw)
-    assert (runs.run, single.run, runs.mode) == (R // coarse, 1, mode)
+    assert (runs.run, single.run, runs.mode) == (run, 1, mode)
     np.testing.assert_array_equal(runs.static_map("shade_g"), single.static_map("shade_g"))
     pallor = Float(np.clip(1.0 - values[0, 0], 0.0, 1.0).astype(np.float32))
     a = runs.frame(Float(values[0, 0]), Float(values[0, 1]), strain[0], pallor=pallor)
@@ -204,6 +207,16 @@ def test_mask_resolution_divides_and_coarsens_only_film_maps():
     assert fused_maps.mask_resolution(256) == 256
     assert fused_maps.mask_resolution(3000) == 750
     assert fused_maps.mask_resolution(1000) == 1000  # 512 does not divide 1000
+
+
+def test_run_length_keeps_runs_in_a_row_and_on_whole_coarse_texels():
+    assert fused_maps.run_length(4096, 1024) == fused_maps.MAX_RUN == 8  # two coarse texels a run
+    assert fused_maps.run_length(4096, 1024, max_run=4) == 4  # one coarse texel
+    assert fused_maps.run_length(4096, 1024, max_run=6) == 4  # powers of two (packets)
+    assert fused_maps.run_length(1000, 1000) == 8  # eight coarse texels
+    assert fused_maps.run_length(3000, 1000) == 1  # 3 fine texels a coarse one: 2 or 4 would straddle
+    assert fused_maps.run_length(12, 12) == 4  # 8 does not divide the row
+    assert fused_maps.run_length(4096, 1024, max_run=64) == fused_maps.PACKET_MAX
 
 
 def test_packed_table_is_the_table_to_its_bits():

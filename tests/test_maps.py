@@ -414,7 +414,7 @@ def test_bench_maps_json_and_table(ict_asset, capsys):
     assert printed.count("\n") == 1 and json.loads(printed) == result
     assert set(result) == {"64", "128"}
     for r in result.values():
-        assert set(r) == {"project", "project_cpu", "numpy", "numpy_cpu", "run"} and r["run"] == 1
+        assert set(r) == {"project", "project_cpu", "numpy", "numpy_cpu", "run"} and r["run"] == 8
         assert all(isinstance(r[k], float) and r[k] > 0 for k in ("project", "project_cpu", "numpy", "numpy_cpu"))
     assert bench_maps.main(["--resolutions", "64", "--frames", "2", "--numpy-frames", "1", "--mitsuba-update",
                             "--asset", str(ict_asset)]) == 0
@@ -441,8 +441,8 @@ def test_bench_maps_times_run_lengths_alternating(ict_asset):
     layout = UVLayout.build(mesh, 128, faces="M_Face")
     maps = face_maps(mesh, layout).arrays()
     variants = {"project": FusedMaps.build(mesh, layout, maps, mask_res=32),
-                "run 4": FusedMaps.build(mesh, layout, maps, mask_res=32, max_run=4)}
-    assert (variants["project"].run, variants["run 4"].run) == (1, 4)
+                "run 1": FusedMaps.build(mesh, layout, maps, mask_res=32, max_run=1)}
+    assert (variants["project"].run, variants["run 1"].run) == (8, 1)
     values, points = bench_maps.frame_values(mesh, 3), bench_maps.frame_points(mesh, 3)
     times, compiled = bench_maps._time_project(variants, StrainLayout.build(mesh), values, points)
     assert compiled == 0 and set(times) == set(variants)

@@ -20,8 +20,8 @@ normals deformed by the strain and blended with the wrinkles (encoded for
 Mitsuba's normalmap), and roughness:
 
 - ``project``: :meth:`shading.fused_maps.FusedMaps.frame`, drjit on the CPU (LLVM) or
-  GPU, values uploaded, two kernels (coarse fields, one combine over runs of 4 texels at
-  4096²), synchronised (``dr.sync_thread``) before the clock stops; two warm-up frames first
+  GPU, values uploaded, two kernels (coarse fields, one combine over runs of 8 texels a
+  lane, read and written as packets), synchronised (``dr.sync_thread``) before the clock stops; two warm-up frames first
   so JIT compilation is excluded (the table reports kernels compiled after them: 0).
 - ``numpy``: :func:`shading.fused_maps.frame_np`, the same work in float32 (the same
   coarse rasterisation and the same per-texel combine, so the ratio compares
@@ -37,9 +37,10 @@ the project's first frame: against the NumPy peer (packing and float16 rounding)
 the full per-texel computation (:func:`shading.maps.blend_frame`, the reference: albedo, the
 decoded normal, roughness over the face's texels). Goals (issue 4, on the 2-core development
 machine): project ≤ 20 ms at 1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms at 4096² with the
-strain (``--resolutions 4096``). ``--runs 4`` also times the combine with runs of 4 texels a
-lane (the project's default is one lane per texel, :data:`shading.fused_maps.MAX_RUN`; the
-same maps bit for bit), frames alternating with the project's: an A/B in one process. ``--mitsuba-update`` also times what a render adds per
+strain (``--resolutions 4096``). ``--runs 1`` also times the combine with one lane per texel
+(the project's default is runs of 8 texels, :data:`shading.fused_maps.MAX_RUN`; the same maps
+bit for bit; one lane per texel was the default until the runs' packet loads and stores),
+frames alternating with the project's: an A/B in one process. ``--mitsuba-update`` also times what a render adds per
 frame: the three maps written into the skin BSDF's bitmaps through ``mi.traverse`` and
 ``params.update()`` (:func:`time_mitsuba_update`). ``--json`` prints one object: ``{"1024":
 {"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu": ms, "run": B}, ...}`` (and
