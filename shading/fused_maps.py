@@ -55,7 +55,8 @@ from rig.backend import Array3f, Float, Int32, TensorXf, UInt32, dr
 from rig.backend import jit
 
 ArrayXf, Float16, UInt64 = jit.ArrayXf, jit.Float16, jit.UInt64
-from shading.maps import FLUSH_BLOOD_GAIN, PALLOR_BLOOD_LOSS, STRAIN_DETAIL_POWER, _check_values, _interpolate
+from shading.maps import FLUSH_BLOOD_GAIN, PALLOR_BLOOD_LOSS, STRAIN_DETAIL_POWER, _check_values, eigen_powers
+from shading.uv_layout import EMPTY
 from shading.uv_layout import UVLayout
 
 #: fixed-point fields of the packed coarse word (a UInt64: five 12-bit fields, value =
@@ -76,6 +77,7 @@ MIN_MASK_RESOLUTION = 512  # below this the fields are rasterised at the maps' o
 #: against one: `bench maps --runs 1` (figures in the README's Benchmarks)
 MAX_RUN = 8
 PACKET_MAX = 8
+RECORD = 8  # floats a vertex's record holds in the coarse pass: blush, wrinkle, (pallor), (C), padding
 NO_CONFLICTS = dr.ReduceMode.NoConflicts  # a run's stores touch disjoint floats: one kernel for all
 
 
@@ -117,7 +119,7 @@ def slope_matrix(cuu, cuv, cvv, power: float = STRAIN_DETAIL_POWER):
     mean = 0.5 * (cuu + cvv)
     r = dr.sqrt(dr.maximum(dr.square(0.5 * (cuu - cvv)) + cuv * cuv, 0.0))
     lam1, lam2 = dr.maximum(mean + r, 1e-4), dr.maximum(mean - r, 1e-4)
-    s1, s2 = dr.power(lam1, -0.5 * power), dr.power(lam2, -0.5 * power)
+    s1, s2 = eigen_powers(lam1, power), eigen_powers(lam2, power)
     k = dr.select(lam1 - lam2 > 1e-6, (s1 - s2) / (lam1 - lam2), 0.0)
     return dr.fma(k, cuu - lam2, s2), k * cuv, dr.fma(k, cvv - lam2, s2)
 
@@ -184,16 +186,20 @@ class FusedMaps:
         ``(Cuu, Cuv, Cvv)`` per vertex (:func:`rig.strain.vertex_strain`) or None (at rest);
         pallor: (N,) per-vertex values or None. The first field is the blush that gives the
         blood of blush and pallor together (:func:`blood_blush`), signed."""
-        from shading.maps import bake_strain
-
         lay = self.mask_layout
-        mb = _interpolate(lay, _check_values(blush, lay.num_points, "blush")[0], 0)
-        mw = _interpolate(lay, _check_values(wrinkle, lay.num_points, "wrinkle")[0], 0)
-        m = (Float(1.0), Float(0.0), Float(1.0)) if strain is None else slope_matrix(*bake_strain(lay, strain))
-        blood = mb
-        if pallor is not None and self.mode == "blood":  # a tint (no appearance model) has no pallor
-            mp = _interpolate(lay, _check_values(pallor, lay.num_points, "pallor")[0], 0)
-            blood = blood_blush(mb, mp, self.flush_gain)
+        n = lay.num_points
+        per_vertex = [_check_values(blush, n, "blush")[0], _check_values(wrinkle, n, "wrinkle")[0]]
+        with_pallor = pallor is not None and self.mode == "blood"  # a tint (no appearance model) has no pallor
+        if with_pallor:
+            per_vertex.append(_check_values(pallor, n, "pallor")[0])
+        if strain is not None:
+            per_vertex += [dr.gather(Float, strain, dr.arange(UInt32, n) * 3 + c) for c in range(3)]
+        texel, active = _interpolate_records(lay, _vertex_records(per_vertex), len(per_vertex))
+        mb, mw = dr.clip(texel[0], 0.0, 1.0), dr.clip(texel[1], 0.0, 1.0)
+        blood = blood_blush(mb, dr.clip(texel[2], 0.0, 1.0), self.flush_gain) if with_pallor else mb
+        m = (Float(1.0), Float(0.0), Float(1.0))
+        if strain is not None:  # (1, 0, 1) outside the charts, as shading.maps.bake_strain
+            m = slope_matrix(*(dr.select(active, c, 1.0 if i != 1 else 0.0) for i, c in enumerate(texel[-3:])))
         word = UInt64(0)
         for k, (v, rng) in enumerate(zip((blood, mw, *m), _FIELDS)):
             word |= _quantise(v, *rng) << (k * FIELD_BITS)
@@ -240,6 +246,26 @@ class FusedMaps:
         if self.mode == "tint":
             return shade * factor
         return shade * _table_row(s["lut_row"], s["lut_y0"] * factor)
+
+
+def _vertex_records(values: list) -> Float:
+    """The per-vertex values (Floats (N,) each) side by side, :data:`RECORD` floats a vertex
+    (zeros after them), so the coarse pass reads a triangle corner's with one packet load."""
+    n = dr.width(values[0])
+    records = dr.empty(Float, RECORD * n)
+    dr.scatter(records, ArrayXf(values + [Float(0.0)] * (RECORD - len(values))), dr.arange(UInt32, n))
+    return records
+
+
+def _interpolate_records(layout: UVLayout, records: Float, count: int):
+    """The first ``count`` values of the vertex records interpolated at every texel of
+    ``layout`` (as :func:`shading.maps._interpolate`: ``v0 + w1 (v1 − v0) + w2 (v2 − v0)``,
+    0 at empty texels), unclamped: (list of Floats, the texels' active mask)."""
+    i0, i1, i2, w1, w2 = layout.i0, layout.i1, layout.i2, layout.w1, layout.w2
+    active = i0 != int(EMPTY)
+    n = dr.width(i0)
+    v0, v1, v2 = (dr.gather(ArrayXf, records, i, active, shape=(RECORD, n)) for i in (i0, i1, i2))
+    return [dr.fma(w1, v1[q] - v0[q], dr.fma(w2, v2[q] - v0[q], v0[q])) for q in range(count)], active
 
 
 def blood_blush(blush, pallor, gain: float):

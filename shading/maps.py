@@ -319,6 +319,15 @@ def bake_strain(layout: UVLayout, strain: Float):
     return tuple(out)
 
 
+def eigen_powers(lam, power: float = STRAIN_DETAIL_POWER):
+    """``λ^(−p/2)`` of a stretch tensor's eigenvalues λ (Float, > 0): for p = 1.5 as
+    λ^-1/2 · λ^-1/4, two reciprocal roots, cheaper than a power."""
+    if power == 1.5:
+        r = dr.rsqrt(lam)
+        return r * dr.sqrt(r)
+    return dr.power(lam, -0.5 * power)
+
+
 def strain_normal(n: Array3f, c, power: float = STRAIN_DETAIL_POWER) -> Array3f:
     """Tangent-space normals ``n`` of a height map, the skin stretched by ``c`` = (Cuu, Cuv, Cvv)
     per texel: the height's gradient ``g = −(nx, ny) / nz`` becomes ``U^-p g`` (U = √C, p =
@@ -330,11 +339,7 @@ def strain_normal(n: Array3f, c, power: float = STRAIN_DETAIL_POWER) -> Array3f:
     mean = 0.5 * (cuu + cvv)
     r = dr.sqrt(dr.maximum(dr.square(0.5 * (cuu - cvv)) + cuv * cuv, 0.0))
     lam1, lam2 = dr.maximum(mean + r, 1e-4), dr.maximum(mean - r, 1e-4)
-    if power == 1.5:  # λ^-0.75 = λ^-1/2 · λ^-1/4: two reciprocal roots, cheaper than a power
-        r1, r2 = dr.rsqrt(lam1), dr.rsqrt(lam2)
-        s1, s2 = r1 * dr.sqrt(r1), r2 * dr.sqrt(r2)
-    else:
-        s1, s2 = dr.power(lam1, -0.5 * power), dr.power(lam2, -0.5 * power)
+    s1, s2 = eigen_powers(lam1, power), eigen_powers(lam2, power)
     k = dr.select(lam1 - lam2 > 1e-6, (s1 - s2) / (lam1 - lam2), 0.0)
     m_uu, m_uv, m_vv = dr.fma(k, cuu - lam2, s2), k * cuv, dr.fma(k, cvv - lam2, s2)
     inv_z = dr.rcp(dr.maximum(n.z, 1e-4))
