@@ -414,8 +414,11 @@ def test_bench_maps_json_and_table(ict_asset, capsys):
     assert printed.count("\n") == 1 and json.loads(printed) == result
     assert set(result) == {"64", "128"}
     for r in result.values():
-        assert set(r) == {"project", "project_cpu", "numpy", "numpy_cpu", "run"} and r["run"] == 8
+        assert set(r) == {"project", "project_cpu", "numpy", "numpy_cpu", "run", "kernels"} and r["run"] == 8
         assert all(isinstance(r[k], float) and r[k] > 0 for k in ("project", "project_cpu", "numpy", "numpy_cpu"))
+        # the kernels' times are parts of the project's frame (each within its wall time)
+        assert set(r["kernels"]) == {"combine", "coarse", "per_vertex"}
+        assert all(0 < v <= r["project"] for v in r["kernels"].values()), (r["kernels"], r["project"])
     assert bench_maps.main(["--resolutions", "64", "--frames", "2", "--numpy-frames", "1", "--mitsuba-update",
                             "--asset", str(ict_asset)]) == 0
     table = capsys.readouterr().out
@@ -444,8 +447,10 @@ def test_bench_maps_times_run_lengths_alternating(ict_asset):
                 "run 1": FusedMaps.build(mesh, layout, maps, mask_res=32, max_run=1)}
     assert (variants["project"].run, variants["run 1"].run) == (8, 1)
     values, points = bench_maps.frame_values(mesh, 3), bench_maps.frame_points(mesh, 3)
-    times, compiled = bench_maps._time_project(variants, StrainLayout.build(mesh), values, points)
-    assert compiled == 0 and set(times) == set(variants)
-    for per_frame in times.values():
+    times, compiled, kernels = bench_maps._time_project(variants, StrainLayout.build(mesh), values, points)
+    assert compiled == 0 and set(times) == set(kernels) == set(variants)
+    for name, per_frame in times.items():
         assert len(per_frame) == 3 and all(wall > 0 and cpu >= 0 for wall, cpu in per_frame)
+        # the frame's kernels (combine, coarse, per-vertex) ran inside its wall time
+        assert all(0 < sum(k) <= wall for k, (wall, _) in zip(kernels[name], per_frame)), (kernels[name], per_frame)
     dr.sync_thread()

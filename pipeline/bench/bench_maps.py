@@ -43,7 +43,8 @@ bit for bit; one lane per texel was the default until the runs' packet loads and
 frames alternating with the project's: an A/B in one process. ``--mitsuba-update`` also times what a render adds per
 frame: the three maps written into the skin BSDF's bitmaps through ``mi.traverse`` and
 ``params.update()`` (:func:`time_mitsuba_update`). ``--json`` prints one object: ``{"1024":
-{"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu": ms, "run": B}, ...}`` (and
+{"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu": ms, "run": B, "kernels": {"combine": ms,
+"coarse": ms, "per_vertex": ms}}, ...}`` (the kernels: the project's kernel execution times, median) (and
 ``"reference": ms`` with ``--reference-frames N``: the per-texel path this one replaced,
 timed in the same run; ``"run_N"``, ``"run_N_cpu"`` with ``--runs N``; ``"mitsuba_update"``,
 ``"mitsuba_update_cpu"`` with ``--mitsuba-update``).
@@ -123,10 +124,11 @@ def cpu_ms() -> float:
     return (usage.ru_utime + usage.ru_stime) * 1e3
 
 
-def _time_project(variants: dict, strain_layout, values, points, warmup=2) -> tuple[dict, int]:
+def _time_project(variants: dict, strain_layout, values, points, warmup=2) -> tuple[dict, int, dict]:
     """Per variant (name -> :class:`FusedMaps`) the (wall ms, CPU ms) of each frame, the variants
-    alternating frame by frame (the order turned every frame, so the load weighs on all), and
-    the kernels compiled after the warm-up (not a memory-cache hit)."""
+    alternating frame by frame (the order turned every frame, so the load weighs on all); the
+    kernels compiled after the warm-up (not a memory-cache hit); and per variant each frame's
+    kernel times (:func:`_kernel_split`)."""
     for fused in variants.values():
         for f in range(min(warmup, len(values))):
             _project_frame(fused, strain_layout, values[f], points[f])
@@ -134,6 +136,8 @@ def _time_project(variants: dict, strain_layout, values, points, warmup=2) -> tu
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     dr.kernel_history()  # drain
     times = {name: [] for name in variants}
+    kernels = {name: [] for name in variants}
+    compiled = 0
     names = list(variants)
     for f in range(len(values)):
         for name in names if f % 2 == 0 else names[::-1]:
@@ -141,9 +145,21 @@ def _time_project(variants: dict, strain_layout, values, points, warmup=2) -> tu
             _project_frame(variants[name], strain_layout, values[f], points[f])
             dr.sync_thread()
             times[name].append(((time.perf_counter() - t0) * 1e3, cpu_ms() - c0))
-    compiled = sum(not e.get("cache_hit", True) for e in dr.kernel_history([dr.KernelType.JIT]))
+            history = dr.kernel_history([dr.KernelType.JIT])
+            compiled += sum(not e.get("cache_hit", True) for e in history)
+            kernels[name].append(_kernel_split(history))
     dr.set_flag(dr.JitFlag.KernelHistory, False)
-    return times, compiled
+    return times, compiled, kernels
+
+
+def _kernel_split(history) -> tuple[float, float, float]:
+    """One frame's JIT kernels (launch order) as (combine, coarse pass, the rest) execution ms:
+    :meth:`shading.fused_maps.FusedMaps.frame` ends with the coarse pass and then the combine;
+    before them run the per-vertex kernels (the strain, the records, the NaN checks)."""
+    ms = [float(e.get("execution_time", 0.0)) for e in history]
+    if len(ms) < 2:
+        raise RuntimeError(f"bench maps: a frame launched {len(ms)} kernel(s), expected the coarse pass and the combine")
+    return ms[-1], ms[-2], sum(ms[:-2])
 
 
 def _time_numpy(fused, strain_layout, static, values, points) -> list[tuple[float, float]]:
@@ -267,13 +283,15 @@ def run(resolutions=DEFAULT_RESOLUTIONS, frames: int = 20, numpy_frames: int = 3
                                     max_run=b) if b != MAX_RUN else None
             if other is not None and other.run != fused.run:
                 variants[f"run {other.run}"] = other
-        proj, compiled = _time_project(variants, strain_layout, values[:frames], points)
+        proj, compiled, kernels = _time_project(variants, strain_layout, values[:frames], points)
         static = static_arrays(maps.arrays())
         nump = _time_numpy(fused, strain_layout, static, values[:numpy_frames], points)
         r = result[str(R)] = {}
         r["project"], r["project_cpu"] = _medians(proj["project"])
         r["numpy"], r["numpy_cpu"] = _medians(nump)
         r["run"] = fused.run
+        r["kernels"] = {part: float(statistics.median(k[i] for k in kernels["project"]))
+                        for i, part in enumerate(("combine", "coarse", "per_vertex"))}
         for name, times in proj.items():
             if name != "project":
                 r[name.replace(" ", "_")], r[name.replace(" ", "_") + "_cpu"] = _medians(times)
@@ -309,6 +327,10 @@ def _print_table(result, notes, asset, frames, numpy_frames, reference_frames, o
         print(f"{R:>6} {n['coarse']:>6} {r['run']:>3} {r['project']:>9.2f} {r['project_cpu']:>7.1f} {r['numpy']:>9.1f} "
               f"{r['numpy_cpu']:>8.1f} {r['numpy'] / r['project']:>13.1f}x {goal_s:>6} {n['agree']:>10.1e} "
               f"{n['ref']:>9.1e} {n['compiled']:>8} {n['layout_s']:>9.2f} {n['maps_s']:>7.2f}", file=out)
+        k = r["kernels"]
+        print(f"{'':>6} where the project's time goes (kernel execution, median ms a frame): combine "
+              f"{k['combine']:.2f}, coarse pass {k['coarse']:.2f}, per-vertex kernels (strain, records, checks) "
+              f"{k['per_vertex']:.2f}", file=out)
         for name in n["variants"]:
             key = name.replace(" ", "_")
             print(f"{'':>6} the combine in runs of {name[4:]} texel(s), frames alternating with the project's: "
