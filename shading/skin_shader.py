@@ -139,7 +139,7 @@ class SkinTextureSet:
         None: 0 everywhere), ``strain`` ((3N,) Float, :func:`rig.strain.vertex_strain`'s
         frame; None: at rest) and ``pallor`` ((N,) Float in [0, 1], fear's; None: none). Returns TensorXf: ``albedo``, ``normal`` (encoded),
         ``roughness`` (R, R, 1), ``blush_mask`` / ``wrinkle_mask`` (on :attr:`mask_layout`),
-        evaluated (:meth:`shading.fused_maps.FusedMaps.frame`: two kernels)."""
+        evaluated (:meth:`shading.fused_maps.FusedMaps.frame`: two kernels over texels, coarse and fine)."""
         return self.fused.frame(self._zeros if blush is None else blush, self._zeros if wrinkle is None else wrinkle,
                                 strain=strain if self.wants_strain else None, pallor=pallor)
 

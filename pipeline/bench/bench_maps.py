@@ -158,7 +158,8 @@ def _kernel_split(history) -> tuple[float, float, float]:
     before them run the per-vertex kernels (the strain, the records, the NaN checks)."""
     ms = [float(e.get("execution_time", 0.0)) for e in history]
     if len(ms) < 2:
-        raise RuntimeError(f"bench maps: a frame launched {len(ms)} kernel(s), expected the coarse pass and the combine")
+        raise RuntimeError(f"bench maps: a frame launched {len(ms)} kernel(s), expected the coarse pass "
+                           "and the combine")
     return ms[-1], ms[-2], sum(ms[:-2])
 
 
