@@ -56,7 +56,10 @@ class StrainLayout:
     incident, incident_weight: the same weights seen from the vertices — slot s of each is an
     (N,) array: the s-th (triangle, weight) touching the vertex, in a fixed order (weight 0
     pads the vertices with fewer), so the per-vertex sum is a gather in that order and comes
-    out bit-identical whatever the thread count (an atomic scatter-add's order is not)."""
+    out bit-identical whatever the thread count (an atomic scatter-add's order is not). Only
+    the first S slots span all vertices (:func:`_common_slots`: most have 6 triangles or
+    fewer, a few poles 32); heavy: (H,) UInt32, the vertices with more, and heavy_incident,
+    heavy_incident_weight their slots S and on, (H,) arrays, summed on in the same order."""
 
     num_points: int
     tri: list
@@ -66,6 +69,9 @@ class StrainLayout:
     incident: list
     incident_weight: list
     lonely_mask: object = None
+    heavy: object = None
+    heavy_incident: list = ()
+    heavy_incident_weight: list = ()
 
     @classmethod
     def build(cls, mesh: MeshTopology, faces=None) -> "StrainLayout | None":
@@ -105,19 +111,33 @@ class StrainLayout:
             np.add.at(total, pts[:, c], area)
         w = [(area / np.maximum(total[pts[:, c]], 1e-30)).astype(np.float32) for c in range(3)]
         incident, incident_weight = _incidence(mesh.num_points, pts, w)
+        S = _common_slots([np.count_nonzero(wk) for wk in incident_weight], mesh.num_points)
+        heavy = np.flatnonzero(incident_weight[S]) if S < len(incident) else np.zeros(0, np.int64)
         return cls(num_points=mesh.num_points,
                    tri=[UInt32(pts[:, c].astype(np.uint32)) for c in range(3)],
                    k=[Float(K[:, r, c].astype(np.float32)) for r in range(2) for c in range(2)],
                    weight=[Float(x) for x in w], lonely=total <= 0,
-                   incident=incident, incident_weight=incident_weight, lonely_mask=Bool(total <= 0))
+                   incident=[UInt32(a) for a in incident[:S]], incident_weight=[Float(a) for a in incident_weight[:S]],
+                   lonely_mask=Bool(total <= 0), heavy=UInt32(heavy.astype(np.uint32)) if len(heavy) else None,
+                   heavy_incident=[UInt32(a[heavy]) for a in incident[S:]] if len(heavy) else (),
+                   heavy_incident_weight=[Float(a[heavy]) for a in incident_weight[S:]] if len(heavy) else ())
 
     @property
     def num_triangles(self) -> int:
         return dr.width(self.tri[0])
 
 
+def _common_slots(filled: list, num_points: int) -> int:
+    """How many slots to sum over every vertex, S, the rest only over the vertices that fill
+    slot S: the S with the fewest slot reads, ``N · S + H(S) · (slots − S)`` (filled: the
+    vertices each slot holds a triangle for, non-increasing; H(S) = filled[S])."""
+    slots = len(filled)
+    return min(range(slots + 1), key=lambda S: num_points * S + (filled[S] * (slots - S) if S < slots else 0))
+
+
 def _incidence(num_points: int, pts: np.ndarray, weight: list) -> tuple[list, list]:
-    """Slots of (triangle, weight) per vertex (see :class:`StrainLayout`), sorted by triangle."""
+    """Slots of (triangle, weight) per vertex (see :class:`StrainLayout`), sorted by triangle:
+    (N,) uint32 and float32 NumPy arrays."""
     T = len(pts)
     vert = pts.T.reshape(-1)  # corner-major: (3 T,)
     tri = np.tile(np.arange(T), 3)
@@ -132,8 +152,8 @@ def _incidence(num_points: int, pts: np.ndarray, weight: list) -> tuple[list, li
         idx, wk = np.zeros(num_points, np.uint32), np.zeros(num_points, np.float32)
         sel = slot == k
         idx[vert[sel]], wk[vert[sel]] = tri[sel], w[sel]
-        incident.append(UInt32(idx))
-        incident_weight.append(Float(wk))
+        incident.append(idx)
+        incident_weight.append(wk)
     return incident, incident_weight
 
 
@@ -141,7 +161,8 @@ def vertex_strain(layout: StrainLayout, points: TensorXf) -> TensorXf:
     """(F, N, 3) TensorXf ``(Cuu, Cuv, Cvv)`` per frame and vertex (module docstring) from
     deformed ``points`` (F, N, 3) TensorXf, the rest shape's space and units. One kernel
     over F·T lanes for the triangles' tensors, then one over F·N lanes gathering each
-    vertex's triangles in a fixed order (deterministic); evaluated."""
+    vertex's triangles in a fixed order (deterministic; the common slots), and one over F·H
+    lanes for the heavy vertices' other slots; evaluated."""
     from .backend import Array3f
 
     F, N = int(points.shape[0]), int(points.shape[1])
@@ -172,6 +193,17 @@ def vertex_strain(layout: StrainLayout, points: TensorXf) -> TensorXf:
     # and each kernel would redo the sums)
     out = dr.empty(Float, F * N * 3)
     dr.scatter(out, acc, vlane)
+    if layout.heavy is not None:  # the few vertices with more triangles sum on, in the same order
+        H = dr.width(layout.heavy)
+        hlane = dr.arange(UInt32, F * H)
+        hf = hlane // H
+        hv = hlane - hf * H
+        vertex = dr.gather(UInt32, layout.heavy, hv) + hf * N
+        acc = dr.gather(Array3f, out, vertex)
+        for idx, weight in zip(layout.heavy_incident, layout.heavy_incident_weight):
+            w = dr.gather(Float, weight, hv)
+            acc += w * dr.gather(Array3f, c, dr.gather(UInt32, idx, hv) + hf * T, w > 0)
+        dr.scatter(out, acc, vertex)
     dr.eval(out)
     return TensorXf(out, (F, N, 3))
 

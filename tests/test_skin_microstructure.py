@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rig.backend import Array3f, Float, TensorXf
+from rig.backend import Array3f, Float, TensorXf, UInt32, dr
 from rig.character import MeshTopology
 from rig.strain import StrainLayout, principal_stretches, strain_np, vertex_strain
 from shading.maps import strain_normal, strain_normal_np
@@ -128,6 +128,35 @@ def test_a_point_no_triangle_reaches_keeps_the_rest_tensor():
         np.testing.assert_array_equal(c[f, -1], [1.0, 0.0, 1.0])
         np.testing.assert_allclose(c[f], strain_np(layout, frames[f]), atol=1e-4)
     assert np.abs(c[:, :-1] - np.float32([1, 0, 1])).max() > 0.3  # the others moved
+
+
+def test_heavy_vertices_sum_their_other_triangles_to_the_same_bits(ict_asset):
+    """On the ICT head most vertices have 6 triangles or fewer and a few poles up to 32: the
+    common slots go over every vertex, the rest over those few only, and the sums come out
+    bit for bit as summing every slot over every vertex, in a batch of two frames, within
+    1e-4 of the NumPy reference."""
+    import dataclasses
+
+    from pipeline.bench.bench_maps import frame_points
+    from rig.rig import Rig
+    from rig.strain import _incidence
+
+    mesh = Rig.from_usd(str(ict_asset)).meshes[0]
+    layout = StrainLayout.build(mesh)
+    pts = np.stack([a.numpy() for a in layout.tri], 1).astype(np.int64)
+    incident, weight = _incidence(layout.num_points, pts, [w.numpy() for w in layout.weight])
+    assert layout.heavy is not None and len(layout.incident) < len(incident)
+    assert 0 < dr.width(layout.heavy) < 0.05 * layout.num_points
+    every = dataclasses.replace(layout, incident=[UInt32(a) for a in incident], incident_weight=[Float(w) for w in weight],
+                                heavy=None, heavy_incident=(), heavy_incident_weight=())
+    frames = frame_points(mesh, 2)
+    got = vertex_strain(layout, TensorXf(frames)).numpy()
+    np.testing.assert_array_equal(got, vertex_strain(every, TensorXf(frames)).numpy())
+    heavy = layout.heavy.numpy()
+    for f in range(2):
+        ref = strain_np(layout, frames[f])
+        np.testing.assert_allclose(got[f], ref, atol=1e-4)
+        assert np.abs(got[f, heavy] - np.float32([1, 0, 1])).max() > 0.01  # the poles are strained too
 
 
 def test_stretch_flattens_the_detail_and_compression_sharpens_it():
