@@ -20,9 +20,11 @@ normals deformed by the strain and blended with the wrinkles (encoded for
 Mitsuba's normalmap), and roughness:
 
 - ``project``: :meth:`shading.fused_maps.FusedMaps.frame`, drjit on the CPU (LLVM) or
-  GPU, values uploaded, two kernels (coarse fields, one combine over runs of 8 texels a
-  lane, read and written as packets), synchronised (``dr.sync_thread``) before the clock stops; two warm-up frames first
-  so JIT compilation is excluded (the table reports kernels compiled after them: 0).
+  GPU, values uploaded, two kernels over texels (coarse fields, one combine over runs of 8
+  texels a lane, read and written as packets), synchronised (``dr.sync_thread``) before the
+  clock stops; two warm-up frames first so JIT compilation is excluded (the table reports
+  kernels compiled after them: 0, and where the frame goes: the kernels' execution times,
+  the combine, the coarse pass and the per-vertex ones, :func:`_kernel_split`).
 - ``numpy``: :func:`shading.fused_maps.frame_np`, the same work in float32 (the same
   coarse rasterisation and the same per-texel combine, so the ratio compares
   like with like; until this bench's restructuring both peers rasterised every texel,
@@ -40,14 +42,15 @@ machine): project ≤ 20 ms at 1024², ≤ 80 ms at 2048²; issue 14: ≤ 120 ms
 strain (``--resolutions 4096``). ``--runs 1`` also times the combine with one lane per texel
 (the project's default is runs of 8 texels, :data:`shading.fused_maps.MAX_RUN`; the same maps
 bit for bit; one lane per texel was the default until the runs' packet loads and stores),
-frames alternating with the project's: an A/B in one process. ``--mitsuba-update`` also times what a render adds per
-frame: the three maps written into the skin BSDF's bitmaps through ``mi.traverse`` and
-``params.update()`` (:func:`time_mitsuba_update`). ``--json`` prints one object: ``{"1024":
-{"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu": ms, "run": B, "kernels": {"combine": ms,
-"coarse": ms, "per_vertex": ms}}, ...}`` (the kernels: the project's kernel execution times, median) (and
-``"reference": ms`` with ``--reference-frames N``: the per-texel path this one replaced,
-timed in the same run; ``"run_N"``, ``"run_N_cpu"`` with ``--runs N``; ``"mitsuba_update"``,
-``"mitsuba_update_cpu"`` with ``--mitsuba-update``).
+frames alternating with the project's: an A/B in one process. ``--mitsuba-update`` also
+times what a render adds per frame: the three maps written into the skin BSDF's bitmaps
+through ``mi.traverse`` and ``params.update()`` (:func:`time_mitsuba_update`). ``--json``
+prints one object: ``{"1024": {"project": ms, "project_cpu": ms, "numpy": ms, "numpy_cpu":
+ms, "run": B, "kernels": {"combine": ms, "coarse": ms, "per_vertex": ms}}, ...}`` (the
+kernels: the project's execution times, median; and ``"reference": ms`` with
+``--reference-frames N``: the per-texel path this one replaced, timed in the same run;
+``"run_N"``, ``"run_N_cpu"`` with ``--runs N``; ``"mitsuba_update"``, ``"mitsuba_update_cpu"``
+with ``--mitsuba-update``).
 """
 
 from __future__ import annotations
