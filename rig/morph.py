@@ -152,14 +152,21 @@ def build_layout(blend_shapes, num_points: int) -> MorphLayout:
     records = np.zeros((nnz, 8 if any_normals else 4), np.float32)
     sub = np.empty(nnz, np.uint32)
     cursor = row_ptr[:-1].astype(np.int64)  # the next free slot of each point's row
+    # Whole records per slot: one item of 16 or 32 bytes each (a sub-shape's records
+    # built contiguously, then scattered), where scattering the fields column by column
+    # into the (nnz, 8) array cost 3 strided writes per entry (~45 % of build_layout).
+    record = np.dtype((np.void, records.shape[1] * records.itemsize))
+    slots = records.view(record).reshape(-1)
     for k, ((pidx, off, noff, rows), repeated) in enumerate(zip(subs, repeats)):
         points = rows if pidx is None else pidx[rows]
         slot = cursor[points] + (_rank_among_equal(points) if repeated else 0)
         cursor += np.bincount(points, minlength=N)
-        records[slot, 0:3] = off[rows]
-        records[slot, 3] = k
+        block = np.zeros((rows.size, records.shape[1]), np.float32)
+        block[:, 0:3] = off[rows]
+        block[:, 3] = k
         if noff is not None:
-            records[slot, 4:7] = noff[rows]
+            block[:, 4:7] = noff[rows]
+        slots[slot] = block.view(record).reshape(-1)
         sub[slot] = k
     return MorphLayout(num_points=N, num_sub=len(sub_channel), sub_channel=np.asarray(sub_channel, np.int32),
                        row_ptr=row_ptr, sub=sub, dpos=records[:, 0:3],
