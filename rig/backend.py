@@ -61,7 +61,10 @@ def _wheel_libllvm() -> list[str]:
 def find_libllvm() -> str | None:
     """Path of the newest usable libLLVM (>= 16), virtualenv first, else None."""
     candidates: list[tuple[int, int, str]] = []
-    venv_libs = glob.glob(os.path.join(sys.prefix, "lib", "libLLVM*.so*")) + _wheel_libllvm()
+    venv_libs = glob.glob(os.path.join(sys.prefix, "lib", "libLLVM*.so*"))
+    if not any((_llvm_major(p) or 0) >= MIN_LLVM_MAJOR for p in venv_libs):
+        # (only then: importlib.metadata and what it imports are ~50 ms of every start-up)
+        venv_libs += _wheel_libllvm()
     for rank, paths in ((1, venv_libs), (0, [p for g in _SYSTEM_LLVM_GLOBS for p in glob.glob(g)])):
         for p in paths:
             major = _llvm_major(p)
