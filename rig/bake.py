@@ -457,9 +457,10 @@ def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, i
 
         bar = tqdm(total=len(times) * len(rigs), desc=f"bake {in_path.name}", unit="frame")
     ready = None  # (times, per writer: its samples as VtArrays) of the chunk evaluated last
+    evaluators = [_chunk_evaluator(rig, times) for rig in rigs]
     try:
         for chunk in _chunks(times, chunk_frames):
-            launched = [rig.evaluate(chunk, space="mesh", attributes=False) for rig in rigs]
+            launched = [evaluate(chunk) for evaluate in evaluators]
             if ready is not None:
                 _write_chunk(layer, writers, *ready, in_path, save)
                 if bar is not None:
@@ -475,6 +476,31 @@ def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, i
     finally:
         if bar is not None:
             bar.close()
+
+
+def _chunk_evaluator(rig, times: np.ndarray):
+    """A function: a run of consecutive ``times`` (a :func:`_chunks` chunk) -> the rig's
+    MeshFrames at those times (mesh space, no shading attributes), as
+    ``rig.evaluate(chunk, space="mesh", attributes=False)`` gives them.
+
+    A rig with DOF controls samples its DOFs, runs its expressions and composes the pose
+    once for all ``times`` (:meth:`rig.controls.ControlledRig.sample_pose`; one expression
+    kernel for the bake instead of one a chunk, ~8 ms of host work each), and a chunk
+    evaluates its rows of that pose: every step is per frame, so the values are the
+    same."""
+    from rig.controls import ControlledRig
+    from rig.rig import Pose
+
+    if not isinstance(rig, ControlledRig):
+        return lambda chunk: rig.evaluate(chunk, space="mesh", attributes=False)
+    pose = rig.sample_pose(times).numpy()
+    first = {float(t): i for i, t in enumerate(times)}
+
+    def evaluate(chunk):
+        rows = slice(first[float(chunk[0])], first[float(chunk[0])] + len(chunk))
+        return rig.evaluate_pose(Pose(**{k: v[rows] for k, v in pose.items()}), space="mesh",
+                                 attributes=False, times=chunk)
+    return evaluate
 
 
 def _chunk_samples(writers: list[_MeshWriter], chunk: np.ndarray, views, in_path: Path) -> list:
