@@ -521,7 +521,43 @@ def _cmd_fit_scan(args) -> int:
     return 0
 
 
+# Commands whose successful run, when main() owns the process (the console script), ends with
+# os._exit: everything they write is closed (``rig.bake`` saves and renames its output)
+# and what is left is the interpreter tearing down drjit, libLLVM, pxr and the freed
+# rig: ~0.2 s of a ~2.5 s whole-process bake (issue 19; bench bake).
+QUICK_EXIT = ("bake",)
+
+
+def _input_errors() -> tuple:
+    """The exception types that mean bad input (exit status 2): RigError, ShotError,
+    ManifestError, ValueError, FileNotFoundError. A ShotError or ManifestError can only
+    have been raised once its module was imported, so the command's modules are not
+    imported here for them (pipeline.shot.data and pipeline.output.manifest are ~30 ms of
+    a bake's start-up that does not use them)."""
+    from rig.errors import RigError
+
+    kinds = [RigError, ValueError, FileNotFoundError]
+    for module, name in (("pipeline.shot.data", "ShotError"), ("pipeline.output.manifest", "ManifestError")):
+        if module in sys.modules:
+            kinds.append(getattr(sys.modules[module], name))
+    return tuple(kinds)
+
+
+def _quick_exit() -> None:
+    """Flush stdout and stderr and end the process with status 0, skipping interpreter
+    teardown (atexit handlers, module and object finalisers)."""
+    import os
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns its exit status. ``argv`` None: the process's own command
+    line (the console script), where a successful :data:`QUICK_EXIT` command ends the
+    process itself (:func:`_quick_exit`); a list: called in-process, always returns."""
+    argv_given = argv
     argv = list(sys.argv[1:] if argv is None else argv)
     quiet = argv[:1] in (["-q"], ["--quiet"])
     rest = argv[1:] if quiet else argv
@@ -535,9 +571,6 @@ def main(argv: list[str] | None = None) -> int:
         module, func = BENCHES[rest[1]]
         return getattr(importlib.import_module(module), func)(rest[2:])
     args = build_parser().parse_args(argv)
-    from pipeline.shot.data import ShotError
-    from rig.errors import RigError
-    from pipeline.output.manifest import ManifestError
 
     # (only the main thread may set a handler; the previous one is back afterwards, for callers
     # that run main() in their own process, such as the tests)
@@ -547,8 +580,11 @@ def main(argv: list[str] | None = None) -> int:
     previous_format = warnings.formatwarning
     warnings.formatwarning = lambda message, *_, **__: f"facerender {args.command}: warning: {message}\n"
     try:
-        return args.func(args)
-    except (ShotError, RigError, ManifestError, ValueError, FileNotFoundError) as exc:
+        code = args.func(args)
+        if argv_given is None and args.command in QUICK_EXIT and code == 0:
+            _quick_exit()
+        return code
+    except _input_errors() as exc:  # (evaluated only once something is raised)
         print(f"facerender {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as exc:  # a full disk, a read-only folder: nothing half-written stays behind
