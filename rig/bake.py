@@ -30,11 +30,13 @@ its layer stack, a reference, payload or value clip, also one named but
 missing) is refused before anything is written.
 
 Order of work: open → refuse an output the input composes → resolve the rig once →
-flatten → (crate output) export that to a temporary file in the target folder and
-reopen it → evaluate chunks of frames, the next chunk's kernels running while the
-last one's samples are written → (crate) save after each chunk: crate appends the new
-samples to the file and memory lets go of them; (text) export once at the end → rename
-over the target. A failure at any point leaves no output file (and no temporary one).
+flatten → open the output (:mod:`rig.bake_output`: a crate output streams, a text one
+stays in memory) → evaluate chunks of frames (a rig with DOF controls: its pose sampled
+once for all of them), the next chunk's kernels running while the last one's samples are
+written → (crate) save after each chunk: crate appends the new samples to the file and
+memory lets go of them → the rest of the flattened layer copied in (crate) → write →
+rename over the target. A failure at any point leaves no output file (and no temporary
+one).
 
 Where a whole-process bake of the ICT head (240 frames, all joints and shapes) spends
 its time and memory, and what changed (``facerender bench bake``, README): start-up
@@ -68,6 +70,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.bake_output import BakeOutput, open_output
 from rig.errors import RigError
 from rig.usd_import import check_composition, open_stage
 
@@ -138,23 +141,6 @@ def _frame_range(stage, rigs, in_path: Path, frames, roots) -> tuple[float, floa
             raise RigError(f"frame range ({start:g}, {end:g}) lies outside what the stage gives "
                            f"({lo:g}, {hi:g}) (animation and authored time code range)", **where)
     return start, end
-
-
-def _attr_spec(layer, prim_path: str, name: str, type_name, where):
-    """The layer's attribute spec for <prim_path>.name, created if missing, samples cleared."""
-    from pxr import Sdf
-
-    prim_spec = layer.GetPrimAtPath(prim_path)
-    if prim_spec is None:
-        prim_spec = Sdf.CreatePrimInLayer(layer, prim_path)
-    spec = prim_spec.attributes.get(name)
-    if spec is None:
-        spec = Sdf.AttributeSpec(prim_spec, name, type_name, Sdf.VariabilityVarying)
-    elif spec.typeName != type_name:
-        raise RigError(f"attribute {name!r} has type {spec.typeName}, expected {type_name}",
-                       **where)
-    spec.ClearInfo("timeSamples")
-    return spec
 
 
 @dataclass
@@ -306,18 +292,33 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
                                     suffix=out_path.suffix)
     os.close(fd)
     tmp = Path(tmp_name)
+    output = None
     try:
-        layer, streaming = _open_output(layer, tmp)
-        writers = _mesh_writers(layer, rigs, in_path)
-        _write_samples(layer, rigs, writers, times, in_path, chunk_frames, progress, save=streaming)
+        output = open_output(layer, tmp)
+        del layer  # (streamed: the flattened layer waits in a file, see rig.bake_output)
+        writers = _mesh_writers(output, rigs, in_path)
+        _write_samples(output, rigs, writers, times, in_path, chunk_frames, progress)
+        del rigs  # their device tables and outputs go before the rest of the output is copied in,
+        _release_device_memory()  # and back to the system, not drjit's cache (the peak, rig.bake_output)
+        layer = output.complete()
         _disable_skinning(layer, roots)
         _update_extents_hints(layer, [w.path for w in writers], times)
-        _export(layer, tmp, streaming)
+        output.write()
         os.replace(tmp, out_path)
     except BaseException:
+        if output is not None:
+            output.discard()
         tmp.unlink(missing_ok=True)
         raise
     return out_path
+
+
+def _release_device_memory() -> None:
+    """Give drjit's cached allocations (the freed rigs' tables and outputs) back to the system."""
+    from rig.backend import dr
+
+    dr.sync_thread()
+    dr.flush_malloc_cache()
 
 
 def _check_output(in_path: Path, out_path: Path, chunk_frames: int) -> None:
@@ -408,7 +409,7 @@ def _flattened_layer(stage, times: np.ndarray, fps: float, tcps: float):
     return layer
 
 
-def _mesh_writers(layer, rigs, in_path: Path) -> list[_MeshWriter]:
+def _mesh_writers(output: BakeOutput, rigs, in_path: Path) -> list[_MeshWriter]:
     """One writer per skinned mesh of every rig, its points and extent specs ready."""
     from pxr import Sdf
 
@@ -418,8 +419,8 @@ def _mesh_writers(layer, rigs, in_path: Path) -> list[_MeshWriter]:
             where = dict(file=in_path, prim=mesh.path)
             writers.append(_MeshWriter(
                 r, m, mesh.path,
-                points=_attr_spec(layer, mesh.path, "points", Sdf.ValueTypeNames.Point3fArray, where),
-                extent=_attr_spec(layer, mesh.path, "extent", Sdf.ValueTypeNames.Float3Array, where)))
+                points=output.attr_spec(mesh.path, "points", Sdf.ValueTypeNames.Point3fArray, where),
+                extent=output.attr_spec(mesh.path, "extent", Sdf.ValueTypeNames.Float3Array, where)))
     return writers
 
 
@@ -438,11 +439,11 @@ def _host_views(frames) -> list[tuple[np.ndarray, np.ndarray | None]]:
     return [(np.asarray(m.points), None if m.normals is None else np.asarray(m.normals)) for m in frames]
 
 
-def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, in_path: Path,
-                   chunk_frames: int, progress: bool, save: bool = False) -> None:
+def _write_samples(output: BakeOutput, rigs, writers: list[_MeshWriter], times: np.ndarray, in_path: Path,
+                   chunk_frames: int, progress: bool) -> None:
     """Evaluate the rigs ``chunk_frames`` frames at a time (mesh space) and write every mesh's
-    samples; a mesh's normals spec is made on the first chunk that has normals. ``save``:
-    save the layer after each chunk (:func:`_open_output`: its samples go to the file).
+    samples into ``output``; a mesh's normals spec is made on the first chunk that has normals;
+    ``output`` is saved after each chunk (streamed: its samples go to the file).
 
     Pipelined: a chunk's samples are copied into VtArrays as soon as its kernels finish,
     which lets go of the rig's output; then the next chunk's kernels are launched (drjit's
@@ -462,7 +463,7 @@ def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, i
         for chunk in _chunks(times, chunk_frames):
             launched = [evaluate(chunk) for evaluate in evaluators]
             if ready is not None:
-                _write_chunk(layer, writers, *ready, in_path, save)
+                _write_chunk(output, writers, *ready, in_path)
                 if bar is not None:
                     bar.update(len(ready[0]) * len(rigs))
             ready = None  # (lets the written chunk's VtArrays go before the next chunk's are made)
@@ -470,7 +471,7 @@ def _write_samples(layer, rigs, writers: list[_MeshWriter], times: np.ndarray, i
                                            in_path))
             del launched
         if ready is not None:
-            _write_chunk(layer, writers, *ready, in_path, save)
+            _write_chunk(output, writers, *ready, in_path)
             if bar is not None:
                 bar.update(len(ready[0]) * len(rigs))
     finally:
@@ -521,20 +522,19 @@ def _chunk_samples(writers: list[_MeshWriter], chunk: np.ndarray, views, in_path
     return out
 
 
-def _write_chunk(layer, writers: list[_MeshWriter], chunk: np.ndarray, samples: list, in_path: Path,
-                 save: bool) -> None:
+def _write_chunk(output: BakeOutput, writers: list[_MeshWriter], chunk: np.ndarray, samples: list,
+                 in_path: Path) -> None:
     """Every mesh's samples of one chunk (:func:`_chunk_samples`, in ``writers``' order) into
-    ``layer``, then the layer saved, if ``save``."""
+    ``output``'s layer, then the output saved (:meth:`rig.bake_output.BakeOutput.save_chunk`)."""
     from pxr import Sdf
 
     with Sdf.ChangeBlock():
         for w, mesh_samples in zip(writers, samples):
             if mesh_samples[2] is not None and w.normals is None:
-                w.normals = _attr_spec(layer, w.path, "normals", Sdf.ValueTypeNames.Normal3fArray,
-                                       dict(file=in_path, prim=w.path))
-            w.write(layer, chunk, mesh_samples)
-    if save and not layer.Save():
-        raise RigError("USD could not write the baked samples", file=layer.realPath)
+                w.normals = output.attr_spec(w.path, "normals", Sdf.ValueTypeNames.Normal3fArray,
+                                             dict(file=in_path, prim=w.path))
+            w.write(output.layer, chunk, mesh_samples)
+    output.save_chunk()
 
 
 def _disable_skinning(layer, roots: list[str]) -> None:
@@ -545,37 +545,3 @@ def _disable_skinning(layer, roots: list[str]) -> None:
         spec = layer.GetPrimAtPath(root)
         spec.typeName = "Xform"
         spec.specifier = Sdf.SpecifierDef
-
-
-def _open_output(layer, tmp: Path):
-    """(the layer to write the samples into, whether it streams them to ``tmp``).
-
-    A crate output (``.usdc``; ``.usd`` when USD writes it as crate, its default) is the
-    flattened layer exported to ``tmp`` and opened from there: crate saves a layer to the
-    file it was read from incrementally, appending the values set since the last save and
-    letting go of them. Saving after each chunk then keeps one chunk of samples in memory
-    instead of the whole bake (ICT head, 240 frames: 154 MB; pxr's BakeSkinning holds them
-    all). A text output (``.usda``) is written whole at the end, from memory."""
-    from pxr import Sdf
-
-    if tmp.suffix.lower() == ".usda":
-        return layer, False
-    if not layer.Export(str(tmp)):
-        raise RigError("USD could not write the baked layer", file=tmp)
-    with open(tmp, "rb") as f:
-        if f.read(8) != b"PXR-USDC":  # (.usd written as text: USD_DEFAULT_FILE_FORMAT=usda)
-            return layer, False
-    out = Sdf.Layer.FindOrOpen(str(tmp))
-    if out is None:
-        raise RigError("USD could not reopen the baked layer it wrote", file=tmp)
-    return out, True
-
-
-def _export(layer, tmp: Path, streamed: bool = False) -> None:
-    """Write ``layer`` to ``tmp`` (``streamed``: save what is left of the layer opened from
-    ``tmp``) with a normal file's mode (mkstemp makes it 0600)."""
-    if not (layer.Save() if streamed else layer.Export(str(tmp))):
-        raise RigError("USD could not write the baked layer", file=tmp)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; give it a normal file's mode

@@ -268,3 +268,92 @@ def test_bake_command_does_not_load_the_render_stack(full_rig_file, tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
     assert out.is_file()
+
+
+def _layer_contents(path: Path) -> dict:
+    """Spec path -> {field: value} of every spec in the layer at ``path``, time samples as
+    {time: value}; plus each prim's children in order (what composition orders by)."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    paths = []
+    layer.Traverse(layer.pseudoRoot.path, paths.append)
+    out = {}
+    for p in paths:
+        spec = layer.GetObjectAtPath(p)
+        if spec is None:  # (a relationship target or connection path: its owner's field lists it)
+            continue
+        fields = {k: spec.GetInfo(k) for k in spec.ListInfoKeys() if k != "timeSamples"}
+        if spec.HasInfo("timeSamples"):
+            fields["timeSamples"] = {t: layer.QueryTimeSample(p, t) for t in layer.ListTimeSamplesForPath(p)}
+        if p.IsPrimPath() or p == Sdf.Path.absoluteRootPath:
+            fields["children"] = [c.name for c in spec.nameChildren]
+        out[str(p)] = fields
+    return out
+
+
+def test_streamed_crate_layer_equals_the_text_layer(full_rig_file, tmp_path):
+    """The crate output streams its samples into a layer holding only the prim hierarchy and
+    the sampled attributes, and copies the rest of the flattened layer in at the end
+    (rig.bake_output): every spec, field, time sample and child order must be what the text
+    output, the flattened layer written whole from memory, holds. With DOF controls too."""
+    from test_controls import controlled_full_stage
+
+    controlled = synthetic_rigs.save(controlled_full_stage(), tmp_path / "controlled.usda")
+    for src in (full_rig_file, controlled):
+        outs = {s: bake.bake_usd(src, tmp_path / f"{Path(src).stem}_baked.{s}", chunk_frames=3, progress=False)
+                for s in ("usdc", "usda")}
+        streamed, whole = _layer_contents(outs["usdc"]), _layer_contents(outs["usda"])
+        assert streamed.keys() == whole.keys()
+        for p in whole:
+            assert streamed[p] == whole[p], p
+        assert sum(len(f.get("timeSamples", ())) for f in whole.values()) > 0
+    assert not [q.name for q in tmp_path.iterdir() if q.name.startswith(".")]  # no temporary files left
+
+
+def test_bake_with_dof_controls_holds_each_chunks_evaluation(tmp_path):
+    """A rig with DOF controls samples its DOFs and expressions once for the whole bake and
+    evaluates each chunk's rows of that pose: the baked points and normals are, bit for bit,
+    what ``rig.evaluate(chunk)`` gives for the same chunks."""
+    from rig.controls import ControlledRig, load_rig
+    from test_controls import controlled_full_stage
+
+    src = synthetic_rigs.save(controlled_full_stage(), tmp_path / "controlled.usda")
+    out = bake.bake_usd(src, tmp_path / "baked.usdc", chunk_frames=4, progress=False)
+    rig = load_rig(src)
+    assert isinstance(rig, ControlledRig)
+    baked = Usd.Stage.Open(str(out))
+    times = bake.bake_times(*rig.time_range)
+    checked = 0
+    for chunk in bake._chunks(times, 4):
+        for mesh in rig.evaluate(chunk, space="mesh", attributes=False):
+            prim = UsdGeom.Mesh(baked.GetPrimAtPath(mesh.path))
+            points, normals = mesh.numpy()
+            for k, t in enumerate(chunk):
+                np.testing.assert_array_equal(np.asarray(prim.GetPointsAttr().Get(t)), points[k])
+                if normals is not None:
+                    np.testing.assert_array_equal(np.asarray(prim.GetNormalsAttr().Get(t)), normals[k])
+                checked += 1
+    assert checked >= len(times)
+
+
+def test_bake_command_ends_its_process_after_a_complete_write(full_rig_file, tmp_path):
+    """Run as the process's command (the console script), a successful bake ends with
+    os._exit once its output is saved and renamed and stdout flushed: the file is whole
+    (the same layer an in-process bake writes) and the message printed; a bad input
+    still exits 2 with its error through the normal path."""
+    import subprocess
+    import sys as _sys
+
+    out = tmp_path / "baked.usdc"
+    cmd = [_sys.executable, "-m", "pipeline.cli", "bake", str(full_rig_file), "-o", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"-> {out}" in done.stdout
+    reference = bake.bake_usd(full_rig_file, tmp_path / "reference.usdc", progress=False)
+    assert _layer_contents(out) == _layer_contents(reference)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["baked.usdc", "reference.usdc"]
+    bad = subprocess.run(cmd[:4] + [str(tmp_path / "missing.usda"), "-o", str(tmp_path / "x.usdc")],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "missing.usda: file not found" in bad.stderr, bad.stderr
+    assert not (tmp_path / "x.usdc").exists()
