@@ -37,7 +37,12 @@ def test_bench_json_shape_and_agreement(ict_asset, capsys):
     for peer in bench_bake.PEERS:
         assert result["wall_s"][peer] > 0 and result["peak_rss_mb"][peer] > 0
         assert len(result["samples"][peer]) == 1
+        wall, mb, cpu = result["samples"][peer][0]
+        assert cpu > 0 and result["cpu_s"][peer] == cpu  # the child's own user + system time
     assert result["ratio"]["wall"] == result["wall_s"]["project"] / result["wall_s"]["usdskel"]
+    assert result["ratio"]["cpu"] == result["cpu_s"]["project"] / result["cpu_s"]["usdskel"]
+    assert result["ratio"]["wall_rounds"] == result["ratio"]["wall"]  # one round: the same ratio
+    assert len(result["load"]) == 2
     assert result["shapes"] == _asset_shapes(ict_asset)  # all of them
     a = result["agreement"]
     assert a["meshes"] >= 1 and a["frames"] == 3
@@ -49,7 +54,7 @@ def test_bench_json_shape_and_agreement(ict_asset, capsys):
 def test_bench_table_and_cli_arguments(ict_asset, capsys):
     assert bench_bake.main(["--frames", "2", "--repeats", "1", "--asset", str(ict_asset)]) == 0
     table = capsys.readouterr().out
-    assert "project / usdskel: wall" in table and "peak RSS" in table
+    assert "project / usdskel: wall" in table and "peak RSS" in table and "CPU s" in table
     assert f"all joints and {_asset_shapes(ict_asset)} shapes animated" in table.splitlines()[0]
     assert bench_bake.main(["--asset", str(ict_asset.parent / "missing.usdc")]) == 2
 

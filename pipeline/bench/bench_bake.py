@@ -15,12 +15,16 @@ holding time-sampled points, normals and extents for every frame:
 Each run is a fresh child process, so start-up is part of the figure (Python,
 imports, libLLVM for drjit, opening the asset, compiling kernels, writing and
 closing the file). Wall time: from ``Popen`` to the child's exit; peak memory:
-the child's own ``ru_maxrss`` (``os.wait4``), in MB. One untimed run of each
+the child's own ``ru_maxrss`` (``os.wait4``), in MB; CPU time: the child's user + system
+time (all its threads), which on a machine shared with other jobs says what the work
+costs where wall time mostly says how long it waited for a core. One untimed run of each
 first (it fills the file cache and writes the bytecode of both: the children
 run with ``PYTHONPYCACHEPREFIX`` pointed at the bench's temporary folder and
 ``PYTHONDONTWRITEBYTECODE`` cleared, as an installed package would run), then
 ``repeats`` runs alternating the peers; medians are reported, with the ratios
-project ÷ usdskel (goal: ≤ 1 for both). The two outputs are then compared on
+project ÷ usdskel (goal: ≤ 1 for both) and, beside the ratio of the medians, the median of
+each round's ratio (the two runs of a round see about the same load), and the load
+average at the start and the end. The two outputs are then compared on
 the first, middle and last frame (points in stage units against the bounding
 box, normals as directions), so that a fast wrong bake cannot pass.
 """
@@ -93,8 +97,9 @@ def _child_env(pycache: Path) -> dict:
     return env
 
 
-def run_child(argv: list[str], env: dict) -> tuple[float, float]:
-    """Run ``argv`` to completion: (wall seconds, the child's peak RSS in MB).
+def run_child(argv: list[str], env: dict) -> tuple[float, float, float]:
+    """Run ``argv`` to completion: (wall seconds, the child's peak RSS in MB, its CPU
+    seconds: user + system, every thread).
     A non-zero exit is a RuntimeError carrying the child's stderr."""
     t0 = time.perf_counter()
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -106,7 +111,7 @@ def run_child(argv: list[str], env: dict) -> tuple[float, float]:
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(argv[:3])} … exited with {proc.returncode}: "
                            f"{stderr.decode(errors='replace').strip()[-2000:]}")
-    return wall, usage.ru_maxrss / 1024.0  # ru_maxrss: KB on Linux
+    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime  # ru_maxrss: KB on Linux
 
 
 def compare_outputs(ours: Path, theirs: Path) -> dict:
@@ -140,11 +145,12 @@ def compare_outputs(ours: Path, theirs: Path) -> dict:
 
 def run(num_frames: int = DEFAULT_FRAMES, repeats: int = DEFAULT_REPEATS, as_json: bool = False,
         asset: str | Path = ICT_ASSET) -> dict:
-    """Measure and print; returns the result dict: ``"wall_s"`` and ``"peak_rss_mb"``
-    (peer -> median), ``"samples"`` (peer -> [(wall s, MB)…] of the timed runs), ``"shapes"``
-    (blend shapes the shot animates),
-    ``"ratio"`` (project ÷ usdskel of both medians), ``"agreement"``
-    (:func:`compare_outputs`), ``"frames"``, ``"repeats"``, ``"machine"``."""
+    """Measure and print; returns the result dict: ``"wall_s"``, ``"peak_rss_mb"`` and
+    ``"cpu_s"`` (peer -> median), ``"samples"`` (peer -> [(wall s, MB, CPU s)…] of the timed
+    runs), ``"shapes"`` (blend shapes the shot animates), ``"ratio"`` (project ÷ usdskel:
+    ``"wall"``, ``"peak_rss"``, ``"cpu"`` of the medians, ``"wall_rounds"`` the median of the
+    rounds' wall ratios), ``"load"`` (1-minute load average at the start and the end),
+    ``"agreement"`` (:func:`compare_outputs`), ``"frames"``, ``"repeats"``, ``"machine"``."""
     from pipeline.bench.bench_rig import _machine
 
     if num_frames < 1 or repeats < 1:
@@ -158,6 +164,7 @@ def run(num_frames: int = DEFAULT_FRAMES, repeats: int = DEFAULT_REPEATS, as_jso
         for argv, _out in commands.values():  # untimed: file cache, bytecode
             run_child(argv, env)
         samples: dict[str, list] = {p: [] for p in PEERS}
+        load = [os.getloadavg()[0]]
         for r in range(repeats):
             order = PEERS if r % 2 == 0 else PEERS[::-1]  # alternate who runs first
             for peer in order:
@@ -165,13 +172,15 @@ def run(num_frames: int = DEFAULT_FRAMES, repeats: int = DEFAULT_REPEATS, as_jso
                 out.unlink(missing_ok=True)
                 time.sleep(0.2)  # let the previous child's threads and page cache settle
                 samples[peer].append(run_child(argv, env))
+        load.append(os.getloadavg()[0])
         agreement = compare_outputs(commands["project"][1], commands["usdskel"][1])
-    wall = {p: statistics.median(s[0] for s in samples[p]) for p in PEERS}
-    rss = {p: statistics.median(s[1] for s in samples[p]) for p in PEERS}
+    wall, rss, cpu = ({p: statistics.median(s[i] for s in samples[p]) for p in PEERS} for i in range(3))
+    rounds = [a[0] / b[0] for a, b in zip(samples["project"], samples["usdskel"])]
     result = {"frames": num_frames, "shapes": shapes, "repeats": repeats, "wall_s": wall, "peak_rss_mb": rss,
-              "ratio": {"wall": wall["project"] / wall["usdskel"],
-                        "peak_rss": rss["project"] / rss["usdskel"]},
-              "samples": samples, "agreement": agreement, "machine": _machine()}
+              "cpu_s": cpu,
+              "ratio": {"wall": wall["project"] / wall["usdskel"], "wall_rounds": statistics.median(rounds),
+                        "peak_rss": rss["project"] / rss["usdskel"], "cpu": cpu["project"] / cpu["usdskel"]},
+              "samples": samples, "load": load, "agreement": agreement, "machine": _machine()}
     print(json.dumps(result) if as_json else format_table(result))
     return result
 
@@ -179,13 +188,16 @@ def run(num_frames: int = DEFAULT_FRAMES, repeats: int = DEFAULT_REPEATS, as_jso
 def format_table(result: dict) -> str:
     """The human-readable report of a :func:`run` result."""
     w, m, r, a = result["wall_s"], result["peak_rss_mb"], result["ratio"], result["agreement"]
+    c = result["cpu_s"]
     lines = [f"facerender bench bake: whole-process bake of the ICT face, {result['frames']} frames, "
              f"all joints and {result.get('shapes', '?')} shapes animated (median of {result['repeats']}, "
              "fresh process each)", "",
-             f"{'peer':>9} {'wall s':>8} {'peak RSS MB':>12}", "-" * 31,
-             f"{'project':>9} {w['project']:>8.2f} {m['project']:>12.0f}",
-             f"{'usdskel':>9} {w['usdskel']:>8.2f} {m['usdskel']:>12.0f}", "",
-             f"project / usdskel: wall {r['wall']:.2f}x, peak RSS {r['peak_rss']:.2f}x (goal <= 1 for both)",
+             f"{'peer':>9} {'wall s':>8} {'CPU s':>8} {'peak RSS MB':>12}", "-" * 40,
+             f"{'project':>9} {w['project']:>8.2f} {c['project']:>8.2f} {m['project']:>12.0f}",
+             f"{'usdskel':>9} {w['usdskel']:>8.2f} {c['usdskel']:>8.2f} {m['usdskel']:>12.0f}", "",
+             f"project / usdskel: wall {r['wall']:.2f}x (per round, median {r['wall_rounds']:.2f}x), "
+             f"peak RSS {r['peak_rss']:.2f}x (goal <= 1 for both); CPU {r['cpu']:.2f}x",
+             f"load average (1 min) at the start and the end: {result['load'][0]:.1f}, {result['load'][1]:.1f}",
              f"agreement (first, middle, last frame): points {a['points']:.3g} (bbox diagonal "
              f"{a['bbox_diagonal']:.3g}), normals {a['normals']:.3g}; {a['meshes']} mesh(es), "
              f"{a['frames']} frames each"]
