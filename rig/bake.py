@@ -295,7 +295,7 @@ def bake_usd(in_path, out_path, frames: tuple[float, float] | None = None, *,
     output = None
     try:
         output = open_output(layer, tmp)
-        del layer  # (streamed: the flattened layer waits in a file, see rig.bake_output)
+        del layer  # (the output holds it: a streamed one copies the rest of it in at the end)
         writers = _mesh_writers(output, rigs, in_path)
         _write_samples(output, rigs, writers, times, in_path, chunk_frames, progress)
         del rigs  # their device tables and outputs go before the rest of the output is copied in,

@@ -12,13 +12,18 @@ written. Two ways:
   1,593): ~16 ms of CPU a save, 15 saves a 240-frame bake, against ~11 ms for the chunk's
   10 MB of samples. So while the chunks stream, the output holds only the flattened
   layer's prim hierarchy (an ``over`` per prim, in its order: it fixes the children's
-  order) and the sampled attributes; the flattened layer waits in a second temporary
-  crate file beside it (file-backed, not in memory), and :meth:`BakeOutput.complete`
+  order) and the sampled attributes; the flattened layer waits in memory (~6 MB: its
+  arrays are the input crate's, mapped, not copied), and :meth:`BakeOutput.complete`
   copies everything else in before the last save: every prim that holds no sampled mesh
   whole (``Sdf.CopySpec``, into its placeholder), and on a sampled mesh and its ancestors
   their fields and the other properties, the sampled attributes' fields except their time
   samples. The result has the same specs, fields and values as writing the flattened
-  layer first (``tests/test_bake.py`` compares the two spec by spec).
+  layer first (``tests/test_bake.py`` compares the two spec by spec). Whole-process bakes
+  of the ICT head, fresh processes alternating, 8 rounds at load ~5 (``bench bake``'s
+  shot): 3.69 s (every save rewriting the structure, the flattened layer exported to the
+  output first) → 2.91 s, CPU 3.36 → 2.55 s, peak RSS 287 → 288 MB (pxr 3.52 s, 288 MB);
+  parking the flattened layer in a second temporary crate file instead of memory: 3.10 s
+  (its export and a second write of the asset's arrays), the same peak.
 * **in memory** (``.usda``, or ``.usd`` written as text): the flattened layer itself,
   exported whole by :meth:`BakeOutput.write`.
 """
@@ -80,18 +85,12 @@ class BakeOutput:
 
 
 class _StreamedOutput(BakeOutput):
-    """The streamed crate output (module docstring): ``layer`` is opened from ``tmp``."""
+    """The streamed crate output (module docstring): ``layer`` is the crate at ``tmp``,
+    ``source`` the flattened layer (in memory) whose specs it completes with."""
 
     def __init__(self, flattened, tmp: Path, layer):
         super().__init__(layer, tmp)
-        from pxr import Sdf
-
-        self.source_path = tmp.with_name(tmp.name + ".flat.usdc")
-        if not flattened.Export(str(self.source_path)):
-            raise RigError("USD could not write the flattened layer", file=self.source_path)
-        self.source = Sdf.Layer.FindOrOpen(str(self.source_path))
-        if self.source is None:
-            raise RigError("USD could not reopen the flattened layer it wrote", file=self.source_path)
+        self.source = flattened
         self._sampled: set[str] = set()  # prim paths holding sampled attributes
         _placeholders(self.source.pseudoRoot, layer)
 
@@ -129,8 +128,7 @@ class _StreamedOutput(BakeOutput):
         self.discard()
 
     def discard(self) -> None:
-        self.source = None
-        self.source_path.unlink(missing_ok=True)
+        self.source = None  # (nothing on disk but ``tmp``)
 
 
 def open_output(flattened, tmp: Path) -> BakeOutput:
