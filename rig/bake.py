@@ -58,6 +58,15 @@ heap after; it now writes each entry into its slot of the records (1.45x, the ri
 less anonymous memory), the host layout reads its sub-shape indices from them too
 (2.4 MB), and a chunk's samples become VtArrays before the next chunk is launched, so
 one chunk of the rig's output is alive instead of two (~12 MB): 288 MB, level with pxr.
+Fourth round (wall time; bench bake, fresh processes alternating, load ~5): 3.69 s against
+pxr's 3.52 before; every crate save rewrote the whole flattened layer's structure (2,378
+specs, ~16 ms a save, 15 saves): the output now streams into a layer of the prim hierarchy
+and the sampled attributes only, and the rest is copied in once (:mod:`rig.bake_output`);
+the DOF controls' pose is sampled once for the whole bake (one expression kernel, not one a
+chunk); the interpreter's teardown of drjit, libLLVM and pxr after a finished bake (~0.2 s)
+is skipped (``pipeline.cli`` ends the process with ``os._exit`` once the output is renamed
+and stdout flushed); ``build_layout`` scatters whole records; start-up reads no wheel
+metadata (``rig.backend``) and imports no shot or manifest modules.
 """
 
 from __future__ import annotations
