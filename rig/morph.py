@@ -161,11 +161,12 @@ def build_layout(blend_shapes, num_points: int) -> MorphLayout:
         points = rows if pidx is None else pidx[rows]
         slot = cursor[points] + (_rank_among_equal(points) if repeated else 0)
         cursor += np.bincount(points, minlength=N)
+        every = rows.size == len(off)  # (every row stored: a dense shape's rows need no gather)
         block = np.zeros((rows.size, records.shape[1]), np.float32)
-        block[:, 0:3] = off[rows]
+        block[:, 0:3] = off if every else off[rows]
         block[:, 3] = k
         if noff is not None:
-            block[:, 4:7] = noff[rows]
+            block[:, 4:7] = noff if every else noff[rows]
         slots[slot] = block.view(record).reshape(-1)
         sub[slot] = k
     return MorphLayout(num_points=N, num_sub=len(sub_channel), sub_channel=np.asarray(sub_channel, np.int32),
