@@ -6,9 +6,19 @@ import numpy as np
 import pytest
 
 from pipeline.bench.bench_denoise import face_regions, look_through_guides
+from pipeline.bench.reference_frames import StackedReference, cached_frame, frame_path
 from pipeline.render.frame_loop import RenderOptions, ShotRenderer
 from pipeline.scene.build import build_scene
 from test_sampling import _see_through_shot
+
+
+def _card_handle(tmp_path, layers=0):
+    shot = _see_through_shot(tmp_path / "covered.usda", layers=layers)
+    renderer = ShotRenderer(shot, RenderOptions(frames=(1,), progress=False, quality="preview"))
+    renderer.prepare([1])
+    handle = build_scene(renderer.shot, renderer._rigs)
+    handle.set_frame(renderer.evaluate([1], check=False), 0, 0)
+    return handle
 
 
 def test_look_through_guides_see_the_card_behind_clear_layers(tmp_path):
@@ -16,11 +26,7 @@ def test_look_through_guides_see_the_card_behind_clear_layers(tmp_path):
     Mitsuba's first-hit albedo guide shows the clear layer's 0.5 (a ``mask`` reports its
     layer's diffuse reflectance, whatever its opacity), the look-through guide the card:
     its albedo and its normal (facing the camera, +z)."""
-    shot = _see_through_shot(tmp_path / "covered.usda", layers=2)
-    renderer = ShotRenderer(shot, RenderOptions(frames=(1,), progress=False, quality="preview"))
-    renderer.prepare([1])
-    handle = build_scene(renderer.shot, renderer._rigs)
-    handle.set_frame(renderer.evaluate([1], check=False), 0, 0)
+    handle = _card_handle(tmp_path, layers=2)
     middle = (slice(12, 18), slice(6, 12))  # the lower left: the softbox (upper right) is in the guides
     first_hit = handle.render_guides(3, 4, ("albedo", "N"))
     through = look_through_guides(handle, 3, 4)
@@ -32,6 +38,39 @@ def test_look_through_guides_see_the_card_behind_clear_layers(tmp_path):
 
 def test_face_regions_lie_inside_the_frame():
     regions = face_regions((96, 96, 3))
-    assert set(regions) == {"forehead", "brows", "eyes", "cheek"}
+    assert set(regions) == {"forehead", "brows", "eyes", "cheek", "lips"}
     for rows, cols in regions.values():
         assert 0 <= rows.start < rows.stop <= 96 and 0 <= cols.start < cols.stop <= 96
+
+
+def test_cached_frames_render_once_and_refuse_a_mismatch(tmp_path):
+    """A clean reference's frames are rendered once: the second call loads the file (no
+    half-written ``.part`` left) and gives the same pixels, which are the render's; a file
+    that holds another frame is refused, naming it."""
+    handle = _card_handle(tmp_path)
+    frames = tmp_path / "frames"
+    logged = []
+    first = cached_frame(handle, frames, "preview", 24, 4, None, 7, log=logged.append)
+    again = cached_frame(handle, frames, "preview", 24, 4, None, 7, log=logged.append)
+    assert len(logged) == 1 and first.shape == (24, 24, 3)
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(first, np.maximum(handle.render_beauty(7, 4)[..., :3], 0.0))
+    assert [p.name for p in frames.iterdir()] == [frame_path(frames, "preview", 24, 4, None, 7).name]
+    wrong = frame_path(frames, "preview", 24, 4, None, 8)
+    wrong.write_bytes(frame_path(frames, "preview", 24, 4, None, 7).read_bytes())
+    with pytest.raises(ValueError, match=r"seed8\.npz: holds a \(24, 24, 3\) frame of 4 spp, seed 7, not .* seed 8"):
+        cached_frame(handle, frames, "preview", 24, 4, None, 8)
+
+
+def test_stacked_reference_tells_its_own_noise():
+    """Frames of a known image plus independent noise of a known relative size: the stack's
+    mean is the image, its noise that of one frame over sqrt(n)."""
+    rng = np.random.default_rng(5)
+    truth = np.full((64, 64, 3), 0.5)
+    frames = [truth + rng.normal(0.0, 0.05, (64, 64, 1)) * np.ones(3) for _ in range(4)]
+    mask = np.ones((64, 64), bool)
+    ref = StackedReference(frames, mask)
+    assert abs(ref.frame_noise - 0.1) < 0.005 and abs(ref.noise - 0.05) < 0.003
+    np.testing.assert_allclose(ref.image, np.mean(frames, axis=0))
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        StackedReference(frames[:1], mask)

@@ -155,3 +155,22 @@ def test_missing_package_names_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "mitsuba_oidn", None)  # makes `import mitsuba_oidn` fail
     with pytest.raises(DenoiserUnavailable, match=r"pip install mitsuba-oidn==0\.1\.2"):
         denoise(np.zeros((4, 4, 3), np.float32))
+
+
+def test_input_scale_reaches_oidn_and_auto_is_oidns_own(renders):
+    """``input_scale`` reaches OIDN: the scale OIDN's auto-exposure would pick
+    (bench_denoise.oidn_auto_exposure, computed here) gives its default result to float
+    rounding, a scale 4x off changes it visibly; bad scales are refused."""
+    from pipeline.bench.bench_denoise import oidn_auto_exposure
+
+    beauty, albedo, normal, *_ = renders
+    auto = oidn_auto_exposure(beauty)
+    default = denoise(beauty, albedo, normal)
+    same = denoise(beauty, albedo, normal, input_scale=auto)
+    off = denoise(beauty, albedo, normal, input_scale=4 * auto)
+    assert np.abs(same - default).max() < 1e-4 * default.max()
+    assert np.abs(off - default).max() > 1e-2 * default.max()
+    assert abs(oidn_auto_exposure(3 * beauty) * 3 / auto - 1) < 1e-6  # an exposure, inverse to the image's level
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"input_scale must be a finite number > 0 .*got"):
+            denoise(beauty, input_scale=bad)

@@ -28,6 +28,14 @@ a cheek, the eyes and the brows, enlarged, for judging by eye.
 
     facerender bench denoise --frames DIR/convergence_final_frames.npz [--quality final]
                              [--size 96] [--texture-resolution 1024] [--spp 64] [--crops DIR] [--json]
+    facerender bench denoise --clean-reference DIR [--raw-spp 1024] [--reference-frames 4] [--size 128]
+                             [--texture-resolution 1024] [--spp 64] [--seeds 3] [--crops DIR] [--json]
+
+``--clean-reference DIR`` runs the study the issue asks for instead (:func:`clean_reference_study`):
+is ``final`` at 64 spp denoised as close to a clean reference (``--reference-frames`` raw frames
+of ``--raw-spp`` each, kept in DIR so a stopped run loses none) as a raw 1024-spp frame of
+another seed is, and how far from that raw frame, beside the floor: raw 1024-spp frames of
+different seeds against each other.
 """
 
 from __future__ import annotations
@@ -183,9 +191,10 @@ def crop_pick(spp: int, base_spp: int) -> list[str]:
 # --------------------------------------------------------------------------
 
 # The default shot's frontal framing, as fractions of the frame (rows, columns): where the
-# forehead, the brows, the eyes and a cheek lie in its frame 1.
+# forehead, the brows, the eyes, a cheek and the lips lie in its frame 1.
 FACE_REGIONS = {"forehead": ((0.15, 0.27), (0.33, 0.67)), "brows": ((0.27, 0.345), (0.29, 0.71)),
-                "eyes": ((0.345, 0.43), (0.31, 0.69)), "cheek": ((0.44, 0.58), (0.27, 0.44))}
+                "eyes": ((0.345, 0.43), (0.31, 0.69)), "cheek": ((0.44, 0.58), (0.27, 0.44)),
+                "lips": ((0.58, 0.68), (0.38, 0.62))}
 
 
 def face_regions(shape) -> dict[str, tuple[slice, slice]]:
@@ -195,15 +204,17 @@ def face_regions(shape) -> dict[str, tuple[slice, slice]]:
             for name, ((r0, r1), (c0, c1)) in FACE_REGIONS.items()}
 
 
-def write_crops(path: Path, reference: np.ndarray, frames: dict, zoom: int = 4, pick=None) -> str:
+def write_crops(path: Path, reference: np.ndarray, frames: dict, zoom: int = 4, pick=None,
+                reference_last: bool = False) -> str:
     """One PNG (display view, ``zoom``× nearest): a row per face region, the reference then
-    each frame of ``frames`` (``pick``: the names to show, default all) left to right, grey
-    gaps between; ``path`` with ``.txt`` beside it names the columns."""
+    each frame of ``frames`` (``pick``: the names to show, default all) left to right (the
+    reference last with ``reference_last``), grey gaps between; ``path`` with ``.txt``
+    beside it names the columns."""
     from pipeline.output.image_io import write_png
     from shading.colour import linear_to_display
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    names = ["reference", *(pick or frames)]
+    names = [*(pick or frames), "reference"] if reference_last else ["reference", *(pick or frames)]
     images = {"reference": reference[..., :3], **frames}
     rows = []
     for rs, cs in face_regions(reference.shape).values():
@@ -218,6 +229,199 @@ def write_crops(path: Path, reference: np.ndarray, frames: dict, zoom: int = 4, 
     write_png(path, np.concatenate(rows, axis=0))
     path.with_suffix(".txt").write_text("rows: " + ", ".join(FACE_REGIONS) + "; columns: " + " | ".join(names) + "\n")
     return str(path)
+
+
+# --------------------------------------------------------------------------
+# Against a clean reference: is 64 spp denoised as close as 1024 spp raw?
+# --------------------------------------------------------------------------
+
+def oidn_auto_exposure(beauty: np.ndarray) -> float:
+    """The input scale OIDN's HDR filter picks for ``beauty`` when none is given (its
+    auto-exposure, as OIDN 2 documents and computes it): the image in bins of up to 16 × 16
+    pixels, each bin's mean luminance; 0.18 over 2 to the mean log2 of the bins brighter
+    than 1e-8 (1 when none is)."""
+    h, w = beauty.shape[:2]
+    lum = np.asarray(beauty[..., :3], np.float64) @ np.array([0.212671, 0.715160, 0.072169])
+    rows, cols = -(-h // 16), -(-w // 16)
+    logs = []
+    for i in range(rows):
+        for j in range(cols):
+            r0, r1 = i * h // rows, (i + 1) * h // rows
+            c0, c1 = j * w // cols, (j + 1) * w // cols
+            mean = lum[r0:r1, c0:c1].mean()
+            if mean > 1e-8:
+                logs.append(np.log2(mean))
+    return float(0.18 / 2.0 ** np.mean(logs)) if logs else 1.0
+
+
+def study_variants(handle, seed: int, spp: int, mask: np.ndarray) -> dict:
+    """(frames, input scales, 16-spp guides) of ``seed``; frames: name -> (H, W, 3) linear: the
+    raw ``spp`` frame, the pipeline's denoised frame at final (16-spp guides prefiltered,
+    ``cleanAux``) and the variants A/B'd against it on the same raw frame (OIDN's input
+    scale, the guides' spp, the normals' space, no guides)."""
+    from pipeline.scene.denoise import denoise
+
+    raw = np.maximum(handle.render_beauty(seed, spp)[..., :3], 0.0)
+    g16 = handle.render_guides(seed, 16, ("albedo", "N"))
+    g64 = handle.render_guides(seed, 64, ("albedo", "N"))
+    auto = oidn_auto_exposure(raw)
+    face_key = 0.18 / float(luminance(raw)[mask].mean())  # the character's mean at 0.18
+    to_world = np.array(handle.scene.sensors()[0].world_transform().matrix, np.float64).reshape(4, 4)[:3, :3]
+    camera_n = (g16["N"] @ (to_world / np.linalg.norm(to_world, axis=0))).astype(np.float32)  # R^T n, row-wise
+    return {f"raw {spp} spp": raw,
+            "pipeline: 16-spp guides prefiltered, cleanAux": denoise(raw, g16["albedo"], g16["N"], prefilter=True),
+            "16-spp guides noisy (preview's)": denoise(raw, g16["albedo"], g16["N"]),
+            "64-spp guides prefiltered, cleanAux": denoise(raw, g64["albedo"], g64["N"], prefilter=True),
+            "input scale x1/4 auto": denoise(raw, g16["albedo"], g16["N"], prefilter=True, input_scale=auto / 4),
+            "input scale x4 auto": denoise(raw, g16["albedo"], g16["N"], prefilter=True, input_scale=auto * 4),
+            "input scale: face at 0.18": denoise(raw, g16["albedo"], g16["N"], prefilter=True,
+                                                 input_scale=face_key),
+            "normals in camera space": denoise(raw, g16["albedo"], camera_n, prefilter=True),
+            "no guides": denoise(raw)}, {"auto": auto, "face_key": face_key}, g16
+
+
+MOTTLE_SIGMA = 3.0  # px: the Gaussian that keeps only an error's low frequencies (blotches, not grain)
+
+
+def low_frequency_error(target: np.ndarray, image: np.ndarray, mask: np.ndarray, sigma: float = MOTTLE_SIGMA) -> float:
+    """The RMSE over ``mask`` of the luminance difference blurred by a Gaussian of ``sigma``
+    px, relative to the target's mean there: mottling (an error spread over several pixels)
+    counts in full, pixel-to-pixel grain is mostly averaged out (white noise falls to about
+    1 / (2 sigma sqrt(pi)), 0.09 at 3 px). The target's own noise is left in (it is white)."""
+    from scipy.ndimage import gaussian_filter
+
+    diff = np.where(mask, luminance(image) - luminance(target), 0.0)
+    weight = gaussian_filter(mask.astype(np.float64), sigma)
+    blurred = gaussian_filter(diff, sigma) / np.maximum(weight, 1e-6)  # the mask's edge not pulled to 0
+    return float(np.sqrt(np.mean(blurred[mask] ** 2)) / luminance(target)[mask].mean())
+
+
+def _against(image, target, mask, target_noise) -> dict:
+    return {"flip": flip_error(target, image, mask), "rel_rmse": relative_rmse(target, image, mask, target_noise),
+            "low_freq": low_frequency_error(target, image, mask)}
+
+
+def clean_reference_study(frames_dir: str, quality: str = "final", size: int = 128, texture_resolution=1024,
+                          raw_spp: int = 1024, reference_frames: int = 4, spp: int = 64, seeds: int = 3,
+                          crops: str | None = None, shot=DEFAULT_SHOT, log=None) -> dict:
+    """The issue's test of "64 spp denoised indistinguishable from 1024 spp raw": a reference
+    of ``reference_frames`` × ``raw_spp`` frames (cached in ``frames_dir``:
+    :mod:`pipeline.bench.reference_frames`), two more raw ``raw_spp`` frames A and B (not in
+    it), and ``seeds`` frames at ``spp`` denoised each way (:func:`study_variants`). Every
+    frame against the reference and against raw A; and the floor: raw A against each of the
+    reference's frames, two raw frames' distance from each other. Rel. RMSE has the target's own noise taken out (the
+    reference's, or one raw frame's, both from the reference frames' spread)."""
+    from pipeline.bench.reference_frames import RAW_SEED, REFERENCE_SEED, StackedReference, cached_frame
+    from pipeline.scene.sampling import CURRENT
+
+    t0 = time.perf_counter()
+    _, handle = _frame_scene(Path(shot), quality, CURRENT, size, texture_resolution)
+    mask = character_mask(handle)
+    frame = lambda seed: cached_frame(handle, Path(frames_dir), quality, size, raw_spp,  # noqa: E731
+                                      texture_resolution, seed, log)
+    stack = [frame(REFERENCE_SEED + k) for k in range(reference_frames)]
+    ref = StackedReference(stack, mask)
+    raw_a = frame(RAW_SEED)
+    # The floor: raw A against each of the reference's frames (another seed each; the reference
+    # itself plays no part in it), the mean of the pairs.
+    rows = {f"raw {raw_spp} spp A": [{"vs_reference": _against(raw_a, ref.image, mask, ref.noise)}],
+            f"raw {raw_spp} spp, other seeds (the floor)": [{"vs_raw": _against(other, raw_a, mask, ref.frame_noise)}
+                                                            for other in stack]}
+    scales, first = [], None
+    for k in range(seeds):
+        t = time.perf_counter()
+        frames, scale, g = study_variants(handle, DENOISE_SEED + k, spp, mask)
+        scales.append(scale)
+        first, guides = (frames, g) if first is None else (first, guides)
+        for name, img in frames.items():
+            rows.setdefault(name, []).append({"vs_reference": _against(img, ref.image, mask, ref.noise),
+                                              "vs_raw": _against(img, raw_a, mask, ref.frame_noise)})
+        if log:
+            log(f"seed {DENOISE_SEED + k}: {time.perf_counter() - t:.0f} s")
+    table = [_row(name, per_seed) for name, per_seed in rows.items()]
+    result = {"study": "clean reference", "quality": quality, "size": size, "texture_resolution": texture_resolution,
+              "spp": spp, "seeds": seeds, "raw_spp": raw_spp, "reference_spp": raw_spp * reference_frames,
+              "reference_noise": ref.noise, "raw_frame_noise": ref.frame_noise, "input_scales": scales,
+              "rows": table, "wall_s": time.perf_counter() - t0, "crops": []}
+    if crops:
+        pipeline_name = "pipeline: 16-spp guides prefiltered, cleanAux"
+        result["crops"] = write_study_images(Path(crops), {f"{spp} spp raw": first[f"raw {spp} spp"],
+                                                           f"{spp} spp denoised": first[pipeline_name],
+                                                           f"{raw_spp} spp raw": raw_a,
+                                                           f"reference {raw_spp * reference_frames} spp": ref.image})
+        result["crops"].append(write_guides_image(Path(crops) / "study_guides.png", guides))
+    return result
+
+
+def write_study_images(directory: Path, frames: dict) -> list[str]:
+    """``study_frame.png``: the frames of ``frames`` (name -> (H, W, 3) linear; the last one
+    the reference) side by side, whole, 2× nearest, through the display view; and
+    ``study_crops.png``: the face regions at 4× (:func:`write_crops`), the reference last."""
+    from pipeline.output.image_io import write_png
+    from shading.colour import linear_to_display
+
+    directory.mkdir(parents=True, exist_ok=True)
+    names = list(frames)
+    tiles = []
+    for name in names:
+        tile = linear_to_display(np.maximum(frames[name][..., :3], 0.0).astype(np.float32))
+        tiles += [np.repeat(np.repeat(tile, 2, axis=0), 2, axis=1), np.full((2 * tile.shape[0], 4, 3), 128, np.uint8)]
+    whole = write_png(directory / "study_frame.png", np.concatenate(tiles[:-1], axis=1))
+    (directory / "study_frame.txt").write_text("columns: " + " | ".join(names) + "\n")
+    crops = write_crops(directory / "study_crops.png", frames[names[-1]], frames, pick=names[:-1],
+                        reference_last=True)
+    return [str(whole), crops]
+
+
+def write_guides_image(path: Path, guides: dict) -> str:
+    """The 16-spp guides as the pipeline gives them to OIDN at final, side by side, 2×: albedo,
+    albedo prefiltered, normal (0.5 + 0.5 n), normal prefiltered (display view)."""
+    from pipeline.output.image_io import write_png
+    from pipeline.scene.denoise import prefilter_guides
+    from shading.colour import linear_to_display
+
+    albedo, normal = prefilter_guides(guides["albedo"], guides["N"])
+    tiles = []
+    for img in (guides["albedo"], albedo, 0.5 + 0.5 * guides["N"], 0.5 + 0.5 * normal):
+        tile = linear_to_display(np.clip(img, 0.0, 1.0).astype(np.float32))
+        tiles += [np.repeat(np.repeat(tile, 2, axis=0), 2, axis=1), np.full((2 * tile.shape[0], 4, 3), 128, np.uint8)]
+    write_png(path, np.concatenate(tiles[:-1], axis=1))
+    return str(path)
+
+
+def format_study(result: dict) -> str:
+    """The clean-reference study as a table."""
+    def cell(row, key):
+        value = row.get(key)
+        return f"{value:.4f}" if value is not None else "-"
+
+    lines = [f"facerender bench denoise, clean reference: {result['quality']} {result['size']}x{result['size']}, "
+             f"reference {result['reference_spp']} spp (own noise {result['reference_noise']:.4f}; one "
+             f"{result['raw_spp']}-spp frame's {result['raw_frame_noise']:.4f}), {result['spp']} spp x "
+             f"{result['seeds']} seed(s)",
+             f"  {'frame':<48} {'vs reference: FLIP':>18} {'rel. RMSE':>9} {'low-freq':>8}   "
+             f"{'vs raw A: FLIP':>14} {'rel. RMSE':>9} {'low-freq':>8}"]
+    for row in result["rows"]:
+        lines.append(f"  {row['variant']:<48} {cell(row, 'flip_vs_reference'):>18} {cell(row, 'rel_rmse_vs_reference'):>9}"
+                     f" {cell(row, 'low_freq_vs_reference'):>8}   {cell(row, 'flip_vs_raw'):>14}"
+                     f" {cell(row, 'rel_rmse_vs_raw'):>9} {cell(row, 'low_freq_vs_raw'):>8}")
+    lines.append("(rel. RMSE: of the luminance over the character, the target's own noise taken out; low-freq: "
+                 f"the error blurred by a {MOTTLE_SIGMA:g}-px Gaussian, mottling)")
+    lines += [f"images: {p}" for p in result["crops"]]
+    lines.append(f"wall {result['wall_s']:.0f} s")
+    return "\n".join(lines)
+
+
+def _row(name: str, per_seed: list[dict]) -> dict:
+    """A table row: the means over the seeds of each measure (and the seeds' own figures)."""
+    row = {"variant": name}
+    for target in ("vs_reference", "vs_raw"):
+        for measure in ("flip", "rel_rmse", "low_freq"):
+            values = [s[target][measure] for s in per_seed if target in s]
+            if values:
+                row[f"{measure}_{target}"] = _mean(values)
+                row[f"{measure}_{target}_by_seed"] = values
+    return row
 
 
 def _mean(values):
@@ -291,9 +495,23 @@ def main(argv=None) -> int:
     parser.add_argument("--reference-spp", type=int, default=576, help="each half, without --frames")
     parser.add_argument("--seeds", type=int, default=1, help="frames per variant, each with its own seed (means)")
     parser.add_argument("--crops", metavar="DIR")
+    parser.add_argument("--clean-reference", metavar="DIR",
+                        help="the clean-reference study instead: its raw frames are kept in DIR (and reused)")
+    parser.add_argument("--raw-spp", type=int, default=1024, help="the study's raw frames' spp")
+    parser.add_argument("--reference-frames", type=int, default=4, help="raw frames the study's reference averages")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
+        if args.clean_reference:
+            if args.reference_frames < 2 or args.raw_spp < 1 or args.spp < 1 or args.seeds < 1:
+                raise ValueError(f"--reference-frames {args.reference_frames} (at least 2), --raw-spp {args.raw_spp}, "
+                                 f"--spp {args.spp}, --seeds {args.seeds} (at least 1)")
+            log = None if args.json else (lambda m: print(f"  {time.strftime('%H:%M:%S')} {m}", flush=True))
+            result = clean_reference_study(args.clean_reference, args.quality, args.size, args.texture_resolution,
+                                           args.raw_spp, args.reference_frames, args.spp, args.seeds, args.crops,
+                                           log=log)
+            print(json.dumps(result) if args.json else format_study(result))
+            return 0
         run(args.frames, args.quality, args.size, args.texture_resolution, args.spp, args.base_spp,
             args.reference_spp, args.crops, args.json, seeds=args.seeds)
     except (FileNotFoundError, ValueError) as err:

@@ -68,7 +68,8 @@ def _image(name: str, image, shape: tuple[int, ...] | None) -> np.ndarray:
 
 
 def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np.ndarray | None = None, *,
-            clean_aux: bool = False, prefilter: bool = False, hdr: bool = True, srgb: bool = False) -> np.ndarray:
+            clean_aux: bool = False, prefilter: bool = False, hdr: bool = True, srgb: bool = False,
+            input_scale: float | None = None) -> np.ndarray:
     """Denoise a linear HDR render with OIDN's RT filter on the CPU.
 
     beauty_rgb: (H, W, 3) float, linear working space, radiance >= 0.
@@ -86,6 +87,9 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
         passes cost more than they give: +3.8 s a 512² frame on the 2-core machine).
     hdr, srgb: OIDN's modes; the default is linear HDR. ``hdr=False`` wants
         values in [0, 1], sRGB-encoded with ``srgb=True`` (bench denoise compares).
+    input_scale: OIDN's ``inputScale``, the factor the filter multiplies the beauty by
+        before its network (and divides out after); None (the default) lets OIDN pick it
+        from the image's mean log luminance (its auto-exposure), > 0 and finite otherwise.
     Returns a new (H, W, 3) float32 array, linear working space; the inputs
     are never modified. The same inputs give a bit-identical result.
     Raises ValueError on bad shapes or values, DenoiserUnavailable when
@@ -98,6 +102,9 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
     if not hdr and (color > 1.0).any():
         raise ValueError(f"denoise: OIDN's LDR mode takes values in [0, 1]; beauty has {int((color > 1.0).sum())} "
                          "above 1 (denoise linear radiance with hdr=True)")
+    if input_scale is not None and not (np.isfinite(input_scale) and input_scale > 0):
+        raise ValueError(f"denoise: input_scale must be a finite number > 0 (or None: OIDN's "
+                         f"auto-exposure), got {input_scale!r}")
     if normal is not None and albedo is None:
         raise ValueError("denoise: OIDN uses a normal image only together with an albedo image; pass both")
     aux_albedo = _image("albedo", albedo, color.shape) if albedo is not None else None
@@ -110,7 +117,7 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
     # a GPU where one is present, and frames would denoise differently per host.
     device = _cpu_device(oidn)
     out = oidn.denoise(color, aux_albedo, aux_normal, hdr=hdr, srgb=srgb and not hdr, clean_aux=clean_aux,
-                       device=device)
+                       input_scale=None if input_scale is None else float(input_scale), device=device)
     # A copy that owns its memory, not a view of the binding's output buffer.
     return np.array(out, dtype=np.float32, copy=True)
 
