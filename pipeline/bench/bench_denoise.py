@@ -29,7 +29,7 @@ a cheek, the eyes and the brows, enlarged, for judging by eye.
     facerender bench denoise --frames DIR/convergence_final_frames.npz [--quality final]
                              [--size 96] [--texture-resolution 1024] [--spp 64] [--crops DIR] [--json]
     facerender bench denoise --clean-reference DIR [--raw-spp 1024] [--reference-frames 4] [--size 128]
-                             [--texture-resolution 1024] [--spp 64] [--seeds 3] [--crops DIR] [--json]
+                             [--texture-resolution 1024] [--spp 64] [--more-spp N] [--seeds 3] [--crops DIR] [--json]
 
 ``--clean-reference DIR`` runs the study the issue asks for instead (:func:`clean_reference_study`):
 is ``final`` at 64 spp denoised as close to a clean reference (``--reference-frames`` raw frames
@@ -254,11 +254,12 @@ def oidn_auto_exposure(beauty: np.ndarray) -> float:
     return float(0.18 / 2.0 ** np.mean(logs)) if logs else 1.0
 
 
-def study_variants(handle, seed: int, spp: int, mask: np.ndarray) -> dict:
+def study_variants(handle, seed: int, spp: int, mask: np.ndarray, more_spp: int = 0) -> dict:
     """(frames, input scales, 16-spp guides) of ``seed``; frames: name -> (H, W, 3) linear: the
     raw ``spp`` frame, the pipeline's denoised frame at final (16-spp guides prefiltered,
     ``cleanAux``) and the variants A/B'd against it on the same raw frame (OIDN's input
-    scale, the guides' spp, the normals' space, no guides)."""
+    scale, the guides' spp, the normals' space, no guides); with ``more_spp``, the raw and
+    the pipeline's denoised frame at that spp too."""
     from pipeline.scene.denoise import denoise
 
     raw = np.maximum(handle.render_beauty(seed, spp)[..., :3], 0.0)
@@ -268,7 +269,7 @@ def study_variants(handle, seed: int, spp: int, mask: np.ndarray) -> dict:
     face_key = 0.18 / float(luminance(raw)[mask].mean())  # the character's mean at 0.18
     to_world = np.array(handle.scene.sensors()[0].world_transform().matrix, np.float64).reshape(4, 4)[:3, :3]
     camera_n = (g16["N"] @ (to_world / np.linalg.norm(to_world, axis=0))).astype(np.float32)  # R^T n, row-wise
-    return {f"raw {spp} spp": raw,
+    frames = {f"raw {spp} spp": raw,
             "pipeline: 16-spp guides prefiltered, cleanAux": denoise(raw, g16["albedo"], g16["N"], prefilter=True),
             "16-spp guides noisy (preview's)": denoise(raw, g16["albedo"], g16["N"]),
             "64-spp guides prefiltered, cleanAux": denoise(raw, g64["albedo"], g64["N"], prefilter=True),
@@ -277,7 +278,12 @@ def study_variants(handle, seed: int, spp: int, mask: np.ndarray) -> dict:
             "input scale: face at 0.18": denoise(raw, g16["albedo"], g16["N"], prefilter=True,
                                                  input_scale=face_key),
             "normals in camera space": denoise(raw, g16["albedo"], camera_n, prefilter=True),
-            "no guides": denoise(raw)}, {"auto": auto, "face_key": face_key}, g16
+            "no guides": denoise(raw)}
+    if more_spp:
+        more = np.maximum(handle.render_beauty(seed, more_spp)[..., :3], 0.0)
+        frames.update({f"raw {more_spp} spp": more,
+                       f"{more_spp} spp, pipeline denoise": denoise(more, g16["albedo"], g16["N"], prefilter=True)})
+    return frames, {"auto": auto, "face_key": face_key}, g16
 
 
 MOTTLE_SIGMA = 3.0  # px: the Gaussian that keeps only an error's low frequencies (blotches, not grain)
@@ -288,12 +294,23 @@ def low_frequency_error(target: np.ndarray, image: np.ndarray, mask: np.ndarray,
     px, relative to the target's mean there: mottling (an error spread over several pixels)
     counts in full, pixel-to-pixel grain is mostly averaged out (white noise falls to about
     1 / (2 sigma sqrt(pi)), 0.09 at 3 px). The target's own noise is left in (it is white)."""
+    blurred = _blurred_error(target, image, mask, sigma)  # normalised by the blurred mask: its edge not pulled to 0
+    return float(np.sqrt(np.mean(blurred[mask] ** 2)) / luminance(target)[mask].mean())
+
+
+def _blurred_error(target, image, mask, sigma: float = MOTTLE_SIGMA) -> np.ndarray:
     from scipy.ndimage import gaussian_filter
 
     diff = np.where(mask, luminance(image) - luminance(target), 0.0)
-    weight = gaussian_filter(mask.astype(np.float64), sigma)
-    blurred = gaussian_filter(diff, sigma) / np.maximum(weight, 1e-6)  # the mask's edge not pulled to 0
-    return float(np.sqrt(np.mean(blurred[mask] ** 2)) / luminance(target)[mask].mean())
+    return gaussian_filter(diff, sigma) / np.maximum(gaussian_filter(mask.astype(np.float64), sigma), 1e-6)
+
+
+def mottle_kept(target, image, raw, mask) -> float:
+    """The correlation over ``mask`` between ``image``'s low-frequency error against ``target``
+    and that of the ``raw`` frame it was denoised from: near 1 where the denoiser kept the raw
+    frame's blotches as they were, near 0 where it made its own or removed them."""
+    a, b = _blurred_error(target, image, mask)[mask], _blurred_error(target, raw, mask)[mask]
+    return float(np.corrcoef(a, b)[0, 1])
 
 
 def _against(image, target, mask, target_noise) -> dict:
@@ -303,14 +320,15 @@ def _against(image, target, mask, target_noise) -> dict:
 
 def clean_reference_study(frames_dir: str, quality: str = "final", size: int = 128, texture_resolution=1024,
                           raw_spp: int = 1024, reference_frames: int = 4, spp: int = 64, seeds: int = 3,
-                          crops: str | None = None, shot=DEFAULT_SHOT, log=None) -> dict:
+                          crops: str | None = None, shot=DEFAULT_SHOT, log=None, more_spp: int = 0) -> dict:
     """The issue's test of "64 spp denoised indistinguishable from 1024 spp raw": a reference
     of ``reference_frames`` × ``raw_spp`` frames (cached in ``frames_dir``:
-    :mod:`pipeline.bench.reference_frames`), two more raw ``raw_spp`` frames A and B (not in
-    it), and ``seeds`` frames at ``spp`` denoised each way (:func:`study_variants`). Every
-    frame against the reference and against raw A; and the floor: raw A against each of the
-    reference's frames, two raw frames' distance from each other. Rel. RMSE has the target's own noise taken out (the
-    reference's, or one raw frame's, both from the reference frames' spread)."""
+    :mod:`pipeline.bench.reference_frames`), one more raw ``raw_spp`` frame A (not in it),
+    and ``seeds`` frames at ``spp`` denoised each way (:func:`study_variants`). Every frame
+    against the reference and against raw A; and the floor: raw A against each of the
+    reference's frames, two raw frames' distance from each other. Rel. RMSE has the target's
+    own noise taken out (the reference's, or one raw frame's, both from the reference
+    frames' spread)."""
     from pipeline.bench.reference_frames import RAW_SEED, REFERENCE_SEED, StackedReference, cached_frame
     from pipeline.scene.sampling import CURRENT
 
@@ -330,17 +348,22 @@ def clean_reference_study(frames_dir: str, quality: str = "final", size: int = 1
     scales, first = [], None
     for k in range(seeds):
         t = time.perf_counter()
-        frames, scale, g = study_variants(handle, DENOISE_SEED + k, spp, mask)
+        frames, scale, g = study_variants(handle, DENOISE_SEED + k, spp, mask, more_spp)
         scales.append(scale)
         first, guides = (frames, g) if first is None else (first, guides)
         for name, img in frames.items():
-            rows.setdefault(name, []).append({"vs_reference": _against(img, ref.image, mask, ref.noise),
-                                              "vs_raw": _against(img, raw_a, mask, ref.frame_noise)})
+            row = {"vs_reference": _against(img, ref.image, mask, ref.noise),
+                   "vs_raw": _against(img, raw_a, mask, ref.frame_noise)}
+            if not name.startswith("raw"):  # denoised: from the raw frame of its spp
+                source = frames[f"raw {more_spp} spp"] if more_spp and name.startswith(f"{more_spp} spp") else \
+                    frames[f"raw {spp} spp"]
+                row["kept"] = mottle_kept(ref.image, img, source, mask)
+            rows.setdefault(name, []).append(row)
         if log:
             log(f"seed {DENOISE_SEED + k}: {time.perf_counter() - t:.0f} s")
     table = [_row(name, per_seed) for name, per_seed in rows.items()]
     result = {"study": "clean reference", "quality": quality, "size": size, "texture_resolution": texture_resolution,
-              "spp": spp, "seeds": seeds, "raw_spp": raw_spp, "reference_spp": raw_spp * reference_frames,
+              "spp": spp, "more_spp": more_spp, "seeds": seeds, "raw_spp": raw_spp, "reference_spp": raw_spp * reference_frames,
               "reference_noise": ref.noise, "raw_frame_noise": ref.frame_noise, "input_scales": scales,
               "rows": table, "wall_s": time.perf_counter() - t0, "crops": []}
     if crops:
@@ -348,15 +371,17 @@ def clean_reference_study(frames_dir: str, quality: str = "final", size: int = 1
         result["crops"] = write_study_images(Path(crops), {f"{spp} spp raw": first[f"raw {spp} spp"],
                                                            f"{spp} spp denoised": first[pipeline_name],
                                                            f"{raw_spp} spp raw": raw_a,
-                                                           f"reference {raw_spp * reference_frames} spp": ref.image})
+                                                           f"reference {raw_spp * reference_frames} spp": ref.image},
+                                             mask)
         result["crops"].append(write_guides_image(Path(crops) / "study_guides.png", guides))
     return result
 
 
-def write_study_images(directory: Path, frames: dict) -> list[str]:
+def write_study_images(directory: Path, frames: dict, mask: np.ndarray) -> list[str]:
     """``study_frame.png``: the frames of ``frames`` (name -> (H, W, 3) linear; the last one
     the reference) side by side, whole, 2× nearest, through the display view; and
-    ``study_crops.png``: the face regions at 4× (:func:`write_crops`), the reference last."""
+    ``study_crops.png``: the face regions at 6× (:func:`write_crops`), the reference last;
+    ``study_mottling.png``: each frame's low-frequency error (:func:`write_error_maps`)."""
     from pipeline.output.image_io import write_png
     from shading.colour import linear_to_display
 
@@ -369,8 +394,35 @@ def write_study_images(directory: Path, frames: dict) -> list[str]:
     whole = write_png(directory / "study_frame.png", np.concatenate(tiles[:-1], axis=1))
     (directory / "study_frame.txt").write_text("columns: " + " | ".join(names) + "\n")
     crops = write_crops(directory / "study_crops.png", frames[names[-1]], frames, pick=names[:-1],
-                        reference_last=True)
-    return [str(whole), crops]
+                        reference_last=True, zoom=6)
+    return [str(whole), crops, write_error_maps(directory / "study_mottling.png", frames, mask)]
+
+
+MOTTLE_GAIN = 10.0  # the error maps' contrast: +-5 % of the character's mean luminance spans black to white
+
+
+def write_error_maps(path: Path, frames: dict, mask: np.ndarray) -> str:
+    """Each frame of ``frames`` but the last (the reference) as its luminance error against
+    the reference, blurred by :data:`MOTTLE_SIGMA` (the low frequencies: mottling), relative
+    to the reference's mean over ``mask``, grey = 0, ×:data:`MOTTLE_GAIN`, 2×, side by side."""
+    from scipy.ndimage import gaussian_filter
+
+    from pipeline.output.image_io import write_png
+
+    names = list(frames)
+    reference = luminance(frames[names[-1]])
+    mean = reference[mask].mean()
+    weight = np.maximum(gaussian_filter(mask.astype(np.float64), MOTTLE_SIGMA), 1e-6)
+    tiles = []
+    for name in names[:-1]:
+        diff = gaussian_filter(np.where(mask, luminance(frames[name]) - reference, 0.0), MOTTLE_SIGMA) / weight
+        grey = np.where(mask, np.clip(0.5 + MOTTLE_GAIN * diff / mean, 0.0, 1.0), 0.0)
+        tile = np.repeat(np.repeat((255 * grey + 0.5).astype(np.uint8), 2, axis=0), 2, axis=1)
+        tiles += [np.repeat(tile[..., None], 3, axis=2), np.full((tile.shape[0], 4, 3), 128, np.uint8)]
+    write_png(path, np.concatenate(tiles[:-1], axis=1))
+    path.with_suffix(".txt").write_text(f"luminance error against {names[-1]}, blurred {MOTTLE_SIGMA:g} px, "
+                                        f"x{MOTTLE_GAIN:g} of the mean (grey 0); columns: " + " | ".join(names[:-1]) + "\n")
+    return str(path)
 
 
 def write_guides_image(path: Path, guides: dict) -> str:
@@ -400,13 +452,14 @@ def format_study(result: dict) -> str:
              f"{result['raw_spp']}-spp frame's {result['raw_frame_noise']:.4f}), {result['spp']} spp x "
              f"{result['seeds']} seed(s)",
              f"  {'frame':<48} {'vs reference: FLIP':>18} {'rel. RMSE':>9} {'low-freq':>8}   "
-             f"{'vs raw A: FLIP':>14} {'rel. RMSE':>9} {'low-freq':>8}"]
+             f"{'vs raw A: FLIP':>14} {'rel. RMSE':>9} {'low-freq':>8}   {'kept':>5}"]
     for row in result["rows"]:
         lines.append(f"  {row['variant']:<48} {cell(row, 'flip_vs_reference'):>18} {cell(row, 'rel_rmse_vs_reference'):>9}"
                      f" {cell(row, 'low_freq_vs_reference'):>8}   {cell(row, 'flip_vs_raw'):>14}"
-                     f" {cell(row, 'rel_rmse_vs_raw'):>9} {cell(row, 'low_freq_vs_raw'):>8}")
+                     f" {cell(row, 'rel_rmse_vs_raw'):>9} {cell(row, 'low_freq_vs_raw'):>8}   {cell(row, 'mottle_kept'):>5}")
     lines.append("(rel. RMSE: of the luminance over the character, the target's own noise taken out; low-freq: "
-                 f"the error blurred by a {MOTTLE_SIGMA:g}-px Gaussian, mottling)")
+                 f"the error blurred by a {MOTTLE_SIGMA:g}-px Gaussian, mottling; kept: its correlation with the raw "
+                 f"{result['spp']}-spp frame's, 1 = the raw frame's blotches kept)")
     lines += [f"images: {p}" for p in result["crops"]]
     lines.append(f"wall {result['wall_s']:.0f} s")
     return "\n".join(lines)
@@ -415,6 +468,9 @@ def format_study(result: dict) -> str:
 def _row(name: str, per_seed: list[dict]) -> dict:
     """A table row: the means over the seeds of each measure (and the seeds' own figures)."""
     row = {"variant": name}
+    kept = [s["kept"] for s in per_seed if "kept" in s]
+    if kept:
+        row["mottle_kept"], row["mottle_kept_by_seed"] = _mean(kept), kept
     for target in ("vs_reference", "vs_raw"):
         for measure in ("flip", "rel_rmse", "low_freq"):
             values = [s[target][measure] for s in per_seed if target in s]
@@ -499,6 +555,7 @@ def main(argv=None) -> int:
                         help="the clean-reference study instead: its raw frames are kept in DIR (and reused)")
     parser.add_argument("--raw-spp", type=int, default=1024, help="the study's raw frames' spp")
     parser.add_argument("--reference-frames", type=int, default=4, help="raw frames the study's reference averages")
+    parser.add_argument("--more-spp", type=int, default=0, help="the study's frames at this spp too, raw and denoised")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -509,7 +566,7 @@ def main(argv=None) -> int:
             log = None if args.json else (lambda m: print(f"  {time.strftime('%H:%M:%S')} {m}", flush=True))
             result = clean_reference_study(args.clean_reference, args.quality, args.size, args.texture_resolution,
                                            args.raw_spp, args.reference_frames, args.spp, args.seeds, args.crops,
-                                           log=log)
+                                           log=log, more_spp=args.more_spp)
             print(json.dumps(result) if args.json else format_study(result))
             return 0
         run(args.frames, args.quality, args.size, args.texture_resolution, args.spp, args.base_spp,
