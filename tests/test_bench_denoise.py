@@ -74,3 +74,23 @@ def test_stacked_reference_tells_its_own_noise():
     np.testing.assert_allclose(ref.image, np.mean(frames, axis=0))
     with pytest.raises(ValueError, match="at least 2 frames"):
         StackedReference(frames[:1], mask)
+
+
+def test_low_frequency_error_tells_mottling_from_grain():
+    """White noise (grain) keeps ~1 / (2 sigma sqrt(pi)) of its RMSE after the blur; a blotch
+    several pixels wide keeps most of it; and a frame that carries the raw frame's blotches
+    correlates with it (``mottle_kept`` near 1), one with its own blotches does not."""
+    from pipeline.bench.bench_denoise import MOTTLE_SIGMA, low_frequency_error, mottle_kept
+
+    rng = np.random.default_rng(3)
+    truth = np.full((96, 96, 3), 0.5)
+    mask = np.ones((96, 96), bool)
+    grain = truth + rng.normal(0.0, 0.05, (96, 96, 1))
+    expected = 0.1 / (2 * MOTTLE_SIGMA * np.sqrt(np.pi))
+    assert 0.7 * expected < low_frequency_error(truth, grain, mask) < 1.3 * expected
+    yy, xx = np.mgrid[:96, :96]
+    bumps = lambda cy, cx: 0.05 * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * 6.0 ** 2))[..., None]  # noqa: E731
+    blotched = truth + bumps(30, 40) - bumps(70, 60)
+    assert low_frequency_error(truth, blotched, mask) > 0.5 * np.sqrt(np.mean((blotched - truth) ** 2)) / 0.5
+    assert mottle_kept(truth, blotched + 0.2 * (grain - truth), blotched, mask) > 0.9
+    assert abs(mottle_kept(truth, truth + bumps(30, 70) - bumps(70, 20), blotched, mask)) < 0.5

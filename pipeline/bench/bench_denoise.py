@@ -254,11 +254,15 @@ def oidn_auto_exposure(beauty: np.ndarray) -> float:
     return float(0.18 / 2.0 ** np.mean(logs)) if logs else 1.0
 
 
+RAW_MIX = (0.1, 0.2)  # shares of the raw frame mixed back into the denoised one (study_variants)
+
+
 def study_variants(handle, seed: int, spp: int, mask: np.ndarray, more_spp: int = 0) -> dict:
     """(frames, input scales, 16-spp guides) of ``seed``; frames: name -> (H, W, 3) linear: the
     raw ``spp`` frame, the pipeline's denoised frame at final (16-spp guides prefiltered,
     ``cleanAux``) and the variants A/B'd against it on the same raw frame (OIDN's input
-    scale, the guides' spp, the normals' space, no guides); with ``more_spp``, the raw and
+    scale, the guides' spp, the normals' space, no guides, some of the raw frame mixed back);
+    with ``more_spp``, the raw and
     the pipeline's denoised frame at that spp too."""
     from pipeline.scene.denoise import denoise
 
@@ -279,6 +283,9 @@ def study_variants(handle, seed: int, spp: int, mask: np.ndarray, more_spp: int 
                                                  input_scale=face_key),
             "normals in camera space": denoise(raw, g16["albedo"], camera_n, prefilter=True),
             "no guides": denoise(raw)}
+    pipeline = frames["pipeline: 16-spp guides prefiltered, cleanAux"]
+    for share in RAW_MIX:  # a compositor's denoise mix: some of the raw frame's grain (and detail) back
+        frames[f"pipeline, {100 * share:g} % raw mixed back"] = (1.0 - share) * pipeline + share * raw
     if more_spp:
         more = np.maximum(handle.render_beauty(seed, more_spp)[..., :3], 0.0)
         frames.update({f"raw {more_spp} spp": more,
@@ -374,6 +381,11 @@ def clean_reference_study(frames_dir: str, quality: str = "final", size: int = 1
                                                            f"reference {raw_spp * reference_frames} spp": ref.image},
                                              mask)
         result["crops"].append(write_guides_image(Path(crops) / "study_guides.png", guides))
+        saved = Path(crops) / "study_frames.npz"  # the first seed's frames, for a closer look
+        np.savez_compressed(saved, reference=ref.image.astype(np.float32), mask=mask, raw_a=raw_a,
+                            **{f"frame_{k}": v.astype(np.float32) for k, v in enumerate(first.values())},
+                            names=np.array(list(first)))
+        result["crops"].append(str(saved))
     return result
 
 
