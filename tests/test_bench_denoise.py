@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.bench.bench_denoise import face_regions, look_through_guides
+from pipeline.bench.bench_denoise import face_regions
+from pipeline.scene.guides import look_through_guides
 from pipeline.bench.reference_frames import StackedReference, cached_frame, frame_path
 from pipeline.render.frame_loop import RenderOptions, ShotRenderer
 from pipeline.scene.build import build_scene

@@ -155,6 +155,13 @@ def flip_error(reference: np.ndarray, test: np.ndarray, mask: np.ndarray) -> flo
     seen through the sRGB display view as the previews are; None without ``flip-evaluator``.
     (HDR-FLIP picks its exposures from the whole image's median, which the empty background
     drags to 0: it then judged a denoiser's 1e-6 residue in the black at +24 stops.)"""
+    error = flip_map(reference, test)
+    return None if error is None else float(error[mask].mean())
+
+
+def flip_map(reference: np.ndarray, test: np.ndarray) -> np.ndarray | None:
+    """(H, W) per-pixel LDR-FLIP of ``test`` against ``reference`` as :func:`flip_error`'s;
+    None without ``flip-evaluator``."""
     try:
         import flip_evaluator
     except ImportError:
@@ -167,7 +174,7 @@ def flip_error(reference: np.ndarray, test: np.ndarray, mask: np.ndarray) -> flo
 
     error, _, _ = flip_evaluator.evaluate(view(reference), view(test), "LDR", inputsRGB=True, applyMagma=False,
                                           computeMeanError=False)
-    return float(np.asarray(error).reshape(mask.shape)[mask].mean())
+    return np.asarray(error).reshape(reference.shape[:2])
 
 
 def summarise(name: str, ref: Reference, rungs: dict, timings: list, pixels: int, denoised=None) -> dict:
@@ -225,6 +232,7 @@ def measure_facerender(shot_path: Path, quality: str, recipe: str, plan: dict, s
                        texture_resolution=None, mask=None) -> tuple[dict, np.ndarray, object]:
     """(figures, the mask used, the scene handle) of one preset and recipe."""
     from pipeline.scene.denoise import denoise
+    from pipeline.scene.guides import LOOK_THROUGH_SPP, look_through_guides
     from pipeline.scene.sampling import keeps_count, sampling
 
     _, handle = _frame_scene(shot_path, quality, recipe, size, texture_resolution)
@@ -251,8 +259,12 @@ def measure_facerender(shot_path: Path, quality: str, recipe: str, plan: dict, s
     if plan["denoise"].get(quality):  # (a plan without it: the noise figures only)
         n = plan["denoise"][quality]
         raw = handle.render_beauty(99, n)
-        guides = handle.render_guides(99, min(n, 16), ("albedo", "N"))
-        clean = denoise(np.maximum(raw[..., :3], 0.0), guides["albedo"], guides["N"], prefilter=True)  # as the frame loop
+        if quality == "final":  # as the frame loop: final's guides look past the see-through layers
+            guides = look_through_guides(handle, 99, min(n, LOOK_THROUGH_SPP))
+            clean = denoise(np.maximum(raw[..., :3], 0.0), guides["albedo"], guides["N"], clean_aux=True)
+        else:
+            guides = handle.render_guides(99, min(n, 16), ("albedo", "N"))
+            clean = denoise(np.maximum(raw[..., :3], 0.0), guides["albedo"], guides["N"])
         denoised = {"spp": n, "raw": raw, "denoised": clean}
         images.update(denoised=clean, raw=raw)
     figures = summarise(f"facerender {recipe}", ref, rungs, timings, size * size, denoised)

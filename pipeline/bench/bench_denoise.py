@@ -50,79 +50,11 @@ import numpy as np
 
 import rig.backend  # noqa: F401  (libLLVM before drjit)
 from pipeline.bench.bench_convergence import (DEFAULT_SHOT, Reference, _frame_scene, character_mask, flip_error,
-                                              luminance)
+                                              flip_map, luminance)
+
+from pipeline.scene.guides import LOOK_THROUGH_SPP, look_through_guides
 
 DENOISE_SEED = 99  # bench convergence's denoised frame's seed: the same raw frame
-LOOK_THROUGH_LAYERS = 8  # see-through layers a guide ray passes at most (eye: occlusion, tear film, cornea, …)
-
-
-# --------------------------------------------------------------------------
-# Guides that look through the see-through layers
-# --------------------------------------------------------------------------
-
-def see_through_shapes(handle) -> np.ndarray:
-    """(max registry id + 1,) uint32: 1 for the shapes whose material is a see-through layer
-    (opacity below opaque, an opacity primvar or map: masks and the cornea/tear-film blends);
-    the skin (whose final boundary is index-matched, not see-through) and opaque parts 0."""
-    from shading.materials import OPAQUE_ABOVE
-
-    table = np.zeros(max(handle._shape_ids.values(), default=0) + 1, np.uint32)
-    for part in handle.parts:
-        material = handle.shot.materials.get(part.material)
-        if material is None or part.skin is not None:
-            continue
-        if material.opacity < OPAQUE_ABOVE or material.opacity_primvar or "opacity" in material.textures:
-            table[handle._shape_ids[part.key]] = 1
-    return table
-
-
-def look_through_guides(handle, seed: int, spp: int) -> dict[str, np.ndarray]:
-    """{"albedo", "N"} (H, W, 3) float32 like :meth:`SceneHandle.render_guides`, but a camera
-    ray that meets a see-through layer goes on where the layer's BSDF lets it: through (its
-    null or delta-reflection lobe: straight on) or refracted (delta transmission: the cornea,
-    so the iris lands where the beauty shows it), up to :data:`LOOK_THROUGH_LAYERS` layers;
-    the albedo (``eval_diffuse_reflectance``) and shading normal are the first surface that
-    the BSDF's sample does not pass. Camera rays as the beauty's (box filter, the lens)."""
-    import drjit as dr
-    import mitsuba as mi
-
-    scene = handle.scene
-    sensor = scene.sensors()[0]
-    w, h = (int(v) for v in sensor.film().crop_size())
-    n = w * h * spp
-    sampler = sensor.sampler().clone()
-    sampler.set_sample_count(spp)
-    sampler.set_samples_per_wavefront(spp)
-    sampler.seed(seed, n)
-    idx = dr.arange(mi.UInt32, n)
-    pixel = idx // spp
-    pos = mi.Vector2f(mi.Float(pixel % w), mi.Float(pixel // w)) + sampler.next_2d()
-    ray, _ = sensor.sample_ray(sensor.shutter_open(), 0.5, pos / mi.ScalarVector2f(w, h), sampler.next_2d())
-    table = mi.UInt32(see_through_shapes(handle))
-    albedo, normal = mi.Color3f(0.0), mi.Vector3f(0.0)
-    active = mi.Bool(True)
-    ctx = mi.BSDFContext()
-    passing = mi.UInt32(+(mi.BSDFFlags.Null | mi.BSDFFlags.DeltaReflection | mi.BSDFFlags.DeltaTransmission))
-    for _ in range(LOOK_THROUGH_LAYERS + 1):
-        si = scene.ray_intersect(ray, active)
-        active &= si.is_valid()
-        shape = dr.reinterpret_array(mi.UInt32, si.shape)
-        layer = active & (dr.gather(mi.UInt32, table, shape, active & (shape < dr.width(table))) == 1)
-        bsdf = si.bsdf(ray)
-        bs, _ = bsdf.sample(ctx, si, sampler.next_1d(), sampler.next_2d(), layer)
-        passes = layer & ((bs.sampled_type & passing) != 0)
-        stop = active & ~passes
-        albedo[stop] = bsdf.eval_diffuse_reflectance(si, stop)
-        normal[stop] = si.sh_frame.n
-        refract = passes & ((bs.sampled_type & mi.UInt32(+mi.BSDFFlags.DeltaTransmission)) != 0)
-        ray = si.spawn_ray(dr.select(refract, si.to_world(bs.wo), ray.d))
-        active &= passes
-    out = {}
-    for name, value in (("albedo", albedo), ("N", normal)):
-        arr = np.array(value, np.float32).reshape(3, h, w, spp) if np.array(value).shape[0] == 3 \
-            else np.array(value, np.float32).reshape(h, w, spp, 3).transpose(3, 0, 1, 2)
-        out[name] = np.ascontiguousarray(arr.mean(axis=-1).transpose(1, 2, 0))
-    return out
 
 
 # --------------------------------------------------------------------------
@@ -163,7 +95,7 @@ def variants(handle, spp: int, base_spp: int, seed: int = DENOISE_SEED) -> dict:
            "OIDN, guides 64 spp": denoise(raw, guides[64]["albedo"], guides[64]["N"]),
            "OIDN, guides 256 spp": denoise(raw, guides[256]["albedo"], guides[256]["N"]),
            "OIDN, guides 256 spp, cleanAux": denoise(raw, guides[256]["albedo"], guides[256]["N"], clean_aux=True),
-           "OIDN, guides 16 spp prefiltered, cleanAux (pipeline)": denoise(raw, *pre, clean_aux=True),
+           "OIDN, guides 16 spp prefiltered, cleanAux (pipeline until now)": denoise(raw, *pre, clean_aux=True),
            "OIDN, look-through guides 16 spp": denoise(raw, through[16]["albedo"], through[16]["N"]),
            "OIDN, look-through guides 64 spp": denoise(raw, through[64]["albedo"], through[64]["N"]),
            "OIDN, look-through 16 prefiltered, cleanAux": denoise(raw, *prefilter_guides(through[16]["albedo"],
@@ -180,7 +112,7 @@ def variants(handle, spp: int, base_spp: int, seed: int = DENOISE_SEED) -> dict:
 
 def crop_pick(spp: int, base_spp: int) -> list[str]:
     """The columns of denoise_main.png: the raw frames and the variants worth comparing by eye."""
-    picks = [f"raw {spp} spp", "OIDN, guides 16 spp", "OIDN, guides 16 spp prefiltered, cleanAux (pipeline)",
+    picks = [f"raw {spp} spp", "OIDN, guides 16 spp", "OIDN, guides 16 spp prefiltered, cleanAux (pipeline until now)",
              "OIDN, guides 256 spp, cleanAux",
              "OIDN, look-through 16 prefiltered, cleanAux", "OIDN LDR (sRGB), guides 16 spp"]
     return picks + ([f"raw {base_spp} spp", f"OIDN at {base_spp} spp, guides 16 spp prefiltered"] if base_spp else [])
@@ -254,27 +186,59 @@ def oidn_auto_exposure(beauty: np.ndarray) -> float:
     return float(0.18 / 2.0 ** np.mean(logs)) if logs else 1.0
 
 
+BEFORE = "until now: 16-spp first-hit guides prefiltered, cleanAux"
+PIPELINE = "pipeline: look-through guides 64 spp, cleanAux"  # the frame loop's at final (pipeline.scene.guides)
+STUDY_CROP_VARIANTS = (BEFORE, PIPELINE, "look-through guides 16 spp prefiltered, cleanAux",
+                       "look-through guides 16 spp, cleanAux, not prefiltered",
+                       "look-through 16, normal prefiltered only, cleanAux")
 RAW_MIX = (0.1, 0.2)  # shares of the raw frame mixed back into the denoised one (study_variants)
+
+
+def recipe_seconds(handle, raw: np.ndarray, seed: int) -> dict:
+    """Seconds of :data:`BEFORE`'s and :data:`PIPELINE`'s guide pass and OIDN passes on ``raw``
+    (the beauty's render left out: the same for both), the one that goes first swapped by the
+    seed's parity."""
+    from pipeline.scene.denoise import denoise
+
+    def before():
+        g = handle.render_guides(seed, 16, ("albedo", "N"))
+        denoise(raw, g["albedo"], g["N"], prefilter=True)
+
+    def pipeline():
+        g = look_through_guides(handle, seed, LOOK_THROUGH_SPP)
+        denoise(raw, g["albedo"], g["N"], clean_aux=True)
+
+    order = [("before", before), ("pipeline", pipeline)][:: 1 if seed % 2 else -1]
+    out = {}
+    for name, fn in order:
+        t0 = time.perf_counter()
+        fn()
+        out[name] = time.perf_counter() - t0
+    return out
 
 
 def study_variants(handle, seed: int, spp: int, mask: np.ndarray, more_spp: int = 0) -> dict:
     """(frames, input scales, 16-spp guides) of ``seed``; frames: name -> (H, W, 3) linear: the
-    raw ``spp`` frame, the pipeline's denoised frame at final (16-spp guides prefiltered,
-    ``cleanAux``) and the variants A/B'd against it on the same raw frame (OIDN's input
-    scale, the guides' spp, the normals' space, no guides, some of the raw frame mixed back);
-    with ``more_spp``, the raw and
-    the pipeline's denoised frame at that spp too."""
-    from pipeline.scene.denoise import denoise
+    raw ``spp`` frame, the pipeline's denoised frame at final (:data:`PIPELINE`: guides past
+    the see-through layers, ``cleanAux``), the one before it (:data:`BEFORE`) and the variants
+    A/B'd against them on the same raw frame (OIDN's input scale, the guides' spp, the
+    normals' space, no guides, some of the raw frame mixed back); with ``more_spp``, the raw
+    and the pipeline's denoised frame at that spp too."""
+    from pipeline.scene.denoise import denoise, prefilter_guides
 
     raw = np.maximum(handle.render_beauty(seed, spp)[..., :3], 0.0)
     g16 = handle.render_guides(seed, 16, ("albedo", "N"))
     g64 = handle.render_guides(seed, 64, ("albedo", "N"))
+    through = look_through_guides(handle, seed, 16)
+    through64 = look_through_guides(handle, seed, LOOK_THROUGH_SPP)
+    _, through_n = prefilter_guides(through["albedo"], through["N"])
     auto = oidn_auto_exposure(raw)
     face_key = 0.18 / float(luminance(raw)[mask].mean())  # the character's mean at 0.18
     to_world = np.array(handle.scene.sensors()[0].world_transform().matrix, np.float64).reshape(4, 4)[:3, :3]
     camera_n = (g16["N"] @ (to_world / np.linalg.norm(to_world, axis=0))).astype(np.float32)  # R^T n, row-wise
     frames = {f"raw {spp} spp": raw,
-            "pipeline: 16-spp guides prefiltered, cleanAux": denoise(raw, g16["albedo"], g16["N"], prefilter=True),
+            PIPELINE: denoise(raw, through64["albedo"], through64["N"], clean_aux=True),
+            BEFORE: denoise(raw, g16["albedo"], g16["N"], prefilter=True),
             "16-spp guides noisy (preview's)": denoise(raw, g16["albedo"], g16["N"]),
             "64-spp guides prefiltered, cleanAux": denoise(raw, g64["albedo"], g64["N"], prefilter=True),
             "input scale x1/4 auto": denoise(raw, g16["albedo"], g16["N"], prefilter=True, input_scale=auto / 4),
@@ -282,15 +246,23 @@ def study_variants(handle, seed: int, spp: int, mask: np.ndarray, more_spp: int 
             "input scale: face at 0.18": denoise(raw, g16["albedo"], g16["N"], prefilter=True,
                                                  input_scale=face_key),
             "normals in camera space": denoise(raw, g16["albedo"], camera_n, prefilter=True),
+            "look-through guides 16 spp prefiltered, cleanAux": denoise(raw, through["albedo"], through["N"],
+                                                                        prefilter=True),
+            "look-through guides 16 spp noisy": denoise(raw, through["albedo"], through["N"]),
+            "look-through guides 16 spp, cleanAux, not prefiltered": denoise(raw, through["albedo"], through["N"],
+                                                                             clean_aux=True),
+            "look-through 16, normal prefiltered only, cleanAux": denoise(raw, through["albedo"], through_n,
+                                                                          clean_aux=True),
             "no guides": denoise(raw)}
-    pipeline = frames["pipeline: 16-spp guides prefiltered, cleanAux"]
+    pipeline = frames[PIPELINE]
     for share in RAW_MIX:  # a compositor's denoise mix: some of the raw frame's grain (and detail) back
         frames[f"pipeline, {100 * share:g} % raw mixed back"] = (1.0 - share) * pipeline + share * raw
     if more_spp:
         more = np.maximum(handle.render_beauty(seed, more_spp)[..., :3], 0.0)
         frames.update({f"raw {more_spp} spp": more,
-                       f"{more_spp} spp, pipeline denoise": denoise(more, g16["albedo"], g16["N"], prefilter=True)})
-    return frames, {"auto": auto, "face_key": face_key}, g16
+                       f"{more_spp} spp, pipeline denoise": denoise(more, through64["albedo"], through64["N"],
+                                                                    clean_aux=True)})
+    return frames, {"auto": auto, "face_key": face_key, "seconds": recipe_seconds(handle, raw, seed)}, g16
 
 
 MOTTLE_SIGMA = 3.0  # px: the Gaussian that keeps only an error's low frequencies (blotches, not grain)
@@ -321,8 +293,12 @@ def mottle_kept(target, image, raw, mask) -> float:
 
 
 def _against(image, target, mask, target_noise) -> dict:
-    return {"flip": flip_error(target, image, mask), "rel_rmse": relative_rmse(target, image, mask, target_noise),
-            "low_freq": low_frequency_error(target, image, mask)}
+    flip = flip_map(target, image)
+    regions = {} if flip is None else {name: float(flip[rs, cs][mask[rs, cs]].mean())
+                                       for name, (rs, cs) in face_regions(mask.shape).items()}
+    return {"flip": None if flip is None else float(flip[mask].mean()),
+            "rel_rmse": relative_rmse(target, image, mask, target_noise),
+            "low_freq": low_frequency_error(target, image, mask), "flip_regions": regions}
 
 
 def clean_reference_study(frames_dir: str, quality: str = "final", size: int = 128, texture_resolution=1024,
@@ -374,13 +350,17 @@ def clean_reference_study(frames_dir: str, quality: str = "final", size: int = 1
               "reference_noise": ref.noise, "raw_frame_noise": ref.frame_noise, "input_scales": scales,
               "rows": table, "wall_s": time.perf_counter() - t0, "crops": []}
     if crops:
-        pipeline_name = "pipeline: 16-spp guides prefiltered, cleanAux"
         result["crops"] = write_study_images(Path(crops), {f"{spp} spp raw": first[f"raw {spp} spp"],
-                                                           f"{spp} spp denoised": first[pipeline_name],
+                                                           f"{spp} spp denoised until now": first[BEFORE],
+                                                           f"{spp} spp denoised": first[PIPELINE],
                                                            f"{raw_spp} spp raw": raw_a,
                                                            f"reference {raw_spp * reference_frames} spp": ref.image},
                                              mask)
         result["crops"].append(write_guides_image(Path(crops) / "study_guides.png", guides))
+        result["crops"].append(write_crops(Path(crops) / "study_crops_variants.png", ref.image, first, zoom=6,
+                                           pick=[n for n in STUDY_CROP_VARIANTS if n in first] +
+                                           ([f"{more_spp} spp, pipeline denoise"] if more_spp else []),
+                                           reference_last=True))
         saved = Path(crops) / "study_frames.npz"  # the first seed's frames, for a closer look
         np.savez_compressed(saved, reference=ref.image.astype(np.float32), mask=mask, raw_a=raw_a,
                             **{f"frame_{k}": v.astype(np.float32) for k, v in enumerate(first.values())},
@@ -472,6 +452,17 @@ def format_study(result: dict) -> str:
     lines.append("(rel. RMSE: of the luminance over the character, the target's own noise taken out; low-freq: "
                  f"the error blurred by a {MOTTLE_SIGMA:g}-px Gaussian, mottling; kept: its correlation with the raw "
                  f"{result['spp']}-spp frame's, 1 = the raw frame's blotches kept)")
+    seconds = [sc["seconds"] for sc in result["input_scales"] if "seconds" in sc]
+    if seconds:
+        b, p = (float(np.median([sc[k] for sc in seconds])) for k in ("before", "pipeline"))
+        lines.append(f"  guides + OIDN a frame, median of {len(seconds)}: until now {b:.2f} s, pipeline {p:.2f} s "
+                     f"({p / b:.2f}x)")
+    regions = list(FACE_REGIONS)
+    lines.append(f"  FLIP against the reference by face region: {'frame':<41}" + "".join(f"{r:>9}" for r in regions))
+    for row in result["rows"]:
+        by_region = row.get("flip_regions_vs_reference")
+        if by_region:
+            lines.append(f"  {row['variant']:<85}" + "".join(f"{by_region[r]:>9.4f}" for r in regions))
     lines += [f"images: {p}" for p in result["crops"]]
     lines.append(f"wall {result['wall_s']:.0f} s")
     return "\n".join(lines)
@@ -480,6 +471,10 @@ def format_study(result: dict) -> str:
 def _row(name: str, per_seed: list[dict]) -> dict:
     """A table row: the means over the seeds of each measure (and the seeds' own figures)."""
     row = {"variant": name}
+    for target in ("vs_reference", "vs_raw"):
+        regions = [s[target]["flip_regions"] for s in per_seed if target in s and s[target]["flip_regions"]]
+        if regions:
+            row[f"flip_regions_{target}"] = {name: _mean([r[name] for r in regions]) for name in regions[0]}
     kept = [s["kept"] for s in per_seed if "kept" in s]
     if kept:
         row["mottle_kept"], row["mottle_kept_by_seed"] = _mean(kept), kept

@@ -65,7 +65,7 @@ from pipeline.scene.denoise import denoise
 from pipeline.scene.build import build_scene
 from pipeline.scene.dof_targets import check_targets, render_drivers
 from pipeline.scene.prop_frames import prop_frames
-from pipeline.scene.handle import AOV_NAMES, aov_layers
+from pipeline.scene.handle import AOV_NAMES, DENOISE_GUIDES, aov_layers
 from pipeline.shot.data import QUALITY_LEVELS, Shot, ShotError
 from pipeline.shot.reader import read_shot
 from pipeline.shot.settings import format_product
@@ -375,12 +375,18 @@ def finish_layers(shot: Shot, handle, rgba: np.ndarray, layers: dict) -> tuple[n
     ``materialIds`` and each Cryptomatte type's ``cryptomatte/<key>/…``)."""
     keep = {name for aov in shot.aovs for name in aov_layers(aov)}
     out = {k: v for k, v in layers.items() if k in keep}
-    if shot.denoise:
-        # Prefiltered guides (OIDN's two-pass mode) only at final: they lowered final's FLIP
-        # 0.0387 -> 0.0373 (bench denoise) but cost three slower filter passes, +3.8 s a
-        # 512² frame here, a fifth of a preview frame and a few % of a final one.
+    if shot.denoise and DENOISE_GUIDES["albedo"] in layers:
+        # final: guides past the eyes' see-through layers at 64 spp, clean enough for cleanAux
+        # unfiltered (prefiltering smoothed the pupils away; bench denoise --clean-reference)
+        rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers[DENOISE_GUIDES["albedo"]], layers[DENOISE_GUIDES["N"]],
+                      clean_aux=True)
+    elif shot.denoise:
+        # Prefiltered guides (OIDN's two-pass mode) only at final (here: a motion-blurred frame):
+        # they lowered final's FLIP 0.0387 -> 0.0373 (bench denoise) but cost three slower
+        # filter passes, +3.8 s a 512² frame here, a fifth of a preview frame.
         rgb = denoise(np.maximum(rgba[..., :3], 0.0), layers["albedo"], layers["N"],
                       prefilter=shot.quality == "final")
+    if shot.denoise:
         out["noisy"] = rgba
         rgba = np.concatenate([rgb, rgba[..., 3:]], axis=-1)
     header = {"facerender:objectIds": handle.object_names if "objectId" in out else None,

@@ -29,6 +29,7 @@ from rig.backend import dr
 from pipeline.scene import cryptomatte
 from pipeline.scene.dof_targets import BLENDED, DofTargets, Driver, scaled_channels
 from pipeline.scene.emitters import light_updates
+from pipeline.scene.guides import LOOK_THROUGH_SPP, look_through_guides
 from pipeline.scene.hair import KEY_CONTROL_POINTS
 from pipeline.scene.sensor import camera_updates
 from pipeline.shot.data import Shot
@@ -51,6 +52,10 @@ KEY_VOLUME_SUFFIXES = ("interior_medium.albedo_grid", "interior_medium.bbox_min"
 # GUIDE_SPP samples; the data pass is one sample per pixel (SceneHandle.render_layers).
 GUIDE_AOVS = {"albedo": ("albedo", 3), "N": ("sh_normal", 3)}
 GUIDE_SPP = 16
+# A denoised final frame's guides for OIDN alone (never written): past the see-through
+# layers, at min(spp, LOOK_THROUGH_SPP) (pipeline.scene.guides); the frame loop's
+# finish_layers takes them, a motion-blurred frame (which has none) keeps the AOV guides.
+DENOISE_GUIDES = {"albedo": "denoise.albedo", "N": "denoise.N"}
 # (No "depth": Mitsuba's is measured from the near-clip plane along the ray; Z and
 # distance are computed from the position, from the camera itself.)
 DATA_PASS = {"position": ("position", 3), "uv": ("uv", 2), "shape": ("shape_index", 1)}
@@ -330,6 +335,9 @@ class SceneHandle:
             raise ValueError(f"unknown AOV(s) {unknown}; known: {', '.join(AOV_NAMES)}")
         rgba = self.render_beauty(seed, self.shot.spp)
         layers = self.render_guides(seed, min(self.shot.spp, GUIDE_SPP), aovs)
+        if self.shot.denoise and self.shot.quality == "final":  # the denoiser's own guides (pipeline.scene.guides)
+            through = look_through_guides(self, seed, min(self.shot.spp, LOOK_THROUGH_SPP))
+            layers.update({DENOISE_GUIDES[k]: v for k, v in through.items()})
         layers.update(self.render_data(seed, aovs))
         types = [a for a in cryptomatte.TYPES if a in aovs]
         if types:
@@ -504,5 +512,5 @@ class SceneHandle:
 
 
 
-__all__ = ["SceneHandle", "Part", "Volume", "AOV_NAMES", "GUIDE_AOVS", "GUIDE_SPP", "DATA_PASS", "CRYPTO_SPP",
+__all__ = ["SceneHandle", "Part", "Volume", "AOV_NAMES", "GUIDE_AOVS", "GUIDE_SPP", "DENOISE_GUIDES", "DATA_PASS", "CRYPTO_SPP",
            "aov_layers"]
