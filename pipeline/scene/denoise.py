@@ -19,7 +19,9 @@ normal    first-hit shading normal in [-1, 1] (Mitsuba's ``sh_normal`` AOV,
 The auxiliary images help the filter keep texture and geometric edges. OIDN
 accepts a normal only together with an albedo. Guides rendered at a few spp
 still carry noise: either OIDN is told so (``cleanAux`` off), or, with
-``prefilter=True`` (what the frame loop does at ``final``), OIDN filters them first and
+``prefilter=True`` (the frame loop's way for a motion-blurred ``final`` frame; a sharp one
+has guides past the eyes' see-through layers, :mod:`pipeline.scene.guides`, clean enough at
+64 spp for ``cleanAux`` as they are), OIDN filters them first and
 the beauty is denoised with them as clean ones (``cleanAux`` on), OIDN's
 recommended mode for noisy guides and the better one measured here
 (``facerender bench denoise``).
@@ -83,7 +85,8 @@ def denoise(beauty_rgb: np.ndarray, albedo: np.ndarray | None = None, normal: np
         then denoise with them as clean: OIDN's two-pass mode. At final, 96², 64 spp
         with 16-spp guides (``facerender bench denoise --seeds 3``) it gave FLIP 0.0373
         and RMSE 0.0556 against 0.0387 and 0.0586 for noisy guides, better on every seed
-        (the frame loop denoises this way at ``final``; at ``preview`` the three slower
+        (the frame loop denoised this way at ``final`` until :mod:`pipeline.scene.guides`; a
+        motion-blurred final frame still does; at ``preview`` the three slower
         passes cost more than they give: +3.8 s a 512² frame on the 2-core machine).
     hdr, srgb: OIDN's modes; the default is linear HDR. ``hdr=False`` wants
         values in [0, 1], sRGB-encoded with ``srgb=True`` (bench denoise compares).

@@ -63,12 +63,13 @@ def look_through_guides(handle, seed: int, spp: int) -> dict[str, np.ndarray]:
 
 
 def _guide_pass(handle, seed: int, spp: int, w: int, h: int) -> dict[str, np.ndarray]:
-    """One pass of :func:`look_through_guides`: the per-pixel means of ``spp`` rays."""
+    """One pass of :func:`look_through_guides`: the per-pixel means of ``spp`` rays. Every ray
+    meets its first surface; only those that pass a see-through layer there (the eyes' and
+    lashes' few) go on, gathered into a narrower wavefront, so the later layers cost little."""
     import drjit as dr
     import mitsuba as mi
 
-    scene = handle.scene
-    sensor = scene.sensors()[0]
+    sensor = handle.scene.sensors()[0]
     n = w * h * spp
     sampler = sensor.sampler().clone()
     sampler.set_sample_count(spp)
@@ -78,26 +79,46 @@ def _guide_pass(handle, seed: int, spp: int, w: int, h: int) -> dict[str, np.nda
     pos = mi.Vector2f(mi.Float(pixel % w), mi.Float(pixel // w)) + sampler.next_2d()
     ray, _ = sensor.sample_ray(sensor.shutter_open(), 0.5, pos / mi.ScalarVector2f(w, h), sampler.next_2d())
     table = mi.UInt32(see_through_shapes(handle))
-    albedo, normal = mi.Color3f(0.0), mi.Vector3f(0.0)
-    active = mi.Bool(True)
-    ctx = mi.BSDFContext()
-    passing = mi.UInt32(+(mi.BSDFFlags.Null | mi.BSDFFlags.DeltaReflection | mi.BSDFFlags.DeltaTransmission))
-    for _ in range(LOOK_THROUGH_LAYERS + 1):
-        si = scene.ray_intersect(ray, active)
-        active &= si.is_valid()
-        shape = dr.reinterpret_array(mi.UInt32, si.shape)
-        layer = active & (dr.gather(mi.UInt32, table, shape, active & (shape < dr.width(table))) == 1)
-        bsdf = si.bsdf(ray)
-        bs, _ = bsdf.sample(ctx, si, sampler.next_1d(), sampler.next_2d(), layer)
-        passes = layer & ((bs.sampled_type & passing) != 0)
-        stop = active & ~passes
-        albedo[stop] = bsdf.eval_diffuse_reflectance(si, stop)
-        normal[stop] = si.sh_frame.n
-        refract = passes & ((bs.sampled_type & mi.UInt32(+mi.BSDFFlags.DeltaTransmission)) != 0)
-        ray = si.spawn_ray(dr.select(refract, si.to_world(bs.wo), ray.d))
-        active &= passes
+    albedo, normal, ray, going = _layer_step(handle.scene, table, sampler, ray, mi.Bool(True),
+                                             mi.Color3f(0.0), mi.Vector3f(0.0))
+    dr.eval(albedo, normal, ray, going)
+    lanes = dr.compress(going)  # the rays still walking
+    if dr.width(lanes):
+        deeper = mi.load_dict({"type": "independent"})
+        deeper.seed(dr.opaque(mi.UInt32, seed ^ 0x5BD1E995), dr.width(lanes))
+        sub_ray, active = dr.gather(mi.Ray3f, ray, lanes), mi.Bool(True)
+        sub_albedo, sub_normal = dr.gather(mi.Color3f, albedo, lanes), dr.gather(mi.Vector3f, normal, lanes)
+        for _ in range(LOOK_THROUGH_LAYERS):
+            sub_albedo, sub_normal, sub_ray, active = _layer_step(handle.scene, table, deeper, sub_ray, active,
+                                                                  sub_albedo, sub_normal)
+        dr.scatter(albedo, sub_albedo, lanes)
+        dr.scatter(normal, sub_normal, lanes)
     # Evaluated block sums: a fixed order (atomic scatters would round differently run to run).
     means = [dr.block_sum(v, spp, mode="evaluated") / spp for v in (*albedo, *normal)]
     dr.eval(*means)
     arr = np.stack([np.array(m, np.float64) for m in means], axis=-1).reshape(h, w, 6)
     return {"albedo": arr[..., :3], "N": arr[..., 3:]}
+
+
+def _layer_step(scene, table, sampler, ray, active, albedo, normal):
+    """One surface along the guide rays: (albedo, normal, the ray on, still walking). A ray
+    that stops takes the surface's albedo and shading normal; one that meets a see-through
+    layer whose BSDF sample passes it (null, delta reflection: straight on; delta
+    transmission: refracted) goes on."""
+    import drjit as dr
+    import mitsuba as mi
+
+    passing = mi.UInt32(+(mi.BSDFFlags.Null | mi.BSDFFlags.DeltaReflection | mi.BSDFFlags.DeltaTransmission))
+    si = scene.ray_intersect(ray, active)
+    active = active & si.is_valid()
+    shape = dr.reinterpret_array(mi.UInt32, si.shape)
+    layer = active & (dr.gather(mi.UInt32, table, shape, active & (shape < dr.width(table))) == 1)
+    bsdf = si.bsdf(ray)
+    bs, _ = bsdf.sample(mi.BSDFContext(), si, sampler.next_1d(), sampler.next_2d(), layer)
+    passes = layer & ((bs.sampled_type & passing) != 0)
+    stop = active & ~passes
+    albedo = dr.select(stop, bsdf.eval_diffuse_reflectance(si, stop), albedo)
+    normal = dr.select(stop, si.sh_frame.n, normal)
+    refract = passes & ((bs.sampled_type & mi.UInt32(+mi.BSDFFlags.DeltaTransmission)) != 0)
+    ray = si.spawn_ray(dr.select(refract, si.to_world(bs.wo), ray.d))
+    return albedo, normal, ray, passes
