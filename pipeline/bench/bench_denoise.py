@@ -226,7 +226,9 @@ def study_variants(handle, seed: int, spp: int, mask: np.ndarray, more_spp: int 
     and the pipeline's denoised frame at that spp too."""
     from pipeline.scene.denoise import denoise, prefilter_guides
 
+    t0 = time.perf_counter()
     raw = np.maximum(handle.render_beauty(seed, spp)[..., :3], 0.0)
+    beauty_seconds = time.perf_counter() - t0
     g16 = handle.render_guides(seed, 16, ("albedo", "N"))
     g64 = handle.render_guides(seed, 64, ("albedo", "N"))
     through = look_through_guides(handle, seed, 16)
@@ -262,7 +264,8 @@ def study_variants(handle, seed: int, spp: int, mask: np.ndarray, more_spp: int 
         frames.update({f"raw {more_spp} spp": more,
                        f"{more_spp} spp, pipeline denoise": denoise(more, through64["albedo"], through64["N"],
                                                                     clean_aux=True)})
-    return frames, {"auto": auto, "face_key": face_key, "seconds": recipe_seconds(handle, raw, seed)}, g16
+    seconds = {**recipe_seconds(handle, raw, seed), "beauty": beauty_seconds}
+    return frames, {"auto": auto, "face_key": face_key, "seconds": seconds}, g16
 
 
 MOTTLE_SIGMA = 3.0  # px: the Gaussian that keeps only an error's low frequencies (blotches, not grain)
@@ -455,8 +458,9 @@ def format_study(result: dict) -> str:
     seconds = [sc["seconds"] for sc in result["input_scales"] if "seconds" in sc]
     if seconds:
         b, p = (float(np.median([sc[k] for sc in seconds])) for k in ("before", "pipeline"))
+        beauty = float(np.median([sc["beauty"] for sc in seconds]))
         lines.append(f"  guides + OIDN a frame, median of {len(seconds)}: until now {b:.2f} s, pipeline {p:.2f} s "
-                     f"({p / b:.2f}x)")
+                     f"({p / b:.2f}x); the {result['spp']}-spp beauty {beauty:.1f} s")
     regions = list(FACE_REGIONS)
     lines.append(f"  FLIP against the reference by face region: {'frame':<41}" + "".join(f"{r:>9}" for r in regions))
     for row in result["rows"]:
