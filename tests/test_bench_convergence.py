@@ -118,7 +118,9 @@ def test_cycles_renders_the_same_frame_and_is_timed_in_turns_with_ours():
     """The exported frame in Cycles: the same pixels are covered, its noise falls with spp;
     then both renderers' per-sample costs timed in turns, each round with its own ratio."""
     plan = {"ladder": {"preview": (1, 4)}, "reference": {"preview": 16}, "denoise": {"preview": 4},
-            "interleave": {"spp": {"preview": 64}, "rounds": 2}}  # 64: well above a call's fixed cost
+            "interleave": {"spp": {"preview": 256}, "rounds": 2}}
+    # 256 spp (~0.5 s here): far above a call's fixed cost, so a round keeps its figure while
+    # another test worker shares the cores (at 64, t(64) ≤ t(1) happened once with two workers)
     figures, mask, handle = bc.measure_facerender(DEFAULT_SHOT, "preview", bc_current(), plan, size=32)
     with bc.CyclesSession(handle, bc.bpy_python(), threads=2) as session:
         cycles = bc.measure_cycles(session, "preview", plan, mask, 32 * 32)
