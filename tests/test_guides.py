@@ -4,7 +4,6 @@ compiled for them after the first frame."""
 
 from __future__ import annotations
 
-import drjit as dr
 import numpy as np
 from pxr import Usd
 
@@ -14,6 +13,7 @@ from pipeline.scene.build import build_scene
 from pipeline.scene.denoise import denoise
 from pipeline.scene.guides import look_through_guides
 from pipeline.scene.handle import DENOISE_GUIDES
+from kernel_history import render_recording_kernels
 from test_sampling import _see_through_shot
 
 
@@ -62,17 +62,9 @@ def test_no_kernel_is_compiled_after_the_first_final_denoised_frame(tmp_path):
     shot = _covered_card(tmp_path, last_frame=3)
     renderer = ShotRenderer(shot, RenderOptions(progress=False, preview=False, quality="final", denoise=True, spp=8))
     renderer.render([1], tmp_path / "out")
-    was = dr.flag(dr.JitFlag.KernelHistory)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    dr.kernel_history_clear()
-    try:
-        results = renderer.render([2, 3], tmp_path / "out")
-        history = dr.kernel_history([dr.KernelType.JIT])
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, was)
+    results, history, new = render_recording_kernels(renderer, [2, 3], tmp_path / "out")
     assert all(r.ok for r in results), [r.error for r in results]
     assert history, "no kernels launched: the history does not record"
-    new = [e for e in history if not e.get("cache_hit", True) or e.get("cache_disk", False)]
     assert new == [], [(e.get("hash"), e.get("size")) for e in new]
     exr = sorted((tmp_path / "out").rglob("*.exr"))[-1]
     _, layers, _ = read_exr_layers(exr)

@@ -18,7 +18,7 @@ from pipeline.render.frame_loop import RenderOptions, ShotRenderer, render_shot
 from pipeline.shot.data import ShotError
 from pipeline.shot.reader import read_shot
 from pipeline.shot.shutter import PASS_SEED_STRIDE, pass_offsets, pass_seed, split_samples
-from rig.backend import dr
+from kernel_history import render_recording_kernels
 from shot_builders import tiny_shot
 
 SEED = 100  # the shot's facerender:seed: large enough that each reference frame's seed stays >= 0
@@ -220,17 +220,9 @@ def test_no_kernel_is_compiled_after_the_first_blurred_frame(tmp_path):
     shot = _shot(tmp_path / "blur.usda", spp=10, samples=4)  # passes of 3, 3, 2, 2 samples
     renderer = ShotRenderer(shot, RenderOptions(progress=False, preview=False))
     renderer.render([1], tmp_path / "out")
-    was = dr.flag(dr.JitFlag.KernelHistory)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    dr.kernel_history_clear()
-    try:
-        results = renderer.render([2, 3], tmp_path / "out")
-        history = dr.kernel_history([dr.KernelType.JIT])
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, was)
+    results, history, new = render_recording_kernels(renderer, [2, 3], tmp_path / "out")
     assert all(r.ok for r in results), [r.error for r in results]
     assert history, "no kernels launched: the history does not record"
-    new = [e for e in history if not e.get("cache_hit", True) or e.get("cache_disk", False)]
     assert new == [], [(e.get("hash"), e.get("size")) for e in new]
 
 
