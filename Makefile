@@ -28,8 +28,14 @@ render: $(STAMP)
 # module fixtures (scenes, renders) are built once. `make test TEST_JOBS=1` runs in one process.
 TEST_JOBS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
 
-test: $(STAMP)
+test: test-jobs $(STAMP)
 	$(BIN)/python -m pytest $(if $(filter 1,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadscope)
+
+# (before the virtualenv's set-up: a bad value fails at once, naming the variable)
+.PHONY: test-jobs
+test-jobs:
+	@case '$(TEST_JOBS)' in ''|*[!0-9]*|0|0*) \
+	  echo "make test: TEST_JOBS='$(TEST_JOBS)': expected a whole number of worker processes >= 1" >&2; exit 2;; esac
 
 bench: $(STAMP)
 	$(BIN)/facerender bench rig
