@@ -95,3 +95,13 @@ def test_low_frequency_error_tells_mottling_from_grain():
     assert low_frequency_error(truth, blotched, mask) > 0.5 * np.sqrt(np.mean((blotched - truth) ** 2)) / 0.5
     assert mottle_kept(truth, blotched + 0.2 * (grain - truth), blotched, mask) > 0.9
     assert abs(mottle_kept(truth, truth + bumps(30, 70) - bumps(70, 20), blotched, mask)) < 0.5
+
+
+@pytest.mark.parametrize("bench", ["denoise", "textures"])
+def test_a_frame_size_below_one_is_an_error_naming_size(bench, capsys):
+    """Before any scene is built: exit 2, naming the benches' own --size (the frame loop's
+    check would name a --width these benches do not take)."""
+    from pipeline.cli import main as cli_main
+
+    assert cli_main(["bench", bench, "--size", "0"]) == 2
+    assert "--size 0 must be at least 1" in capsys.readouterr().err

@@ -205,6 +205,8 @@ def _frame_scene(shot_path: Path, quality: str, recipe: str, size: int, texture_
     from pipeline.render.frame_loop import RenderOptions, ShotRenderer
     from pipeline.scene.build import build_scene
 
+    if size < 1:  # (the frame loop would name its own --width, which these benches do not have)
+        raise ValueError(f"--size {size} must be at least 1")
     opts = RenderOptions(frames=(FRAME,), width=size, height=size, quality=quality, progress=False,
                          texture_resolution=texture_resolution)
     renderer = ShotRenderer(shot_path, opts)
